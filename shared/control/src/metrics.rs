@@ -1,0 +1,167 @@
+//! Response metrics: step-response figures (rise, settling, overshoot, steady state) and
+//! effort/accuracy figures (RMS error, RMS and energy of the command, peak command).
+//!
+//! Crossing times are interpolated linearly between samples, so they do not snap to the grid.
+
+/// Figures of the response to a reference step `r0 -> r1` at `t0`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepMetrics {
+    /// 10 % to 90 % rise time, s (`None` if 90 % is never reached).
+    pub rise_time_10_90_s: Option<f64>,
+    /// Time from the step instant to 90 % of the change, s.
+    pub time_to_90_s: Option<f64>,
+    /// 2 % settling time from the step instant: the last exit from the ±2 % band, s
+    /// (`None` if the response is outside the band at the end of the record).
+    pub settling_time_2pct_s: Option<f64>,
+    /// Largest excursion beyond the final reference, in the direction of the step, N (>= 0).
+    pub overshoot_n: f64,
+    /// Overshoot relative to the step size, %.
+    pub overshoot_pct: f64,
+    /// Mean output over the last 10 % of the record, N.
+    pub steady_state_n: f64,
+    /// `r1 - steady_state_n`, N.
+    pub steady_state_error_n: f64,
+}
+
+/// Accuracy and effort over a whole record.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SignalMetrics {
+    /// RMS of `r - y`, N.
+    pub rms_error_n: f64,
+    /// Largest `|r - y|`, N.
+    pub max_abs_error_n: f64,
+    /// RMS of the command, V.
+    pub rms_u_v: f64,
+    /// Energy of the command `int u^2 dt`, V^2 s.
+    pub energy_u_v2s: f64,
+    /// Largest `|u|`, V.
+    pub max_abs_u_v: f64,
+}
+
+/// Time at which the segment from `(t0, y0)` to `(t1, y1)` crosses `level`.
+fn interpolate(t0: f64, y0: f64, t1: f64, y1: f64, level: f64) -> f64 {
+    if y1 == y0 {
+        t1
+    } else {
+        t0 + (level - y0) * (t1 - t0) / (y1 - y0)
+    }
+}
+
+/// Step metrics of samples `(t, y)` for a step `r0 -> r1` at `t0`. `None` when `r0 == r1` or no
+/// sample lies at or after `t0`.
+pub fn step_metrics(t: &[f64], y: &[f64], t0: f64, r0: f64, r1: f64) -> Option<StepMetrics> {
+    let delta = r1 - r0;
+    if delta == 0.0 || !delta.is_finite() {
+        return None;
+    }
+    let start = t.iter().position(|&ti| ti >= t0)?;
+    let (t, y) = (&t[start..], &y[start..]);
+    let sgn = delta.signum();
+    // Progress in units of the step: 0 at r0, 1 at r1.
+    let frac = |v: f64| (v - r0) / delta;
+    let first_crossing = |level: f64| -> Option<f64> {
+        if frac(y[0]) >= level {
+            return Some(t[0]);
+        }
+        (1..y.len()).find(|&i| frac(y[i]) >= level).map(|i| {
+            interpolate(t[i - 1], frac(y[i - 1]), t[i], frac(y[i]), level)
+        })
+    };
+    let t10 = first_crossing(0.1);
+    let t90 = first_crossing(0.9);
+    let band = 0.02 * delta.abs();
+    let outside = |v: f64| (v - r1).abs() > band;
+    let settling = match (0..y.len()).rev().find(|&i| outside(y[i])) {
+        None => Some(0.0),
+        Some(i) if i + 1 == y.len() => None,
+        Some(i) => {
+            let (a, b) = (y[i], y[i + 1]);
+            let level = if a > r1 { r1 + band } else { r1 - band };
+            Some(interpolate(t[i], a, t[i + 1], b, level) - t0)
+        }
+    };
+    let peak = y.iter().map(|&v| (v - r1) * sgn).fold(f64::NEG_INFINITY, f64::max);
+    let overshoot = peak.max(0.0);
+    let tail = (y.len() / 10).max(1);
+    let steady = y[y.len() - tail..].iter().sum::<f64>() / tail as f64;
+    Some(StepMetrics {
+        rise_time_10_90_s: match (t10, t90) {
+            (Some(a), Some(b)) => Some(b - a),
+            _ => None,
+        },
+        time_to_90_s: t90.map(|x| x - t0),
+        settling_time_2pct_s: settling,
+        overshoot_n: overshoot,
+        overshoot_pct: 100.0 * overshoot / delta.abs(),
+        steady_state_n: steady,
+        steady_state_error_n: r1 - steady,
+    })
+}
+
+/// RMS error, command RMS, energy and peak over a record sampled every `dt_s`.
+pub fn signal_metrics(r: &[f64], y: &[f64], u: &[f64], dt_s: f64) -> SignalMetrics {
+    let n = r.len().min(y.len()).max(1) as f64;
+    let e2: f64 = r.iter().zip(y).map(|(a, b)| (a - b) * (a - b)).sum();
+    let emax = r.iter().zip(y).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    let u2: f64 = u.iter().map(|x| x * x).sum();
+    let umax = u.iter().map(|x| x.abs()).fold(0.0, f64::max);
+    SignalMetrics {
+        rms_error_n: (e2 / n).sqrt(),
+        max_abs_error_n: emax,
+        rms_u_v: (u2 / u.len().max(1) as f64).sqrt(),
+        energy_u_v2s: u2 * dt_s,
+        max_abs_u_v: umax,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn first_order_step_by_hand() {
+        // y = 1 - e^{-t/tau}: t10 = tau ln(10/9), t90 = tau ln 10, rise = tau ln 9,
+        // 2 % settling = tau ln 50, no overshoot.
+        let tau = 0.1;
+        let dt = 1e-5;
+        let t: Vec<f64> = (0..200_000).map(|k| k as f64 * dt).collect();
+        let y: Vec<f64> = t.iter().map(|&x| 10.0 * (1.0 - (-x / tau).exp())).collect();
+        let m = step_metrics(&t, &y, 0.0, 0.0, 10.0).expect("metrics");
+        assert!((m.rise_time_10_90_s.expect("rise") - tau * 9.0_f64.ln()).abs() < 1e-8);
+        assert!((m.time_to_90_s.expect("t90") - tau * 10.0_f64.ln()).abs() < 1e-8);
+        assert!((m.settling_time_2pct_s.expect("ts") - tau * 50.0_f64.ln()).abs() < 1e-8);
+        assert_eq!(m.overshoot_n, 0.0);
+        assert!(m.steady_state_error_n.abs() < 1e-6);
+    }
+
+    #[test]
+    fn overshoot_and_downward_steps() {
+        // Second-order underdamped: overshoot exp(-zeta pi / sqrt(1 - zeta^2))
+        let (zeta, wn) = (0.3_f64, 20.0_f64);
+        let wd = wn * (1.0 - zeta * zeta).sqrt();
+        let dt = 1e-5;
+        let t: Vec<f64> = (0..300_000).map(|k| k as f64 * dt).collect();
+        let step = |x: f64| {
+            1.0 - (-zeta * wn * x).exp() * ((wd * x).cos() + zeta / (1.0 - zeta * zeta).sqrt() * (wd * x).sin())
+        };
+        let want = 100.0 * (-zeta * std::f64::consts::PI / (1.0 - zeta * zeta).sqrt()).exp();
+        // downward step 50 -> 40
+        let y: Vec<f64> = t.iter().map(|&x| 50.0 - 10.0 * step(x)).collect();
+        let m = step_metrics(&t, &y, 0.0, 50.0, 40.0).expect("metrics");
+        assert!((m.overshoot_pct - want).abs() < 1e-4, "{} vs {want}", m.overshoot_pct);
+        assert!(m.settling_time_2pct_s.is_some());
+        // never settles: still outside the band at the end
+        let m = step_metrics(&t[..2000], &y[..2000], 0.0, 50.0, 40.0).expect("metrics");
+        assert_eq!(m.settling_time_2pct_s, None);
+        assert!(step_metrics(&t, &y, 0.0, 1.0, 1.0).is_none());
+    }
+
+    #[test]
+    fn signal_metrics_by_hand() {
+        let m = signal_metrics(&[1.0, 1.0], &[0.0, 2.0], &[3.0, -4.0], 0.5);
+        assert_eq!(m.rms_error_n, 1.0);
+        assert_eq!(m.max_abs_u_v, 4.0);
+        assert_eq!(m.energy_u_v2s, 12.5);
+        assert!((m.rms_u_v - 12.5_f64.sqrt()).abs() < 1e-15);
+    }
+}
