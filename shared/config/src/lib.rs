@@ -1,1 +1,471 @@
+//! # bws-config: the configuration of bws, parsed and validated
+//!
+//! `config/*.toml` files are read into **raw** serde structs (every field as written, unknown
+//! keys rejected), then validated into the **typed** values of the control core
+//! ([`bws_control::SeaParams`], [`bws_control::Weights`], ...). Every validation error names
+//! the full key (`controller.twodof.rho`), so a user knows which line to fix.
+//!
+//! The repository's `config/default.toml` and `config/paper.toml` are embedded at compile
+//! time ([`DEFAULT_TOML`], [`PAPER_TOML`]): the binaries run with the documented defaults from
+//! any directory, and a file given on the command line replaces them. This crate does no I/O
+//! beyond [`load_file`].
 
+use bws_control::{Discretization, LinearController, PidParams, SeaParams, TransferFunction, Weights};
+use serde::Deserialize;
+use std::path::Path;
+use thiserror::Error;
+
+/// The documented default configuration (`config/default.toml`).
+pub const DEFAULT_TOML: &str = include_str!("../../../config/default.toml");
+/// The paper's parameters and reported results (`config/paper.toml`).
+pub const PAPER_TOML: &str = include_str!("../../../config/paper.toml");
+
+/// A configuration that cannot be used.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {message}")]
+    Read {
+        /// The path given.
+        path: String,
+        /// The OS error.
+        message: String,
+    },
+    /// Not valid TOML, or keys/types that do not match the schema.
+    #[error("{origin}: {message}")]
+    Parse {
+        /// File name or "built-in default".
+        origin: String,
+        /// The parser's message (with line and column).
+        message: String,
+    },
+    /// A value out of its range.
+    #[error("{key} = {value}: {reason}")]
+    Invalid {
+        /// Full key, e.g. `controller.twodof.rho`.
+        key: String,
+        /// The value as written.
+        value: String,
+        /// What it must satisfy.
+        reason: String,
+    },
+}
+
+fn invalid(key: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid { key: key.to_string(), value: value.to_string(), reason: reason.into() }
+}
+
+fn pos(key: &str, v: f64) -> Result<f64, ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(invalid(key, v, "must be finite and > 0"))
+    }
+}
+
+fn nonneg(key: &str, v: f64) -> Result<f64, ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(invalid(key, v, "must be finite and >= 0"))
+    }
+}
+
+fn fin(key: &str, v: f64) -> Result<f64, ConfigError> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(invalid(key, v, "must be finite"))
+    }
+}
+
+// ---------------------------------------------------------------- raw (as written)
+
+/// `[plant]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawPlant {
+    pub motor_num: Vec<f64>,
+    pub motor_den: Vec<f64>,
+    pub winch_radius_m: f64,
+    pub gear_ratio: f64,
+    pub spring_n_per_m: f64,
+    pub printed_gain: Option<f64>,
+}
+
+/// `[controller.twodof]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawTwoDof {
+    pub rho: f64,
+    pub lambda: f64,
+    pub kappa: f64,
+    #[serde(default = "default_aw")]
+    pub anti_windup: String,
+}
+
+fn default_aw() -> String {
+    "d_lambda_kappa".into()
+}
+
+/// `[controller.pid]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawPid {
+    pub kp: f64,
+    pub ki: f64,
+    pub kd: f64,
+    #[serde(default = "default_n")]
+    pub n_rad_s: f64,
+    pub tracking_time_s: Option<f64>,
+}
+
+fn default_n() -> f64 {
+    1000.0
+}
+
+/// `[controller]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawController {
+    pub kind: String,
+    pub dt_s: f64,
+    pub discretization: String,
+    pub prewarp_hz: Option<f64>,
+    pub u_max_v: f64,
+    #[serde(default)]
+    pub computation_delay: bool,
+    pub twodof: RawTwoDof,
+    pub pid: RawPid,
+}
+
+/// `[simulation]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawSimulation {
+    pub duration_s: f64,
+    pub step_n: f64,
+    pub sine_hz: f64,
+    pub chirp_f0_hz: f64,
+    pub chirp_f1_hz: f64,
+    pub chirp_sweep_s: f64,
+    pub sigma_d_v: f64,
+    pub sigma_n_n: f64,
+    pub seed: u64,
+}
+
+/// `[plot]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawPlot {
+    pub font_path: String,
+}
+
+/// A whole `config/default.toml`-style file as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawConfig {
+    pub plant: RawPlant,
+    pub controller: RawController,
+    pub simulation: RawSimulation,
+    pub plot: RawPlot,
+}
+
+// ---------------------------------------------------------------- typed (validated)
+
+/// Which controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControllerKind {
+    /// The paper's 2-DOF controller.
+    TwoDof,
+    /// The PID baseline.
+    Pid,
+}
+
+impl ControllerKind {
+    /// Parses `"twodof"` or `"pid"`.
+    pub fn parse(key: &str, s: &str) -> Result<Self, ConfigError> {
+        match s {
+            "twodof" | "2dof" => Ok(ControllerKind::TwoDof),
+            "pid" => Ok(ControllerKind::Pid),
+            _ => Err(invalid(key, s, "must be \"twodof\" or \"pid\"")),
+        }
+    }
+}
+
+/// Anti-windup choice of the 2-DOF controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AntiWindup {
+    /// Observer polynomial `d_lambda_kappa`.
+    DLambdaKappa,
+    /// None (for comparison only).
+    None,
+}
+
+/// 2-DOF settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TwoDofConfig {
+    /// Design weights.
+    pub weights: Weights,
+    /// Anti-windup polynomial.
+    pub anti_windup: AntiWindup,
+}
+
+/// Validated `[controller]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerConfig {
+    /// Which one runs.
+    pub kind: ControllerKind,
+    /// Sample time, s.
+    pub dt_s: f64,
+    /// Discretization method.
+    pub discretization: Discretization,
+    /// Symmetric command limit, V.
+    pub u_max_v: f64,
+    /// One-sample computation delay.
+    pub computation_delay: bool,
+    /// 2-DOF parameters.
+    pub twodof: TwoDofConfig,
+    /// PID parameters.
+    pub pid: PidParams,
+}
+
+impl ControllerConfig {
+    /// Designs the configured controller for `plant`.
+    pub fn build(&self, plant: &TransferFunction) -> Result<LinearController, bws_control::ControlError> {
+        build_controller(self.kind, &self.twodof, &self.pid, plant)
+    }
+}
+
+/// Designs a 2-DOF or PID controller as configured.
+pub fn build_controller(
+    kind: ControllerKind,
+    twodof: &TwoDofConfig,
+    pid: &PidParams,
+    plant: &TransferFunction,
+) -> Result<LinearController, bws_control::ControlError> {
+    match kind {
+        ControllerKind::TwoDof => {
+            let d = bws_control::design(plant, twodof.weights)?;
+            let c = d.controller()?;
+            Ok(match twodof.anti_windup {
+                AntiWindup::DLambdaKappa => c,
+                AntiWindup::None => LinearController { anti_windup: None, ..c },
+            })
+        }
+        ControllerKind::Pid => pid.controller(),
+    }
+}
+
+/// Validated `[simulation]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(missing_docs)]
+pub struct SimulationConfig {
+    pub duration_s: f64,
+    pub step_n: f64,
+    pub sine_hz: f64,
+    pub chirp_f0_hz: f64,
+    pub chirp_f1_hz: f64,
+    pub chirp_sweep_s: f64,
+    pub sigma_d_v: f64,
+    pub sigma_n_n: f64,
+    pub seed: u64,
+}
+
+/// The whole validated configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    /// Plant parameters.
+    pub plant: SeaParams,
+    /// Controller settings.
+    pub controller: ControllerConfig,
+    /// Simulation defaults.
+    pub simulation: SimulationConfig,
+    /// Font for plots.
+    pub font_path: String,
+}
+
+/// Parses a discretization name.
+pub fn parse_discretization(key: &str, s: &str, prewarp_hz: Option<f64>) -> Result<Discretization, ConfigError> {
+    match s {
+        "tustin" => Ok(Discretization::Tustin {
+            prewarp_rad_s: prewarp_hz.map(|f| f * std::f64::consts::TAU),
+        }),
+        "zoh" => {
+            if prewarp_hz.is_some() {
+                return Err(invalid("controller.prewarp_hz", prewarp_hz.unwrap_or(0.0), "applies only to discretization = \"tustin\""));
+            }
+            Ok(Discretization::Zoh)
+        }
+        _ => Err(invalid(key, s, "must be \"tustin\" or \"zoh\"")),
+    }
+}
+
+/// Validates PID gains under `prefix` (e.g. `controller.pid`).
+pub fn validate_pid(prefix: &str, kp: f64, ki: f64, kd: f64, n: f64, tt: Option<f64>) -> Result<PidParams, ConfigError> {
+    let kp = nonneg(&format!("{prefix}.kp"), kp)?;
+    let ki = nonneg(&format!("{prefix}.ki"), ki)?;
+    let kd = nonneg(&format!("{prefix}.kd"), kd)?;
+    let n = pos(&format!("{prefix}.n_rad_s"), n)?;
+    let p = PidParams::parallel(kp, ki, kd, n).map_err(|e| invalid(&format!("{prefix}.kp"), kp, e.to_string()))?;
+    match tt {
+        Some(t) => p.with_tracking_time(pos(&format!("{prefix}.tracking_time_s"), t)?).map_err(|e| invalid(prefix, t, e.to_string())),
+        None => Ok(p),
+    }
+}
+
+/// Validates 2-DOF weights under `prefix`.
+pub fn validate_weights(prefix: &str, rho: f64, lambda: f64, kappa: f64) -> Result<Weights, ConfigError> {
+    Ok(Weights {
+        rho: pos(&format!("{prefix}.rho"), rho)?,
+        lambda: pos(&format!("{prefix}.lambda"), lambda)?,
+        kappa: pos(&format!("{prefix}.kappa"), kappa)?,
+    })
+}
+
+impl RawConfig {
+    /// Validates every key.
+    pub fn validate(self) -> Result<Config, ConfigError> {
+        let p = &self.plant;
+        if p.motor_num.is_empty() || p.motor_num.iter().any(|x| !x.is_finite()) {
+            return Err(invalid("plant.motor_num", format!("{:?}", p.motor_num), "needs at least one finite coefficient"));
+        }
+        if p.motor_den.is_empty() || p.motor_den.iter().any(|x| !x.is_finite()) || p.motor_den[0] == 0.0 {
+            return Err(invalid("plant.motor_den", format!("{:?}", p.motor_den), "needs finite coefficients and a non-zero leading one"));
+        }
+        if p.motor_num.len() > p.motor_den.len() {
+            return Err(invalid("plant.motor_num", format!("{:?}", p.motor_num), "G(s) must be proper (no more coefficients than motor_den)"));
+        }
+        let plant = SeaParams {
+            motor_num: p.motor_num.clone(),
+            motor_den: p.motor_den.clone(),
+            winch_radius_m: pos("plant.winch_radius_m", p.winch_radius_m)?,
+            gear_ratio: pos("plant.gear_ratio", p.gear_ratio)?,
+            spring_n_per_m: pos("plant.spring_n_per_m", p.spring_n_per_m)?,
+            printed_gain: match p.printed_gain {
+                Some(g) => Some(pos("plant.printed_gain", g)?),
+                None => None,
+            },
+        };
+        plant.plant().map_err(|e| invalid("plant", "", e.to_string()))?;
+        let c = &self.controller;
+        let dt_s = pos("controller.dt_s", c.dt_s)?;
+        if dt_s > 0.1 {
+            return Err(invalid("controller.dt_s", dt_s, "must be <= 0.1 s (the loop's dynamics are at 10-100 rad/s)"));
+        }
+        if let Some(f) = c.prewarp_hz {
+            pos("controller.prewarp_hz", f)?;
+            if f >= 0.5 / dt_s {
+                return Err(invalid("controller.prewarp_hz", f, format!("must be below the Nyquist frequency 1/(2 dt) = {} Hz", 0.5 / dt_s)));
+            }
+        }
+        let twodof = TwoDofConfig {
+            weights: validate_weights("controller.twodof", c.twodof.rho, c.twodof.lambda, c.twodof.kappa)?,
+            anti_windup: match c.twodof.anti_windup.as_str() {
+                "d_lambda_kappa" => AntiWindup::DLambdaKappa,
+                "none" => AntiWindup::None,
+                other => return Err(invalid("controller.twodof.anti_windup", other, "must be \"d_lambda_kappa\" or \"none\"")),
+            },
+        };
+        let pid = validate_pid("controller.pid", c.pid.kp, c.pid.ki, c.pid.kd, c.pid.n_rad_s, c.pid.tracking_time_s)?;
+        let controller = ControllerConfig {
+            kind: ControllerKind::parse("controller.kind", &c.kind)?,
+            dt_s,
+            discretization: parse_discretization("controller.discretization", &c.discretization, c.prewarp_hz)?,
+            u_max_v: pos("controller.u_max_v", c.u_max_v)?,
+            computation_delay: c.computation_delay,
+            twodof,
+            pid,
+        };
+        let s = &self.simulation;
+        let simulation = SimulationConfig {
+            duration_s: pos("simulation.duration_s", s.duration_s)?,
+            step_n: fin("simulation.step_n", s.step_n)?,
+            sine_hz: pos("simulation.sine_hz", s.sine_hz)?,
+            chirp_f0_hz: nonneg("simulation.chirp_f0_hz", s.chirp_f0_hz)?,
+            chirp_f1_hz: nonneg("simulation.chirp_f1_hz", s.chirp_f1_hz)?,
+            chirp_sweep_s: pos("simulation.chirp_sweep_s", s.chirp_sweep_s)?,
+            sigma_d_v: nonneg("simulation.sigma_d_v", s.sigma_d_v)?,
+            sigma_n_n: nonneg("simulation.sigma_n_n", s.sigma_n_n)?,
+            seed: s.seed,
+        };
+        Ok(Config { plant, controller, simulation, font_path: self.plot.font_path })
+    }
+}
+
+/// Parses and validates a configuration text; `origin` names it in errors.
+pub fn parse(text: &str, origin: &str) -> Result<Config, ConfigError> {
+    let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::Parse { origin: origin.into(), message: e.to_string() })?;
+    raw.validate()
+}
+
+/// Reads, parses and validates a configuration file.
+pub fn load_file(path: &Path) -> Result<Config, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read { path: path.display().to_string(), message: e.to_string() })?;
+    parse(&text, &path.display().to_string())
+}
+
+/// The built-in default configuration.
+pub fn default_config() -> Result<Config, ConfigError> {
+    parse(DEFAULT_TOML, "built-in config/default.toml")
+}
+
+pub mod paper;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_file_is_valid_and_matches_the_paper_plant() {
+        let c = default_config().expect("default");
+        assert_eq!(c.plant, SeaParams::default());
+        assert_eq!(c.controller.kind, ControllerKind::TwoDof);
+        assert_eq!(c.controller.dt_s, 1e-3);
+        let plant = c.plant.plant().expect("plant");
+        c.controller.build(&plant).expect("design");
+    }
+
+    fn with(replace: &str, by: &str) -> Result<Config, ConfigError> {
+        assert!(DEFAULT_TOML.contains(replace), "{replace}");
+        parse(&DEFAULT_TOML.replacen(replace, by, 1), "test")
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        for (from, to, key) in [
+            ("rho = 3.0", "rho = -1.0", "controller.twodof.rho"),
+            ("kappa = 2.0", "kappa = 0.0", "controller.twodof.kappa"),
+            ("dt_s = 0.001", "dt_s = 0.0", "controller.dt_s"),
+            ("dt_s = 0.001", "dt_s = 5.0", "controller.dt_s"),
+            ("gear_ratio = 3.5", "gear_ratio = -3.5", "plant.gear_ratio"),
+            ("kind = \"twodof\"", "kind = \"lqr\"", "controller.kind"),
+            ("discretization = \"tustin\"", "discretization = \"euler\"", "controller.discretization"),
+            ("kp = 0.08", "kp = -0.08", "controller.pid.kp"),
+            ("u_max_v = 10.0", "u_max_v = 0.0", "controller.u_max_v"),
+            ("sigma_n_n = 0.05", "sigma_n_n = -1.0", "simulation.sigma_n_n"),
+            ("motor_den = [1.0, 39.2, 840.0]", "motor_den = [0.0, 39.2, 840.0]", "plant.motor_den"),
+            ("# prewarp_hz = 2.0", "prewarp_hz = 900.0", "controller.prewarp_hz"),
+        ] {
+            let e = with(from, to).expect_err(key);
+            assert!(e.to_string().starts_with(key), "{key}: {e}");
+        }
+    }
+
+    #[test]
+    fn unknown_keys_and_wrong_types_are_rejected() {
+        let e = with("rho = 3.0", "rho = 3.0\nrhoo = 1.0").expect_err("unknown");
+        assert!(e.to_string().contains("rhoo"), "{e}");
+        let e = with("rho = 3.0", "rho = \"three\"").expect_err("type");
+        assert!(e.to_string().contains("rho"), "{e}");
+        let e = parse("[plant]\n", "x").expect_err("missing");
+        assert!(e.to_string().contains("missing field"), "{e}");
+    }
+}

@@ -17,7 +17,7 @@
 //! form) this is one gain vector `L = A_aw - den` on the saturation error `sat(v) - v`.
 
 use crate::error::{positive, ControlError, Result};
-use crate::poly::{Poly, C64};
+use crate::poly::Poly;
 use crate::tf::{delta_matrices, delta_of_s, delta_to_z, ss_to_tf, TransferFunction};
 use nalgebra::DMatrix;
 
