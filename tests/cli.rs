@@ -4,7 +4,11 @@ use bws_system_tests::{bws, TempDir};
 use serde_json::Value;
 
 fn desc(v: &Value) -> Vec<f64> {
-    v.as_array().expect("array").iter().map(|x| x.as_f64().expect("number")).collect()
+    v.as_array()
+        .expect("array")
+        .iter()
+        .map(|x| x.as_f64().expect("number"))
+        .collect()
 }
 
 /// Product of two polynomials in descending coefficients (independent of the library).
@@ -20,13 +24,33 @@ fn mul(a: &[f64], b: &[f64]) -> Vec<f64> {
 
 fn add(a: &[f64], b: &[f64]) -> Vec<f64> {
     let n = a.len().max(b.len());
-    let get = |v: &[f64], i: usize| if i + v.len() >= n { v[i + v.len() - n] } else { 0.0 };
+    let get = |v: &[f64], i: usize| {
+        if i + v.len() >= n {
+            v[i + v.len() - n]
+        } else {
+            0.0
+        }
+    };
     (0..n).map(|i| get(a, i) + get(b, i)).collect()
 }
 
 #[test]
 fn design_json_satisfies_the_identities() {
-    for args in [vec!["design", "--json"], vec!["design", "--json", "--rho", "0.091", "--lambda", "0.53", "--kappa", "0.1715", "--discretization", "zoh"]] {
+    for args in [
+        vec!["design", "--json"],
+        vec![
+            "design",
+            "--json",
+            "--rho",
+            "0.091",
+            "--lambda",
+            "0.53",
+            "--kappa",
+            "0.1715",
+            "--discretization",
+            "zoh",
+        ],
+    ] {
         let r = bws(&args);
         assert_eq!(r.code, Some(0), "{}", r.stderr);
         let j = r.json();
@@ -44,11 +68,19 @@ fn design_json_satisfies_the_identities() {
         for pole in j["closed_loop_poles"].as_array().expect("poles") {
             assert!(pole[0].as_f64().expect("re") < 0.0);
         }
-        for pole in j["discrete"]["closed_loop_poles"].as_array().expect("poles") {
+        for pole in j["discrete"]["closed_loop_poles"]
+            .as_array()
+            .expect("poles")
+        {
             let (re, im) = (pole[0].as_f64().expect("re"), pole[1].as_f64().expect("im"));
             assert!(re * re + im * im < 1.0);
         }
-        for key in ["gain_margin_db", "phase_margin_deg", "crossover_rad_s", "peak_sensitivity"] {
+        for key in [
+            "gain_margin_db",
+            "phase_margin_deg",
+            "crossover_rad_s",
+            "peak_sensitivity",
+        ] {
             assert!(j["margins"].get(key).is_some(), "margins.{key} missing");
         }
         assert!(j["margins"]["peak_sensitivity"].as_f64().expect("ms") >= 1.0);
@@ -59,7 +91,17 @@ fn design_json_satisfies_the_identities() {
 fn design_text_names_every_polynomial() {
     let r = bws(&["design"]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
-    for word in ["d_rho", "d_lambda_kappa", "p ", "q ", "C1", "C2", "closed-loop poles", "margins", "discrete"] {
+    for word in [
+        "d_rho",
+        "d_lambda_kappa",
+        "p ",
+        "q ",
+        "C1",
+        "C2",
+        "closed-loop poles",
+        "margins",
+        "discrete",
+    ] {
         assert!(r.stdout.contains(word), "missing {word}:\n{}", r.stdout);
     }
 }
@@ -73,16 +115,51 @@ fn bad_input_is_a_clear_error() {
         (vec!["design", "--dt", "0.5"], "sample time"),
         (vec!["design", "--dt", "0"], "dt_s"),
         (vec!["simulate", "--kp", "-3", "--controller", "pid"], "kp"),
-        (vec!["simulate", "--dt", "0.05", "--controller", "pid"], "sample time"),
-        (vec!["simulate", "--discretization", "continuous", "--u-max", "10"], "saturation"),
-        (vec!["tune", "--target-time-to-90", "1e-9"], "faster than any rho"),
-        (vec!["tune", "--target-time-to-90", "0.05", "--target-overshoot-pct", "0"], "overshoots"),
-        (vec!["tune", "--target-time-to-90", "-1"], "target_time_to_90_s"),
+        (
+            vec!["simulate", "--dt", "0.05", "--controller", "pid"],
+            "sample time",
+        ),
+        (
+            vec![
+                "simulate",
+                "--discretization",
+                "continuous",
+                "--u-max",
+                "10",
+            ],
+            "saturation",
+        ),
+        (
+            vec!["tune", "--target-time-to-90", "1e-9"],
+            "faster than any rho",
+        ),
+        (
+            vec![
+                "tune",
+                "--target-time-to-90",
+                "0.05",
+                "--target-overshoot-pct",
+                "0",
+            ],
+            "overshoots",
+        ),
+        (
+            vec!["tune", "--target-time-to-90", "-1"],
+            "target_time_to_90_s",
+        ),
     ] {
         let r = bws(&args);
         assert_ne!(r.code, Some(0), "{args:?} should fail");
-        assert!(r.stderr.contains(needle), "{args:?}: stderr lacks {needle:?}: {}", r.stderr);
-        assert!(!r.stderr.contains("panicked"), "{args:?} panicked: {}", r.stderr);
+        assert!(
+            r.stderr.contains(needle),
+            "{args:?}: stderr lacks {needle:?}: {}",
+            r.stderr
+        );
+        assert!(
+            !r.stderr.contains("panicked"),
+            "{args:?} panicked: {}",
+            r.stderr
+        );
     }
 }
 
@@ -100,7 +177,11 @@ fn config_errors_name_the_key() {
 }
 
 fn bws_config_default() -> String {
-    std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/default.toml")).expect("config/default.toml")
+    std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/default.toml"
+    ))
+    .expect("config/default.toml")
 }
 
 #[test]
@@ -108,12 +189,28 @@ fn simulate_step_json_csv_and_plot() {
     let dir = TempDir::new("sim");
     let csv = dir.0.join("trace.csv");
     let png = dir.0.join("trace.png");
-    let r = bws(&["simulate", "--json", "--csv", csv.to_str().expect("p"), "--plot", png.to_str().expect("p")]);
+    let r = bws(&[
+        "simulate",
+        "--json",
+        "--csv",
+        csv.to_str().expect("p"),
+        "--plot",
+        png.to_str().expect("p"),
+    ]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
     let j = r.json();
     for key in [
-        "rise_time_10_90_s", "time_to_90_s", "settling_time_2pct_s", "overshoot_n", "overshoot_pct", "steady_state_n",
-        "steady_state_error_n", "rms_error_n", "rms_u_v", "energy_u_v2s", "max_abs_u_v",
+        "rise_time_10_90_s",
+        "time_to_90_s",
+        "settling_time_2pct_s",
+        "overshoot_n",
+        "overshoot_pct",
+        "steady_state_n",
+        "steady_state_error_n",
+        "rms_error_n",
+        "rms_u_v",
+        "energy_u_v2s",
+        "max_abs_u_v",
     ] {
         assert!(j.get(key).is_some(), "missing {key}");
     }
@@ -124,13 +221,26 @@ fn simulate_step_json_csv_and_plot() {
     assert!(rows.starts_with("t_s,r_n,y_n,u_v"));
     let bytes = std::fs::read(&png).expect("png");
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
-    assert!(bytes.len() > 20_000, "plot too small to hold curves: {} bytes", bytes.len());
+    assert!(
+        bytes.len() > 20_000,
+        "plot too small to hold curves: {} bytes",
+        bytes.len()
+    );
 }
 
 #[test]
 fn continuous_and_discrete_agree() {
     let get = |mode: &str, dt: &str| {
-        let r = bws(&["simulate", "--json", "--discretization", mode, "--dt", dt, "--duration", "1"]);
+        let r = bws(&[
+            "simulate",
+            "--json",
+            "--discretization",
+            mode,
+            "--dt",
+            dt,
+            "--duration",
+            "1",
+        ]);
         assert_eq!(r.code, Some(0), "{}", r.stderr);
         r.json()
     };
@@ -139,24 +249,44 @@ fn continuous_and_discrete_agree() {
     let tc = c["time_to_90_s"].as_f64().expect("t90");
     let td = d["time_to_90_s"].as_f64().expect("t90");
     assert!((tc - td).abs() < 1e-3, "{tc} vs {td}");
-    assert!((c["overshoot_pct"].as_f64().expect("os") - d["overshoot_pct"].as_f64().expect("os")).abs() < 0.2);
+    assert!(
+        (c["overshoot_pct"].as_f64().expect("os") - d["overshoot_pct"].as_f64().expect("os")).abs()
+            < 0.2
+    );
 }
 
 #[test]
 fn saturation_limits_the_command() {
-    let r = bws(&["simulate", "--json", "--rho", "0.091", "--lambda", "0.53", "--kappa", "0.1715", "--u-max", "10"]);
+    let r = bws(&[
+        "simulate", "--json", "--rho", "0.091", "--lambda", "0.53", "--kappa", "0.1715", "--u-max",
+        "10",
+    ]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
     let j = r.json();
     assert!(j["max_abs_u_v"].as_f64().expect("u") <= 10.0);
     assert!(j["saturated_samples"].as_u64().expect("n") > 0);
-    assert!(j["settling_time_2pct_s"].as_f64().is_some(), "saturated loop must settle: {j}");
+    assert!(
+        j["settling_time_2pct_s"].as_f64().is_some(),
+        "saturated loop must settle: {j}"
+    );
     assert!(j["steady_state_error_n"].as_f64().expect("e").abs() < 0.01);
 }
 
 #[test]
 fn scenarios_run() {
     for s in ["sine", "chirp", "noise", "constant"] {
-        let r = bws(&["simulate", "--json", "--scenario", s, "--controller", "pid", "--duration", "2", "--offset", "20"]);
+        let r = bws(&[
+            "simulate",
+            "--json",
+            "--scenario",
+            s,
+            "--controller",
+            "pid",
+            "--duration",
+            "2",
+            "--offset",
+            "20",
+        ]);
         assert_eq!(r.code, Some(0), "{s}: {}", r.stderr);
         let j = r.json();
         assert!(j["rms_error_n"].as_f64().expect("rms").is_finite());
@@ -179,17 +309,33 @@ fn reproduce_compares_every_table_figure() {
         // steady state is exactly reachable: both controllers have integral action on a type-1 plant
         assert!((g["twodof"]["steady_state_n"].as_f64().expect("ss") - 10.0).abs() < 1e-3);
     }
-    for name in ["sim1_group_A.png", "sim1_group_B.png", "sim2_noise.png", "sim3_chirp.png", "exp_sine.png", "exp_chirp.png"] {
+    for name in [
+        "sim1_group_A.png",
+        "sim1_group_B.png",
+        "sim2_noise.png",
+        "sim3_chirp.png",
+        "exp_sine.png",
+        "exp_chirp.png",
+    ] {
         assert!(dir.0.join(name).exists(), "{name} missing");
     }
     let text = bws(&["reproduce"]);
     assert!(text.stdout.contains("DIFFERS") || text.stdout.contains("matches"));
-    assert!(text.stdout.contains("Table I's 2-DOF parameters repeat Table II"));
+    assert!(text
+        .stdout
+        .contains("Table I's 2-DOF parameters repeat Table II"));
 }
 
 #[test]
 fn tune_meets_its_targets() {
-    let r = bws(&["tune", "--json", "--target-time-to-90", "0.1", "--max-u", "10"]);
+    let r = bws(&[
+        "tune",
+        "--json",
+        "--target-time-to-90",
+        "0.1",
+        "--max-u",
+        "10",
+    ]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
     let j = r.json();
     assert!(j["continuous"]["time_to_90_s"].as_f64().expect("t90") <= 0.1);

@@ -41,7 +41,8 @@ fn run(cli: args::Cli) -> Result<()> {
 fn load_config(flag: Option<&std::path::Path>) -> Result<bws_config::Config> {
     let env = std::env::var_os("BWS_CONFIG").map(std::path::PathBuf::from);
     match flag.map(|p| p.to_path_buf()).or(env) {
-        Some(path) => bws_config::load_file(&path).with_context(|| format!("loading configuration {}", path.display())),
+        Some(path) => bws_config::load_file(&path)
+            .with_context(|| format!("loading configuration {}", path.display())),
         None => bws_config::default_config().context("the built-in default configuration"),
     }
 }

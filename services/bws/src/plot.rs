@@ -21,10 +21,20 @@ fn register(font_path: &str) -> Result<()> {
     .map_err(|e| anyhow!(e))
 }
 
-const COLORS: [RGBColor; 4] = [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(148, 103, 189)];
+const COLORS: [RGBColor; 4] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+];
 
 /// Draws reference and force (top) and command (bottom) of one or more labelled traces.
-pub fn trace_png(path: &Path, font_path: &str, title: &str, traces: &[(&str, &SimTrace)]) -> Result<()> {
+pub fn trace_png(
+    path: &Path,
+    font_path: &str,
+    title: &str,
+    traces: &[(&str, &SimTrace)],
+) -> Result<()> {
     register(font_path)?;
     let first = traces.first().ok_or_else(|| anyhow!("nothing to plot"))?.1;
     let t_end = *first.t_s.last().unwrap_or(&1.0);
@@ -45,7 +55,9 @@ pub fn trace_png(path: &Path, font_path: &str, title: &str, traces: &[(&str, &Si
     let (ulo, uhi) = range(&|t| t.u_v.clone());
     let root = BitMapBackend::new(path, (1200, 900)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let root = root.titled(title, ("sans-serif", 28)).map_err(|e| anyhow!("{e}"))?;
+    let root = root
+        .titled(title, ("sans-serif", 28))
+        .map_err(|e| anyhow!("{e}"))?;
     let (top, bottom) = root.split_vertically(520);
     let mut c = ChartBuilder::on(&top)
         .margin(12)
@@ -53,34 +65,60 @@ pub fn trace_png(path: &Path, font_path: &str, title: &str, traces: &[(&str, &Si
         .y_label_area_size(70)
         .build_cartesian_2d(0.0..t_end, flo..fhi)
         .map_err(|e| anyhow!("{e}"))?;
-    c.configure_mesh().x_desc("time (s)").y_desc("force (N)").draw().map_err(|e| anyhow!("{e}"))?;
-    c.draw_series(LineSeries::new(first.t_s.iter().zip(&first.r_n).map(|(a, b)| (*a, *b)), BLACK.stroke_width(2)))
-        .map_err(|e| anyhow!("{e}"))?
-        .label("reference")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+    c.configure_mesh()
+        .x_desc("time (s)")
+        .y_desc("force (N)")
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    c.draw_series(LineSeries::new(
+        first.t_s.iter().zip(&first.r_n).map(|(a, b)| (*a, *b)),
+        BLACK.stroke_width(2),
+    ))
+    .map_err(|e| anyhow!("{e}"))?
+    .label("reference")
+    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
     for (i, (name, t)) in traces.iter().enumerate() {
         let col = COLORS[i % COLORS.len()];
-        c.draw_series(LineSeries::new(t.t_s.iter().zip(&t.y_n).map(|(a, b)| (*a, *b)), col.stroke_width(2)))
-            .map_err(|e| anyhow!("{e}"))?
-            .label(format!("force, {name}"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col));
+        c.draw_series(LineSeries::new(
+            t.t_s.iter().zip(&t.y_n).map(|(a, b)| (*a, *b)),
+            col.stroke_width(2),
+        ))
+        .map_err(|e| anyhow!("{e}"))?
+        .label(format!("force, {name}"))
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col));
     }
-    c.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| anyhow!("{e}"))?;
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
     let mut c = ChartBuilder::on(&bottom)
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(70)
         .build_cartesian_2d(0.0..t_end, ulo..uhi)
         .map_err(|e| anyhow!("{e}"))?;
-    c.configure_mesh().x_desc("time (s)").y_desc("command (V)").draw().map_err(|e| anyhow!("{e}"))?;
+    c.configure_mesh()
+        .x_desc("time (s)")
+        .y_desc("command (V)")
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
     for (i, (name, t)) in traces.iter().enumerate() {
         let col = COLORS[i % COLORS.len()];
-        c.draw_series(LineSeries::new(t.t_s.iter().zip(&t.u_v).map(|(a, b)| (*a, *b)), col.stroke_width(1)))
-            .map_err(|e| anyhow!("{e}"))?
-            .label(format!("command, {name}"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col));
+        c.draw_series(LineSeries::new(
+            t.t_s.iter().zip(&t.u_v).map(|(a, b)| (*a, *b)),
+            col.stroke_width(1),
+        ))
+        .map_err(|e| anyhow!("{e}"))?
+        .label(format!("command, {name}"))
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col));
     }
-    c.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| anyhow!("{e}"))?;
-    root.present().with_context(|| format!("saving {}", path.display()))?;
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    root.present()
+        .with_context(|| format!("saving {}", path.display()))?;
     Ok(())
 }

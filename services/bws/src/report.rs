@@ -65,14 +65,24 @@ pub fn num(v: Option<f64>) -> String {
 
 /// Descending coefficients, space separated, in scientific notation.
 pub fn coeffs_text(p: &Poly) -> String {
-    p.descending().iter().map(|c| format!("{c:.8e}")).collect::<Vec<_>>().join(" ")
+    p.descending()
+        .iter()
+        .map(|c| format!("{c:.8e}"))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// Poles as text lines.
 pub fn poles_text(p: &[C64]) -> String {
     pole_pairs(p)
         .iter()
-        .map(|[re, im]| if *im == 0.0 { format!("{re:.6}") } else { format!("{re:.6} {im:+.6}j") })
+        .map(|[re, im]| {
+            if *im == 0.0 {
+                format!("{re:.6}")
+            } else {
+                format!("{re:.6} {im:+.6}j")
+            }
+        })
         .collect::<Vec<_>>()
         .join(", ")
 }
@@ -98,10 +108,19 @@ pub fn metrics_text(step: Option<&StepMetrics>, sig: &SignalMetrics) -> String {
         s += &format!("rise time 10-90 %     {} s\n", num(m.rise_time_10_90_s));
         s += &format!("time to 90 %          {} s\n", num(m.time_to_90_s));
         s += &format!("settling time 2 %     {} s\n", num(m.settling_time_2pct_s));
-        s += &format!("overshoot             {:.4} N ({:.2} %)\n", m.overshoot_n, m.overshoot_pct);
-        s += &format!("steady state          {:.4} N (error {:.2e} N)\n", m.steady_state_n, m.steady_state_error_n);
+        s += &format!(
+            "overshoot             {:.4} N ({:.2} %)\n",
+            m.overshoot_n, m.overshoot_pct
+        );
+        s += &format!(
+            "steady state          {:.4} N (error {:.2e} N)\n",
+            m.steady_state_n, m.steady_state_error_n
+        );
     }
-    s += &format!("RMS tracking error    {:.4} N (max {:.4} N)\n", sig.rms_error_n, sig.max_abs_error_n);
+    s += &format!(
+        "RMS tracking error    {:.4} N (max {:.4} N)\n",
+        sig.rms_error_n, sig.max_abs_error_n
+    );
     s += &format!("RMS command           {:.4} V\n", sig.rms_u_v);
     s += &format!("command energy        {:.4} V^2 s\n", sig.energy_u_v2s);
     s += &format!("max |command|         {:.4} V", sig.max_abs_u_v);
@@ -110,8 +129,16 @@ pub fn metrics_text(step: Option<&StepMetrics>, sig: &SignalMetrics) -> String {
 
 /// Loop analysis as JSON.
 pub fn analysis_json(a: &LoopAnalysis) -> Value {
-    let max_radius = a.closed_loop_poles.iter().map(|p| p.norm()).fold(0.0, f64::max);
-    let max_re = a.closed_loop_poles.iter().map(|p| p.re).fold(f64::NEG_INFINITY, f64::max);
+    let max_radius = a
+        .closed_loop_poles
+        .iter()
+        .map(|p| p.norm())
+        .fold(0.0, f64::max);
+    let max_re = a
+        .closed_loop_poles
+        .iter()
+        .map(|p| p.re)
+        .fold(f64::NEG_INFINITY, f64::max);
     json!({
         "closed_loop_poles": poles_json(&a.closed_loop_poles),
         "stable": a.stable,

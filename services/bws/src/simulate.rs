@@ -5,7 +5,10 @@ use crate::report::{metrics_json, metrics_text};
 use anyhow::{Context, Result};
 use bws_config::{validate_pid, Config, ControllerKind};
 use bws_control::metrics::{signal_metrics, step_metrics, SignalMetrics, StepMetrics};
-use bws_control::{simulate, Discretization, LinearController, Reference, SimMode, SimSpec, SimTrace, TransferFunction};
+use bws_control::{
+    simulate, Discretization, LinearController, Reference, SimMode, SimSpec, SimTrace,
+    TransferFunction,
+};
 use serde_json::json;
 use std::io::Write;
 
@@ -20,15 +23,30 @@ pub struct Run {
 }
 
 /// Simulates and computes figures.
-pub fn run_scenario(plant: &TransferFunction, ctl: &LinearController, r: &Reference, spec: &SimSpec) -> Result<Run> {
+pub fn run_scenario(
+    plant: &TransferFunction,
+    ctl: &LinearController,
+    r: &Reference,
+    spec: &SimSpec,
+) -> Result<Run> {
     let trace = simulate(plant, ctl, r, spec)?;
-    let step = r.step_change().and_then(|(t0, r0, r1)| step_metrics(&trace.t_s, &trace.y_n, t0, r0, r1));
+    let step = r
+        .step_change()
+        .and_then(|(t0, r0, r1)| step_metrics(&trace.t_s, &trace.y_n, t0, r0, r1));
     let signal = signal_metrics(&trace.r_n, &trace.y_n, &trace.u_v, spec.dt_s);
-    Ok(Run { trace, step, signal })
+    Ok(Run {
+        trace,
+        step,
+        signal,
+    })
 }
 
 /// The controller selected by flags over the configuration.
-fn controller(cfg: &Config, a: &SimulateArgs, plant: &TransferFunction) -> Result<(ControllerKind, LinearController)> {
+fn controller(
+    cfg: &Config,
+    a: &SimulateArgs,
+    plant: &TransferFunction,
+) -> Result<(ControllerKind, LinearController)> {
     let kind = match a.controller {
         Some(ControllerArg::Twodof) => ControllerKind::TwoDof,
         Some(ControllerArg::Pid) => ControllerKind::Pid,
@@ -44,8 +62,12 @@ fn controller(cfg: &Config, a: &SimulateArgs, plant: &TransferFunction) -> Resul
         a.pid.n.unwrap_or(p.n_rad_s),
         p.tracking_time_s,
     )?;
-    let twodof = bws_config::TwoDofConfig { weights: w, anti_windup: cfg.controller.twodof.anti_windup };
-    let c = bws_config::build_controller(kind, &twodof, &pid, plant).context("designing the controller")?;
+    let twodof = bws_config::TwoDofConfig {
+        weights: w,
+        anti_windup: cfg.controller.twodof.anti_windup,
+    };
+    let c = bws_config::build_controller(kind, &twodof, &pid, plant)
+        .context("designing the controller")?;
     Ok((kind, c))
 }
 
@@ -57,8 +79,16 @@ pub fn run(cfg: &Config, a: &SimulateArgs) -> Result<()> {
     let amplitude = a.amplitude.unwrap_or(s.step_n);
     let sweep = a.sweep.unwrap_or(s.chirp_sweep_s);
     let reference = match a.scenario {
-        ScenarioArg::Step | ScenarioArg::Noise => Reference::Step { initial: a.offset, final_value: a.offset + amplitude, at_s: 0.0 },
-        ScenarioArg::Sine => Reference::Sine { offset: a.offset, amplitude, freq_hz: a.frequency.unwrap_or(s.sine_hz) },
+        ScenarioArg::Step | ScenarioArg::Noise => Reference::Step {
+            initial: a.offset,
+            final_value: a.offset + amplitude,
+            at_s: 0.0,
+        },
+        ScenarioArg::Sine => Reference::Sine {
+            offset: a.offset,
+            amplitude,
+            freq_hz: a.frequency.unwrap_or(s.sine_hz),
+        },
         ScenarioArg::Chirp => Reference::Chirp {
             offset: a.offset,
             amplitude,
@@ -71,11 +101,21 @@ pub fn run(cfg: &Config, a: &SimulateArgs) -> Result<()> {
     let noisy = a.scenario == ScenarioArg::Noise;
     let spec = SimSpec {
         dt_s: a.dt.unwrap_or(cfg.controller.dt_s),
-        duration_s: a.duration.unwrap_or(if a.scenario == ScenarioArg::Chirp { sweep } else { s.duration_s }),
+        duration_s: a.duration.unwrap_or(if a.scenario == ScenarioArg::Chirp {
+            sweep
+        } else {
+            s.duration_s
+        }),
         mode: match a.discretization {
             SimDiscArg::Continuous => SimMode::Continuous,
-            SimDiscArg::Tustin => SimMode::Discrete { method: Discretization::TUSTIN, delay: a.delay },
-            SimDiscArg::Zoh => SimMode::Discrete { method: Discretization::Zoh, delay: a.delay },
+            SimDiscArg::Tustin => SimMode::Discrete {
+                method: Discretization::TUSTIN,
+                delay: a.delay,
+            },
+            SimDiscArg::Zoh => SimMode::Discrete {
+                method: Discretization::Zoh,
+                delay: a.delay,
+            },
         },
         u_max_v: a.u_max,
         sigma_d_v: a.sigma_d.unwrap_or(if noisy { s.sigma_d_v } else { 0.0 }),
@@ -108,10 +148,19 @@ pub fn run(cfg: &Config, a: &SimulateArgs) -> Result<()> {
         out["duration_s"] = json!(spec.duration_s);
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
-        println!("{kind_name}, {:?} scenario, {} samples at dt = {} s", a.scenario, r.trace.t_s.len(), spec.dt_s);
+        println!(
+            "{kind_name}, {:?} scenario, {} samples at dt = {} s",
+            a.scenario,
+            r.trace.t_s.len(),
+            spec.dt_s
+        );
         println!("{}", metrics_text(r.step.as_ref(), &r.signal));
         if r.trace.saturated_samples > 0 {
-            println!("saturated at +-{} V for {} samples", a.u_max.unwrap_or(0.0), r.trace.saturated_samples);
+            println!(
+                "saturated at +-{} V for {} samples",
+                a.u_max.unwrap_or(0.0),
+                r.trace.saturated_samples
+            );
         } else if a.u_max.is_none() && r.signal.max_abs_u_v > cfg.controller.u_max_v {
             println!(
                 "note: max |u| {:.1} V exceeds the servo's +-{} V input; add --u-max {} to simulate the limit",

@@ -23,12 +23,30 @@ pub fn run(cfg: &Config, a: &TuneArgs) -> Result<()> {
     };
     let r = tune_rho(&plant, &targets).context("tuning rho")?;
     let w0 = cfg.controller.twodof.weights;
-    let w = Weights::new(r.rho, a.lambda.unwrap_or(w0.lambda), a.kappa.unwrap_or(w0.kappa))?;
+    let w = Weights::new(
+        r.rho,
+        a.lambda.unwrap_or(w0.lambda),
+        a.kappa.unwrap_or(w0.kappa),
+    )?;
     let ctl = design(&plant, w)?.controller()?;
     let dt = a.dt.unwrap_or(cfg.controller.dt_s);
-    let spec = SimSpec { dt_s: dt, duration_s: cfg.simulation.duration_s, u_max_v: a.max_u, ..SimSpec::default() };
-    let sampled = crate::simulate::run_scenario(&plant, &ctl, &Reference::Step { initial: 0.0, final_value: step, at_s: 0.0 }, &spec)
-        .context("verifying the tuned design in a sampled simulation")?;
+    let spec = SimSpec {
+        dt_s: dt,
+        duration_s: cfg.simulation.duration_s,
+        u_max_v: a.max_u,
+        ..SimSpec::default()
+    };
+    let sampled = crate::simulate::run_scenario(
+        &plant,
+        &ctl,
+        &Reference::Step {
+            initial: 0.0,
+            final_value: step,
+            at_s: 0.0,
+        },
+        &spec,
+    )
+    .context("verifying the tuned design in a sampled simulation")?;
     if a.json {
         let out = json!({
             "rho": w.rho, "lambda": w.lambda, "kappa": w.kappa,
@@ -42,14 +60,22 @@ pub fn run(cfg: &Config, a: &TuneArgs) -> Result<()> {
         });
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
-        println!("rho = {:.6} (largest meeting the targets; {} evaluations), lambda = {}, kappa = {}", w.rho, r.evaluations, w.lambda, w.kappa);
+        println!(
+            "rho = {:.6} (largest meeting the targets; {} evaluations), lambda = {}, kappa = {}",
+            w.rho, r.evaluations, w.lambda, w.kappa
+        );
         println!(
             "exact continuous response to a {step} N step: time to 90 % {} s, overshoot {:.2} %, max |u| {:.3} V",
             num(r.metrics.time_to_90_s),
             r.metrics.overshoot_pct,
             r.max_abs_u_v
         );
-        println!("sampled check at dt = {dt} s (Tustin{}):", a.max_u.map(|u| format!(", |u| <= {u} V")).unwrap_or_default());
+        println!(
+            "sampled check at dt = {dt} s (Tustin{}):",
+            a.max_u
+                .map(|u| format!(", |u| <= {u} V"))
+                .unwrap_or_default()
+        );
         println!("{}", metrics_text(sampled.step.as_ref(), &sampled.signal));
     }
     Ok(())

@@ -10,7 +10,9 @@
 //! any directory, and a file given on the command line replaces them. This crate does no I/O
 //! beyond [`load_file`].
 
-use bws_control::{Discretization, LinearController, PidParams, SeaParams, TransferFunction, Weights};
+use bws_control::{
+    Discretization, LinearController, PidParams, SeaParams, TransferFunction, Weights,
+};
 use serde::Deserialize;
 use std::path::Path;
 use thiserror::Error;
@@ -52,7 +54,11 @@ pub enum ConfigError {
 }
 
 fn invalid(key: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> ConfigError {
-    ConfigError::Invalid { key: key.to_string(), value: value.to_string(), reason: reason.into() }
+    ConfigError::Invalid {
+        key: key.to_string(),
+        value: value.to_string(),
+        reason: reason.into(),
+    }
 }
 
 fn pos(key: &str, v: f64) -> Result<f64, ConfigError> {
@@ -239,7 +245,10 @@ pub struct ControllerConfig {
 
 impl ControllerConfig {
     /// Designs the configured controller for `plant`.
-    pub fn build(&self, plant: &TransferFunction) -> Result<LinearController, bws_control::ControlError> {
+    pub fn build(
+        &self,
+        plant: &TransferFunction,
+    ) -> Result<LinearController, bws_control::ControlError> {
         build_controller(self.kind, &self.twodof, &self.pid, plant)
     }
 }
@@ -257,7 +266,10 @@ pub fn build_controller(
             let c = d.controller()?;
             Ok(match twodof.anti_windup {
                 AntiWindup::DLambdaKappa => c,
-                AntiWindup::None => LinearController { anti_windup: None, ..c },
+                AntiWindup::None => LinearController {
+                    anti_windup: None,
+                    ..c
+                },
             })
         }
         ControllerKind::Pid => pid.controller(),
@@ -293,14 +305,22 @@ pub struct Config {
 }
 
 /// Parses a discretization name.
-pub fn parse_discretization(key: &str, s: &str, prewarp_hz: Option<f64>) -> Result<Discretization, ConfigError> {
+pub fn parse_discretization(
+    key: &str,
+    s: &str,
+    prewarp_hz: Option<f64>,
+) -> Result<Discretization, ConfigError> {
     match s {
         "tustin" => Ok(Discretization::Tustin {
             prewarp_rad_s: prewarp_hz.map(|f| f * std::f64::consts::TAU),
         }),
         "zoh" => {
             if prewarp_hz.is_some() {
-                return Err(invalid("controller.prewarp_hz", prewarp_hz.unwrap_or(0.0), "applies only to discretization = \"tustin\""));
+                return Err(invalid(
+                    "controller.prewarp_hz",
+                    prewarp_hz.unwrap_or(0.0),
+                    "applies only to discretization = \"tustin\"",
+                ));
             }
             Ok(Discretization::Zoh)
         }
@@ -309,20 +329,35 @@ pub fn parse_discretization(key: &str, s: &str, prewarp_hz: Option<f64>) -> Resu
 }
 
 /// Validates PID gains under `prefix` (e.g. `controller.pid`).
-pub fn validate_pid(prefix: &str, kp: f64, ki: f64, kd: f64, n: f64, tt: Option<f64>) -> Result<PidParams, ConfigError> {
+pub fn validate_pid(
+    prefix: &str,
+    kp: f64,
+    ki: f64,
+    kd: f64,
+    n: f64,
+    tt: Option<f64>,
+) -> Result<PidParams, ConfigError> {
     let kp = nonneg(&format!("{prefix}.kp"), kp)?;
     let ki = nonneg(&format!("{prefix}.ki"), ki)?;
     let kd = nonneg(&format!("{prefix}.kd"), kd)?;
     let n = pos(&format!("{prefix}.n_rad_s"), n)?;
-    let p = PidParams::parallel(kp, ki, kd, n).map_err(|e| invalid(&format!("{prefix}.kp"), kp, e.to_string()))?;
+    let p = PidParams::parallel(kp, ki, kd, n)
+        .map_err(|e| invalid(&format!("{prefix}.kp"), kp, e.to_string()))?;
     match tt {
-        Some(t) => p.with_tracking_time(pos(&format!("{prefix}.tracking_time_s"), t)?).map_err(|e| invalid(prefix, t, e.to_string())),
+        Some(t) => p
+            .with_tracking_time(pos(&format!("{prefix}.tracking_time_s"), t)?)
+            .map_err(|e| invalid(prefix, t, e.to_string())),
         None => Ok(p),
     }
 }
 
 /// Validates 2-DOF weights under `prefix`.
-pub fn validate_weights(prefix: &str, rho: f64, lambda: f64, kappa: f64) -> Result<Weights, ConfigError> {
+pub fn validate_weights(
+    prefix: &str,
+    rho: f64,
+    lambda: f64,
+    kappa: f64,
+) -> Result<Weights, ConfigError> {
     Ok(Weights {
         rho: pos(&format!("{prefix}.rho"), rho)?,
         lambda: pos(&format!("{prefix}.lambda"), lambda)?,
@@ -335,13 +370,28 @@ impl RawConfig {
     pub fn validate(self) -> Result<Config, ConfigError> {
         let p = &self.plant;
         if p.motor_num.is_empty() || p.motor_num.iter().any(|x| !x.is_finite()) {
-            return Err(invalid("plant.motor_num", format!("{:?}", p.motor_num), "needs at least one finite coefficient"));
+            return Err(invalid(
+                "plant.motor_num",
+                format!("{:?}", p.motor_num),
+                "needs at least one finite coefficient",
+            ));
         }
-        if p.motor_den.is_empty() || p.motor_den.iter().any(|x| !x.is_finite()) || p.motor_den[0] == 0.0 {
-            return Err(invalid("plant.motor_den", format!("{:?}", p.motor_den), "needs finite coefficients and a non-zero leading one"));
+        if p.motor_den.is_empty()
+            || p.motor_den.iter().any(|x| !x.is_finite())
+            || p.motor_den[0] == 0.0
+        {
+            return Err(invalid(
+                "plant.motor_den",
+                format!("{:?}", p.motor_den),
+                "needs finite coefficients and a non-zero leading one",
+            ));
         }
         if p.motor_num.len() > p.motor_den.len() {
-            return Err(invalid("plant.motor_num", format!("{:?}", p.motor_num), "G(s) must be proper (no more coefficients than motor_den)"));
+            return Err(invalid(
+                "plant.motor_num",
+                format!("{:?}", p.motor_num),
+                "G(s) must be proper (no more coefficients than motor_den)",
+            ));
         }
         let plant = SeaParams {
             motor_num: p.motor_num.clone(),
@@ -354,31 +404,66 @@ impl RawConfig {
                 None => None,
             },
         };
-        plant.plant().map_err(|e| invalid("plant", "", e.to_string()))?;
+        plant
+            .plant()
+            .map_err(|e| invalid("plant", "", e.to_string()))?;
         let c = &self.controller;
         let dt_s = pos("controller.dt_s", c.dt_s)?;
         if dt_s > 0.1 {
-            return Err(invalid("controller.dt_s", dt_s, "must be <= 0.1 s (the loop's dynamics are at 10-100 rad/s)"));
+            return Err(invalid(
+                "controller.dt_s",
+                dt_s,
+                "must be <= 0.1 s (the loop's dynamics are at 10-100 rad/s)",
+            ));
         }
         if let Some(f) = c.prewarp_hz {
             pos("controller.prewarp_hz", f)?;
             if f >= 0.5 / dt_s {
-                return Err(invalid("controller.prewarp_hz", f, format!("must be below the Nyquist frequency 1/(2 dt) = {} Hz", 0.5 / dt_s)));
+                return Err(invalid(
+                    "controller.prewarp_hz",
+                    f,
+                    format!(
+                        "must be below the Nyquist frequency 1/(2 dt) = {} Hz",
+                        0.5 / dt_s
+                    ),
+                ));
             }
         }
         let twodof = TwoDofConfig {
-            weights: validate_weights("controller.twodof", c.twodof.rho, c.twodof.lambda, c.twodof.kappa)?,
+            weights: validate_weights(
+                "controller.twodof",
+                c.twodof.rho,
+                c.twodof.lambda,
+                c.twodof.kappa,
+            )?,
             anti_windup: match c.twodof.anti_windup.as_str() {
                 "d_lambda_kappa" => AntiWindup::DLambdaKappa,
                 "none" => AntiWindup::None,
-                other => return Err(invalid("controller.twodof.anti_windup", other, "must be \"d_lambda_kappa\" or \"none\"")),
+                other => {
+                    return Err(invalid(
+                        "controller.twodof.anti_windup",
+                        other,
+                        "must be \"d_lambda_kappa\" or \"none\"",
+                    ))
+                }
             },
         };
-        let pid = validate_pid("controller.pid", c.pid.kp, c.pid.ki, c.pid.kd, c.pid.n_rad_s, c.pid.tracking_time_s)?;
+        let pid = validate_pid(
+            "controller.pid",
+            c.pid.kp,
+            c.pid.ki,
+            c.pid.kd,
+            c.pid.n_rad_s,
+            c.pid.tracking_time_s,
+        )?;
         let controller = ControllerConfig {
             kind: ControllerKind::parse("controller.kind", &c.kind)?,
             dt_s,
-            discretization: parse_discretization("controller.discretization", &c.discretization, c.prewarp_hz)?,
+            discretization: parse_discretization(
+                "controller.discretization",
+                &c.discretization,
+                c.prewarp_hz,
+            )?,
             u_max_v: pos("controller.u_max_v", c.u_max_v)?,
             computation_delay: c.computation_delay,
             twodof,
@@ -396,19 +481,30 @@ impl RawConfig {
             sigma_n_n: nonneg("simulation.sigma_n_n", s.sigma_n_n)?,
             seed: s.seed,
         };
-        Ok(Config { plant, controller, simulation, font_path: self.plot.font_path })
+        Ok(Config {
+            plant,
+            controller,
+            simulation,
+            font_path: self.plot.font_path,
+        })
     }
 }
 
 /// Parses and validates a configuration text; `origin` names it in errors.
 pub fn parse(text: &str, origin: &str) -> Result<Config, ConfigError> {
-    let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::Parse { origin: origin.into(), message: e.to_string() })?;
+    let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        origin: origin.into(),
+        message: e.to_string(),
+    })?;
     raw.validate()
 }
 
 /// Reads, parses and validates a configuration file.
 pub fn load_file(path: &Path) -> Result<Config, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read { path: path.display().to_string(), message: e.to_string() })?;
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })?;
     parse(&text, &path.display().to_string())
 }
 
@@ -447,12 +543,28 @@ mod tests {
             ("dt_s = 0.001", "dt_s = 5.0", "controller.dt_s"),
             ("gear_ratio = 3.5", "gear_ratio = -3.5", "plant.gear_ratio"),
             ("kind = \"twodof\"", "kind = \"lqr\"", "controller.kind"),
-            ("discretization = \"tustin\"", "discretization = \"euler\"", "controller.discretization"),
+            (
+                "discretization = \"tustin\"",
+                "discretization = \"euler\"",
+                "controller.discretization",
+            ),
             ("kp = 0.08", "kp = -0.08", "controller.pid.kp"),
             ("u_max_v = 10.0", "u_max_v = 0.0", "controller.u_max_v"),
-            ("sigma_n_n = 0.05", "sigma_n_n = -1.0", "simulation.sigma_n_n"),
-            ("motor_den = [1.0, 39.2, 840.0]", "motor_den = [0.0, 39.2, 840.0]", "plant.motor_den"),
-            ("# prewarp_hz = 2.0", "prewarp_hz = 900.0", "controller.prewarp_hz"),
+            (
+                "sigma_n_n = 0.05",
+                "sigma_n_n = -1.0",
+                "simulation.sigma_n_n",
+            ),
+            (
+                "motor_den = [1.0, 39.2, 840.0]",
+                "motor_den = [0.0, 39.2, 840.0]",
+                "plant.motor_den",
+            ),
+            (
+                "# prewarp_hz = 2.0",
+                "prewarp_hz = 900.0",
+                "controller.prewarp_hz",
+            ),
         ] {
             let e = with(from, to).expect_err(key);
             assert!(e.to_string().starts_with(key), "{key}: {e}");

@@ -129,23 +129,47 @@ pub struct Paper {
 
 /// Parses and validates a paper file; `n_rad_s` is the PID derivative filter to use.
 pub fn parse_paper(text: &str, origin: &str, n_rad_s: f64) -> Result<Paper, ConfigError> {
-    let raw: RawPaper = toml::from_str(text).map_err(|e| ConfigError::Parse { origin: origin.into(), message: e.to_string() })?;
+    let raw: RawPaper = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        origin: origin.into(),
+        message: e.to_string(),
+    })?;
     let mut groups = Vec::new();
     for (i, g) in raw.simulation1.iter().enumerate() {
         let k = format!("simulation1[{i}]");
         groups.push(Group {
             name: g.group.clone(),
-            twodof: validate_weights(&format!("{k}.twodof"), g.twodof.rho, g.twodof.lambda, g.twodof.kappa)?,
-            pid: validate_pid(&format!("{k}.pid"), g.pid.kp, g.pid.ki, g.pid.kd, n_rad_s, None)?,
+            twodof: validate_weights(
+                &format!("{k}.twodof"),
+                g.twodof.rho,
+                g.twodof.lambda,
+                g.twodof.kappa,
+            )?,
+            pid: validate_pid(
+                &format!("{k}.pid"),
+                g.pid.kp,
+                g.pid.ki,
+                g.pid.kd,
+                n_rad_s,
+                None,
+            )?,
             reported_twodof: g.reported_twodof,
             reported_pid: g.reported_pid,
         });
     }
     let find = |key: &str, name: &str| {
-        groups.iter().position(|g| g.name == name).ok_or_else(|| invalid(key, name, "names no group of simulation1"))
+        groups
+            .iter()
+            .position(|g| g.name == name)
+            .ok_or_else(|| invalid(key, name, "names no group of simulation1"))
     };
     let e = &raw.experiment;
-    let pos = |key: &str, v: f64| if v.is_finite() && v > 0.0 { Ok(v) } else { Err(invalid(key, v, "must be finite and > 0")) };
+    let pos = |key: &str, v: f64| {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(invalid(key, v, "must be finite and > 0"))
+        }
+    };
     Ok(Paper {
         sim2_group: find("simulation2.group", &raw.simulation2.group)?,
         sim2_sigma_d_v: raw.simulation2.sigma_d_v,
@@ -158,8 +182,20 @@ pub fn parse_paper(text: &str, origin: &str, n_rad_s: f64) -> Result<Paper, Conf
         chirp_f0_hz: raw.simulation3.f0_hz,
         chirp_f1_hz: raw.simulation3.f1_hz,
         chirp_sweep_s: pos("simulation3.sweep_s", raw.simulation3.sweep_s)?,
-        experiment_twodof: validate_weights("experiment.twodof", e.twodof.rho, e.twodof.lambda, e.twodof.kappa)?,
-        experiment_pid: validate_pid("experiment.pid", e.pid.kp, e.pid.ki, e.pid.kd, n_rad_s, None)?,
+        experiment_twodof: validate_weights(
+            "experiment.twodof",
+            e.twodof.rho,
+            e.twodof.lambda,
+            e.twodof.kappa,
+        )?,
+        experiment_pid: validate_pid(
+            "experiment.pid",
+            e.pid.kp,
+            e.pid.ki,
+            e.pid.kd,
+            n_rad_s,
+            None,
+        )?,
         sine_hz: pos("experiment.sine_hz", e.sine_hz)?,
         sine_amplitude_n: e.amplitude_n,
         sine_offset_n: e.offset_n,

@@ -53,24 +53,50 @@ pub fn analyze_continuous(plant: &TransferFunction, c: &LinearController) -> Res
     let chi = &(&plant.den * &c.den) - &(&plant.num * &c.num_y);
     let poles = chi.roots()?;
     let stable = poles.iter().all(|p| p.re < 0.0);
-    let loop_tf = TransferFunction { num: &plant.num * &-&c.num_y, den: &plant.den * &c.den, dt_s: None };
+    let loop_tf = TransferFunction {
+        num: &plant.num * &-&c.num_y,
+        den: &plant.den * &c.den,
+        dt_s: None,
+    };
     let margins = margins(&loop_tf)?;
-    Ok(LoopAnalysis { closed_loop_poles: poles, stable, margins, loop_tf })
+    Ok(LoopAnalysis {
+        closed_loop_poles: poles,
+        stable,
+        margins,
+        loop_tf,
+    })
 }
 
 /// Analysis of the sampled loop: the plant's exact ZOH equivalent and the discrete controller,
 /// with an optional one-sample computation delay (`u[k]` applied at `k+1`).
-pub fn analyze_discrete(plant: &TransferFunction, c: &DiscreteTf, delay: bool) -> Result<LoopAnalysis> {
+pub fn analyze_discrete(
+    plant: &TransferFunction,
+    c: &DiscreteTf,
+    delay: bool,
+) -> Result<LoopAnalysis> {
     let pd = plant.zoh(c.dt_s)?;
     let den = &pd.den * &c.den;
-    let den = if delay { &den * &delay_factor(c.dt_s) } else { den };
+    let den = if delay {
+        &den * &delay_factor(c.dt_s)
+    } else {
+        den
+    };
     let chi = &den - &(&pd.num * &c.num_y);
     let deltas = chi.roots()?;
     let stable = deltas.iter().all(|&d| delta_is_stable(d, c.dt_s));
     let poles = deltas.iter().map(|&d| z_of_delta(d, c.dt_s)).collect();
-    let loop_tf = TransferFunction { num: &pd.num * &-&c.num_y, den, dt_s: Some(c.dt_s) };
+    let loop_tf = TransferFunction {
+        num: &pd.num * &-&c.num_y,
+        den,
+        dt_s: Some(c.dt_s),
+    };
     let margins = margins(&loop_tf)?;
-    Ok(LoopAnalysis { closed_loop_poles: poles, stable, margins, loop_tf })
+    Ok(LoopAnalysis {
+        closed_loop_poles: poles,
+        stable,
+        margins,
+        loop_tf,
+    })
 }
 
 /// `z = 1 + T δ` as a polynomial in δ (the one-sample delay).
@@ -80,10 +106,18 @@ fn delay_factor(dt_s: f64) -> Poly {
 
 /// Closed-loop poles of the sampled loop in δ (no margins): roots of
 /// `z^delay A_d den - B_d num_y`. Stable when [`delta_is_stable`] holds for each.
-pub fn analyze_discrete_poles(plant: &TransferFunction, c: &DiscreteTf, delay: bool) -> Result<Vec<C64>> {
+pub fn analyze_discrete_poles(
+    plant: &TransferFunction,
+    c: &DiscreteTf,
+    delay: bool,
+) -> Result<Vec<C64>> {
     let pd = plant.zoh(c.dt_s)?;
     let den = &pd.den * &c.den;
-    let den = if delay { &den * &delay_factor(c.dt_s) } else { den };
+    let den = if delay {
+        &den * &delay_factor(c.dt_s)
+    } else {
+        den
+    };
     (&den - &(&pd.num * &c.num_y)).roots()
 }
 
@@ -102,7 +136,11 @@ fn frequency_range(l: &TransferFunction) -> Result<(f64, f64)> {
     }
     let lo = mags.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = mags.iter().copied().fold(0.0, f64::max);
-    let (lo, hi) = if mags.is_empty() { (1e-2, 1e2) } else { (lo * 1e-3, hi * 1e3) };
+    let (lo, hi) = if mags.is_empty() {
+        (1e-2, 1e2)
+    } else {
+        (lo * 1e-3, hi * 1e3)
+    };
     Ok(match l.dt_s {
         None => (lo, hi),
         Some(t) => {
@@ -116,7 +154,9 @@ fn frequency_range(l: &TransferFunction) -> Result<(f64, f64)> {
 pub fn margins(l: &TransferFunction) -> Result<Margins> {
     let (lo, hi) = frequency_range(l)?;
     const N: usize = 6000;
-    let ws: Vec<f64> = (0..N).map(|i| lo * (hi / lo).powf(i as f64 / (N - 1) as f64)).collect();
+    let ws: Vec<f64> = (0..N)
+        .map(|i| lo * (hi / lo).powf(i as f64 / (N - 1) as f64))
+        .collect();
     let vals: Vec<C64> = ws.iter().map(|&w| l.freq(w)).collect();
     let bisect = |mut a: f64, mut b: f64, f: &dyn Fn(f64) -> f64| {
         let fa0 = f(a);
@@ -169,8 +209,17 @@ pub fn margins(l: &TransferFunction) -> Result<Margins> {
         .iter()
         .map(|v| 1.0 / (C64::new(1.0, 0.0) + v).norm())
         .enumerate()
-        .fold((0, f64::NEG_INFINITY), |best, (i, s)| if s > best.1 { (i, s) } else { best });
-    let (mut a, mut b) = (ws[imax.saturating_sub(1)].ln(), ws[(imax + 1).min(N - 1)].ln());
+        .fold((0, f64::NEG_INFINITY), |best, (i, s)| {
+            if s > best.1 {
+                (i, s)
+            } else {
+                best
+            }
+        });
+    let (mut a, mut b) = (
+        ws[imax.saturating_sub(1)].ln(),
+        ws[(imax + 1).min(N - 1)].ln(),
+    );
     let g = 0.618_033_988_749_895;
     for _ in 0..100 {
         let c = b - g * (b - a);
@@ -206,7 +255,6 @@ pub fn pole_pairs(poles: &[C64]) -> Vec<[f64; 2]> {
     v
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -217,7 +265,11 @@ mod tests {
         // L = K / (s+1)^3 with K = 2: phase crossover where 3 atan(w) = 180° => w = sqrt(3),
         // |L| there = K / 8 => GM = 20 log10(8/2) = 12.04 dB. Gain crossover |L| = 1:
         // (1 + w^2)^{3/2} = 2 => w = sqrt(2^{2/3} - 1) = 0.7664; PM = 180 - 3 atan(0.7664) = 68.2°.
-        let l = TransferFunction::continuous(Poly::constant(2.0), Poly::from_descending(&[1.0, 3.0, 3.0, 1.0])).expect("tf");
+        let l = TransferFunction::continuous(
+            Poly::constant(2.0),
+            Poly::from_descending(&[1.0, 3.0, 3.0, 1.0]),
+        )
+        .expect("tf");
         let m = margins(&l).expect("margins");
         let gm = m.gain_margin_db.expect("gm");
         assert!((gm - 20.0 * 4.0_f64.log10()).abs() < 1e-6, "{gm}");
@@ -251,7 +303,10 @@ mod tests {
         let d = c.discretize(1e-4, Discretization::TUSTIN).expect("disc");
         let da = analyze_discrete(&plant, &d, false).expect("disc");
         assert!(da.stable);
-        let (pc, pd) = (ca.margins.phase_margin_deg.expect("pm"), da.margins.phase_margin_deg.expect("pm"));
+        let (pc, pd) = (
+            ca.margins.phase_margin_deg.expect("pm"),
+            da.margins.phase_margin_deg.expect("pm"),
+        );
         assert!((pc - pd).abs() < 1.0, "{pc} vs {pd}");
         assert!((ca.margins.peak_sensitivity - da.margins.peak_sensitivity).abs() < 0.02);
     }

@@ -39,7 +39,9 @@ pub enum Discretization {
 
 impl Discretization {
     /// Plain Tustin without prewarping.
-    pub const TUSTIN: Discretization = Discretization::Tustin { prewarp_rad_s: None };
+    pub const TUSTIN: Discretization = Discretization::Tustin {
+        prewarp_rad_s: None,
+    };
 }
 
 /// A continuous-time two-input controller with a common denominator.
@@ -58,7 +60,12 @@ pub struct LinearController {
 impl LinearController {
     /// Checks properness, finiteness and the anti-windup polynomial.
     pub fn new(den: Poly, num_r: Poly, num_y: Poly, anti_windup: Option<Poly>) -> Result<Self> {
-        let c = LinearController { den, num_r, num_y, anti_windup };
+        let c = LinearController {
+            den,
+            num_r,
+            num_y,
+            anti_windup,
+        };
         if !c.den.is_finite() || !c.num_r.is_finite() || !c.num_y.is_finite() || c.den.is_zero() {
             return Err(ControlError::InvalidModel {
                 what: "controller",
@@ -73,13 +80,19 @@ impl LinearController {
             });
         }
         if m > MAX_CONTROLLER_ORDER {
-            return Err(ControlError::OrderTooHigh { order: m, max: MAX_CONTROLLER_ORDER });
+            return Err(ControlError::OrderTooHigh {
+                order: m,
+                max: MAX_CONTROLLER_ORDER,
+            });
         }
         if let Some(aw) = &c.anti_windup {
             if aw.degree() != m || !aw.is_finite() {
                 return Err(ControlError::InvalidModel {
                     what: "anti-windup polynomial",
-                    reason: format!("must be finite with degree {m} (it has degree {})", aw.degree()),
+                    reason: format!(
+                        "must be finite with degree {m} (it has degree {})",
+                        aw.degree()
+                    ),
                 });
             }
             if let Some(r) = aw.roots()?.into_iter().find(|r| r.re >= 0.0) {
@@ -99,18 +112,32 @@ impl LinearController {
 
     /// Reference path `C1 = num_r / den`.
     pub fn c1(&self) -> TransferFunction {
-        TransferFunction { num: self.num_r.clone(), den: self.den.clone(), dt_s: None }
+        TransferFunction {
+            num: self.num_r.clone(),
+            den: self.den.clone(),
+            dt_s: None,
+        }
     }
 
     /// Feedback path `C2 = -num_y / den` (so that `u = C1 r - C2 y`).
     pub fn c2(&self) -> TransferFunction {
-        TransferFunction { num: -&self.num_y, den: self.den.clone(), dt_s: None }
+        TransferFunction {
+            num: -&self.num_y,
+            den: self.den.clone(),
+            dt_s: None,
+        }
     }
 
     /// The continuous realization (observer canonical form) with inputs `[r, y]` and output `u`.
     pub fn state_space(&self) -> crate::tf::StateSpace {
         let (a, b, c, d) = observer_form(&self.den, &[&self.num_r, &self.num_y]);
-        crate::tf::StateSpace { a, b, c, d, dt_s: None }
+        crate::tf::StateSpace {
+            a,
+            b,
+            c,
+            d,
+            dt_s: None,
+        }
     }
 
     /// Discretizes with sample time `dt_s`. Errors when a controller or anti-windup mode lies
@@ -123,7 +150,12 @@ impl LinearController {
             Some(aw) => aw.roots()?,
             None => Vec::new(),
         };
-        if let Some(fast) = den_roots.iter().chain(aw_roots.iter()).map(|r| r.norm()).reduce(f64::max) {
+        if let Some(fast) = den_roots
+            .iter()
+            .chain(aw_roots.iter())
+            .map(|r| r.norm())
+            .reduce(f64::max)
+        {
             if fast >= nyquist {
                 return Err(ControlError::SampleTimeTooLarge {
                     dt_s,
@@ -152,7 +184,12 @@ impl LinearController {
                     }
                 };
                 let map = |p: &Poly| tustin_map(p, m, kt, dt_s);
-                (map(&self.den), map(&self.num_r), map(&self.num_y), self.anti_windup.as_ref().map(map))
+                (
+                    map(&self.den),
+                    map(&self.num_r),
+                    map(&self.num_y),
+                    self.anti_windup.as_ref().map(map),
+                )
             }
             Discretization::Zoh => {
                 let ss = self.state_space();
@@ -160,7 +197,13 @@ impl LinearController {
                 let (nr, den) = ss_to_tf(&ad, &bd, &ss.c, &ss.d, 0, 0)?;
                 let (ny, _) = ss_to_tf(&ad, &bd, &ss.c, &ss.d, 0, 1)?;
                 let aw = self.anti_windup.as_ref().map(|_| {
-                    Poly::from_roots(&aw_roots.iter().map(|&r| delta_of_s(r, dt_s)).collect::<Vec<_>>(), 1.0)
+                    Poly::from_roots(
+                        &aw_roots
+                            .iter()
+                            .map(|&r| delta_of_s(r, dt_s))
+                            .collect::<Vec<_>>(),
+                        1.0,
+                    )
                 });
                 (den, nr, ny, aw)
             }
@@ -200,7 +243,10 @@ fn tustin_map(p: &Poly, m: usize, kt: f64, dt_s: f64) -> Poly {
 
 /// Observer-canonical matrices of `den u = sum_j num_j w_j` (den monic after scaling), one
 /// column of B and D per input.
-fn observer_form(den: &Poly, nums: &[&Poly]) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+fn observer_form(
+    den: &Poly,
+    nums: &[&Poly],
+) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
     let m = den.degree();
     let lead = den.leading();
     // descending coefficients: den = x^m + p_1 x^{m-1} + ... + p_m
@@ -250,17 +296,29 @@ impl DiscreteTf {
         let t = self.dt_s;
         let den = delta_to_z(&self.den, t);
         let k = 1.0 / den.leading();
-        (den.scale(k), delta_to_z(&self.num_r, t).scale(k), delta_to_z(&self.num_y, t).scale(k))
+        (
+            den.scale(k),
+            delta_to_z(&self.num_r, t).scale(k),
+            delta_to_z(&self.num_y, t).scale(k),
+        )
     }
 
     /// Feedback path `C2(z) = -num_y/den`.
     pub fn c2(&self) -> TransferFunction {
-        TransferFunction { num: -&self.num_y, den: self.den.clone(), dt_s: Some(self.dt_s) }
+        TransferFunction {
+            num: -&self.num_y,
+            den: self.den.clone(),
+            dt_s: Some(self.dt_s),
+        }
     }
 
     /// Reference path `C1(z) = num_r/den`.
     pub fn c1(&self) -> TransferFunction {
-        TransferFunction { num: self.num_r.clone(), den: self.den.clone(), dt_s: Some(self.dt_s) }
+        TransferFunction {
+            num: self.num_r.clone(),
+            den: self.den.clone(),
+            dt_s: Some(self.dt_s),
+        }
     }
 
     /// The real-time realization with command limits `[u_min, u_max]` (V); infinite limits
@@ -275,7 +333,10 @@ impl DiscreteTf {
         }
         let m = self.den.degree();
         if m > MAX_CONTROLLER_ORDER {
-            return Err(ControlError::OrderTooHigh { order: m, max: MAX_CONTROLLER_ORDER });
+            return Err(ControlError::OrderTooHigh {
+                order: m,
+                max: MAX_CONTROLLER_ORDER,
+            });
         }
         let (a, b, _, d) = observer_form(&self.den, &[&self.num_r, &self.num_y]);
         let mut rt = DiscreteController {
@@ -374,9 +435,14 @@ impl DiscreteController {
         let e = u - v;
         for i in 0..m {
             let next = if i + 1 < m { st.x[i + 1] } else { 0.0 };
-            st.x[i] += self.dt_s * (-self.p[i] * x0 + next + self.br[i] * r + self.by[i] * y + self.l[i] * e);
+            st.x[i] += self.dt_s
+                * (-self.p[i] * x0 + next + self.br[i] * r + self.by[i] * y + self.l[i] * e);
         }
-        ControllerOutput { u, unsaturated: v, saturated: e != 0.0 }
+        ControllerOutput {
+            u,
+            unsaturated: v,
+            saturated: e != 0.0,
+        }
     }
 }
 
@@ -388,18 +454,31 @@ mod tests {
         // C(s) = (s + 1)/(s + 10) on both inputs with opposite signs, plus an integrator: den s(s+10)
         let den = Poly::from_descending(&[1.0, 10.0, 0.0]);
         let num = Poly::from_descending(&[2.0, 3.0, 4.0]);
-        LinearController::new(den, num.clone(), -&num, Some(Poly::from_descending(&[1.0, 12.0, 20.0]))).expect("ctl")
+        LinearController::new(
+            den,
+            num.clone(),
+            -&num,
+            Some(Poly::from_descending(&[1.0, 12.0, 20.0])),
+        )
+        .expect("ctl")
     }
 
     #[test]
     fn tustin_of_integrator_by_hand() {
         // 1/s -> T/2 (z+1)/(z-1)
-        let c = LinearController::new(Poly::s(), Poly::constant(1.0), Poly::zero(), None).expect("ctl");
-        let (den, num, _) = c.discretize(0.01, Discretization::TUSTIN).expect("disc").in_z();
+        let c =
+            LinearController::new(Poly::s(), Poly::constant(1.0), Poly::zero(), None).expect("ctl");
+        let (den, num, _) = c
+            .discretize(0.01, Discretization::TUSTIN)
+            .expect("disc")
+            .in_z();
         assert!(den.rel_diff(&Poly::new(vec![-1.0, 1.0])) < 1e-15);
         assert!(num.rel_diff(&Poly::new(vec![0.005, 0.005])) < 1e-15);
         // ZOH of 1/s: T/(z-1)
-        let (den, num, _) = c.discretize(0.01, Discretization::Zoh).expect("disc").in_z();
+        let (den, num, _) = c
+            .discretize(0.01, Discretization::Zoh)
+            .expect("disc")
+            .in_z();
         assert!(den.rel_diff(&Poly::new(vec![-1.0, 1.0])) < 1e-12);
         assert!(num.rel_diff(&Poly::new(vec![0.01])) < 1e-10, "{num}");
     }
@@ -408,7 +487,13 @@ mod tests {
     fn zoh_of_first_order_lag_by_hand() {
         // a/(s+a) -> (1 - e^{-aT})/(z - e^{-aT})
         let (a, t) = (5.0_f64, 0.02_f64);
-        let c = LinearController::new(Poly::new(vec![a, 1.0]), Poly::constant(a), Poly::zero(), None).expect("ctl");
+        let c = LinearController::new(
+            Poly::new(vec![a, 1.0]),
+            Poly::constant(a),
+            Poly::zero(),
+            None,
+        )
+        .expect("ctl");
         let (den, num, _) = c.discretize(t, Discretization::Zoh).expect("disc").in_z();
         let e = (-a * t).exp();
         assert!(den.rel_diff(&Poly::new(vec![-e, 1.0])) < 1e-14);
@@ -420,12 +505,26 @@ mod tests {
     fn prewarped_tustin_matches_at_the_prewarp_frequency() {
         let c = lead_lag();
         let w = 30.0;
-        let d = c.discretize(0.01, Discretization::Tustin { prewarp_rad_s: Some(w) }).expect("disc");
+        let d = c
+            .discretize(
+                0.01,
+                Discretization::Tustin {
+                    prewarp_rad_s: Some(w),
+                },
+            )
+            .expect("disc");
         let cont = c.c1().freq(w);
         let disc = d.c1().freq(w);
-        assert!((cont - disc).norm() < 1e-10 * cont.norm(), "{cont} vs {disc}");
+        assert!(
+            (cont - disc).norm() < 1e-10 * cont.norm(),
+            "{cont} vs {disc}"
+        );
         // plain Tustin does not match there exactly
-        let plain = c.discretize(0.01, Discretization::TUSTIN).expect("disc").c1().freq(w);
+        let plain = c
+            .discretize(0.01, Discretization::TUSTIN)
+            .expect("disc")
+            .c1()
+            .freq(w);
         assert!((cont - plain).norm() > 1e-4 * cont.norm());
     }
 
@@ -455,7 +554,12 @@ mod tests {
                 want[k] = v;
             }
             for k in 0..40 {
-                assert!((h[k] - want[k]).abs() < 1e-9 * (1.0 + want[k].abs()), "{method:?} k={k}: {} vs {}", h[k], want[k]);
+                assert!(
+                    (h[k] - want[k]).abs() < 1e-9 * (1.0 + want[k].abs()),
+                    "{method:?} k={k}: {} vs {}",
+                    h[k],
+                    want[k]
+                );
             }
         }
     }
@@ -467,17 +571,32 @@ mod tests {
         let c = lead_lag();
         for t in [1e-3, 1e-4, 1e-5, 1e-6] {
             let d = c.discretize(t, Discretization::TUSTIN).expect("disc");
-            assert!(d.den.rel_diff(&c.den.monic()) < 20.0 * t, "T={t}: {}", d.den);
+            assert!(
+                d.den.rel_diff(&c.den.monic()) < 20.0 * t,
+                "T={t}: {}",
+                d.den
+            );
             let d = c.discretize(t, Discretization::Zoh).expect("disc");
-            assert!(d.den.rel_diff(&c.den.monic()) < 20.0 * t, "T={t}: {}", d.den);
+            assert!(
+                d.den.rel_diff(&c.den.monic()) < 20.0 * t,
+                "T={t}: {}",
+                d.den
+            );
         }
     }
 
     #[test]
     fn anti_windup_is_transparent_when_unsaturated() {
-        let d = lead_lag().discretize(0.005, Discretization::TUSTIN).expect("disc");
+        let d = lead_lag()
+            .discretize(0.005, Discretization::TUSTIN)
+            .expect("disc");
         let with = d.realize(-1e9, 1e9).expect("rt");
-        let without = DiscreteTf { anti_windup: None, ..d.clone() }.realize(-1e9, 1e9).expect("rt");
+        let without = DiscreteTf {
+            anti_windup: None,
+            ..d.clone()
+        }
+        .realize(-1e9, 1e9)
+        .expect("rt");
         let (mut s1, mut s2) = (ControllerState::default(), ControllerState::default());
         for k in 0..200 {
             let (r, y) = ((k as f64 * 0.1).sin(), (k as f64 * 0.07).cos());
@@ -490,7 +609,9 @@ mod tests {
 
     #[test]
     fn saturation_is_reported_and_bounded() {
-        let d = lead_lag().discretize(0.005, Discretization::TUSTIN).expect("disc");
+        let d = lead_lag()
+            .discretize(0.005, Discretization::TUSTIN)
+            .expect("disc");
         let rt = d.realize(-1.0, 1.0).expect("rt");
         let mut st = ControllerState::default();
         for _ in 0..1000 {
@@ -508,11 +629,20 @@ mod tests {
         assert!(c.discretize(0.0, Discretization::TUSTIN).is_err());
         assert!(c.discretize(f64::NAN, Discretization::Zoh).is_err());
         // pole at -10 rad/s and aw roots up to 10: dt = 0.5 puts pi/dt = 6.3 below 10
-        assert!(matches!(c.discretize(0.5, Discretization::TUSTIN), Err(ControlError::SampleTimeTooLarge { .. })));
+        assert!(matches!(
+            c.discretize(0.5, Discretization::TUSTIN),
+            Err(ControlError::SampleTimeTooLarge { .. })
+        ));
         let d = c.discretize(0.01, Discretization::TUSTIN).expect("disc");
         assert!(d.realize(1.0, -1.0).is_err());
         assert!(d.realize(f64::NAN, 1.0).is_err());
         assert!(LinearController::new(Poly::s(), Poly::s().shift(1), Poly::zero(), None).is_err());
-        assert!(LinearController::new(Poly::s(), Poly::s(), Poly::zero(), Some(Poly::new(vec![-1.0, 1.0]))).is_err());
+        assert!(LinearController::new(
+            Poly::s(),
+            Poly::s(),
+            Poly::zero(),
+            Some(Poly::new(vec![-1.0, 1.0]))
+        )
+        .is_err());
     }
 }

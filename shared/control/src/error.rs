@@ -100,10 +100,18 @@ pub type Result<T> = std::result::Result<T, ControlError>;
 /// Checks that `value` is finite and strictly positive.
 pub fn positive(name: &'static str, value: f64) -> Result<f64> {
     if !value.is_finite() {
-        return Err(ControlError::InvalidParameter { name, value, reason: "must be finite" });
+        return Err(ControlError::InvalidParameter {
+            name,
+            value,
+            reason: "must be finite",
+        });
     }
     if value <= 0.0 {
-        return Err(ControlError::InvalidParameter { name, value, reason: "must be > 0" });
+        return Err(ControlError::InvalidParameter {
+            name,
+            value,
+            reason: "must be > 0",
+        });
     }
     Ok(value)
 }
@@ -111,10 +119,18 @@ pub fn positive(name: &'static str, value: f64) -> Result<f64> {
 /// Checks that `value` is finite and not negative.
 pub fn non_negative(name: &'static str, value: f64) -> Result<f64> {
     if !value.is_finite() {
-        return Err(ControlError::InvalidParameter { name, value, reason: "must be finite" });
+        return Err(ControlError::InvalidParameter {
+            name,
+            value,
+            reason: "must be finite",
+        });
     }
     if value < 0.0 {
-        return Err(ControlError::InvalidParameter { name, value, reason: "must be >= 0" });
+        return Err(ControlError::InvalidParameter {
+            name,
+            value,
+            reason: "must be >= 0",
+        });
     }
     Ok(value)
 }
@@ -122,7 +138,11 @@ pub fn non_negative(name: &'static str, value: f64) -> Result<f64> {
 /// Checks that `value` is finite.
 pub fn finite(name: &'static str, value: f64) -> Result<f64> {
     if !value.is_finite() {
-        return Err(ControlError::InvalidParameter { name, value, reason: "must be finite" });
+        return Err(ControlError::InvalidParameter {
+            name,
+            value,
+            reason: "must be finite",
+        });
     }
     Ok(value)
 }

@@ -35,12 +35,15 @@ pub mod tf;
 pub mod tune;
 pub mod twodof;
 
-pub use controller::{ControllerOutput, ControllerState, DiscreteController, DiscreteTf, Discretization, LinearController, MAX_CONTROLLER_ORDER};
+pub use controller::{
+    ControllerOutput, ControllerState, DiscreteController, DiscreteTf, Discretization,
+    LinearController, MAX_CONTROLLER_ORDER,
+};
 pub use error::{ControlError, Result};
 pub use pid::PidParams;
 pub use plant::SeaParams;
 pub use poly::{Poly, C64};
 pub use signals::Reference;
-pub use sim::{simulate, SimMode, SimSpec, SimTrace};
+pub use sim::{simulate, simulate_into, SimMode, SimSpec, SimTrace};
 pub use tf::{StateSpace, TransferFunction};
 pub use twodof::{design, TwoDofDesign, Weights};

@@ -63,9 +63,9 @@ pub fn step_metrics(t: &[f64], y: &[f64], t0: f64, r0: f64, r1: f64) -> Option<S
         if frac(y[0]) >= level {
             return Some(t[0]);
         }
-        (1..y.len()).find(|&i| frac(y[i]) >= level).map(|i| {
-            interpolate(t[i - 1], frac(y[i - 1]), t[i], frac(y[i]), level)
-        })
+        (1..y.len())
+            .find(|&i| frac(y[i]) >= level)
+            .map(|i| interpolate(t[i - 1], frac(y[i - 1]), t[i], frac(y[i]), level))
     };
     let t10 = first_crossing(0.1);
     let t90 = first_crossing(0.9);
@@ -80,7 +80,10 @@ pub fn step_metrics(t: &[f64], y: &[f64], t0: f64, r0: f64, r1: f64) -> Option<S
             Some(interpolate(t[i], a, t[i + 1], b, level) - t0)
         }
     };
-    let peak = y.iter().map(|&v| (v - r1) * sgn).fold(f64::NEG_INFINITY, f64::max);
+    let peak = y
+        .iter()
+        .map(|&v| (v - r1) * sgn)
+        .fold(f64::NEG_INFINITY, f64::max);
     let overshoot = peak.max(0.0);
     let tail = (y.len() / 10).max(1);
     let steady = y[y.len() - tail..].iter().sum::<f64>() / tail as f64;
@@ -102,7 +105,11 @@ pub fn step_metrics(t: &[f64], y: &[f64], t0: f64, r0: f64, r1: f64) -> Option<S
 pub fn signal_metrics(r: &[f64], y: &[f64], u: &[f64], dt_s: f64) -> SignalMetrics {
     let n = r.len().min(y.len()).max(1) as f64;
     let e2: f64 = r.iter().zip(y).map(|(a, b)| (a - b) * (a - b)).sum();
-    let emax = r.iter().zip(y).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    let emax = r
+        .iter()
+        .zip(y)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
     let u2: f64 = u.iter().map(|x| x * x).sum();
     let umax = u.iter().map(|x| x.abs()).fold(0.0, f64::max);
     SignalMetrics {
@@ -142,13 +149,18 @@ mod tests {
         let dt = 1e-5;
         let t: Vec<f64> = (0..300_000).map(|k| k as f64 * dt).collect();
         let step = |x: f64| {
-            1.0 - (-zeta * wn * x).exp() * ((wd * x).cos() + zeta / (1.0 - zeta * zeta).sqrt() * (wd * x).sin())
+            1.0 - (-zeta * wn * x).exp()
+                * ((wd * x).cos() + zeta / (1.0 - zeta * zeta).sqrt() * (wd * x).sin())
         };
         let want = 100.0 * (-zeta * std::f64::consts::PI / (1.0 - zeta * zeta).sqrt()).exp();
         // downward step 50 -> 40
         let y: Vec<f64> = t.iter().map(|&x| 50.0 - 10.0 * step(x)).collect();
         let m = step_metrics(&t, &y, 0.0, 50.0, 40.0).expect("metrics");
-        assert!((m.overshoot_pct - want).abs() < 1e-4, "{} vs {want}", m.overshoot_pct);
+        assert!(
+            (m.overshoot_pct - want).abs() < 1e-4,
+            "{} vs {want}",
+            m.overshoot_pct
+        );
         assert!(m.settling_time_2pct_s.is_some());
         // never settles: still outside the band at the end
         let m = step_metrics(&t[..2000], &y[..2000], 0.0, 50.0, 40.0).expect("metrics");

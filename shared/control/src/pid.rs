@@ -37,7 +37,11 @@ impl PidParams {
             tracking_time_s: None,
         };
         if kp == 0.0 && ki == 0.0 && kd == 0.0 {
-            return Err(ControlError::InvalidParameter { name: "kp", value: 0.0, reason: "kp, ki and kd cannot all be zero" });
+            return Err(ControlError::InvalidParameter {
+                name: "kp",
+                value: 0.0,
+                reason: "kp, ki and kd cannot all be zero",
+            });
         }
         Ok(p)
     }
@@ -48,7 +52,11 @@ impl PidParams {
     pub fn ideal(kp: f64, ti_s: f64, td_s: f64, nd: f64) -> Result<Self> {
         positive("kp", kp)?;
         if !(ti_s > 0.0) {
-            return Err(ControlError::InvalidParameter { name: "ti", value: ti_s, reason: "must be > 0 (inf for none)" });
+            return Err(ControlError::InvalidParameter {
+                name: "ti",
+                value: ti_s,
+                reason: "must be > 0 (inf for none)",
+            });
         }
         non_negative("td", td_s)?;
         positive("nd", nd)?;
@@ -67,7 +75,11 @@ impl PidParams {
     /// `C(s)` numerator over `s (s + N)`: `Kp s (s+N) + Ki (s+N) + Kd N s^2`.
     pub fn numerator(&self) -> Poly {
         let n = self.n_rad_s;
-        Poly::new(vec![self.ki * n, self.kp * n + self.ki, self.kp + self.kd * n])
+        Poly::new(vec![
+            self.ki * n,
+            self.kp * n + self.ki,
+            self.kp + self.kd * n,
+        ])
     }
 
     /// The tracking time in use.
@@ -92,7 +104,8 @@ impl PidParams {
     pub fn controller(&self) -> Result<LinearController> {
         let den = Poly::new(vec![0.0, self.n_rad_s, 1.0]);
         let num = self.numerator();
-        let aw = &Poly::new(vec![1.0 / self.tracking_time(), 1.0]) * &Poly::new(vec![self.n_rad_s, 1.0]);
+        let aw =
+            &Poly::new(vec![1.0 / self.tracking_time(), 1.0]) * &Poly::new(vec![self.n_rad_s, 1.0]);
         LinearController::new(den, num.clone(), -&num, Some(aw))
     }
 }
@@ -108,7 +121,9 @@ mod tests {
         let c = p.controller().expect("ctl").c1();
         for w in [0.1, 1.0, 10.0, 100.0] {
             let s = C64::new(0.0, w);
-            let want = C64::new(p.kp, 0.0) + C64::new(p.ki, 0.0) / s + s * (p.kd * p.n_rad_s) / (s + p.n_rad_s);
+            let want = C64::new(p.kp, 0.0)
+                + C64::new(p.ki, 0.0) / s
+                + s * (p.kd * p.n_rad_s) / (s + p.n_rad_s);
             assert!((c.eval(s) - want).norm() < 1e-12 * want.norm());
         }
     }
@@ -125,9 +140,18 @@ mod tests {
 
     #[test]
     fn bad_gains() {
-        assert!(PidParams::parallel(-1.0, 0.0, 0.0, 100.0).expect_err("neg").to_string().contains("kp"));
-        assert!(PidParams::parallel(1.0, f64::NAN, 0.0, 100.0).expect_err("nan").to_string().contains("ki"));
-        assert!(PidParams::parallel(1.0, 0.0, 0.0, 0.0).expect_err("n").to_string().contains("n"));
+        assert!(PidParams::parallel(-1.0, 0.0, 0.0, 100.0)
+            .expect_err("neg")
+            .to_string()
+            .contains("kp"));
+        assert!(PidParams::parallel(1.0, f64::NAN, 0.0, 100.0)
+            .expect_err("nan")
+            .to_string()
+            .contains("ki"));
+        assert!(PidParams::parallel(1.0, 0.0, 0.0, 0.0)
+            .expect_err("n")
+            .to_string()
+            .contains("n"));
         assert!(PidParams::parallel(0.0, 0.0, 0.0, 10.0).is_err());
         assert!(PidParams::ideal(1.0, 0.0, 0.0, 10.0).is_err());
     }

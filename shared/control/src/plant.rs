@@ -110,16 +110,29 @@ mod tests {
         assert!((p.num.coeff(0) - 183_442.742_857_142_8).abs() < 1e-6);
         // within 0.0015 % of the printed 183440
         assert!((p.num.coeff(0) / 183_440.0 - 1.0).abs() < 1.5e-5);
-        let printed = SeaParams { printed_gain: Some(183_440.0), ..SeaParams::default() };
+        let printed = SeaParams {
+            printed_gain: Some(183_440.0),
+            ..SeaParams::default()
+        };
         assert_eq!(printed.plant().expect("plant").num.coeff(0), 183_440.0);
     }
 
     #[test]
     fn bad_parameters_name_the_key() {
-        let bad = SeaParams { gear_ratio: 0.0, ..SeaParams::default() };
+        let bad = SeaParams {
+            gear_ratio: 0.0,
+            ..SeaParams::default()
+        };
         let e = bad.plant().expect_err("zero gear");
         assert!(e.to_string().contains("gear_ratio"), "{e}");
-        let bad = SeaParams { spring_n_per_m: f64::NAN, ..SeaParams::default() };
-        assert!(bad.plant().expect_err("nan").to_string().contains("spring_n_per_m"));
+        let bad = SeaParams {
+            spring_n_per_m: f64::NAN,
+            ..SeaParams::default()
+        };
+        assert!(bad
+            .plant()
+            .expect_err("nan")
+            .to_string()
+            .contains("spring_n_per_m"));
     }
 }

@@ -125,7 +125,10 @@ impl Poly {
 
     /// Value at a complex point (Horner).
     pub fn eval_c(&self, x: C64) -> C64 {
-        self.c.iter().rev().fold(C64::new(0.0, 0.0), |acc, &ci| acc * x + ci)
+        self.c
+            .iter()
+            .rev()
+            .fold(C64::new(0.0, 0.0), |acc, &ci| acc * x + ci)
     }
 
     /// Value and first derivative at a complex point, in one Horner pass.
@@ -172,7 +175,10 @@ impl Poly {
 
     /// Composition `self(q(s))`.
     pub fn compose(&self, q: &Poly) -> Self {
-        self.c.iter().rev().fold(Poly::zero(), |acc, &ci| &(&acc * q) + &Poly::constant(ci))
+        self.c
+            .iter()
+            .rev()
+            .fold(Poly::zero(), |acc, &ci| &(&acc * q) + &Poly::constant(ci))
     }
 
     /// First derivative.
@@ -180,7 +186,14 @@ impl Poly {
         if self.c.len() == 1 {
             return Poly::zero();
         }
-        Poly::new(self.c.iter().enumerate().skip(1).map(|(i, &ci)| ci * i as f64).collect())
+        Poly::new(
+            self.c
+                .iter()
+                .enumerate()
+                .skip(1)
+                .map(|(i, &ci)| ci * i as f64)
+                .collect(),
+        )
     }
 
     /// Multiplies by `s^n`.
@@ -207,7 +220,10 @@ impl Poly {
             .enumerate()
             .filter(|(i, _)| i % 2 == 1)
             .map(|(i, x)| (i, x.abs() / norm))
-            .fold((0, 0.0), |best, cur| if cur.1 > best.1 { cur } else { best })
+            .fold(
+                (0, 0.0),
+                |best, cur| if cur.1 > best.1 { cur } else { best },
+            )
     }
 
     /// Relative distance `max|self - other| / max(|self|, |other|)` between coefficient vectors.
@@ -324,7 +340,9 @@ fn aberth(p: &Poly) -> Result<Vec<C64>> {
     // Accept if residuals are tiny even though steps did not shrink below the threshold
     // (happens for multiple roots, where convergence is linear).
     let scale: f64 = p.coeffs().iter().map(|c| c.abs()).sum();
-    if z.iter().all(|&zi| p.eval_c(zi).norm() <= 1e-9 * scale * (1.0 + zi.norm()).powi(n as i32)) {
+    if z.iter()
+        .all(|&zi| p.eval_c(zi).norm() <= 1e-9 * scale * (1.0 + zi.norm()).powi(n as i32))
+    {
         Ok(z)
     } else {
         Err(ControlError::RootsDidNotConverge { degree: n })
@@ -352,11 +370,11 @@ fn real_symmetrize(mut roots: Vec<C64>) -> Vec<C64> {
         }
         // Find the closest unused partner to the conjugate.
         let target = r.conj();
-        let partner = (0..roots.len())
-            .filter(|&j| !used[j])
-            .min_by(|&a, &b| {
-                (roots[a] - target).norm().total_cmp(&(roots[b] - target).norm())
-            });
+        let partner = (0..roots.len()).filter(|&j| !used[j]).min_by(|&a, &b| {
+            (roots[a] - target)
+                .norm()
+                .total_cmp(&(roots[b] - target).norm())
+        });
         match partner {
             Some(j) => {
                 used[j] = true;
@@ -464,9 +482,15 @@ mod tests {
         assert!((&p - &p).is_zero());
         assert_eq!(p.derivative().coeffs(), &[0.0, 2.0]);
         // (s^2 - 1) composed with (s + 1) = s^2 + 2 s
-        assert_eq!(p.compose(&Poly::new(vec![1.0, 1.0])).coeffs(), &[0.0, 2.0, 1.0]);
+        assert_eq!(
+            p.compose(&Poly::new(vec![1.0, 1.0])).coeffs(),
+            &[0.0, 2.0, 1.0]
+        );
         assert_eq!(Poly::s().shift(2).coeffs(), &[0.0, 0.0, 0.0, 1.0]);
-        assert_eq!(format!("{}", Poly::from_descending(&[1.0, -2.0, 0.0])), "1.000000 s^2 - 2.000000 s");
+        assert_eq!(
+            format!("{}", Poly::from_descending(&[1.0, -2.0, 0.0])),
+            "1.000000 s^2 - 2.000000 s"
+        );
     }
 
     #[test]

@@ -11,7 +11,7 @@
 //! added to the measured force. Both are Gaussian, white at the sample rate, from a fixed seed.
 
 use crate::controller::{ControllerState, Discretization, LinearController};
-use crate::error::{positive, non_negative, ControlError, Result};
+use crate::error::{non_negative, positive, ControlError, Result};
 use crate::noise::Rng;
 use crate::poly::Poly;
 use crate::signals::Reference;
@@ -56,7 +56,10 @@ impl Default for SimSpec {
         SimSpec {
             dt_s: 1e-3,
             duration_s: 5.0,
-            mode: SimMode::Discrete { method: Discretization::TUSTIN, delay: false },
+            mode: SimMode::Discrete {
+                method: Discretization::TUSTIN,
+                delay: false,
+            },
             u_max_v: None,
             sigma_d_v: 0.0,
             sigma_n_n: 0.0,
@@ -84,7 +87,26 @@ pub struct SimTrace {
 pub const MAX_SAMPLES: usize = 50_000_000;
 
 /// Simulates the closed loop of `plant` and `ctl` tracking `reference`.
-pub fn simulate(plant: &TransferFunction, ctl: &LinearController, reference: &Reference, spec: &SimSpec) -> Result<SimTrace> {
+pub fn simulate(
+    plant: &TransferFunction,
+    ctl: &LinearController,
+    reference: &Reference,
+    spec: &SimSpec,
+) -> Result<SimTrace> {
+    let mut trace = SimTrace::default();
+    simulate_into(plant, ctl, reference, spec, &mut trace)?;
+    Ok(trace)
+}
+
+/// As [`simulate`], writing into `trace` and reusing its buffers (for sweeps and searches
+/// that run many simulations of the same length).
+pub fn simulate_into(
+    plant: &TransferFunction,
+    ctl: &LinearController,
+    reference: &Reference,
+    spec: &SimSpec,
+    trace: &mut SimTrace,
+) -> Result<()> {
     positive("dt_s", spec.dt_s)?;
     positive("duration_s", spec.duration_s)?;
     non_negative("sigma_d", spec.sigma_d_v)?;
@@ -94,7 +116,10 @@ pub fn simulate(plant: &TransferFunction, ctl: &LinearController, reference: &Re
     }
     reference.validate()?;
     if plant.relative_degree() < 1 {
-        return Err(ControlError::ImproperPlant { num_degree: plant.num.degree(), den_degree: plant.den.degree() });
+        return Err(ControlError::ImproperPlant {
+            num_degree: plant.num.degree(),
+            den_degree: plant.den.degree(),
+        });
     }
     let steps = (spec.duration_s / spec.dt_s).round();
     if steps > MAX_SAMPLES as f64 {
@@ -104,13 +129,16 @@ pub fn simulate(plant: &TransferFunction, ctl: &LinearController, reference: &Re
     }
     let n = steps as usize + 1;
     let mut rng = Rng::new(spec.seed);
-    let mut trace = SimTrace {
-        t_s: Vec::with_capacity(n),
-        r_n: Vec::with_capacity(n),
-        y_n: Vec::with_capacity(n),
-        u_v: Vec::with_capacity(n),
-        saturated_samples: 0,
-    };
+    for v in [
+        &mut trace.t_s,
+        &mut trace.r_n,
+        &mut trace.y_n,
+        &mut trace.u_v,
+    ] {
+        v.clear();
+        v.reserve(n);
+    }
+    trace.saturated_samples = 0;
     let pss = plant.to_state_space()?;
     match spec.mode {
         SimMode::Discrete { method, delay } => {
@@ -118,26 +146,53 @@ pub fn simulate(plant: &TransferFunction, ctl: &LinearController, reference: &Re
             check_sampled_loop(plant, ctl, &dtf, delay, spec.dt_s)?;
             let lim = spec.u_max_v.unwrap_or(f64::INFINITY);
             let rt = dtf.realize(-lim, lim)?;
-            // plant in delta form: x += T (A_δ x + B_δ u), exact ZOH without rounding near z = 1
+            // Plant in delta form, x += T (A_δ x + B_δ u): the exact ZOH without rounding near
+            // z = 1. Plain row-major arrays: this loop is the hot path of every simulation.
             let (ad, bd) = delta_matrices(&pss.a, &pss.b, spec.dt_s);
             let np = pss.order();
-            let mut x = DVector::<f64>::zeros(np);
-            let mut dx = DVector::<f64>::zeros(np);
+            let a: Vec<f64> = (0..np * np)
+                .map(|k| ad[(k / np, k % np)] * spec.dt_s)
+                .collect();
+            let b: Vec<f64> = (0..np).map(|i| bd[(i, 0)] * spec.dt_s).collect();
+            let c: Vec<f64> = (0..np).map(|i| pss.c[(0, i)]).collect();
+            let mut x = vec![0.0; np];
+            let mut dx = vec![0.0; np];
             let mut st = ControllerState::default();
             let mut u_prev = 0.0;
+            let noisy = spec.sigma_d_v > 0.0 || spec.sigma_n_n > 0.0;
             for k in 0..n {
                 let t = k as f64 * spec.dt_s;
                 let r = reference.value(t);
-                let y = (&pss.c * &x)[(0, 0)];
-                let (d, nz) = (spec.sigma_d_v * rng.gaussian(), spec.sigma_n_n * rng.gaussian());
+                let y: f64 = c.iter().zip(&x).map(|(ci, xi)| ci * xi).sum();
+                // Both streams are drawn whenever either is on, so each depends only on the seed.
+                let (d, nz) = if noisy {
+                    (
+                        spec.sigma_d_v * rng.gaussian(),
+                        spec.sigma_n_n * rng.gaussian(),
+                    )
+                } else {
+                    (0.0, 0.0)
+                };
                 let out = rt.step(&mut st, r, y + nz);
                 if out.saturated {
                     trace.saturated_samples += 1;
                 }
-                let applied = if delay { std::mem::replace(&mut u_prev, out.u) } else { out.u };
-                dx.gemv(1.0, &ad, &x, 0.0);
+                let applied = if delay {
+                    std::mem::replace(&mut u_prev, out.u)
+                } else {
+                    out.u
+                };
+                let w = applied + d;
                 for i in 0..np {
-                    x[i] += spec.dt_s * (dx[i] + bd[(i, 0)] * (applied + d));
+                    dx[i] = b[i] * w
+                        + a[i * np..(i + 1) * np]
+                            .iter()
+                            .zip(&x)
+                            .map(|(aij, xj)| aij * xj)
+                            .sum::<f64>();
+                }
+                for i in 0..np {
+                    x[i] += dx[i];
                 }
                 trace.t_s.push(t);
                 trace.r_n.push(r);
@@ -178,7 +233,10 @@ pub fn simulate(plant: &TransferFunction, ctl: &LinearController, reference: &Re
             for k in 0..n {
                 let t = k as f64 * spec.dt_s;
                 let r = reference.value(t);
-                let (d, nz) = (spec.sigma_d_v * rng.gaussian(), spec.sigma_n_n * rng.gaussian());
+                let (d, nz) = (
+                    spec.sigma_d_v * rng.gaussian(),
+                    spec.sigma_n_n * rng.gaussian(),
+                );
                 let y = (cp * x.rows(0, np))[(0, 0)];
                 let u = (cc * x.rows(np, nc))[(0, 0)] + dr * r + dy * (y + nz);
                 let w = DVector::from_vec(vec![r, d, nz]);
@@ -190,7 +248,7 @@ pub fn simulate(plant: &TransferFunction, ctl: &LinearController, reference: &Re
             }
         }
     }
-    Ok(trace)
+    Ok(())
 }
 
 /// Errors unless the sampled loop is stable; blames the sample time when the continuous loop
@@ -217,7 +275,10 @@ fn check_sampled_loop(
                     ),
                 });
             }
-            return Err(ControlError::UnstableClosedLoop { re: worst.re, im: worst.im });
+            return Err(ControlError::UnstableClosedLoop {
+                re: worst.re,
+                im: worst.im,
+            });
         }
     }
     Ok(())
@@ -225,7 +286,12 @@ fn check_sampled_loop(
 
 /// Exact step response of a proper continuous transfer function, sampled every `dt_s` for
 /// `duration_s` (the matrix exponential, no integration error).
-pub fn step_response(tf: &TransferFunction, amplitude: f64, dt_s: f64, duration_s: f64) -> Result<(Vec<f64>, Vec<f64>)> {
+pub fn step_response(
+    tf: &TransferFunction,
+    amplitude: f64,
+    dt_s: f64,
+    duration_s: f64,
+) -> Result<(Vec<f64>, Vec<f64>)> {
     positive("dt_s", dt_s)?;
     positive("duration_s", duration_s)?;
     let ss = tf.to_state_space()?.zoh(dt_s)?;
@@ -268,13 +334,21 @@ mod tests {
     }
 
     fn step10() -> Reference {
-        Reference::Step { initial: 0.0, final_value: 10.0, at_s: 0.0 }
+        Reference::Step {
+            initial: 0.0,
+            final_value: 10.0,
+            at_s: 0.0,
+        }
     }
 
     #[test]
     fn continuous_simulation_matches_the_analytic_tracking_map() {
         let d = design(&plant(), Weights::new(0.5, 1.0, 0.5).expect("w")).expect("design");
-        let spec = SimSpec { mode: SimMode::Continuous, duration_s: 1.0, ..SimSpec::default() };
+        let spec = SimSpec {
+            mode: SimMode::Continuous,
+            duration_s: 1.0,
+            ..SimSpec::default()
+        };
         let tr = simulate(&plant(), &d.controller().expect("ctl"), &step10(), &spec).expect("sim");
         let (_, want) = step_response(&d.tracking_tf(), 10.0, spec.dt_s, 1.0).expect("step");
         for (a, b) in tr.y_n.iter().zip(&want) {
@@ -286,20 +360,71 @@ mod tests {
     fn fine_discrete_converges_to_continuous() {
         let d = design(&plant(), Weights::new(0.3, 0.53, 0.17).expect("w")).expect("design");
         let ctl = d.controller().expect("ctl");
-        let base = SimSpec { duration_s: 0.5, dt_s: 1e-5, ..SimSpec::default() };
-        let cont = simulate(&plant(), &ctl, &step10(), &SimSpec { mode: SimMode::Continuous, ..base }).expect("c");
+        let base = SimSpec {
+            duration_s: 0.5,
+            dt_s: 1e-5,
+            ..SimSpec::default()
+        };
+        let cont = simulate(
+            &plant(),
+            &ctl,
+            &step10(),
+            &SimSpec {
+                mode: SimMode::Continuous,
+                ..base
+            },
+        )
+        .expect("c");
         for method in [Discretization::TUSTIN, Discretization::Zoh] {
-            let disc = simulate(&plant(), &ctl, &step10(), &SimSpec { mode: SimMode::Discrete { method, delay: false }, ..base }).expect("d");
-            let err = cont.y_n.iter().zip(&disc.y_n).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            let disc = simulate(
+                &plant(),
+                &ctl,
+                &step10(),
+                &SimSpec {
+                    mode: SimMode::Discrete {
+                        method,
+                        delay: false,
+                    },
+                    ..base
+                },
+            )
+            .expect("d");
+            let err = cont
+                .y_n
+                .iter()
+                .zip(&disc.y_n)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
             // ZOH of the controller is a first-order approximation in dt (Tustin second order)
             assert!(err < 0.02, "{method:?}: max difference {err} N");
         }
         // and the difference shrinks with dt (Tustin)
-        let coarse = simulate(&plant(), &ctl, &step10(), &SimSpec { dt_s: 1e-3, mode: SimMode::Continuous, ..base }).expect("c");
-        let coarse_d = simulate(&plant(), &ctl, &step10(), &SimSpec { dt_s: 1e-3, ..base }).expect("d");
+        let coarse = simulate(
+            &plant(),
+            &ctl,
+            &step10(),
+            &SimSpec {
+                dt_s: 1e-3,
+                mode: SimMode::Continuous,
+                ..base
+            },
+        )
+        .expect("c");
+        let coarse_d =
+            simulate(&plant(), &ctl, &step10(), &SimSpec { dt_s: 1e-3, ..base }).expect("d");
         let fine_d = simulate(&plant(), &ctl, &step10(), &base).expect("d");
-        let e_coarse = coarse.y_n.iter().zip(&coarse_d.y_n).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-        let e_fine = cont.y_n.iter().zip(&fine_d.y_n).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let e_coarse = coarse
+            .y_n
+            .iter()
+            .zip(&coarse_d.y_n)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        let e_fine = cont
+            .y_n
+            .iter()
+            .zip(&fine_d.y_n)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
         assert!(e_fine < e_coarse / 10.0, "{e_fine} vs {e_coarse}");
     }
 
@@ -308,10 +433,21 @@ mod tests {
         // The paper's Group A weights ask for u(0+) = 10 N / rho = 110 V on a 10 N step.
         let d = design(&plant(), Weights::new(0.091, 0.53, 0.1715).expect("w")).expect("design");
         let ctl = d.controller().expect("ctl");
-        let spec = SimSpec { u_max_v: Some(10.0), duration_s: 3.0, ..SimSpec::default() };
-        let step = Reference::Step { initial: 0.0, final_value: 100.0, at_s: 0.0 };
+        let spec = SimSpec {
+            u_max_v: Some(10.0),
+            duration_s: 3.0,
+            ..SimSpec::default()
+        };
+        let step = Reference::Step {
+            initial: 0.0,
+            final_value: 100.0,
+            at_s: 0.0,
+        };
         let aw = simulate(&plant(), &ctl, &step, &spec).expect("aw");
-        let naive_ctl = LinearController { anti_windup: None, ..ctl.clone() };
+        let naive_ctl = LinearController {
+            anti_windup: None,
+            ..ctl.clone()
+        };
         let naive = simulate(&plant(), &naive_ctl, &step, &spec).expect("naive");
         assert!(aw.saturated_samples > 0);
         assert!(aw.u_v.iter().all(|u| u.abs() <= 10.0));
@@ -322,15 +458,29 @@ mod tests {
         // against 95.2 %; the rest is the motor's own inertia at full speed, see DESIGN notes).
         let ts = m_aw.settling_time_2pct_s.expect("settles");
         assert!(ts < 0.6, "{m_aw:?}");
-        assert!(aw.y_n[aw.y_n.len() - 1000..].iter().all(|y| (y - 100.0).abs() < 2.0));
+        assert!(aw.y_n[aw.y_n.len() - 1000..]
+            .iter()
+            .all(|y| (y - 100.0).abs() < 2.0));
         assert!(m_aw.steady_state_error_n.abs() < 0.05);
-        assert!(m_naive.overshoot_pct > 2.0 * m_aw.overshoot_pct, "naive {m_naive:?} vs aw {m_aw:?}");
+        assert!(
+            m_naive.overshoot_pct > 2.0 * m_aw.overshoot_pct,
+            "naive {m_naive:?} vs aw {m_aw:?}"
+        );
     }
 
     #[test]
     fn noise_is_reproducible_and_changes_with_the_seed() {
-        let pid = PidParams::parallel(0.08, 5e-6, 9.1e-3, 1000.0).expect("pid").controller().expect("ctl");
-        let spec = SimSpec { sigma_d_v: 0.5, sigma_n_n: 0.2, seed: 7, duration_s: 1.0, ..SimSpec::default() };
+        let pid = PidParams::parallel(0.08, 5e-6, 9.1e-3, 1000.0)
+            .expect("pid")
+            .controller()
+            .expect("ctl");
+        let spec = SimSpec {
+            sigma_d_v: 0.5,
+            sigma_n_n: 0.2,
+            seed: 7,
+            duration_s: 1.0,
+            ..SimSpec::default()
+        };
         let a = simulate(&plant(), &pid, &step10(), &spec).expect("a");
         let b = simulate(&plant(), &pid, &step10(), &spec).expect("b");
         let c = simulate(&plant(), &pid, &step10(), &SimSpec { seed: 8, ..spec }).expect("c");
@@ -340,22 +490,67 @@ mod tests {
 
     #[test]
     fn bad_settings_are_errors() {
-        let pid = PidParams::parallel(0.08, 5e-6, 9.1e-3, 1000.0).expect("pid").controller().expect("ctl");
+        let pid = PidParams::parallel(0.08, 5e-6, 9.1e-3, 1000.0)
+            .expect("pid")
+            .controller()
+            .expect("ctl");
         let p = plant();
         let r = step10();
         for (spec, key) in [
-            (SimSpec { dt_s: 0.0, ..SimSpec::default() }, "dt_s"),
-            (SimSpec { duration_s: f64::NAN, ..SimSpec::default() }, "duration_s"),
-            (SimSpec { sigma_n_n: -1.0, ..SimSpec::default() }, "sigma_n"),
-            (SimSpec { u_max_v: Some(0.0), ..SimSpec::default() }, "u_max"),
+            (
+                SimSpec {
+                    dt_s: 0.0,
+                    ..SimSpec::default()
+                },
+                "dt_s",
+            ),
+            (
+                SimSpec {
+                    duration_s: f64::NAN,
+                    ..SimSpec::default()
+                },
+                "duration_s",
+            ),
+            (
+                SimSpec {
+                    sigma_n_n: -1.0,
+                    ..SimSpec::default()
+                },
+                "sigma_n",
+            ),
+            (
+                SimSpec {
+                    u_max_v: Some(0.0),
+                    ..SimSpec::default()
+                },
+                "u_max",
+            ),
         ] {
             let e = simulate(&p, &pid, &r, &spec).expect_err("bad");
             assert!(e.to_string().contains(key), "{e}");
         }
         // a sample time far too large for the loop
-        let e = simulate(&p, &pid, &r, &SimSpec { dt_s: 0.02, ..SimSpec::default() }).expect_err("dt");
+        let e = simulate(
+            &p,
+            &pid,
+            &r,
+            &SimSpec {
+                dt_s: 0.02,
+                ..SimSpec::default()
+            },
+        )
+        .expect_err("dt");
         assert!(matches!(e, ControlError::SampleTimeTooLarge { .. }), "{e}");
-        let e = simulate(&p, &pid, &r, &SimSpec { mode: SimMode::Continuous, u_max_v: Some(10.0), ..SimSpec::default() });
+        let e = simulate(
+            &p,
+            &pid,
+            &r,
+            &SimSpec {
+                mode: SimMode::Continuous,
+                u_max_v: Some(10.0),
+                ..SimSpec::default()
+            },
+        );
         assert!(e.is_err());
     }
 }

@@ -46,7 +46,10 @@ pub fn spectral_factor(f: &Poly) -> Result<Poly> {
     for w in w_roots {
         let s = w.sqrt(); // principal branch: Re >= 0
         if s.re <= AXIS_TOLERANCE * s.norm() || s.norm() == 0.0 {
-            return Err(ControlError::RootOnImaginaryAxis { re: 0.0, im: s.im.abs() });
+            return Err(ControlError::RootOnImaginaryAxis {
+                re: 0.0,
+                im: s.im.abs(),
+            });
         }
         s_roots.push(-s);
     }
@@ -137,7 +140,11 @@ mod tests {
         let cases: Vec<Vec<C64>> = vec![
             vec![C64::new(-1.0, 0.0)],
             vec![C64::new(-0.5, 3.0), C64::new(-0.5, -3.0)],
-            vec![C64::new(-19.6, 20.0), C64::new(-19.6, -20.0), C64::new(-126.0, 0.0)],
+            vec![
+                C64::new(-19.6, 20.0),
+                C64::new(-19.6, -20.0),
+                C64::new(-126.0, 0.0),
+            ],
             vec![
                 C64::new(-0.01, 0.0),
                 C64::new(-2.0, 0.0),
@@ -150,7 +157,11 @@ mod tests {
             let g = Poly::from_roots(&roots, 2.5);
             let f = &g.compose_neg() * &g;
             let got = spectral_factor(&f).expect("factor");
-            assert!(got.rel_diff(&g) < 1e-9, "{got} vs {g}: {}", got.rel_diff(&g));
+            assert!(
+                got.rel_diff(&g) < 1e-9,
+                "{got} vs {g}: {}",
+                got.rel_diff(&g)
+            );
             check_factor(&f, &got);
         }
     }
@@ -163,10 +174,16 @@ mod tests {
         ));
         // s^2 + 4 has roots +-2j on the axis (and the wrong sign for n = 1 anyway: use s^4 + 5 s^2 + 4)
         let f = Poly::new(vec![4.0, 0.0, 5.0, 0.0, 1.0]);
-        assert!(matches!(spectral_factor(&f), Err(ControlError::RootOnImaginaryAxis { .. })));
+        assert!(matches!(
+            spectral_factor(&f),
+            Err(ControlError::RootOnImaginaryAxis { .. })
+        ));
         // s^2 (root at 0, on the axis)
         let f = Poly::new(vec![0.0, 0.0, -1.0]);
-        assert!(matches!(spectral_factor(&f), Err(ControlError::RootOnImaginaryAxis { .. })));
+        assert!(matches!(
+            spectral_factor(&f),
+            Err(ControlError::RootOnImaginaryAxis { .. })
+        ));
         // 1 + s^2 is negative at s = j*2: wrong leading sign for degree 2
         assert!(matches!(
             spectral_factor(&Poly::new(vec![1.0, 0.0, 1.0])),

@@ -31,7 +31,11 @@ pub struct TransferFunction {
 impl TransferFunction {
     /// A continuous-time transfer function; errors for a zero or non-finite denominator.
     pub fn continuous(num: Poly, den: Poly) -> Result<Self> {
-        let tf = TransferFunction { num, den, dt_s: None };
+        let tf = TransferFunction {
+            num,
+            den,
+            dt_s: None,
+        };
         tf.validate()?;
         Ok(tf)
     }
@@ -39,7 +43,11 @@ impl TransferFunction {
     /// A discrete-time transfer function in the delta operator `δ = (z-1)/T`.
     pub fn discrete(num: Poly, den: Poly, dt_s: f64) -> Result<Self> {
         crate::error::positive("dt_s", dt_s)?;
-        let tf = TransferFunction { num, den, dt_s: Some(dt_s) };
+        let tf = TransferFunction {
+            num,
+            den,
+            dt_s: Some(dt_s),
+        };
         tf.validate()?;
         Ok(tf)
     }
@@ -88,13 +96,15 @@ impl TransferFunction {
         self.den.roots()
     }
 
-
     /// Exact zero-order-hold equivalent `(1 - z^-1) Z{P(s)/s}` of a proper continuous
     /// transfer function, in `δ`.
     pub fn zoh(&self, dt_s: f64) -> Result<TransferFunction> {
         crate::error::positive("dt_s", dt_s)?;
         if self.dt_s.is_some() {
-            return Err(ControlError::InvalidModel { what: "transfer function", reason: "already discrete".into() });
+            return Err(ControlError::InvalidModel {
+                what: "transfer function",
+                reason: "already discrete".into(),
+            });
         }
         let ss = self.to_state_space()?;
         let (ad, bd) = delta_matrices(&ss.a, &ss.b, dt_s);
@@ -132,7 +142,13 @@ impl TransferFunction {
         if n > 0 {
             bm[(n - 1, 0)] = 1.0;
         }
-        Ok(StateSpace { a: am, b: bm, c: cm, d: DMatrix::from_element(1, 1, d), dt_s: self.dt_s })
+        Ok(StateSpace {
+            a: am,
+            b: bm,
+            c: cm,
+            d: DMatrix::from_element(1, 1, d),
+            dt_s: self.dt_s,
+        })
     }
 }
 
@@ -168,7 +184,13 @@ impl StateSpace {
             });
         }
         let (phi, gamma) = zoh_matrices(&self.a, &self.b, dt_s);
-        Ok(StateSpace { a: phi, b: gamma, c: self.c.clone(), d: self.d.clone(), dt_s: Some(dt_s) })
+        Ok(StateSpace {
+            a: phi,
+            b: gamma,
+            c: self.c.clone(),
+            d: self.d.clone(),
+            dt_s: Some(dt_s),
+        })
     }
 
     /// Eigenvalues of `A` (the poles).
@@ -213,13 +235,20 @@ pub fn zoh_matrices(a: &DMatrix<f64>, b: &DMatrix<f64>, dt_s: f64) -> (DMatrix<f
     aug.view_mut((0, 0), (n, n)).copy_from(&(a * dt_s));
     aug.view_mut((0, n), (n, m)).copy_from(&(b * dt_s));
     let e = aug.exp();
-    (e.view((0, 0), (n, n)).into_owned(), e.view((0, n), (n, m)).into_owned())
+    (
+        e.view((0, 0), (n, n)).into_owned(),
+        e.view((0, n), (n, m)).into_owned(),
+    )
 }
 
 /// `(A_δ, B_δ)` of the exact ZOH in delta form: `x[k+1] = x[k] + T (A_δ x[k] + B_δ u[k])`,
 /// with `A_δ = (e^{AT} - I)/T` and `B_δ = (1/T) int_0^T e^{As} ds B`, computed without the
 /// cancellation of `e^{AT} - I` from one exponential of `[[A, I, B], [0, 0, 0]] T`.
-pub fn delta_matrices(a: &DMatrix<f64>, b: &DMatrix<f64>, dt_s: f64) -> (DMatrix<f64>, DMatrix<f64>) {
+pub fn delta_matrices(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    dt_s: f64,
+) -> (DMatrix<f64>, DMatrix<f64>) {
     let n = a.nrows();
     let m = b.ncols();
     let mut aug = DMatrix::<f64>::zeros(2 * n + m, 2 * n + m);
@@ -247,7 +276,14 @@ pub fn charpoly(a: &DMatrix<f64>) -> Poly {
 /// Transfer function `C (xI - A)^-1 B + D` from `input` to `output`, using
 /// `C adj(xI - A) B = det(xI - A + B C) - det(xI - A)` with `B` scaled so that `B C` is of the
 /// size of `A` (the numerator is linear in `B`, so the scale is divided out exactly).
-pub fn ss_to_tf(a: &DMatrix<f64>, b: &DMatrix<f64>, c: &DMatrix<f64>, d: &DMatrix<f64>, output: usize, input: usize) -> Result<(Poly, Poly)> {
+pub fn ss_to_tf(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    d: &DMatrix<f64>,
+    output: usize,
+    input: usize,
+) -> Result<(Poly, Poly)> {
     let den = charpoly(a);
     let dd = d[(output, input)];
     let bcol = b.column(input).into_owned();
@@ -256,13 +292,20 @@ pub fn ss_to_tf(a: &DMatrix<f64>, b: &DMatrix<f64>, c: &DMatrix<f64>, d: &DMatri
     let strictly = if nb == 0.0 || nc == 0.0 {
         Poly::zero()
     } else {
-        let k = if na > 0.0 { na / (nb * nc) } else { 1.0 / (nb * nc) };
+        let k = if na > 0.0 {
+            na / (nb * nc)
+        } else {
+            1.0 / (nb * nc)
+        };
         let bc = &bcol * &crow * k;
         (&charpoly(&(a - bc)) - &den).scale(1.0 / k)
     };
     let num = &strictly + &den.scale(dd);
     if !num.is_finite() || !den.is_finite() {
-        return Err(ControlError::InvalidModel { what: "state-space model", reason: "non-finite transfer function".into() });
+        return Err(ControlError::InvalidModel {
+            what: "state-space model",
+            reason: "non-finite transfer function".into(),
+        });
     }
     Ok((num, den))
 }
@@ -330,7 +373,10 @@ mod tests {
         assert!((z.a[(0, 0)] - (-a * t).exp()).abs() < 1e-15);
         assert!((z.b[(0, 0)] - b * (1.0 - (-a * t).exp()) / a).abs() < 1e-15);
         // integrator: Phi = 1, Gamma = T
-        let int = StateSpace { a: DMatrix::zeros(1, 1), ..ss };
+        let int = StateSpace {
+            a: DMatrix::zeros(1, 1),
+            ..ss
+        };
         let z = int.zoh(t).expect("zoh");
         assert_eq!(z.a[(0, 0)], 1.0);
         assert!((z.b[(0, 0)] - 2.0 * t).abs() < 1e-16);
@@ -341,7 +387,8 @@ mod tests {
         // b/(s(s+a)) -> ZOH: with E = e^{-aT}, num = (b/a^2)[(aT - 1 + E) z + (1 - E - aT E)],
         // den = (z - 1)(z - E).
         let (a, b, t) = (4.0_f64, 3.0_f64, 0.05_f64);
-        let tf = TransferFunction::continuous(Poly::constant(b), Poly::new(vec![0.0, a, 1.0])).expect("tf");
+        let tf = TransferFunction::continuous(Poly::constant(b), Poly::new(vec![0.0, a, 1.0]))
+            .expect("tf");
         let d = tf.zoh(t).expect("zoh");
         let e = (-a * t).exp();
         let k = b / (a * a);
@@ -349,7 +396,12 @@ mod tests {
         let den = &Poly::new(vec![-1.0, 1.0]) * &Poly::new(vec![-e, 1.0]);
         let (nz, dz) = (delta_to_z(&d.num, t), delta_to_z(&d.den, t));
         let lead = dz.leading();
-        assert!(nz.scale(1.0 / lead).rel_diff(&num) < 1e-10, "{} vs {}", nz.scale(1.0 / lead), num);
+        assert!(
+            nz.scale(1.0 / lead).rel_diff(&num) < 1e-10,
+            "{} vs {}",
+            nz.scale(1.0 / lead),
+            num
+        );
         assert!(dz.scale(1.0 / lead).rel_diff(&den) < 1e-12);
         // the delta form tends to the continuous one as T -> 0
         let fine = tf.zoh(1e-7).expect("zoh");

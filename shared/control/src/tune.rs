@@ -54,7 +54,10 @@ pub fn evaluate(plant: &TransferFunction, rho: f64, step_n: f64) -> Result<(Step
     positive("rho", rho)?;
     let (a, b) = (&plant.den, &plant.num);
     if b.coeff(0) == 0.0 || b.degree() >= a.degree() {
-        return Err(ControlError::InvalidModel { what: "plant", reason: "needs a strictly proper plant with b(0) != 0".into() });
+        return Err(ControlError::InvalidModel {
+            what: "plant",
+            reason: "needs a strictly proper plant with b(0) != 0".into(),
+        });
     }
     let f = &(&a.compose_neg() * a).scale(rho * rho) + &(&b.compose_neg() * b);
     let d_rho = spectral_factor(&f)?;
@@ -64,14 +67,18 @@ pub fn evaluate(plant: &TransferFunction, rho: f64, step_n: f64) -> Result<(Step
     // Horizon: 40 time constants of the slowest closed-loop pole, sampled finely enough for
     // the fastest one.
     let roots = d_rho.roots()?;
-    let slow = roots.iter().map(|r| r.re.abs()).fold(f64::INFINITY, f64::min);
+    let slow = roots
+        .iter()
+        .map(|r| r.re.abs())
+        .fold(f64::INFINITY, f64::min);
     let fast = roots.iter().map(|r| r.norm()).fold(0.0, f64::max);
     let horizon = 40.0 / slow;
     // at most 100 000 samples even when the time scales are far apart (extreme rho)
     let dt = (horizon / 8_000.0).min(0.1 / fast).max(horizon / 100_000.0);
     let (t, y) = step_response(&y_tf, step_n, dt, horizon)?;
     let (_, u) = step_response(&u_tf, step_n, dt, horizon)?;
-    let m = step_metrics(&t, &y, 0.0, 0.0, step_n).ok_or_else(|| ControlError::InvalidSimulation("zero step".into()))?;
+    let m = step_metrics(&t, &y, 0.0, 0.0, step_n)
+        .ok_or_else(|| ControlError::InvalidSimulation("zero step".into()))?;
     let umax = signal_metrics(&y, &y, &u, dt).max_abs_u_v;
     Ok((m, umax))
 }
@@ -91,20 +98,27 @@ pub fn tune_rho(plant: &TransferFunction, targets: &TuneTargets) -> Result<TuneR
         evaluations += 1;
         let (m, umax) = evaluate(plant, rho, targets.step_n)?;
         let fast = m.time_to_90_s.is_some_and(|t| t <= targets.time_to_90_s);
-        let os = targets.max_overshoot_pct.is_none_or(|o| m.overshoot_pct <= o);
+        let os = targets
+            .max_overshoot_pct
+            .is_none_or(|o| m.overshoot_pct <= o);
         let u = targets.max_abs_u_v.is_none_or(|u| umax <= u);
         Ok((fast && os && u, m, umax))
     };
     let (lo, hi) = RHO_RANGE;
     const GRID: usize = 49;
-    let grid: Vec<f64> = (0..GRID).map(|i| lo * (hi / lo).powf(i as f64 / (GRID - 1) as f64)).collect();
+    let grid: Vec<f64> = (0..GRID)
+        .map(|i| lo * (hi / lo).powf(i as f64 / (GRID - 1) as f64))
+        .collect();
     let mut results = Vec::with_capacity(GRID);
     for &rho in &grid {
         results.push(ok(rho)?);
     }
     // Largest feasible grid point, then bisect between it and its infeasible right neighbour.
     let Some(best) = (0..GRID).rev().find(|&i| results[i].0) else {
-        let fastest = results.iter().filter_map(|r| r.1.time_to_90_s).fold(f64::INFINITY, f64::min);
+        let fastest = results
+            .iter()
+            .filter_map(|r| r.1.time_to_90_s)
+            .fold(f64::INFINITY, f64::min);
         let least_os = results
             .iter()
             .filter(|r| r.1.time_to_90_s.is_some_and(|t| t <= targets.time_to_90_s))
@@ -131,7 +145,14 @@ pub fn tune_rho(plant: &TransferFunction, targets: &TuneTargets) -> Result<TuneR
         };
         return Err(ControlError::TargetsUnreachable(why));
     };
-    let (mut a, mut b) = (grid[best], if best + 1 < GRID { grid[best + 1] } else { grid[best] });
+    let (mut a, mut b) = (
+        grid[best],
+        if best + 1 < GRID {
+            grid[best + 1]
+        } else {
+            grid[best]
+        },
+    );
     let mut keep = results[best];
     let mut keep_rho = a;
     if best + 1 < GRID {
@@ -150,7 +171,12 @@ pub fn tune_rho(plant: &TransferFunction, targets: &TuneTargets) -> Result<TuneR
             }
         }
     }
-    Ok(TuneResult { rho: keep_rho, metrics: keep.1, max_abs_u_v: keep.2, evaluations })
+    Ok(TuneResult {
+        rho: keep_rho,
+        metrics: keep.1,
+        max_abs_u_v: keep.2,
+        evaluations,
+    })
 }
 
 /// Helper for tests and callers: the plant `k/(s (s + a))`.
@@ -166,7 +192,12 @@ mod tests {
     #[test]
     fn meets_a_time_target_at_the_boundary() {
         let p = SeaParams::default().plant().expect("plant");
-        let t = TuneTargets { time_to_90_s: 0.1, max_overshoot_pct: None, max_abs_u_v: None, step_n: 10.0 };
+        let t = TuneTargets {
+            time_to_90_s: 0.1,
+            max_overshoot_pct: None,
+            max_abs_u_v: None,
+            step_n: 10.0,
+        };
         let r = tune_rho(&p, &t).expect("tune");
         let t90 = r.metrics.time_to_90_s.expect("t90");
         assert!(t90 <= 0.1 && t90 > 0.1 * (1.0 - 1e-6), "{t90}");
@@ -181,10 +212,18 @@ mod tests {
     fn command_limit_forces_a_slower_design_or_fails() {
         let p = SeaParams::default().plant().expect("plant");
         // |u| <= 10 V on a 10 N step needs rho >= 1
-        let t = TuneTargets { time_to_90_s: 1.0, max_overshoot_pct: None, max_abs_u_v: Some(10.0), step_n: 10.0 };
+        let t = TuneTargets {
+            time_to_90_s: 1.0,
+            max_overshoot_pct: None,
+            max_abs_u_v: Some(10.0),
+            step_n: 10.0,
+        };
         let r = tune_rho(&p, &t).expect("tune");
         assert!(r.rho >= 1.0 - 1e-6 && r.max_abs_u_v <= 10.0);
-        let t = TuneTargets { time_to_90_s: 0.001, ..t };
+        let t = TuneTargets {
+            time_to_90_s: 0.001,
+            ..t
+        };
         let e = tune_rho(&p, &t).expect_err("too fast with 10 V");
         assert!(e.to_string().contains("|u|"), "{e}");
     }
@@ -192,11 +231,34 @@ mod tests {
     #[test]
     fn impossible_targets_say_why() {
         let p = SeaParams::default().plant().expect("plant");
-        let t = TuneTargets { time_to_90_s: 1e-7, max_overshoot_pct: None, max_abs_u_v: None, step_n: 10.0 };
-        assert!(tune_rho(&p, &t).expect_err("fast").to_string().contains("faster than any rho"));
-        let t = TuneTargets { time_to_90_s: 0.05, max_overshoot_pct: Some(0.0), max_abs_u_v: None, step_n: 10.0 };
-        assert!(tune_rho(&p, &t).expect_err("overshoot").to_string().contains("overshoots"));
-        assert!(tune_rho(&p, &TuneTargets { time_to_90_s: -1.0, ..t }).is_err());
+        let t = TuneTargets {
+            time_to_90_s: 1e-7,
+            max_overshoot_pct: None,
+            max_abs_u_v: None,
+            step_n: 10.0,
+        };
+        assert!(tune_rho(&p, &t)
+            .expect_err("fast")
+            .to_string()
+            .contains("faster than any rho"));
+        let t = TuneTargets {
+            time_to_90_s: 0.05,
+            max_overshoot_pct: Some(0.0),
+            max_abs_u_v: None,
+            step_n: 10.0,
+        };
+        assert!(tune_rho(&p, &t)
+            .expect_err("overshoot")
+            .to_string()
+            .contains("overshoots"));
+        assert!(tune_rho(
+            &p,
+            &TuneTargets {
+                time_to_90_s: -1.0,
+                ..t
+            }
+        )
+        .is_err());
     }
 
     #[test]
@@ -205,6 +267,10 @@ mod tests {
         // wn = sqrt(k/rho): overshoot 4.32 %.
         let p = double_integrator_like(100.0, 1.0).expect("plant");
         let (m, _) = evaluate(&p, 1e-6, 1.0).expect("eval");
-        assert!((m.overshoot_pct - 100.0 * (-std::f64::consts::PI).exp()).abs() < 0.05, "{}", m.overshoot_pct);
+        assert!(
+            (m.overshoot_pct - 100.0 * (-std::f64::consts::PI).exp()).abs() < 0.05,
+            "{}",
+            m.overshoot_pct
+        );
     }
 }

@@ -68,19 +68,31 @@ pub struct TwoDofDesign {
 impl TwoDofDesign {
     /// `C1(s) = c1_num / p`.
     pub fn c1(&self) -> TransferFunction {
-        TransferFunction { num: self.c1_num.clone(), den: self.p.clone(), dt_s: None }
+        TransferFunction {
+            num: self.c1_num.clone(),
+            den: self.p.clone(),
+            dt_s: None,
+        }
     }
 
     /// `C2(s) = q / p`.
     pub fn c2(&self) -> TransferFunction {
-        TransferFunction { num: self.q.clone(), den: self.p.clone(), dt_s: None }
+        TransferFunction {
+            num: self.q.clone(),
+            den: self.p.clone(),
+            dt_s: None,
+        }
     }
 
     /// The target closed-loop map `b d_rho(0) / (b(0) d_rho)`.
     pub fn tracking_tf(&self) -> TransferFunction {
         let b = &self.plant.num;
         let k = self.d_rho.coeff(0) / b.coeff(0);
-        TransferFunction { num: b.scale(k), den: self.d_rho.clone(), dt_s: None }
+        TransferFunction {
+            num: b.scale(k),
+            den: self.d_rho.clone(),
+            dt_s: None,
+        }
     }
 
     /// The controller in the common-denominator form `p u = c1_num r - q y`, with `d_lk`
@@ -106,11 +118,17 @@ pub fn design(plant: &TransferFunction, weights: Weights) -> Result<TwoDofDesign
     }
     let (a, b) = (&plant.den, &plant.num);
     if b.is_zero() {
-        return Err(ControlError::InvalidModel { what: "plant", reason: "numerator b(s) is zero".into() });
+        return Err(ControlError::InvalidModel {
+            what: "plant",
+            reason: "numerator b(s) is zero".into(),
+        });
     }
     let n = a.degree();
     if b.degree() >= n {
-        return Err(ControlError::ImproperPlant { num_degree: b.degree(), den_degree: n });
+        return Err(ControlError::ImproperPlant {
+            num_degree: b.degree(),
+            den_degree: n,
+        });
     }
     if b.coeff(0) == 0.0 {
         return Err(ControlError::InvalidModel {
@@ -165,8 +183,16 @@ pub fn solve_type1_diophantine(a: &Poly, b: &Poly, d: &Poly) -> Result<(Poly, Po
     } else {
         1.0
     };
-    let sigma = if sigma.is_finite() && sigma > 0.0 { sigma } else { 1.0 };
-    let (as_, bs, ds) = (a.scale_variable(sigma), b.scale_variable(sigma), d.scale_variable(sigma));
+    let sigma = if sigma.is_finite() && sigma > 0.0 {
+        sigma
+    } else {
+        1.0
+    };
+    let (as_, bs, ds) = (
+        a.scale_variable(sigma),
+        b.scale_variable(sigma),
+        d.scale_variable(sigma),
+    );
     let mut mat = DMatrix::<f64>::zeros(m, m);
     let mut rhs = DVector::<f64>::zeros(m);
     for k in 0..m {
@@ -243,7 +269,11 @@ mod tests {
         let (a, b) = (&d.plant.den, &d.plant.num);
         let n = a.degree();
         // a p + b q = d_rho d_lk
-        assert!(d.diophantine_residual <= 1e-9, "residual {}", d.diophantine_residual);
+        assert!(
+            d.diophantine_residual <= 1e-9,
+            "residual {}",
+            d.diophantine_residual
+        );
         let lhs = &(a * &d.p) + &(b * &d.q);
         assert!(lhs.rel_diff(&(&d.d_rho * &d.d_lambda_kappa)) <= 1e-9);
         // degrees and type 1
@@ -259,7 +289,13 @@ mod tests {
         let f_rho = &aa.scale(w.rho * w.rho) + &bb;
         assert!((&d.d_rho.compose_neg() * &d.d_rho).rel_diff(&f_rho) < 1e-10);
         // stable factors, stable closed loop
-        for r in d.d_rho.roots().expect("roots").iter().chain(d.d_lambda_kappa.roots().expect("roots").iter()) {
+        for r in d
+            .d_rho
+            .roots()
+            .expect("roots")
+            .iter()
+            .chain(d.d_lambda_kappa.roots().expect("roots").iter())
+        {
             assert!(r.re < 0.0, "unstable root {r}");
         }
         // r -> y map equals b d_rho(0)/(b(0) d_rho), checked pointwise against P C1/(1 + P C2)
@@ -269,7 +305,10 @@ mod tests {
             let p = d.plant.eval(s);
             let y_r = p * c1.eval(s) / (C64::new(1.0, 0.0) + p * c2.eval(s));
             let want = tr.eval(s);
-            assert!((y_r - want).norm() <= 1e-8 * want.norm().max(1e-12), "w={w}: {y_r} vs {want}");
+            assert!(
+                (y_r - want).norm() <= 1e-8 * want.norm().max(1e-12),
+                "w={w}: {y_r} vs {want}"
+            );
         }
         // unit DC gain of the tracking map
         assert!((tr.dc_gain() - 1.0).abs() < 1e-12);
@@ -277,8 +316,13 @@ mod tests {
 
     #[test]
     fn paper_plant_identities() {
-        for (rho, lambda, kappa) in [(0.091, 0.53, 0.1715), (0.067, 0.726, 0.1322), (3.0, 10.0, 2.0)] {
-            let d = design(&paper_plant(), Weights::new(rho, lambda, kappa).expect("w")).expect("design");
+        for (rho, lambda, kappa) in [
+            (0.091, 0.53, 0.1715),
+            (0.067, 0.726, 0.1322),
+            (3.0, 10.0, 2.0),
+        ] {
+            let d = design(&paper_plant(), Weights::new(rho, lambda, kappa).expect("w"))
+                .expect("design");
             check_identities(&d);
         }
     }
@@ -302,7 +346,8 @@ mod tests {
         //   (match g(-s)g(s) = g2^2 s^4 + (2 g0 g2 - g1^2) s^2 + g0^2).
         let (a0, b0) = (3.0_f64, 2.0_f64);
         let (rho, l, k) = (0.5_f64, 1.5_f64, 0.2_f64);
-        let plant = TransferFunction::continuous(Poly::constant(b0), Poly::new(vec![a0, 1.0])).expect("tf");
+        let plant =
+            TransferFunction::continuous(Poly::constant(b0), Poly::new(vec![a0, 1.0])).expect("tf");
         let d = design(&plant, Weights::new(rho, l, k).expect("w")).expect("design");
         let d_rho = Poly::new(vec![(rho * rho * a0 * a0 + b0 * b0).sqrt(), rho]);
         let g0 = l * b0;
@@ -310,7 +355,11 @@ mod tests {
         let g1 = (2.0 * g0 * g2 + k * k * a0 * a0).sqrt();
         let d_lk = Poly::new(vec![g0, g1, g2]);
         assert!(d.d_rho.rel_diff(&d_rho) < 1e-13, "{}", d.d_rho);
-        assert!(d.d_lambda_kappa.rel_diff(&d_lk) < 1e-12, "{}", d.d_lambda_kappa);
+        assert!(
+            d.d_lambda_kappa.rel_diff(&d_lk) < 1e-12,
+            "{}",
+            d.d_lambda_kappa
+        );
         // Step 4 by hand: (s + a0)(p2 s^2 + p1 s) + b0 (q1 s + q0) = D3 s^3 + D2 s^2 + D1 s + D0
         // => p2 = D3, p1 = D2 - a0 p2, q1 = (D1 - a0 p1)/b0, q0 = D0/b0.
         let big = &d_rho * &d_lk;
@@ -333,15 +382,29 @@ mod tests {
         ] {
             let e = Weights::new(r, l, k).expect_err("bad weight");
             assert!(e.to_string().contains(name), "{e}");
-            let e = design(&p, Weights { rho: r, lambda: l, kappa: k }).expect_err("bad weight");
+            let e = design(
+                &p,
+                Weights {
+                    rho: r,
+                    lambda: l,
+                    kappa: k,
+                },
+            )
+            .expect_err("bad weight");
             assert!(e.to_string().contains(name), "{e}");
         }
-        let improper = TransferFunction::continuous(Poly::new(vec![1.0, 1.0]), Poly::new(vec![1.0, 1.0])).expect("tf");
+        let improper =
+            TransferFunction::continuous(Poly::new(vec![1.0, 1.0]), Poly::new(vec![1.0, 1.0]))
+                .expect("tf");
         assert!(matches!(
             design(&improper, Weights::new(1.0, 1.0, 1.0).expect("w")),
-            Err(ControlError::ImproperPlant { num_degree: 1, den_degree: 1 })
+            Err(ControlError::ImproperPlant {
+                num_degree: 1,
+                den_degree: 1
+            })
         ));
-        let zero_at_origin = TransferFunction::continuous(Poly::s(), Poly::new(vec![1.0, 1.0, 1.0])).expect("tf");
+        let zero_at_origin =
+            TransferFunction::continuous(Poly::s(), Poly::new(vec![1.0, 1.0, 1.0])).expect("tf");
         assert!(design(&zero_at_origin, Weights::new(1.0, 1.0, 1.0).expect("w")).is_err());
         // Pole-zero cancellation on the imaginary axis: b and a share the root +-j.
         let shared = TransferFunction::continuous(

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# The whole test suite, from a fresh machine: installs what the tests need, builds every
+# binary once into a shared target directory outside the repository, then runs every test.
+# README.md's test command and .ci/run both call this script.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/bws/target}"
+export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
+
+# System packages: a TrueType font for plots (fonts-dejavu-core).
+need_apt=()
+[ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || need_apt+=(fonts-dejavu-core)
+if [ ${#need_apt[@]} -gt 0 ]; then
+  if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+    echo "installing: ${need_apt[*]}"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}"
+  else
+    echo "warning: missing ${need_apt[*]} and cannot apt-get install; plot tests will fail" >&2
+  fi
+fi
+
+echo "== build (target: $CARGO_TARGET_DIR)"
+cargo build --workspace --bins --locked
+echo "== format check"
+cargo fmt --all -- --check
+echo "== tests"
+cargo test --workspace --locked
+echo "== benchmarks compile"
+cargo bench --workspace --locked --no-run
