@@ -24,7 +24,16 @@ echo "== build (target: $CARGO_TARGET_DIR)"
 cargo build --workspace --bins --locked
 echo "== format check"
 cargo fmt --all -- --check
-echo "== tests"
-cargo test --workspace --locked
 echo "== benchmarks compile"
 cargo bench --workspace --locked --no-run
+echo "== tests"
+log="$(mktemp)"
+trap 'rm -f "$log"' EXIT
+set +e
+cargo test --workspace --locked 2>&1 | tee "$log"
+status=${PIPESTATUS[0]}
+set -e
+passed=$(awk '/^test result:/ { for (i = 1; i <= NF; i++) if ($(i+1) ~ /^passed/) s += $i } END { print s + 0 }' "$log")
+failed=$(awk '/^test result:/ { for (i = 1; i <= NF; i++) if ($(i+1) ~ /^failed/) s += $i } END { print s + 0 }' "$log")
+echo "summary: ${passed} passed, ${failed} failed"
+exit "$status"
