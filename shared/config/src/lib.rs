@@ -182,6 +182,12 @@ pub struct RawConfig {
     pub controller: RawController,
     pub simulation: RawSimulation,
     pub plot: RawPlot,
+    #[serde(rename = "loop")]
+    pub loop_: service::RawLoop,
+    pub limits: service::RawLimits,
+    pub sea: service::RawSea,
+    pub patient: service::RawPatient,
+    pub zenoh: service::RawZenoh,
 }
 
 // ---------------------------------------------------------------- typed (validated)
@@ -302,6 +308,16 @@ pub struct Config {
     pub simulation: SimulationConfig,
     /// Font for plots.
     pub font_path: String,
+    /// Control-loop service settings.
+    pub loop_: service::LoopConfig,
+    /// Hard limits of the loop.
+    pub limits: service::Limits,
+    /// Simulated SEA.
+    pub sea: service::SeaSimConfig,
+    /// Simulated patient.
+    pub patient: service::PatientConfig,
+    /// Zenoh session.
+    pub zenoh: service::ZenohConfig,
 }
 
 /// Parses a discretization name.
@@ -481,11 +497,25 @@ impl RawConfig {
             sigma_n_n: nonneg("simulation.sigma_n_n", s.sigma_n_n)?,
             seed: s.seed,
         };
+        let loop_ = service::validate_loop(&self.loop_)?;
+        let limits = service::validate_limits(&self.limits)?;
+        if controller.u_max_v > limits.max_command_v {
+            return Err(invalid(
+                "controller.u_max_v",
+                controller.u_max_v,
+                format!("must not exceed limits.max_command_v = {}", limits.max_command_v),
+            ));
+        }
         Ok(Config {
             plant,
             controller,
             simulation,
             font_path: self.plot.font_path,
+            loop_,
+            limits,
+            sea: service::validate_sea(&self.sea)?,
+            patient: service::validate_patient(&self.patient)?,
+            zenoh: service::validate_zenoh(&self.zenoh)?,
         })
     }
 }
@@ -514,6 +544,8 @@ pub fn default_config() -> Result<Config, ConfigError> {
 }
 
 pub mod paper;
+pub mod service;
+pub use service::{Limits, LoopConfig, PatientConfig, PatientMode, SeaSimConfig, ZenohConfig};
 
 #[cfg(test)]
 mod tests {
@@ -565,6 +597,15 @@ mod tests {
                 "prewarp_hz = 900.0",
                 "controller.prewarp_hz",
             ),
+            ("rate_hz = 1000", "rate_hz = 50", "loop.rate_hz"),
+            ("unit = \"bws1\"", "unit = \"a/b\"", "loop.unit"),
+            ("max_command_v = 10.0", "max_command_v = 24.0", "limits.max_command_v"),
+            ("max_setpoint_n = 800.0", "max_setpoint_n = 950.0", "limits.max_setpoint_n"),
+            ("mode = \"standing\"", "mode = \"running\"", "patient.mode"),
+            ("listen = [\"tcp/127.0.0.1:7447\"]", "listen = [\"127.0.0.1\"]", "zenoh.listen"),
+            ("mode = \"peer\"", "mode = \"client\"", "zenoh.connect"),
+            ("sched_fifo_priority = 80", "sched_fifo_priority = 100", "loop.sched_fifo_priority"),
+            ("u_max_v = 10.0", "u_max_v = 12.0", "controller.u_max_v"),
         ] {
             let e = with(from, to).expect_err(key);
             assert!(e.to_string().starts_with(key), "{key}: {e}");

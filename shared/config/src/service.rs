@@ -1,0 +1,265 @@
+//! Service sections: `[loop]`, `[limits]`, `[sea]`, `[patient]`, `[zenoh]`.
+
+use crate::{invalid, nonneg, pos, ConfigError};
+use serde::Deserialize;
+
+/// `[loop]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawLoop {
+    pub unit: String,
+    pub rate_hz: f64,
+    pub initial_setpoint_n: f64,
+    pub heartbeat_timeout_ms: f64,
+    pub unloaded_threshold_n: f64,
+    pub batch_max_samples: usize,
+    pub drain_period_ms: u64,
+    pub queue_capacity: usize,
+    pub sched_fifo_priority: i32,
+    pub cpu_affinity: i32,
+    pub lock_memory: bool,
+}
+
+/// `[limits]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawLimits {
+    pub max_command_v: f64,
+    pub max_force_n: f64,
+    pub min_plausible_n: f64,
+    pub max_plausible_n: f64,
+    pub max_setpoint_n: f64,
+}
+
+/// `[sea]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawSea {
+    pub sensor_noise_n: f64,
+    pub sensor_resolution_m: f64,
+    pub seed: u64,
+}
+
+/// `[patient]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawPatient {
+    pub mode: String,
+    pub mass_kg: f64,
+    pub cadence_steps_per_s: f64,
+    pub amplitude_m: f64,
+}
+
+/// `[zenoh]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawZenoh {
+    pub mode: String,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+    pub multicast_scouting: bool,
+}
+
+/// The hardest command the servo input takes, V: no configuration may exceed it.
+pub const SERVO_INPUT_LIMIT_V: f64 = 10.0;
+
+/// Validated `[loop]`.
+#[derive(Debug, Clone, PartialEq)]
+#[allow(missing_docs)]
+pub struct LoopConfig {
+    pub unit: String,
+    pub rate_hz: f64,
+    pub initial_setpoint_n: f64,
+    pub heartbeat_timeout_s: f64,
+    pub unloaded_threshold_n: f64,
+    pub batch_max_samples: usize,
+    pub drain_period_ms: u64,
+    pub queue_capacity: usize,
+    /// 0 = do not ask.
+    pub sched_fifo_priority: i32,
+    /// `None` = do not pin.
+    pub cpu_affinity: Option<usize>,
+    pub lock_memory: bool,
+}
+
+impl LoopConfig {
+    /// Control period, s.
+    pub fn dt_s(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+}
+
+/// Validated `[limits]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(missing_docs)]
+pub struct Limits {
+    pub max_command_v: f64,
+    pub max_force_n: f64,
+    pub min_plausible_n: f64,
+    pub max_plausible_n: f64,
+    pub max_setpoint_n: f64,
+}
+
+/// Validated `[sea]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(missing_docs)]
+pub struct SeaSimConfig {
+    pub sensor_noise_n: f64,
+    pub sensor_resolution_m: f64,
+    pub seed: u64,
+}
+
+/// Patient motion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PatientMode {
+    /// Still.
+    Standing,
+    /// Vertical centre-of-mass oscillation at the cadence.
+    Walking,
+}
+
+impl PatientMode {
+    /// Parses `"standing"` / `"walking"`.
+    pub fn parse(key: &str, s: &str) -> Result<Self, ConfigError> {
+        match s {
+            "standing" => Ok(PatientMode::Standing),
+            "walking" => Ok(PatientMode::Walking),
+            _ => Err(invalid(key, s, "must be \"standing\" or \"walking\"")),
+        }
+    }
+}
+
+/// Validated `[patient]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(missing_docs)]
+pub struct PatientConfig {
+    pub mode: PatientMode,
+    pub mass_kg: f64,
+    pub cadence_steps_per_s: f64,
+    pub amplitude_m: f64,
+}
+
+impl PatientConfig {
+    /// Body weight, N (standard gravity).
+    pub fn weight_n(&self) -> f64 {
+        self.mass_kg * 9.806_65
+    }
+}
+
+/// Validated `[zenoh]`.
+#[derive(Debug, Clone, PartialEq)]
+#[allow(missing_docs)]
+pub struct ZenohConfig {
+    /// "peer" or "client".
+    pub mode: String,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+    pub multicast_scouting: bool,
+}
+
+/// Checks a Zenoh endpoint's form (`proto/host:port`).
+pub fn check_endpoint(key: &str, ep: &str) -> Result<(), ConfigError> {
+    let ok = ep.split_once('/').is_some_and(|(proto, addr)| !proto.is_empty() && addr.rsplit_once(':').is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok()));
+    if ok {
+        Ok(())
+    } else {
+        Err(invalid(key, ep, "must look like tcp/127.0.0.1:7447"))
+    }
+}
+
+pub(crate) fn validate_loop(l: &RawLoop) -> Result<LoopConfig, ConfigError> {
+    if l.unit.is_empty() || !l.unit.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+        return Err(invalid("loop.unit", &l.unit, "must be non-empty ASCII letters, digits, '-' or '_' (it is a Zenoh key chunk)"));
+    }
+    let rate = pos("loop.rate_hz", l.rate_hz)?;
+    if !(100.0..=20_000.0).contains(&rate) {
+        return Err(invalid("loop.rate_hz", rate, "must be within 100..=20000"));
+    }
+    if !(1..=1000).contains(&l.batch_max_samples) {
+        return Err(invalid("loop.batch_max_samples", l.batch_max_samples, "must be within 1..=1000"));
+    }
+    if !(1..=1000).contains(&l.drain_period_ms) {
+        return Err(invalid("loop.drain_period_ms", l.drain_period_ms, "must be within 1..=1000"));
+    }
+    if !(64..=1 << 22).contains(&l.queue_capacity) {
+        return Err(invalid("loop.queue_capacity", l.queue_capacity, "must be within 64..=4194304"));
+    }
+    if !(0..=99).contains(&l.sched_fifo_priority) {
+        return Err(invalid("loop.sched_fifo_priority", l.sched_fifo_priority, "must be 0 (off) or 1..=99"));
+    }
+    if l.cpu_affinity < -1 {
+        return Err(invalid("loop.cpu_affinity", l.cpu_affinity, "must be -1 (off) or a CPU index"));
+    }
+    Ok(LoopConfig {
+        unit: l.unit.clone(),
+        rate_hz: rate,
+        initial_setpoint_n: nonneg("loop.initial_setpoint_n", l.initial_setpoint_n)?,
+        heartbeat_timeout_s: pos("loop.heartbeat_timeout_ms", l.heartbeat_timeout_ms)? / 1000.0,
+        unloaded_threshold_n: nonneg("loop.unloaded_threshold_n", l.unloaded_threshold_n)?,
+        batch_max_samples: l.batch_max_samples,
+        drain_period_ms: l.drain_period_ms,
+        queue_capacity: l.queue_capacity,
+        sched_fifo_priority: l.sched_fifo_priority,
+        cpu_affinity: usize::try_from(l.cpu_affinity).ok(),
+        lock_memory: l.lock_memory,
+    })
+}
+
+pub(crate) fn validate_limits(l: &RawLimits) -> Result<Limits, ConfigError> {
+    let v = pos("limits.max_command_v", l.max_command_v)?;
+    if v > SERVO_INPUT_LIMIT_V {
+        return Err(invalid("limits.max_command_v", v, format!("must be <= {SERVO_INPUT_LIMIT_V} V, the servo's input range")));
+    }
+    let lo = crate::fin("limits.min_plausible_n", l.min_plausible_n)?;
+    let hi = pos("limits.max_plausible_n", l.max_plausible_n)?;
+    if lo >= hi {
+        return Err(invalid("limits.min_plausible_n", lo, "must be below limits.max_plausible_n"));
+    }
+    let fmax = pos("limits.max_force_n", l.max_force_n)?;
+    if fmax > hi {
+        return Err(invalid("limits.max_force_n", fmax, "must not exceed limits.max_plausible_n"));
+    }
+    let smax = pos("limits.max_setpoint_n", l.max_setpoint_n)?;
+    if smax >= fmax {
+        return Err(invalid("limits.max_setpoint_n", smax, "must be below limits.max_force_n"));
+    }
+    Ok(Limits { max_command_v: v, max_force_n: fmax, min_plausible_n: lo, max_plausible_n: hi, max_setpoint_n: smax })
+}
+
+pub(crate) fn validate_sea(s: &RawSea) -> Result<SeaSimConfig, ConfigError> {
+    Ok(SeaSimConfig {
+        sensor_noise_n: nonneg("sea.sensor_noise_n", s.sensor_noise_n)?,
+        sensor_resolution_m: nonneg("sea.sensor_resolution_m", s.sensor_resolution_m)?,
+        seed: s.seed,
+    })
+}
+
+pub(crate) fn validate_patient(p: &RawPatient) -> Result<PatientConfig, ConfigError> {
+    Ok(PatientConfig {
+        mode: PatientMode::parse("patient.mode", &p.mode)?,
+        mass_kg: pos("patient.mass_kg", p.mass_kg)?,
+        cadence_steps_per_s: pos("patient.cadence_steps_per_s", p.cadence_steps_per_s)?,
+        amplitude_m: nonneg("patient.amplitude_m", p.amplitude_m)?,
+    })
+}
+
+pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohConfig, ConfigError> {
+    if z.mode != "peer" && z.mode != "client" {
+        return Err(invalid("zenoh.mode", &z.mode, "must be \"peer\" or \"client\""));
+    }
+    for ep in &z.listen {
+        check_endpoint("zenoh.listen", ep)?;
+    }
+    for ep in &z.connect {
+        check_endpoint("zenoh.connect", ep)?;
+    }
+    if z.mode == "client" && z.connect.is_empty() {
+        return Err(invalid("zenoh.connect", "[]", "client mode needs at least one router endpoint"));
+    }
+    Ok(ZenohConfig { mode: z.mode.clone(), listen: z.listen.clone(), connect: z.connect.clone(), multicast_scouting: z.multicast_scouting })
+}
