@@ -1,1 +1,379 @@
-fn main(){}
+//! `bws-control-loop`: the control-loop service binary.
+//!
+//! `bws-control-loop [run]` starts the real-time loop and its Zenoh side and runs until
+//! SIGINT/SIGTERM (or `--duration-s`); on a signal it holds (0 V, the winch holds the cable),
+//! publishes a final sample and statistics, and exits 0. When it is up it prints one JSON line
+//! `{"event":"ready",...}` on stdout, which launchers and tests wait for.
+//! `bench` runs the service for a while with a subscriber attached and reports timing, CPU and
+//! memory; `walking-report` runs the walking-disturbance scenario offline.
+
+use anyhow::{anyhow, bail, Context, Result};
+use bws_config::Config;
+use bws_control_loop::engine::{ControllerKind, EngineConfig, LoopEngine};
+use bws_control_loop::runner::{self, RtRequest, Shared};
+use bws_control_loop::sim_sea::{PatientSwitch, SimulatedSea};
+use bws_control_loop::{bus, rt, walking};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::atomic::Ordering::*;
+use std::sync::Arc;
+use std::time::Duration;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "bws-control-loop",
+    version,
+    about = "The bws control-loop service: real-time force control over Zenoh"
+)]
+struct Cli {
+    /// Configuration file (default: $BWS_CONFIG, else the built-in config/default.toml).
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Option<Cmd>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Run the service (the default).
+    Run(RunArgs),
+    /// Run the service with a telemetry subscriber attached and report timing, CPU and memory.
+    Bench(BenchArgs),
+    /// Walking-disturbance figures for the 2-DOF controller and the PID (offline).
+    WalkingReport(WalkingArgs),
+}
+
+#[derive(Debug, Clone, Args, Default)]
+struct RunArgs {
+    /// Unit name (overrides loop.unit).
+    #[arg(long)]
+    unit: Option<String>,
+    /// Zenoh endpoint to listen on (repeatable; overrides zenoh.listen).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Zenoh endpoint to connect to (repeatable; overrides zenoh.connect).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Zenoh mode: peer or client (overrides zenoh.mode).
+    #[arg(long)]
+    mode: Option<String>,
+    /// Loop rate, Hz (overrides loop.rate_hz).
+    #[arg(long)]
+    rate_hz: Option<f64>,
+    /// Controller (overrides controller.kind).
+    #[arg(long, value_enum)]
+    controller: Option<CtlArg>,
+    /// Ask for no real-time scheduling or memory locking (overrides loop.sched_fifo_priority and loop.lock_memory).
+    #[arg(long)]
+    no_rt: bool,
+    /// Stop by itself after this many seconds.
+    #[arg(long)]
+    duration_s: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum CtlArg {
+    Twodof,
+    Pid,
+}
+
+#[derive(Debug, Clone, Args)]
+struct BenchArgs {
+    #[command(flatten)]
+    run: RunArgs,
+    /// Length of the measurement, s.
+    #[arg(long, default_value_t = 60.0)]
+    seconds: f64,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Clone, Args)]
+struct WalkingArgs {
+    /// Support as a fraction of body weight.
+    #[arg(long, default_value_t = 0.3)]
+    support: f64,
+    /// Walking time, s.
+    #[arg(long, default_value_t = 20.0)]
+    seconds: f64,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = real_main(cli) {
+        eprintln!("bws-control-loop: error: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<Config> {
+    let env = std::env::var_os("BWS_CONFIG").map(PathBuf::from);
+    let mut cfg = match path.map(|p| p.to_path_buf()).or(env) {
+        Some(p) => bws_config::load_file(&p).with_context(|| format!("loading {}", p.display()))?,
+        None => bws_config::default_config()?,
+    };
+    if let Some(u) = &a.unit {
+        cfg.loop_.unit = u.clone();
+    }
+    if !a.listen.is_empty() {
+        cfg.zenoh.listen = a.listen.clone();
+    }
+    if !a.connect.is_empty() {
+        cfg.zenoh.connect = a.connect.clone();
+    }
+    if let Some(m) = &a.mode {
+        cfg.zenoh.mode = m.clone();
+    }
+    if let Some(r) = a.rate_hz {
+        if !(100.0..=20_000.0).contains(&r) {
+            bail!("--rate-hz {r}: must be within 100..=20000");
+        }
+        cfg.loop_.rate_hz = r;
+    }
+    if let Some(c) = a.controller {
+        cfg.controller.kind = match c {
+            CtlArg::Twodof => bws_config::ControllerKind::TwoDof,
+            CtlArg::Pid => bws_config::ControllerKind::Pid,
+        };
+    }
+    if a.no_rt {
+        cfg.loop_.sched_fifo_priority = 0;
+        cfg.loop_.lock_memory = false;
+    }
+    // Re-validate the overridden pieces through the same checks as the file.
+    for ep in cfg.zenoh.listen.iter().chain(&cfg.zenoh.connect) {
+        bws_config::service::check_endpoint("--listen/--connect", ep)?;
+    }
+    Ok(cfg)
+}
+
+fn real_main(cli: Cli) -> Result<()> {
+    match cli.command {
+        Some(Cmd::WalkingReport(w)) => {
+            walking_report(&load(cli.config.as_deref(), &RunArgs::default())?, &w)
+        }
+        Some(Cmd::Bench(b)) => {
+            let cfg = load(cli.config.as_deref(), &b.run)?;
+            bench(cfg, &b)
+        }
+        Some(Cmd::Run(a)) => serve(load(cli.config.as_deref(), &a)?, a.duration_s, None),
+        None => serve(
+            load(cli.config.as_deref(), &cli.run)?,
+            cli.run.duration_s,
+            None,
+        ),
+    }
+}
+
+fn walking_report(cfg: &Config, w: &WalkingArgs) -> Result<()> {
+    let two = walking::run(
+        cfg,
+        bws_config::ControllerKind::TwoDof,
+        w.support,
+        w.seconds,
+    )?;
+    let pid = walking::run(cfg, bws_config::ControllerKind::Pid, w.support, w.seconds)?;
+    if w.json {
+        let f = |x: &walking::WalkingFigures| {
+            serde_json::json!({
+                "setpoint_n": x.setpoint_n, "rms_error_pct": x.rms_error_pct, "peak_error_pct": x.peak_error_pct,
+                "standing_rms_error_pct": x.standing_rms_error_pct, "max_command_v": x.max_command_v,
+                "saturated_samples": x.saturated_samples,
+            })
+        };
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "twodof": f(&two), "pid": f(&pid) })
+            )?
+        );
+    } else {
+        println!(
+            "walking at {:.0} % of {} kg ({:.1} N), cadence {} steps/s, amplitude {} m, {} s at {} Hz",
+            w.support * 100.0,
+            cfg.patient.mass_kg,
+            two.setpoint_n,
+            cfg.patient.cadence_steps_per_s,
+            cfg.patient.amplitude_m,
+            w.seconds,
+            cfg.loop_.rate_hz
+        );
+        println!(
+            "{:<10}{:>14}{:>14}{:>16}{:>14}",
+            "", "RMS error %", "peak error %", "standing RMS %", "max |u| V"
+        );
+        for (n, x) in [("2-DOF", &two), ("PID", &pid)] {
+            println!(
+                "{n:<10}{:>14.3}{:>14.3}{:>16.3}{:>14.3}",
+                x.rms_error_pct, x.peak_error_pct, x.standing_rms_error_pct, x.max_command_v
+            );
+        }
+        println!(
+            "reference commercial system: 2.2 % RMS, 7.2 % peak; aim: below 1 % RMS and 3 % peak"
+        );
+    }
+    Ok(())
+}
+
+/// Runs the service. `probe` (bench) gets the session to attach a subscriber.
+fn serve(
+    cfg: Config,
+    duration_s: Option<f64>,
+    probe: Option<tokio::sync::oneshot::Sender<Arc<Shared>>>,
+) -> Result<()> {
+    let cfg = Arc::new(cfg);
+    // mlockall is process-wide: ask before threads and buffers exist.
+    let memory_locked = if cfg.loop_.lock_memory {
+        Some(rt::lock_memory())
+    } else {
+        None
+    };
+    let dt = cfg.loop_.dt_s();
+    let ctl = bus::build_controller(
+        &cfg,
+        cfg.controller.kind,
+        &cfg.controller.twodof,
+        &cfg.controller.pid,
+    )
+    .context("designing the controller")?;
+    let switch = Arc::new(PatientSwitch::default());
+    switch.set(cfg.patient.mode);
+    let sea = SimulatedSea::new(&cfg.plant, cfg.sea, cfg.patient, switch.clone(), dt)?;
+    let ecfg = EngineConfig {
+        dt_s: dt,
+        limits: cfg.limits,
+        heartbeat_timeout_s: cfg.loop_.heartbeat_timeout_s,
+        unloaded_threshold_n: cfg.loop_.unloaded_threshold_n,
+        initial_setpoint_n: cfg.loop_.initial_setpoint_n,
+    };
+    let kind = if cfg.controller.kind == bws_config::ControllerKind::Pid {
+        ControllerKind::Pid
+    } else {
+        ControllerKind::TwoDof
+    };
+    let engine = LoopEngine::new(sea, ctl, kind, ecfg);
+    let shared = Arc::new(Shared::new(cfg.loop_.queue_capacity));
+
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let session = bws_bus::open(&cfg.zenoh).await?;
+        let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+        let (ready_tx, ready_rx) = tokio::sync::oneshot::channel();
+        let req = RtRequest { fifo_priority: cfg.loop_.sched_fifo_priority, cpu: cfg.loop_.cpu_affinity, memory_locked };
+        let server = tokio::spawn(bus::serve(session.clone(), cfg.clone(), shared.clone(), switch, done_rx, ready_tx));
+        ready_rx.await.map_err(|_| anyhow!("the Zenoh side failed before it was ready"))?;
+        let handle = runner::spawn(engine, shared.clone(), cfg.loop_.rate_hz, req)?;
+        while !shared.running.load(Acquire) {
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        let grant = shared.grant.get().cloned().unwrap_or_default();
+        for r in &grant.refused {
+            eprintln!("bws-control-loop: real-time request refused: {r}");
+        }
+        let ready = serde_json::json!({
+            "event": "ready", "service": "control-loop", "unit": cfg.loop_.unit, "rate_hz": cfg.loop_.rate_hz,
+            "listen": cfg.zenoh.listen, "controller": kind.name(), "rt": grant, "pid": std::process::id(),
+        });
+        println!("{ready}");
+        let _ = std::io::stdout().flush();
+        if let Some(p) = probe {
+            let _ = p.send(shared.clone());
+        }
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+        let limit = async {
+            match duration_s {
+                Some(s) => tokio::time::sleep(Duration::from_secs_f64(s)).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => eprintln!("bws-control-loop: SIGINT, holding and stopping"),
+            _ = term.recv() => eprintln!("bws-control-loop: SIGTERM, holding and stopping"),
+            _ = limit => {}
+        }
+        shared.stop.store(true, Release);
+        tokio::task::spawn_blocking(move || handle.join()).await?.map_err(|_| anyhow!("the real-time thread panicked"))?;
+        let _ = done_tx.send(());
+        server.await??;
+        session.close().await.map_err(|e| anyhow!("{e}"))?;
+        Ok::<_, anyhow::Error>(())
+    })
+}
+
+fn bench(cfg: Config, b: &BenchArgs) -> Result<()> {
+    let zcfg = cfg.zenoh.clone();
+    let unit = cfg.loop_.unit.clone();
+    let rate = cfg.loop_.rate_hz;
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    let seconds = b.seconds;
+    let service = std::thread::spawn(move || serve(cfg, Some(seconds), Some(tx)));
+    // A subscriber in its own session, connected over loopback TCP like a viewer would be.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let (received, shared) = rt.block_on(async move {
+        let shared = rx.await.map_err(|_| anyhow!("service failed to start"))?;
+        let sub_cfg = bws_config::ZenohConfig {
+            mode: "peer".into(),
+            listen: vec![],
+            connect: zcfg.listen.clone(),
+            multicast_scouting: false,
+        };
+        let session = bws_bus::open(&sub_cfg).await?;
+        let count = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let c = count.clone();
+        let _sub = session
+            .declare_subscriber(bws_messages::keys::samples(&unit))
+            .callback(move |s| {
+                if let Ok(batch) =
+                    bws_messages::decode::<bws_messages::SampleBatch>(&s.payload().to_bytes())
+                {
+                    c.fetch_add(batch.samples.len() as u64, Relaxed);
+                }
+            })
+            .await
+            .map_err(|e| anyhow!("{e}"))?;
+        let cpu0 = rt::process_cpu_ns();
+        let t0 = std::time::Instant::now();
+        let mut rss_max = 0;
+        while !shared.stop.load(Acquire) {
+            rss_max = rss_max.max(rt::rss_bytes());
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        let cpu = (rt::process_cpu_ns() - cpu0) as f64 / t0.elapsed().as_nanos() as f64;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        Ok::<_, anyhow::Error>(((count.load(Relaxed), cpu, rss_max), shared))
+    })?;
+    service
+        .join()
+        .map_err(|_| anyhow!("service thread panicked"))??;
+    let (received, cpu_share, rss) = received;
+    let cfg2 = bws_config::default_config()?;
+    let mut st = bus::stats(&shared, &cfg2);
+    st.rate_hz = rate;
+    let out = serde_json::json!({
+        "rate_hz": rate, "seconds": b.seconds, "periods": st.periods,
+        "period_error_p50_us": st.period_error_p50_us, "period_error_p99_us": st.period_error_p99_us,
+        "period_error_max_us": st.period_error_max_us, "lateness_p50_us": st.lateness_p50_us,
+        "lateness_p99_us": st.lateness_p99_us, "lateness_max_us": st.lateness_max_us, "overruns": st.overruns,
+        "dropped_samples": st.dropped_samples, "samples_received_by_subscriber": received,
+        "step_cpu_mean_ns": st.step_cpu_mean_ns, "step_cpu_max_ns": st.step_cpu_max_ns,
+        "process_cpu_share_of_one_core": cpu_share, "rss_max_bytes": rss, "rt": st.rt,
+    });
+    if b.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    }
+    Ok(())
+}

@@ -503,7 +503,10 @@ impl RawConfig {
             return Err(invalid(
                 "controller.u_max_v",
                 controller.u_max_v,
-                format!("must not exceed limits.max_command_v = {}", limits.max_command_v),
+                format!(
+                    "must not exceed limits.max_command_v = {}",
+                    limits.max_command_v
+                ),
             ));
         }
         Ok(Config {
@@ -599,12 +602,28 @@ mod tests {
             ),
             ("rate_hz = 1000", "rate_hz = 50", "loop.rate_hz"),
             ("unit = \"bws1\"", "unit = \"a/b\"", "loop.unit"),
-            ("max_command_v = 10.0", "max_command_v = 24.0", "limits.max_command_v"),
-            ("max_setpoint_n = 800.0", "max_setpoint_n = 950.0", "limits.max_setpoint_n"),
+            (
+                "max_command_v = 10.0",
+                "max_command_v = 24.0",
+                "limits.max_command_v",
+            ),
+            (
+                "max_setpoint_n = 800.0",
+                "max_setpoint_n = 950.0",
+                "limits.max_setpoint_n",
+            ),
             ("mode = \"standing\"", "mode = \"running\"", "patient.mode"),
-            ("listen = [\"tcp/127.0.0.1:7447\"]", "listen = [\"127.0.0.1\"]", "zenoh.listen"),
+            (
+                "listen = [\"tcp/127.0.0.1:7447\"]",
+                "listen = [\"127.0.0.1\"]",
+                "zenoh.listen",
+            ),
             ("mode = \"peer\"", "mode = \"client\"", "zenoh.connect"),
-            ("sched_fifo_priority = 80", "sched_fifo_priority = 100", "loop.sched_fifo_priority"),
+            (
+                "sched_fifo_priority = 80",
+                "sched_fifo_priority = 100",
+                "loop.sched_fifo_priority",
+            ),
             ("u_max_v = 10.0", "u_max_v = 12.0", "controller.u_max_v"),
         ] {
             let e = with(from, to).expect_err(key);

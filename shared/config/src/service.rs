@@ -164,7 +164,12 @@ pub struct ZenohConfig {
 
 /// Checks a Zenoh endpoint's form (`proto/host:port`).
 pub fn check_endpoint(key: &str, ep: &str) -> Result<(), ConfigError> {
-    let ok = ep.split_once('/').is_some_and(|(proto, addr)| !proto.is_empty() && addr.rsplit_once(':').is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok()));
+    let ok = ep.split_once('/').is_some_and(|(proto, addr)| {
+        !proto.is_empty()
+            && addr
+                .rsplit_once(':')
+                .is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok())
+    });
     if ok {
         Ok(())
     } else {
@@ -173,27 +178,56 @@ pub fn check_endpoint(key: &str, ep: &str) -> Result<(), ConfigError> {
 }
 
 pub(crate) fn validate_loop(l: &RawLoop) -> Result<LoopConfig, ConfigError> {
-    if l.unit.is_empty() || !l.unit.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
-        return Err(invalid("loop.unit", &l.unit, "must be non-empty ASCII letters, digits, '-' or '_' (it is a Zenoh key chunk)"));
+    if l.unit.is_empty()
+        || !l
+            .unit
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        return Err(invalid(
+            "loop.unit",
+            &l.unit,
+            "must be non-empty ASCII letters, digits, '-' or '_' (it is a Zenoh key chunk)",
+        ));
     }
     let rate = pos("loop.rate_hz", l.rate_hz)?;
     if !(100.0..=20_000.0).contains(&rate) {
         return Err(invalid("loop.rate_hz", rate, "must be within 100..=20000"));
     }
     if !(1..=1000).contains(&l.batch_max_samples) {
-        return Err(invalid("loop.batch_max_samples", l.batch_max_samples, "must be within 1..=1000"));
+        return Err(invalid(
+            "loop.batch_max_samples",
+            l.batch_max_samples,
+            "must be within 1..=1000",
+        ));
     }
     if !(1..=1000).contains(&l.drain_period_ms) {
-        return Err(invalid("loop.drain_period_ms", l.drain_period_ms, "must be within 1..=1000"));
+        return Err(invalid(
+            "loop.drain_period_ms",
+            l.drain_period_ms,
+            "must be within 1..=1000",
+        ));
     }
     if !(64..=1 << 22).contains(&l.queue_capacity) {
-        return Err(invalid("loop.queue_capacity", l.queue_capacity, "must be within 64..=4194304"));
+        return Err(invalid(
+            "loop.queue_capacity",
+            l.queue_capacity,
+            "must be within 64..=4194304",
+        ));
     }
     if !(0..=99).contains(&l.sched_fifo_priority) {
-        return Err(invalid("loop.sched_fifo_priority", l.sched_fifo_priority, "must be 0 (off) or 1..=99"));
+        return Err(invalid(
+            "loop.sched_fifo_priority",
+            l.sched_fifo_priority,
+            "must be 0 (off) or 1..=99",
+        ));
     }
     if l.cpu_affinity < -1 {
-        return Err(invalid("loop.cpu_affinity", l.cpu_affinity, "must be -1 (off) or a CPU index"));
+        return Err(invalid(
+            "loop.cpu_affinity",
+            l.cpu_affinity,
+            "must be -1 (off) or a CPU index",
+        ));
     }
     Ok(LoopConfig {
         unit: l.unit.clone(),
@@ -213,22 +247,44 @@ pub(crate) fn validate_loop(l: &RawLoop) -> Result<LoopConfig, ConfigError> {
 pub(crate) fn validate_limits(l: &RawLimits) -> Result<Limits, ConfigError> {
     let v = pos("limits.max_command_v", l.max_command_v)?;
     if v > SERVO_INPUT_LIMIT_V {
-        return Err(invalid("limits.max_command_v", v, format!("must be <= {SERVO_INPUT_LIMIT_V} V, the servo's input range")));
+        return Err(invalid(
+            "limits.max_command_v",
+            v,
+            format!("must be <= {SERVO_INPUT_LIMIT_V} V, the servo's input range"),
+        ));
     }
     let lo = crate::fin("limits.min_plausible_n", l.min_plausible_n)?;
     let hi = pos("limits.max_plausible_n", l.max_plausible_n)?;
     if lo >= hi {
-        return Err(invalid("limits.min_plausible_n", lo, "must be below limits.max_plausible_n"));
+        return Err(invalid(
+            "limits.min_plausible_n",
+            lo,
+            "must be below limits.max_plausible_n",
+        ));
     }
     let fmax = pos("limits.max_force_n", l.max_force_n)?;
     if fmax > hi {
-        return Err(invalid("limits.max_force_n", fmax, "must not exceed limits.max_plausible_n"));
+        return Err(invalid(
+            "limits.max_force_n",
+            fmax,
+            "must not exceed limits.max_plausible_n",
+        ));
     }
     let smax = pos("limits.max_setpoint_n", l.max_setpoint_n)?;
     if smax >= fmax {
-        return Err(invalid("limits.max_setpoint_n", smax, "must be below limits.max_force_n"));
+        return Err(invalid(
+            "limits.max_setpoint_n",
+            smax,
+            "must be below limits.max_force_n",
+        ));
     }
-    Ok(Limits { max_command_v: v, max_force_n: fmax, min_plausible_n: lo, max_plausible_n: hi, max_setpoint_n: smax })
+    Ok(Limits {
+        max_command_v: v,
+        max_force_n: fmax,
+        min_plausible_n: lo,
+        max_plausible_n: hi,
+        max_setpoint_n: smax,
+    })
 }
 
 pub(crate) fn validate_sea(s: &RawSea) -> Result<SeaSimConfig, ConfigError> {
@@ -250,7 +306,11 @@ pub(crate) fn validate_patient(p: &RawPatient) -> Result<PatientConfig, ConfigEr
 
 pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohConfig, ConfigError> {
     if z.mode != "peer" && z.mode != "client" {
-        return Err(invalid("zenoh.mode", &z.mode, "must be \"peer\" or \"client\""));
+        return Err(invalid(
+            "zenoh.mode",
+            &z.mode,
+            "must be \"peer\" or \"client\"",
+        ));
     }
     for ep in &z.listen {
         check_endpoint("zenoh.listen", ep)?;
@@ -259,7 +319,16 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohConfig, ConfigError> {
         check_endpoint("zenoh.connect", ep)?;
     }
     if z.mode == "client" && z.connect.is_empty() {
-        return Err(invalid("zenoh.connect", "[]", "client mode needs at least one router endpoint"));
+        return Err(invalid(
+            "zenoh.connect",
+            "[]",
+            "client mode needs at least one router endpoint",
+        ));
     }
-    Ok(ZenohConfig { mode: z.mode.clone(), listen: z.listen.clone(), connect: z.connect.clone(), multicast_scouting: z.multicast_scouting })
+    Ok(ZenohConfig {
+        mode: z.mode.clone(),
+        listen: z.listen.clone(),
+        connect: z.connect.clone(),
+        multicast_scouting: z.multicast_scouting,
+    })
 }

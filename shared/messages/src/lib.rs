@@ -1,1 +1,324 @@
-//! msgs
+//! # bws-messages: the wire protocol between bws services
+//!
+//! Plain serde structs, encoded as JSON so that any Zenoh client in any language can read and
+//! write them, each carrying [`PROTOCOL_VERSION`]. No library types (nalgebra, zenoh) appear
+//! here. Key expressions are built by [`keys`]; all start with `bws/<unit>/`.
+//!
+//! | key | direction | payload |
+//! |---|---|---|
+//! | `bws/<unit>/loop/samples` | control loop → all | [`SampleBatch`] |
+//! | `bws/<unit>/loop/stats` | control loop → all, ~1 Hz | [`LoopStats`] |
+//! | `bws/<unit>/loop/setpoint` | supervisor → control loop | [`Setpoint`] |
+//! | `bws/<unit>/supervisor/heartbeat` | supervisor → control loop | [`Heartbeat`] |
+//! | `bws/<unit>/loop/controller` | queryable of the control loop | [`ControllerRequest`] → [`ControllerReply`] |
+//! | `bws/<unit>/sim/patient` | any → simulated SEA | [`PatientCommand`] |
+
+use serde::{Deserialize, Serialize};
+
+/// Version of every payload in this crate; receivers reject other versions.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Key expressions.
+pub mod keys {
+    /// Batches of control-loop samples.
+    pub fn samples(unit: &str) -> String {
+        format!("bws/{unit}/loop/samples")
+    }
+    /// Loop timing statistics.
+    pub fn stats(unit: &str) -> String {
+        format!("bws/{unit}/loop/stats")
+    }
+    /// The control loop's force setpoint (written only by the supervisor).
+    pub fn setpoint(unit: &str) -> String {
+        format!("bws/{unit}/loop/setpoint")
+    }
+    /// The supervisor's heartbeat.
+    pub fn heartbeat(unit: &str) -> String {
+        format!("bws/{unit}/supervisor/heartbeat")
+    }
+    /// Controller change requests (queryable).
+    pub fn controller(unit: &str) -> String {
+        format!("bws/{unit}/loop/controller")
+    }
+    /// Simulated patient motion (simulated hardware only).
+    pub fn patient(unit: &str) -> String {
+        format!("bws/{unit}/sim/patient")
+    }
+}
+
+/// Bits of [`Sample::flags`].
+pub mod flags {
+    /// No supervisor heartbeat within the timeout: the loop holds the last setpoint.
+    pub const SUPERVISOR_LOST: u32 = 1 << 0;
+    /// A non-finite or implausible force reading: the motor is stopped (0 V).
+    pub const SENSOR_FAULT: u32 = 1 << 1;
+    /// The measured force exceeded `limits.max_force_n`: the motor is stopped (0 V).
+    pub const FORCE_LIMIT: u32 = 1 << 2;
+    /// The command was clipped by the actuator limit in this sample.
+    pub const SATURATED: u32 = 1 << 3;
+    /// The hardware reports a fault of its own.
+    pub const HARDWARE_FAULT: u32 = 1 << 4;
+    /// The loop is shutting down (last samples of a run).
+    pub const SHUTDOWN: u32 = 1 << 5;
+    /// The setpoint was above `limits.max_setpoint_n` and was ignored.
+    pub const SETPOINT_REJECTED: u32 = 1 << 6;
+    /// Names of the set bits, for logs and tests.
+    pub fn names(bits: u32) -> Vec<&'static str> {
+        let all = [
+            (SUPERVISOR_LOST, "supervisor_lost"),
+            (SENSOR_FAULT, "sensor_fault"),
+            (FORCE_LIMIT, "force_limit"),
+            (SATURATED, "saturated"),
+            (HARDWARE_FAULT, "hardware_fault"),
+            (SHUTDOWN, "shutdown"),
+            (SETPOINT_REJECTED, "setpoint_rejected"),
+        ];
+        all.iter()
+            .filter(|(b, _)| bits & b != 0)
+            .map(|(_, n)| *n)
+            .collect()
+    }
+}
+
+/// What the control loop is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LoopState {
+    /// Tracking the supervisor's setpoint.
+    Tracking,
+    /// Supervisor lost: holding the last accepted setpoint.
+    Holding,
+    /// Motor stopped at 0 V (the winch holds the cable) after a sensor or force fault.
+    MotorStopped,
+    /// Shutting down: motor at 0 V, final samples.
+    Shutdown,
+}
+
+/// One control period.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    /// Sequence number, consecutive from 0 at loop start.
+    pub seq: u64,
+    /// Loop time, s since loop start (the deadline of this period).
+    pub t_s: f64,
+    /// Force reference the controller tracked, N.
+    pub reference_n: f64,
+    /// Measured cable force, N.
+    pub force_n: f64,
+    /// Command sent to the servo, V.
+    pub command_v: f64,
+    /// `reference_n - force_n`, N.
+    pub error_n: f64,
+    /// Loop state.
+    pub state: LoopState,
+    /// [`flags`] bits.
+    pub flags: u32,
+}
+
+/// A batch of consecutive samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SampleBatch {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// Unit name.
+    pub unit: String,
+    /// Samples dropped so far because the publisher fell behind (cumulative).
+    pub dropped_total: u64,
+    /// The samples, in sequence order.
+    pub samples: Vec<Sample>,
+}
+
+/// What the operating system granted the real-time thread.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct RtGrant {
+    /// SCHED_FIFO priority granted (0 = normal scheduling).
+    pub fifo_priority: i32,
+    /// CPU the thread is pinned to, if any.
+    pub cpu: Option<usize>,
+    /// Memory locked with mlockall.
+    pub memory_locked: bool,
+    /// What was asked for and refused, in words.
+    pub refused: Vec<String>,
+}
+
+/// Loop statistics since start.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LoopStats {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// Unit name.
+    pub unit: String,
+    /// Loop time of this report, s.
+    pub t_s: f64,
+    /// Configured rate, Hz.
+    pub rate_hz: f64,
+    /// Periods run.
+    pub periods: u64,
+    /// Mean measured period, µs.
+    pub period_mean_us: f64,
+    /// Median |period - nominal|, µs.
+    pub period_error_p50_us: f64,
+    /// 99th percentile |period - nominal|, µs.
+    pub period_error_p99_us: f64,
+    /// Largest |period - nominal|, µs.
+    pub period_error_max_us: f64,
+    /// Median wake-up lateness after the deadline, µs.
+    pub lateness_p50_us: f64,
+    /// 99th percentile lateness, µs.
+    pub lateness_p99_us: f64,
+    /// Largest lateness, µs.
+    pub lateness_max_us: f64,
+    /// Periods whose deadline had already passed when the previous one finished.
+    pub overruns: u64,
+    /// Samples dropped because the publisher fell behind.
+    pub dropped_samples: u64,
+    /// Mean thread CPU time per step, ns.
+    pub step_cpu_mean_ns: f64,
+    /// Largest thread CPU time per step, ns.
+    pub step_cpu_max_ns: f64,
+    /// Setpoints applied.
+    pub setpoints_accepted: u64,
+    /// Setpoints ignored as stale, duplicate, out of order or out of limits.
+    pub setpoints_ignored: u64,
+    /// Real-time grant.
+    pub rt: RtGrant,
+    /// Current flags.
+    pub flags: u32,
+    /// Current state.
+    pub state: LoopState,
+    /// Active controller ("twodof" or "pid").
+    pub controller: String,
+}
+
+/// A force setpoint from the supervisor.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Setpoint {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// Strictly increasing; anything not above the last accepted one is ignored.
+    pub seq: u64,
+    /// Force, N.
+    pub force_n: f64,
+}
+
+/// The supervisor's heartbeat.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Heartbeat {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// Increasing counter.
+    pub seq: u64,
+}
+
+/// A request to change the active controller (accepted only while unloaded).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerRequest {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// "twodof" or "pid".
+    pub kind: String,
+    /// 2-DOF weights (kind = "twodof").
+    pub rho: Option<f64>,
+    /// 2-DOF disturbance weight.
+    pub lambda: Option<f64>,
+    /// 2-DOF noise weight.
+    pub kappa: Option<f64>,
+    /// PID gains (kind = "pid").
+    pub kp: Option<f64>,
+    /// Integral gain.
+    pub ki: Option<f64>,
+    /// Derivative gain.
+    pub kd: Option<f64>,
+    /// Derivative filter, rad/s.
+    pub n_rad_s: Option<f64>,
+}
+
+/// The control loop's answer to a [`ControllerRequest`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControllerReply {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// Whether the new controller now runs.
+    pub accepted: bool,
+    /// Machine-readable reason when refused (`supporting_patient`, `invalid_parameters`, ...).
+    pub reason: Option<String>,
+    /// Human sentence.
+    pub message: String,
+}
+
+/// Simulated patient motion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PatientCommand {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// "standing" or "walking".
+    pub mode: String,
+}
+
+/// Decodes a JSON payload and checks its version.
+pub fn decode<T: for<'de> Deserialize<'de> + Versioned>(bytes: &[u8]) -> Result<T, String> {
+    let v: T = serde_json::from_slice(bytes).map_err(|e| format!("malformed payload: {e}"))?;
+    if v.version() != PROTOCOL_VERSION {
+        return Err(format!(
+            "protocol version {} is not the supported {PROTOCOL_VERSION}",
+            v.version()
+        ));
+    }
+    Ok(v)
+}
+
+/// Encodes a payload as JSON.
+pub fn encode<T: Serialize>(v: &T) -> Vec<u8> {
+    serde_json::to_vec(v).unwrap_or_default()
+}
+
+/// Payloads with a protocol version.
+pub trait Versioned {
+    /// The payload's version field.
+    fn version(&self) -> u32;
+}
+
+macro_rules! versioned {
+    ($($t:ty),*) => { $(impl Versioned for $t { fn version(&self) -> u32 { self.version } })* };
+}
+versioned!(
+    SampleBatch,
+    LoopStats,
+    Setpoint,
+    Heartbeat,
+    ControllerRequest,
+    ControllerReply,
+    PatientCommand
+);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_version_check() {
+        let s = Setpoint {
+            version: PROTOCOL_VERSION,
+            seq: 3,
+            force_n: 220.5,
+        };
+        let back: Setpoint = decode(&encode(&s)).expect("decode");
+        assert_eq!(back, s);
+        let old = br#"{"version":0,"seq":1,"force_n":1.0}"#;
+        assert!(decode::<Setpoint>(old)
+            .expect_err("version")
+            .contains("version"));
+        assert!(decode::<Setpoint>(b"{")
+            .expect_err("malformed")
+            .contains("malformed"));
+        assert_eq!(keys::samples("u1"), "bws/u1/loop/samples");
+        assert_eq!(
+            flags::names(flags::SENSOR_FAULT | flags::SATURATED),
+            vec!["sensor_fault", "saturated"]
+        );
+        let json = serde_json::to_string(&LoopState::MotorStopped).expect("json");
+        assert_eq!(json, "\"motor_stopped\"");
+    }
+}

@@ -1,0 +1,315 @@
+//! The async side of the control-loop service: Zenoh publishers, subscribers and the
+//! controller queryable, exchanging data with the real-time thread through [`Shared`].
+//!
+//! The drain task takes samples from the lock-free queue every `drain_period_ms` and publishes
+//! them in batches; statistics go out about once a second. Malformed or wrong-version messages
+//! are counted as ignored and logged, never applied.
+
+use crate::engine::{ControllerKind, SwapRefusal};
+use crate::runner::{state_from_u8, Shared, Swap};
+use crate::sim_sea::PatientSwitch;
+use anyhow::{anyhow, Result};
+use bws_config::{Config, PatientMode};
+use bws_messages::{
+    decode, encode, keys, ControllerReply, ControllerRequest, Heartbeat, LoopStats, PatientCommand,
+    SampleBatch, Setpoint, PROTOCOL_VERSION,
+};
+use std::sync::atomic::Ordering::*;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Builds the real-time controller the configuration asks for, at the loop's rate.
+pub fn build_controller(
+    cfg: &Config,
+    kind: bws_config::ControllerKind,
+    twodof: &bws_config::TwoDofConfig,
+    pid: &bws_control::PidParams,
+) -> Result<bws_control::DiscreteController> {
+    let plant = cfg.plant.plant()?;
+    let ctl = bws_config::build_controller(kind, twodof, pid, &plant)?;
+    let lim = cfg.controller.u_max_v.min(cfg.limits.max_command_v);
+    let d = ctl.discretize(cfg.loop_.dt_s(), cfg.controller.discretization)?;
+    let a = bws_control::analysis::analyze_discrete_poles(
+        &plant,
+        &d,
+        cfg.controller.computation_delay,
+    )?;
+    if let Some(p) = a
+        .iter()
+        .find(|&&p| !bws_control::tf::delta_is_stable(p, cfg.loop_.dt_s()))
+    {
+        return Err(anyhow!(
+            "the sampled loop at {} Hz would be unstable (pole at delta = {p})",
+            cfg.loop_.rate_hz
+        ));
+    }
+    Ok(d.realize(-lim, lim)?)
+}
+
+/// Maps the request to validated parameters and a controller.
+fn controller_from_request(
+    cfg: &Config,
+    r: &ControllerRequest,
+) -> Result<(bws_control::DiscreteController, ControllerKind)> {
+    let kind = bws_config::ControllerKind::parse("kind", &r.kind).map_err(|e| anyhow!("{e}"))?;
+    let w = cfg.controller.twodof.weights;
+    let twodof = bws_config::TwoDofConfig {
+        weights: bws_config::validate_weights(
+            "controller",
+            r.rho.unwrap_or(w.rho),
+            r.lambda.unwrap_or(w.lambda),
+            r.kappa.unwrap_or(w.kappa),
+        )
+        .map_err(|e| anyhow!("{e}"))?,
+        anti_windup: cfg.controller.twodof.anti_windup,
+    };
+    let p = cfg.controller.pid;
+    let pid = bws_config::validate_pid(
+        "controller",
+        r.kp.unwrap_or(p.kp),
+        r.ki.unwrap_or(p.ki),
+        r.kd.unwrap_or(p.kd),
+        r.n_rad_s.unwrap_or(p.n_rad_s),
+        p.tracking_time_s,
+    )
+    .map_err(|e| anyhow!("{e}"))?;
+    let c = build_controller(cfg, kind, &twodof, &pid)?;
+    Ok((
+        c,
+        if kind == bws_config::ControllerKind::Pid {
+            ControllerKind::Pid
+        } else {
+            ControllerKind::TwoDof
+        },
+    ))
+}
+
+fn reply(accepted: bool, reason: Option<&str>, message: String) -> Vec<u8> {
+    encode(&ControllerReply {
+        version: PROTOCOL_VERSION,
+        accepted,
+        reason: reason.map(String::from),
+        message,
+    })
+}
+
+/// Loop statistics now.
+pub fn stats(shared: &Shared, cfg: &Config) -> LoopStats {
+    let t = &shared.timing;
+    LoopStats {
+        version: PROTOCOL_VERSION,
+        unit: cfg.loop_.unit.clone(),
+        t_s: shared.now_ns() as f64 * 1e-9,
+        rate_hz: cfg.loop_.rate_hz,
+        periods: shared.periods.load(Relaxed),
+        period_mean_us: t.period_mean_us(),
+        period_error_p50_us: t.period_error.quantile_us(0.5),
+        period_error_p99_us: t.period_error.quantile_us(0.99),
+        period_error_max_us: t.period_error.max_ns() as f64 / 1000.0,
+        lateness_p50_us: t.lateness.quantile_us(0.5),
+        lateness_p99_us: t.lateness.quantile_us(0.99),
+        lateness_max_us: t.lateness.max_ns() as f64 / 1000.0,
+        overruns: t.overruns.load(Relaxed),
+        dropped_samples: shared.dropped.load(Relaxed),
+        step_cpu_mean_ns: t.step_cpu.mean_ns(),
+        step_cpu_max_ns: t.step_cpu.max_ns() as f64,
+        setpoints_accepted: shared.setpoints_accepted.load(Relaxed),
+        setpoints_ignored: shared.setpoints_ignored.load(Relaxed)
+            + shared.setpoints_overflow.load(Relaxed),
+        rt: shared.grant.get().cloned().unwrap_or_default(),
+        flags: shared.flags.load(Relaxed),
+        state: state_from_u8(shared.state.load(Relaxed)),
+        controller: if shared.controller.load(Relaxed) == 1 {
+            "pid".into()
+        } else {
+            "twodof".into()
+        },
+    }
+}
+
+/// Declares everything and runs until `shared.stop` is set and the loop thread has finished
+/// (`loop_done` resolves), then publishes the remaining samples and final statistics.
+pub async fn serve(
+    session: zenoh::Session,
+    cfg: Arc<Config>,
+    shared: Arc<Shared>,
+    patient: Arc<PatientSwitch>,
+    mut loop_done: tokio::sync::oneshot::Receiver<()>,
+    ready: tokio::sync::oneshot::Sender<()>,
+) -> Result<()> {
+    let unit = cfg.loop_.unit.clone();
+    let samples_pub = session
+        .declare_publisher(keys::samples(&unit))
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let stats_pub = session
+        .declare_publisher(keys::stats(&unit))
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+
+    let sh = shared.clone();
+    let _sp_sub = session
+        .declare_subscriber(keys::setpoint(&unit))
+        .callback(move |s| match decode::<Setpoint>(&s.payload().to_bytes()) {
+            Ok(sp) => {
+                if sh.setpoints.push(sp).is_err() {
+                    sh.setpoints_overflow.fetch_add(1, Relaxed);
+                }
+            }
+            Err(e) => {
+                sh.setpoints_overflow.fetch_add(1, Relaxed);
+                eprintln!("control-loop: ignored setpoint: {e}");
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let sh = shared.clone();
+    let _hb_sub = session
+        .declare_subscriber(keys::heartbeat(&unit))
+        .callback(move |s| {
+            if decode::<Heartbeat>(&s.payload().to_bytes()).is_ok() {
+                sh.heartbeat();
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let _patient_sub = session
+        .declare_subscriber(keys::patient(&unit))
+        .callback(
+            move |s| match decode::<PatientCommand>(&s.payload().to_bytes()) {
+                Ok(p) => match PatientMode::parse("mode", &p.mode) {
+                    Ok(m) => patient.set(m),
+                    Err(e) => eprintln!("control-loop: ignored patient command: {e}"),
+                },
+                Err(e) => eprintln!("control-loop: ignored patient command: {e}"),
+            },
+        )
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let sh = shared.clone();
+    let _reset_sub = session
+        .declare_subscriber(format!("bws/{unit}/loop/reset"))
+        .callback(move |_| sh.reset.store(true, Release))
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let queryable = session
+        .declare_queryable(keys::controller(&unit))
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let (qcfg, qshared) = (cfg.clone(), shared.clone());
+    let qkey = keys::controller(&unit);
+    tokio::spawn(async move {
+        let mut next_id = 1u64;
+        while let Ok(q) = queryable.recv_async().await {
+            let body = q
+                .payload()
+                .map(|p| p.to_bytes().to_vec())
+                .unwrap_or_default();
+            let answer = match decode::<ControllerRequest>(&body) {
+                Err(e) => reply(false, Some("malformed_request"), e),
+                Ok(req) => match controller_from_request(&qcfg, &req) {
+                    Err(e) => reply(false, Some("invalid_parameters"), format!("{e:#}")),
+                    Ok((ctl, kind)) => {
+                        let id = next_id;
+                        next_id += 1;
+                        if qshared
+                            .swaps
+                            .push(Swap {
+                                id,
+                                controller: ctl,
+                                kind,
+                            })
+                            .is_err()
+                        {
+                            reply(
+                                false,
+                                Some("busy"),
+                                "another controller change is in progress".into(),
+                            )
+                        } else {
+                            let mut result = None;
+                            for _ in 0..500 {
+                                if let Some((rid, r)) = qshared.swap_results.pop() {
+                                    if rid == id {
+                                        result = Some(r);
+                                        break;
+                                    }
+                                }
+                                tokio::time::sleep(Duration::from_millis(1)).await;
+                            }
+                            match result {
+                                Some(Ok(())) => reply(true, None, format!("now running {}", kind.name())),
+                                Some(Err(SwapRefusal::SupportingPatient)) => reply(
+                                    false,
+                                    Some("supporting_patient"),
+                                    format!(
+                                        "the unit is supporting a patient (setpoint or force above loop.unloaded_threshold_n = {} N): unload first",
+                                        qcfg.loop_.unloaded_threshold_n
+                                    ),
+                                ),
+                                Some(Err(SwapRefusal::WrongSampleTime)) => {
+                                    reply(false, Some("wrong_sample_time"), "controller sample time differs from the loop's".into())
+                                }
+                                None => reply(false, Some("loop_not_answering"), "the real-time loop did not answer within 500 ms".into()),
+                            }
+                        }
+                    }
+                },
+            };
+            if let Err(e) = q.reply(qkey.clone(), answer).await {
+                eprintln!("control-loop: controller reply failed: {e}");
+            }
+        }
+    });
+    let _ = ready.send(());
+
+    let drain = Duration::from_millis(cfg.loop_.drain_period_ms);
+    let max = cfg.loop_.batch_max_samples;
+    let mut last_stats = tokio::time::Instant::now();
+    let mut batch = Vec::with_capacity(max);
+    let mut finished = false;
+    loop {
+        if !finished {
+            tokio::select! {
+                _ = tokio::time::sleep(drain) => {}
+                _ = &mut loop_done => { finished = true; }
+            }
+        }
+        while let Some(s) = shared.samples.pop() {
+            batch.push(s);
+            if batch.len() == max {
+                publish_batch(&samples_pub, &unit, &shared, &mut batch).await;
+            }
+        }
+        if !batch.is_empty() {
+            publish_batch(&samples_pub, &unit, &shared, &mut batch).await;
+        }
+        if finished || last_stats.elapsed() >= Duration::from_secs(1) {
+            last_stats = tokio::time::Instant::now();
+            if let Err(e) = stats_pub.put(encode(&stats(&shared, &cfg))).await {
+                eprintln!("control-loop: stats publish failed: {e}");
+            }
+        }
+        if finished {
+            break;
+        }
+    }
+    Ok(())
+}
+
+async fn publish_batch(
+    p: &zenoh::pubsub::Publisher<'_>,
+    unit: &str,
+    shared: &Shared,
+    batch: &mut Vec<bws_messages::Sample>,
+) {
+    let msg = SampleBatch {
+        version: PROTOCOL_VERSION,
+        unit: unit.to_string(),
+        dropped_total: shared.dropped.load(Relaxed),
+        samples: std::mem::take(batch),
+    };
+    if let Err(e) = p.put(encode(&msg)).await {
+        eprintln!("control-loop: sample publish failed: {e}");
+    }
+}

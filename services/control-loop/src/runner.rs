@@ -1,0 +1,346 @@
+//! The real-time thread: sleeps to absolute deadlines, runs one [`LoopEngine`] tick per
+//! period, and exchanges data with the async side only through [`Shared`]: bounded lock-free
+//! queues (crossbeam `ArrayQueue`, no allocation on push or pop) and atomics.
+//!
+//! When the publisher falls behind, samples are dropped and counted; the loop never waits.
+//! A deadline that has already passed when the previous period ends is an overrun: it is
+//! counted and the loop resynchronizes to the next future deadline instead of bursting.
+
+use crate::engine::{ControllerKind, LoopEngine, SwapRefusal};
+use crate::hardware::Hardware;
+use crate::rt;
+use crate::timing::Timing;
+use bws_control::DiscreteController;
+use bws_messages::{LoopState, RtGrant, Sample, Setpoint};
+use crossbeam_queue::ArrayQueue;
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicU8, Ordering::*};
+use std::sync::{Arc, OnceLock};
+
+/// A controller change request passed to the real-time thread.
+#[derive(Debug, Clone, Copy)]
+pub struct Swap {
+    /// Request id, echoed in the answer.
+    pub id: u64,
+    /// The new controller (designed and discretized on the async side).
+    pub controller: DiscreteController,
+    /// Its family.
+    pub kind: ControllerKind,
+}
+
+/// Everything shared between the real-time thread and the async side.
+pub struct Shared {
+    /// Loop epoch (CLOCK_MONOTONIC ns): `t = 0`.
+    pub epoch_ns: u64,
+    /// Set by the async side to stop the loop.
+    pub stop: AtomicBool,
+    /// Last heartbeat, ns since epoch; `u64::MAX` = never.
+    pub heartbeat_ns: AtomicU64,
+    /// Setpoints from the supervisor.
+    pub setpoints: ArrayQueue<Setpoint>,
+    /// Samples to publish.
+    pub samples: ArrayQueue<Sample>,
+    /// Samples dropped because `samples` was full.
+    pub dropped: AtomicU64,
+    /// Setpoints dropped because `setpoints` was full.
+    pub setpoints_overflow: AtomicU64,
+    /// Controller change requests and their answers.
+    pub swaps: ArrayQueue<Swap>,
+    /// Answers: (id, result).
+    pub swap_results: ArrayQueue<(u64, Result<(), SwapRefusal>)>,
+    /// Fault reset request.
+    pub reset: AtomicBool,
+    /// Timing statistics.
+    pub timing: Timing,
+    /// Counters mirrored from the engine for the statistics.
+    pub setpoints_accepted: AtomicU64,
+    /// Ignored setpoints (engine count plus queue overflow).
+    pub setpoints_ignored: AtomicU64,
+    /// Latest flags.
+    pub flags: AtomicU32,
+    /// Latest state (index into [`state_from_u8`]).
+    pub state: AtomicU8,
+    /// Active controller (0 twodof, 1 pid).
+    pub controller: AtomicU8,
+    /// Periods run.
+    pub periods: AtomicU64,
+    /// What the OS granted the thread (written once at start).
+    pub grant: OnceLock<RtGrant>,
+    /// Set when the thread has run its first period.
+    pub running: AtomicBool,
+}
+
+impl Shared {
+    /// Shared state with the given queue capacity.
+    pub fn new(queue_capacity: usize) -> Self {
+        Shared {
+            epoch_ns: rt::monotonic_ns(),
+            stop: AtomicBool::new(false),
+            heartbeat_ns: AtomicU64::new(u64::MAX),
+            setpoints: ArrayQueue::new(64),
+            samples: ArrayQueue::new(queue_capacity),
+            dropped: AtomicU64::new(0),
+            setpoints_overflow: AtomicU64::new(0),
+            swaps: ArrayQueue::new(4),
+            swap_results: ArrayQueue::new(4),
+            reset: AtomicBool::new(false),
+            timing: Timing::default(),
+            setpoints_accepted: AtomicU64::new(0),
+            setpoints_ignored: AtomicU64::new(0),
+            flags: AtomicU32::new(0),
+            state: AtomicU8::new(0),
+            controller: AtomicU8::new(0),
+            periods: AtomicU64::new(0),
+            grant: OnceLock::new(),
+            running: AtomicBool::new(false),
+        }
+    }
+
+    /// Now, ns since epoch.
+    pub fn now_ns(&self) -> u64 {
+        rt::monotonic_ns().saturating_sub(self.epoch_ns)
+    }
+
+    /// Records a heartbeat now.
+    pub fn heartbeat(&self) {
+        self.heartbeat_ns.store(self.now_ns(), Release);
+    }
+}
+
+/// Encodes a state for the atomic.
+pub fn state_to_u8(s: LoopState) -> u8 {
+    match s {
+        LoopState::Tracking => 0,
+        LoopState::Holding => 1,
+        LoopState::MotorStopped => 2,
+        LoopState::Shutdown => 3,
+    }
+}
+
+/// Decodes the atomic state.
+pub fn state_from_u8(v: u8) -> LoopState {
+    match v {
+        0 => LoopState::Tracking,
+        1 => LoopState::Holding,
+        2 => LoopState::MotorStopped,
+        _ => LoopState::Shutdown,
+    }
+}
+
+/// Real-time requests.
+#[derive(Debug, Clone)]
+pub struct RtRequest {
+    /// SCHED_FIFO priority, 0 = none.
+    pub fifo_priority: i32,
+    /// CPU to pin to.
+    pub cpu: Option<usize>,
+    /// Result of the process-wide mlockall, if asked for.
+    pub memory_locked: Option<Result<(), String>>,
+}
+
+/// Spawns the loop thread. It runs until `shared.stop`, then runs one final shutdown tick
+/// (0 V, SHUTDOWN flag) and returns.
+pub fn spawn<H: Hardware + 'static>(
+    mut engine: LoopEngine<H>,
+    shared: Arc<Shared>,
+    rate_hz: f64,
+    req: RtRequest,
+) -> std::io::Result<std::thread::JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name("bws-rt-loop".into())
+        .spawn(move || {
+            let grant = rt::apply_to_current_thread(req.fifo_priority, req.cpu, req.memory_locked);
+            let _ = shared.grant.set(grant);
+            run(&mut engine, &shared, rate_hz);
+        })
+}
+
+fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
+    let period_ns = (1e9 / rate_hz).round() as u64;
+    let dt_s = period_ns as f64 * 1e-9;
+    let mut k: u64 = 0;
+    let mut deadline = shared.epoch_ns + period_ns;
+    let mut prev_wake: Option<u64> = None;
+    let timeout_guard = |hb: u64, now: u64| {
+        if hb == u64::MAX {
+            None
+        } else {
+            Some(now.saturating_sub(hb) as f64 * 1e-9)
+        }
+    };
+    loop {
+        rt::sleep_until(deadline);
+        let wake = rt::monotonic_ns();
+        let cpu0 = rt::thread_cpu_ns();
+        let t = &shared.timing;
+        t.lateness.record(wake.saturating_sub(deadline));
+        if let Some(p) = prev_wake {
+            let period = wake - p;
+            t.period_error.record(period.abs_diff(period_ns));
+            t.period_sum_ns.fetch_add(period, Relaxed);
+        }
+        prev_wake = Some(wake);
+        // Inbound data: setpoints, controller changes, fault reset.
+        while let Some(sp) = shared.setpoints.pop() {
+            engine.offer_setpoint(sp);
+        }
+        while let Some(sw) = shared.swaps.pop() {
+            let r = engine.try_swap_controller(sw.controller, sw.kind);
+            let _ = shared.swap_results.push((sw.id, r));
+        }
+        if shared.reset.swap(false, AcqRel) {
+            engine.reset_faults();
+        }
+        let stopping = shared.stop.load(Acquire);
+        let now_since_epoch = wake.saturating_sub(shared.epoch_ns);
+        let hb = timeout_guard(shared.heartbeat_ns.load(Acquire), now_since_epoch);
+        // Loop time is the deadline of this period (k+1 periods after the epoch).
+        let sample = engine.tick((k + 1) as f64 * dt_s, hb, stopping);
+        if shared.samples.push(sample).is_err() {
+            shared.dropped.fetch_add(1, Relaxed);
+        }
+        shared.flags.store(sample.flags, Relaxed);
+        shared.state.store(state_to_u8(sample.state), Relaxed);
+        shared.controller.store(
+            if engine.kind() == ControllerKind::Pid {
+                1
+            } else {
+                0
+            },
+            Relaxed,
+        );
+        shared.setpoints_accepted.store(engine.accepted, Relaxed);
+        shared.setpoints_ignored.store(engine.ignored, Relaxed);
+        shared.periods.fetch_add(1, Relaxed);
+        shared.running.store(true, Release);
+        t.step_cpu.record(rt::thread_cpu_ns().saturating_sub(cpu0));
+        if stopping {
+            return;
+        }
+        k += 1;
+        deadline += period_ns;
+        let now = rt::monotonic_ns();
+        if deadline <= now {
+            // Missed: count every skipped deadline and resynchronize.
+            let missed = (now - deadline) / period_ns + 1;
+            t.overruns.fetch_add(missed, Relaxed);
+            deadline += missed * period_ns;
+            k += missed;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::EngineConfig;
+    use crate::hardware::Reading;
+    use bws_config::Limits;
+    use bws_control::{Discretization, PidParams};
+
+    struct Constant;
+    impl Hardware for Constant {
+        fn read(&mut self, _t: f64) -> Reading {
+            Reading {
+                force_n: 1.0,
+                fault: false,
+            }
+        }
+        fn write(&mut self, _u: f64) {}
+        fn name(&self) -> &'static str {
+            "constant"
+        }
+    }
+
+    fn engine(dt: f64) -> LoopEngine<Constant> {
+        let ctl = PidParams::parallel(0.01, 0.0, 0.0, 100.0)
+            .expect("pid")
+            .controller()
+            .expect("c")
+            .discretize(dt, Discretization::TUSTIN)
+            .expect("d")
+            .realize(-10.0, 10.0)
+            .expect("rt");
+        let limits = Limits {
+            max_command_v: 10.0,
+            max_force_n: 900.0,
+            min_plausible_n: -50.0,
+            max_plausible_n: 1500.0,
+            max_setpoint_n: 800.0,
+        };
+        let cfg = EngineConfig {
+            dt_s: dt,
+            limits,
+            heartbeat_timeout_s: 0.2,
+            unloaded_threshold_n: 5.0,
+            initial_setpoint_n: 0.0,
+        };
+        LoopEngine::new(Constant, ctl, ControllerKind::Pid, cfg)
+    }
+
+    #[test]
+    fn a_full_queue_drops_and_counts_without_blocking() {
+        let shared = Arc::new(Shared::new(64));
+        let req = RtRequest {
+            fifo_priority: 0,
+            cpu: None,
+            memory_locked: None,
+        };
+        let h = spawn(engine(1e-3), shared.clone(), 1000.0, req).expect("spawn");
+        // Nobody drains: after ~200 ms, 64 samples are queued and the rest dropped.
+        while shared.periods.load(Acquire) < 200 {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        shared.stop.store(true, Release);
+        h.join().expect("join");
+        let periods = shared.periods.load(Acquire);
+        assert_eq!(shared.samples.len(), 64);
+        assert_eq!(shared.dropped.load(Acquire), periods - 64);
+        // the samples kept are the first 64, consecutive
+        let mut prev = None;
+        while let Some(s) = shared.samples.pop() {
+            if let Some(p) = prev {
+                assert_eq!(s.seq, p + 1);
+            }
+            prev = Some(s.seq);
+        }
+        assert!(shared.timing.period_error.count() >= 199);
+        assert!(
+            (shared.timing.period_mean_us() - 1000.0).abs() < 200.0,
+            "{}",
+            shared.timing.period_mean_us()
+        );
+    }
+
+    #[test]
+    fn setpoints_cross_to_the_loop_and_stop_is_final() {
+        let shared = Arc::new(Shared::new(4096));
+        let req = RtRequest {
+            fifo_priority: 0,
+            cpu: None,
+            memory_locked: None,
+        };
+        let h = spawn(engine(1e-3), shared.clone(), 1000.0, req).expect("spawn");
+        shared.heartbeat();
+        shared
+            .setpoints
+            .push(Setpoint {
+                version: 1,
+                seq: 1,
+                force_n: 42.0,
+            })
+            .expect("push");
+        while shared.setpoints_accepted.load(Acquire) < 1 {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        shared.stop.store(true, Release);
+        h.join().expect("join");
+        let mut last = None;
+        while let Some(s) = shared.samples.pop() {
+            last = Some(s);
+        }
+        let last = last.expect("samples");
+        assert_eq!(last.state, LoopState::Shutdown);
+        assert_eq!(last.command_v, 0.0);
+        assert_eq!(last.reference_n, 42.0);
+    }
+}

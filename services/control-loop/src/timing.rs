@@ -1,0 +1,133 @@
+//! Loop timing statistics shared lock-free between the real-time thread (writer) and the
+//! publisher (reader): fixed histograms of atomics in 1 µs bins, counters, maxima.
+//!
+//! The writer only does relaxed atomic increments, so it never waits on the reader; the
+//! reader scans the histograms to report percentiles about once a second.
+
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
+
+/// Histogram bins (1 µs each); the last bin collects everything at or above it.
+pub const BINS: usize = 20_000;
+
+/// A histogram of microsecond values.
+pub struct Histogram {
+    bins: Box<[AtomicU32]>,
+    count: AtomicU64,
+    sum_ns: AtomicU64,
+    max_ns: AtomicU64,
+}
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Histogram {
+            bins: (0..BINS).map(|_| AtomicU32::new(0)).collect(),
+            count: AtomicU64::new(0),
+            sum_ns: AtomicU64::new(0),
+            max_ns: AtomicU64::new(0),
+        }
+    }
+}
+
+impl Histogram {
+    /// Records one value, ns.
+    #[inline]
+    pub fn record(&self, ns: u64) {
+        let bin = ((ns / 1000) as usize).min(BINS - 1);
+        self.bins[bin].fetch_add(1, Relaxed);
+        self.count.fetch_add(1, Relaxed);
+        self.sum_ns.fetch_add(ns, Relaxed);
+        self.max_ns.fetch_max(ns, Relaxed);
+    }
+
+    /// Number of values.
+    pub fn count(&self) -> u64 {
+        self.count.load(Relaxed)
+    }
+
+    /// Mean, ns.
+    pub fn mean_ns(&self) -> f64 {
+        let n = self.count();
+        if n == 0 {
+            0.0
+        } else {
+            self.sum_ns.load(Relaxed) as f64 / n as f64
+        }
+    }
+
+    /// Largest, ns.
+    pub fn max_ns(&self) -> u64 {
+        self.max_ns.load(Relaxed)
+    }
+
+    /// The `q` quantile (0..=1), µs, at the upper edge of its bin.
+    pub fn quantile_us(&self, q: f64) -> f64 {
+        let n: u64 = self.bins.iter().map(|b| b.load(Relaxed) as u64).sum();
+        if n == 0 {
+            return 0.0;
+        }
+        let target = ((q * n as f64).ceil() as u64).max(1);
+        let mut acc = 0u64;
+        for (i, b) in self.bins.iter().enumerate() {
+            acc += b.load(Relaxed) as u64;
+            if acc >= target {
+                return (i + 1) as f64;
+            }
+        }
+        BINS as f64
+    }
+}
+
+/// All timing figures of the loop.
+#[derive(Default)]
+pub struct Timing {
+    /// |period - nominal|.
+    pub period_error: Histogram,
+    /// Measured periods (for the mean).
+    pub period_sum_ns: AtomicU64,
+    /// Wake-up lateness after the deadline.
+    pub lateness: Histogram,
+    /// Thread CPU time of one step.
+    pub step_cpu: Histogram,
+    /// Deadlines missed entirely.
+    pub overruns: AtomicU64,
+}
+
+impl Timing {
+    /// Mean period, µs.
+    pub fn period_mean_us(&self) -> f64 {
+        let n = self.period_error.count();
+        if n == 0 {
+            0.0
+        } else {
+            self.period_sum_ns.load(Relaxed) as f64 / n as f64 / 1000.0
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_by_hand() {
+        let h = Histogram::default();
+        for us in 0..100u64 {
+            h.record(us * 1000 + 500);
+        }
+        // values 0.5 .. 99.5 µs, one per bin: p50 falls in bin 49 -> upper edge 50 µs
+        assert_eq!(h.quantile_us(0.5), 50.0);
+        assert_eq!(h.quantile_us(0.99), 99.0);
+        assert_eq!(h.quantile_us(1.0), 100.0);
+        assert_eq!(h.max_ns(), 99_500);
+        assert!((h.mean_ns() - 50_000.0).abs() < 1e-9);
+        h.record(u64::MAX / 4);
+        assert_eq!(h.quantile_us(1.0), BINS as f64);
+    }
+
+    #[test]
+    fn empty_is_zero() {
+        let t = Timing::default();
+        assert_eq!(t.period_mean_us(), 0.0);
+        assert_eq!(t.lateness.quantile_us(0.99), 0.0);
+    }
+}

@@ -1,0 +1,104 @@
+//! The walking-disturbance report: the loop engine and the simulated SEA run offline (as fast
+//! as the CPU goes, same code as in real time) through pretension, a ramp to the support
+//! force, standing, and walking; the force error over the walking phase is reported as a
+//! percentage of the setpoint, for the 2-DOF controller and the PID.
+
+use crate::engine::{ControllerKind, EngineConfig, LoopEngine};
+use crate::sim_sea::{PatientSwitch, SimulatedSea};
+use anyhow::Result;
+use bws_config::{Config, PatientMode};
+use bws_messages::{Setpoint, PROTOCOL_VERSION};
+use std::sync::Arc;
+
+/// Figures of one controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WalkingFigures {
+    /// Support setpoint, N.
+    pub setpoint_n: f64,
+    /// RMS force error while walking, % of the setpoint.
+    pub rms_error_pct: f64,
+    /// Peak |force error| while walking, % of the setpoint.
+    pub peak_error_pct: f64,
+    /// RMS error while standing, % of the setpoint.
+    pub standing_rms_error_pct: f64,
+    /// Largest |command| while walking, V.
+    pub max_command_v: f64,
+    /// Samples saturated while walking.
+    pub saturated_samples: usize,
+}
+
+/// Runs the scenario: `support_fraction` of the configured patient's weight, `walk_s` seconds
+/// of walking after 3 s of ramp and 2 s standing. Errors are the true cable force (without
+/// sensor noise) against the setpoint, after 1 s of walking so the start transient is out.
+pub fn run(
+    cfg: &Config,
+    kind: bws_config::ControllerKind,
+    support_fraction: f64,
+    walk_s: f64,
+) -> Result<WalkingFigures> {
+    let dt = cfg.loop_.dt_s();
+    let ctl = crate::bus::build_controller(cfg, kind, &cfg.controller.twodof, &cfg.controller.pid)?;
+    let switch = Arc::new(PatientSwitch::default());
+    let sea = SimulatedSea::new(&cfg.plant, cfg.sea, cfg.patient, switch.clone(), dt)?;
+    let ecfg = EngineConfig {
+        dt_s: dt,
+        limits: cfg.limits,
+        heartbeat_timeout_s: cfg.loop_.heartbeat_timeout_s,
+        unloaded_threshold_n: cfg.loop_.unloaded_threshold_n,
+        initial_setpoint_n: 0.0,
+    };
+    let k = if kind == bws_config::ControllerKind::Pid {
+        ControllerKind::Pid
+    } else {
+        ControllerKind::TwoDof
+    };
+    let mut e = LoopEngine::new(sea, ctl, k, ecfg);
+    let target = support_fraction * cfg.patient.weight_n();
+    let ramp_s = 3.0;
+    let (t_stand, t_walk, t_end) = (ramp_s, ramp_s + 2.0, ramp_s + 2.0 + walk_s);
+    let n = (t_end / dt).round() as usize;
+    let mut seq = 0;
+    let (mut se2, mut sn, mut we2, mut wn, mut peak, mut umax, mut sat) =
+        (0.0, 0usize, 0.0, 0usize, 0.0f64, 0.0f64, 0usize);
+    for i in 0..n {
+        let t = i as f64 * dt;
+        // Shaped setpoint: a smooth (raised-cosine) ramp, as the supervisor sends it.
+        let sp = if t < ramp_s {
+            target * 0.5 * (1.0 - (std::f64::consts::PI * t / ramp_s).cos())
+        } else {
+            target
+        };
+        seq += 1;
+        e.offer_setpoint(Setpoint {
+            version: PROTOCOL_VERSION,
+            seq,
+            force_n: sp,
+        });
+        if (t - t_walk).abs() < dt / 2.0 {
+            switch.set(PatientMode::Walking);
+        }
+        let s = e.tick(t, Some(0.0), false);
+        let err = sp - e.hardware().true_force_n;
+        if t >= t_stand + 1.0 && t < t_walk {
+            se2 += err * err;
+            sn += 1;
+        }
+        if t >= t_walk + 1.0 {
+            we2 += err * err;
+            wn += 1;
+            peak = peak.max(err.abs());
+            umax = umax.max(s.command_v.abs());
+            if s.flags & bws_messages::flags::SATURATED != 0 {
+                sat += 1;
+            }
+        }
+    }
+    Ok(WalkingFigures {
+        setpoint_n: target,
+        rms_error_pct: 100.0 * (we2 / wn.max(1) as f64).sqrt() / target,
+        peak_error_pct: 100.0 * peak / target,
+        standing_rms_error_pct: 100.0 * (se2 / sn.max(1) as f64).sqrt() / target,
+        max_command_v: umax,
+        saturated_samples: sat,
+    })
+}
