@@ -166,7 +166,7 @@ fn bad_input_is_a_clear_error() {
 #[test]
 fn config_errors_name_the_key() {
     let dir = TempDir::new("cfg");
-    let text = bws_config_default().replace("rho = 3.0", "rho = -2.0");
+    let text = bws_config_default().replace("rho = 10.0", "rho = -2.0");
     let path = dir.0.join("bad.toml");
     std::fs::write(&path, text).expect("write");
     let r = bws(&["--config", path.to_str().expect("utf8"), "design"]);

@@ -111,3 +111,124 @@ impl Drop for TempDir {
         let _ = std::fs::remove_dir_all(&self.0);
     }
 }
+
+/// A free TCP port on 127.0.0.1 (bound, then released for the service to take).
+pub fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    l.local_addr().expect("addr").port()
+}
+
+/// A unique unit name for one test, so parallel tests never share Zenoh keys.
+pub fn unique_unit(name: &str) -> String {
+    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    format!(
+        "t{}-{}-{}",
+        std::process::id(),
+        name,
+        N.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    )
+}
+
+/// A running service process, killed (SIGKILL) on drop if still alive.
+pub struct Service {
+    /// The child process.
+    pub child: std::process::Child,
+    /// The `{"event":"ready",...}` line it printed.
+    pub ready: serde_json::Value,
+    /// Standard error lines, collected in the background.
+    pub stderr: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+}
+
+impl Service {
+    /// Starts `name` with `args` and waits (up to `timeout`) for its ready line on stdout.
+    pub fn start(name: &str, args: &[String], timeout: Duration) -> Service {
+        use std::io::BufRead;
+        let mut child = Command::new(binary(name))
+            .args(args)
+            .env_remove("BWS_CONFIG")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
+        let stderr = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let err_pipe = child.stderr.take().expect("stderr");
+        let sink = stderr.clone();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(err_pipe)
+                .lines()
+                .map_while(Result::ok)
+            {
+                if let Ok(mut v) = sink.lock() {
+                    v.push(line);
+                }
+            }
+        });
+        let out = child.stdout.take().expect("stdout");
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+                if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
+                    if v["event"] == "ready" {
+                        let _ = tx.send(v);
+                    }
+                }
+            }
+        });
+        match rx.recv_timeout(timeout) {
+            Ok(ready) => Service {
+                child,
+                ready,
+                stderr,
+            },
+            Err(_) => {
+                let _ = child.kill();
+                let _ = child.wait();
+                let log = stderr.lock().map(|v| v.join("\n")).unwrap_or_default();
+                panic!("{name} not ready within {timeout:?}; stderr:\n{log}");
+            }
+        }
+    }
+
+    /// Sends a signal (e.g. libc::SIGTERM).
+    pub fn signal(&self, sig: i32) {
+        let pid = self.child.id() as i32;
+        // SIGTERM/SIGKILL to our own child, through the `kill` command to keep tests free of unsafe code.
+        let name = match sig {
+            15 => "TERM",
+            9 => "KILL",
+            2 => "INT",
+            _ => "TERM",
+        };
+        let _ = Command::new("kill")
+            .arg(format!("-{name}"))
+            .arg(pid.to_string())
+            .status();
+    }
+
+    /// Waits for exit up to `timeout`; returns the exit code (None = signal or timeout).
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<i32> {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Ok(Some(st)) = self.child.try_wait() {
+                return st.code();
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    /// Collected standard error.
+    pub fn stderr_text(&self) -> String {
+        self.stderr.lock().map(|v| v.join("\n")).unwrap_or_default()
+    }
+}
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}

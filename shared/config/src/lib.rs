@@ -572,8 +572,8 @@ mod tests {
     #[test]
     fn errors_name_the_key() {
         for (from, to, key) in [
-            ("rho = 3.0", "rho = -1.0", "controller.twodof.rho"),
-            ("kappa = 2.0", "kappa = 0.0", "controller.twodof.kappa"),
+            ("rho = 10.0", "rho = -1.0", "controller.twodof.rho"),
+            ("kappa = 0.1", "kappa = 0.0", "controller.twodof.kappa"),
             ("dt_s = 0.001", "dt_s = 0.0", "controller.dt_s"),
             ("dt_s = 0.001", "dt_s = 5.0", "controller.dt_s"),
             ("gear_ratio = 3.5", "gear_ratio = -3.5", "plant.gear_ratio"),
@@ -633,9 +633,9 @@ mod tests {
 
     #[test]
     fn unknown_keys_and_wrong_types_are_rejected() {
-        let e = with("rho = 3.0", "rho = 3.0\nrhoo = 1.0").expect_err("unknown");
+        let e = with("rho = 10.0", "rho = 3.0\nrhoo = 1.0").expect_err("unknown");
         assert!(e.to_string().contains("rhoo"), "{e}");
-        let e = with("rho = 3.0", "rho = \"three\"").expect_err("type");
+        let e = with("rho = 10.0", "rho = \"three\"").expect_err("type");
         assert!(e.to_string().contains("rho"), "{e}");
         let e = parse("[plant]\n", "x").expect_err("missing");
         assert!(e.to_string().contains("missing field"), "{e}");
