@@ -11,8 +11,8 @@ use crate::sim_sea::PatientSwitch;
 use anyhow::{anyhow, Result};
 use bws_config::{Config, PatientMode};
 use bws_messages::{
-    decode, encode, keys, ControllerReply, ControllerRequest, Heartbeat, LoopStats, PatientCommand,
-    SampleBatch, Setpoint, PROTOCOL_VERSION,
+    decode, encode, keys, ControllerReply, ControllerRequest, Heartbeat, LoopCommand, LoopStats,
+    PatientCommand, SampleBatch, Setpoint, PROTOCOL_VERSION,
 };
 use std::sync::atomic::Ordering::*;
 use std::sync::Arc;
@@ -188,8 +188,29 @@ pub async fn serve(
         .map_err(|e| anyhow!("{e}"))?;
     let sh = shared.clone();
     let _reset_sub = session
-        .declare_subscriber(format!("bws/{unit}/loop/reset"))
-        .callback(move |_| sh.reset.store(true, Release))
+        .declare_subscriber(keys::loop_reset(&unit))
+        .callback(
+            move |s| match decode::<LoopCommand>(&s.payload().to_bytes()) {
+                Ok(c) => {
+                    eprintln!("control-loop: fault reset ({})", c.reason);
+                    sh.reset.store(true, Release)
+                }
+                Err(e) => eprintln!("control-loop: ignored reset: {e}"),
+            },
+        )
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let sh = shared.clone();
+    let _estop_sub = session
+        .declare_subscriber(keys::loop_estop(&unit))
+        .callback(move |s| {
+            // An emergency stop is honoured even if its payload is malformed.
+            let why = decode::<LoopCommand>(&s.payload().to_bytes())
+                .map(|c| c.reason)
+                .unwrap_or_else(|e| e);
+            eprintln!("control-loop: EMERGENCY STOP ({why})");
+            sh.estop.store(true, Release)
+        })
         .await
         .map_err(|e| anyhow!("{e}"))?;
     let queryable = session

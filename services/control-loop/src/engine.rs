@@ -176,6 +176,11 @@ impl<H: Hardware> LoopEngine<H> {
         Ok(())
     }
 
+    /// Emergency stop: the motor goes to 0 V (the winch holds) from this sample until a reset.
+    pub fn estop(&mut self) {
+        self.latched |= flags::ESTOP;
+    }
+
     /// Clears latched faults; the controller restarts from rest.
     pub fn reset_faults(&mut self) {
         self.latched = 0;
@@ -372,6 +377,10 @@ mod tests {
         let s = e.tick(0.007, Some(0.0), false);
         assert_ne!(s.command_v, 0.0);
         assert_eq!(s.state, LoopState::Tracking);
+        e.estop();
+        let s = e.tick(0.008, Some(0.0), false);
+        assert_eq!((s.command_v, s.state), (0.0, LoopState::MotorStopped));
+        assert_ne!(s.flags & flags::ESTOP, 0);
     }
 
     #[test]

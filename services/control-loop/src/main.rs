@@ -113,7 +113,8 @@ fn main() {
     }
 }
 
-fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<Config> {
+/// The configuration, with command-line overrides, and this process's Zenoh session settings.
+fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<(Config, bws_config::ZenohConfig)> {
     let env = std::env::var_os("BWS_CONFIG").map(PathBuf::from);
     let mut cfg = match path.map(|p| p.to_path_buf()).or(env) {
         Some(p) => bws_config::load_file(&p).with_context(|| format!("loading {}", p.display()))?,
@@ -122,14 +123,19 @@ fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<Config> {
     if let Some(u) = &a.unit {
         cfg.loop_.unit = u.clone();
     }
-    if !a.listen.is_empty() {
-        cfg.zenoh.listen = a.listen.clone();
-    }
-    if !a.connect.is_empty() {
-        cfg.zenoh.connect = a.connect.clone();
-    }
     if let Some(m) = &a.mode {
+        if m != "peer" && m != "client" {
+            bail!("--mode {m}: must be peer or client");
+        }
         cfg.zenoh.mode = m.clone();
+    }
+    let mut z = cfg.zenoh.session(bws_config::Service::ControlLoop);
+    if !a.listen.is_empty() {
+        z.listen = a.listen.clone();
+    }
+    if !a.connect.is_empty() || !a.listen.is_empty() {
+        // Explicit endpoints replace the configured topology entirely.
+        z.connect = a.connect.clone();
     }
     if let Some(r) = a.rate_hz {
         if !(100.0..=20_000.0).contains(&r) {
@@ -148,10 +154,10 @@ fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<Config> {
         cfg.loop_.lock_memory = false;
     }
     // Re-validate the overridden pieces through the same checks as the file.
-    for ep in cfg.zenoh.listen.iter().chain(&cfg.zenoh.connect) {
+    for ep in z.listen.iter().chain(&z.connect) {
         bws_config::service::check_endpoint("--listen/--connect", ep)?;
     }
-    Ok(cfg)
+    Ok((cfg, z))
 }
 
 fn real_main(cli: Cli) -> Result<()> {
@@ -266,7 +272,7 @@ fn serve(
         .enable_all()
         .build()?;
     runtime.block_on(async move {
-        let session = bws_bus::open(&cfg.zenoh).await?;
+        let session = bws_bus::open(&zenoh).await?;
         let (done_tx, done_rx) = tokio::sync::oneshot::channel();
         let (ready_tx, ready_rx) = tokio::sync::oneshot::channel();
         let req = RtRequest { fifo_priority: cfg.loop_.sched_fifo_priority, cpu: cfg.loop_.cpu_affinity, memory_locked };
@@ -282,7 +288,7 @@ fn serve(
         }
         let ready = serde_json::json!({
             "event": "ready", "service": "control-loop", "unit": cfg.loop_.unit, "rate_hz": cfg.loop_.rate_hz,
-            "listen": cfg.zenoh.listen, "controller": kind.name(), "rt": grant, "pid": std::process::id(),
+            "listen": zenoh.listen, "controller": kind.name(), "rt": grant, "pid": std::process::id(),
         });
         println!("{ready}");
         let _ = std::io::stdout().flush();
@@ -310,13 +316,13 @@ fn serve(
     })
 }
 
-fn bench(cfg: Config, b: &BenchArgs) -> Result<()> {
-    let zcfg = cfg.zenoh.clone();
+fn bench(cfg: Config, zcfg: bws_config::ZenohConfig, b: &BenchArgs) -> Result<()> {
     let unit = cfg.loop_.unit.clone();
     let rate = cfg.loop_.rate_hz;
     let (tx, rx) = tokio::sync::oneshot::channel();
     let seconds = b.seconds;
-    let service = std::thread::spawn(move || serve(cfg, Some(seconds), Some(tx)));
+    let listen = zcfg.listen.clone();
+    let service = std::thread::spawn(move || serve(cfg, zcfg, Some(seconds), Some(tx)));
     // A subscriber in its own session, connected over loopback TCP like a viewer would be.
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -326,7 +332,7 @@ fn bench(cfg: Config, b: &BenchArgs) -> Result<()> {
         let sub_cfg = bws_config::ZenohConfig {
             mode: "peer".into(),
             listen: vec![],
-            connect: zcfg.listen.clone(),
+            connect: listen,
             multicast_scouting: false,
         };
         let session = bws_bus::open(&sub_cfg).await?;

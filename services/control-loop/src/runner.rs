@@ -49,6 +49,8 @@ pub struct Shared {
     pub swap_results: ArrayQueue<(u64, Result<(), SwapRefusal>)>,
     /// Fault reset request.
     pub reset: AtomicBool,
+    /// Emergency stop request.
+    pub estop: AtomicBool,
     /// Timing statistics.
     pub timing: Timing,
     /// Counters mirrored from the engine for the statistics.
@@ -83,6 +85,7 @@ impl Shared {
             swaps: ArrayQueue::new(4),
             swap_results: ArrayQueue::new(4),
             reset: AtomicBool::new(false),
+            estop: AtomicBool::new(false),
             timing: Timing::default(),
             setpoints_accepted: AtomicU64::new(0),
             setpoints_ignored: AtomicU64::new(0),
@@ -186,6 +189,9 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
         while let Some(sw) = shared.swaps.pop() {
             let r = engine.try_swap_controller(sw.controller, sw.kind);
             let _ = shared.swap_results.push((sw.id, r));
+        }
+        if shared.estop.swap(false, AcqRel) {
+            engine.estop();
         }
         if shared.reset.swap(false, AcqRel) {
             engine.reset_faults();

@@ -102,3 +102,29 @@ pub fn run(
         saturated_samples: sat,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_2dof_meets_the_walking_targets_and_beats_the_pid() {
+        // Deterministic: seeded sensor noise, simulated time. Targets from the issue: below
+        // 1 % RMS and 3 % peak at 30 % body weight of a 75 kg patient.
+        let cfg = bws_config::default_config().expect("config");
+        let two = run(&cfg, bws_config::ControllerKind::TwoDof, 0.3, 10.0).expect("2-DOF");
+        let pid = run(&cfg, bws_config::ControllerKind::Pid, 0.3, 10.0).expect("PID");
+        assert!((two.setpoint_n - 0.3 * 75.0 * 9.806_65).abs() < 1e-9);
+        assert!(
+            two.rms_error_pct < 1.0 && two.peak_error_pct < 3.0,
+            "{two:?}"
+        );
+        assert!(
+            two.rms_error_pct < pid.rms_error_pct,
+            "2-DOF {two:?} vs PID {pid:?}"
+        );
+        assert_eq!(two.saturated_samples, 0);
+        // Without walking the error is the sensor-noise floor only.
+        assert!(two.standing_rms_error_pct < 0.1, "{two:?}");
+    }
+}

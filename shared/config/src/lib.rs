@@ -187,6 +187,7 @@ pub struct RawConfig {
     pub limits: service::RawLimits,
     pub sea: service::RawSea,
     pub patient: service::RawPatient,
+    pub supervisor: service::RawSupervisor,
     pub zenoh: service::RawZenoh,
 }
 
@@ -316,8 +317,10 @@ pub struct Config {
     pub sea: service::SeaSimConfig,
     /// Simulated patient.
     pub patient: service::PatientConfig,
-    /// Zenoh session.
-    pub zenoh: service::ZenohConfig,
+    /// Supervisor settings and safety limits.
+    pub supervisor: service::SupervisorConfig,
+    /// Zenoh topology.
+    pub zenoh: service::ZenohSettings,
 }
 
 /// Parses a discretization name.
@@ -518,6 +521,7 @@ impl RawConfig {
             limits,
             sea: service::validate_sea(&self.sea)?,
             patient: service::validate_patient(&self.patient)?,
+            supervisor: service::validate_supervisor(&self.supervisor, &limits)?,
             zenoh: service::validate_zenoh(&self.zenoh)?,
         })
     }
@@ -548,7 +552,10 @@ pub fn default_config() -> Result<Config, ConfigError> {
 
 pub mod paper;
 pub mod service;
-pub use service::{Limits, LoopConfig, PatientConfig, PatientMode, SeaSimConfig, ZenohConfig};
+pub use service::{
+    Limits, LoopConfig, PatientConfig, PatientMode, SeaSimConfig, Service, SupervisorConfig,
+    ZenohConfig, ZenohSettings,
+};
 
 #[cfg(test)]
 mod tests {
@@ -614,11 +621,27 @@ mod tests {
             ),
             ("mode = \"standing\"", "mode = \"running\"", "patient.mode"),
             (
-                "listen = [\"tcp/127.0.0.1:7447\"]",
-                "listen = [\"127.0.0.1\"]",
-                "zenoh.listen",
+                "control_loop_listen = \"tcp/127.0.0.1:7447\"",
+                "control_loop_listen = \"127.0.0.1\"",
+                "zenoh.control_loop_listen",
             ),
-            ("mode = \"peer\"", "mode = \"client\"", "zenoh.connect"),
+            ("mode = \"peer\"", "mode = \"client\"", "zenoh.routers"),
+            (
+                "max_support_n = 600.0",
+                "max_support_n = 1000.0",
+                "supervisor.max_support_n",
+            ),
+            (
+                "pretension_n = 20.0",
+                "pretension_n = 5.0",
+                "supervisor.min_pretension_n",
+            ),
+            (
+                "max_rate_n_per_s = 200.0",
+                "max_rate_n_per_s = 20.0",
+                "supervisor.default_rate_n_per_s",
+            ),
+            ("tick_hz = 500", "tick_hz = 5000", "supervisor.tick_hz"),
             (
                 "sched_fifo_priority = 80",
                 "sched_fifo_priority = 100",

@@ -60,9 +60,11 @@ pub struct RawPatient {
 #[allow(missing_docs)]
 pub struct RawZenoh {
     pub mode: String,
-    pub listen: Vec<String>,
-    pub connect: Vec<String>,
     pub multicast_scouting: bool,
+    pub control_loop_listen: String,
+    pub supervisor_listen: String,
+    pub viewer_listen: String,
+    pub routers: Vec<String>,
 }
 
 /// The hardest command the servo input takes, V: no configuration may exceed it.
@@ -151,7 +153,69 @@ impl PatientConfig {
     }
 }
 
-/// Validated `[zenoh]`.
+/// The bws services, for their Zenoh endpoints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Service {
+    /// The control loop.
+    ControlLoop,
+    /// The supervisor.
+    Supervisor,
+    /// The viewer.
+    Viewer,
+}
+
+/// Validated `[zenoh]`: the deployment's topology.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ZenohSettings {
+    /// "peer" or "client".
+    pub mode: String,
+    /// Multicast scouting on or off.
+    pub multicast_scouting: bool,
+    /// Listen endpoint of each service in peer mode.
+    pub control_loop_listen: String,
+    /// Supervisor's listen endpoint.
+    pub supervisor_listen: String,
+    /// Viewer's listen endpoint.
+    pub viewer_listen: String,
+    /// Routers for client mode.
+    pub routers: Vec<String>,
+}
+
+impl ZenohSettings {
+    fn listen_of(&self, s: Service) -> &str {
+        match s {
+            Service::ControlLoop => &self.control_loop_listen,
+            Service::Supervisor => &self.supervisor_listen,
+            Service::Viewer => &self.viewer_listen,
+        }
+    }
+
+    /// The session configuration of one service: in peer mode it listens on its own endpoint
+    /// and connects to the other services'; in client mode it connects to the routers.
+    pub fn session(&self, me: Service) -> ZenohConfig {
+        if self.mode == "client" {
+            return ZenohConfig {
+                mode: self.mode.clone(),
+                listen: vec![],
+                connect: self.routers.clone(),
+                multicast_scouting: self.multicast_scouting,
+            };
+        }
+        let others = [Service::ControlLoop, Service::Supervisor, Service::Viewer]
+            .into_iter()
+            .filter(|&s| s != me)
+            .map(|s| self.listen_of(s).to_string())
+            .collect();
+        ZenohConfig {
+            mode: self.mode.clone(),
+            listen: vec![self.listen_of(me).to_string()],
+            connect: others,
+            multicast_scouting: self.multicast_scouting,
+        }
+    }
+}
+
+/// One process's Zenoh session settings.
 #[derive(Debug, Clone, PartialEq)]
 #[allow(missing_docs)]
 pub struct ZenohConfig {
@@ -304,7 +368,7 @@ pub(crate) fn validate_patient(p: &RawPatient) -> Result<PatientConfig, ConfigEr
     })
 }
 
-pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohConfig, ConfigError> {
+pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError> {
     if z.mode != "peer" && z.mode != "client" {
         return Err(invalid(
             "zenoh.mode",
@@ -312,23 +376,167 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohConfig, ConfigError> {
             "must be \"peer\" or \"client\"",
         ));
     }
-    for ep in &z.listen {
-        check_endpoint("zenoh.listen", ep)?;
+    check_endpoint("zenoh.control_loop_listen", &z.control_loop_listen)?;
+    check_endpoint("zenoh.supervisor_listen", &z.supervisor_listen)?;
+    check_endpoint("zenoh.viewer_listen", &z.viewer_listen)?;
+    for ep in &z.routers {
+        check_endpoint("zenoh.routers", ep)?;
     }
-    for ep in &z.connect {
-        check_endpoint("zenoh.connect", ep)?;
-    }
-    if z.mode == "client" && z.connect.is_empty() {
+    if z.mode == "client" && z.routers.is_empty() {
         return Err(invalid(
-            "zenoh.connect",
+            "zenoh.routers",
             "[]",
             "client mode needs at least one router endpoint",
         ));
     }
-    Ok(ZenohConfig {
+    Ok(ZenohSettings {
         mode: z.mode.clone(),
-        listen: z.listen.clone(),
-        connect: z.connect.clone(),
         multicast_scouting: z.multicast_scouting,
+        control_loop_listen: z.control_loop_listen.clone(),
+        supervisor_listen: z.supervisor_listen.clone(),
+        viewer_listen: z.viewer_listen.clone(),
+        routers: z.routers.clone(),
+    })
+}
+
+/// `[supervisor]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawSupervisor {
+    pub max_support_n: f64,
+    pub max_support_pct_bw: f64,
+    pub pretension_n: f64,
+    pub min_pretension_n: f64,
+    pub default_rate_n_per_s: f64,
+    pub max_rate_n_per_s: f64,
+    pub accel_n_per_s2: f64,
+    pub max_tracking_error_n: f64,
+    pub max_tracking_error_s: f64,
+    pub force_band_min_n: f64,
+    pub force_band_max_n: f64,
+    pub telemetry_timeout_ms: f64,
+    pub max_overruns_per_s: f64,
+    pub heartbeat_hz: f64,
+    pub tick_hz: f64,
+    pub audit_path: String,
+}
+
+/// Validated `[supervisor]`.
+#[derive(Debug, Clone, PartialEq)]
+#[allow(missing_docs)]
+pub struct SupervisorConfig {
+    pub max_support_n: f64,
+    pub max_support_pct_bw: f64,
+    pub pretension_n: f64,
+    pub min_pretension_n: f64,
+    pub default_rate_n_per_s: f64,
+    pub max_rate_n_per_s: f64,
+    pub accel_n_per_s2: f64,
+    pub max_tracking_error_n: f64,
+    pub max_tracking_error_s: f64,
+    pub force_band_min_n: f64,
+    pub force_band_max_n: f64,
+    pub telemetry_timeout_s: f64,
+    pub max_overruns_per_s: f64,
+    pub heartbeat_hz: f64,
+    pub tick_hz: f64,
+    /// `None` = no audit file.
+    pub audit_path: Option<String>,
+}
+
+pub(crate) fn validate_supervisor(
+    s: &RawSupervisor,
+    limits: &Limits,
+) -> Result<SupervisorConfig, ConfigError> {
+    let max_support = pos("supervisor.max_support_n", s.max_support_n)?;
+    if max_support > limits.max_setpoint_n {
+        return Err(invalid(
+            "supervisor.max_support_n",
+            max_support,
+            format!(
+                "must not exceed limits.max_setpoint_n = {}",
+                limits.max_setpoint_n
+            ),
+        ));
+    }
+    let pct = pos("supervisor.max_support_pct_bw", s.max_support_pct_bw)?;
+    if pct > 100.0 {
+        return Err(invalid(
+            "supervisor.max_support_pct_bw",
+            pct,
+            "must be <= 100",
+        ));
+    }
+    let pre = pos("supervisor.pretension_n", s.pretension_n)?;
+    let min_pre = pos("supervisor.min_pretension_n", s.min_pretension_n)?;
+    if min_pre > pre {
+        return Err(invalid(
+            "supervisor.min_pretension_n",
+            min_pre,
+            "must not exceed supervisor.pretension_n",
+        ));
+    }
+    if pre >= max_support {
+        return Err(invalid(
+            "supervisor.pretension_n",
+            pre,
+            "must be below supervisor.max_support_n",
+        ));
+    }
+    let rate = pos("supervisor.default_rate_n_per_s", s.default_rate_n_per_s)?;
+    let max_rate = pos("supervisor.max_rate_n_per_s", s.max_rate_n_per_s)?;
+    if rate > max_rate {
+        return Err(invalid(
+            "supervisor.default_rate_n_per_s",
+            rate,
+            "must not exceed supervisor.max_rate_n_per_s",
+        ));
+    }
+    let band_min = nonneg("supervisor.force_band_min_n", s.force_band_min_n)?;
+    let band_max = pos("supervisor.force_band_max_n", s.force_band_max_n)?;
+    if band_min >= band_max {
+        return Err(invalid(
+            "supervisor.force_band_min_n",
+            band_min,
+            "must be below supervisor.force_band_max_n",
+        ));
+    }
+    if band_max < max_support {
+        return Err(invalid(
+            "supervisor.force_band_max_n",
+            band_max,
+            "must be at least supervisor.max_support_n",
+        ));
+    }
+    let hz = |key: &str, v: f64| -> Result<f64, ConfigError> {
+        let v = pos(key, v)?;
+        if v > 1000.0 {
+            return Err(invalid(key, v, "must be within 1..=1000"));
+        }
+        Ok(v)
+    };
+    Ok(SupervisorConfig {
+        max_support_n: max_support,
+        max_support_pct_bw: pct,
+        pretension_n: pre,
+        min_pretension_n: min_pre,
+        default_rate_n_per_s: rate,
+        max_rate_n_per_s: max_rate,
+        accel_n_per_s2: pos("supervisor.accel_n_per_s2", s.accel_n_per_s2)?,
+        max_tracking_error_n: pos("supervisor.max_tracking_error_n", s.max_tracking_error_n)?,
+        max_tracking_error_s: pos("supervisor.max_tracking_error_s", s.max_tracking_error_s)?,
+        force_band_min_n: band_min,
+        force_band_max_n: band_max,
+        telemetry_timeout_s: pos("supervisor.telemetry_timeout_ms", s.telemetry_timeout_ms)?
+            / 1000.0,
+        max_overruns_per_s: pos("supervisor.max_overruns_per_s", s.max_overruns_per_s)?,
+        heartbeat_hz: hz("supervisor.heartbeat_hz", s.heartbeat_hz)?,
+        tick_hz: hz("supervisor.tick_hz", s.tick_hz)?,
+        audit_path: if s.audit_path.is_empty() {
+            None
+        } else {
+            Some(s.audit_path.clone())
+        },
     })
 }

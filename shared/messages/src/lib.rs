@@ -12,6 +12,11 @@
 //! | `bws/<unit>/supervisor/heartbeat` | supervisor → control loop | [`Heartbeat`] |
 //! | `bws/<unit>/loop/controller` | queryable of the control loop | [`ControllerRequest`] → [`ControllerReply`] |
 //! | `bws/<unit>/sim/patient` | any → simulated SEA | [`PatientCommand`] |
+//! | `bws/<unit>/loop/reset` | supervisor → control loop | [`LoopCommand`] (clear latched faults) |
+//! | `bws/<unit>/loop/estop` | supervisor → control loop | [`LoopCommand`] (motor to 0 V, latched) |
+//! | `bws/<unit>/supervisor/command` | queryable of the supervisor | JSON command → [`CommandReply`] |
+//! | `bws/<unit>/supervisor/status` | supervisor → all, 10 Hz and on change | [`Status`] |
+//! | `bws/<unit>/supervisor/events` | supervisor → all | [`AuditEvent`] |
 
 use serde::{Deserialize, Serialize};
 
@@ -44,6 +49,26 @@ pub mod keys {
     pub fn patient(unit: &str) -> String {
         format!("bws/{unit}/sim/patient")
     }
+    /// Clear the loop's latched faults.
+    pub fn loop_reset(unit: &str) -> String {
+        format!("bws/{unit}/loop/reset")
+    }
+    /// Emergency stop of the loop's motor.
+    pub fn loop_estop(unit: &str) -> String {
+        format!("bws/{unit}/loop/estop")
+    }
+    /// Therapist commands (queryable).
+    pub fn command(unit: &str) -> String {
+        format!("bws/{unit}/supervisor/command")
+    }
+    /// Supervisor status.
+    pub fn status(unit: &str) -> String {
+        format!("bws/{unit}/supervisor/status")
+    }
+    /// Audit and state events.
+    pub fn events(unit: &str) -> String {
+        format!("bws/{unit}/supervisor/events")
+    }
 }
 
 /// Bits of [`Sample::flags`].
@@ -62,6 +87,8 @@ pub mod flags {
     pub const SHUTDOWN: u32 = 1 << 5;
     /// The setpoint was above `limits.max_setpoint_n` and was ignored.
     pub const SETPOINT_REJECTED: u32 = 1 << 6;
+    /// Emergency stop: motor at 0 V until reset.
+    pub const ESTOP: u32 = 1 << 7;
     /// Names of the set bits, for logs and tests.
     pub fn names(bits: u32) -> Vec<&'static str> {
         let all = [
@@ -72,6 +99,7 @@ pub mod flags {
             (HARDWARE_FAULT, "hardware_fault"),
             (SHUTDOWN, "shutdown"),
             (SETPOINT_REJECTED, "setpoint_rejected"),
+            (ESTOP, "estop"),
         ];
         all.iter()
             .filter(|(b, _)| bits & b != 0)
@@ -257,6 +285,102 @@ pub struct PatientCommand {
     pub mode: String,
 }
 
+/// A bare command to the loop (reset, estop).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LoopCommand {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// Why, for the loop's log.
+    pub reason: String,
+}
+
+/// The supervisor's session states.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SessionState {
+    /// No session: the loop holds the pretension (or nothing before the first start).
+    Idle,
+    /// Ramping to the pretension at the start of a session.
+    Pretensioning,
+    /// Ramping to the support target.
+    Ramping,
+    /// Holding the support target.
+    Supporting,
+    /// Ramping down to the pretension at the end of a session.
+    Unloading,
+    /// A monitor tripped: the setpoint is held, a therapist reset is needed.
+    Fault,
+    /// Emergency stop: the motor is stopped (winch holds), a therapist reset is needed.
+    EmergencyStop,
+}
+
+/// The supervisor's status.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Status {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// Unit name.
+    pub unit: String,
+    /// Session state.
+    pub state: SessionState,
+    /// Support target, N.
+    pub target_n: f64,
+    /// Setpoint currently sent to the loop, N.
+    pub setpoint_n: f64,
+    /// Last measured force, N (null before telemetry).
+    pub force_n: Option<f64>,
+    /// Setpoint rate, N/s.
+    pub rate_n_per_s: f64,
+    /// Patient mass, kg.
+    pub patient_mass_kg: f64,
+    /// Active fault cause, if any.
+    pub fault: Option<String>,
+    /// Active controller as reported by the loop.
+    pub controller: Option<String>,
+    /// Loop flags of the last sample.
+    pub loop_flags: u32,
+}
+
+/// The reply to every therapist command.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CommandReply {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// Accepted or rejected.
+    pub accepted: bool,
+    /// Machine-readable reason when rejected (`limit_exceeded`, `invalid_state`, `malformed`, ...).
+    pub reason: Option<String>,
+    /// A sentence for people; names the limit broken.
+    pub message: String,
+    /// Status after the command.
+    pub status: Status,
+}
+
+/// One entry of the audit stream and file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AuditEvent {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// Wall-clock time, s since the Unix epoch.
+    pub time_unix_s: f64,
+    /// "command", "transition" or "fault".
+    pub kind: String,
+    /// Who sent the command: the client's own `client` field and the Zenoh source, if known.
+    pub client: Option<String>,
+    /// The command as received (raw text, possibly malformed).
+    pub command: Option<String>,
+    /// Accepted?
+    pub accepted: Option<bool>,
+    /// Reason code when rejected.
+    pub reason: Option<String>,
+    /// Human sentence.
+    pub message: String,
+    /// State before.
+    pub from: SessionState,
+    /// State after.
+    pub to: SessionState,
+}
+
 /// Decodes a JSON payload and checks its version.
 pub fn decode<T: for<'de> Deserialize<'de> + Versioned>(bytes: &[u8]) -> Result<T, String> {
     let v: T = serde_json::from_slice(bytes).map_err(|e| format!("malformed payload: {e}"))?;
@@ -290,7 +414,11 @@ versioned!(
     Heartbeat,
     ControllerRequest,
     ControllerReply,
-    PatientCommand
+    PatientCommand,
+    LoopCommand,
+    Status,
+    CommandReply,
+    AuditEvent
 );
 
 #[cfg(test)]

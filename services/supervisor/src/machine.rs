@@ -1,0 +1,815 @@
+//! The session state machine, the safety limits and the monitors: pure logic, time passed in.
+//!
+//! | state \ command | set_support | set_ramp | set_patient | start | stop | estop | reset | set_controller | status |
+//! |---|---|---|---|---|---|---|---|---|---|
+//! | Idle | store target | yes | yes | → Pretensioning | refused | → EmergencyStop | refused | forwarded to loop | yes |
+//! | Pretensioning | store target | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | yes |
+//! | Ramping | retarget | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | yes |
+//! | Supporting | → Ramping | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | yes |
+//! | Unloading | refused | yes | refused | refused | yes (no-op) | → EmergencyStop | refused | refused | yes |
+//! | Fault | refused | yes | refused | refused | refused | → EmergencyStop | → Supporting / Idle | refused | yes |
+//! | EmergencyStop | refused | yes | refused | refused | refused | yes (again) | → Supporting / Idle | refused | yes |
+//!
+//! Automatic transitions: Pretensioning → Ramping (or Supporting when the target is the
+//! pretension) when the shaped setpoint reaches the pretension; Ramping → Supporting at the
+//! target; Unloading → Idle at the pretension; any state but EmergencyStop → Fault when a
+//! monitor trips. In Fault the setpoint is frozen where it was (the patient is held, not
+//! released) until a therapist reset; a reset resumes from the held setpoint (Fault) or from
+//! the measured force (EmergencyStop, where the motor was stopped), so nothing jumps.
+//!
+//! Monitors: tracking error above `max_tracking_error_n` for longer than
+//! `max_tracking_error_s` (in the ramping and supporting states); force outside
+//! `[force_band_min_n, force_band_max_n]` while ramping or supporting; telemetry silent past
+//! `telemetry_timeout_ms` (once telemetry has been seen); loop overruns above
+//! `max_overruns_per_s`; the loop's own fault flags.
+
+use crate::api::{reject, Command, Rejection};
+use crate::shaper::Shaper;
+use bws_config::SupervisorConfig;
+use bws_messages::{
+    flags, ControllerRequest, LoopStats, Sample, SessionState, Status, PROTOCOL_VERSION,
+};
+
+/// Standard gravity, m/s².
+pub const G: f64 = 9.806_65;
+/// Accepted patient masses, kg.
+pub const MASS_RANGE_KG: (f64, f64) = (10.0, 300.0);
+
+/// What the shell must do besides replying.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Effect {
+    /// Nothing.
+    None,
+    /// Tell the loop to stop the motor.
+    EStop,
+    /// Tell the loop to clear its latched faults.
+    Reset,
+    /// Forward a controller change to the loop and relay its answer.
+    Controller(ControllerRequest),
+}
+
+/// A state change, for the event stream.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transition {
+    /// Before.
+    pub from: SessionState,
+    /// After.
+    pub to: SessionState,
+    /// Why, in words.
+    pub why: String,
+    /// True when a monitor caused it.
+    pub fault: bool,
+}
+
+/// The supervisor's logic.
+#[derive(Debug, Clone)]
+pub struct Supervisor {
+    cfg: SupervisorConfig,
+    unit: String,
+    state: SessionState,
+    target_n: f64,
+    shaper: Shaper,
+    mass_kg: f64,
+    fault: Option<String>,
+    force_n: Option<f64>,
+    last_telemetry_s: Option<f64>,
+    error_since_s: Option<f64>,
+    loop_flags: u32,
+    overruns: Option<(f64, u64)>,
+    controller: Option<String>,
+    transitions: Vec<Transition>,
+}
+
+impl Supervisor {
+    /// A supervisor in Idle with setpoint 0.
+    pub fn new(cfg: SupervisorConfig, unit: &str, mass_kg: f64) -> Self {
+        let shaper = Shaper::new(0.0, cfg.default_rate_n_per_s, cfg.accel_n_per_s2);
+        Supervisor {
+            target_n: cfg.pretension_n,
+            cfg,
+            unit: unit.to_string(),
+            state: SessionState::Idle,
+            shaper,
+            mass_kg,
+            fault: None,
+            force_n: None,
+            last_telemetry_s: None,
+            error_since_s: None,
+            loop_flags: 0,
+            overruns: None,
+            controller: None,
+            transitions: Vec::new(),
+        }
+    }
+
+    /// Current state.
+    pub fn state(&self) -> SessionState {
+        self.state
+    }
+
+    /// Current shaped setpoint, N.
+    pub fn setpoint_n(&self) -> f64 {
+        self.shaper.value_n
+    }
+
+    /// Support target, N.
+    pub fn target_n(&self) -> f64 {
+        self.target_n
+    }
+
+    /// Takes the transitions since the last call.
+    pub fn drain_transitions(&mut self) -> Vec<Transition> {
+        std::mem::take(&mut self.transitions)
+    }
+
+    fn go(&mut self, to: SessionState, why: impl Into<String>, fault: bool) {
+        if self.state != to {
+            self.transitions.push(Transition {
+                from: self.state,
+                to,
+                why: why.into(),
+                fault,
+            });
+            self.state = to;
+        }
+    }
+
+    fn trip(&mut self, cause: String) {
+        if matches!(
+            self.state,
+            SessionState::Fault | SessionState::EmergencyStop
+        ) {
+            return;
+        }
+        self.shaper.freeze();
+        self.fault = Some(cause.clone());
+        self.go(SessionState::Fault, cause, true);
+    }
+
+    /// Status for replies and the status stream.
+    pub fn status(&self) -> Status {
+        Status {
+            version: PROTOCOL_VERSION,
+            unit: self.unit.clone(),
+            state: self.state,
+            target_n: self.target_n,
+            setpoint_n: self.shaper.value_n,
+            force_n: self.force_n,
+            rate_n_per_s: self.shaper.max_rate,
+            patient_mass_kg: self.mass_kg,
+            fault: self.fault.clone(),
+            controller: self.controller.clone(),
+            loop_flags: self.loop_flags,
+        }
+    }
+
+    fn invalid(&self, cmd: &Command, why: &str) -> Rejection {
+        reject(
+            "invalid_state",
+            format!(
+                "{} is not allowed in state {:?}: {why}",
+                cmd.name(),
+                self.state
+            ),
+        )
+    }
+
+    fn check_support(&self, f: f64) -> Result<f64, Rejection> {
+        let c = &self.cfg;
+        if f > c.max_support_n {
+            return Err(reject(
+                "limit_exceeded",
+                format!(
+                    "support {f:.1} N exceeds max_support_n = {} N",
+                    c.max_support_n
+                ),
+            ));
+        }
+        if f < c.pretension_n {
+            return Err(reject(
+                "limit_exceeded",
+                format!(
+                    "support {f:.1} N is below pretension_n = {} N (the cable must stay taut)",
+                    c.pretension_n
+                ),
+            ));
+        }
+        let pct = 100.0 * f / (self.mass_kg * G);
+        if pct > c.max_support_pct_bw {
+            return Err(reject(
+                "limit_exceeded",
+                format!(
+                    "support {f:.1} N is {pct:.1} % of the {} kg patient's weight, above max_support_pct_bw = {} %",
+                    self.mass_kg, c.max_support_pct_bw
+                ),
+            ));
+        }
+        Ok(f)
+    }
+
+    /// Handles one command at time `now_s`: the reply text or a rejection, and an effect.
+    pub fn command(&mut self, cmd: &Command, now_s: f64) -> (Result<String, Rejection>, Effect) {
+        use SessionState::*;
+        let s = self.state;
+        let r = match cmd {
+            Command::Status => Ok("status".to_string()),
+            Command::EStop => {
+                self.shaper.freeze();
+                self.go(EmergencyStop, "emergency stop by the therapist", false);
+                return (
+                    Ok(
+                        "emergency stop: motor stopped, the winch holds the cable; reset to resume"
+                            .into(),
+                    ),
+                    Effect::EStop,
+                );
+            }
+            Command::SetRamp(r) => {
+                if !(*r > 0.0) {
+                    Err(reject(
+                        "limit_exceeded",
+                        format!("rate {r} N/s must be > 0"),
+                    ))
+                } else if *r > self.cfg.max_rate_n_per_s {
+                    Err(reject(
+                        "limit_exceeded",
+                        format!(
+                            "rate {r} N/s exceeds max_rate_n_per_s = {} N/s",
+                            self.cfg.max_rate_n_per_s
+                        ),
+                    ))
+                } else {
+                    self.shaper.max_rate = *r;
+                    Ok(format!("setpoint rate {r} N/s"))
+                }
+            }
+            Command::SetSupportN(_) | Command::SetSupportPct(_) => {
+                if !matches!(s, Idle | Pretensioning | Ramping | Supporting) {
+                    Err(self.invalid(cmd, "set the support while idle or supporting"))
+                } else {
+                    let f = match cmd {
+                        Command::SetSupportPct(p) => {
+                            if !(*p > 0.0) {
+                                Err(reject(
+                                    "limit_exceeded",
+                                    format!("support {p} % must be > 0"),
+                                ))
+                            } else if *p > self.cfg.max_support_pct_bw {
+                                Err(reject(
+                                    "limit_exceeded",
+                                    format!("support {p} % of body weight exceeds max_support_pct_bw = {} %", self.cfg.max_support_pct_bw),
+                                ))
+                            } else {
+                                Ok(p / 100.0 * self.mass_kg * G)
+                            }
+                        }
+                        Command::SetSupportN(f) => Ok(*f),
+                        _ => Ok(0.0),
+                    };
+                    match f.and_then(|f| self.check_support(f)) {
+                        Err(e) => Err(e),
+                        Ok(f) => {
+                            self.target_n = f;
+                            match s {
+                                Supporting => {
+                                    self.shaper.target_n = f;
+                                    self.go(Ramping, format!("new support target {f:.1} N"), false);
+                                }
+                                Ramping => self.shaper.target_n = f,
+                                _ => {}
+                            }
+                            Ok(format!(
+                                "support target {f:.1} N ({:.1} % of body weight)",
+                                100.0 * f / (self.mass_kg * G)
+                            ))
+                        }
+                    }
+                }
+            }
+            Command::SetPatient(m) => {
+                if s != Idle {
+                    Err(self.invalid(cmd, "the patient is set between sessions"))
+                } else if !(*m >= MASS_RANGE_KG.0 && *m <= MASS_RANGE_KG.1) {
+                    Err(reject(
+                        "limit_exceeded",
+                        format!(
+                            "mass_kg = {m} is outside {}..={} kg",
+                            MASS_RANGE_KG.0, MASS_RANGE_KG.1
+                        ),
+                    ))
+                } else {
+                    let old = self.mass_kg;
+                    self.mass_kg = *m;
+                    match self.check_support(self.target_n) {
+                        Ok(_) => Ok(format!("patient mass {m} kg")),
+                        Err(e) => {
+                            self.mass_kg = old;
+                            Err(reject(
+                                e.reason,
+                                format!(
+                                    "with mass {m} kg the current target would break a limit: {}",
+                                    e.message
+                                ),
+                            ))
+                        }
+                    }
+                }
+            }
+            Command::Start => {
+                if s != Idle {
+                    Err(self.invalid(cmd, "a session is already running or needs a reset"))
+                } else if !self.telemetry_fresh(now_s) {
+                    Err(reject(
+                        "loop_unavailable",
+                        "no telemetry from the control loop: it is not running or not reachable",
+                    ))
+                } else {
+                    self.shaper.target_n = self.cfg.pretension_n;
+                    self.go(
+                        Pretensioning,
+                        format!(
+                            "start: pretension {} N, then {:.1} N",
+                            self.cfg.pretension_n, self.target_n
+                        ),
+                        false,
+                    );
+                    Ok("session started".into())
+                }
+            }
+            Command::Stop => match s {
+                Pretensioning | Ramping | Supporting => {
+                    self.shaper.target_n = self.cfg.pretension_n;
+                    self.go(Unloading, "stop: unloading to the pretension", false);
+                    Ok("unloading".into())
+                }
+                Unloading => Ok("already unloading".into()),
+                _ => Err(self.invalid(cmd, "no session is running")),
+            },
+            Command::Reset => match s {
+                Fault | EmergencyStop => {
+                    if s == EmergencyStop {
+                        // The motor was stopped: resume from the force the cable now carries.
+                        let f = self.force_n.unwrap_or(self.shaper.value_n).max(0.0);
+                        self.shaper.reset_to(f);
+                    }
+                    self.fault = None;
+                    self.error_since_s = None;
+                    let v = self.shaper.value_n;
+                    if v > self.cfg.pretension_n + 1.0 {
+                        self.target_n = v;
+                        self.go(Supporting, format!("reset: holding {v:.1} N"), false);
+                    } else {
+                        self.go(Idle, "reset", false);
+                    }
+                    return (Ok("reset".into()), Effect::Reset);
+                }
+                _ => Err(self.invalid(cmd, "there is no fault to reset")),
+            },
+            Command::SetController(req) => {
+                if s != Idle {
+                    Err(self.invalid(cmd, "controllers change only while idle"))
+                } else {
+                    return (
+                        Ok("forwarded to the control loop".into()),
+                        Effect::Controller(req.clone()),
+                    );
+                }
+            }
+        };
+        (r, Effect::None)
+    }
+
+    fn telemetry_fresh(&self, now_s: f64) -> bool {
+        self.last_telemetry_s
+            .is_some_and(|t| now_s - t <= self.cfg.telemetry_timeout_s)
+    }
+
+    /// Advances the shaped setpoint by `dt_s` and runs the time-based monitors.
+    pub fn tick(&mut self, now_s: f64, dt_s: f64) -> f64 {
+        use SessionState::*;
+        if let Some(t) = self.last_telemetry_s {
+            let silent = now_s - t;
+            if silent > self.cfg.telemetry_timeout_s {
+                self.trip(format!(
+                    "control-loop telemetry silent for {:.0} ms (telemetry_timeout_ms = {:.0})",
+                    silent * 1000.0,
+                    self.cfg.telemetry_timeout_s * 1000.0
+                ));
+            }
+        }
+        if matches!(self.state, Pretensioning | Ramping | Unloading | Supporting) {
+            self.shaper.step(dt_s);
+            if self.shaper.arrived() {
+                match self.state {
+                    Pretensioning => {
+                        if self.target_n > self.cfg.pretension_n {
+                            self.shaper.target_n = self.target_n;
+                            self.go(
+                                Ramping,
+                                format!("pretension reached: ramping to {:.1} N", self.target_n),
+                                false,
+                            );
+                        } else {
+                            self.go(Supporting, "pretension reached", false);
+                        }
+                    }
+                    Ramping => self.go(
+                        Supporting,
+                        format!("support {:.1} N reached", self.target_n),
+                        false,
+                    ),
+                    Unloading => self.go(Idle, "unloaded to the pretension", false),
+                    _ => {}
+                }
+            }
+        }
+        self.shaper.value_n
+    }
+
+    /// Feeds one control-loop sample (arrival time `now_s`).
+    pub fn on_sample(&mut self, s: &Sample, now_s: f64) {
+        use SessionState::*;
+        self.last_telemetry_s = Some(now_s);
+        self.force_n = Some(s.force_n);
+        self.loop_flags = s.flags;
+        let loop_faults =
+            s.flags & (flags::SENSOR_FAULT | flags::FORCE_LIMIT | flags::HARDWARE_FAULT);
+        if loop_faults != 0 {
+            self.trip(format!(
+                "control loop reports {}",
+                flags::names(loop_faults).join(", ")
+            ));
+            return;
+        }
+        let tracking = matches!(self.state, Pretensioning | Ramping | Supporting | Unloading);
+        let err = (s.reference_n - s.force_n).abs();
+        if tracking && err > self.cfg.max_tracking_error_n {
+            let since = *self.error_since_s.get_or_insert(s.t_s);
+            if s.t_s - since > self.cfg.max_tracking_error_s {
+                self.trip(format!(
+                    "tracking error {err:.1} N above max_tracking_error_n = {} N for more than max_tracking_error_s = {} s",
+                    self.cfg.max_tracking_error_n, self.cfg.max_tracking_error_s
+                ));
+            }
+        } else {
+            self.error_since_s = None;
+        }
+        if matches!(self.state, Ramping | Supporting)
+            && (s.force_n < self.cfg.force_band_min_n || s.force_n > self.cfg.force_band_max_n)
+        {
+            self.trip(format!(
+                "force {:.1} N outside the allowed band [{}, {}] N (supervisor.force_band_*)",
+                s.force_n, self.cfg.force_band_min_n, self.cfg.force_band_max_n
+            ));
+        }
+    }
+
+    /// Feeds loop statistics (arrival time `now_s`).
+    pub fn on_stats(&mut self, st: &LoopStats, _now_s: f64) {
+        self.controller = Some(st.controller.clone());
+        if let Some((t0, n0)) = self.overruns {
+            let dt = st.t_s - t0;
+            if dt > 0.0 {
+                let rate = st.overruns.saturating_sub(n0) as f64 / dt;
+                if rate > self.cfg.max_overruns_per_s {
+                    self.trip(format!(
+                        "loop overruns rising: {rate:.0}/s above max_overruns_per_s = {}",
+                        self.cfg.max_overruns_per_s
+                    ));
+                }
+            }
+        }
+        self.overruns = Some((st.t_s, st.overruns));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bws_messages::LoopState;
+    use SessionState::*;
+
+    fn cfg() -> SupervisorConfig {
+        bws_config::default_config().expect("config").supervisor
+    }
+
+    fn sample(t: f64, reference: f64, force: f64, fl: u32) -> Sample {
+        Sample {
+            seq: 0,
+            t_s: t,
+            reference_n: reference,
+            force_n: force,
+            command_v: 0.0,
+            error_n: reference - force,
+            state: LoopState::Tracking,
+            flags: fl,
+        }
+    }
+
+    /// A supervisor with a perfectly tracking loop, run until `until` holds or 60 s pass.
+    struct Sim {
+        s: Supervisor,
+        t: f64,
+    }
+
+    impl Sim {
+        fn new() -> Sim {
+            let mut s = Supervisor::new(cfg(), "u", 75.0);
+            s.on_sample(&sample(0.0, 0.0, 0.0, 0), 0.0);
+            Sim { s, t: 0.0 }
+        }
+        fn run(&mut self, secs: f64) {
+            let dt = 0.002;
+            for _ in 0..(secs / dt) as usize {
+                self.t += dt;
+                let sp = self.s.tick(self.t, dt);
+                self.s.on_sample(&sample(self.t, sp, sp, 0), self.t);
+            }
+        }
+        fn cmd(&mut self, c: Command) -> Result<String, Rejection> {
+            self.s.command(&c, self.t).0
+        }
+        fn until(&mut self, st: SessionState) {
+            for _ in 0..30_000 {
+                if self.s.state() == st {
+                    return;
+                }
+                self.run(0.002);
+            }
+            panic!("never reached {st:?}, in {:?}", self.s.state());
+        }
+    }
+
+    /// Drives a fresh supervisor into `st`.
+    fn reach(st: SessionState) -> Sim {
+        let mut m = Sim::new();
+        match st {
+            Idle => {}
+            Pretensioning => {
+                m.cmd(Command::SetSupportN(200.0)).expect("target");
+                m.cmd(Command::Start).expect("start");
+            }
+            Ramping => {
+                m.cmd(Command::SetSupportN(200.0)).expect("target");
+                m.cmd(Command::Start).expect("start");
+                m.until(Ramping);
+            }
+            Supporting => {
+                m.cmd(Command::SetSupportN(100.0)).expect("target");
+                m.cmd(Command::Start).expect("start");
+                m.until(Supporting);
+            }
+            Unloading => {
+                m = reach(Supporting);
+                m.cmd(Command::Stop).expect("stop");
+            }
+            Fault => {
+                m = reach(Supporting);
+                m.s.on_sample(&sample(m.t, 100.0, 100.0, flags::SENSOR_FAULT), m.t);
+            }
+            EmergencyStop => {
+                m = reach(Supporting);
+                m.cmd(Command::EStop).expect("estop");
+            }
+        }
+        assert_eq!(m.s.state(), st);
+        m
+    }
+
+    const ALL: [SessionState; 7] = [
+        Idle,
+        Pretensioning,
+        Ramping,
+        Supporting,
+        Unloading,
+        Fault,
+        EmergencyStop,
+    ];
+
+    #[test]
+    fn transition_table_every_command_in_every_state() {
+        // (command, states where accepted, state after when it changes)
+        let ctl = ControllerRequest {
+            version: 1,
+            kind: "pid".into(),
+            rho: None,
+            lambda: None,
+            kappa: None,
+            kp: None,
+            ki: None,
+            kd: None,
+            n_rad_s: None,
+        };
+        let table: Vec<(Command, Vec<SessionState>)> = vec![
+            (
+                Command::SetSupportN(150.0),
+                vec![Idle, Pretensioning, Ramping, Supporting],
+            ),
+            (
+                Command::SetSupportPct(20.0),
+                vec![Idle, Pretensioning, Ramping, Supporting],
+            ),
+            (Command::SetRamp(30.0), ALL.to_vec()),
+            (Command::SetPatient(80.0), vec![Idle]),
+            (Command::Start, vec![Idle]),
+            (
+                Command::Stop,
+                vec![Pretensioning, Ramping, Supporting, Unloading],
+            ),
+            (Command::EStop, ALL.to_vec()),
+            (Command::Reset, vec![Fault, EmergencyStop]),
+            (Command::SetController(ctl), vec![Idle]),
+            (Command::Status, ALL.to_vec()),
+        ];
+        for (cmd, ok_in) in &table {
+            for st in ALL {
+                let mut m = reach(st);
+                let r = m.cmd(cmd.clone());
+                assert_eq!(
+                    r.is_ok(),
+                    ok_in.contains(&st),
+                    "{} in {st:?}: {r:?}",
+                    cmd.name()
+                );
+                if let Err(e) = &r {
+                    assert_eq!(e.reason, "invalid_state", "{} in {st:?}", cmd.name());
+                    assert!(e.message.contains(&format!("{st:?}")), "{e:?}");
+                }
+                let after = m.s.state();
+                let want = match (cmd, st, r.is_ok()) {
+                    (_, s, false) => s,
+                    (Command::Start, Idle, true) => Pretensioning,
+                    (Command::Stop, _, true) => Unloading,
+                    (Command::EStop, _, true) => EmergencyStop,
+                    (Command::Reset, _, true) => Supporting, // held 100 N > pretension
+                    (Command::SetSupportN(_) | Command::SetSupportPct(_), Supporting, true) => {
+                        Ramping
+                    }
+                    (_, s, true) => s,
+                };
+                assert_eq!(after, want, "{} in {st:?}", cmd.name());
+            }
+        }
+    }
+
+    #[test]
+    fn a_session_runs_through_every_automatic_transition() {
+        let mut m = Sim::new();
+        m.cmd(Command::SetSupportPct(30.0)).expect("30 %");
+        assert!((m.s.target_n() - 0.3 * 75.0 * G).abs() < 1e-9);
+        m.cmd(Command::Start).expect("start");
+        m.until(Ramping);
+        assert!((m.s.setpoint_n() - 20.0).abs() < 1e-9, "pretension first");
+        m.until(Supporting);
+        assert!((m.s.setpoint_n() - 0.3 * 75.0 * G).abs() < 1e-9);
+        m.cmd(Command::Stop).expect("stop");
+        m.until(Idle);
+        assert_eq!(m.s.setpoint_n(), 20.0, "idle holds the pretension");
+        let names: Vec<(SessionState, SessionState)> =
+            m.s.drain_transitions()
+                .iter()
+                .map(|t| (t.from, t.to))
+                .collect();
+        assert_eq!(
+            names,
+            vec![
+                (Idle, Pretensioning),
+                (Pretensioning, Ramping),
+                (Ramping, Supporting),
+                (Supporting, Unloading),
+                (Unloading, Idle)
+            ]
+        );
+    }
+
+    #[test]
+    fn limits_are_named_in_rejections() {
+        let mut m = Sim::new();
+        for (c, needle) in [
+            (
+                Command::SetSupportN(900.0),
+                "support 900.0 N exceeds max_support_n = 600 N",
+            ),
+            (Command::SetSupportN(5.0), "pretension_n = 20 N"),
+            (Command::SetSupportN(500.0), "max_support_pct_bw = 60 %"),
+            (Command::SetSupportPct(75.0), "max_support_pct_bw = 60 %"),
+            (Command::SetSupportPct(-3.0), "must be > 0"),
+            (Command::SetRamp(500.0), "max_rate_n_per_s = 200 N/s"),
+            (Command::SetRamp(0.0), "must be > 0"),
+            (Command::SetPatient(5.0), "10..=300 kg"),
+        ] {
+            let e = m.cmd(c.clone()).expect_err(c.name());
+            assert_eq!(e.reason, "limit_exceeded");
+            assert!(e.message.contains(needle), "{c:?}: {}", e.message);
+        }
+        // Nothing changed.
+        assert_eq!(m.s.target_n(), 20.0);
+        assert_eq!(m.s.state(), Idle);
+    }
+
+    #[test]
+    fn start_needs_telemetry() {
+        let mut s = Supervisor::new(cfg(), "u", 75.0);
+        let (r, _) = s.command(&Command::Start, 0.0);
+        assert_eq!(r.expect_err("no loop").reason, "loop_unavailable");
+    }
+
+    #[test]
+    fn monitors_trip_and_hold_the_setpoint() {
+        // Tracking error too large for too long.
+        let mut m = reach(Supporting);
+        let sp = m.s.setpoint_n();
+        for k in 0..400 {
+            let t = m.t + k as f64 * 0.002;
+            m.s.tick(t, 0.002);
+            m.s.on_sample(&sample(t, sp, sp - 40.0, 0), t);
+        }
+        assert_eq!(m.s.state(), Fault);
+        assert!(m
+            .s
+            .status()
+            .fault
+            .expect("cause")
+            .contains("max_tracking_error_n = 25 N"));
+        assert_eq!(m.s.setpoint_n(), sp, "held, not released");
+        // A short excursion does not trip.
+        let mut m = reach(Supporting);
+        for k in 0..100 {
+            let t = m.t + k as f64 * 0.002;
+            m.s.on_sample(&sample(t, sp, sp - 40.0, 0), t);
+        }
+        assert_eq!(m.s.state(), Supporting);
+        // Force out of band.
+        let mut m = reach(Supporting);
+        m.s.on_sample(&sample(m.t, 100.0, 750.0, 0), m.t);
+        assert_eq!(m.s.state(), Fault);
+        // Telemetry silent.
+        let mut m = reach(Supporting);
+        let t = m.t;
+        m.s.tick(t + 0.2, 0.002);
+        assert_eq!(m.s.state(), Supporting);
+        m.s.tick(t + 0.3, 0.002);
+        assert_eq!(m.s.state(), Fault);
+        assert!(m
+            .s
+            .status()
+            .fault
+            .expect("cause")
+            .contains("telemetry silent"));
+        // Idle too: losing the loop is a fault even between sessions.
+        let mut m = reach(Idle);
+        m.s.tick(m.t + 1.0, 0.002);
+        assert_eq!(m.s.state(), Fault);
+        // Overruns rising.
+        let mut m = reach(Supporting);
+        let mut st = LoopStats {
+            version: 1,
+            unit: "u".into(),
+            t_s: 1.0,
+            rate_hz: 1000.0,
+            periods: 0,
+            period_mean_us: 0.0,
+            period_error_p50_us: 0.0,
+            period_error_p99_us: 0.0,
+            period_error_max_us: 0.0,
+            lateness_p50_us: 0.0,
+            lateness_p99_us: 0.0,
+            lateness_max_us: 0.0,
+            overruns: 0,
+            dropped_samples: 0,
+            step_cpu_mean_ns: 0.0,
+            step_cpu_max_ns: 0.0,
+            setpoints_accepted: 0,
+            setpoints_ignored: 0,
+            rt: Default::default(),
+            flags: 0,
+            state: LoopState::Tracking,
+            controller: "twodof".into(),
+        };
+        m.s.on_stats(&st, 1.0);
+        st.t_s = 2.0;
+        st.overruns = 10;
+        m.s.on_stats(&st, 2.0);
+        assert_eq!(m.s.state(), Supporting);
+        st.t_s = 3.0;
+        st.overruns = 500;
+        m.s.on_stats(&st, 3.0);
+        assert_eq!(m.s.state(), Fault);
+    }
+
+    #[test]
+    fn reset_after_estop_resumes_from_the_measured_force() {
+        let mut m = reach(EmergencyStop);
+        m.s.on_sample(&sample(m.t, 100.0, 93.0, flags::ESTOP), m.t);
+        assert_eq!(
+            m.s.state(),
+            EmergencyStop,
+            "the loop's estop flag is expected here"
+        );
+        let (r, e) = m.s.command(&Command::Reset, m.t);
+        r.expect("reset");
+        assert_eq!(e, Effect::Reset);
+        assert_eq!(m.s.state(), Supporting);
+        assert_eq!(m.s.setpoint_n(), 93.0);
+    }
+}
