@@ -163,18 +163,20 @@ fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<(Config, bws_conf
 fn real_main(cli: Cli) -> Result<()> {
     match cli.command {
         Some(Cmd::WalkingReport(w)) => {
-            walking_report(&load(cli.config.as_deref(), &RunArgs::default())?, &w)
+            walking_report(&load(cli.config.as_deref(), &RunArgs::default())?.0, &w)
         }
         Some(Cmd::Bench(b)) => {
-            let cfg = load(cli.config.as_deref(), &b.run)?;
-            bench(cfg, &b)
+            let (cfg, z) = load(cli.config.as_deref(), &b.run)?;
+            bench(cfg, z, &b)
         }
-        Some(Cmd::Run(a)) => serve(load(cli.config.as_deref(), &a)?, a.duration_s, None),
-        None => serve(
-            load(cli.config.as_deref(), &cli.run)?,
-            cli.run.duration_s,
-            None,
-        ),
+        Some(Cmd::Run(a)) => {
+            let (cfg, z) = load(cli.config.as_deref(), &a)?;
+            serve(cfg, z, a.duration_s, None)
+        }
+        None => {
+            let (cfg, z) = load(cli.config.as_deref(), &cli.run)?;
+            serve(cfg, z, cli.run.duration_s, None)
+        }
     }
 }
 
@@ -231,6 +233,7 @@ fn walking_report(cfg: &Config, w: &WalkingArgs) -> Result<()> {
 /// Runs the service. `probe` (bench) gets the session to attach a subscriber.
 fn serve(
     cfg: Config,
+    zenoh: bws_config::ZenohConfig,
     duration_s: Option<f64>,
     probe: Option<tokio::sync::oneshot::Sender<Arc<Shared>>>,
 ) -> Result<()> {
