@@ -197,7 +197,7 @@ async fn samples_arrive_at_rate_consecutively_and_force_tracks_the_setpoint() {
             .all(|x| x.state == LoopState::Tracking && x.flags & flags::SUPERVISOR_LOST == 0));
     }
     hb.abort();
-    // Supervisor lost: the loop holds the setpoint and flags it within the timeout (200 ms).
+    // Supervisor lost: the loop holds the setpoint and flags it within the timeout (80 ms).
     let lost_at = r
         .samples
         .lock()

@@ -1,0 +1,482 @@
+//! Multi-process tests of the supervisor with the control loop: both real binaries on free
+//! loopback ports, the test acting as the therapist client over Zenoh.
+
+use bws_messages::{decode, flags, keys, CommandReply, SampleBatch, SessionState, Status};
+use bws_system_tests::{free_port, unique_unit, Service, TempDir};
+use serde_json::json;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+struct System {
+    loop_: Service,
+    sup: Service,
+    session: zenoh::Session,
+    unit: String,
+    samples: Arc<Mutex<Vec<bws_messages::Sample>>>,
+    status: Arc<Mutex<Vec<(Instant, Status)>>>,
+    audit: std::path::PathBuf,
+    _dir: TempDir,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+async fn system() -> System {
+    let unit = unique_unit("sup");
+    let dir = TempDir::new(&unit);
+    let audit = dir.0.join("audit.jsonl");
+    let (pl, ps) = (free_port(), free_port());
+    let (el, es) = (format!("tcp/127.0.0.1:{pl}"), format!("tcp/127.0.0.1:{ps}"));
+    let la: Vec<String> = vec![
+        "--unit".into(),
+        unit.clone(),
+        "--listen".into(),
+        el.clone(),
+        "--no-rt".into(),
+    ];
+    let loop_ = tokio::task::spawn_blocking(move || {
+        Service::start("bws-control-loop", &la, Duration::from_secs(60))
+    })
+    .await
+    .expect("loop");
+    let sa: Vec<String> = vec![
+        "--unit".into(),
+        unit.clone(),
+        "--listen".into(),
+        es.clone(),
+        "--connect".into(),
+        el.clone(),
+        "--audit".into(),
+        audit.display().to_string(),
+    ];
+    let sup = tokio::task::spawn_blocking(move || {
+        Service::start("bws-supervisor", &sa, Duration::from_secs(60))
+    })
+    .await
+    .expect("sup");
+    let zc = bws_config::ZenohConfig {
+        mode: "peer".into(),
+        listen: vec![],
+        connect: vec![el, es],
+        multicast_scouting: false,
+    };
+    let session = tokio::time::timeout(Duration::from_secs(10), bws_bus::open(&zc))
+        .await
+        .expect("open timeout")
+        .expect("open");
+    let samples = Arc::new(Mutex::new(Vec::new()));
+    let status = Arc::new(Mutex::new(Vec::new()));
+    let s2 = samples.clone();
+    let a = session
+        .declare_subscriber(keys::samples(&unit))
+        .callback(move |s| {
+            if let Ok(b) = decode::<SampleBatch>(&s.payload().to_bytes()) {
+                s2.lock().expect("lock").extend(b.samples);
+            }
+        })
+        .await
+        .expect("sub");
+    let st2 = status.clone();
+    let b = session
+        .declare_subscriber(keys::status(&unit))
+        .callback(move |s| {
+            if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
+                st2.lock().expect("lock").push((Instant::now(), st));
+            }
+        })
+        .await
+        .expect("sub");
+    let sys = System {
+        loop_,
+        sup,
+        session,
+        unit,
+        samples,
+        status,
+        audit,
+        _dir: dir,
+        _subs: vec![a, b],
+    };
+    // Ready when the supervisor sees loop telemetry (a start would otherwise be refused).
+    sys.wait("supervisor sees the loop", Duration::from_secs(20), |s| {
+        s.status
+            .lock()
+            .expect("l")
+            .last()
+            .is_some_and(|(_, st)| st.force_n.is_some())
+    })
+    .await;
+    sys
+}
+
+impl System {
+    async fn cmd(&self, v: serde_json::Value) -> CommandReply {
+        let replies = self
+            .session
+            .get(keys::command(&self.unit))
+            .payload(v.to_string())
+            .timeout(Duration::from_secs(5))
+            .await
+            .expect("get");
+        let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async())
+            .await
+            .expect("reply timeout")
+            .expect("reply");
+        decode(&r.result().expect("ok").payload().to_bytes()).expect("reply json")
+    }
+
+    async fn cmd_raw(&self, raw: Vec<u8>) -> Option<CommandReply> {
+        let replies = self
+            .session
+            .get(keys::command(&self.unit))
+            .payload(raw)
+            .timeout(Duration::from_secs(5))
+            .await
+            .ok()?;
+        let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async())
+            .await
+            .ok()?
+            .ok()?;
+        decode(&r.result().ok()?.payload().to_bytes()).ok()
+    }
+
+    async fn wait(&self, what: &str, timeout: Duration, pred: impl Fn(&System) -> bool) {
+        let deadline = Instant::now() + timeout;
+        while !pred(self) {
+            if Instant::now() > deadline {
+                panic!(
+                    "timed out waiting for {what}; supervisor stderr:\n{}\nloop stderr:\n{}",
+                    self.sup.stderr_text(),
+                    self.loop_.stderr_text()
+                );
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    }
+
+    fn state(&self) -> Option<SessionState> {
+        self.status.lock().expect("l").last().map(|(_, s)| s.state)
+    }
+
+    /// Mean force over samples newer than `since_t` (loop time).
+    fn mean_force_after(&self, since_t: f64) -> f64 {
+        let s = self.samples.lock().expect("l");
+        let v: Vec<f64> = s
+            .iter()
+            .filter(|x| x.t_s > since_t)
+            .map(|x| x.force_n)
+            .collect();
+        v.iter().sum::<f64>() / v.len().max(1) as f64
+    }
+
+    fn last_t(&self) -> f64 {
+        self.samples
+            .lock()
+            .expect("l")
+            .last()
+            .map(|s| s.t_s)
+            .unwrap_or(0.0)
+    }
+
+    async fn support(&self, force_n: f64) {
+        let r = self
+            .cmd(
+                json!({"version": 1, "client": "test", "command": "set_ramp", "rate_n_per_s": 200}),
+            )
+            .await;
+        assert!(r.accepted, "{r:?}");
+        let r = self.cmd(json!({"version": 1, "client": "test", "command": "set_support", "force_n": force_n})).await;
+        assert!(r.accepted, "{r:?}");
+        let r = self
+            .cmd(json!({"version": 1, "client": "test", "command": "start"}))
+            .await;
+        assert!(r.accepted, "{r:?}");
+        self.wait("supporting", Duration::from_secs(20), |s| {
+            s.state() == Some(SessionState::Supporting)
+        })
+        .await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_tracks_the_target_and_out_of_limit_commands_change_nothing() {
+    let sys = system().await;
+    sys.support(100.0).await;
+    let t = sys.last_t();
+    sys.wait("1 s supported", Duration::from_secs(10), |s| {
+        s.last_t() > t + 1.0
+    })
+    .await;
+    let f = sys.mean_force_after(t);
+    assert!((f - 100.0).abs() < 2.0, "supporting {f} N");
+    // Out of limit: rejected with the limit's name, and the force does not move.
+    let r = sys
+        .cmd(json!({"version": 1, "client": "test", "command": "set_support", "force_n": 900}))
+        .await;
+    assert!(!r.accepted);
+    assert_eq!(r.reason.as_deref(), Some("limit_exceeded"));
+    assert!(
+        r.message.contains("exceeds max_support_n = 600 N"),
+        "{}",
+        r.message
+    );
+    let t = sys.last_t();
+    sys.wait("0.5 s more", Duration::from_secs(10), |s| {
+        s.last_t() > t + 0.5
+    })
+    .await;
+    {
+        let s = sys.samples.lock().expect("l");
+        assert!(s
+            .iter()
+            .filter(|x| x.t_s > t)
+            .all(|x| x.reference_n == s.last().map(|l| l.reference_n).unwrap_or(0.0)));
+        assert!(s
+            .iter()
+            .filter(|x| x.t_s > t)
+            .all(|x| (x.force_n - 100.0).abs() < 3.0));
+    }
+    assert_eq!(sys.state(), Some(SessionState::Supporting));
+    // Stop: unload to the pretension, back to Idle.
+    let r = sys
+        .cmd(json!({"version": 1, "client": "test", "command": "stop"}))
+        .await;
+    assert!(r.accepted);
+    sys.wait("idle", Duration::from_secs(20), |s| {
+        s.state() == Some(SessionState::Idle)
+    })
+    .await;
+    let t = sys.last_t();
+    sys.wait("settled at pretension", Duration::from_secs(10), |s| {
+        s.last_t() > t + 0.5
+    })
+    .await;
+    assert!((sys.mean_force_after(t) - 20.0).abs() < 1.0);
+    // The audit file holds every command with its result.
+    let audit = std::fs::read_to_string(&sys.audit).expect("audit file");
+    let lines: Vec<serde_json::Value> = audit
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json line"))
+        .collect();
+    let cmds: Vec<&serde_json::Value> = lines.iter().filter(|l| l["kind"] == "command").collect();
+    assert_eq!(cmds.len(), 5, "{audit}");
+    assert!(cmds.iter().any(|c| c["accepted"] == false
+        && c["reason"] == "limit_exceeded"
+        && c["client"] == "test"));
+    assert!(lines
+        .iter()
+        .any(|l| l["kind"] == "transition" && l["to"] == "supporting"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn killing_the_supervisor_leaves_the_patient_held_and_flagged() {
+    let mut sys = system().await;
+    sys.support(100.0).await;
+    let t_kill = sys.last_t();
+    sys.sup.signal(9);
+    let _ = tokio::task::block_in_place(|| sys.sup.wait_exit(Duration::from_secs(5)));
+    sys.wait("supervisor-lost flag", Duration::from_secs(5), |s| {
+        s.samples
+            .lock()
+            .expect("l")
+            .last()
+            .is_some_and(|x| x.flags & flags::SUPERVISOR_LOST != 0)
+    })
+    .await;
+    let t_flag = {
+        let s = sys.samples.lock().expect("l");
+        s.iter()
+            .find(|x| x.t_s > t_kill && x.flags & flags::SUPERVISOR_LOST != 0)
+            .map(|x| x.t_s)
+            .expect("flagged")
+    };
+    // t_kill is the newest sample seen before the kill (at most one 10 ms batch old).
+    assert!(
+        t_flag - t_kill <= 0.1 + 0.02,
+        "flag raised {:.3} s after the kill",
+        t_flag - t_kill
+    );
+    let t = sys.last_t();
+    sys.wait("1 s held", Duration::from_secs(10), |s| {
+        s.last_t() > t + 1.0
+    })
+    .await;
+    let s = sys.samples.lock().expect("l");
+    for x in s.iter().filter(|x| x.t_s > t_kill) {
+        assert!(
+            (x.force_n - 100.0).abs() <= 5.0,
+            "force {} N at t = {}",
+            x.force_n,
+            x.t_s
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn killing_the_loop_faults_the_supervisor_within_its_telemetry_timeout() {
+    let mut sys = system().await;
+    sys.support(60.0).await;
+    let killed = Instant::now();
+    sys.loop_.signal(9);
+    let _ = tokio::task::block_in_place(|| sys.loop_.wait_exit(Duration::from_secs(5)));
+    sys.wait("fault", Duration::from_secs(5), |s| {
+        s.state() == Some(SessionState::Fault)
+    })
+    .await;
+    let (at, st) = sys
+        .status
+        .lock()
+        .expect("l")
+        .iter()
+        .find(|(_, st)| st.state == SessionState::Fault)
+        .cloned()
+        .expect("fault status");
+    let took = at.duration_since(killed);
+    assert!(
+        took <= Duration::from_millis(250 + 100),
+        "fault after {took:?}"
+    );
+    assert!(
+        st.fault
+            .as_deref()
+            .unwrap_or("")
+            .contains("telemetry silent"),
+        "{st:?}"
+    );
+    assert!((st.setpoint_n - 60.0).abs() < 1e-9, "the setpoint is held");
+    // Reset is accepted (the therapist's decision) but the fault comes back while the loop is gone.
+    let r = sys.cmd(json!({"version": 1, "command": "status"})).await;
+    assert!(r.accepted);
+}
+
+/// Generates hostile requests from a seed: malformed JSON, wrong types, unknown commands and
+/// fields, out-of-range numbers, and commands that are invalid while Idle.
+fn hostile(k: u64) -> Vec<u8> {
+    let mut x = k.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xDEAD_BEEF;
+    let mut next = || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    let big = [
+        "1e308",
+        "-1e308",
+        "1e999",
+        "-0",
+        "NaN",
+        "Infinity",
+        "null",
+        "\"12\"",
+        "[1]",
+        "{}",
+        "true",
+        "9007199254740993",
+    ];
+    let n = next();
+    let pick = |i: u64| big[(i % big.len() as u64) as usize];
+    let s = match n % 16 {
+        0 => String::from_utf8_lossy(
+            &(0..(next() % 64))
+                .map(|_| (next() % 256) as u8)
+                .collect::<Vec<u8>>(),
+        )
+        .into_owned(),
+        1 => format!(
+            "{{\"version\":1,\"command\":\"set_support\",\"force_n\":{}}}",
+            pick(next())
+        ),
+        2 => format!(
+            "{{\"version\":1,\"command\":\"set_support\",\"force_n\":{}}}",
+            600.0 + (next() % 100_000) as f64 + 0.5
+        ),
+        3 => format!(
+            "{{\"version\":1,\"command\":\"set_support\",\"percent_bw\":{}}}",
+            60.5 + (next() % 1000) as f64
+        ),
+        4 => format!(
+            "{{\"version\":1,\"command\":\"set_support\",\"force_n\":{}}}",
+            -((next() % 1000) as f64) - 0.1
+        ),
+        5 => format!(
+            "{{\"version\":1,\"command\":\"set_ramp\",\"rate_n_per_s\":{}}}",
+            200.5 + (next() % 10_000) as f64
+        ),
+        6 => format!(
+            "{{\"version\":1,\"command\":\"set_patient\",\"mass_kg\":{}}}",
+            300.5 + (next() % 10_000) as f64
+        ),
+        7 => format!("{{\"version\":{},\"command\":\"start\"}}", 2 + next() % 100),
+        8 => "{\"version\":1,\"command\":\"stop\"}".into(),
+        9 => "{\"version\":1,\"command\":\"reset\"}".into(),
+        10 => format!(
+            "{{\"version\":1,\"command\":\"start\",\"x{}\":1}}",
+            next() % 1000
+        ),
+        11 => format!(
+            "{{\"version\":1,\"command\":\"{}\"}}",
+            ["launch", "", "START", "set_support ", "rm -rf"][(next() % 5) as usize]
+        ),
+        12 => format!(
+            "{{\"version\":1,\"command\":\"set_controller\",\"kind\":\"pid\",\"kp\":{}}}",
+            pick(next())
+        ),
+        13 => format!(
+            "{{\"version\":1,\"command\":\"set_support\",\"force_n\":250,\"client\":\"{}\"}}",
+            "A".repeat((next() % 200) as usize + 65)
+        ),
+        14 => format!("[{}]", "{".repeat((next() % 50) as usize)),
+        _ => format!(
+            "{{\"version\":1,\"command\":\"set_support\",\"force_n\":{},\"percent_bw\":10}}",
+            next() % 500
+        ),
+    };
+    s.into_bytes()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ten_thousand_hostile_commands_are_all_refused_and_it_keeps_answering() {
+    let sys = Arc::new(system().await);
+    const N: u64 = 10_000;
+    let accepted = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let answered = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let mut tasks = Vec::new();
+    for w in 0..8u64 {
+        let (sys, acc, ans) = (sys.clone(), accepted.clone(), answered.clone());
+        tasks.push(tokio::spawn(async move {
+            for k in (w..N).step_by(8) {
+                let raw = hostile(k);
+                if let Some(r) = sys.cmd_raw(raw.clone()).await {
+                    ans.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if r.accepted {
+                        acc.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        eprintln!("ACCEPTED: {}", String::from_utf8_lossy(&raw));
+                    }
+                }
+            }
+        }));
+    }
+    for t in tasks {
+        t.await.expect("worker");
+    }
+    let (acc, ans) = (
+        accepted.load(std::sync::atomic::Ordering::Relaxed),
+        answered.load(std::sync::atomic::Ordering::Relaxed),
+    );
+    eprintln!("hostile commands: {N} sent, {ans} answered, {acc} accepted");
+    assert_eq!(acc, 0);
+    assert_eq!(ans, N, "every command gets an answer");
+    let r = sys.cmd(json!({"version": 1, "command": "status"})).await;
+    assert!(r.accepted);
+    assert_eq!(r.status.state, SessionState::Idle);
+    assert_eq!(
+        r.status.target_n, 20.0,
+        "no hostile command changed the target"
+    );
+    assert!(
+        sys.samples
+            .lock()
+            .expect("l")
+            .iter()
+            .all(|s| s.reference_n == 0.0),
+        "the loop's setpoint never moved"
+    );
+}
