@@ -4,6 +4,8 @@
 //! from the test executable's own path, as ripgrep's tests do. `tests/run.sh` builds them
 //! before running the tests.
 
+pub mod system;
+
 use std::path::PathBuf;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};

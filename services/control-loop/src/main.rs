@@ -327,7 +327,9 @@ fn bench(cfg: Config, zcfg: bws_config::ZenohConfig, b: &BenchArgs) -> Result<()
     let listen = zcfg.listen.clone();
     let service = std::thread::spawn(move || serve(cfg, zcfg, Some(seconds), Some(tx)));
     // A subscriber in its own session, connected over loopback TCP like a viewer would be.
-    let rt = tokio::runtime::Builder::new_current_thread()
+    // Zenoh needs the multi-thread scheduler; one worker is enough for the subscriber.
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
         .enable_all()
         .build()?;
     let (received, shared) = rt.block_on(async move {

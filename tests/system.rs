@@ -1,0 +1,213 @@
+//! The two-service rig (control loop + supervisor) shared by the supervisor tests and the
+//! command-latency benchmark.
+
+use crate::{free_port, unique_unit, Service, TempDir};
+use bws_messages::{decode, keys, CommandReply, SampleBatch, SessionState, Status};
+use serde_json::json;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The control loop and the supervisor on free loopback ports, and a client session.
+pub struct System {
+    /// The control-loop process.
+    pub loop_: Service,
+    /// The supervisor process.
+    pub sup: Service,
+    /// The test's own session, connected to both.
+    pub session: zenoh::Session,
+    /// Unique unit name.
+    pub unit: String,
+    /// Every loop sample received.
+    pub samples: Arc<Mutex<Vec<bws_messages::Sample>>>,
+    /// Every supervisor status received, with its arrival time.
+    pub status: Arc<Mutex<Vec<(Instant, Status)>>>,
+    /// The supervisor's audit file.
+    pub audit: std::path::PathBuf,
+    _dir: TempDir,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+/// Starts both services and waits until the supervisor sees loop telemetry.
+pub async fn system() -> System {
+    let unit = unique_unit("sup");
+    let dir = TempDir::new(&unit);
+    let audit = dir.0.join("audit.jsonl");
+    let (pl, ps) = (free_port(), free_port());
+    let (el, es) = (format!("tcp/127.0.0.1:{pl}"), format!("tcp/127.0.0.1:{ps}"));
+    let la: Vec<String> = vec![
+        "--unit".into(),
+        unit.clone(),
+        "--listen".into(),
+        el.clone(),
+        "--no-rt".into(),
+    ];
+    let loop_ = tokio::task::spawn_blocking(move || {
+        Service::start("bws-control-loop", &la, Duration::from_secs(60))
+    })
+    .await
+    .expect("loop");
+    let sa: Vec<String> = vec![
+        "--unit".into(),
+        unit.clone(),
+        "--listen".into(),
+        es.clone(),
+        "--connect".into(),
+        el.clone(),
+        "--audit".into(),
+        audit.display().to_string(),
+    ];
+    let sup = tokio::task::spawn_blocking(move || {
+        Service::start("bws-supervisor", &sa, Duration::from_secs(60))
+    })
+    .await
+    .expect("sup");
+    let zc = bws_config::ZenohConfig {
+        mode: "peer".into(),
+        listen: vec![],
+        connect: vec![el, es],
+        multicast_scouting: false,
+    };
+    let session = tokio::time::timeout(Duration::from_secs(10), bws_bus::open(&zc))
+        .await
+        .expect("open timeout")
+        .expect("open");
+    let samples = Arc::new(Mutex::new(Vec::new()));
+    let status = Arc::new(Mutex::new(Vec::new()));
+    let s2 = samples.clone();
+    let a = session
+        .declare_subscriber(keys::samples(&unit))
+        .callback(move |s| {
+            if let Ok(b) = decode::<SampleBatch>(&s.payload().to_bytes()) {
+                s2.lock().expect("lock").extend(b.samples);
+            }
+        })
+        .await
+        .expect("sub");
+    let st2 = status.clone();
+    let b = session
+        .declare_subscriber(keys::status(&unit))
+        .callback(move |s| {
+            if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
+                st2.lock().expect("lock").push((Instant::now(), st));
+            }
+        })
+        .await
+        .expect("sub");
+    let sys = System {
+        loop_,
+        sup,
+        session,
+        unit,
+        samples,
+        status,
+        audit,
+        _dir: dir,
+        _subs: vec![a, b],
+    };
+    // Ready when the supervisor sees loop telemetry (a start would otherwise be refused).
+    sys.wait("supervisor sees the loop", Duration::from_secs(20), |s| {
+        s.status
+            .lock()
+            .expect("l")
+            .last()
+            .is_some_and(|(_, st)| st.force_n.is_some())
+    })
+    .await;
+    sys
+}
+
+impl System {
+    /// See the tests.
+    pub async fn cmd(&self, v: serde_json::Value) -> CommandReply {
+        let replies = self
+            .session
+            .get(keys::command(&self.unit))
+            .payload(v.to_string())
+            .timeout(Duration::from_secs(5))
+            .await
+            .expect("get");
+        let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async())
+            .await
+            .expect("reply timeout")
+            .expect("reply");
+        decode(&r.result().expect("ok").payload().to_bytes()).expect("reply json")
+    }
+
+    /// See the tests.
+    pub async fn cmd_raw(&self, raw: Vec<u8>) -> Option<CommandReply> {
+        let replies = self
+            .session
+            .get(keys::command(&self.unit))
+            .payload(raw)
+            .timeout(Duration::from_secs(5))
+            .await
+            .ok()?;
+        let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async())
+            .await
+            .ok()?
+            .ok()?;
+        decode(&r.result().ok()?.payload().to_bytes()).ok()
+    }
+
+    /// See the tests.
+    pub async fn wait(&self, what: &str, timeout: Duration, pred: impl Fn(&System) -> bool) {
+        let deadline = Instant::now() + timeout;
+        while !pred(self) {
+            if Instant::now() > deadline {
+                panic!(
+                    "timed out waiting for {what}; supervisor stderr:\n{}\nloop stderr:\n{}",
+                    self.sup.stderr_text(),
+                    self.loop_.stderr_text()
+                );
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    }
+
+    /// See the tests.
+    pub fn state(&self) -> Option<SessionState> {
+        self.status.lock().expect("l").last().map(|(_, s)| s.state)
+    }
+
+    /// Mean force over samples newer than `since_t` (loop time).
+    /// See the tests.
+    pub fn mean_force_after(&self, since_t: f64) -> f64 {
+        let s = self.samples.lock().expect("l");
+        let v: Vec<f64> = s
+            .iter()
+            .filter(|x| x.t_s > since_t)
+            .map(|x| x.force_n)
+            .collect();
+        v.iter().sum::<f64>() / v.len().max(1) as f64
+    }
+
+    /// See the tests.
+    pub fn last_t(&self) -> f64 {
+        self.samples
+            .lock()
+            .expect("l")
+            .last()
+            .map(|s| s.t_s)
+            .unwrap_or(0.0)
+    }
+
+    /// See the tests.
+    pub async fn support(&self, force_n: f64) {
+        let r = self
+            .cmd(
+                json!({"version": 1, "client": "test", "command": "set_ramp", "rate_n_per_s": 200}),
+            )
+            .await;
+        assert!(r.accepted, "{r:?}");
+        let r = self.cmd(json!({"version": 1, "client": "test", "command": "set_support", "force_n": force_n})).await;
+        assert!(r.accepted, "{r:?}");
+        let r = self
+            .cmd(json!({"version": 1, "client": "test", "command": "start"}))
+            .await;
+        assert!(r.accepted, "{r:?}");
+        self.wait("supporting", Duration::from_secs(20), |s| {
+            s.state() == Some(SessionState::Supporting)
+        })
+        .await;
+    }
+}
