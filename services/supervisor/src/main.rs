@@ -149,33 +149,37 @@ async fn serve(
         })
         .await
         .map_err(|e| anyhow!("{e}"))?;
-    let queryable = session
-        .declare_queryable(keys::command(&unit))
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+    // Commands go straight from Zenoh's callback into the actor's queue (no task hop on the
+    // way in: the setpoint they cause is what the patient feels); the reply is sent by a task.
     let t = tx.clone();
     let qkey = keys::command(&unit);
-    tokio::spawn(async move {
-        while let Ok(q) = queryable.recv_async().await {
+    let handle = tokio::runtime::Handle::current();
+    let _queryable = session
+        .declare_queryable(keys::command(&unit))
+        .callback(move |q| {
             let raw = q
                 .payload()
                 .map(|p| p.to_bytes().to_vec())
                 .unwrap_or_default();
-            let (rtx, rrx) = oneshot::channel();
-            let t = t.clone();
+            let (rtx, rrx) = oneshot::channel::<Vec<u8>>();
+            let queued = t.try_send(Msg::Command { raw, reply: rtx }).is_ok();
             let key = qkey.clone();
-            tokio::spawn(async move {
-                if t.send(Msg::Command { raw, reply: rtx }).await.is_err() {
-                    return;
-                }
-                if let Ok(Ok(bytes)) = tokio::time::timeout(Duration::from_secs(5), rrx).await {
-                    if let Err(e) = q.reply(key, bytes).await {
-                        eprintln!("bws-supervisor: reply failed: {e}");
+            handle.spawn(async move {
+                let bytes = if queued {
+                    match tokio::time::timeout(Duration::from_secs(5), rrx).await {
+                        Ok(Ok(b)) => b,
+                        _ => return,
                     }
+                } else {
+                    busy_reply()
+                };
+                if let Err(e) = q.reply(key, bytes).await {
+                    eprintln!("bws-supervisor: reply failed: {e}");
                 }
             });
-        }
-    });
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
     let setpoint_pub = session
         .declare_publisher(keys::setpoint(&unit))
         .await
@@ -259,13 +263,20 @@ async fn serve(
                             }
                             Effect::None => {}
                         }
+                        // The new setpoint goes out first: it is what the patient feels.
+                        if result.is_ok() {
+                            let t = now();
+                            let sp = sup.tick(t, (t - last_tick_s).max(0.0));
+                            last_tick_s = t;
+                            sp_seq += 1;
+                            let _ = setpoint_pub.put(encode(&Setpoint { version: PROTOCOL_VERSION, seq: sp_seq, force_n: sp })).await;
+                        }
                         let out = reply_bytes(&sup, &result);
                         let _ = reply.send(out);
                         let ev = audit_event(&result, client, Some(raw_text), from, sup.state());
                         audit.write(&ev);
                         let _ = events_pub.put(encode(&ev)).await;
                         changed = true;
-                        publish_now = true;
                     }
                     Msg::ControllerDone { raw, client, answer, reply } => {
                         let result: Result<String, Rejection> = match answer {
@@ -346,6 +357,15 @@ async fn serve(
     );
     session.close().await.map_err(|e| anyhow!("{e}"))?;
     Ok(())
+}
+
+/// Reply when the actor's queue is full: rejected, retry later (status unknown here).
+fn busy_reply() -> Vec<u8> {
+    serde_json::to_vec(&serde_json::json!({
+        "version": PROTOCOL_VERSION, "accepted": false, "reason": "busy",
+        "message": "the supervisor is overloaded; the command was not applied, retry", "status": null
+    }))
+    .unwrap_or_default()
 }
 
 fn reply_bytes(sup: &Supervisor, r: &Result<String, Rejection>) -> Vec<u8> {
