@@ -127,9 +127,12 @@ async fn serve(
 ) -> Result<()> {
     let unit = cfg.loop_.unit.clone();
     let session = bws_bus::open(&z).await?;
-    let (tx, mut rx) = mpsc::channel::<Msg>(1024);
+    // Telemetry and commands have separate queues, and telemetry is served first: a flood of
+    // commands must never starve the monitors (a dropped batch would look like a silent loop).
+    let (tx, mut rx) = mpsc::channel::<Msg>(256);
+    let (tel_tx, mut tel_rx) = mpsc::channel::<Msg>(4096);
 
-    let t = tx.clone();
+    let t = tel_tx.clone();
     let _samples = session
         .declare_subscriber(keys::samples(&unit))
         .callback(move |s| {
@@ -139,7 +142,7 @@ async fn serve(
         })
         .await
         .map_err(|e| anyhow!("{e}"))?;
-    let t = tx.clone();
+    let t = tel_tx.clone();
     let _stats = session
         .declare_subscriber(keys::stats(&unit))
         .callback(move |s| {
@@ -223,8 +226,21 @@ async fn serve(
         let mut changed = false;
         let mut publish_now = false;
         tokio::select! {
+            biased;
             _ = tokio::signal::ctrl_c() => break,
             _ = term.recv() => break,
+            m = tel_rx.recv() => {
+                let t = now();
+                match m {
+                    Some(Msg::Batch(b)) => {
+                        for s in &b.samples {
+                            sup.on_sample(s, t);
+                        }
+                    }
+                    Some(Msg::Stats(st)) => sup.on_stats(&st, t),
+                    _ => {}
+                }
+            }
             _ = tick.tick() => { publish_now = true; }
             m = rx.recv() => {
                 let Some(m) = m else { break };
