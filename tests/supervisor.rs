@@ -259,7 +259,7 @@ async fn ten_thousand_hostile_commands_are_all_refused_and_it_keeps_answering() 
                     ans.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     if r.accepted {
                         acc.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        eprintln!("ACCEPTED: {}", String::from_utf8_lossy(&raw));
+                        eprintln!("ACCEPTED: {} -> {r:?}", String::from_utf8_lossy(&raw));
                     }
                 }
             }
@@ -273,7 +273,7 @@ async fn ten_thousand_hostile_commands_are_all_refused_and_it_keeps_answering() 
         answered.load(std::sync::atomic::Ordering::Relaxed),
     );
     eprintln!("hostile commands: {N} sent, {ans} answered, {acc} accepted");
-    assert_eq!(acc, 0);
+    assert_eq!(acc, 0, "supervisor stderr:\n{}", sys.sup.stderr_text());
     assert_eq!(ans, N, "every command gets an answer");
     let r = sys.cmd(json!({"version": 1, "command": "status"})).await;
     assert!(r.accepted);

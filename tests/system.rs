@@ -34,13 +34,9 @@ pub async fn system() -> System {
     let audit = dir.0.join("audit.jsonl");
     let (pl, ps) = (free_port(), free_port());
     let (el, es) = (format!("tcp/127.0.0.1:{pl}"), format!("tcp/127.0.0.1:{ps}"));
-    let la: Vec<String> = vec![
-        "--unit".into(),
-        unit.clone(),
-        "--listen".into(),
-        el.clone(),
-        "--no-rt".into(),
-    ];
+    // The loop asks for real-time scheduling as in service: without it, a debug build sharing
+    // two cores with several parallel rigs overruns enough to trip the supervisor's monitor.
+    let la: Vec<String> = vec!["--unit".into(), unit.clone(), "--listen".into(), el.clone()];
     let loop_ = tokio::task::spawn_blocking(move || {
         Service::start("bws-control-loop", &la, Duration::from_secs(60))
     })
