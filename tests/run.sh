@@ -20,6 +20,16 @@ if [ ${#need_apt[@]} -gt 0 ]; then
   fi
 fi
 
+# Python: Rerun's SDK of the same release as the Rust one, to read recordings back.
+VENV="${BWS_VENV:-$HOME/.cache/bws/venv}"
+if ! "$VENV/bin/python" -c "import rerun, sys; sys.exit(0 if rerun.__version__ == '0.36.3' else 1)" >/dev/null 2>&1; then
+  echo "installing rerun-sdk 0.36.3 into $VENV"
+  python3 -m venv "$VENV"
+  "$VENV/bin/pip" install -q --upgrade pip
+  "$VENV/bin/pip" install -q "rerun-sdk[datafusion]==0.36.3"
+fi
+export BWS_PYTHON="$VENV/bin/python"
+
 echo "== build (target: $CARGO_TARGET_DIR)"
 cargo build --workspace --bins --locked
 echo "== format check"

@@ -1,0 +1,306 @@
+//! `bws-viewer`: streams bws telemetry from Zenoh to Rerun, as a headless `.rrd` recording
+//! (default), live to a running Rerun viewer over gRPC, or both.
+//!
+//! Loop samples are logged in columns (one `send_columns` per batch) on the `loop_time`
+//! timeline, the control loop's own sample time, so a recording replays the session as it
+//! happened, not as it arrived. Gaps in the loop's sequence numbers are counted and logged.
+//! SIGINT/SIGTERM flush and close the recording; after SIGKILL the file holds everything up to
+//! the last flush (the file sink writes as chunks arrive) and still opens.
+
+use anyhow::{anyhow, bail, Context, Result};
+use bws_messages::{decode, keys, AuditEvent, LoopStats, SampleBatch, Status};
+use clap::Parser;
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "bws-viewer",
+    version,
+    about = "Stream bws telemetry to Rerun (headless .rrd or live)"
+)]
+struct Cli {
+    /// Configuration file (default: $BWS_CONFIG, else the built-in config/default.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Unit name (overrides loop.unit).
+    #[arg(long)]
+    unit: Option<String>,
+    /// Zenoh endpoint to listen on (repeatable; replaces the configured topology).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Zenoh endpoint to connect to (repeatable; replaces the configured topology).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Write the recording to this file (default: <recordings dir>/<unit>-<UTC time>.rrd).
+    #[arg(long)]
+    save: Option<PathBuf>,
+    /// Folder for recordings named by unit and start time.
+    #[arg(long, default_value = "out/recordings")]
+    recordings_dir: PathBuf,
+    /// Also (or only, with --no-save) stream live to a Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
+    #[arg(long)]
+    live: Option<String>,
+    /// Do not save a file (needs --live).
+    #[arg(long)]
+    no_save: bool,
+}
+
+/// `YYYYmmddTHHMMSSZ` for a Unix time (civil-from-days, no calendar crate needed).
+fn utc_stamp(secs: u64) -> String {
+    let days = (secs / 86_400) as i64;
+    let rem = secs % 86_400;
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let y = yoe + era * 400;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = if m <= 2 { y + 1 } else { y };
+    format!(
+        "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+/// What the viewer has seen, for the closing report.
+#[derive(Default)]
+struct Counters {
+    samples: u64,
+    batches: u64,
+    missing: u64,
+    last_seq: Option<u64>,
+    last_t_s: f64,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        eprintln!("bws-viewer: error: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    let env = std::env::var_os("BWS_CONFIG").map(PathBuf::from);
+    let mut cfg = match cli.config.clone().or(env) {
+        Some(p) => bws_config::load_file(&p).with_context(|| format!("loading {}", p.display()))?,
+        None => bws_config::default_config()?,
+    };
+    if let Some(u) = &cli.unit {
+        cfg.loop_.unit = u.clone();
+    }
+    let mut z = cfg.zenoh.session(bws_config::Service::Viewer);
+    if !cli.listen.is_empty() || !cli.connect.is_empty() {
+        z.listen = cli.listen.clone();
+        z.connect = cli.connect.clone();
+    }
+    if cli.no_save && cli.live.is_none() {
+        bail!("--no-save needs --live URL: there would be nowhere to send the data");
+    }
+    let unit = cfg.loop_.unit.clone();
+    let rec = rerun::RecordingStreamBuilder::new("bws")
+        .recording_id(format!("{unit}-{}", std::process::id()))
+        .buffered()?;
+    let mut sinks: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
+    let mut path_out = None;
+    if !cli.no_save {
+        let path = match &cli.save {
+            Some(p) => p.clone(),
+            None => {
+                let secs = SystemTime::now()
+                    .duration_since(UNIX_EPOCH)
+                    .map(|d| d.as_secs())
+                    .unwrap_or(0);
+                cli.recordings_dir
+                    .join(format!("{unit}-{}.rrd", utc_stamp(secs)))
+            }
+        };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        sinks.push(Box::new(
+            rerun::sink::FileSink::new(&path).map_err(|e| anyhow!("{e}"))?,
+        ));
+        path_out = Some(path);
+    }
+    if let Some(url) = &cli.live {
+        sinks.push(Box::new(rerun::sink::GrpcSink::new(
+            url.parse().map_err(|e| anyhow!("--live {url}: {e}"))?,
+        )));
+    }
+    rec.set_sinks(sinks);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(serve(rec, z, unit, path_out))
+}
+
+async fn serve(
+    rec: rerun::RecordingStream,
+    z: bws_config::ZenohConfig,
+    unit: String,
+    path: Option<PathBuf>,
+) -> Result<()> {
+    let session = bws_bus::open(&z).await?;
+    let counters = Arc::new(Mutex::new(Counters::default()));
+    let (r, c) = (rec.clone(), counters.clone());
+    let _samples = session
+        .declare_subscriber(keys::samples(&unit))
+        .callback(
+            move |s| match decode::<SampleBatch>(&s.payload().to_bytes()) {
+                Ok(b) => log_batch(&r, &c, &b),
+                Err(e) => eprintln!("bws-viewer: ignored batch: {e}"),
+            },
+        )
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let (r, c) = (rec.clone(), counters.clone());
+    let _stats = session
+        .declare_subscriber(keys::stats(&unit))
+        .callback(move |s| {
+            if let Ok(st) = decode::<LoopStats>(&s.payload().to_bytes()) {
+                log_stats(&r, &st);
+                let _ = &c;
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let (r, c) = (rec.clone(), counters.clone());
+    let _status = session
+        .declare_subscriber(keys::status(&unit))
+        .callback(move |s| {
+            if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
+                let t = c.lock().map(|c| c.last_t_s).unwrap_or(0.0);
+                r.set_duration_secs("loop_time", t);
+                let _ = r.log("force/target", &rerun::Scalars::new([st.target_n]));
+                let _ = r.log("supervisor/setpoint", &rerun::Scalars::new([st.setpoint_n]));
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let (r, c) = (rec.clone(), counters.clone());
+    let _events = session
+        .declare_subscriber(keys::events(&unit))
+        .callback(move |s| {
+            if let Ok(ev) = decode::<AuditEvent>(&s.payload().to_bytes()) {
+                let t = c.lock().map(|c| c.last_t_s).unwrap_or(0.0);
+                r.set_duration_secs("loop_time", t);
+                let level = if ev.kind == "fault" {
+                    rerun::TextLogLevel::ERROR
+                } else if ev.accepted == Some(false) {
+                    rerun::TextLogLevel::WARN
+                } else {
+                    rerun::TextLogLevel::INFO
+                };
+                let text = format!(
+                    "{:?} -> {:?}: {} {}",
+                    ev.from,
+                    ev.to,
+                    ev.message,
+                    ev.command.unwrap_or_default()
+                );
+                let _ = r.log("events", &rerun::TextLog::new(text).with_level(level));
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    println!(
+        "{}",
+        serde_json::json!({"event": "ready", "service": "viewer", "unit": unit, "recording": path, "pid": std::process::id()})
+    );
+    let _ = std::io::stdout().flush();
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+    drop((_samples, _stats, _status, _events));
+    let c = counters.lock().map_err(|_| anyhow!("poisoned"))?;
+    rec.flush_blocking()
+        .map_err(|e| anyhow!("flushing the recording: {e}"))?;
+    eprintln!(
+        "bws-viewer: recorded {} samples in {} batches, {} missing from the sequence",
+        c.samples, c.batches, c.missing
+    );
+    session.close().await.map_err(|e| anyhow!("{e}"))?;
+    Ok(())
+}
+
+fn log_batch(rec: &rerun::RecordingStream, counters: &Mutex<Counters>, b: &SampleBatch) {
+    if b.samples.is_empty() {
+        return;
+    }
+    if let Ok(mut c) = counters.lock() {
+        for s in &b.samples {
+            if let Some(l) = c.last_seq {
+                if s.seq > l + 1 {
+                    c.missing += s.seq - l - 1;
+                }
+            }
+            c.last_seq = Some(s.seq);
+        }
+        c.samples += b.samples.len() as u64;
+        c.batches += 1;
+        c.last_t_s = b.samples[b.samples.len() - 1].t_s;
+    }
+    let times = rerun::TimeColumn::new_duration_secs("loop_time", b.samples.iter().map(|s| s.t_s));
+    let seqs = rerun::TimeColumn::new_sequence("loop_seq", b.samples.iter().map(|s| s.seq as i64));
+    let series: [(&str, fn(&bws_messages::Sample) -> f64); 5] = [
+        ("force/reference", |s| s.reference_n),
+        ("force/measured", |s| s.force_n),
+        ("command/u", |s| s.command_v),
+        ("error/force", |s| s.error_n),
+        ("status/flags", |s| s.flags as f64),
+    ];
+    for (path, f) in series {
+        let values: Vec<f64> = b.samples.iter().map(f).collect();
+        match rerun::Scalars::new(values).columns_of_unit_batches() {
+            Ok(cols) => {
+                if let Err(e) = rec.send_columns(path, [times.clone(), seqs.clone()], cols) {
+                    eprintln!("bws-viewer: {path}: {e}");
+                }
+            }
+            Err(e) => eprintln!("bws-viewer: {path}: {e}"),
+        }
+    }
+}
+
+fn log_stats(rec: &rerun::RecordingStream, st: &LoopStats) {
+    rec.set_duration_secs("loop_time", st.t_s);
+    let _ = rec.log(
+        "timing/period_error_p99_us",
+        &rerun::Scalars::new([st.period_error_p99_us]),
+    );
+    let _ = rec.log(
+        "timing/period_error_max_us",
+        &rerun::Scalars::new([st.period_error_max_us]),
+    );
+    let _ = rec.log(
+        "timing/overruns",
+        &rerun::Scalars::new([st.overruns as f64]),
+    );
+    let _ = rec.log(
+        "timing/dropped_samples",
+        &rerun::Scalars::new([st.dropped_samples as f64]),
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn utc_stamp_by_hand() {
+        assert_eq!(super::utc_stamp(0), "19700101T000000Z");
+        // 2026-12-14 20:01:20 UTC
+        assert_eq!(super::utc_stamp(1_797_278_480), "20261214T200120Z");
+        assert_eq!(super::utc_stamp(951_782_400), "20000229T000000Z");
+    }
+}

@@ -1,0 +1,220 @@
+//! Multi-process tests of the viewer: control loop and viewer on loopback, the `.rrd` read
+//! back with Rerun's own Python SDK of the same release (`tests/read_rrd.py`, installed into
+//! `~/.cache/bws/venv` by `tests/run.sh`; `BWS_PYTHON` overrides the interpreter).
+
+use bws_messages::{decode, keys, Sample, SampleBatch};
+use bws_system_tests::{free_port, unique_unit, Service, TempDir};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+fn python() -> String {
+    std::env::var("BWS_PYTHON").unwrap_or_else(|_| {
+        let home = std::env::var("HOME").unwrap_or_else(|_| "/root".into());
+        format!("{home}/.cache/bws/venv/bin/python")
+    })
+}
+
+/// `{"series": {entity: [[seq, t, value], ...]}, "counts": {...}}` of a recording.
+fn read_back(path: &std::path::Path) -> serde_json::Value {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/read_rrd.py");
+    let out = std::process::Command::new(python()).arg(script).arg(path).output().unwrap_or_else(|e| {
+        panic!("cannot run {} ({e}): run tests/run.sh, which installs rerun-sdk into a virtual environment", python())
+    });
+    assert!(
+        out.status.success(),
+        "read_rrd.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("json")
+}
+
+struct Rig {
+    loop_: Service,
+    viewer: Service,
+    rrd: std::path::PathBuf,
+    received: Arc<Mutex<Vec<Sample>>>,
+    _session: zenoh::Session,
+    _sub: zenoh::pubsub::Subscriber<()>,
+    _dir: TempDir,
+}
+
+async fn rig(rate_hz: &str) -> Rig {
+    let unit = unique_unit("view");
+    let dir = TempDir::new(&unit);
+    let rrd = dir.0.join("rec.rrd");
+    let (pl, pv) = (free_port(), free_port());
+    let (el, ev) = (format!("tcp/127.0.0.1:{pl}"), format!("tcp/127.0.0.1:{pv}"));
+    let la = vec![
+        "--unit".into(),
+        unit.clone(),
+        "--listen".into(),
+        el.clone(),
+        "--rate-hz".into(),
+        rate_hz.to_string(),
+    ];
+    let loop_ = tokio::task::spawn_blocking(move || {
+        Service::start("bws-control-loop", &la, Duration::from_secs(60))
+    })
+    .await
+    .expect("loop");
+    let zc = bws_config::ZenohConfig {
+        mode: "peer".into(),
+        listen: vec![],
+        connect: vec![el.clone()],
+        multicast_scouting: false,
+    };
+    let session = bws_bus::open(&zc).await.expect("open");
+    let received = Arc::new(Mutex::new(Vec::new()));
+    let r2 = received.clone();
+    let sub = session
+        .declare_subscriber(keys::samples(&unit))
+        .callback(move |s| {
+            if let Ok(b) = decode::<SampleBatch>(&s.payload().to_bytes()) {
+                r2.lock().expect("l").extend(b.samples);
+            }
+        })
+        .await
+        .expect("sub");
+    let va = vec![
+        "--unit".into(),
+        unit.clone(),
+        "--listen".into(),
+        ev,
+        "--connect".into(),
+        el,
+        "--save".into(),
+        rrd.display().to_string(),
+    ];
+    let viewer = tokio::task::spawn_blocking(move || {
+        Service::start("bws-viewer", &va, Duration::from_secs(60))
+    })
+    .await
+    .expect("viewer");
+    Rig {
+        loop_,
+        viewer,
+        rrd,
+        received,
+        _session: session,
+        _sub: sub,
+        _dir: dir,
+    }
+}
+
+/// Every sample the test received within the recording's span is in the recording, once,
+/// with the same values and loop time, and the recording has no gaps.
+fn check_complete(rec: &serde_json::Value, received: &[Sample]) -> (u64, u64) {
+    let rows = rec["series"]["/force/measured"]
+        .as_array()
+        .expect("force series");
+    assert!(rows.len() > 100, "only {} rows recorded", rows.len());
+    let first = rows[0][0].as_u64().expect("seq");
+    let last = rows[rows.len() - 1][0].as_u64().expect("seq");
+    assert_eq!(
+        rows.len() as u64,
+        last - first + 1,
+        "gaps in the recorded sequence"
+    );
+    let by_seq: std::collections::HashMap<u64, &Sample> =
+        received.iter().map(|s| (s.seq, s)).collect();
+    for (entity, get) in [
+        (
+            "/force/measured",
+            (|s: &Sample| s.force_n) as fn(&Sample) -> f64,
+        ),
+        ("/force/reference", |s| s.reference_n),
+        ("/command/u", |s| s.command_v),
+        ("/error/force", |s| s.error_n),
+    ] {
+        let rows = rec["series"][entity].as_array().expect("series");
+        for r in rows {
+            let seq = r[0].as_u64().expect("seq");
+            let s = by_seq
+                .get(&seq)
+                .unwrap_or_else(|| panic!("recorded seq {seq} was never published"));
+            assert!(
+                (r[1].as_f64().expect("t") - s.t_s).abs() < 1e-6,
+                "{entity} seq {seq}: time"
+            );
+            assert_eq!(
+                r[2].as_f64().expect("v"),
+                get(s),
+                "{entity} seq {seq}: value"
+            );
+        }
+    }
+    (first, last)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_flushes_a_complete_recording() {
+    let mut r = rig("1000").await;
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let at_term = r
+        .received
+        .lock()
+        .expect("l")
+        .last()
+        .map(|s| s.seq)
+        .unwrap_or(0);
+    r.viewer.signal(15);
+    let code = tokio::task::block_in_place(|| r.viewer.wait_exit(Duration::from_secs(20)));
+    assert_eq!(code, Some(0), "viewer stderr:\n{}", r.viewer.stderr_text());
+    let rec = read_back(&r.rrd);
+    let received = r.received.lock().expect("l").clone();
+    let (first, last) = check_complete(&rec, &received);
+    // Everything the loop published from the first recorded sample until the signal is there.
+    assert!(
+        last >= at_term,
+        "recording ends at {last}, the loop had published {at_term} when the viewer was stopped"
+    );
+    assert!(last - first > 2000, "{first}..{last}");
+    assert!(
+        r.viewer.stderr_text().contains("0 missing"),
+        "{}",
+        r.viewer.stderr_text()
+    );
+    assert!(
+        rec["counts"]["/timing/overruns"].as_u64().unwrap_or(0) >= 1,
+        "loop statistics recorded"
+    );
+    r.loop_.signal(15);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigkill_leaves_a_readable_partial_recording() {
+    let mut r = rig("1000").await;
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let at_kill = r
+        .received
+        .lock()
+        .expect("l")
+        .last()
+        .map(|s| s.t_s)
+        .unwrap_or(0.0);
+    r.viewer.signal(9);
+    let _ = tokio::task::block_in_place(|| r.viewer.wait_exit(Duration::from_secs(10)));
+    let rec = read_back(&r.rrd);
+    let received = r.received.lock().expect("l").clone();
+    check_complete(&rec, &received);
+    let rows = rec["series"]["/force/measured"].as_array().expect("rows");
+    let last_t = rows[rows.len() - 1][1].as_f64().expect("t");
+    assert!(
+        at_kill - last_t <= 1.5,
+        "lost {:.2} s of data",
+        at_kill - last_t
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_10_khz_stress_run_is_recorded_completely() {
+    let mut r = rig("10000").await;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    r.viewer.signal(15);
+    let code = tokio::task::block_in_place(|| r.viewer.wait_exit(Duration::from_secs(30)));
+    assert_eq!(code, Some(0), "viewer stderr:\n{}", r.viewer.stderr_text());
+    let rec = read_back(&r.rrd);
+    let received = r.received.lock().expect("l").clone();
+    let (first, last) = check_complete(&rec, &received);
+    assert!(last - first > 10_000, "{first}..{last}");
+}
