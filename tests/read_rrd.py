@@ -13,6 +13,9 @@ def main(path: str) -> None:
     reader = ex.RrdReader(path)
     series: dict[str, list] = {}
     counts: dict[str, int] = {}
+    if not reader.recordings():
+        print(json.dumps({"series": {}, "counts": {}, "blueprints": len(reader.blueprints())}))
+        return
     for chunk in reader.stream().to_chunks():
         ep = chunk.entity_path
         counts[ep] = counts.get(ep, 0) + chunk.num_rows
@@ -23,7 +26,7 @@ def main(path: str) -> None:
             series.setdefault(ep, []).append([int(seq), t.total_seconds(), float(v[0])])
     for rows in series.values():
         rows.sort()
-    print(json.dumps({"series": series, "counts": counts}))
+    print(json.dumps({"series": series, "counts": counts, "blueprints": len(reader.blueprints())}))
 
 
 if __name__ == "__main__":

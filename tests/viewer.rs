@@ -178,6 +178,10 @@ async fn sigterm_flushes_a_complete_recording() {
         rec["counts"]["/timing/overruns"].as_u64().unwrap_or(0) >= 1,
         "loop statistics recorded"
     );
+    assert!(
+        rec["blueprints"].as_u64().unwrap_or(0) >= 1,
+        "the recording carries the dashboard"
+    );
     r.loop_.signal(15);
 }
 
@@ -217,4 +221,28 @@ async fn a_10_khz_stress_run_is_recorded_completely() {
     let received = r.received.lock().expect("l").clone();
     let (first, last) = check_complete(&rec, &received);
     assert!(last - first > 10_000, "{first}..{last}");
+}
+
+#[test]
+fn the_dashboard_file_is_a_blueprint_the_sdk_reads() {
+    let dir = TempDir::new("dash");
+    let path = dir.0.join("bws.rbl");
+    let out = std::process::Command::new(bws_system_tests::binary("bws-viewer"))
+        .arg("--write-dashboard")
+        .arg(&path)
+        .output()
+        .expect("run bws-viewer");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rec = read_back(&path);
+    assert_eq!(rec["blueprints"], 1, "{rec}");
+    // The shipped file is one too.
+    let shipped = std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../dashboards/bws.rbl"
+    ));
+    assert_eq!(read_back(shipped)["blueprints"], 1);
 }

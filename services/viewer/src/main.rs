@@ -46,6 +46,52 @@ struct Cli {
     /// Do not save a file (needs --live).
     #[arg(long)]
     no_save: bool,
+    /// Write the dashboard (Rerun blueprint) to FILE.rbl and exit; `dashboards/bws.rbl` is made this way.
+    #[arg(long, value_name = "FILE")]
+    write_dashboard: Option<PathBuf>,
+}
+
+/// The dashboard, defined once here: force tracking and command on top; error, loop timing and
+/// the event log below. Sent into every recording (so it opens laid out) and shipped as
+/// `dashboards/bws.rbl` for the stock viewer.
+fn dashboard() -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{Blueprint, Horizontal, TextLogView, TimeSeriesView, Vertical};
+    Blueprint::new(Vertical::new([
+        Horizontal::new([
+            TimeSeriesView::new("Force tracking (N)")
+                .with_origin("/force")
+                .into(),
+            TimeSeriesView::new("Command (V)")
+                .with_origin("/command")
+                .into(),
+        ])
+        .into(),
+        Horizontal::new([
+            TimeSeriesView::new("Tracking error (N)")
+                .with_origin("/error")
+                .into(),
+            TimeSeriesView::new("Loop timing")
+                .with_origin("/timing")
+                .into(),
+            TextLogView::new("Events").with_origin("/events").into(),
+        ])
+        .into(),
+    ]))
+}
+
+fn write_dashboard(path: &std::path::Path) -> Result<()> {
+    let rec = rerun::RecordingStreamBuilder::new("bws")
+        .save(path)
+        .with_context(|| format!("creating {}", path.display()))?;
+    dashboard().send(
+        &rec,
+        rerun::blueprint::BlueprintActivation {
+            make_active: true,
+            make_default: true,
+        },
+    )?;
+    rec.flush_blocking().map_err(|e| anyhow!("{e}"))?;
+    Ok(())
 }
 
 /// `YYYYmmddTHHMMSSZ` for a Unix time (civil-from-days, no calendar crate needed).
@@ -89,6 +135,9 @@ fn main() {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    if let Some(p) = &cli.write_dashboard {
+        return write_dashboard(p);
+    }
     let env = std::env::var_os("BWS_CONFIG").map(PathBuf::from);
     let mut cfg = match cli.config.clone().or(env) {
         Some(p) => bws_config::load_file(&p).with_context(|| format!("loading {}", p.display()))?,
@@ -137,6 +186,13 @@ fn run(cli: Cli) -> Result<()> {
         )));
     }
     rec.set_sinks(sinks);
+    dashboard().send(
+        &rec,
+        rerun::blueprint::BlueprintActivation {
+            make_active: true,
+            make_default: true,
+        },
+    )?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
