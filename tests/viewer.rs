@@ -246,3 +246,90 @@ fn the_dashboard_file_is_a_blueprint_the_sdk_reads() {
     ));
     assert_eq!(read_back(shipped)["blueprints"], 1);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn live_mode_streams_to_a_headless_rerun_server() {
+    // `rerun --bind --port --save` from the same wheel is a headless live endpoint.
+    let dir = TempDir::new("live");
+    let saved = dir.0.join("live.rrd");
+    let port = free_port();
+    let rerun = std::path::Path::new(&python()).with_file_name("rerun");
+    let mut server = std::process::Command::new(&rerun)
+        .args(["--bind", "127.0.0.1", "--port", &port.to_string(), "--save"])
+        .arg(&saved)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {} ({e}): run tests/run.sh", rerun.display()));
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "rerun server never listened on {port}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let unit = unique_unit("live");
+    let (pl, pv) = (free_port(), free_port());
+    let el = format!("tcp/127.0.0.1:{pl}");
+    let la = vec!["--unit".into(), unit.clone(), "--listen".into(), el.clone()];
+    let loop_ = tokio::task::spawn_blocking(move || {
+        Service::start("bws-control-loop", &la, Duration::from_secs(60))
+    })
+    .await
+    .expect("loop");
+    let va = vec![
+        "--unit".into(),
+        unit.clone(),
+        "--listen".into(),
+        format!("tcp/127.0.0.1:{pv}"),
+        "--connect".into(),
+        el,
+        "--no-save".into(),
+        "--live".into(),
+        format!("rerun+http://127.0.0.1:{port}/proxy"),
+    ];
+    let mut viewer = tokio::task::spawn_blocking(move || {
+        Service::start("bws-viewer", &va, Duration::from_secs(60))
+    })
+    .await
+    .expect("viewer");
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    viewer.signal(15);
+    let code = tokio::task::block_in_place(|| viewer.wait_exit(Duration::from_secs(20)));
+    assert_eq!(code, Some(0), "{}", viewer.stderr_text());
+    loop_.signal(15);
+    // SIGINT makes the server finish its file.
+    let _ = std::process::Command::new("kill")
+        .arg("-INT")
+        .arg(server.id().to_string())
+        .status();
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    loop {
+        if let Ok(Some(_)) = server.try_wait() {
+            break;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = server.kill();
+            panic!("rerun server did not exit");
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let recorded: u64 = viewer
+        .stderr_text()
+        .split("recorded ")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .expect("viewer's closing count");
+    let rec = read_back(&saved);
+    let rows = rec["series"]["/force/measured"].as_array().expect("rows");
+    assert_eq!(
+        rows.len() as u64,
+        recorded,
+        "the live endpoint got every sample the viewer logged"
+    );
+    assert!(recorded > 1000);
+    assert_eq!(rec["blueprints"], 1);
+}

@@ -197,7 +197,8 @@ fn run(cli: Cli) -> Result<()> {
         .worker_threads(2)
         .enable_all()
         .build()?;
-    rt.block_on(serve(rec, z, unit, path_out))
+    let limits = (cfg.supervisor.max_support_n, cfg.limits.max_force_n);
+    rt.block_on(serve(rec, z, unit, path_out, limits))
 }
 
 async fn serve(
@@ -205,6 +206,7 @@ async fn serve(
     z: bws_config::ZenohConfig,
     unit: String,
     path: Option<PathBuf>,
+    (max_support_n, max_force_n): (f64, f64),
 ) -> Result<()> {
     let session = bws_bus::open(&z).await?;
     let counters = Arc::new(Mutex::new(Counters::default()));
@@ -239,6 +241,12 @@ async fn serve(
                 r.set_duration_secs("loop_time", t);
                 let _ = r.log("force/target", &rerun::Scalars::new([st.target_n]));
                 let _ = r.log("supervisor/setpoint", &rerun::Scalars::new([st.setpoint_n]));
+                // The limits the supervisor and the loop enforce, beside the force they bound.
+                let _ = r.log(
+                    "force/limit_max_support",
+                    &rerun::Scalars::new([max_support_n]),
+                );
+                let _ = r.log("force/limit_max_force", &rerun::Scalars::new([max_force_n]));
             }
         })
         .await
