@@ -37,13 +37,14 @@ struct Cli {
     /// Write the recording to this file (default: <recordings dir>/<unit>-<UTC time>.rrd).
     #[arg(long)]
     save: Option<PathBuf>,
-    /// Folder for recordings named by unit and start time.
-    #[arg(long, default_value = "out/recordings")]
-    recordings_dir: PathBuf,
-    /// Also (or only, with --no-save) stream live to a Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
+    /// Folder for recordings named by unit and start time (overrides viewer.recordings_dir).
+    #[arg(long)]
+    recordings_dir: Option<PathBuf>,
+    /// Also stream live to a Rerun viewer at this URL, e.g. rerun+http://127.0.0.1:9876/proxy
+    /// (overrides viewer.mode and viewer.live_url).
     #[arg(long)]
     live: Option<String>,
-    /// Do not save a file (needs --live).
+    /// Do not save a file (needs live streaming).
     #[arg(long)]
     no_save: bool,
     /// Write the dashboard (Rerun blueprint) to FILE.rbl and exit; `dashboards/bws.rbl` is made this way.
@@ -151,16 +152,25 @@ fn run(cli: Cli) -> Result<()> {
         z.listen = cli.listen.clone();
         z.connect = cli.connect.clone();
     }
-    if cli.no_save && cli.live.is_none() {
-        bail!("--no-save needs --live URL: there would be nowhere to send the data");
+    let save = cfg.viewer.save && !cli.no_save;
+    let live = cli
+        .live
+        .clone()
+        .or_else(|| cfg.viewer.live.then(|| cfg.viewer.live_url.clone()));
+    if !save && live.is_none() {
+        bail!("nothing to do: no recording (--no-save or viewer.mode = \"live\") and no live viewer (--live URL or viewer.mode)");
     }
+    let recordings_dir = cli
+        .recordings_dir
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(&cfg.viewer.recordings_dir));
     let unit = cfg.loop_.unit.clone();
     let rec = rerun::RecordingStreamBuilder::new("bws")
         .recording_id(format!("{unit}-{}", std::process::id()))
         .buffered()?;
     let mut sinks: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
     let mut path_out = None;
-    if !cli.no_save {
+    if save {
         let path = match &cli.save {
             Some(p) => p.clone(),
             None => {
@@ -168,8 +178,7 @@ fn run(cli: Cli) -> Result<()> {
                     .duration_since(UNIX_EPOCH)
                     .map(|d| d.as_secs())
                     .unwrap_or(0);
-                cli.recordings_dir
-                    .join(format!("{unit}-{}.rrd", utc_stamp(secs)))
+                recordings_dir.join(format!("{unit}-{}.rrd", utc_stamp(secs)))
             }
         };
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -180,7 +189,7 @@ fn run(cli: Cli) -> Result<()> {
         ));
         path_out = Some(path);
     }
-    if let Some(url) = &cli.live {
+    if let Some(url) = &live {
         sinks.push(Box::new(rerun::sink::GrpcSink::new(
             url.parse().map_err(|e| anyhow!("--live {url}: {e}"))?,
         )));

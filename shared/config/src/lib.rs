@@ -188,6 +188,7 @@ pub struct RawConfig {
     pub sea: service::RawSea,
     pub patient: service::RawPatient,
     pub supervisor: service::RawSupervisor,
+    pub viewer: service::RawViewer,
     pub zenoh: service::RawZenoh,
 }
 
@@ -319,6 +320,8 @@ pub struct Config {
     pub patient: service::PatientConfig,
     /// Supervisor settings and safety limits.
     pub supervisor: service::SupervisorConfig,
+    /// Viewer outputs.
+    pub viewer: service::ViewerConfig,
     /// Zenoh topology.
     pub zenoh: service::ZenohSettings,
 }
@@ -522,6 +525,7 @@ impl RawConfig {
             sea: service::validate_sea(&self.sea)?,
             patient: service::validate_patient(&self.patient)?,
             supervisor: service::validate_supervisor(&self.supervisor, &limits)?,
+            viewer: service::validate_viewer(&self.viewer)?,
             zenoh: service::validate_zenoh(&self.zenoh)?,
         })
     }
@@ -642,6 +646,12 @@ mod tests {
                 "supervisor.default_rate_n_per_s",
             ),
             ("tick_hz = 500", "tick_hz = 5000", "supervisor.tick_hz"),
+            ("mode = \"save\"", "mode = \"print\"", "viewer.mode"),
+            (
+                "live_url = \"rerun+http://127.0.0.1:9876/proxy\"",
+                "live_url = \"http://x\"",
+                "viewer.live_url",
+            ),
             (
                 "sched_fifo_priority = 80",
                 "sched_fifo_priority = 100",
