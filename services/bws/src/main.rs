@@ -39,10 +39,5 @@ fn run(cli: args::Cli) -> Result<()> {
 
 /// `--config FILE`, else `$BWS_CONFIG`, else the built-in `config/default.toml`.
 fn load_config(flag: Option<&std::path::Path>) -> Result<bws_config::Config> {
-    let env = std::env::var_os("BWS_CONFIG").map(std::path::PathBuf::from);
-    match flag.map(|p| p.to_path_buf()).or(env) {
-        Some(path) => bws_config::load_file(&path)
-            .with_context(|| format!("loading configuration {}", path.display())),
-        None => bws_config::default_config().context("the built-in default configuration"),
-    }
+    bws_config::load(flag).context("loading the configuration")
 }

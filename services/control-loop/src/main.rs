@@ -48,18 +48,8 @@ enum Cmd {
 
 #[derive(Debug, Clone, Args, Default)]
 struct RunArgs {
-    /// Unit name (overrides loop.unit).
-    #[arg(long)]
-    unit: Option<String>,
-    /// Zenoh endpoint to listen on (repeatable; overrides zenoh.listen).
-    #[arg(long)]
-    listen: Vec<String>,
-    /// Zenoh endpoint to connect to (repeatable; overrides zenoh.connect).
-    #[arg(long)]
-    connect: Vec<String>,
-    /// Zenoh mode: peer or client (overrides zenoh.mode).
-    #[arg(long)]
-    mode: Option<String>,
+    #[command(flatten)]
+    common: bws_bus::CommonArgs,
     /// Loop rate, Hz (overrides loop.rate_hz).
     #[arg(long)]
     rate_hz: Option<f64>,
@@ -115,28 +105,8 @@ fn main() {
 
 /// The configuration, with command-line overrides, and this process's Zenoh session settings.
 fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<(Config, bws_config::ZenohConfig)> {
-    let env = std::env::var_os("BWS_CONFIG").map(PathBuf::from);
-    let mut cfg = match path.map(|p| p.to_path_buf()).or(env) {
-        Some(p) => bws_config::load_file(&p).with_context(|| format!("loading {}", p.display()))?,
-        None => bws_config::default_config()?,
-    };
-    if let Some(u) = &a.unit {
-        cfg.loop_.unit = u.clone();
-    }
-    if let Some(m) = &a.mode {
-        if m != "peer" && m != "client" {
-            bail!("--mode {m}: must be peer or client");
-        }
-        cfg.zenoh.mode = m.clone();
-    }
-    let mut z = cfg.zenoh.session(bws_config::Service::ControlLoop);
-    if !a.listen.is_empty() {
-        z.listen = a.listen.clone();
-    }
-    if !a.connect.is_empty() || !a.listen.is_empty() {
-        // Explicit endpoints replace the configured topology entirely.
-        z.connect = a.connect.clone();
-    }
+    let mut cfg = bws_config::load(path).context("loading the configuration")?;
+    let z = a.common.apply(&mut cfg, bws_config::Service::ControlLoop)?;
     if let Some(r) = a.rate_hz {
         if !(100.0..=20_000.0).contains(&r) {
             bail!("--rate-hz {r}: must be within 100..=20000");
@@ -152,10 +122,6 @@ fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<(Config, bws_conf
     if a.no_rt {
         cfg.loop_.sched_fifo_priority = 0;
         cfg.loop_.lock_memory = false;
-    }
-    // Re-validate the overridden pieces through the same checks as the file.
-    for ep in z.listen.iter().chain(&z.connect) {
-        bws_config::service::check_endpoint("--listen/--connect", ep)?;
     }
     Ok((cfg, z))
 }

@@ -8,7 +8,7 @@
 //! Prints `{"event":"ready",...}` on stdout when up; SIGINT/SIGTERM stop it (the loop then
 //! holds the last setpoint and flags the supervisor as lost).
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, Context, Result};
 use bws_messages::{
     decode, encode, keys, AuditEvent, CommandReply, ControllerReply, Heartbeat, LoopCommand,
     LoopStats, SampleBatch, SessionState, Setpoint, PROTOCOL_VERSION,
@@ -32,18 +32,8 @@ struct Cli {
     /// Configuration file (default: $BWS_CONFIG, else the built-in config/default.toml).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Unit name (overrides loop.unit).
-    #[arg(long)]
-    unit: Option<String>,
-    /// Zenoh endpoint to listen on (repeatable; replaces the configured topology).
-    #[arg(long)]
-    listen: Vec<String>,
-    /// Zenoh endpoint to connect to (repeatable; replaces the configured topology).
-    #[arg(long)]
-    connect: Vec<String>,
-    /// Zenoh mode: peer or client.
-    #[arg(long)]
-    mode: Option<String>,
+    #[command(flatten)]
+    common: bws_bus::CommonArgs,
     /// Audit file (overrides supervisor.audit_path; "" for none).
     #[arg(long)]
     audit: Option<String>,
@@ -81,30 +71,12 @@ fn main() {
 }
 
 fn run(cli: Cli) -> Result<()> {
-    let env = std::env::var_os("BWS_CONFIG").map(PathBuf::from);
-    let mut cfg = match cli.config.clone().or(env) {
-        Some(p) => bws_config::load_file(&p).with_context(|| format!("loading {}", p.display()))?,
-        None => bws_config::default_config()?,
-    };
-    if let Some(u) = &cli.unit {
-        cfg.loop_.unit = u.clone();
-    }
-    if let Some(m) = &cli.mode {
-        if m != "peer" && m != "client" {
-            bail!("--mode {m}: must be peer or client");
-        }
-        cfg.zenoh.mode = m.clone();
-    }
+    let mut cfg = bws_config::load(cli.config.as_deref()).context("loading the configuration")?;
+    let z = cli
+        .common
+        .apply(&mut cfg, bws_config::Service::Supervisor)?;
     if let Some(a) = &cli.audit {
         cfg.supervisor.audit_path = if a.is_empty() { None } else { Some(a.clone()) };
-    }
-    let mut z = cfg.zenoh.session(bws_config::Service::Supervisor);
-    if !cli.listen.is_empty() || !cli.connect.is_empty() {
-        z.listen = cli.listen.clone();
-        z.connect = cli.connect.clone();
-    }
-    for ep in z.listen.iter().chain(&z.connect) {
-        bws_config::service::check_endpoint("--listen/--connect", ep)?;
     }
     let audit = AuditLog::open(
         cfg.supervisor

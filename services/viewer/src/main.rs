@@ -25,15 +25,8 @@ struct Cli {
     /// Configuration file (default: $BWS_CONFIG, else the built-in config/default.toml).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Unit name (overrides loop.unit).
-    #[arg(long)]
-    unit: Option<String>,
-    /// Zenoh endpoint to listen on (repeatable; replaces the configured topology).
-    #[arg(long)]
-    listen: Vec<String>,
-    /// Zenoh endpoint to connect to (repeatable; replaces the configured topology).
-    #[arg(long)]
-    connect: Vec<String>,
+    #[command(flatten)]
+    common: bws_bus::CommonArgs,
     /// Write the recording to this file (default: <recordings dir>/<unit>-<UTC time>.rrd).
     #[arg(long)]
     save: Option<PathBuf>,
@@ -139,19 +132,8 @@ fn run(cli: Cli) -> Result<()> {
     if let Some(p) = &cli.write_dashboard {
         return write_dashboard(p);
     }
-    let env = std::env::var_os("BWS_CONFIG").map(PathBuf::from);
-    let mut cfg = match cli.config.clone().or(env) {
-        Some(p) => bws_config::load_file(&p).with_context(|| format!("loading {}", p.display()))?,
-        None => bws_config::default_config()?,
-    };
-    if let Some(u) = &cli.unit {
-        cfg.loop_.unit = u.clone();
-    }
-    let mut z = cfg.zenoh.session(bws_config::Service::Viewer);
-    if !cli.listen.is_empty() || !cli.connect.is_empty() {
-        z.listen = cli.listen.clone();
-        z.connect = cli.connect.clone();
-    }
+    let mut cfg = bws_config::load(cli.config.as_deref()).context("loading the configuration")?;
+    let z = cli.common.apply(&mut cfg, bws_config::Service::Viewer)?;
     let save = cfg.viewer.save && !cli.no_save;
     let live = cli
         .live

@@ -20,9 +20,61 @@ pub enum BusError {
         /// Zenoh's message.
         message: String,
     },
+    /// A command-line flag is invalid.
+    #[error("{0}")]
+    Flag(String),
     /// The session did not open (e.g. the listen port is in use).
     #[error("cannot open zenoh session: {0}")]
     Open(String),
+}
+
+/// The flags every service shares (zenoh's `CommonArgs` habit): they override the unit and the
+/// configured Zenoh topology for one process.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct CommonArgs {
+    /// Unit name (overrides loop.unit).
+    #[arg(long)]
+    pub unit: Option<String>,
+    /// Zenoh endpoint to listen on (repeatable; with --connect, replaces the configured topology).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Zenoh endpoint to connect to (repeatable; with --listen, replaces the configured topology).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Zenoh mode: peer or client (overrides zenoh.mode).
+    #[arg(long)]
+    pub mode: Option<String>,
+}
+
+impl CommonArgs {
+    /// Applies the flags to `cfg` and returns service `me`'s session settings.
+    pub fn apply(
+        &self,
+        cfg: &mut bws_config::Config,
+        me: bws_config::Service,
+    ) -> Result<ZenohConfig, BusError> {
+        if let Some(u) = &self.unit {
+            cfg.loop_.unit = u.clone();
+        }
+        if let Some(m) = &self.mode {
+            if m != "peer" && m != "client" {
+                return Err(BusError::Flag(format!(
+                    "--mode {m}: must be peer or client"
+                )));
+            }
+            cfg.zenoh.mode = m.clone();
+        }
+        let mut z = cfg.zenoh.session(me);
+        if !self.listen.is_empty() || !self.connect.is_empty() {
+            z.listen = self.listen.clone();
+            z.connect = self.connect.clone();
+        }
+        for ep in z.listen.iter().chain(&z.connect) {
+            bws_config::service::check_endpoint("--listen/--connect", ep)
+                .map_err(|e| BusError::Flag(e.to_string()))?;
+        }
+        Ok(z)
+    }
 }
 
 fn json_list(v: &[String]) -> String {

@@ -549,6 +549,18 @@ pub fn load_file(path: &Path) -> Result<Config, ConfigError> {
     parse(&text, &path.display().to_string())
 }
 
+/// The configuration every binary starts from: `flag` (`--config FILE`), else the file named
+/// by `$BWS_CONFIG`, else the built-in `config/default.toml`.
+pub fn load(flag: Option<&Path>) -> Result<Config, ConfigError> {
+    match flag
+        .map(Path::to_path_buf)
+        .or_else(|| std::env::var_os("BWS_CONFIG").map(std::path::PathBuf::from))
+    {
+        Some(p) => load_file(&p),
+        None => default_config(),
+    }
+}
+
 /// The built-in default configuration.
 pub fn default_config() -> Result<Config, ConfigError> {
     parse(DEFAULT_TOML, "built-in config/default.toml")
