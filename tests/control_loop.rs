@@ -36,16 +36,7 @@ async fn rig_with(extra: &[&str], no_rt: bool) -> Rig {
     })
     .await
     .expect("start");
-    let zc = bws_config::ZenohConfig {
-        mode: "peer".into(),
-        listen: vec![],
-        connect: vec![ep],
-        multicast_scouting: false,
-    };
-    let session = tokio::time::timeout(Duration::from_secs(10), bws_bus::open(&zc))
-        .await
-        .expect("open timeout")
-        .expect("open");
+    let session = bws_system_tests::system::client_session(vec![ep]).await;
     let samples = Arc::new(Mutex::new(Vec::new()));
     let dropped = Arc::new(Mutex::new(0));
     let (s2, d2) = (samples.clone(), dropped.clone());

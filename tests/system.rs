@@ -27,6 +27,20 @@ pub struct System {
     _subs: Vec<zenoh::pubsub::Subscriber<()>>,
 }
 
+/// The test's own Zenoh session: a peer that only connects to `endpoints` (10 s timeout).
+pub async fn client_session(endpoints: Vec<String>) -> zenoh::Session {
+    let zc = bws_config::ZenohConfig {
+        mode: "peer".into(),
+        listen: vec![],
+        connect: endpoints,
+        multicast_scouting: false,
+    };
+    tokio::time::timeout(Duration::from_secs(10), bws_bus::open(&zc))
+        .await
+        .expect("open timeout")
+        .expect("open")
+}
+
 /// Starts both services and waits until the supervisor sees loop telemetry.
 pub async fn system() -> System {
     let unit = unique_unit("sup");
@@ -57,16 +71,7 @@ pub async fn system() -> System {
     })
     .await
     .expect("sup");
-    let zc = bws_config::ZenohConfig {
-        mode: "peer".into(),
-        listen: vec![],
-        connect: vec![el, es],
-        multicast_scouting: false,
-    };
-    let session = tokio::time::timeout(Duration::from_secs(10), bws_bus::open(&zc))
-        .await
-        .expect("open timeout")
-        .expect("open");
+    let session = client_session(vec![el, es]).await;
     let samples = Arc::new(Mutex::new(Vec::new()));
     let status = Arc::new(Mutex::new(Vec::new()));
     let s2 = samples.clone();

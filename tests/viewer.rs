@@ -57,13 +57,7 @@ async fn rig(rate_hz: &str) -> Rig {
     })
     .await
     .expect("loop");
-    let zc = bws_config::ZenohConfig {
-        mode: "peer".into(),
-        listen: vec![],
-        connect: vec![el.clone()],
-        multicast_scouting: false,
-    };
-    let session = bws_bus::open(&zc).await.expect("open");
+    let session = bws_system_tests::system::client_session(vec![el.clone()]).await;
     let received = Arc::new(Mutex::new(Vec::new()));
     let r2 = received.clone();
     let sub = session

@@ -266,17 +266,7 @@ pub fn run(cfg: &Config, a: &ReproduceArgs) -> Result<()> {
         "{:<34}{:>12.4}{:>12.4}\n",
         "command energy (V^2 s)", n2.signal.energy_u_v2s, np.signal.energy_u_v2s
     );
-    for c in &claims2 {
-        text += &format!(
-            "paper: {} -> {}\n",
-            c["claim"].as_str().unwrap_or(""),
-            if c["holds_here"] == json!(true) {
-                "holds here"
-            } else {
-                "does NOT hold here"
-            }
-        );
-    }
+    text += &claims_text(&claims2);
     text += "\n";
     out["simulation2"] = json!({
         "twodof": crate::report::metrics_json(n2.step.as_ref(), &n2.signal),
@@ -315,17 +305,7 @@ pub fn run(cfg: &Config, a: &ReproduceArgs) -> Result<()> {
         g.name, paper.chirp_f0_hz, paper.chirp_f1_hz, paper.chirp_sweep_s, paper.chirp_amplitude_n
     );
     text += &table(&c2, &cp);
-    for c in &claims3 {
-        text += &format!(
-            "paper: {} -> {}\n",
-            c["claim"].as_str().unwrap_or(""),
-            if c["holds_here"] == json!(true) {
-                "holds here"
-            } else {
-                "does NOT hold here"
-            }
-        );
-    }
+    text += &claims_text(&claims3);
     text += "\n";
     out["simulation3"] = json!({
         "twodof": crate::report::metrics_json(None, &c2.signal),
@@ -399,17 +379,7 @@ pub fn run(cfg: &Config, a: &ReproduceArgs) -> Result<()> {
     text += &table(&s2, &sp);
     text += "chirp:\n";
     text += &table(&e2, &ep);
-    for c in &claims_e {
-        text += &format!(
-            "paper: {} -> {}\n",
-            c["claim"].as_str().unwrap_or(""),
-            if c["holds_here"] == json!(true) {
-                "holds here"
-            } else {
-                "does NOT hold here"
-            }
-        );
-    }
+    text += &claims_text(&claims_e);
     out["experiments"] = json!({
         "u_max_v": lim,
         "sine": { "twodof": crate::report::metrics_json(None, &s2.signal), "pid": crate::report::metrics_json(None, &sp.signal) },
@@ -452,6 +422,21 @@ pub fn run(cfg: &Config, a: &ReproduceArgs) -> Result<()> {
         print!("{text}");
     }
     Ok(())
+}
+
+/// One line per claim of the paper: whether it holds in our simulation.
+fn claims_text(claims: &[Value]) -> String {
+    claims
+        .iter()
+        .map(|c| {
+            let holds = if c["holds_here"] == json!(true) {
+                "holds here"
+            } else {
+                "does NOT hold here"
+            };
+            format!("paper: {} -> {holds}\n", c["claim"].as_str().unwrap_or(""))
+        })
+        .collect()
 }
 
 fn table(a: &Run, b: &Run) -> String {

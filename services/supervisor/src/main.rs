@@ -44,8 +44,6 @@ enum Msg {
         raw: Vec<u8>,
         reply: oneshot::Sender<Vec<u8>>,
     },
-    Batch(SampleBatch),
-    Stats(LoopStats),
     /// The loop answered a forwarded controller change.
     ControllerDone {
         raw: String,
@@ -53,6 +51,12 @@ enum Msg {
         answer: Result<ControllerReply, String>,
         reply: oneshot::Sender<Vec<u8>>,
     },
+}
+
+/// Control-loop telemetry, on its own queue (served before commands).
+enum Telemetry {
+    Batch(SampleBatch),
+    Stats(LoopStats),
 }
 
 fn now_unix() -> f64 {
@@ -102,14 +106,14 @@ async fn serve(
     // Telemetry and commands have separate queues, and telemetry is served first: a flood of
     // commands must never starve the monitors (a dropped batch would look like a silent loop).
     let (tx, mut rx) = mpsc::channel::<Msg>(256);
-    let (tel_tx, mut tel_rx) = mpsc::channel::<Msg>(4096);
+    let (tel_tx, mut tel_rx) = mpsc::channel::<Telemetry>(4096);
 
     let t = tel_tx.clone();
     let _samples = session
         .declare_subscriber(keys::samples(&unit))
         .callback(move |s| {
             if let Ok(b) = decode::<SampleBatch>(&s.payload().to_bytes()) {
-                let _ = t.try_send(Msg::Batch(b));
+                let _ = t.try_send(Telemetry::Batch(b));
             }
         })
         .await
@@ -119,7 +123,7 @@ async fn serve(
         .declare_subscriber(keys::stats(&unit))
         .callback(move |s| {
             if let Ok(st) = decode::<LoopStats>(&s.payload().to_bytes()) {
-                let _ = t.try_send(Msg::Stats(st));
+                let _ = t.try_send(Telemetry::Stats(st));
             }
         })
         .await
@@ -204,12 +208,12 @@ async fn serve(
             m = tel_rx.recv() => {
                 let t = now();
                 match m {
-                    Some(Msg::Batch(b)) => {
+                    Some(Telemetry::Batch(b)) => {
                         for s in &b.samples {
                             sup.on_sample(s, t);
                         }
                     }
-                    Some(Msg::Stats(st)) => sup.on_stats(&st, t),
+                    Some(Telemetry::Stats(st)) => sup.on_stats(&st, t),
                     _ => {}
                 }
             }
@@ -217,13 +221,6 @@ async fn serve(
             m = rx.recv() => {
                 let Some(m) = m else { break };
                 match m {
-                    Msg::Batch(b) => {
-                        let t = now();
-                        for s in &b.samples {
-                            sup.on_sample(s, t);
-                        }
-                    }
-                    Msg::Stats(st) => sup.on_stats(&st, now()),
                     Msg::Command { raw, reply } => {
                         let from = sup.state();
                         let raw_text: String = String::from_utf8_lossy(&raw[..raw.len().min(api::MAX_REQUEST_BYTES)]).into_owned();
