@@ -7,10 +7,13 @@
 //! {"version": 1, "command": "set_support", "percent_bw": 30}
 //! {"version": 1, "command": "set_ramp", "rate_n_per_s": 40}
 //! {"version": 1, "command": "set_patient", "mass_kg": 75}
-//! {"version": 1, "command": "start"}   // also: stop, estop, reset, status
+//! {"version": 1, "command": "start"}   // also: stop, estop, reset, status, stop_profile
+//! {"version": 1, "command": "start_profile", "shape": "sine", "amplitude_n": 20, "frequency_hz": 0.5, "duration_s": 10}
+//! {"version": 1, "command": "start_profile", "shape": "chirp", "amplitude_n": 2, "f0_hz": 0, "f1_hz": 2, "duration_s": 10, "taper_s": 1}
 //! {"version": 1, "command": "set_controller", "kind": "pid", "kp": 0.08, "ki": 5e-6, "kd": 0.0091}
 //! ```
 
+use crate::profile::{Profile, Shape};
 use bws_messages::{ControllerRequest, PROTOCOL_VERSION};
 use serde_json::{Map, Value};
 
@@ -37,6 +40,10 @@ pub enum Command {
     SetController(ControllerRequest),
     /// Report status.
     Status,
+    /// Run a sine or chirp on the setpoint around the support target.
+    StartProfile(Profile),
+    /// End the running profile (the setpoint glides back to the target).
+    StopProfile,
 }
 
 impl Command {
@@ -52,6 +59,8 @@ impl Command {
             Command::Reset => "reset",
             Command::SetController(_) => "set_controller",
             Command::Status => "status",
+            Command::StartProfile(_) => "start_profile",
+            Command::StopProfile => "stop_profile",
         }
     }
 }
@@ -193,15 +202,67 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
             only(&obj, &["mass_kg"])?;
             Command::SetPatient(number(&obj, "mass_kg")?)
         }
-        "start" | "stop" | "estop" | "reset" | "status" => {
+        "start" | "stop" | "estop" | "reset" | "status" | "stop_profile" => {
             only(&obj, &[])?;
             match name {
                 "start" => Command::Start,
                 "stop" => Command::Stop,
                 "estop" => Command::EStop,
                 "reset" => Command::Reset,
+                "stop_profile" => Command::StopProfile,
                 _ => Command::Status,
             }
+        }
+        "start_profile" => {
+            let shape = match obj.get("shape") {
+                Some(Value::String(s)) if s == "sine" => {
+                    only(
+                        &obj,
+                        &[
+                            "shape",
+                            "amplitude_n",
+                            "duration_s",
+                            "taper_s",
+                            "frequency_hz",
+                        ],
+                    )?;
+                    Shape::Sine {
+                        hz: number(&obj, "frequency_hz")?,
+                    }
+                }
+                Some(Value::String(s)) if s == "chirp" => {
+                    only(
+                        &obj,
+                        &[
+                            "shape",
+                            "amplitude_n",
+                            "duration_s",
+                            "taper_s",
+                            "f0_hz",
+                            "f1_hz",
+                        ],
+                    )?;
+                    Shape::Chirp {
+                        f0_hz: number(&obj, "f0_hz")?,
+                        f1_hz: number(&obj, "f1_hz")?,
+                    }
+                }
+                _ => {
+                    return Err(reject(
+                        "malformed",
+                        "start_profile needs \"shape\": \"sine\" or \"chirp\"",
+                    ))
+                }
+            };
+            let duration = number(&obj, "duration_s")?;
+            let taper = if obj.contains_key("taper_s") {
+                number(&obj, "taper_s")?
+            } else {
+                (duration / 4.0).min(1.0)
+            };
+            let p = Profile::new(shape, number(&obj, "amplitude_n")?, duration, taper)
+                .map_err(|m| reject("malformed", m))?;
+            Command::StartProfile(p)
         }
         "set_controller" => {
             let keys = [
@@ -273,6 +334,27 @@ mod tests {
             parse(br#"{"version":1,"command":"status","client":"ui-7"}"#).map(|r| r.client),
             Ok(Some("ui-7".into()))
         );
+        assert_eq!(
+            p(
+                r#"{"version":1,"command":"start_profile","shape":"chirp","amplitude_n":2,"f0_hz":0,"f1_hz":2,"duration_s":10}"#
+            ),
+            Ok(Command::StartProfile(
+                Profile::new(
+                    Shape::Chirp {
+                        f0_hz: 0.0,
+                        f1_hz: 2.0
+                    },
+                    2.0,
+                    10.0,
+                    1.0
+                )
+                .expect("ok")
+            ))
+        );
+        assert_eq!(
+            p(r#"{"version":1,"command":"stop_profile"}"#),
+            Ok(Command::StopProfile)
+        );
         assert!(matches!(
             p(r#"{"version":1,"command":"set_controller","kind":"pid","kp":0.1}"#),
             Ok(Command::SetController(_))
@@ -343,5 +425,27 @@ mod tests {
             assert!(e.message.contains(needle), "{s}: {e:?}");
         }
         assert!(parse(&vec![b' '; MAX_REQUEST_BYTES + 1]).is_err());
+        for (s, needle) in [
+            (
+                r#"{"version":1,"command":"start_profile","shape":"square"}"#,
+                "shape",
+            ),
+            (
+                r#"{"version":1,"command":"start_profile","shape":"sine","amplitude_n":5,"duration_s":10}"#,
+                "frequency_hz",
+            ),
+            (
+                r#"{"version":1,"command":"start_profile","shape":"sine","amplitude_n":5,"duration_s":10,"frequency_hz":0.5,"f1_hz":2}"#,
+                "f1_hz",
+            ),
+            (
+                r#"{"version":1,"command":"start_profile","shape":"chirp","amplitude_n":-5,"duration_s":10,"f0_hz":0,"f1_hz":2}"#,
+                "amplitude_n",
+            ),
+        ] {
+            let e = p(s).expect_err(s);
+            assert_eq!(e.reason, "malformed", "{s}");
+            assert!(e.message.contains(needle), "{s}: {e:?}");
+        }
     }
 }

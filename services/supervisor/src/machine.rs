@@ -1,14 +1,19 @@
 //! The session state machine, the safety limits and the monitors: pure logic, time passed in.
 //!
-//! | state \ command | set_support | set_ramp | set_patient | start | stop | estop | reset | set_controller | status |
-//! |---|---|---|---|---|---|---|---|---|---|
-//! | Idle | store target | yes | yes | → Pretensioning | refused | → EmergencyStop | refused | forwarded to loop | yes |
-//! | Pretensioning | store target | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | yes |
-//! | Ramping | retarget | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | yes |
-//! | Supporting | → Ramping | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | yes |
-//! | Unloading | refused | yes | refused | refused | yes (no-op) | → EmergencyStop | refused | refused | yes |
-//! | Fault | refused | yes | refused | refused | refused | → EmergencyStop | → Supporting / Idle | refused | yes |
-//! | EmergencyStop | refused | yes | refused | refused | refused | yes (again) | → Supporting / Idle | refused | yes |
+//! | state \ command | set_support | set_ramp | set_patient | start | stop | estop | reset | set_controller | start_profile | stop_profile | status |
+//! |---|---|---|---|---|---|---|---|---|---|---|---|
+//! | Idle | store target | yes | yes | → Pretensioning | refused | → EmergencyStop | refused | forwarded to loop | refused | refused | yes |
+//! | Pretensioning | store target | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | refused | refused | yes |
+//! | Ramping | retarget | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | refused | refused | yes |
+//! | Supporting | → Ramping (refused while a profile runs) | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | yes (stays) | → Ramping if one runs | yes |
+//! | Unloading | refused | yes | refused | refused | yes (no-op) | → EmergencyStop | refused | refused | refused | refused | yes |
+//! | Fault | refused | yes | refused | refused | refused | → EmergencyStop | → Supporting / Idle | refused | refused | refused | yes |
+//! | EmergencyStop | refused | yes | refused | refused | refused | yes (again) | → Supporting / Idle | refused | refused | refused | yes |
+//!
+//! A profile (sine or chirp, [`crate::profile`]) runs on the setpoint around the target while
+//! Supporting; it ends by itself (an event says so), by stop_profile (the setpoint glides back
+//! to the target), or by leaving Supporting (stop unloads from where the setpoint is; a fault
+//! or emergency stop freezes it there).
 //!
 //! Automatic transitions: Pretensioning → Ramping (or Supporting when the target is the
 //! pretension) when the shaped setpoint reaches the pretension; Ramping → Supporting at the
@@ -17,6 +22,11 @@
 //! released) until a therapist reset; a reset resumes from the held setpoint (Fault) or from
 //! the measured force (EmergencyStop, where the motor was stopped), so nothing jumps.
 //!
+//! Start-up: the first loop sample is adopted. A loop at rest is taken over in Idle with the
+//! setpoint where the loop is; a loop that carries load (the supervisor restarted while a
+//! patient hangs in the harness) is held at that force in Fault until a therapist reset.
+//! Nothing is published to the loop before that first sample.
+//!
 //! Monitors: tracking error above `max_tracking_error_n` for longer than
 //! `max_tracking_error_s` (in the ramping and supporting states); force outside
 //! `[force_band_min_n, force_band_max_n]` while ramping or supporting; telemetry silent past
@@ -24,6 +34,7 @@
 //! `max_overruns_per_s`; the loop's own fault flags.
 
 use crate::api::{reject, Command, Rejection};
+use crate::profile::Profile;
 use crate::shaper::Shaper;
 use bws_config::SupervisorConfig;
 use bws_messages::{
@@ -78,6 +89,8 @@ pub struct Supervisor {
     overruns: Option<(f64, u64)>,
     controller: Option<String>,
     transitions: Vec<Transition>,
+    /// Running profile and its elapsed time, s.
+    profile: Option<(Profile, f64)>,
 }
 
 impl Supervisor {
@@ -99,6 +112,7 @@ impl Supervisor {
             overruns: None,
             controller: None,
             transitions: Vec::new(),
+            profile: None,
         }
     }
 
@@ -122,7 +136,18 @@ impl Supervisor {
         std::mem::take(&mut self.transitions)
     }
 
+    /// Ends a running profile, handing its current value and rate to the shaper.
+    fn end_profile(&mut self) {
+        if let Some((p, t)) = self.profile.take() {
+            self.shaper.reset_to(self.target_n + p.value(t));
+            self.shaper.rate_n_per_s = p.rate(t);
+        }
+    }
+
     fn go(&mut self, to: SessionState, why: impl Into<String>, fault: bool) {
+        if to != SessionState::Supporting {
+            self.end_profile();
+        }
         if self.state != to {
             self.transitions.push(Transition {
                 from: self.state,
@@ -141,6 +166,7 @@ impl Supervisor {
         ) {
             return;
         }
+        self.end_profile();
         self.shaper.freeze();
         self.fault = Some(cause.clone());
         self.go(SessionState::Fault, cause, true);
@@ -160,6 +186,7 @@ impl Supervisor {
             fault: self.fault.clone(),
             controller: self.controller.clone(),
             loop_flags: self.loop_flags,
+            profile: self.profile.as_ref().map(|(p, _)| p.describe()),
         }
     }
 
@@ -214,6 +241,7 @@ impl Supervisor {
         let r = match cmd {
             Command::Status => Ok("status".to_string()),
             Command::EStop => {
+                self.end_profile();
                 self.shaper.freeze();
                 self.go(EmergencyStop, "emergency stop by the therapist", false);
                 return (
@@ -241,6 +269,29 @@ impl Supervisor {
                 } else {
                     self.shaper.max_rate = *r;
                     Ok(format!("setpoint rate {r} N/s"))
+                }
+            }
+            Command::SetSupportN(_) | Command::SetSupportPct(_) if self.profile.is_some() => {
+                Err(self.invalid(cmd, "a profile is running: stop_profile first"))
+            }
+            Command::StartProfile(p) => {
+                if s != Supporting || self.profile.is_some() {
+                    Err(self.invalid(cmd, "profiles run while supporting, one at a time"))
+                } else {
+                    self.check_profile(p).map(|()| {
+                        self.profile = Some((*p, 0.0));
+                        format!("{} around {:.1} N", p.describe(), self.target_n)
+                    })
+                }
+            }
+            Command::StopProfile => {
+                if self.profile.is_none() {
+                    Err(self.invalid(cmd, "no profile is running"))
+                } else {
+                    self.end_profile();
+                    self.shaper.target_n = self.target_n;
+                    self.go(Ramping, "profile stopped: back to the target", false);
+                    Ok("profile stopped".into())
                 }
             }
             Command::SetSupportN(_) | Command::SetSupportPct(_) => {
@@ -379,6 +430,30 @@ impl Supervisor {
         (r, Effect::None)
     }
 
+    /// A profile must keep the setpoint inside the support limits and the shaper's rate and
+    /// acceleration limits.
+    fn check_profile(&self, p: &Profile) -> Result<(), Rejection> {
+        let hi = self.target_n + p.amplitude_n;
+        let lo = self.target_n - p.amplitude_n;
+        self.check_support(hi).map_err(|e| {
+            reject(
+                e.reason,
+                format!("profile peak {hi:.1} N breaks a limit: {}", e.message),
+            )
+        })?;
+        if lo < self.cfg.pretension_n {
+            return Err(reject(
+                "limit_exceeded",
+                format!(
+                    "profile trough {lo:.1} N is below pretension_n = {} N",
+                    self.cfg.pretension_n
+                ),
+            ));
+        }
+        p.check_limits(self.shaper.max_rate, self.cfg.accel_n_per_s2)
+            .map_err(|m| reject("limit_exceeded", m))
+    }
+
     fn telemetry_fresh(&self, now_s: f64) -> bool {
         self.last_telemetry_s
             .is_some_and(|t| now_s - t <= self.cfg.telemetry_timeout_s)
@@ -396,6 +471,26 @@ impl Supervisor {
                     self.cfg.telemetry_timeout_s * 1000.0
                 ));
             }
+        }
+        if let Some((p, t)) = &mut self.profile {
+            *t += dt_s;
+            if *t >= p.duration_s {
+                let done = p.describe();
+                self.profile = None;
+                self.shaper.reset_to(self.target_n);
+                self.transitions.push(Transition {
+                    from: self.state,
+                    to: self.state,
+                    why: format!("profile finished: {done}"),
+                    fault: false,
+                });
+            } else {
+                let v = self.target_n + p.value(*t);
+                let r = p.rate(*t);
+                self.shaper.reset_to(v);
+                self.shaper.rate_n_per_s = r;
+            }
+            return self.shaper.value_n;
         }
         if matches!(self.state, Pretensioning | Ramping | Unloading | Supporting) {
             self.shaper.step(dt_s);
@@ -426,9 +521,34 @@ impl Supervisor {
         self.shaper.value_n
     }
 
+    /// True once a control-loop sample has been seen: only then may setpoints be published
+    /// (a restarted supervisor must not command anything before it knows what the loop holds).
+    pub fn has_telemetry(&self) -> bool {
+        self.last_telemetry_s.is_some()
+    }
+
+    /// The first sample after start-up: the supervisor takes over what the loop holds. A loop
+    /// that carries load (a supervisor restart while a patient hangs in the harness) is held
+    /// there in Fault until a therapist reset resumes the session bumplessly; never released.
+    fn adopt(&mut self, s: &Sample) {
+        let held = s.reference_n.max(0.0);
+        self.shaper.reset_to(held);
+        if held > self.cfg.pretension_n + 1.0 {
+            self.target_n = held;
+            let cause = format!(
+                "supervisor started while the control loop held {held:.1} N: holding it; reset to resume the session"
+            );
+            self.fault = Some(cause.clone());
+            self.go(SessionState::Fault, cause, true);
+        }
+    }
+
     /// Feeds one control-loop sample (arrival time `now_s`).
     pub fn on_sample(&mut self, s: &Sample, now_s: f64) {
         use SessionState::*;
+        if self.last_telemetry_s.is_none() && self.state == Idle {
+            self.adopt(s);
+        }
         self.last_telemetry_s = Some(now_s);
         self.force_n = Some(s.force_n);
         self.loop_flags = s.flags;
@@ -486,6 +606,7 @@ impl Supervisor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::profile::Shape;
     use bws_messages::LoopState;
     use SessionState::*;
 
@@ -620,6 +741,13 @@ mod tests {
             (Command::Reset, vec![Fault, EmergencyStop]),
             (Command::SetController(ctl), vec![Idle]),
             (Command::Status, ALL.to_vec()),
+            (
+                Command::StartProfile(
+                    Profile::new(Shape::Sine { hz: 0.5 }, 5.0, 4.0, 1.0).expect("profile"),
+                ),
+                vec![Supporting],
+            ),
+            (Command::StopProfile, vec![]),
         ];
         for (cmd, ok_in) in &table {
             for st in ALL {
@@ -795,6 +923,117 @@ mod tests {
         st.overruns = 500;
         m.s.on_stats(&st, 3.0);
         assert_eq!(m.s.state(), Fault);
+    }
+
+    #[test]
+    fn profiles_run_around_the_target_inside_the_limits() {
+        let mut m = reach(Supporting); // 100 N
+        m.cmd(Command::SetRamp(200.0)).expect("rate");
+        let sine = Profile::new(Shape::Sine { hz: 0.5 }, 20.0, 4.0, 1.0).expect("profile");
+        m.cmd(Command::StartProfile(sine)).expect("sine fits");
+        assert!(m.s.status().profile.is_some());
+        let e = m.cmd(Command::SetSupportN(150.0)).expect_err("busy");
+        assert_eq!(e.reason, "invalid_state");
+        let e = m
+            .cmd(Command::StartProfile(sine))
+            .expect_err("one at a time");
+        assert_eq!(e.reason, "invalid_state");
+        // The setpoint is the target plus the profile, tick by tick.
+        let dt = 0.002;
+        let mut t_p = 0.0;
+        for _ in 0..3000 {
+            m.t += dt;
+            t_p += dt;
+            let sp = m.s.tick(m.t, dt);
+            m.s.on_sample(&sample(m.t, sp, sp, 0), m.t);
+            if m.s.status().profile.is_none() {
+                break;
+            }
+            assert!((sp - (100.0 + sine.value(t_p))).abs() < 1e-9, "{t_p}");
+        }
+        assert!(
+            (t_p - 4.0).abs() < 1.5 * dt,
+            "ended at {t_p}: {:?} {:?}",
+            m.s.state(),
+            m.s.drain_transitions()
+        );
+        assert_eq!(m.s.state(), Supporting);
+        assert_eq!(m.s.setpoint_n(), 100.0);
+        assert!(m
+            .s
+            .drain_transitions()
+            .iter()
+            .any(|t| t.why.contains("profile finished")));
+        // Limits: acceleration, pretension, support.
+        let chirp = Profile::new(
+            Shape::Chirp {
+                f0_hz: 0.0,
+                f1_hz: 2.0,
+            },
+            10.0,
+            10.0,
+            1.0,
+        )
+        .expect("p");
+        let e = m.cmd(Command::StartProfile(chirp)).expect_err("too fast");
+        assert!(e.message.contains("accel_n_per_s2"), "{e:?}");
+        let deep = Profile::new(Shape::Sine { hz: 0.1 }, 90.0, 10.0, 1.0).expect("p");
+        let e = m
+            .cmd(Command::StartProfile(deep))
+            .expect_err("below pretension");
+        assert!(e.message.contains("pretension_n"), "{e:?}");
+        let slow = Profile::new(Shape::Sine { hz: 0.05 }, 30.0, 100.0, 1.0).expect("p");
+        let e = m.cmd(Command::StartProfile(slow)).expect("fits");
+        assert!(e.contains("sine"));
+        m.cmd(Command::StopProfile).expect("stop");
+        // Stopping mid-profile glides back: no step beyond the rate limit.
+        let mut last = m.s.setpoint_n();
+        for _ in 0..5000 {
+            m.t += dt;
+            let sp = m.s.tick(m.t, dt);
+            m.s.on_sample(&sample(m.t, sp, sp, 0), m.t);
+            assert!((sp - last).abs() <= 200.0 * dt * 1.01, "{last} -> {sp}");
+            last = sp;
+        }
+        assert_eq!(m.s.state(), Supporting);
+        assert_eq!(m.s.setpoint_n(), 100.0);
+        // A fault during a profile freezes the setpoint where it is.
+        m.cmd(Command::StartProfile(sine)).expect("again");
+        m.run(0.5);
+        let held = m.s.setpoint_n();
+        m.s.on_sample(&sample(m.t, held, held, flags::SENSOR_FAULT), m.t);
+        assert_eq!(m.s.state(), Fault);
+        assert!(m.s.status().profile.is_none());
+        m.run(0.5);
+        assert_eq!(m.s.setpoint_n(), held);
+    }
+
+    #[test]
+    fn a_restarted_supervisor_adopts_the_held_force() {
+        // First sample: the loop holds 150 N for a patient (the previous supervisor died).
+        let mut s = Supervisor::new(cfg(), "u", 75.0);
+        assert!(!s.has_telemetry());
+        s.on_sample(&sample(0.0, 150.0, 149.8, flags::SUPERVISOR_LOST), 0.0);
+        assert!(s.has_telemetry());
+        assert_eq!(s.state(), Fault);
+        assert_eq!(s.setpoint_n(), 150.0);
+        assert!(s.status().fault.unwrap_or_default().contains("150.0 N"));
+        // Ticks do not move the held setpoint; a reset resumes supporting at it.
+        for k in 0..100 {
+            s.on_sample(&sample(0.002 * k as f64, 150.0, 150.0, 0), 0.002 * k as f64);
+            assert_eq!(s.tick(0.002 * k as f64, 0.002), 150.0);
+        }
+        let (r, e) = s.command(&Command::Reset, 0.2);
+        assert!(r.is_ok());
+        assert_eq!(e, Effect::Reset);
+        assert_eq!(s.state(), Supporting);
+        assert_eq!(s.tick(0.202, 0.002), 150.0);
+        // A loop at rest is simply taken over: Idle, setpoint where the loop is.
+        let mut s = Supervisor::new(cfg(), "u", 75.0);
+        s.on_sample(&sample(0.0, 20.0, 20.1, 0), 0.0);
+        assert_eq!(s.state(), Idle);
+        assert_eq!(s.setpoint_n(), 20.0);
+        assert_eq!(s.tick(0.002, 0.002), 20.0);
     }
 
     #[test]

@@ -187,7 +187,11 @@ async fn serve(
     let mut last_hb = Instant::now() - hb_every;
     let mut last_status = Instant::now();
     let mut last_tick_s = now();
-    let (mut sp_seq, mut hb_seq) = (0u64, 0u64);
+    // Sequence numbers start at the wall-clock time in microseconds: a restarted supervisor's
+    // setpoints are newer than its predecessor's (which advanced at most tick_hz per second),
+    // so the loop, which ignores anything not newer than the last, accepts them.
+    let seed = (now_unix() * 1e6) as u64;
+    let (mut sp_seq, mut hb_seq) = (seed, seed);
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
 
     println!(
@@ -249,7 +253,7 @@ async fn serve(
                             Effect::None => {}
                         }
                         // The new setpoint goes out first: it is what the patient feels.
-                        if result.is_ok() {
+                        if result.is_ok() && sup.has_telemetry() {
                             let t = now();
                             let sp = sup.tick(t, (t - last_tick_s).max(0.0));
                             last_tick_s = t;
@@ -277,7 +281,7 @@ async fn serve(
                 }
             }
         }
-        if publish_now {
+        if publish_now && sup.has_telemetry() {
             let t = now();
             let sp = sup.tick(t, (t - last_tick_s).max(0.0));
             last_tick_s = t;

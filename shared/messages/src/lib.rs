@@ -339,6 +339,9 @@ pub struct Status {
     pub controller: Option<String>,
     /// Loop flags of the last sample.
     pub loop_flags: u32,
+    /// The setpoint profile running (sine or chirp), if any; absent in older payloads.
+    #[serde(default)]
+    pub profile: Option<String>,
 }
 
 /// The reply to every therapist command.
