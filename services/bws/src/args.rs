@@ -25,6 +25,12 @@ pub enum Command {
     Reproduce(ReproduceArgs),
     /// Find the largest rho whose step response meets the given targets.
     Tune(TuneArgs),
+    /// Start the control loop, supervisor and viewer (simulated SEA) and run until Ctrl-C.
+    Up(crate::launch::UpArgs),
+    /// `up`, then a scripted therapist session, a summary table, and a clean stop.
+    Demo(crate::demo::DemoArgs),
+    /// The therapist client: start, set 250N / 30%, ramp 50N/s, stop, estop, reset, status, watch.
+    Ctl(crate::ctl::CtlArgs),
 }
 
 /// Controller family.

@@ -6,10 +6,19 @@
 //!
 //! Subcommands: `design` (the five-step 2-DOF design and its analysis), `simulate` (one
 //! closed-loop run with figures, CSV and plot), `reproduce` (the paper's simulations against
-//! its printed tables) and `tune` (choose rho for step-response targets).
+//! its printed tables), `tune` (choose rho for step-response targets), `up` (start the three
+//! services), `demo` (`up` plus a scripted session and its summary) and `ctl` (the therapist
+//! client).
+//!
+//! Exit codes: 0 success, 1 a command was rejected or the demo failed, 2 an error (bad
+//! arguments or configuration), 3 no supervisor answered (`ctl`).
 
 mod args;
+mod client;
+mod ctl;
+mod demo;
 mod design;
+mod launch;
 mod plot;
 mod report;
 mod reproduce;
@@ -21,19 +30,34 @@ use clap::Parser;
 
 fn main() {
     let cli = args::Cli::parse();
-    if let Err(e) = run(cli) {
-        eprintln!("error: {e:#}");
-        std::process::exit(2);
+    match run(cli) {
+        Ok(code) => std::process::exit(code),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(2);
+        }
     }
 }
 
-fn run(cli: args::Cli) -> Result<()> {
+fn run(cli: args::Cli) -> Result<i32> {
     let config = load_config(cli.config.as_deref())?;
+    let async_rt = || {
+        tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .context("starting the async runtime")
+    };
+    // The services get the same configuration file: the flag, else $BWS_CONFIG (inherited).
+    let file = cli.config.clone();
     match cli.command {
-        args::Command::Design(a) => design::run(&config, &a),
-        args::Command::Simulate(a) => simulate::run(&config, &a),
-        args::Command::Reproduce(a) => reproduce::run(&config, &a),
-        args::Command::Tune(a) => tune::run(&config, &a),
+        args::Command::Design(a) => design::run(&config, &a).map(|()| 0),
+        args::Command::Simulate(a) => simulate::run(&config, &a).map(|()| 0),
+        args::Command::Reproduce(a) => reproduce::run(&config, &a).map(|()| 0),
+        args::Command::Tune(a) => tune::run(&config, &a).map(|()| 0),
+        args::Command::Up(a) => async_rt()?.block_on(launch::up(config, file, &a)),
+        args::Command::Demo(a) => async_rt()?.block_on(demo::run(config, file, &a)),
+        args::Command::Ctl(a) => async_rt()?.block_on(ctl::run(config, &a)),
     }
 }
 

@@ -286,6 +286,12 @@ async fn serve(
         "bws-viewer: recorded {} samples in {} batches, {} missing from the sequence",
         c.samples, c.batches, c.missing
     );
+    println!(
+        "{}",
+        serde_json::json!({"event": "stopped", "service": "viewer", "unit": unit, "recording": path,
+            "samples": c.samples, "batches": c.batches, "missing": c.missing})
+    );
+    let _ = std::io::stdout().flush();
     session.close().await.map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }

@@ -53,6 +53,20 @@ impl CommonArgs {
         cfg: &mut bws_config::Config,
         me: bws_config::Service,
     ) -> Result<ZenohConfig, BusError> {
+        self.apply_with(cfg, |z| z.session(me))
+    }
+
+    /// Applies the flags to `cfg` and returns a client's (tool's) session settings
+    /// ([`bws_config::ZenohSettings::client`]).
+    pub fn apply_client(&self, cfg: &mut bws_config::Config) -> Result<ZenohConfig, BusError> {
+        self.apply_with(cfg, bws_config::ZenohSettings::client)
+    }
+
+    fn apply_with(
+        &self,
+        cfg: &mut bws_config::Config,
+        pick: impl Fn(&bws_config::ZenohSettings) -> ZenohConfig,
+    ) -> Result<ZenohConfig, BusError> {
         if let Some(u) = &self.unit {
             cfg.loop_.unit = u.clone();
         }
@@ -64,7 +78,7 @@ impl CommonArgs {
             }
             cfg.zenoh.mode = m.clone();
         }
-        let mut z = cfg.zenoh.session(me);
+        let mut z = pick(&cfg.zenoh);
         if !self.listen.is_empty() || !self.connect.is_empty() {
             z.listen = self.listen.clone();
             z.connect = self.connect.clone();

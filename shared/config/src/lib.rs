@@ -587,6 +587,25 @@ mod tests {
         c.controller.build(&plant).expect("design");
     }
 
+    #[test]
+    fn a_client_connects_to_every_service_or_to_the_routers() {
+        let c = default_config().expect("default");
+        let z = c.zenoh.client();
+        assert!(z.listen.is_empty());
+        assert_eq!(
+            z.connect,
+            [
+                "tcp/127.0.0.1:7447",
+                "tcp/127.0.0.1:7448",
+                "tcp/127.0.0.1:7449"
+            ]
+        );
+        let r = with("routers = []", "routers = [\"tcp/10.0.0.2:7447\"]").expect("routers");
+        let mut zs = r.zenoh.clone();
+        zs.mode = "client".into();
+        assert_eq!(zs.client().connect, ["tcp/10.0.0.2:7447"]);
+    }
+
     fn with(replace: &str, by: &str) -> Result<Config, ConfigError> {
         assert!(DEFAULT_TOML.contains(replace), "{replace}");
         parse(&DEFAULT_TOML.replacen(replace, by, 1), "test")

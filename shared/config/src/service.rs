@@ -215,6 +215,20 @@ impl ZenohSettings {
     }
 }
 
+impl ZenohSettings {
+    /// The session of a therapist client or any other tool (`bws ctl`, `bws demo`, tests): in
+    /// peer mode it listens nowhere and connects to the three services; in client mode it
+    /// connects to the routers.
+    pub fn client(&self) -> ZenohConfig {
+        let mut z = self.session(Service::Viewer);
+        if self.mode != "client" {
+            z.listen.clear();
+            z.connect.push(self.viewer_listen.clone());
+        }
+        z
+    }
+}
+
 /// One process's Zenoh session settings.
 #[derive(Debug, Clone, PartialEq)]
 #[allow(missing_docs)]

@@ -1,0 +1,305 @@
+//! The therapist client: one Zenoh session that sends JSON commands to the supervisor's
+//! queryable (`bws/<unit>/supervisor/command`) and decodes its replies, plus the parsing of the
+//! quantities people type (`250N`, `30%`, `50N/s`, `75kg`) and the one-line rendering of a
+//! status. `bws ctl` and `bws demo` are built on it; any Zenoh client in any language can do
+//! the same (README: "Therapist commands").
+
+use bws_messages::{decode, keys, CommandReply, Status, PROTOCOL_VERSION};
+use serde_json::Value;
+use std::time::{Duration, Instant};
+
+/// Why a command got no answer.
+#[derive(Debug)]
+pub enum ClientError {
+    /// No supervisor answered within the timeout.
+    Unreachable {
+        /// The key queried.
+        key: String,
+        /// How long we tried.
+        waited: Duration,
+        /// Where we looked.
+        endpoints: Vec<String>,
+    },
+    /// The answer was not a reply of this protocol.
+    BadReply(String),
+    /// The session could not be opened or a query not sent.
+    Bus(String),
+}
+
+impl std::fmt::Display for ClientError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ClientError::Unreachable {
+                key,
+                waited,
+                endpoints,
+            } => write!(
+                f,
+                "no supervisor answered on {key} within {:.1} s (looked at {}): is bws-supervisor running for this unit and reachable?",
+                waited.as_secs_f64(),
+                if endpoints.is_empty() {
+                    "no endpoints".to_string()
+                } else {
+                    endpoints.join(", ")
+                }
+            ),
+            ClientError::BadReply(m) => write!(f, "the supervisor's reply is not understood: {m}"),
+            ClientError::Bus(m) => write!(f, "{m}"),
+        }
+    }
+}
+
+impl std::error::Error for ClientError {}
+
+/// A connected therapist client.
+pub struct Client {
+    session: zenoh::Session,
+    unit: String,
+    name: String,
+    timeout: Duration,
+    endpoints: Vec<String>,
+    reached: std::sync::atomic::AtomicBool,
+}
+
+impl Client {
+    /// Opens the session. `name` goes into every command's `client` field (the audit log's
+    /// record of who did what); `timeout` bounds every command.
+    pub async fn connect(
+        z: &bws_config::ZenohConfig,
+        unit: &str,
+        name: &str,
+        timeout: Duration,
+    ) -> Result<Client, ClientError> {
+        let session = tokio::time::timeout(timeout.max(Duration::from_secs(5)), bws_bus::open(z))
+            .await
+            .map_err(|_| ClientError::Bus("opening the zenoh session timed out".into()))?
+            .map_err(|e| ClientError::Bus(e.to_string()))?;
+        Ok(Client {
+            session,
+            unit: unit.to_string(),
+            name: name.to_string(),
+            timeout,
+            endpoints: z.connect.clone(),
+            reached: std::sync::atomic::AtomicBool::new(false),
+        })
+    }
+
+    /// The Zenoh session (for subscriptions next to the commands).
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// The unit this client talks to.
+    pub fn unit(&self) -> &str {
+        &self.unit
+    }
+
+    /// One query; `None` when nobody answered within `wait`.
+    async fn query(
+        &self,
+        body: String,
+        wait: Duration,
+    ) -> Result<Option<CommandReply>, ClientError> {
+        let replies = self
+            .session
+            .get(keys::command(&self.unit))
+            .payload(body)
+            .timeout(wait)
+            .await
+            .map_err(|e| ClientError::Bus(format!("sending the command: {e}")))?;
+        match tokio::time::timeout(wait + Duration::from_millis(200), replies.recv_async()).await {
+            Ok(Ok(r)) => match r.result() {
+                Ok(sample) => decode::<CommandReply>(&sample.payload().to_bytes())
+                    .map(Some)
+                    .map_err(ClientError::BadReply),
+                Err(e) => Err(ClientError::BadReply(format!(
+                    "error reply: {}",
+                    String::from_utf8_lossy(&e.payload().to_bytes())
+                ))),
+            },
+            _ => Ok(None),
+        }
+    }
+
+    fn body(&self, mut cmd: Value) -> String {
+        if let Value::Object(m) = &mut cmd {
+            m.insert("version".into(), Value::from(PROTOCOL_VERSION));
+            m.insert("client".into(), Value::from(self.name.clone()));
+        }
+        cmd.to_string()
+    }
+
+    /// Sends `cmd` (a JSON object with at least `"command"`; version and client are added)
+    /// and returns the supervisor's reply, accepted or not.
+    ///
+    /// The first call waits, with status queries (which change nothing), until the supervisor
+    /// answers: a fresh session may still be connecting. The command itself is sent once.
+    pub async fn send(&self, cmd: Value) -> Result<CommandReply, ClientError> {
+        let deadline = Instant::now() + self.timeout;
+        if !self.reached.load(std::sync::atomic::Ordering::Relaxed) {
+            let probe = self.body(serde_json::json!({"command": "status"}));
+            loop {
+                let left = deadline.saturating_duration_since(Instant::now());
+                if left.is_zero() {
+                    return Err(self.unreachable());
+                }
+                if let Some(r) = self
+                    .query(probe.clone(), left.min(Duration::from_millis(500)))
+                    .await?
+                {
+                    self.reached
+                        .store(true, std::sync::atomic::Ordering::Relaxed);
+                    if cmd["command"] == "status" {
+                        return Ok(r);
+                    }
+                    break;
+                }
+            }
+        }
+        let left = deadline
+            .saturating_duration_since(Instant::now())
+            .max(Duration::from_millis(500));
+        self.query(self.body(cmd), left)
+            .await?
+            .ok_or_else(|| self.unreachable())
+    }
+
+    fn unreachable(&self) -> ClientError {
+        ClientError::Unreachable {
+            key: keys::command(&self.unit),
+            waited: self.timeout,
+            endpoints: self.endpoints.clone(),
+        }
+    }
+}
+
+/// A support target as typed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Support {
+    /// Newtons.
+    Newtons(f64),
+    /// Percent of the patient's body weight.
+    Percent(f64),
+}
+
+fn number_with_unit(text: &str, units: &[&str]) -> Option<(f64, usize)> {
+    let t = text.trim();
+    for (i, u) in units.iter().enumerate() {
+        let head = if u.is_empty() {
+            Some(t)
+        } else {
+            t.strip_suffix(u)
+                .or_else(|| t.strip_suffix(&u.to_lowercase()))
+        };
+        if let Some(h) = head {
+            if let Ok(x) = h.trim().parse::<f64>() {
+                if x.is_finite() {
+                    return Some((x, i));
+                }
+            }
+        }
+    }
+    None
+}
+
+/// `250N`, `250 N`, `250` (newtons) or `30%` (of body weight).
+pub fn parse_support(text: &str) -> Result<Support, String> {
+    match number_with_unit(text, &["N", "%", ""]) {
+        Some((x, 1)) => Ok(Support::Percent(x)),
+        Some((x, _)) => Ok(Support::Newtons(x)),
+        None => Err(format!(
+            "support \"{text}\": expected a force like 250N or a share of body weight like 30%"
+        )),
+    }
+}
+
+/// `50N/s` or `50`.
+pub fn parse_rate(text: &str) -> Result<f64, String> {
+    number_with_unit(text, &["N/s", ""])
+        .map(|(x, _)| x)
+        .ok_or_else(|| format!("rate \"{text}\": expected a setpoint rate like 50N/s"))
+}
+
+/// `75kg` or `75`.
+pub fn parse_mass(text: &str) -> Result<f64, String> {
+    number_with_unit(text, &["kg", ""])
+        .map(|(x, _)| x)
+        .ok_or_else(|| format!("mass \"{text}\": expected a body mass like 75kg"))
+}
+
+/// `20N` or `20` (a profile amplitude).
+pub fn parse_force(text: &str) -> Result<f64, String> {
+    number_with_unit(text, &["N", ""])
+        .map(|(x, _)| x)
+        .ok_or_else(|| format!("force \"{text}\": expected a force like 20N"))
+}
+
+/// The JSON of a `set_support` command.
+pub fn support_command(s: Support) -> Value {
+    match s {
+        Support::Newtons(f) => serde_json::json!({"command": "set_support", "force_n": f}),
+        Support::Percent(p) => serde_json::json!({"command": "set_support", "percent_bw": p}),
+    }
+}
+
+/// A status on one line.
+pub fn status_line(st: &Status) -> String {
+    let state = serde_json::to_value(st.state)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default();
+    let force = st
+        .force_n
+        .map(|f| format!("{f:.1} N"))
+        .unwrap_or_else(|| "no telemetry".into());
+    let mut s = format!(
+        "state {state} · target {:.1} N · setpoint {:.1} N · force {force} · rate {} N/s · patient {} kg",
+        st.target_n, st.setpoint_n, st.rate_n_per_s, st.patient_mass_kg
+    );
+    if let Some(c) = &st.controller {
+        s.push_str(&format!(" · controller {c}"));
+    }
+    if let Some(p) = &st.profile {
+        s.push_str(&format!(" · profile {p}"));
+    }
+    let fl = bws_messages::flags::names(st.loop_flags);
+    if !fl.is_empty() {
+        s.push_str(&format!(" · loop flags {}", fl.join(",")));
+    }
+    if let Some(f) = &st.fault {
+        s.push_str(&format!(" · FAULT: {f}"));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantities_as_typed() {
+        assert_eq!(parse_support("250N"), Ok(Support::Newtons(250.0)));
+        assert_eq!(parse_support(" 250 n"), Ok(Support::Newtons(250.0)));
+        assert_eq!(parse_support("250"), Ok(Support::Newtons(250.0)));
+        assert_eq!(parse_support("30%"), Ok(Support::Percent(30.0)));
+        assert_eq!(parse_support("12.5 %"), Ok(Support::Percent(12.5)));
+        for bad in ["250kg", "N", "", "30%%", "nan", "inf%"] {
+            let e = parse_support(bad).expect_err(bad);
+            assert!(e.contains("250N"), "{e}");
+        }
+        assert_eq!(parse_rate("50N/s"), Ok(50.0));
+        assert_eq!(parse_rate("50"), Ok(50.0));
+        assert!(parse_rate("50N").is_err());
+        assert_eq!(parse_mass("75kg"), Ok(75.0));
+        assert!(parse_mass("75lb").is_err());
+        assert_eq!(parse_force("20N"), Ok(20.0));
+    }
+
+    #[test]
+    fn support_commands_in_newtons_or_percent() {
+        assert_eq!(
+            support_command(Support::Percent(30.0)),
+            serde_json::json!({"command": "set_support", "percent_bw": 30.0})
+        );
+    }
+}

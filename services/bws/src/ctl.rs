@@ -1,0 +1,322 @@
+//! `bws ctl`: the therapist's command-line client. Each action sends one command to the
+//! supervisor and prints its reply; a rejection exits 1 with the reason, an unreachable
+//! supervisor exits 3 after the timeout (never hangs). `watch` prints force and state live.
+
+use crate::client::{self, Client, ClientError};
+use anyhow::{anyhow, Result};
+use bws_messages::{decode, keys, CommandReply, SampleBatch, Status};
+use clap::{Args, Subcommand};
+use serde_json::json;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// Exit code of a rejected command.
+pub const EXIT_REJECTED: i32 = 1;
+/// Exit code when no supervisor answered.
+pub const EXIT_UNREACHABLE: i32 = 3;
+
+/// `bws ctl` arguments.
+#[derive(Debug, Clone, Args)]
+pub struct CtlArgs {
+    #[command(flatten)]
+    pub common: bws_bus::CommonArgs,
+    /// Name recorded in the supervisor's audit log for this client.
+    #[arg(long, default_value = "bws-ctl")]
+    pub client: String,
+    /// Give up after this many seconds without an answer.
+    #[arg(long, default_value_t = 3.0)]
+    pub timeout_s: f64,
+    /// Print the supervisor's reply as JSON (one line) instead of text.
+    #[arg(long)]
+    pub json: bool,
+    #[command(subcommand)]
+    pub action: Action,
+}
+
+/// What to do.
+#[derive(Debug, Clone, Subcommand)]
+pub enum Action {
+    /// Start a session: pretension, then ramp to the support target.
+    Start,
+    /// End the session: ramp down to the pretension.
+    Stop,
+    /// Emergency stop: the motor stops, the winch holds the cable.
+    Estop,
+    /// Clear a fault or emergency stop (resumes from the held force).
+    Reset,
+    /// Print the supervisor's status.
+    Status,
+    /// Set the support target: `250N` or `30%` of body weight.
+    Set {
+        /// `250N`, `250` or `30%`.
+        value: String,
+    },
+    /// Set the setpoint rate: `50N/s`.
+    Ramp {
+        /// `50N/s` or `50`.
+        rate: String,
+    },
+    /// Set the patient's body mass (between sessions): `75kg`.
+    Patient {
+        /// `75kg` or `75`.
+        mass: String,
+    },
+    /// Run a sine on the setpoint around the target (while supporting).
+    Sine {
+        /// Amplitude, `20N`.
+        amplitude: String,
+        /// Frequency, Hz.
+        #[arg(long, default_value_t = 0.5)]
+        hz: f64,
+        /// Duration, s.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
+    /// Run a linear chirp on the setpoint around the target (while supporting).
+    Chirp {
+        /// Amplitude, `2N`.
+        amplitude: String,
+        /// Start frequency, Hz.
+        #[arg(long, default_value_t = 0.0)]
+        from_hz: f64,
+        /// End frequency, Hz.
+        #[arg(long, default_value_t = 2.0)]
+        to_hz: f64,
+        /// Duration, s.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
+    /// Stop a running sine or chirp (the setpoint glides back to the target).
+    StopProfile,
+    /// Print force and state live until Ctrl-C (or for --seconds).
+    Watch {
+        /// Stop after this many seconds.
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Lines per second.
+        #[arg(long, default_value_t = 5.0)]
+        hz: f64,
+    },
+}
+
+/// The command JSON of an action (None for `watch`).
+pub fn command_of(action: &Action) -> Result<Option<serde_json::Value>, String> {
+    Ok(Some(match action {
+        Action::Start => json!({"command": "start"}),
+        Action::Stop => json!({"command": "stop"}),
+        Action::Estop => json!({"command": "estop"}),
+        Action::Reset => json!({"command": "reset"}),
+        Action::Status => json!({"command": "status"}),
+        Action::StopProfile => json!({"command": "stop_profile"}),
+        Action::Set { value } => client::support_command(client::parse_support(value)?),
+        Action::Ramp { rate } => {
+            json!({"command": "set_ramp", "rate_n_per_s": client::parse_rate(rate)?})
+        }
+        Action::Patient { mass } => {
+            json!({"command": "set_patient", "mass_kg": client::parse_mass(mass)?})
+        }
+        Action::Sine {
+            amplitude,
+            hz,
+            seconds,
+        } => json!({"command": "start_profile", "shape": "sine",
+            "amplitude_n": client::parse_force(amplitude)?, "frequency_hz": hz, "duration_s": seconds}),
+        Action::Chirp {
+            amplitude,
+            from_hz,
+            to_hz,
+            seconds,
+        } => json!({"command": "start_profile", "shape": "chirp",
+            "amplitude_n": client::parse_force(amplitude)?, "f0_hz": from_hz, "f1_hz": to_hz, "duration_s": seconds}),
+        Action::Watch { .. } => return Ok(None),
+    }))
+}
+
+/// Prints a reply; returns the exit code (0 accepted, 1 rejected).
+pub fn print_reply(r: &CommandReply, as_json: bool) -> i32 {
+    if as_json {
+        println!("{}", serde_json::to_string(r).unwrap_or_default());
+    } else if r.accepted {
+        println!("accepted: {}", r.message);
+        println!("  {}", client::status_line(&r.status));
+    } else {
+        eprintln!(
+            "rejected ({}): {}",
+            r.reason.as_deref().unwrap_or("unknown"),
+            r.message
+        );
+        eprintln!("  {}", client::status_line(&r.status));
+    }
+    if r.accepted {
+        0
+    } else {
+        EXIT_REJECTED
+    }
+}
+
+/// Runs `bws ctl`; returns the process exit code.
+pub async fn run(mut cfg: bws_config::Config, a: &CtlArgs) -> Result<i32> {
+    let z = a.common.apply_client(&mut cfg)?;
+    if !(a.timeout_s > 0.0 && a.timeout_s.is_finite()) {
+        return Err(anyhow!("--timeout-s {}: must be > 0", a.timeout_s));
+    }
+    let cmd = command_of(&a.action).map_err(|e| anyhow!(e))?;
+    let timeout = Duration::from_secs_f64(a.timeout_s);
+    let client = Client::connect(&z, &cfg.loop_.unit, &a.client, timeout).await?;
+    let code = match cmd {
+        Some(cmd) => match client.send(cmd).await {
+            Ok(r) => print_reply(&r, a.json),
+            Err(e @ ClientError::Unreachable { .. }) => {
+                eprintln!("error: {e}");
+                EXIT_UNREACHABLE
+            }
+            Err(e) => return Err(e.into()),
+        },
+        None => match &a.action {
+            Action::Watch { seconds, hz } => watch(&client, *seconds, *hz, timeout).await?,
+            _ => 0,
+        },
+    };
+    let _ = client.session().close().await;
+    Ok(code)
+}
+
+/// The latest status and sample.
+#[derive(Default)]
+struct Latest {
+    status: Option<Status>,
+    sample: Option<bws_messages::Sample>,
+    dropped: u64,
+}
+
+async fn watch(client: &Client, seconds: Option<f64>, hz: f64, timeout: Duration) -> Result<i32> {
+    if !(hz > 0.0 && hz <= 100.0) {
+        return Err(anyhow!("--hz {hz}: must be in (0, 100]"));
+    }
+    let latest = Arc::new(Mutex::new(Latest::default()));
+    let l = latest.clone();
+    let _st = client
+        .session()
+        .declare_subscriber(keys::status(client.unit()))
+        .callback(move |s| {
+            if let (Ok(st), Ok(mut g)) = (decode::<Status>(&s.payload().to_bytes()), l.lock()) {
+                g.status = Some(st);
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let l = latest.clone();
+    let _sm = client
+        .session()
+        .declare_subscriber(keys::samples(client.unit()))
+        .callback(move |s| {
+            if let (Ok(b), Ok(mut g)) = (decode::<SampleBatch>(&s.payload().to_bytes()), l.lock()) {
+                g.dropped = b.dropped_total;
+                if let Some(last) = b.samples.last() {
+                    g.sample = Some(*last);
+                }
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let start = tokio::time::Instant::now();
+    let mut every = tokio::time::interval(Duration::from_secs_f64(1.0 / hz));
+    let mut printed = 0u64;
+    loop {
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => break,
+            _ = every.tick() => {}
+        }
+        let elapsed = start.elapsed().as_secs_f64();
+        if seconds.is_some_and(|s| elapsed >= s) {
+            break;
+        }
+        let (line, seen) = {
+            let g = latest.lock().map_err(|_| anyhow!("poisoned"))?;
+            (watch_line(&g), g.status.is_some() || g.sample.is_some())
+        };
+        if !seen {
+            if start.elapsed() > timeout {
+                eprintln!(
+                    "error: no status or samples from unit {} within {:.1} s: are the services running and reachable?",
+                    client.unit(),
+                    timeout.as_secs_f64()
+                );
+                return Ok(EXIT_UNREACHABLE);
+            }
+            continue;
+        }
+        println!("{line}");
+        printed += 1;
+    }
+    Ok(if printed > 0 { 0 } else { EXIT_UNREACHABLE })
+}
+
+fn watch_line(g: &Latest) -> String {
+    let mut s = String::new();
+    if let Some(x) = &g.sample {
+        let fl = bws_messages::flags::names(x.flags);
+        s.push_str(&format!(
+            "t {:8.2} s  force {:7.1} N  reference {:7.1} N  error {:+6.2} N  command {:+6.2} V  loop {:?}  flags {}",
+            x.t_s,
+            x.force_n,
+            x.reference_n,
+            x.error_n,
+            x.command_v,
+            x.state,
+            if fl.is_empty() { "-".to_string() } else { fl.join(",") }
+        ));
+        if g.dropped > 0 {
+            s.push_str(&format!("  dropped {}", g.dropped));
+        }
+    }
+    if let Some(st) = &g.status {
+        if !s.is_empty() {
+            s.push_str("  |  ");
+        }
+        s.push_str(&client::status_line(st));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn actions_make_the_documented_commands() {
+        let set = |v: &str| command_of(&Action::Set { value: v.into() });
+        assert_eq!(
+            set("250N"),
+            Ok(Some(json!({"command": "set_support", "force_n": 250.0})))
+        );
+        assert_eq!(
+            set("30%"),
+            Ok(Some(json!({"command": "set_support", "percent_bw": 30.0})))
+        );
+        assert!(set("30 kg").is_err());
+        assert_eq!(
+            command_of(&Action::Ramp {
+                rate: "50N/s".into()
+            }),
+            Ok(Some(json!({"command": "set_ramp", "rate_n_per_s": 50.0})))
+        );
+        assert_eq!(
+            command_of(&Action::Chirp {
+                amplitude: "2N".into(),
+                from_hz: 0.0,
+                to_hz: 2.0,
+                seconds: 10.0
+            }),
+            Ok(Some(json!({"command": "start_profile", "shape": "chirp",
+                "amplitude_n": 2.0, "f0_hz": 0.0, "f1_hz": 2.0, "duration_s": 10.0})))
+        );
+        assert_eq!(
+            command_of(&Action::Watch {
+                seconds: None,
+                hz: 5.0
+            }),
+            Ok(None)
+        );
+    }
+}

@@ -1,0 +1,503 @@
+//! `bws up`: the control loop, the supervisor and the viewer as separate processes on the
+//! configured (loopback by default) endpoints, with the simulated SEA.
+//!
+//! Each child is started in turn and waited for until it prints its `{"event":"ready"}` line
+//! (never a fixed sleep); a child that fails to start or dies later is reported with its exit
+//! status and last error lines, and the others are stopped safely. Stopping order: the patient
+//! is unloaded first if a session runs (Ctrl-C again skips that), then the supervisor (the loop
+//! holds), the loop (holds, then 0 V and a final sample) and last the viewer, so the recording
+//! ends with the loop's final sample.
+
+use crate::client::Client;
+use anyhow::{anyhow, bail, Context, Result};
+use bws_messages::SessionState;
+use clap::Args;
+use serde_json::Value;
+use std::collections::VecDeque;
+use std::io::{BufRead, Write};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::{mpsc, Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Options of `bws up` (and `bws demo`).
+#[derive(Debug, Clone, Args)]
+pub struct UpArgs {
+    /// Unit name for every service (overrides loop.unit).
+    #[arg(long)]
+    pub unit: Option<String>,
+    /// Recording file (default: <viewer.recordings_dir>/<unit>-<UTC time>.rrd).
+    #[arg(long)]
+    pub save: Option<PathBuf>,
+    /// Folder for recordings (overrides viewer.recordings_dir).
+    #[arg(long)]
+    pub recordings_dir: Option<PathBuf>,
+    /// Also stream live to a Rerun viewer at this URL.
+    #[arg(long)]
+    pub live: Option<String>,
+    /// Where the service binaries are (default: beside this `bws`, or $BWS_BIN_DIR).
+    #[arg(long)]
+    pub bin_dir: Option<PathBuf>,
+    /// Seconds to wait for each service to become ready.
+    #[arg(long, default_value_t = 60.0)]
+    pub ready_timeout_s: f64,
+    /// Do not echo the services' log lines.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Lines of a child's standard error kept for failure reports.
+const TAIL: usize = 20;
+
+/// One running service.
+pub struct Proc {
+    /// Short name (`control-loop`, `supervisor`, `viewer`).
+    pub name: &'static str,
+    child: Child,
+    /// Its ready line.
+    pub ready: Value,
+    tail: Arc<Mutex<VecDeque<String>>>,
+    events: Arc<Mutex<Vec<Value>>>,
+    exited: Option<std::process::ExitStatus>,
+}
+
+impl Proc {
+    fn start(
+        name: &'static str,
+        exe: &std::path::Path,
+        args: &[String],
+        timeout: Duration,
+        quiet: bool,
+    ) -> Result<Proc> {
+        let mut child = Command::new(exe)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .with_context(|| format!("starting {}", exe.display()))?;
+        let tail = Arc::new(Mutex::new(VecDeque::with_capacity(TAIL)));
+        let events = Arc::new(Mutex::new(Vec::new()));
+        let (err, out) = (child.stderr.take(), child.stdout.take());
+        let t = tail.clone();
+        std::thread::spawn(move || {
+            let Some(err) = err else { return };
+            for line in std::io::BufReader::new(err).lines().map_while(Result::ok) {
+                if !quiet {
+                    eprintln!("[{name}] {line}");
+                }
+                if let Ok(mut q) = t.lock() {
+                    if q.len() == TAIL {
+                        q.pop_front();
+                    }
+                    q.push_back(line);
+                }
+            }
+        });
+        let (tx, rx) = mpsc::channel();
+        let ev = events.clone();
+        std::thread::spawn(move || {
+            let Some(out) = out else { return };
+            for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+                if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                    if v["event"] == "ready" {
+                        let _ = tx.send(v.clone());
+                    }
+                    if let Ok(mut e) = ev.lock() {
+                        e.push(v);
+                    }
+                }
+            }
+        });
+        let mut p = Proc {
+            name,
+            child,
+            ready: Value::Null,
+            tail,
+            events,
+            exited: None,
+        };
+        let deadline = Instant::now() + timeout;
+        loop {
+            match rx.recv_timeout(Duration::from_millis(50)) {
+                Ok(v) => {
+                    p.ready = v;
+                    return Ok(p);
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) if Instant::now() < deadline => {
+                    if let Some(why) = p.failed() {
+                        bail!("{why}");
+                    }
+                }
+                Err(_) => {
+                    if let Some(why) = p.failed() {
+                        bail!("{why}");
+                    }
+                    p.kill();
+                    bail!(
+                        "{name} was not ready within {:.0} s; its last lines:\n{}",
+                        timeout.as_secs_f64(),
+                        p.tail_text()
+                    );
+                }
+            }
+        }
+    }
+
+    fn tail_text(&self) -> String {
+        self.tail
+            .lock()
+            .map(|q| q.iter().cloned().collect::<Vec<_>>().join("\n"))
+            .unwrap_or_default()
+    }
+
+    /// The JSON lines it printed on stdout.
+    pub fn events(&self) -> Vec<Value> {
+        self.events.lock().map(|e| e.clone()).unwrap_or_default()
+    }
+
+    /// `Some(report)` if the process has exited (unexpectedly, when called while running).
+    pub fn failed(&mut self) -> Option<String> {
+        if self.exited.is_none() {
+            self.exited = self.child.try_wait().ok().flatten();
+        }
+        let st = self.exited?;
+        // Give the reader threads a moment to collect the last lines of a dying process.
+        std::thread::sleep(Duration::from_millis(50));
+        Some(format!(
+            "{} exited ({}); its last lines:\n{}",
+            self.name,
+            describe(st),
+            self.tail_text()
+        ))
+    }
+
+    fn signal(&self, sig: i32) {
+        send_signal(self.child.id(), sig);
+    }
+
+    fn kill(&mut self) {
+        let _ = self.child.kill();
+        self.exited = self.child.wait().ok();
+    }
+
+    /// SIGTERM, then SIGKILL after `grace`; returns how it ended.
+    fn stop(&mut self, grace: Duration) -> String {
+        if let Some(st) = self.exited {
+            return format!("had exited ({})", describe(st));
+        }
+        self.signal(libc::SIGTERM);
+        let deadline = Instant::now() + grace;
+        while Instant::now() < deadline {
+            if let Ok(Some(st)) = self.child.try_wait() {
+                self.exited = Some(st);
+                return format!("stopped ({})", describe(st));
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.kill();
+        format!("killed after {:.0} s without exiting", grace.as_secs_f64())
+    }
+}
+
+fn describe(st: std::process::ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (st.code(), st.signal()) {
+        (Some(c), _) => format!("exit status {c}"),
+        (None, Some(s)) => format!("killed by signal {s}"),
+        _ => "unknown status".into(),
+    }
+}
+
+/// Sends `sig` to process `pid` (one of our own children).
+#[allow(unsafe_code)]
+fn send_signal(pid: u32, sig: i32) {
+    let Ok(pid) = libc::pid_t::try_from(pid) else {
+        return;
+    };
+    // SAFETY: kill(2) takes plain integers and touches no memory of ours; `pid` is a child
+    // we spawned and have not yet reaped, so it cannot name another process.
+    unsafe {
+        libc::kill(pid, sig);
+    }
+}
+
+/// The three services.
+pub struct Stack {
+    /// control-loop, supervisor, viewer: in start order.
+    pub procs: Vec<Proc>,
+    /// Unit name.
+    pub unit: String,
+    stopped: bool,
+}
+
+fn bin_dir(a: &UpArgs) -> Result<PathBuf> {
+    if let Some(d) = &a.bin_dir {
+        return Ok(d.clone());
+    }
+    if let Some(d) = std::env::var_os("BWS_BIN_DIR") {
+        return Ok(PathBuf::from(d));
+    }
+    let exe = std::env::current_exe().context("locating the bws executable")?;
+    exe.parent()
+        .map(std::path::Path::to_path_buf)
+        .ok_or_else(|| anyhow!("the bws executable has no folder"))
+}
+
+impl Stack {
+    /// Starts the services one after the other, each waited for; on a failure the ones
+    /// already started are stopped and the error names the failing one.
+    pub fn start(config: Option<&std::path::Path>, unit: &str, a: &UpArgs) -> Result<Stack> {
+        if !(a.ready_timeout_s > 0.0 && a.ready_timeout_s.is_finite()) {
+            bail!("--ready-timeout-s {}: must be > 0", a.ready_timeout_s);
+        }
+        let dir = bin_dir(a)?;
+        let mut common: Vec<String> = vec!["--unit".into(), unit.to_string()];
+        if let Some(c) = config {
+            common.extend(["--config".into(), c.display().to_string()]);
+        }
+        let mut viewer = common.clone();
+        if let Some(s) = &a.save {
+            viewer.extend(["--save".into(), s.display().to_string()]);
+        }
+        if let Some(d) = &a.recordings_dir {
+            viewer.extend(["--recordings-dir".into(), d.display().to_string()]);
+        }
+        if let Some(l) = &a.live {
+            viewer.extend(["--live".into(), l.clone()]);
+        }
+        let plan: [(&'static str, &str, Vec<String>); 3] = [
+            ("control-loop", "bws-control-loop", common.clone()),
+            ("supervisor", "bws-supervisor", common.clone()),
+            ("viewer", "bws-viewer", viewer),
+        ];
+        let mut stack = Stack {
+            procs: Vec::new(),
+            unit: unit.to_string(),
+            stopped: false,
+        };
+        let timeout = Duration::from_secs_f64(a.ready_timeout_s);
+        for (name, bin, args) in plan {
+            let exe = dir.join(bin);
+            if !exe.exists() {
+                stack.stop();
+                bail!(
+                    "{} not found: build every binary first (cargo build --release --bins), or point --bin-dir / BWS_BIN_DIR at them",
+                    exe.display()
+                );
+            }
+            match Proc::start(name, &exe, &args, timeout, a.quiet) {
+                Ok(p) => stack.procs.push(p),
+                Err(e) => {
+                    let stops = stack.stop();
+                    bail!("{name} failed to start: {e:#}\n(stopped the others: {stops})");
+                }
+            }
+        }
+        Ok(stack)
+    }
+
+    /// The first service that has exited, with its report.
+    pub fn failed(&mut self) -> Option<String> {
+        self.procs.iter_mut().find_map(Proc::failed)
+    }
+
+    /// The service named `name`.
+    pub fn get(&self, name: &str) -> Option<&Proc> {
+        self.procs.iter().find(|p| p.name == name)
+    }
+
+    /// Where the viewer writes (from its ready line).
+    pub fn recording(&self) -> Option<String> {
+        self.get("viewer")
+            .and_then(|p| p.ready["recording"].as_str().map(str::to_string))
+    }
+
+    /// Stops supervisor, loop, then viewer (each SIGTERM, SIGKILL after a grace); returns a
+    /// one-line account.
+    pub fn stop(&mut self) -> String {
+        if self.stopped {
+            return "already stopped".into();
+        }
+        self.stopped = true;
+        let mut report = Vec::new();
+        for name in ["supervisor", "control-loop", "viewer"] {
+            if let Some(p) = self.procs.iter_mut().find(|p| p.name == name) {
+                if name == "viewer" {
+                    // The loop's final batch is on the wire when it exits; let it arrive.
+                    std::thread::sleep(Duration::from_millis(300));
+                }
+                report.push(format!("{name} {}", p.stop(Duration::from_secs(10))));
+            }
+        }
+        if report.is_empty() {
+            "nothing was running".into()
+        } else {
+            report.join(", ")
+        }
+    }
+}
+
+impl Drop for Stack {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// The viewer's closing report (`{"event":"stopped",...}`), once it has exited.
+pub fn viewer_report(stack: &Stack) -> Option<Value> {
+    stack
+        .get("viewer")?
+        .events()
+        .into_iter()
+        .find(|e| e["event"] == "stopped")
+}
+
+/// Starts the stack for `bws up`/`bws demo`, prints where things are, and connects a client.
+pub async fn bring_up(
+    cfg: &bws_config::Config,
+    config: Option<PathBuf>,
+    a: &UpArgs,
+    client_name: &str,
+) -> Result<(Stack, Client)> {
+    let unit = a.unit.clone().unwrap_or_else(|| cfg.loop_.unit.clone());
+    let (u, args) = (unit.clone(), a.clone());
+    let stack = tokio::task::spawn_blocking(move || Stack::start(config.as_deref(), &u, &args))
+        .await
+        .map_err(|e| anyhow!("{e}"))??;
+    let mut zc = cfg.zenoh.client();
+    if zc.mode != "client" {
+        zc.connect.dedup();
+    }
+    let z = &cfg.zenoh;
+    let recording = stack.recording().unwrap_or_else(|| "(none)".into());
+    println!(
+        "{}",
+        serde_json::json!({"event": "ready", "service": "bws-up", "unit": unit,
+            "recording": recording, "mode": z.mode, "connect": zc.connect,
+            "pids": stack.procs.iter().map(|p| (p.name.to_string(), p.ready["pid"].clone())).collect::<serde_json::Map<_, _>>()})
+    );
+    let _ = std::io::stdout().flush();
+    eprintln!("bws up: unit {unit}, simulated SEA, all services ready");
+    if z.mode == "client" {
+        eprintln!("  through the Zenoh router(s) {}", z.routers.join(", "));
+    } else {
+        eprintln!(
+            "  control loop {}  ·  supervisor {}  ·  viewer {}",
+            z.control_loop_listen, z.supervisor_listen, z.viewer_listen
+        );
+    }
+    eprintln!("  recording: {recording}");
+    eprintln!(
+        "  therapist client: bws ctl --unit {unit} status   (set 30%, start, watch, stop, estop ...)"
+    );
+    eprintln!(
+        "  any Zenoh client: connect to {} and query bws/{unit}/supervisor/command (README: Therapist commands)",
+        zc.connect.first().cloned().unwrap_or_default()
+    );
+    let client = Client::connect(&zc, &unit, client_name, Duration::from_secs(5)).await?;
+    Ok((stack, client))
+}
+
+/// Unloads a running session before the services stop (the patient is lowered to the
+/// pretension, not dropped). A second Ctrl-C skips the wait.
+pub async fn unload(client: &Client, max_wait: Duration) -> Result<()> {
+    let st = client
+        .send(serde_json::json!({"command": "status"}))
+        .await?
+        .status;
+    use SessionState::*;
+    if !matches!(st.state, Pretensioning | Ramping | Supporting | Unloading) {
+        if matches!(st.state, Fault | EmergencyStop) {
+            eprintln!(
+                "bws: stopping in state {:?} while the loop holds {:.1} N: the loop holds, then stops the motor (the winch holds the cable)",
+                st.state, st.setpoint_n
+            );
+        }
+        return Ok(());
+    }
+    eprintln!(
+        "bws: unloading the patient from {:.1} N to the pretension before stopping (Ctrl-C again to skip)",
+        st.setpoint_n
+    );
+    if st.state != Unloading {
+        let r = client.send(serde_json::json!({"command": "stop"})).await?;
+        if !r.accepted {
+            eprintln!("bws: stop refused: {}", r.message);
+            return Ok(());
+        }
+    }
+    let deadline = Instant::now() + max_wait;
+    loop {
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {
+                eprintln!("bws: not waiting for the unloading");
+                return Ok(());
+            }
+            _ = tokio::time::sleep(Duration::from_millis(100)) => {}
+        }
+        let st = client
+            .send(serde_json::json!({"command": "status"}))
+            .await?
+            .status;
+        if st.state == Idle {
+            eprintln!("bws: unloaded ({:.1} N)", st.setpoint_n);
+            return Ok(());
+        }
+        if Instant::now() > deadline {
+            eprintln!(
+                "bws: still {:?} at {:.1} N after {:.0} s; stopping anyway",
+                st.state,
+                st.setpoint_n,
+                max_wait.as_secs_f64()
+            );
+            return Ok(());
+        }
+    }
+}
+
+/// Runs `bws up` until Ctrl-C/SIGTERM or a service fails; returns the exit code.
+pub async fn up(cfg: bws_config::Config, config: Option<PathBuf>, a: &UpArgs) -> Result<i32> {
+    let (mut stack, client) = bring_up(&cfg, config, a, "bws-up").await?;
+    eprintln!("  Ctrl-C unloads the patient and stops everything");
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    let mut poll = tokio::time::interval(Duration::from_millis(100));
+    let failure = loop {
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => break None,
+            _ = term.recv() => break None,
+            _ = poll.tick() => {
+                if let Some(f) = stack.failed() {
+                    break Some(f);
+                }
+            }
+        }
+    };
+    if let Some(f) = &failure {
+        eprintln!("bws up: {f}");
+    } else {
+        let wait = Duration::from_secs_f64(
+            cfg.supervisor.max_support_n / cfg.supervisor.default_rate_n_per_s + 10.0,
+        );
+        if let Err(e) = unload(&client, wait).await {
+            eprintln!("bws up: could not unload: {e}");
+        }
+    }
+    let _ = client.session().close().await;
+    let report = tokio::task::spawn_blocking(move || {
+        let r = stack.stop();
+        (r, viewer_report(&stack))
+    })
+    .await
+    .map_err(|e| anyhow!("{e}"))?;
+    eprintln!("bws up: {}", report.0);
+    if let Some(v) = report.1 {
+        eprintln!(
+            "bws up: recording {} holds {} samples ({} missing from the sequence)",
+            v["recording"].as_str().unwrap_or("?"),
+            v["samples"],
+            v["missing"]
+        );
+    }
+    Ok(if failure.is_some() { 1 } else { 0 })
+}
