@@ -213,10 +213,11 @@ impl Script<'_> {
             self.check()?;
             let left = end.saturating_duration_since(Instant::now()).as_secs();
             if left != shown {
+                let first = shown == u64::MAX;
                 shown = left;
                 if self.tty {
                     eprint!("\r  {name}: {left:>3} s left ");
-                } else if left % 5 == 0 {
+                } else if left % 5 == 0 || first {
                     eprintln!("  {name}: {left} s left");
                 }
             }
@@ -515,8 +516,10 @@ async fn session(s: &mut Script<'_>, cfg: &bws_config::Config, a: &DemoArgs) -> 
     eprintln!("  force stayed at {after:.1} N");
 
     s.begin("unloading", sup.pretension_n);
+    s.must(json!({"command": "set_ramp", "rate_n_per_s": a.ramp_n_per_s}))
+        .await?;
     s.must(json!({"command": "stop"})).await?;
-    s.until("unloaded", target / sup.max_rate_n_per_s + 15.0, |st| {
+    s.until("unloaded", target / a.ramp_n_per_s + 15.0, |st| {
         st.state == SessionState::Idle
     })
     .await?;

@@ -393,7 +393,11 @@ pub async fn bring_up(
     );
     eprintln!(
         "  any Zenoh client: connect to {} and query bws/{unit}/supervisor/command (README: Therapist commands)",
-        zc.connect.first().cloned().unwrap_or_default()
+        if z.mode == "client" {
+            z.routers.first().cloned().unwrap_or_default()
+        } else {
+            z.supervisor_listen.clone()
+        }
     );
     let client = Client::connect(&zc, &unit, client_name, Duration::from_secs(5)).await?;
     Ok((stack, client))

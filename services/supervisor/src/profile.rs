@@ -182,11 +182,11 @@ impl Profile {
     pub fn describe(&self) -> String {
         match self.shape {
             Shape::Sine { hz } => format!(
-                "sine {hz} Hz, ±{} N, {} s",
+                "sine {hz} Hz, ±{:.2} N, {} s",
                 self.amplitude_n, self.duration_s
             ),
             Shape::Chirp { f0_hz, f1_hz } => format!(
-                "chirp {f0_hz}-{f1_hz} Hz, ±{} N, {} s",
+                "chirp {f0_hz}-{f1_hz} Hz, ±{:.2} N, {} s",
                 self.amplitude_n, self.duration_s
             ),
         }
