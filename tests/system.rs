@@ -23,6 +23,10 @@ pub struct System {
     pub status: Arc<Mutex<Vec<(Instant, Status)>>>,
     /// The supervisor's audit file.
     pub audit: std::path::PathBuf,
+    /// The supervisor's arguments (for restarts).
+    pub sup_args: Vec<String>,
+    /// The control loop's and the supervisor's endpoints.
+    pub endpoints: Vec<String>,
     _dir: TempDir,
     _subs: Vec<zenoh::pubsub::Subscriber<()>>,
 }
@@ -66,12 +70,14 @@ pub async fn system() -> System {
         "--audit".into(),
         audit.display().to_string(),
     ];
+    let sup_args = sa.clone();
     let sup = tokio::task::spawn_blocking(move || {
         Service::start("bws-supervisor", &sa, Duration::from_secs(60))
     })
     .await
     .expect("sup");
-    let session = client_session(vec![el, es]).await;
+    let endpoints = vec![el, es];
+    let session = client_session(endpoints.clone()).await;
     let samples = Arc::new(Mutex::new(Vec::new()));
     let status = Arc::new(Mutex::new(Vec::new()));
     let s2 = samples.clone();
@@ -102,6 +108,8 @@ pub async fn system() -> System {
         samples,
         status,
         audit,
+        sup_args,
+        endpoints,
         _dir: dir,
         _subs: vec![a, b],
     };
@@ -118,6 +126,16 @@ pub async fn system() -> System {
 }
 
 impl System {
+    /// Starts a new supervisor with the same arguments (the old one must be gone).
+    pub async fn restart_supervisor(&mut self) {
+        let sa = self.sup_args.clone();
+        self.sup = tokio::task::spawn_blocking(move || {
+            Service::start("bws-supervisor", &sa, Duration::from_secs(60))
+        })
+        .await
+        .expect("sup");
+    }
+
     /// See the tests.
     pub async fn cmd(&self, v: serde_json::Value) -> CommandReply {
         let replies = self

@@ -7,7 +7,7 @@
 pub mod system;
 
 use std::path::PathBuf;
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// Path of a workspace binary built by the same cargo invocation.
@@ -51,39 +51,7 @@ impl Run {
 
 /// Runs `bws` with `args`, killing it if it takes longer than `timeout`.
 pub fn bws_with_timeout(args: &[&str], timeout: Duration) -> Run {
-    let mut child = Command::new(binary("bws"))
-        .args(args)
-        .env_remove("BWS_CONFIG")
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn bws");
-    let deadline = Instant::now() + timeout;
-    loop {
-        match child.try_wait().expect("wait") {
-            Some(_) => break,
-            None if Instant::now() > deadline => {
-                let _ = child.kill();
-                let out = child.wait_with_output().expect("output");
-                panic!(
-                    "bws {args:?} timed out after {timeout:?}; stderr: {}",
-                    String::from_utf8_lossy(&out.stderr)
-                );
-            }
-            None => std::thread::sleep(Duration::from_millis(5)),
-        }
-    }
-    let Output {
-        status,
-        stdout,
-        stderr,
-    } = child.wait_with_output().expect("output");
-    Run {
-        code: status.code(),
-        stdout: String::from_utf8_lossy(&stdout).into(),
-        stderr: String::from_utf8_lossy(&stderr).into(),
-    }
+    bws_in(&std::env::current_dir().expect("cwd"), args, timeout)
 }
 
 /// Runs `bws` with a 120 s timeout.
@@ -111,6 +79,110 @@ impl TempDir {
 impl Drop for TempDir {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A complete configuration file for one test: the built-in defaults with the unit, free
+/// loopback ports for the three services, and the recordings and audit log inside `dir`.
+pub struct TestConfig {
+    /// The written file.
+    pub path: PathBuf,
+    /// Unit name.
+    pub unit: String,
+    /// `tcp/127.0.0.1:<port>` of the control loop, supervisor and viewer.
+    pub endpoints: [String; 3],
+    /// Recordings folder.
+    pub recordings: PathBuf,
+    /// Audit log.
+    pub audit: PathBuf,
+}
+
+impl TestConfig {
+    /// Writes `<dir>/bws.toml`.
+    pub fn write(dir: &std::path::Path, unit: &str) -> TestConfig {
+        let endpoints = [0; 3].map(|_| format!("tcp/127.0.0.1:{}", free_port()));
+        let recordings = dir.join("recordings");
+        let audit = dir.join("audit.jsonl");
+        let mut text = bws_config::DEFAULT_TOML.to_string();
+        for (from, to) in [
+            ("unit = \"bws1\"".to_string(), format!("unit = \"{unit}\"")),
+            (
+                "control_loop_listen = \"tcp/127.0.0.1:7447\"".into(),
+                format!("control_loop_listen = \"{}\"", endpoints[0]),
+            ),
+            (
+                "supervisor_listen = \"tcp/127.0.0.1:7448\"".into(),
+                format!("supervisor_listen = \"{}\"", endpoints[1]),
+            ),
+            (
+                "viewer_listen = \"tcp/127.0.0.1:7449\"".into(),
+                format!("viewer_listen = \"{}\"", endpoints[2]),
+            ),
+            (
+                "recordings_dir = \"out/recordings\"".into(),
+                format!("recordings_dir = \"{}\"", recordings.display()),
+            ),
+            (
+                "audit_path = \"out/audit.jsonl\"".into(),
+                format!("audit_path = \"{}\"", audit.display()),
+            ),
+        ] {
+            assert!(text.contains(&from), "default.toml no longer has {from}");
+            text = text.replacen(&from, &to, 1);
+        }
+        let path = dir.join("bws.toml");
+        std::fs::write(&path, text).expect("write config");
+        TestConfig {
+            path,
+            unit: unit.to_string(),
+            endpoints,
+            recordings,
+            audit,
+        }
+    }
+}
+
+/// Runs `bws` with `args` to completion from `cwd`; kills it and fails the test after
+/// `timeout`. Output is read while it runs (a chatty child never blocks on a full pipe).
+pub fn bws_in(cwd: &std::path::Path, args: &[&str], timeout: Duration) -> Run {
+    use std::io::Read;
+    let mut child = Command::new(binary("bws"))
+        .args(args)
+        .current_dir(cwd)
+        .env_remove("BWS_CONFIG")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn bws");
+    let drain = |mut r: Box<dyn Read + Send>| {
+        std::thread::spawn(move || {
+            let mut v = Vec::new();
+            let _ = r.read_to_end(&mut v);
+            String::from_utf8_lossy(&v).into_owned()
+        })
+    };
+    let out = drain(Box::new(child.stdout.take().expect("stdout")));
+    let err = drain(Box::new(child.stderr.take().expect("stderr")));
+    let deadline = Instant::now() + timeout;
+    let status = loop {
+        match child.try_wait().expect("wait") {
+            Some(st) => break st,
+            None if Instant::now() > deadline => {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!(
+                    "bws {args:?} timed out after {timeout:?}; stderr: {}",
+                    err.join().unwrap_or_default()
+                );
+            }
+            None => std::thread::sleep(Duration::from_millis(5)),
+        }
+    };
+    Run {
+        code: status.code(),
+        stdout: out.join().unwrap_or_default(),
+        stderr: err.join().unwrap_or_default(),
     }
 }
 

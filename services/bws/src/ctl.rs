@@ -21,13 +21,13 @@ pub struct CtlArgs {
     #[command(flatten)]
     pub common: bws_bus::CommonArgs,
     /// Name recorded in the supervisor's audit log for this client.
-    #[arg(long, default_value = "bws-ctl")]
+    #[arg(long, default_value = "bws-ctl", global = true)]
     pub client: String,
     /// Give up after this many seconds without an answer.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, global = true)]
     pub timeout_s: f64,
     /// Print the supervisor's reply as JSON (one line) instead of text.
-    #[arg(long)]
+    #[arg(long, global = true)]
     pub json: bool,
     #[command(subcommand)]
     pub action: Action,

@@ -69,11 +69,13 @@ impl Proc {
         timeout: Duration,
         quiet: bool,
     ) -> Result<Proc> {
-        let mut child = Command::new(exe)
-            .args(args)
+        let mut cmd = Command::new(exe);
+        cmd.args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
+            .stderr(Stdio::piped());
+        isolate(&mut cmd);
+        let mut child = cmd
             .spawn()
             .with_context(|| format!("starting {}", exe.display()))?;
         let tail = Arc::new(Mutex::new(VecDeque::with_capacity(TAIL)));
@@ -206,6 +208,26 @@ fn describe(st: std::process::ExitStatus) -> String {
         (Some(c), _) => format!("exit status {c}"),
         (None, Some(s)) => format!("killed by signal {s}"),
         _ => "unknown status".into(),
+    }
+}
+
+/// Puts a child in its own process group, so that a terminal's Ctrl-C (sent to the whole
+/// foreground group) reaches only `bws`, which then unloads and stops the services in order;
+/// and asks the kernel to send the child SIGTERM if `bws` itself dies, so no service outlives
+/// its launcher unnoticed.
+#[allow(unsafe_code)]
+fn isolate(cmd: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    cmd.process_group(0);
+    // SAFETY: the closure runs in the forked child before exec and only calls prctl(2), which
+    // is async-signal-safe and allocates nothing.
+    unsafe {
+        cmd.pre_exec(|| {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM, 0, 0, 0) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
     }
 }
 
@@ -411,7 +433,10 @@ pub async fn unload(client: &Client, max_wait: Duration) -> Result<()> {
         .await?
         .status;
     use SessionState::*;
-    if !matches!(st.state, Pretensioning | Ramping | Supporting | Unloading) {
+    let done = |st: &bws_messages::Status| {
+        !matches!(st.state, Pretensioning | Ramping | Supporting | Unloading)
+    };
+    if done(&st) {
         if matches!(st.state, Fault | EmergencyStop) {
             eprintln!(
                 "bws: stopping in state {:?} while the loop holds {:.1} N: the loop holds, then stops the motor (the winch holds the cable)",
@@ -446,6 +471,15 @@ pub async fn unload(client: &Client, max_wait: Duration) -> Result<()> {
             .status;
         if st.state == Idle {
             eprintln!("bws: unloaded ({:.1} N)", st.setpoint_n);
+            return Ok(());
+        }
+        if done(&st) {
+            eprintln!(
+                "bws: unloading interrupted: supervisor in {:?} ({}) at {:.1} N",
+                st.state,
+                st.fault.as_deref().unwrap_or("no fault text"),
+                st.setpoint_n
+            );
             return Ok(());
         }
         if Instant::now() > deadline {
