@@ -11,22 +11,32 @@ export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
 # System packages: a TrueType font for plots (fonts-dejavu-core).
 need_apt=()
 [ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || need_apt+=(fonts-dejavu-core)
+# Python with venv and pip, for the test tools below.
+command -v python3 >/dev/null 2>&1 || need_apt+=(python3)
+python3 -c "import venv, ensurepip" >/dev/null 2>&1 || need_apt+=(python3-venv)
 if [ ${#need_apt[@]} -gt 0 ]; then
   if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
     echo "installing: ${need_apt[*]}"
     apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}"
   else
-    echo "warning: missing ${need_apt[*]} and cannot apt-get install; plot tests will fail" >&2
+    echo "warning: missing ${need_apt[*]} and cannot apt-get install; tests that need them will fail" >&2
   fi
 fi
 
-# Python: Rerun's SDK of the same release as the Rust one, to read recordings back.
+# Python: Rerun's SDK of the same release as the Rust one, to read recordings back, and the
+# Zenoh Python client of the same release as the Rust one, for the README's client example.
 VENV="${BWS_VENV:-$HOME/.cache/bws/venv}"
-if ! "$VENV/bin/python" -c "import rerun, sys; sys.exit(0 if rerun.__version__ == '0.36.3' else 1)" >/dev/null 2>&1; then
-  echo "installing rerun-sdk 0.36.3 into $VENV"
+PY_PKGS=("rerun-sdk[datafusion]==0.36.3" "eclipse-zenoh==1.10.2")
+if ! "$VENV/bin/python" - >/dev/null 2>&1 <<'PY'
+import sys
+from importlib.metadata import version
+sys.exit(0 if version("rerun-sdk") == "0.36.3" and version("eclipse-zenoh") == "1.10.2" else 1)
+PY
+then
+  echo "installing ${PY_PKGS[*]} into $VENV"
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install -q --upgrade pip
-  "$VENV/bin/pip" install -q "rerun-sdk[datafusion]==0.36.3"
+  "$VENV/bin/pip" install -q "${PY_PKGS[@]}"
 fi
 export BWS_PYTHON="$VENV/bin/python"
 

@@ -383,10 +383,10 @@ pub async fn bring_up(
     client_name: &str,
 ) -> Result<(Stack, Client)> {
     let unit = a.unit.clone().unwrap_or_else(|| cfg.loop_.unit.clone());
-    let (u, args) = (unit.clone(), a.clone());
-    let stack = tokio::task::spawn_blocking(move || Stack::start(config.as_deref(), &u, &args))
-        .await
-        .map_err(|e| anyhow!("{e}"))??;
+    // Started right here, on the thread that runs `block_on` (the main thread), not on a
+    // blocking-pool thread: PR_SET_PDEATHSIG fires when the *thread* that forked the child
+    // exits, and pool threads retire after 10 s idle (found by the demo test).
+    let stack = Stack::start(config.as_deref(), &unit, a)?;
     let mut zc = cfg.zenoh.client();
     if zc.mode != "client" {
         zc.connect.dedup();

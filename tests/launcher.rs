@@ -1,0 +1,255 @@
+//! `bws up` and `bws demo` as users run them: each test writes its own configuration (unique
+//! unit, free loopback ports, recordings and audit log in a temporary folder), starts the
+//! real binary, waits for readiness lines, and kills whatever is left when it ends.
+
+use bws_system_tests::{bws_in, unique_unit, Service, TempDir, TestConfig};
+use std::time::{Duration, Instant};
+
+fn python() -> String {
+    std::env::var("BWS_PYTHON").unwrap_or_else(|_| {
+        let home = std::env::var("HOME").unwrap_or_default();
+        format!("{home}/.cache/bws/venv/bin/python")
+    })
+}
+
+/// Rows of each loop series in a recording, read back by Rerun's own Python SDK.
+fn recorded_rows(path: &str) -> serde_json::Value {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/read_rrd.py");
+    let out = std::process::Command::new(python())
+        .args([script, path])
+        .output()
+        .expect("run read_rrd.py");
+    assert!(
+        out.status.success(),
+        "read_rrd.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("json")
+}
+
+fn alive(pid: u64) -> bool {
+    std::path::Path::new(&format!("/proc/{pid}")).exists()
+}
+
+#[test]
+fn demo_runs_a_whole_session_end_to_end() {
+    let dir = TempDir::new("demo");
+    let cfg = TestConfig::write(&dir.0, &unique_unit("demo"));
+    let conf = cfg.path.display().to_string();
+    let run = bws_in(
+        &dir.0,
+        &[
+            "--config",
+            &conf,
+            "demo",
+            "--quiet",
+            "--standing-s",
+            "2",
+            "--walking-s",
+            "4",
+            "--sine-s",
+            "4",
+            "--chirp-s",
+            "5",
+        ],
+        Duration::from_secs(300),
+    );
+    let last = run.stdout.lines().last().unwrap_or_default();
+    let summary: serde_json::Value = serde_json::from_str(last)
+        .unwrap_or_else(|e| panic!("no summary line ({e}):\n{}\n{}", run.stdout, run.stderr));
+    assert_eq!(run.code, Some(0), "{}\n{}", run.stdout, run.stderr);
+    assert_eq!(summary["ok"], true, "{summary}");
+    assert_eq!(summary["faults"], serde_json::json!([]));
+    // The table is printed and has every phase, in order.
+    let phases: Vec<&str> = summary["phases"]
+        .as_array()
+        .expect("phases")
+        .iter()
+        .map(|p| p["phase"].as_str().expect("name"))
+        .collect();
+    assert_eq!(
+        phases,
+        [
+            "pretension",
+            "ramp",
+            "standing",
+            "walking",
+            "sine",
+            "chirp",
+            "refusal",
+            "unloading"
+        ]
+    );
+    assert!(run.stdout.contains("RMS error N"), "{}", run.stdout);
+    let phase = |name: &str| {
+        summary["phases"]
+            .as_array()
+            .expect("phases")
+            .iter()
+            .find(|p| p["phase"] == name)
+            .cloned()
+            .expect("phase")
+    };
+    for name in ["standing", "walking"] {
+        let p = phase(name);
+        assert!(p["samples"].as_u64().expect("n") > 1000, "{p}");
+        // 30 % of 75 kg = 220.6 N held within 1 % RMS while standing and walking.
+        assert!(p["rms_error_pct"].as_f64().expect("pct") < 1.0, "{p}");
+    }
+    // The refused request did not move the force.
+    assert!(phase("refusal")["peak_error_n"].as_f64().expect("peak") < 2.0);
+    assert!(run.stderr.contains("max_support_n"), "{}", run.stderr);
+    // Everything the loop published reached the recording, which reads back.
+    let rec = &summary["recording"];
+    let dropped = summary["loop"]["dropped_samples"].as_u64().unwrap_or(0);
+    assert!(
+        rec["missing"].as_u64().expect("missing") <= dropped,
+        "{rec}"
+    );
+    let path = rec["recording"].as_str().expect("path");
+    let path = if std::path::Path::new(path).is_absolute() {
+        path.to_string()
+    } else {
+        dir.0.join(path).display().to_string()
+    };
+    assert!(
+        path.starts_with(&cfg.recordings.display().to_string()),
+        "{path}"
+    );
+    let rows = recorded_rows(&path);
+    let measured = rows["series"]["/force/measured"]
+        .as_array()
+        .expect("series")
+        .len();
+    assert_eq!(measured as u64, rec["samples"].as_u64().expect("n"));
+    assert!(measured as u64 >= summary["samples_received"].as_u64().expect("n") - dropped);
+    // The audit log has the session, the refusal and who sent it.
+    let audit = std::fs::read_to_string(&cfg.audit).expect("audit");
+    let refused = audit
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|e| e["accepted"] == false)
+        .expect("a refused command in the audit log");
+    assert_eq!(refused["client"], "bws-demo");
+    assert_eq!(refused["reason"], "limit_exceeded");
+}
+
+/// Starts `bws up` with `cfg`.
+fn up(cfg: &TestConfig) -> Service {
+    let args: Vec<String> = vec![
+        "--config".into(),
+        cfg.path.display().to_string(),
+        "up".into(),
+        "--quiet".into(),
+    ];
+    Service::start("bws", &args, Duration::from_secs(120))
+}
+
+fn ctl(cfg: &TestConfig, args: &[&str]) -> bws_system_tests::Run {
+    let conf = cfg.path.display().to_string();
+    let mut all = vec!["--config", conf.as_str(), "ctl"];
+    all.extend_from_slice(args);
+    bws_in(&std::env::temp_dir(), &all, Duration::from_secs(30))
+}
+
+#[test]
+fn up_runs_until_ctrl_c_then_unloads_and_stops_everything() {
+    let dir = TempDir::new("up");
+    let cfg = TestConfig::write(&dir.0, &unique_unit("up"));
+    let mut up = up(&cfg);
+    assert_eq!(up.ready["unit"], cfg.unit.as_str());
+    let pids: Vec<u64> = ["control-loop", "supervisor", "viewer"]
+        .iter()
+        .map(|n| up.ready["pids"][n].as_u64().expect("pid"))
+        .collect();
+    for r in [
+        ctl(&cfg, &["ramp", "100N/s"]),
+        ctl(&cfg, &["set", "80N"]),
+        ctl(&cfg, &["start"]),
+    ] {
+        assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
+    }
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let r = ctl(&cfg, &["status", "--json"]);
+        let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).expect("json");
+        if v["status"]["state"] == "supporting" {
+            break;
+        }
+        assert!(Instant::now() < deadline, "never supporting: {v}");
+    }
+    // Ctrl-C: the patient is unloaded first, then every service stops.
+    up.signal(libc::SIGINT);
+    let code = up.wait_exit(Duration::from_secs(60));
+    let err = up.stderr_text();
+    assert_eq!(code, Some(0), "{err}");
+    assert!(err.contains("unloaded"), "{err}");
+    assert!(err.contains("viewer stopped (exit status 0)"), "{err}");
+    for pid in pids {
+        assert!(!alive(pid), "service {pid} still running");
+    }
+    let rec = up.ready["recording"].as_str().expect("recording");
+    assert!(std::path::Path::new(rec).exists(), "{rec}");
+}
+
+#[test]
+fn up_reports_a_service_that_dies_and_stops_the_others() {
+    let dir = TempDir::new("updies");
+    let cfg = TestConfig::write(&dir.0, &unique_unit("updies"));
+    let mut up = up(&cfg);
+    let sup = up.ready["pids"]["supervisor"].as_u64().expect("pid");
+    let others: Vec<u64> = ["control-loop", "viewer"]
+        .iter()
+        .map(|n| up.ready["pids"][n].as_u64().expect("pid"))
+        .collect();
+    let _ = std::process::Command::new("kill")
+        .args(["-KILL", &sup.to_string()])
+        .status();
+    let code = up.wait_exit(Duration::from_secs(60));
+    let err = up.stderr_text();
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("supervisor exited (killed by signal 9)"),
+        "{err}"
+    );
+    for pid in others {
+        assert!(!alive(pid), "service {pid} still running");
+    }
+}
+
+#[test]
+fn up_names_the_service_that_cannot_start_and_stops_the_rest() {
+    let dir = TempDir::new("upfail");
+    let cfg = TestConfig::write(&dir.0, &unique_unit("upfail"));
+    // Something else holds the supervisor's port.
+    let port: u16 = cfg.endpoints[1]
+        .rsplit(':')
+        .next()
+        .and_then(|p| p.parse().ok())
+        .expect("port");
+    let _squatter = std::net::TcpListener::bind(("127.0.0.1", port)).expect("bind");
+    let conf = cfg.path.display().to_string();
+    let run = bws_in(
+        &dir.0,
+        &["--config", &conf, "up", "--quiet"],
+        Duration::from_secs(120),
+    );
+    assert_eq!(run.code, Some(2), "{}", run.stderr);
+    assert!(
+        run.stderr.contains("supervisor failed to start"),
+        "{}",
+        run.stderr
+    );
+    assert!(
+        run.stderr.contains("control-loop stopped"),
+        "{}",
+        run.stderr
+    );
+    // The loop that had started is gone: its port is free again.
+    let loop_port: u16 = cfg.endpoints[0]
+        .rsplit(':')
+        .next()
+        .and_then(|p| p.parse().ok())
+        .expect("port");
+    assert!(std::net::TcpListener::bind(("127.0.0.1", loop_port)).is_ok());
+}
