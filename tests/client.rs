@@ -333,3 +333,27 @@ async fn the_readme_python_example_runs_against_the_system() {
     let audit = std::fs::read_to_string(&sys.audit).expect("audit");
     assert!(audit.contains("\"client\":\"python-example\""));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_retransmitted_command_runs_once() {
+    let sys = system().await;
+    let start = br#"{"version":1,"client":"nurse","request_id":"r-1","command":"start"}"#;
+    let first = sys.cmd_raw(start.to_vec()).await.expect("reply");
+    assert!(first.accepted, "{first:?}");
+    // The same request again (its reply was lost, say): the same answer, not a second start.
+    let again = sys.cmd_raw(start.to_vec()).await.expect("reply");
+    assert_eq!(again, first);
+    // A new request is a new command: a second start is refused.
+    let other = sys
+        .cmd_raw(br#"{"version":1,"client":"nurse","request_id":"r-2","command":"start"}"#.to_vec())
+        .await
+        .expect("reply");
+    assert!(!other.accepted);
+    assert_eq!(other.reason.as_deref(), Some("invalid_state"));
+    let audit = std::fs::read_to_string(&sys.audit).expect("audit");
+    let starts = audit
+        .lines()
+        .filter(|l| l.contains(r#"\"command\":\"start\""#) && l.contains("r-1"))
+        .count();
+    assert_eq!(starts, 1, "{audit}");
+}

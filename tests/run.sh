@@ -8,9 +8,11 @@ cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/bws/target}"
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
 
-# System packages: a TrueType font for plots (fonts-dejavu-core).
+# System packages: a TrueType font for plots (fonts-dejavu-core), openssl, python3-venv.
 need_apt=()
 [ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || need_apt+=(fonts-dejavu-core)
+# openssl, for the test certificates of the security tests (config/zenoh/make-certs.sh).
+command -v openssl >/dev/null 2>&1 || need_apt+=(openssl)
 # Python with venv and pip, for the test tools below.
 command -v python3 >/dev/null 2>&1 || need_apt+=(python3)
 python3 -c "import venv, ensurepip" >/dev/null 2>&1 || need_apt+=(python3-venv)

@@ -38,6 +38,7 @@ pub async fn client_session(endpoints: Vec<String>) -> zenoh::Session {
         listen: vec![],
         connect: endpoints,
         multicast_scouting: false,
+        identity: None,
     };
     tokio::time::timeout(Duration::from_secs(10), bws_bus::open(&zc))
         .await

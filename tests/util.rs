@@ -95,9 +95,102 @@ pub struct TestConfig {
     pub recordings: PathBuf,
     /// Audit log.
     pub audit: PathBuf,
+    /// The router's endpoint (secure configurations).
+    pub router: Option<String>,
+    /// Certificates and passwords (secure configurations).
+    pub certs: Option<PathBuf>,
 }
 
 impl TestConfig {
+    /// Writes `<dir>/bws.toml` with security on: client mode through a router on a free
+    /// `tls/localhost` port that `bws up` starts, mutual TLS, logins and the shipped access
+    /// rules, with certificates made by `config/zenoh/make-certs.sh` in `<dir>/certs`.
+    pub fn write_secure(dir: &std::path::Path, unit: &str) -> TestConfig {
+        let certs = dir.join("certs");
+        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/zenoh/make-certs.sh");
+        let out = Command::new("bash")
+            .arg(script)
+            .arg(&certs)
+            .output()
+            .expect("run make-certs.sh");
+        assert!(
+            out.status.success(),
+            "make-certs.sh failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut cfg = TestConfig::write(dir, unit);
+        let router = format!("tls/localhost:{}", free_port());
+        let acl = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/zenoh/acl.json5");
+        let mut text = std::fs::read_to_string(&cfg.path).expect("config");
+        for (from, to) in [
+            (
+                "mode = \"peer\"".to_string(),
+                "mode = \"client\"".to_string(),
+            ),
+            ("routers = []".into(), format!("routers = [\"{router}\"]")),
+            (
+                "launch_router = false".into(),
+                "launch_router = true".into(),
+            ),
+            ("tls = false".into(), "tls = true".into()),
+            ("auth = false".into(), "auth = true".into()),
+            (
+                "certs_dir = \"out/certs\"".into(),
+                format!("certs_dir = \"{}\"", certs.display()),
+            ),
+            (
+                "acl_file = \"config/zenoh/acl.json5\"".into(),
+                format!("acl_file = \"{acl}\""),
+            ),
+        ] {
+            assert!(text.contains(&from), "default.toml no longer has {from}");
+            text = text.replacen(&from, &to, 1);
+        }
+        std::fs::write(&cfg.path, text).expect("write config");
+        cfg.router = Some(router);
+        cfg.certs = Some(certs);
+        cfg
+    }
+
+    /// A client session of this deployment as `name` (security as configured); `Err` when
+    /// the router refuses it.
+    pub async fn session_as(
+        &self,
+        name: &str,
+        tls: bool,
+        auth: bool,
+    ) -> Result<zenoh::Session, String> {
+        let z = bws_config::ZenohConfig {
+            mode: "client".into(),
+            listen: vec![],
+            connect: vec![self.router.clone().expect("a secure config")],
+            multicast_scouting: false,
+            identity: Some(bws_config::Identity {
+                name: name.into(),
+                tls,
+                auth,
+                certs_dir: self.certs.clone().expect("a secure config"),
+            }),
+        };
+        match tokio::time::timeout(Duration::from_secs(15), bws_bus::open(&z)).await {
+            Ok(r) => r.map_err(|e| e.to_string()),
+            Err(_) => Err("timed out".into()),
+        }
+    }
+
+    /// The same deployment with the certificates and passwords of `certs` (to try wrong ones).
+    pub fn clone_with_certs(&self, certs: &std::path::Path) -> TestConfig {
+        TestConfig {
+            path: self.path.clone(),
+            unit: self.unit.clone(),
+            endpoints: self.endpoints.clone(),
+            recordings: self.recordings.clone(),
+            audit: self.audit.clone(),
+            router: self.router.clone(),
+            certs: Some(certs.to_path_buf()),
+        }
+    }
+
     /// Writes `<dir>/bws.toml`.
     pub fn write(dir: &std::path::Path, unit: &str) -> TestConfig {
         let endpoints = [0; 3].map(|_| format!("tcp/127.0.0.1:{}", free_port()));
@@ -126,6 +219,14 @@ impl TestConfig {
                 "audit_path = \"out/audit.jsonl\"".into(),
                 format!("audit_path = \"{}\"", audit.display()),
             ),
+            // Parallel tests run up to ten debug-built processes on two cores with a kernel
+            // that is not PREEMPT_RT: even a SCHED_FIFO loop then misses bursts of deadlines
+            // (hundreds per second while the processes start). The overrun monitor would trip on
+            // the machine, not on the software; it is tested on its own in the supervisor.
+            (
+                "max_overruns_per_s = 50".into(),
+                "max_overruns_per_s = 500".into(),
+            ),
         ] {
             assert!(text.contains(&from), "default.toml no longer has {from}");
             text = text.replacen(&from, &to, 1);
@@ -138,6 +239,8 @@ impl TestConfig {
             endpoints,
             recordings,
             audit,
+            router: None,
+            certs: None,
         }
     }
 }

@@ -31,6 +31,8 @@ pub enum Command {
     Demo(crate::demo::DemoArgs),
     /// The therapist client: start, set 250N / 30%, ramp 50N/s, stop, estop, reset, status, watch.
     Ctl(crate::ctl::CtlArgs),
+    /// A Zenoh router for client mode (multi-host), enforcing [zenoh.security].
+    Router(crate::router::RouterArgs),
 }
 
 /// Controller family.

@@ -59,7 +59,13 @@ pub struct Client {
     timeout: Duration,
     endpoints: Vec<String>,
     reached: std::sync::atomic::AtomicBool,
+    /// Distinguishes this client's request ids from an earlier run's with the same name.
+    nonce: String,
+    sent: std::sync::atomic::AtomicU64,
 }
+
+/// Wait for one attempt's reply before sending the same request again.
+const ATTEMPT: Duration = Duration::from_millis(1000);
 
 impl Client {
     /// Opens the session. `name` goes into every command's `client` field (the audit log's
@@ -81,6 +87,15 @@ impl Client {
             timeout,
             endpoints: z.connect.clone(),
             reached: std::sync::atomic::AtomicBool::new(false),
+            nonce: format!(
+                "{:x}{:x}",
+                std::process::id(),
+                std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map(|d| d.subsec_nanos())
+                    .unwrap_or(0)
+            ),
+            sent: std::sync::atomic::AtomicU64::new(0),
         })
     }
 
@@ -125,6 +140,11 @@ impl Client {
         if let Value::Object(m) = &mut cmd {
             m.insert("version".into(), Value::from(PROTOCOL_VERSION));
             m.insert("client".into(), Value::from(self.name.clone()));
+            let n = self.sent.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            m.insert(
+                "request_id".into(),
+                Value::from(format!("{}-{n}", self.nonce)),
+            );
         }
         cmd.to_string()
     }
@@ -156,12 +176,20 @@ impl Client {
                 }
             }
         }
-        let left = deadline
-            .saturating_duration_since(Instant::now())
-            .max(Duration::from_millis(500));
-        self.query(self.body(cmd), left)
-            .await?
-            .ok_or_else(|| self.unreachable())
+        // The command goes out with a request id; if its reply is lost on the way it is sent
+        // again with the same id, and the supervisor answers from its cache instead of
+        // executing it twice.
+        let body = self.body(cmd);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let wait = left.clamp(Duration::from_millis(200), ATTEMPT);
+            if let Some(r) = self.query(body.clone(), wait).await? {
+                return Ok(r);
+            }
+            if Instant::now() >= deadline {
+                return Err(self.unreachable());
+            }
+        }
     }
 
     fn unreachable(&self) -> ClientError {

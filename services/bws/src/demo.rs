@@ -474,7 +474,7 @@ async fn session(s: &mut Script<'_>, cfg: &bws_config::Config, a: &DemoArgs) -> 
         .await?;
     s.must(
         json!({"command": "start_profile", "shape": "sine", "amplitude_n": a.sine_amplitude_n,
-        "frequency_hz": 0.5, "duration_s": a.sine_s}),
+        "frequency_hz": 0.5, "duration_s": a.sine_s, "taper_s": (a.sine_s / 2.0).min(1.0)}),
     )
     .await?;
     s.hold(a.sine_s).await?;

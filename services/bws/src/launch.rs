@@ -1,12 +1,13 @@
 //! `bws up`: the control loop, the supervisor and the viewer as separate processes on the
-//! configured (loopback by default) endpoints, with the simulated SEA.
+//! configured (loopback by default) endpoints, with the simulated SEA; first a `bws router`
+//! when `zenoh.launch_router` is set (client mode, security).
 //!
 //! Each child is started in turn and waited for until it prints its `{"event":"ready"}` line
 //! (never a fixed sleep); a child that fails to start or dies later is reported with its exit
 //! status and last error lines, and the others are stopped safely. Stopping order: the patient
 //! is unloaded first if a session runs (Ctrl-C again skips that), then the supervisor (the loop
-//! holds), the loop (holds, then 0 V and a final sample) and last the viewer, so the recording
-//! ends with the loop's final sample.
+//! holds), the loop (holds, then 0 V and a final sample), the viewer, so the recording ends with
+//! the loop's final sample, and last the router that carried all of it.
 
 use crate::client::Client;
 use anyhow::{anyhow, bail, Context, Result};
@@ -269,7 +270,12 @@ fn bin_dir(a: &UpArgs) -> Result<PathBuf> {
 impl Stack {
     /// Starts the services one after the other, each waited for; on a failure the ones
     /// already started are stopped and the error names the failing one.
-    pub fn start(config: Option<&std::path::Path>, unit: &str, a: &UpArgs) -> Result<Stack> {
+    pub fn start(
+        config: Option<&std::path::Path>,
+        unit: &str,
+        a: &UpArgs,
+        with_router: bool,
+    ) -> Result<Stack> {
         if !(a.ready_timeout_s > 0.0 && a.ready_timeout_s.is_finite()) {
             bail!("--ready-timeout-s {}: must be > 0", a.ready_timeout_s);
         }
@@ -288,11 +294,18 @@ impl Stack {
         if let Some(l) = &a.live {
             viewer.extend(["--live".into(), l.clone()]);
         }
-        let plan: [(&'static str, &str, Vec<String>); 3] = [
+        let mut router: Vec<String> = config
+            .map(|c| vec!["--config".into(), c.display().to_string()])
+            .unwrap_or_default();
+        router.push("router".into());
+        let mut plan: Vec<(&'static str, &str, Vec<String>)> = vec![
             ("control-loop", "bws-control-loop", common.clone()),
             ("supervisor", "bws-supervisor", common.clone()),
             ("viewer", "bws-viewer", viewer),
         ];
+        if with_router {
+            plan.insert(0, ("router", "bws", router));
+        }
         let mut stack = Stack {
             procs: Vec::new(),
             unit: unit.to_string(),
@@ -343,7 +356,7 @@ impl Stack {
         }
         self.stopped = true;
         let mut report = Vec::new();
-        for name in ["supervisor", "control-loop", "viewer"] {
+        for name in ["supervisor", "control-loop", "viewer", "router"] {
             if let Some(p) = self.procs.iter_mut().find(|p| p.name == name) {
                 if name == "viewer" {
                     // The loop's final batch is on the wire when it exits; let it arrive.
@@ -386,7 +399,7 @@ pub async fn bring_up(
     // Started right here, on the thread that runs `block_on` (the main thread), not on a
     // blocking-pool thread: PR_SET_PDEATHSIG fires when the *thread* that forked the child
     // exits, and pool threads retire after 10 s idle (found by the demo test).
-    let stack = Stack::start(config.as_deref(), &unit, a)?;
+    let stack = Stack::start(config.as_deref(), &unit, a, cfg.zenoh.launch_router)?;
     let mut zc = cfg.zenoh.client();
     if zc.mode != "client" {
         zc.connect.dedup();
@@ -402,7 +415,14 @@ pub async fn bring_up(
     let _ = std::io::stdout().flush();
     eprintln!("bws up: unit {unit}, simulated SEA, all services ready");
     if z.mode == "client" {
-        eprintln!("  through the Zenoh router(s) {}", z.routers.join(", "));
+        let sec = &z.security;
+        eprintln!(
+            "  through the Zenoh router(s) {} · TLS {} · logins {} · access control {}",
+            z.routers.join(", "),
+            if sec.tls { "on" } else { "off" },
+            if sec.auth { "on" } else { "off" },
+            if sec.acl_file.is_some() { "on" } else { "off" }
+        );
     } else {
         eprintln!(
             "  control loop {}  ·  supervisor {}  ·  viewer {}",

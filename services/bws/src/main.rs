@@ -7,8 +7,8 @@
 //! Subcommands: `design` (the five-step 2-DOF design and its analysis), `simulate` (one
 //! closed-loop run with figures, CSV and plot), `reproduce` (the paper's simulations against
 //! its printed tables), `tune` (choose rho for step-response targets), `up` (start the three
-//! services), `demo` (`up` plus a scripted session and its summary) and `ctl` (the therapist
-//! client).
+//! services), `demo` (`up` plus a scripted session and its summary), `ctl` (the therapist
+//! client) and `router` (a Zenoh router for client mode, where security is enforced).
 //!
 //! Exit codes: 0 success, 1 a command was rejected or the demo failed, 2 an error (bad
 //! arguments or configuration), 3 no supervisor answered (`ctl`).
@@ -22,6 +22,7 @@ mod launch;
 mod plot;
 mod report;
 mod reproduce;
+mod router;
 mod simulate;
 mod tune;
 
@@ -58,6 +59,7 @@ fn run(cli: args::Cli) -> Result<i32> {
         args::Command::Up(a) => async_rt()?.block_on(launch::up(config, file, &a)),
         args::Command::Demo(a) => async_rt()?.block_on(demo::run(config, file, &a)),
         args::Command::Ctl(a) => async_rt()?.block_on(ctl::run(config, &a)),
+        args::Command::Router(a) => async_rt()?.block_on(router::run(config, &a)),
     }
 }
 

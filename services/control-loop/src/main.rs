@@ -305,6 +305,7 @@ fn bench(cfg: Config, zcfg: bws_config::ZenohConfig, b: &BenchArgs) -> Result<()
             listen: vec![],
             connect: listen,
             multicast_scouting: false,
+            identity: None,
         };
         let session = bws_bus::open(&sub_cfg).await?;
         let count = Arc::new(std::sync::atomic::AtomicU64::new(0));

@@ -89,6 +89,9 @@ pub struct Request {
     pub command: Command,
     /// `client` field, if given.
     pub client: Option<String>,
+    /// `request_id` field, if given: a retransmission with the same client and id is answered
+    /// with the first reply and not executed again (at-most-once commands over a lossy path).
+    pub request_id: Option<String>,
 }
 
 fn number(obj: &Map<String, Value>, key: &str) -> Result<f64, Rejection> {
@@ -118,7 +121,8 @@ fn kind(v: &Value) -> &'static str {
 
 fn only(obj: &Map<String, Value>, allowed: &[&str]) -> Result<(), Rejection> {
     for k in obj.keys() {
-        if !["version", "command", "client"].contains(&k.as_str()) && !allowed.contains(&k.as_str())
+        if !["version", "command", "client", "request_id"].contains(&k.as_str())
+            && !allowed.contains(&k.as_str())
         {
             return Err(reject("malformed", format!("unknown field \"{k}\"")));
         }
@@ -167,6 +171,18 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
             return Err(reject(
                 "malformed",
                 "\"client\" must be a string of up to 64 printable ASCII characters",
+            ))
+        }
+    };
+    let request_id = match obj.get("request_id") {
+        None => None,
+        Some(Value::String(s)) if s.len() <= 64 && s.chars().all(|c| c.is_ascii_graphic()) => {
+            Some(s.clone())
+        }
+        Some(_) => {
+            return Err(reject(
+                "malformed",
+                "\"request_id\" must be a string of up to 64 printable ASCII characters",
             ))
         }
     };
@@ -305,7 +321,11 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
             ));
         }
     };
-    Ok(Request { command, client })
+    Ok(Request {
+        command,
+        client,
+        request_id,
+    })
 }
 
 #[cfg(test)]
@@ -334,6 +354,12 @@ mod tests {
             parse(br#"{"version":1,"command":"status","client":"ui-7"}"#).map(|r| r.client),
             Ok(Some("ui-7".into()))
         );
+        assert_eq!(
+            parse(br#"{"version":1,"command":"start","request_id":"ctl-1-9f"}"#)
+                .map(|r| r.request_id),
+            Ok(Some("ctl-1-9f".into()))
+        );
+        assert!(parse(br#"{"version":1,"command":"start","request_id":7}"#).is_err());
         assert_eq!(
             p(
                 r#"{"version":1,"command":"start_profile","shape":"chirp","amplitude_n":2,"f0_hz":0,"f1_hz":2,"duration_s":10}"#

@@ -59,6 +59,37 @@ enum Telemetry {
     Stats(LoopStats),
 }
 
+/// The last replies by (client, request_id), so a client that lost a reply can ask again
+/// without the command running twice.
+#[derive(Default)]
+struct ReplyCache {
+    entries: std::collections::VecDeque<(String, Vec<u8>)>,
+}
+
+impl ReplyCache {
+    /// Requests remembered.
+    const CAPACITY: usize = 256;
+
+    fn key(req: &api::Request) -> Option<String> {
+        let id = req.request_id.as_ref()?;
+        Some(format!("{}\u{0}{id}", req.client.as_deref().unwrap_or("")))
+    }
+
+    fn get(&self, key: &str) -> Option<Vec<u8>> {
+        self.entries
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.clone())
+    }
+
+    fn put(&mut self, key: String, reply: Vec<u8>) {
+        if self.entries.len() == Self::CAPACITY {
+            self.entries.pop_front();
+        }
+        self.entries.push_back((key, reply));
+    }
+}
+
 fn now_unix() -> f64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -202,6 +233,7 @@ async fn serve(
     let _ = std::io::stdout().flush();
 
     let mut last_state = sup.state();
+    let mut replies = ReplyCache::default();
     loop {
         let mut changed = false;
         let mut publish_now = false;
@@ -228,7 +260,14 @@ async fn serve(
                     Msg::Command { raw, reply } => {
                         let from = sup.state();
                         let raw_text: String = String::from_utf8_lossy(&raw[..raw.len().min(api::MAX_REQUEST_BYTES)]).into_owned();
-                        let (client, result, effect) = match api::parse(&raw) {
+                        let parsed = api::parse(&raw);
+                        let retry_key = parsed.as_ref().ok().and_then(ReplyCache::key);
+                        if let Some(cached) = retry_key.as_ref().and_then(|k| replies.get(k)) {
+                            // A retransmission: the first answer again, nothing executed twice.
+                            let _ = reply.send(cached);
+                            continue;
+                        }
+                        let (client, result, effect) = match parsed {
                             Err(rej) => (None, Err(rej), Effect::None),
                             Ok(req) => {
                                 let (r, e) = sup.command(&req.command, now());
@@ -261,6 +300,9 @@ async fn serve(
                             let _ = setpoint_pub.put(encode(&Setpoint { version: PROTOCOL_VERSION, seq: sp_seq, force_n: sp })).await;
                         }
                         let out = reply_bytes(&sup, &result);
+                        if let Some(k) = retry_key {
+                            replies.put(k, out.clone());
+                        }
                         let _ = reply.send(out);
                         let ev = audit_event(&result, client, Some(raw_text), from, sup.state());
                         audit.write(&ev);

@@ -110,6 +110,9 @@ fn utc_stamp(secs: u64) -> String {
     )
 }
 
+/// Sample batches the logging thread may lag behind by (at the default 10 ms batches, 40 s).
+const BATCH_QUEUE: usize = 4096;
+
 /// What the viewer has seen, for the closing report.
 #[derive(Default)]
 struct Counters {
@@ -201,15 +204,37 @@ async fn serve(
 ) -> Result<()> {
     let session = bws_bus::open(&z).await?;
     let counters = Arc::new(Mutex::new(Counters::default()));
-    let (r, c) = (rec.clone(), counters.clone());
+    // Sample batches are handed to a worker thread through a bounded queue: Zenoh's receive
+    // path never waits on Rerun, so a slow moment in logging cannot back up the network (a
+    // router would drop what it cannot deliver). A full queue is counted, never waited on.
+    let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Vec<u8>>(BATCH_QUEUE);
+    let overflow = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let done = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (r, c, d) = (rec.clone(), counters.clone(), done.clone());
+    let worker = std::thread::Builder::new()
+        .name("bws-viewer-log".into())
+        .spawn(move || loop {
+            use std::sync::mpsc::RecvTimeoutError;
+            match batch_rx.recv_timeout(std::time::Duration::from_millis(50)) {
+                Ok(raw) => match decode::<SampleBatch>(&raw) {
+                    Ok(b) => log_batch(&r, &c, &b),
+                    Err(e) => eprintln!("bws-viewer: ignored batch: {e}"),
+                },
+                Err(RecvTimeoutError::Timeout) if d.load(std::sync::atomic::Ordering::Acquire) => {
+                    break
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        })?;
+    let of = overflow.clone();
     let _samples = session
         .declare_subscriber(keys::samples(&unit))
-        .callback(
-            move |s| match decode::<SampleBatch>(&s.payload().to_bytes()) {
-                Ok(b) => log_batch(&r, &c, &b),
-                Err(e) => eprintln!("bws-viewer: ignored batch: {e}"),
-            },
-        )
+        .callback(move |s| {
+            if batch_tx.try_send(s.payload().to_bytes().to_vec()).is_err() {
+                of.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+        })
         .await
         .map_err(|e| anyhow!("{e}"))?;
     let (r, c) = (rec.clone(), counters.clone());
@@ -278,7 +303,16 @@ async fn serve(
         _ = tokio::signal::ctrl_c() => {}
         _ = term.recv() => {}
     }
+    // After undeclaring, the worker drains what is queued and ends at the first quiet 50 ms.
     drop((_samples, _stats, _status, _events));
+    done.store(true, std::sync::atomic::Ordering::Release);
+    if worker.join().is_err() {
+        eprintln!("bws-viewer: the logging thread panicked");
+    }
+    let overflowed = overflow.load(std::sync::atomic::Ordering::Relaxed);
+    if overflowed > 0 {
+        eprintln!("bws-viewer: {overflowed} batches dropped: the logging queue ({BATCH_QUEUE} batches) was full");
+    }
     let c = counters.lock().map_err(|_| anyhow!("poisoned"))?;
     rec.flush_blocking()
         .map_err(|e| anyhow!("flushing the recording: {e}"))?;
@@ -289,7 +323,8 @@ async fn serve(
     println!(
         "{}",
         serde_json::json!({"event": "stopped", "service": "viewer", "unit": unit, "recording": path,
-            "samples": c.samples, "batches": c.batches, "missing": c.missing})
+            "samples": c.samples, "batches": c.batches, "missing": c.missing,
+            "batches_overflowed": overflowed})
     );
     let _ = std::io::stdout().flush();
     session.close().await.map_err(|e| anyhow!("{e}"))?;

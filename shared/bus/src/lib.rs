@@ -4,7 +4,8 @@
 //! way everywhere: peer mode on loopback by default, multicast scouting off, listen and connect
 //! endpoints explicit (client mode goes through a zenohd router for multi-host deployments).
 
-use bws_config::ZenohConfig;
+use bws_config::{Identity, ZenohConfig};
+use std::path::Path;
 use thiserror::Error;
 
 /// Session set-up failures.
@@ -26,6 +27,9 @@ pub enum BusError {
     /// The session did not open (e.g. the listen port is in use).
     #[error("cannot open zenoh session: {0}")]
     Open(String),
+    /// A certificate, key, password or access-control file is missing or invalid.
+    #[error("zenoh security: {0}")]
+    Security(String),
 }
 
 /// The flags every service shares (zenoh's `CommonArgs` habit): they override the unit and the
@@ -99,23 +103,131 @@ fn json_list(v: &[String]) -> String {
     format!("[{}]", items.join(","))
 }
 
+fn set(c: &mut zenoh::Config, key: &'static str, value: String) -> Result<(), BusError> {
+    c.insert_json5(key, &value).map_err(|e| BusError::Config {
+        key,
+        value,
+        message: e.to_string(),
+    })
+}
+
+/// A JSON string literal for a path, after checking that the file is there (so a missing
+/// certificate or password is named here, not as a TLS handshake failure later).
+fn existing(key: &'static str, p: &Path) -> Result<String, BusError> {
+    if !p.is_file() {
+        return Err(BusError::Security(format!(
+            "{key}: {} is missing (make the deployment's certificates with config/zenoh/make-certs.sh, see zenoh.security.certs_dir)",
+            p.display()
+        )));
+    }
+    Ok(serde_json::Value::from(p.display().to_string()).to_string())
+}
+
+fn password(p: &Path) -> Result<String, BusError> {
+    existing("password", p)?;
+    let text = std::fs::read_to_string(p)
+        .map_err(|e| BusError::Security(format!("reading {}: {e}", p.display())))?;
+    let pw = text.trim();
+    if pw.is_empty() {
+        return Err(BusError::Security(format!("{} is empty", p.display())));
+    }
+    Ok(serde_json::Value::from(pw).to_string())
+}
+
+/// Adds TLS (this identity's certificate, the deployment's CA, mutual authentication) and the
+/// user/password login of `id`.
+fn apply_identity(c: &mut zenoh::Config, id: &Identity, listening: bool) -> Result<(), BusError> {
+    if id.tls {
+        let ca = id.certs_dir.join("ca.pem");
+        set(
+            c,
+            "transport/link/tls/root_ca_certificate",
+            existing("ca", &ca)?,
+        )?;
+        set(c, "transport/link/tls/enable_mtls", "true".into())?;
+        let (cert, key) = (id.file(".pem"), id.file("-key.pem"));
+        let (kc, kk) = if listening {
+            (
+                "transport/link/tls/listen_certificate",
+                "transport/link/tls/listen_private_key",
+            )
+        } else {
+            (
+                "transport/link/tls/connect_certificate",
+                "transport/link/tls/connect_private_key",
+            )
+        };
+        set(c, kc, existing("certificate", &cert)?)?;
+        set(c, kk, existing("private key", &key)?)?;
+    }
+    if id.auth && !listening {
+        set(
+            c,
+            "transport/auth/usrpwd/user",
+            serde_json::Value::from(id.name.clone()).to_string(),
+        )?;
+        set(
+            c,
+            "transport/auth/usrpwd/password",
+            password(&id.file(".password"))?,
+        )?;
+    }
+    Ok(())
+}
+
 /// The zenoh configuration for `z`.
 pub fn zenoh_config(z: &ZenohConfig) -> Result<zenoh::Config, BusError> {
     let mut c = zenoh::Config::default();
-    let mut set = |key: &'static str, value: String| {
-        c.insert_json5(key, &value).map_err(|e| BusError::Config {
-            key,
-            value,
-            message: e.to_string(),
-        })
-    };
-    set("mode", format!("\"{}\"", z.mode))?;
-    set("listen/endpoints", json_list(&z.listen))?;
-    set("connect/endpoints", json_list(&z.connect))?;
+    set(&mut c, "mode", format!("\"{}\"", z.mode))?;
+    set(&mut c, "listen/endpoints", json_list(&z.listen))?;
+    set(&mut c, "connect/endpoints", json_list(&z.connect))?;
     set(
+        &mut c,
         "scouting/multicast/enabled",
         z.multicast_scouting.to_string(),
     )?;
+    if let Some(id) = &z.identity {
+        apply_identity(&mut c, id, false)?;
+    }
+    Ok(c)
+}
+
+/// The configuration of the deployment's router (`bws router`): router mode on
+/// `listen`, and with security on its certificate (`router.pem`), the login dictionary
+/// (`credentials.txt`) and the access-control rules of `zenoh.security.acl_file`.
+pub fn router_config(
+    z: &bws_config::ZenohSettings,
+    listen: &[String],
+) -> Result<zenoh::Config, BusError> {
+    let mut c = zenoh::Config::default();
+    set(&mut c, "mode", "\"router\"".into())?;
+    set(&mut c, "listen/endpoints", json_list(listen))?;
+    set(&mut c, "connect/endpoints", "[]".into())?;
+    set(
+        &mut c,
+        "scouting/multicast/enabled",
+        z.multicast_scouting.to_string(),
+    )?;
+    let sec = &z.security;
+    if let Some(id) = z.identity("router") {
+        apply_identity(&mut c, &id, true)?;
+        if sec.auth {
+            let dict = sec.certs_dir.join("credentials.txt");
+            set(
+                &mut c,
+                "transport/auth/usrpwd/dictionary_file",
+                existing("credentials", &dict)?,
+            )?;
+        }
+    }
+    if let Some(acl) = &sec.acl_file {
+        let text = std::fs::read_to_string(acl).map_err(|e| {
+            BusError::Security(format!("zenoh.security.acl_file {}: {e}", acl.display()))
+        })?;
+        c.insert_json5("access_control", &text).map_err(|e| {
+            BusError::Security(format!("zenoh.security.acl_file {}: {e}", acl.display()))
+        })?;
+    }
     Ok(c)
 }
 
@@ -138,6 +250,7 @@ mod tests {
             listen: vec!["tcp/127.0.0.1:0".into()],
             connect: vec![],
             multicast_scouting: false,
+            identity: None,
         };
         assert!(zenoh_config(&z).is_ok());
         let bad = ZenohConfig {

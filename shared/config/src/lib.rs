@@ -21,6 +21,8 @@ use thiserror::Error;
 pub const DEFAULT_TOML: &str = include_str!("../../../config/default.toml");
 /// The paper's parameters and reported results (`config/paper.toml`).
 pub const PAPER_TOML: &str = include_str!("../../../config/paper.toml");
+/// `config/secure.toml`: the defaults with security on (client mode through a local router).
+pub const SECURE_TOML: &str = include_str!("../../../config/secure.toml");
 
 /// A configuration that cannot be used.
 #[derive(Debug, Error)]
@@ -569,8 +571,8 @@ pub fn default_config() -> Result<Config, ConfigError> {
 pub mod paper;
 pub mod service;
 pub use service::{
-    Limits, LoopConfig, PatientConfig, PatientMode, SeaSimConfig, Service, SupervisorConfig,
-    ZenohConfig, ZenohSettings,
+    Identity, Limits, LoopConfig, PatientConfig, PatientMode, SeaSimConfig, Security, Service,
+    SupervisorConfig, ZenohConfig, ZenohSettings,
 };
 
 #[cfg(test)]
@@ -604,6 +606,64 @@ mod tests {
         let mut zs = r.zenoh.clone();
         zs.mode = "client".into();
         assert_eq!(zs.client().connect, ["tcp/10.0.0.2:7447"]);
+    }
+
+    #[test]
+    fn the_secure_file_is_the_default_with_security_on() {
+        let d = default_config().expect("default");
+        let mut s = parse(SECURE_TOML, "secure").expect("secure");
+        assert_eq!(s.zenoh.mode, "client");
+        assert_eq!(s.zenoh.routers, ["tls/localhost:7447"]);
+        assert!(s.zenoh.launch_router && s.zenoh.security.tls && s.zenoh.security.auth);
+        let id = s
+            .zenoh
+            .session(Service::Supervisor)
+            .identity
+            .expect("identity");
+        assert_eq!(id.name, "supervisor");
+        assert_eq!(
+            id.file(".pem"),
+            std::path::Path::new("out/certs/supervisor.pem")
+        );
+        assert_eq!(s.zenoh.client().identity.expect("id").name, "therapist");
+        assert_eq!(s.zenoh.router_endpoints(), ["tls/localhost:7447"]);
+        // Everything else is the default.
+        s.zenoh = d.zenoh.clone();
+        assert_eq!(s, d);
+        assert!(d.zenoh.session(Service::Viewer).identity.is_none());
+    }
+
+    #[test]
+    fn security_settings_are_checked_and_named() {
+        for (from, to, key) in [
+            ("tls = false", "tls = true", "zenoh.security.tls"),
+            ("auth = false", "auth = true", "zenoh.security.auth"),
+            (
+                "launch_router = false",
+                "launch_router = true",
+                "zenoh.launch_router",
+            ),
+        ] {
+            let e = with(from, to).expect_err(key).to_string();
+            assert!(e.contains(key) && e.contains("client"), "{e}");
+        }
+        let text = SECURE_TOML.replacen(
+            "routers = [\"tls/localhost:7447\"]",
+            "routers = [\"tcp/localhost:7447\"]",
+            1,
+        );
+        let e = parse(&text, "t").expect_err("tcp with tls").to_string();
+        assert!(e.contains("zenoh.routers") && e.contains("tls/"), "{e}");
+        let text = SECURE_TOML.replacen("certs_dir = \"out/certs\"", "certs_dir = \"\"", 1);
+        let e = parse(&text, "t").expect_err("no certs").to_string();
+        assert!(e.contains("zenoh.security.certs_dir"), "{e}");
+        let e = parse(
+            &SECURE_TOML.replacen("tls = true", "tls = true\nbogus = 1", 1),
+            "t",
+        )
+        .expect_err("unknown key")
+        .to_string();
+        assert!(e.contains("bogus"), "{e}");
     }
 
     fn with(replace: &str, by: &str) -> Result<Config, ConfigError> {

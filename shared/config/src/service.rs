@@ -65,6 +65,27 @@ pub struct RawZenoh {
     pub supervisor_listen: String,
     pub viewer_listen: String,
     pub routers: Vec<String>,
+    #[serde(default)]
+    pub router_listen: Vec<String>,
+    #[serde(default)]
+    pub launch_router: bool,
+    #[serde(default)]
+    pub security: RawSecurity,
+}
+
+/// `[zenoh.security]` as written.
+#[derive(Debug, Clone, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawSecurity {
+    #[serde(default)]
+    pub tls: bool,
+    #[serde(default)]
+    pub auth: bool,
+    #[serde(default)]
+    pub certs_dir: String,
+    #[serde(default)]
+    pub acl_file: String,
 }
 
 /// The hardest command the servo input takes, V: no configuration may exceed it.
@@ -153,7 +174,7 @@ impl PatientConfig {
     }
 }
 
-/// The bws services, for their Zenoh endpoints.
+/// The bws services, for their Zenoh endpoints and identities.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Service {
     /// The control loop.
@@ -162,6 +183,51 @@ pub enum Service {
     Supervisor,
     /// The viewer.
     Viewer,
+}
+
+impl Service {
+    /// The role name: the user name it logs in with and its certificate's common name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Service::ControlLoop => "control-loop",
+            Service::Supervisor => "supervisor",
+            Service::Viewer => "viewer",
+        }
+    }
+}
+
+/// Validated `[zenoh.security]`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Security {
+    /// Mutual TLS on every link.
+    pub tls: bool,
+    /// User/password authentication.
+    pub auth: bool,
+    /// Certificates and passwords (config/zenoh/make-certs.sh).
+    pub certs_dir: std::path::PathBuf,
+    /// The router's access-control rules (None = no access control).
+    pub acl_file: Option<std::path::PathBuf>,
+}
+
+/// Who a session is, for TLS and authentication: files `<certs_dir>/<name>.pem`,
+/// `<name>-key.pem`, `<name>.password` and `ca.pem`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Identity {
+    /// Role name.
+    pub name: String,
+    /// Mutual TLS with `<name>.pem`.
+    pub tls: bool,
+    /// Log in as `name` with `<name>.password`.
+    pub auth: bool,
+    /// Where the files are.
+    pub certs_dir: std::path::PathBuf,
+}
+
+impl Identity {
+    /// A file of this identity's (or the CA's) in the certificates folder.
+    pub fn file(&self, suffix: &str) -> std::path::PathBuf {
+        self.certs_dir.join(format!("{}{suffix}", self.name))
+    }
 }
 
 /// Validated `[zenoh]`: the deployment's topology.
@@ -179,6 +245,12 @@ pub struct ZenohSettings {
     pub viewer_listen: String,
     /// Routers for client mode.
     pub routers: Vec<String>,
+    /// Where `bws router` listens.
+    pub router_listen: Vec<String>,
+    /// `bws up` starts a router first.
+    pub launch_router: bool,
+    /// TLS, authentication, access control.
+    pub security: Security,
 }
 
 impl ZenohSettings {
@@ -193,12 +265,28 @@ impl ZenohSettings {
     /// The session configuration of one service: in peer mode it listens on its own endpoint
     /// and connects to the other services'; in client mode it connects to the routers.
     pub fn session(&self, me: Service) -> ZenohConfig {
+        self.session_as(me, me.name())
+    }
+
+    /// This deployment's identity `name` (None when security is off).
+    pub fn identity(&self, name: &str) -> Option<Identity> {
+        let s = &self.security;
+        (s.tls || s.auth).then(|| Identity {
+            name: name.to_string(),
+            tls: s.tls,
+            auth: s.auth,
+            certs_dir: s.certs_dir.clone(),
+        })
+    }
+
+    fn session_as(&self, me: Service, name: &str) -> ZenohConfig {
         if self.mode == "client" {
             return ZenohConfig {
                 mode: self.mode.clone(),
                 listen: vec![],
                 connect: self.routers.clone(),
                 multicast_scouting: self.multicast_scouting,
+                identity: self.identity(name),
             };
         }
         let others = [Service::ControlLoop, Service::Supervisor, Service::Viewer]
@@ -211,6 +299,16 @@ impl ZenohSettings {
             listen: vec![self.listen_of(me).to_string()],
             connect: others,
             multicast_scouting: self.multicast_scouting,
+            identity: self.identity(name),
+        }
+    }
+
+    /// Where the router listens: `router_listen`, else the `routers` endpoints.
+    pub fn router_endpoints(&self) -> Vec<String> {
+        if self.router_listen.is_empty() {
+            self.routers.clone()
+        } else {
+            self.router_listen.clone()
         }
     }
 }
@@ -220,7 +318,7 @@ impl ZenohSettings {
     /// peer mode it listens nowhere and connects to the three services; in client mode it
     /// connects to the routers.
     pub fn client(&self) -> ZenohConfig {
-        let mut z = self.session(Service::Viewer);
+        let mut z = self.session_as(Service::Viewer, "therapist");
         if self.mode != "client" {
             z.listen.clear();
             z.connect.push(self.viewer_listen.clone());
@@ -238,6 +336,8 @@ pub struct ZenohConfig {
     pub listen: Vec<String>,
     pub connect: Vec<String>,
     pub multicast_scouting: bool,
+    /// TLS and login identity (None = plain, anonymous).
+    pub identity: Option<Identity>,
 }
 
 /// Checks a Zenoh endpoint's form (`proto/host:port`).
@@ -396,12 +496,56 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
     for ep in &z.routers {
         check_endpoint("zenoh.routers", ep)?;
     }
+    for ep in &z.router_listen {
+        check_endpoint("zenoh.router_listen", ep)?;
+    }
     if z.mode == "client" && z.routers.is_empty() {
         return Err(invalid(
             "zenoh.routers",
             "[]",
             "client mode needs at least one router endpoint",
         ));
+    }
+    if z.launch_router && z.mode != "client" {
+        return Err(invalid(
+            "zenoh.launch_router",
+            "true",
+            "needs zenoh.mode = \"client\" (in peer mode there is no router to start)",
+        ));
+    }
+    let sec = &z.security;
+    for (key, on) in [
+        ("zenoh.security.tls", sec.tls),
+        ("zenoh.security.auth", sec.auth),
+    ] {
+        if on && z.mode != "client" {
+            return Err(invalid(
+                key,
+                "true",
+                "needs zenoh.mode = \"client\": the services then reach each other only through the router, which enforces it",
+            ));
+        }
+        if on && sec.certs_dir.is_empty() {
+            return Err(invalid(
+                "zenoh.security.certs_dir",
+                "\"\"",
+                "must name the folder made by config/zenoh/make-certs.sh",
+            ));
+        }
+    }
+    if sec.tls {
+        for (key, list) in [
+            ("zenoh.routers", &z.routers),
+            ("zenoh.router_listen", &z.router_listen),
+        ] {
+            if let Some(ep) = list.iter().find(|e| !e.starts_with("tls/")) {
+                return Err(invalid(
+                    key,
+                    ep,
+                    "must be a tls/ endpoint when zenoh.security.tls = true",
+                ));
+            }
+        }
     }
     Ok(ZenohSettings {
         mode: z.mode.clone(),
@@ -410,6 +554,14 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
         supervisor_listen: z.supervisor_listen.clone(),
         viewer_listen: z.viewer_listen.clone(),
         routers: z.routers.clone(),
+        router_listen: z.router_listen.clone(),
+        launch_router: z.launch_router,
+        security: Security {
+            tls: sec.tls,
+            auth: sec.auth,
+            certs_dir: std::path::PathBuf::from(&sec.certs_dir),
+            acl_file: (!sec.acl_file.is_empty()).then(|| std::path::PathBuf::from(&sec.acl_file)),
+        },
     })
 }
 

@@ -1,0 +1,60 @@
+//! `bws router`: a Zenoh router for deployments across machines (client mode). The services
+//! and clients connect to it instead of to each other; with `[zenoh.security]` on it is also
+//! where security is enforced: mutual TLS with the deployment's CA, user/password logins per
+//! role, and the access-control rules of `zenoh.security.acl_file`. zenohd 1.10 with the same
+//! settings (README: "Deploying across machines") does the same job.
+
+use anyhow::{anyhow, bail, Result};
+use clap::Args;
+use std::io::Write;
+
+/// `bws router` options.
+#[derive(Debug, Clone, Args)]
+pub struct RouterArgs {
+    /// Endpoint to listen on (repeatable; default zenoh.router_listen, else zenoh.routers).
+    #[arg(long)]
+    pub listen: Vec<String>,
+}
+
+/// Runs the router until SIGINT/SIGTERM.
+pub async fn run(cfg: bws_config::Config, a: &RouterArgs) -> Result<i32> {
+    let listen = if a.listen.is_empty() {
+        cfg.zenoh.router_endpoints()
+    } else {
+        a.listen.clone()
+    };
+    if listen.is_empty() {
+        bail!(
+            "no endpoint to listen on: set zenoh.routers or zenoh.router_listen, or pass --listen"
+        );
+    }
+    for ep in &listen {
+        bws_config::service::check_endpoint("--listen", ep)?;
+    }
+    let sec = &cfg.zenoh.security;
+    let zc = bws_bus::router_config(&cfg.zenoh, &listen)?;
+    let session = zenoh::open(zc)
+        .await
+        .map_err(|e| anyhow!("cannot start the router on {}: {e}", listen.join(", ")))?;
+    let acl = sec.acl_file.as_ref().map(|p| p.display().to_string());
+    println!(
+        "{}",
+        serde_json::json!({"event": "ready", "service": "router", "listen": listen,
+            "tls": sec.tls, "auth": sec.auth, "acl": acl, "pid": std::process::id()})
+    );
+    let _ = std::io::stdout().flush();
+    eprintln!(
+        "bws router: listening on {} · TLS {} · logins {} · access control {}",
+        listen.join(", "),
+        if sec.tls { "mutual" } else { "off" },
+        if sec.auth { "required" } else { "off" },
+        acl.as_deref().unwrap_or("off")
+    );
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+    session.close().await.map_err(|e| anyhow!("{e}"))?;
+    Ok(0)
+}
