@@ -300,12 +300,7 @@ async fn the_readme_python_example_runs_against_the_system() {
         "README.md must show tests/python/therapist.py verbatim"
     );
     let sys = system().await;
-    let python = std::env::var("BWS_PYTHON").unwrap_or_else(|_| {
-        format!(
-            "{}/.cache/bws/venv/bin/python",
-            std::env::var("HOME").unwrap_or_default()
-        )
-    });
+    let python = bws_system_tests::python();
     let (unit, ep) = (sys.unit.clone(), sys.endpoints[1].clone());
     let out = tokio::task::spawn_blocking(move || {
         std::process::Command::new(python)

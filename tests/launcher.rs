@@ -2,30 +2,8 @@
 //! unit, free loopback ports, recordings and audit log in a temporary folder), starts the
 //! real binary, waits for readiness lines, and kills whatever is left when it ends.
 
-use bws_system_tests::{bws_in, unique_unit, Service, TempDir, TestConfig};
+use bws_system_tests::{bws_in, demo, read_back, unique_unit, Service, TempDir, TestConfig};
 use std::time::{Duration, Instant};
-
-fn python() -> String {
-    std::env::var("BWS_PYTHON").unwrap_or_else(|_| {
-        let home = std::env::var("HOME").unwrap_or_default();
-        format!("{home}/.cache/bws/venv/bin/python")
-    })
-}
-
-/// Rows of each loop series in a recording, read back by Rerun's own Python SDK.
-fn recorded_rows(path: &str) -> serde_json::Value {
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/read_rrd.py");
-    let out = std::process::Command::new(python())
-        .args([script, path])
-        .output()
-        .expect("run read_rrd.py");
-    assert!(
-        out.status.success(),
-        "read_rrd.py failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("json")
-}
 
 fn alive(pid: u64) -> bool {
     std::path::Path::new(&format!("/proc/{pid}")).exists()
@@ -35,14 +13,10 @@ fn alive(pid: u64) -> bool {
 fn demo_runs_a_whole_session_end_to_end() {
     let dir = TempDir::new("demo");
     let cfg = TestConfig::write(&dir.0, &unique_unit("demo"));
-    let conf = cfg.path.display().to_string();
-    let run = bws_in(
+    let (run, summary) = demo(
+        &cfg,
         &dir.0,
         &[
-            "--config",
-            &conf,
-            "demo",
-            "--quiet",
             "--standing-s",
             "2",
             "--walking-s",
@@ -52,13 +26,7 @@ fn demo_runs_a_whole_session_end_to_end() {
             "--chirp-s",
             "5",
         ],
-        Duration::from_secs(300),
     );
-    let last = run.stdout.lines().last().unwrap_or_default();
-    let summary: serde_json::Value = serde_json::from_str(last)
-        .unwrap_or_else(|e| panic!("no summary line ({e}):\n{}\n{}", run.stdout, run.stderr));
-    assert_eq!(run.code, Some(0), "{}\n{}", run.stdout, run.stderr);
-    assert_eq!(summary["ok"], true, "{summary}");
     assert_eq!(summary["faults"], serde_json::json!([]));
     // The table is printed and has every phase, in order.
     let phases: Vec<&str> = summary["phases"]
@@ -116,7 +84,7 @@ fn demo_runs_a_whole_session_end_to_end() {
         path.starts_with(&cfg.recordings.display().to_string()),
         "{path}"
     );
-    let rows = recorded_rows(&path);
+    let rows = read_back(std::path::Path::new(&path));
     let measured = rows["series"]["/force/measured"]
         .as_array()
         .expect("series")

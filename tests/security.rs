@@ -4,7 +4,7 @@
 //! setpoint or stop the motor; the viewer cannot publish or command; the whole demo works.
 
 use bws_messages::{encode, flags, keys, LoopCommand, SampleBatch, Setpoint, PROTOCOL_VERSION};
-use bws_system_tests::{bws_in, unique_unit, Service, TempDir, TestConfig};
+use bws_system_tests::{bws_in, demo, unique_unit, Service, TempDir, TestConfig};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -12,14 +12,10 @@ use std::time::{Duration, Instant};
 fn the_demo_runs_with_security_on() {
     let dir = TempDir::new("secdemo");
     let cfg = TestConfig::write_secure(&dir.0, &unique_unit("secdemo"));
-    let conf = cfg.path.display().to_string();
-    let run = bws_in(
+    let (run, summary) = demo(
+        &cfg,
         &dir.0,
         &[
-            "--config",
-            &conf,
-            "demo",
-            "--quiet",
             "--standing-s",
             "2",
             "--walking-s",
@@ -29,13 +25,7 @@ fn the_demo_runs_with_security_on() {
             "--chirp-s",
             "4",
         ],
-        Duration::from_secs(300),
     );
-    let last = run.stdout.lines().last().unwrap_or_default();
-    let summary: serde_json::Value = serde_json::from_str(last)
-        .unwrap_or_else(|e| panic!("no summary ({e}):\n{}\n{}", run.stdout, run.stderr));
-    assert_eq!(run.code, Some(0), "{}\n{}", run.stdout, run.stderr);
-    assert_eq!(summary["ok"], true);
     assert!(
         run.stderr
             .contains("TLS on · logins on · access control on"),

@@ -289,6 +289,52 @@ pub fn bws_in(cwd: &std::path::Path, args: &[&str], timeout: Duration) -> Run {
     }
 }
 
+/// The Python of the test virtual environment (rerun-sdk, eclipse-zenoh): `$BWS_PYTHON`, else
+/// `~/.cache/bws/venv/bin/python` as `tests/run.sh` makes it.
+pub fn python() -> String {
+    std::env::var("BWS_PYTHON").unwrap_or_else(|_| {
+        let home = std::env::var("HOME").unwrap_or_else(|_| "/root".into());
+        format!("{home}/.cache/bws/venv/bin/python")
+    })
+}
+
+/// `{"series": {entity: [[seq, t, value], ...]}, "counts": {...}}` of a recording, read back by
+/// Rerun's own Python SDK (`tests/read_rrd.py`).
+pub fn read_back(path: &std::path::Path) -> serde_json::Value {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/read_rrd.py");
+    let out = Command::new(python())
+        .arg(script)
+        .arg(path)
+        .output()
+        .unwrap_or_else(|e| {
+            panic!(
+                "cannot run {} ({e}): run tests/run.sh, which installs rerun-sdk into a virtual environment",
+                python()
+            )
+        });
+    assert!(
+        out.status.success(),
+        "read_rrd.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("json")
+}
+
+/// Runs `bws --config <cfg> demo --quiet <args>` in `cwd` (5 min at most) and returns the run
+/// and its summary line, after checking it exited 0 with `"ok": true`.
+pub fn demo(cfg: &TestConfig, cwd: &std::path::Path, args: &[&str]) -> (Run, serde_json::Value) {
+    let conf = cfg.path.display().to_string();
+    let mut all = vec!["--config", conf.as_str(), "demo", "--quiet"];
+    all.extend_from_slice(args);
+    let run = bws_in(cwd, &all, Duration::from_secs(300));
+    let last = run.stdout.lines().last().unwrap_or_default();
+    let summary: serde_json::Value = serde_json::from_str(last)
+        .unwrap_or_else(|e| panic!("no summary line ({e}):\n{}\n{}", run.stdout, run.stderr));
+    assert_eq!(run.code, Some(0), "{}\n{}", run.stdout, run.stderr);
+    assert_eq!(summary["ok"], true, "{summary}");
+    (run, summary)
+}
+
 /// A free TCP port on 127.0.0.1 (bound, then released for the service to take).
 pub fn free_port() -> u16 {
     let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");

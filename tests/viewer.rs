@@ -3,30 +3,9 @@
 //! `~/.cache/bws/venv` by `tests/run.sh`; `BWS_PYTHON` overrides the interpreter).
 
 use bws_messages::{decode, keys, Sample, SampleBatch};
-use bws_system_tests::{free_port, unique_unit, Service, TempDir};
+use bws_system_tests::{free_port, python, read_back, unique_unit, Service, TempDir};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-
-fn python() -> String {
-    std::env::var("BWS_PYTHON").unwrap_or_else(|_| {
-        let home = std::env::var("HOME").unwrap_or_else(|_| "/root".into());
-        format!("{home}/.cache/bws/venv/bin/python")
-    })
-}
-
-/// `{"series": {entity: [[seq, t, value], ...]}, "counts": {...}}` of a recording.
-fn read_back(path: &std::path::Path) -> serde_json::Value {
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/read_rrd.py");
-    let out = std::process::Command::new(python()).arg(script).arg(path).output().unwrap_or_else(|e| {
-        panic!("cannot run {} ({e}): run tests/run.sh, which installs rerun-sdk into a virtual environment", python())
-    });
-    assert!(
-        out.status.success(),
-        "read_rrd.py failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("json")
-}
 
 struct Rig {
     loop_: Service,

@@ -192,6 +192,29 @@ impl Client {
         }
     }
 
+    /// Subscribes to `key`, decoding each payload as `T` and handing it with `state` locked to
+    /// `f`; undecodable payloads are skipped. Drop the subscriber to stop.
+    pub async fn subscribe<T, S>(
+        &self,
+        key: String,
+        state: std::sync::Arc<std::sync::Mutex<S>>,
+        f: impl Fn(T, &mut S) + Send + Sync + 'static,
+    ) -> Result<zenoh::pubsub::Subscriber<()>, ClientError>
+    where
+        T: serde::de::DeserializeOwned + bws_messages::Versioned,
+        S: Send + 'static,
+    {
+        self.session
+            .declare_subscriber(key.clone())
+            .callback(move |m| {
+                if let (Ok(v), Ok(mut g)) = (decode::<T>(&m.payload().to_bytes()), state.lock()) {
+                    f(v, &mut g);
+                }
+            })
+            .await
+            .map_err(|e| ClientError::Bus(format!("subscribing to {key}: {e}")))
+    }
+
     fn unreachable(&self) -> ClientError {
         ClientError::Unreachable {
             key: keys::command(&self.unit),

@@ -4,7 +4,7 @@
 
 use crate::client::{self, Client, ClientError};
 use anyhow::{anyhow, Result};
-use bws_messages::{decode, keys, CommandReply, SampleBatch, Status};
+use bws_messages::{keys, CommandReply, SampleBatch, Status};
 use clap::{Args, Subcommand};
 use serde_json::json;
 use std::sync::{Arc, Mutex};
@@ -194,31 +194,25 @@ async fn watch(client: &Client, seconds: Option<f64>, hz: f64, timeout: Duration
         return Err(anyhow!("--hz {hz}: must be in (0, 100]"));
     }
     let latest = Arc::new(Mutex::new(Latest::default()));
-    let l = latest.clone();
     let _st = client
-        .session()
-        .declare_subscriber(keys::status(client.unit()))
-        .callback(move |s| {
-            if let (Ok(st), Ok(mut g)) = (decode::<Status>(&s.payload().to_bytes()), l.lock()) {
-                g.status = Some(st);
-            }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
-    let l = latest.clone();
+        .subscribe(
+            keys::status(client.unit()),
+            latest.clone(),
+            |st: Status, g: &mut Latest| g.status = Some(st),
+        )
+        .await?;
     let _sm = client
-        .session()
-        .declare_subscriber(keys::samples(client.unit()))
-        .callback(move |s| {
-            if let (Ok(b), Ok(mut g)) = (decode::<SampleBatch>(&s.payload().to_bytes()), l.lock()) {
+        .subscribe(
+            keys::samples(client.unit()),
+            latest.clone(),
+            |b: SampleBatch, g: &mut Latest| {
                 g.dropped = b.dropped_total;
                 if let Some(last) = b.samples.last() {
                     g.sample = Some(*last);
                 }
-            }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+            },
+        )
+        .await?;
     let start = tokio::time::Instant::now();
     let mut every = tokio::time::interval(Duration::from_secs_f64(1.0 / hz));
     let mut printed = 0u64;

@@ -11,7 +11,7 @@
 use crate::client::Client;
 use crate::launch::{self, UpArgs};
 use anyhow::{anyhow, bail, Result};
-use bws_messages::{decode, encode, keys, LoopStats, PatientCommand, SampleBatch, SessionState};
+use bws_messages::{encode, keys, LoopStats, PatientCommand, SampleBatch, SessionState};
 use bws_messages::{Status, PROTOCOL_VERSION};
 use clap::Args;
 use serde_json::json;
@@ -292,48 +292,40 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &DemoArgs)
     let (mut stack, client) = launch::bring_up(&cfg, config, &a.up, "bws-demo").await?;
     let seen = Arc::new(Mutex::new(Seen::default()));
     let unit = stack.unit.clone();
-    let s = seen.clone();
     let _samples = client
-        .session()
-        .declare_subscriber(keys::samples(&unit))
-        .callback(move |m| {
-            if let (Ok(b), Ok(mut g)) = (decode::<SampleBatch>(&m.payload().to_bytes()), s.lock()) {
+        .subscribe(
+            keys::samples(&unit),
+            seen.clone(),
+            |b: SampleBatch, g: &mut Seen| {
                 g.points.extend(b.samples.iter().map(|x| Point {
                     t: x.t_s,
                     err: x.reference_n - x.force_n,
                     force: x.force_n,
                 }));
-            }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
-    let s = seen.clone();
+            },
+        )
+        .await?;
     let _stats = client
-        .session()
-        .declare_subscriber(keys::stats(&unit))
-        .callback(move |m| {
-            if let (Ok(st), Ok(mut g)) = (decode::<LoopStats>(&m.payload().to_bytes()), s.lock()) {
-                g.stats = Some(st);
-            }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
-    let s = seen.clone();
+        .subscribe(
+            keys::stats(&unit),
+            seen.clone(),
+            |st: LoopStats, g: &mut Seen| g.stats = Some(st),
+        )
+        .await?;
     let _status = client
-        .session()
-        .declare_subscriber(keys::status(&unit))
-        .callback(move |m| {
-            if let (Ok(st), Ok(mut g)) = (decode::<Status>(&m.payload().to_bytes()), s.lock()) {
+        .subscribe(
+            keys::status(&unit),
+            seen.clone(),
+            |st: Status, g: &mut Seen| {
                 if let (SessionState::Fault, Some(f)) = (st.state, &st.fault) {
                     if !g.faults.contains(f) {
                         g.faults.push(f.clone());
                     }
                 }
                 g.status = Some(st);
-            }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+            },
+        )
+        .await?;
 
     let mut script = Script {
         client: &client,

@@ -130,6 +130,20 @@ fn only(obj: &Map<String, Value>, allowed: &[&str]) -> Result<(), Rejection> {
     Ok(())
 }
 
+/// An optional identifier field: a string of up to 64 printable ASCII characters.
+fn short_text(obj: &Map<String, Value>, key: &str) -> Result<Option<String>, Rejection> {
+    match obj.get(key) {
+        None => Ok(None),
+        Some(Value::String(s)) if s.len() <= 64 && s.chars().all(|c| c.is_ascii_graphic()) => {
+            Ok(Some(s.clone()))
+        }
+        Some(_) => Err(reject(
+            "malformed",
+            format!("\"{key}\" must be a string of up to 64 printable ASCII characters"),
+        )),
+    }
+}
+
 /// Largest accepted request, bytes.
 pub const MAX_REQUEST_BYTES: usize = 4096;
 
@@ -162,30 +176,8 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
         }
         None => return Err(reject("malformed", "missing field \"version\"")),
     }
-    let client = match obj.get("client") {
-        None => None,
-        Some(Value::String(s)) if s.len() <= 64 && s.chars().all(|c| c.is_ascii_graphic()) => {
-            Some(s.clone())
-        }
-        Some(_) => {
-            return Err(reject(
-                "malformed",
-                "\"client\" must be a string of up to 64 printable ASCII characters",
-            ))
-        }
-    };
-    let request_id = match obj.get("request_id") {
-        None => None,
-        Some(Value::String(s)) if s.len() <= 64 && s.chars().all(|c| c.is_ascii_graphic()) => {
-            Some(s.clone())
-        }
-        Some(_) => {
-            return Err(reject(
-                "malformed",
-                "\"request_id\" must be a string of up to 64 printable ASCII characters",
-            ))
-        }
-    };
+    let client = short_text(&obj, "client")?;
+    let request_id = short_text(&obj, "request_id")?;
     let name = match obj.get("command") {
         Some(Value::String(s)) => s.as_str(),
         Some(other) => {
