@@ -31,7 +31,7 @@
 //! `max_tracking_error_s` (in the ramping and supporting states); force outside
 //! `[force_band_min_n, force_band_max_n]` while ramping or supporting; telemetry silent past
 //! `telemetry_timeout_ms` (once telemetry has been seen); loop overruns above
-//! `max_overruns_per_s`; the loop's own fault flags.
+//! `max_overruns_per_s` averaged over [`OVERRUN_WINDOW_S`]; the loop's own fault flags.
 
 use crate::api::{reject, Command, Rejection};
 use crate::profile::Profile;
@@ -40,6 +40,12 @@ use bws_config::SupervisorConfig;
 use bws_messages::{
     flags, ControllerRequest, LoopStats, Sample, SessionState, Status, PROTOCOL_VERSION,
 };
+
+/// The overrun rate is averaged over this window, s: a non-real-time host misses bursts of
+/// deadlines (while other processes start, say) that say nothing about the loop keeping up.
+pub const OVERRUN_WINDOW_S: f64 = 5.0;
+/// Shortest span the rate is computed over, s.
+pub const OVERRUN_MIN_SPAN_S: f64 = 1.0;
 
 /// Standard gravity, m/s².
 pub const G: f64 = 9.806_65;
@@ -86,7 +92,8 @@ pub struct Supervisor {
     last_telemetry_s: Option<f64>,
     error_since_s: Option<f64>,
     loop_flags: u32,
-    overruns: Option<(f64, u64)>,
+    /// (loop time, overrun count) of recent statistics, for the windowed overrun rate.
+    overruns: std::collections::VecDeque<(f64, u64)>,
     controller: Option<String>,
     transitions: Vec<Transition>,
     /// Running profile and its elapsed time, s.
@@ -109,7 +116,7 @@ impl Supervisor {
             last_telemetry_s: None,
             error_since_s: None,
             loop_flags: 0,
-            overruns: None,
+            overruns: std::collections::VecDeque::new(),
             controller: None,
             transitions: Vec::new(),
             profile: None,
@@ -587,19 +594,27 @@ impl Supervisor {
     /// Feeds loop statistics (arrival time `now_s`).
     pub fn on_stats(&mut self, st: &LoopStats, _now_s: f64) {
         self.controller = Some(st.controller.clone());
-        if let Some((t0, n0)) = self.overruns {
+        // Keep the newest point at least a window old as the baseline, and everything after it.
+        self.overruns.push_back((st.t_s, st.overruns));
+        while self
+            .overruns
+            .get(1)
+            .is_some_and(|(t, _)| *t <= st.t_s - OVERRUN_WINDOW_S)
+        {
+            self.overruns.pop_front();
+        }
+        if let Some(&(t0, n0)) = self.overruns.front() {
             let dt = st.t_s - t0;
-            if dt > 0.0 {
+            if dt >= OVERRUN_MIN_SPAN_S {
                 let rate = st.overruns.saturating_sub(n0) as f64 / dt;
                 if rate > self.cfg.max_overruns_per_s {
                     self.trip(format!(
-                        "loop overruns rising: {rate:.0}/s above max_overruns_per_s = {}",
+                        "loop overruns rising: {rate:.0}/s over the last {dt:.0} s, above max_overruns_per_s = {}",
                         self.cfg.max_overruns_per_s
                     ));
                 }
             }
         }
-        self.overruns = Some((st.t_s, st.overruns));
     }
 }
 
@@ -923,6 +938,24 @@ mod tests {
         st.overruns = 500;
         m.s.on_stats(&st, 3.0);
         assert_eq!(m.s.state(), Fault);
+        // Averaged over 5 s: a one-second burst after calm seconds does not trip, a sustained
+        // rate above the limit does.
+        let mut m = reach(Supporting);
+        let mut n = 0;
+        for t in 1..=6 {
+            st.t_s = t as f64;
+            n += if t == 6 { 200 } else { 5 };
+            st.overruns = n;
+            m.s.on_stats(&st, t as f64);
+        }
+        assert_eq!(m.s.state(), Supporting, "(200 + 4 * 5) / 5 s = 44/s");
+        for t in 7..=12 {
+            st.t_s = t as f64;
+            n += 60;
+            st.overruns = n;
+            m.s.on_stats(&st, t as f64);
+        }
+        assert_eq!(m.s.state(), Fault, "60/s for 5 s");
     }
 
     #[test]
