@@ -41,14 +41,14 @@ fn the_demo_runs_with_security_on() {
     let rec = &summary["recording"];
     assert!(rec["samples"].as_u64().unwrap_or(0) > 10_000, "{rec}");
     // Telemetry is droppable by design (a slow recorder must never hold up the supervisor's
-    // monitors), and a debug-built TLS router on two shared cores drops some on the way to
-    // the viewer: counted as gaps, reported here, bounded loosely.
+    // monitors); through the QUIC router none was lost in runs alone, so allow 2 % for a
+    // machine shared with the other tests.
     let missing = rec["missing"].as_u64().expect("missing");
     let samples = rec["samples"].as_u64().expect("samples");
     eprintln!(
         "secure demo: viewer recorded {samples} samples, {missing} missing from the sequence"
     );
-    assert!(missing * 5 < samples, "{rec}");
+    assert!(missing * 50 < samples, "{rec}");
 }
 
 /// Every loop sample seen by a therapist session.
@@ -125,7 +125,8 @@ async fn only_the_right_roles_get_through() {
     })
     .await;
 
-    // Refused at the door: no password, a wrong password, no certificate, plain TCP.
+    // Refused at the door: no password, a wrong password, a missing certificate file, a
+    // certificate from another CA, no client certificate.
     let e = cfg
         .session_as("therapist", true, false)
         .await
@@ -148,18 +149,59 @@ async fn only_the_right_roles_get_through() {
         .await
         .expect_err("no certificate");
     assert!(e.contains("nobody.pem"), "{e}");
-    let plain = bws_config::ZenohConfig {
-        mode: "client".into(),
-        listen: vec![],
-        connect: vec![cfg.router.clone().expect("router").replace("tls/", "tcp/")],
-        multicast_scouting: false,
-        identity: None,
-    };
+    // The right password but a certificate from another CA: the TLS handshake fails.
+    let other = dir.0.join("other-ca");
+    let out = std::process::Command::new("bash")
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../config/zenoh/make-certs.sh"
+        ))
+        .arg(&other)
+        .output()
+        .expect("make-certs");
+    assert!(out.status.success());
+    std::fs::copy(
+        cfg.certs
+            .as_ref()
+            .expect("certs")
+            .join("therapist.password"),
+        other.join("therapist.password"),
+    )
+    .expect("copy");
+    let e = cfg
+        .clone_with_certs(&other)
+        .session_as("therapist", true, true)
+        .await
+        .expect_err("foreign CA");
+    eprintln!("foreign CA: {e}");
+    // The right password and CA but no client certificate: mutual TLS refuses it.
+    let mut c = zenoh::Config::default();
+    let certs = cfg.certs.clone().expect("certs");
+    let pw = std::fs::read_to_string(certs.join("therapist.password")).expect("pw");
+    for (k, v) in [
+        ("mode", "\"client\"".to_string()),
+        (
+            "connect/endpoints",
+            format!("[\"{}\"]", cfg.router.clone().expect("router")),
+        ),
+        ("scouting/multicast/enabled", "false".into()),
+        (
+            "transport/link/tls/root_ca_certificate",
+            format!("\"{}\"", certs.join("ca.pem").display()),
+        ),
+        ("transport/auth/usrpwd/user", "\"therapist\"".into()),
+        (
+            "transport/auth/usrpwd/password",
+            format!("\"{}\"", pw.trim()),
+        ),
+    ] {
+        c.insert_json5(k, &v).expect(k);
+    }
     assert!(
-        tokio::time::timeout(Duration::from_secs(15), bws_bus::open(&plain))
+        tokio::time::timeout(Duration::from_secs(15), zenoh::open(c))
             .await
             .map_or(true, |r| r.is_err()),
-        "plain TCP to the TLS router must not open a session"
+        "a client without a certificate must not open a session"
     );
     // ... and bws ctl with logins off says why and exits with an error.
     let text =

@@ -103,7 +103,7 @@ pub struct TestConfig {
 
 impl TestConfig {
     /// Writes `<dir>/bws.toml` with security on: client mode through a router on a free
-    /// `tls/localhost` port that `bws up` starts, mutual TLS, logins and the shipped access
+    /// `quic/localhost` port that `bws up` starts, mutual TLS, logins and the shipped access
     /// rules, with certificates made by `config/zenoh/make-certs.sh` in `<dir>/certs`.
     pub fn write_secure(dir: &std::path::Path, unit: &str) -> TestConfig {
         let certs = dir.join("certs");
@@ -119,7 +119,7 @@ impl TestConfig {
             String::from_utf8_lossy(&out.stderr)
         );
         let mut cfg = TestConfig::write(dir, unit);
-        let router = format!("tls/localhost:{}", free_port());
+        let router = format!("quic/localhost:{}", free_port());
         let acl = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/zenoh/acl.json5");
         let mut text = std::fs::read_to_string(&cfg.path).expect("config");
         for (from, to) in [

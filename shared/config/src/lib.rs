@@ -613,7 +613,7 @@ mod tests {
         let d = default_config().expect("default");
         let mut s = parse(SECURE_TOML, "secure").expect("secure");
         assert_eq!(s.zenoh.mode, "client");
-        assert_eq!(s.zenoh.routers, ["tls/localhost:7447"]);
+        assert_eq!(s.zenoh.routers, ["quic/localhost:7447"]);
         assert!(s.zenoh.launch_router && s.zenoh.security.tls && s.zenoh.security.auth);
         let id = s
             .zenoh
@@ -626,7 +626,7 @@ mod tests {
             std::path::Path::new("out/certs/supervisor.pem")
         );
         assert_eq!(s.zenoh.client().identity.expect("id").name, "therapist");
-        assert_eq!(s.zenoh.router_endpoints(), ["tls/localhost:7447"]);
+        assert_eq!(s.zenoh.router_endpoints(), ["quic/localhost:7447"]);
         // Everything else is the default.
         s.zenoh = d.zenoh.clone();
         assert_eq!(s, d);
@@ -648,12 +648,12 @@ mod tests {
             assert!(e.contains(key) && e.contains("client"), "{e}");
         }
         let text = SECURE_TOML.replacen(
-            "routers = [\"tls/localhost:7447\"]",
+            "routers = [\"quic/localhost:7447\"]",
             "routers = [\"tcp/localhost:7447\"]",
             1,
         );
         let e = parse(&text, "t").expect_err("tcp with tls").to_string();
-        assert!(e.contains("zenoh.routers") && e.contains("tls/"), "{e}");
+        assert!(e.contains("zenoh.routers") && e.contains("quic/"), "{e}");
         let text = SECURE_TOML.replacen("certs_dir = \"out/certs\"", "certs_dir = \"\"", 1);
         let e = parse(&text, "t").expect_err("no certs").to_string();
         assert!(e.contains("zenoh.security.certs_dir"), "{e}");

@@ -538,11 +538,14 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
             ("zenoh.routers", &z.routers),
             ("zenoh.router_listen", &z.router_listen),
         ] {
-            if let Some(ep) = list.iter().find(|e| !e.starts_with("tls/")) {
+            if let Some(ep) = list
+                .iter()
+                .find(|e| !e.starts_with("quic/") && !e.starts_with("tls/"))
+            {
                 return Err(invalid(
                     key,
                     ep,
-                    "must be a tls/ endpoint when zenoh.security.tls = true",
+                    "must be a quic/ (or tls/) endpoint when zenoh.security.tls = true",
                 ));
             }
         }
