@@ -144,6 +144,9 @@ fn short_text(obj: &Map<String, Value>, key: &str) -> Result<Option<String>, Rej
     }
 }
 
+/// Fields every `start_profile` takes besides its shape's own.
+const PROFILE_FIELDS: [&str; 4] = ["shape", "amplitude_n", "duration_s", "taper_s"];
+
 /// Largest accepted request, bytes.
 pub const MAX_REQUEST_BYTES: usize = 4096;
 
@@ -224,32 +227,13 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
         "start_profile" => {
             let shape = match obj.get("shape") {
                 Some(Value::String(s)) if s == "sine" => {
-                    only(
-                        &obj,
-                        &[
-                            "shape",
-                            "amplitude_n",
-                            "duration_s",
-                            "taper_s",
-                            "frequency_hz",
-                        ],
-                    )?;
+                    only(&obj, &[&PROFILE_FIELDS[..], &["frequency_hz"]].concat())?;
                     Shape::Sine {
                         hz: number(&obj, "frequency_hz")?,
                     }
                 }
                 Some(Value::String(s)) if s == "chirp" => {
-                    only(
-                        &obj,
-                        &[
-                            "shape",
-                            "amplitude_n",
-                            "duration_s",
-                            "taper_s",
-                            "f0_hz",
-                            "f1_hz",
-                        ],
-                    )?;
+                    only(&obj, &[&PROFILE_FIELDS[..], &["f0_hz", "f1_hz"]].concat())?;
                     Shape::Chirp {
                         f0_hz: number(&obj, "f0_hz")?,
                         f1_hz: number(&obj, "f1_hz")?,
