@@ -204,15 +204,13 @@ impl Client {
         T: serde::de::DeserializeOwned + bws_messages::Versioned,
         S: Send + 'static,
     {
-        self.session
-            .declare_subscriber(key.clone())
-            .callback(move |m| {
-                if let (Ok(v), Ok(mut g)) = (decode::<T>(&m.payload().to_bytes()), state.lock()) {
-                    f(v, &mut g);
-                }
-            })
-            .await
-            .map_err(|e| ClientError::Bus(format!("subscribing to {key}: {e}")))
+        bws_bus::subscribe(&self.session, key, move |m: Result<T, String>| {
+            if let (Ok(v), Ok(mut g)) = (m, state.lock()) {
+                f(v, &mut g);
+            }
+        })
+        .await
+        .map_err(|e| ClientError::Bus(e.to_string()))
     }
 
     fn unreachable(&self) -> ClientError {

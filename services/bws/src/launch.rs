@@ -400,10 +400,7 @@ pub async fn bring_up(
     // blocking-pool thread: PR_SET_PDEATHSIG fires when the *thread* that forked the child
     // exits, and pool threads retire after 10 s idle (found by the demo test).
     let stack = Stack::start(config.as_deref(), &unit, a, cfg.zenoh.launch_router)?;
-    let mut zc = cfg.zenoh.client();
-    if zc.mode != "client" {
-        zc.connect.dedup();
-    }
+    let zc = cfg.zenoh.client();
     let z = &cfg.zenoh;
     let recording = stack.recording().unwrap_or_else(|| "(none)".into());
     println!(

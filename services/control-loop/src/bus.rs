@@ -148,9 +148,10 @@ pub async fn serve(
         .map_err(|e| anyhow!("{e}"))?;
 
     let sh = shared.clone();
-    let _sp_sub = session
-        .declare_subscriber(keys::setpoint(&unit))
-        .callback(move |s| match decode::<Setpoint>(&s.payload().to_bytes()) {
+    let _sp_sub = bws_bus::subscribe(
+        &session,
+        keys::setpoint(&unit),
+        move |m: Result<Setpoint, _>| match m {
             Ok(sp) => {
                 if sh.setpoints.push(sp).is_err() {
                     sh.setpoints_overflow.fetch_add(1, Relaxed);
@@ -160,59 +161,56 @@ pub async fn serve(
                 sh.setpoints_overflow.fetch_add(1, Relaxed);
                 eprintln!("control-loop: ignored setpoint: {e}");
             }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+        },
+    )
+    .await?;
     let sh = shared.clone();
-    let _hb_sub = session
-        .declare_subscriber(keys::heartbeat(&unit))
-        .callback(move |s| {
-            if decode::<Heartbeat>(&s.payload().to_bytes()).is_ok() {
+    let _hb_sub = bws_bus::subscribe(
+        &session,
+        keys::heartbeat(&unit),
+        move |m: Result<Heartbeat, _>| {
+            if m.is_ok() {
                 sh.heartbeat();
             }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
-    let _patient_sub = session
-        .declare_subscriber(keys::patient(&unit))
-        .callback(
-            move |s| match decode::<PatientCommand>(&s.payload().to_bytes()) {
-                Ok(p) => match PatientMode::parse("mode", &p.mode) {
-                    Ok(m) => patient.set(m),
-                    Err(e) => eprintln!("control-loop: ignored patient command: {e}"),
-                },
-                Err(e) => eprintln!("control-loop: ignored patient command: {e}"),
-            },
-        )
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+        },
+    )
+    .await?;
+    let _patient_sub = bws_bus::subscribe(
+        &session,
+        keys::patient(&unit),
+        move |m: Result<PatientCommand, _>| match m
+            .and_then(|p| PatientMode::parse("mode", &p.mode).map_err(|e| e.to_string()))
+        {
+            Ok(mode) => patient.set(mode),
+            Err(e) => eprintln!("control-loop: ignored patient command: {e}"),
+        },
+    )
+    .await?;
     let sh = shared.clone();
-    let _reset_sub = session
-        .declare_subscriber(keys::loop_reset(&unit))
-        .callback(
-            move |s| match decode::<LoopCommand>(&s.payload().to_bytes()) {
-                Ok(c) => {
-                    eprintln!("control-loop: fault reset ({})", c.reason);
-                    sh.reset.store(true, Release)
-                }
-                Err(e) => eprintln!("control-loop: ignored reset: {e}"),
-            },
-        )
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+    let _reset_sub = bws_bus::subscribe(
+        &session,
+        keys::loop_reset(&unit),
+        move |m: Result<LoopCommand, _>| match m {
+            Ok(c) => {
+                eprintln!("control-loop: fault reset ({})", c.reason);
+                sh.reset.store(true, Release)
+            }
+            Err(e) => eprintln!("control-loop: ignored reset: {e}"),
+        },
+    )
+    .await?;
     let sh = shared.clone();
-    let _estop_sub = session
-        .declare_subscriber(keys::loop_estop(&unit))
-        .callback(move |s| {
+    let _estop_sub = bws_bus::subscribe(
+        &session,
+        keys::loop_estop(&unit),
+        move |m: Result<LoopCommand, _>| {
             // An emergency stop is honoured even if its payload is malformed.
-            let why = decode::<LoopCommand>(&s.payload().to_bytes())
-                .map(|c| c.reason)
-                .unwrap_or_else(|e| e);
+            let why = m.map(|c| c.reason).unwrap_or_else(|e| e);
             eprintln!("control-loop: EMERGENCY STOP ({why})");
             sh.estop.store(true, Release)
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+        },
+    )
+    .await?;
     let queryable = session
         .declare_queryable(keys::controller(&unit))
         .await

@@ -140,25 +140,19 @@ async fn serve(
     let (tel_tx, mut tel_rx) = mpsc::channel::<Telemetry>(4096);
 
     let t = tel_tx.clone();
-    let _samples = session
-        .declare_subscriber(keys::samples(&unit))
-        .callback(move |s| {
-            if let Ok(b) = decode::<SampleBatch>(&s.payload().to_bytes()) {
-                let _ = t.try_send(Telemetry::Batch(b));
-            }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+    let _samples = bws_bus::subscribe(&session, keys::samples(&unit), move |m| {
+        if let Ok(b) = m {
+            let _ = t.try_send(Telemetry::Batch(b));
+        }
+    })
+    .await?;
     let t = tel_tx.clone();
-    let _stats = session
-        .declare_subscriber(keys::stats(&unit))
-        .callback(move |s| {
-            if let Ok(st) = decode::<LoopStats>(&s.payload().to_bytes()) {
-                let _ = t.try_send(Telemetry::Stats(st));
-            }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+    let _stats = bws_bus::subscribe(&session, keys::stats(&unit), move |m| {
+        if let Ok(st) = m {
+            let _ = t.try_send(Telemetry::Stats(st));
+        }
+    })
+    .await?;
     // Commands go straight from Zenoh's callback into the actor's queue (no task hop on the
     // way in: the setpoint they cause is what the patient feels); the reply is sent by a task.
     let t = tx.clone();

@@ -237,22 +237,23 @@ async fn serve(
         })
         .await
         .map_err(|e| anyhow!("{e}"))?;
-    let (r, c) = (rec.clone(), counters.clone());
-    let _stats = session
-        .declare_subscriber(keys::stats(&unit))
-        .callback(move |s| {
-            if let Ok(st) = decode::<LoopStats>(&s.payload().to_bytes()) {
+    let r = rec.clone();
+    let _stats = bws_bus::subscribe(
+        &session,
+        keys::stats(&unit),
+        move |m: Result<LoopStats, _>| {
+            if let Ok(st) = m {
                 log_stats(&r, &st);
-                let _ = &c;
             }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+        },
+    )
+    .await?;
     let (r, c) = (rec.clone(), counters.clone());
-    let _status = session
-        .declare_subscriber(keys::status(&unit))
-        .callback(move |s| {
-            if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
+    let _status = bws_bus::subscribe(
+        &session,
+        keys::status(&unit),
+        move |m: Result<Status, _>| {
+            if let Ok(st) = m {
                 let t = c.lock().map(|c| c.last_t_s).unwrap_or(0.0);
                 r.set_duration_secs("loop_time", t);
                 let _ = r.log("force/target", &rerun::Scalars::new([st.target_n]));
@@ -264,14 +265,15 @@ async fn serve(
                 );
                 let _ = r.log("force/limit_max_force", &rerun::Scalars::new([max_force_n]));
             }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+        },
+    )
+    .await?;
     let (r, c) = (rec.clone(), counters.clone());
-    let _events = session
-        .declare_subscriber(keys::events(&unit))
-        .callback(move |s| {
-            if let Ok(ev) = decode::<AuditEvent>(&s.payload().to_bytes()) {
+    let _events = bws_bus::subscribe(
+        &session,
+        keys::events(&unit),
+        move |m: Result<AuditEvent, _>| {
+            if let Ok(ev) = m {
                 let t = c.lock().map(|c| c.last_t_s).unwrap_or(0.0);
                 r.set_duration_secs("loop_time", t);
                 let level = if ev.kind == "fault" {
@@ -290,9 +292,9 @@ async fn serve(
                 );
                 let _ = r.log("events", &rerun::TextLog::new(text).with_level(level));
             }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+        },
+    )
+    .await?;
     println!(
         "{}",
         serde_json::json!({"event": "ready", "service": "viewer", "unit": unit, "recording": path, "pid": std::process::id()})

@@ -2,7 +2,8 @@
 //!
 //! Every service opens its session here so that mode, endpoints and scouting are set the same
 //! way everywhere: peer mode on loopback by default, multicast scouting off, listen and connect
-//! endpoints explicit (client mode goes through a zenohd router for multi-host deployments).
+//! endpoints explicit (client mode goes through a router for multi-host deployments), and
+//! [`subscribe`] turns samples into decoded messages.
 
 use bws_config::{Identity, ZenohConfig};
 use std::path::Path;
@@ -30,6 +31,36 @@ pub enum BusError {
     /// A certificate, key, password or access-control file is missing or invalid.
     #[error("zenoh security: {0}")]
     Security(String),
+    /// A subscriber could not be declared.
+    #[error("subscribing to {key}: {message}")]
+    Subscribe {
+        /// Key expression.
+        key: String,
+        /// Zenoh's message.
+        message: String,
+    },
+}
+
+/// Subscribes to `key`: every payload is decoded as `T` (JSON, protocol version checked) and
+/// handed to `f`, as the payload or the reason it was not one. The one place where the
+/// services turn Zenoh samples into messages.
+pub async fn subscribe<T, F>(
+    session: &zenoh::Session,
+    key: String,
+    f: F,
+) -> Result<zenoh::pubsub::Subscriber<()>, BusError>
+where
+    T: serde::de::DeserializeOwned + bws_messages::Versioned,
+    F: Fn(Result<T, String>) + Send + Sync + 'static,
+{
+    session
+        .declare_subscriber(key.clone())
+        .callback(move |s| f(bws_messages::decode::<T>(&s.payload().to_bytes())))
+        .await
+        .map_err(|e| BusError::Subscribe {
+            key,
+            message: e.to_string(),
+        })
 }
 
 /// The flags every service shares (zenoh's `CommonArgs` habit): they override the unit and the

@@ -340,6 +340,20 @@ pub struct ZenohConfig {
     pub identity: Option<Identity>,
 }
 
+/// `Ok` when `ok` holds, else the error naming `key`, its value and the rule it breaks.
+fn require(
+    ok: bool,
+    key: &str,
+    value: impl std::fmt::Display,
+    rule: &str,
+) -> Result<(), ConfigError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(invalid(key, value, rule))
+    }
+}
+
 /// Checks a Zenoh endpoint's form (`proto/host:port`).
 pub fn check_endpoint(key: &str, ep: &str) -> Result<(), ConfigError> {
     let ok = ep.split_once('/').is_some_and(|(proto, addr)| {
@@ -433,29 +447,26 @@ pub(crate) fn validate_limits(l: &RawLimits) -> Result<Limits, ConfigError> {
     }
     let lo = crate::fin("limits.min_plausible_n", l.min_plausible_n)?;
     let hi = pos("limits.max_plausible_n", l.max_plausible_n)?;
-    if lo >= hi {
-        return Err(invalid(
-            "limits.min_plausible_n",
-            lo,
-            "must be below limits.max_plausible_n",
-        ));
-    }
+    require(
+        lo < hi,
+        "limits.min_plausible_n",
+        lo,
+        "must be below limits.max_plausible_n",
+    )?;
     let fmax = pos("limits.max_force_n", l.max_force_n)?;
-    if fmax > hi {
-        return Err(invalid(
-            "limits.max_force_n",
-            fmax,
-            "must not exceed limits.max_plausible_n",
-        ));
-    }
+    require(
+        fmax <= hi,
+        "limits.max_force_n",
+        fmax,
+        "must not exceed limits.max_plausible_n",
+    )?;
     let smax = pos("limits.max_setpoint_n", l.max_setpoint_n)?;
-    if smax >= fmax {
-        return Err(invalid(
-            "limits.max_setpoint_n",
-            smax,
-            "must be below limits.max_force_n",
-        ));
-    }
+    require(
+        smax < fmax,
+        "limits.max_setpoint_n",
+        smax,
+        "must be below limits.max_force_n",
+    )?;
     Ok(Limits {
         max_command_v: v,
         max_force_n: fmax,
@@ -639,45 +650,40 @@ pub(crate) fn validate_supervisor(
     }
     let pre = pos("supervisor.pretension_n", s.pretension_n)?;
     let min_pre = pos("supervisor.min_pretension_n", s.min_pretension_n)?;
-    if min_pre > pre {
-        return Err(invalid(
-            "supervisor.min_pretension_n",
-            min_pre,
-            "must not exceed supervisor.pretension_n",
-        ));
-    }
-    if pre >= max_support {
-        return Err(invalid(
-            "supervisor.pretension_n",
-            pre,
-            "must be below supervisor.max_support_n",
-        ));
-    }
+    require(
+        min_pre <= pre,
+        "supervisor.min_pretension_n",
+        min_pre,
+        "must not exceed supervisor.pretension_n",
+    )?;
+    require(
+        pre < max_support,
+        "supervisor.pretension_n",
+        pre,
+        "must be below supervisor.max_support_n",
+    )?;
     let rate = pos("supervisor.default_rate_n_per_s", s.default_rate_n_per_s)?;
     let max_rate = pos("supervisor.max_rate_n_per_s", s.max_rate_n_per_s)?;
-    if rate > max_rate {
-        return Err(invalid(
-            "supervisor.default_rate_n_per_s",
-            rate,
-            "must not exceed supervisor.max_rate_n_per_s",
-        ));
-    }
+    require(
+        rate <= max_rate,
+        "supervisor.default_rate_n_per_s",
+        rate,
+        "must not exceed supervisor.max_rate_n_per_s",
+    )?;
     let band_min = nonneg("supervisor.force_band_min_n", s.force_band_min_n)?;
     let band_max = pos("supervisor.force_band_max_n", s.force_band_max_n)?;
-    if band_min >= band_max {
-        return Err(invalid(
-            "supervisor.force_band_min_n",
-            band_min,
-            "must be below supervisor.force_band_max_n",
-        ));
-    }
-    if band_max < max_support {
-        return Err(invalid(
-            "supervisor.force_band_max_n",
-            band_max,
-            "must be at least supervisor.max_support_n",
-        ));
-    }
+    require(
+        band_min < band_max,
+        "supervisor.force_band_min_n",
+        band_min,
+        "must be below supervisor.force_band_max_n",
+    )?;
+    require(
+        band_max >= max_support,
+        "supervisor.force_band_max_n",
+        band_max,
+        "must be at least supervisor.max_support_n",
+    )?;
     let hz = |key: &str, v: f64| -> Result<f64, ConfigError> {
         let v = pos(key, v)?;
         if v > 1000.0 {
