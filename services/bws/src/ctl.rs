@@ -216,9 +216,11 @@ async fn watch(client: &Client, seconds: Option<f64>, hz: f64, timeout: Duration
     let start = tokio::time::Instant::now();
     let mut every = tokio::time::interval(Duration::from_secs_f64(1.0 / hz));
     let mut printed = 0u64;
+    // Made once: a `ctrl_c()` made anew each turn misses a signal between two turns.
+    let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     loop {
         tokio::select! {
-            _ = tokio::signal::ctrl_c() => break,
+            _ = int.recv() => break,
             _ = every.tick() => {}
         }
         let elapsed = start.elapsed().as_secs_f64();

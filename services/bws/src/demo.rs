@@ -341,7 +341,11 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &DemoArgs)
     if outcome.is_err() {
         // Whatever went wrong, lower the patient before the services stop.
         let wait = Duration::from_secs_f64(cfg.supervisor.max_support_n / a.ramp_n_per_s + 10.0);
-        let _ = launch::unload(&client, wait).await;
+        if let Ok(mut int) =
+            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())
+        {
+            let _ = launch::unload(&client, wait, &mut int).await;
+        }
     }
     drop((_samples, _stats, _status));
     let _ = client.session().close().await;

@@ -443,8 +443,12 @@ pub async fn bring_up(
 }
 
 /// Unloads a running session before the services stop (the patient is lowered to the
-/// pretension, not dropped). A second Ctrl-C skips the wait.
-pub async fn unload(client: &Client, max_wait: Duration) -> Result<()> {
+/// pretension, not dropped). A signal on `interrupt` (a second Ctrl-C) skips the wait.
+pub async fn unload(
+    client: &Client,
+    max_wait: Duration,
+    interrupt: &mut tokio::signal::unix::Signal,
+) -> Result<()> {
     let st = client
         .send(serde_json::json!({"command": "status"}))
         .await?
@@ -476,7 +480,7 @@ pub async fn unload(client: &Client, max_wait: Duration) -> Result<()> {
     let deadline = Instant::now() + max_wait;
     loop {
         tokio::select! {
-            _ = tokio::signal::ctrl_c() => {
+            _ = interrupt.recv() => {
                 eprintln!("bws: not waiting for the unloading");
                 return Ok(());
             }
@@ -515,11 +519,14 @@ pub async fn unload(client: &Client, max_wait: Duration) -> Result<()> {
 pub async fn up(cfg: bws_config::Config, config: Option<PathBuf>, a: &UpArgs) -> Result<i32> {
     let (mut stack, client) = bring_up(&cfg, config, a, "bws-up").await?;
     eprintln!("  Ctrl-C unloads the patient and stops everything");
+    // Signal streams made once: a `ctrl_c()` future made anew each turn of the loop misses a
+    // signal that arrives between two turns (a test's SIGINT was lost that way under load).
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     let mut poll = tokio::time::interval(Duration::from_millis(100));
     let failure = loop {
         tokio::select! {
-            _ = tokio::signal::ctrl_c() => break None,
+            _ = int.recv() => break None,
             _ = term.recv() => break None,
             _ = poll.tick() => {
                 if let Some(f) = stack.failed() {
@@ -534,7 +541,7 @@ pub async fn up(cfg: bws_config::Config, config: Option<PathBuf>, a: &UpArgs) ->
         let wait = Duration::from_secs_f64(
             cfg.supervisor.max_support_n / cfg.supervisor.default_rate_n_per_s + 10.0,
         );
-        if let Err(e) = unload(&client, wait).await {
+        if let Err(e) = unload(&client, wait, &mut int).await {
             eprintln!("bws up: could not unload: {e}");
         }
     }

@@ -217,7 +217,10 @@ async fn serve(
     // so the loop, which ignores anything not newer than the last, accepts them.
     let seed = (now_unix() * 1e6) as u64;
     let (mut sp_seq, mut hb_seq) = (seed, seed);
+    // Signal streams made once: a `ctrl_c()` future made anew each turn of the loop misses a
+    // signal that arrives between two turns.
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
 
     println!(
         "{}",
@@ -233,7 +236,7 @@ async fn serve(
         let mut publish_now = false;
         tokio::select! {
             biased;
-            _ = tokio::signal::ctrl_c() => break,
+            _ = int.recv() => break,
             _ = term.recv() => break,
             m = tel_rx.recv() => {
                 let t = now();
