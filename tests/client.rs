@@ -99,7 +99,7 @@ async fn ctl_runs_a_session_and_prints_every_reply() {
         "{}",
         r.stderr
     );
-    assert!(r.stderr.contains("max_support_n = 600 N"), "{}", r.stderr);
+    assert!(r.stderr.contains("max_support_n = 225 N"), "{}", r.stderr);
     let r = ctl_async(&sys, "nurse", &["ramp", "500N/s"]).await;
     assert_eq!(r.code, Some(1));
     assert!(r.stderr.contains("max_rate_n_per_s"), "{}", r.stderr);
@@ -320,7 +320,7 @@ async fn the_readme_python_example_runs_against_the_system() {
     );
     assert!(stdout.contains("set 30 %: accepted"), "{stdout}");
     assert!(
-        stdout.contains("set 900 N: rejected - support 900.0 N exceeds max_support_n = 600 N"),
+        stdout.contains("set 900 N: rejected - support 900.0 N exceeds max_support_n = 225 N"),
         "{stdout}"
     );
     assert!(stdout.contains("target 220.6 N"), "{stdout}");

@@ -9,6 +9,9 @@ use bws_system_tests::{free_port, unique_unit, Service};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+/// The epoch this test's stand-in supervisor stamps on its heartbeats and setpoints.
+const EPOCH: u64 = 4242;
+
 struct Rig {
     service: Service,
     session: zenoh::Session,
@@ -86,6 +89,7 @@ impl Rig {
                     &key,
                     encode(&Heartbeat {
                         version: PROTOCOL_VERSION,
+                        epoch: EPOCH,
                         seq,
                     }),
                 )
@@ -105,6 +109,7 @@ impl Rig {
                 keys::setpoint(&self.unit),
                 encode(&Setpoint {
                     version: PROTOCOL_VERSION,
+                    epoch: EPOCH,
                     seq,
                     force_n,
                 }),

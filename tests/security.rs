@@ -3,7 +3,9 @@
 //! without credentials is refused; a process that is not the supervisor cannot move the
 //! setpoint or stop the motor; the viewer cannot publish or command; the whole demo works.
 
-use bws_messages::{encode, flags, keys, LoopCommand, SampleBatch, Setpoint, PROTOCOL_VERSION};
+use bws_messages::{
+    decode, encode, flags, keys, LoopCommand, SampleBatch, Setpoint, PROTOCOL_VERSION,
+};
 use bws_system_tests::{bws_in, demo, unique_unit, Service, TempDir, TestConfig};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -228,24 +230,44 @@ async fn only_the_right_roles_get_through() {
         r.stderr
     );
 
-    // Not the supervisor: a therapist's setpoint and estop never reach the loop.
-    let t0 = seen.lock().expect("l").last().map(|s| s.t_s).unwrap_or(0.0);
-    therapist
-        .put(
-            keys::setpoint(&cfg.unit),
-            encode(&Setpoint {
-                version: PROTOCOL_VERSION,
-                seq: u64::MAX - 1,
-                force_n: 300.0,
-            }),
-        )
+    // Not the supervisor: a therapist's setpoints and estop never reach the loop. The
+    // setpoints carry the supervisor's own epoch (the loop's statistics name it) and sequence
+    // numbers spread so that one of them falls inside the loop's window: if the router let them
+    // through, the loop would apply it.
+    let epoch = Arc::new(Mutex::new(0u64));
+    let e2 = epoch.clone();
+    let _stats = therapist
+        .declare_subscriber(keys::stats(&cfg.unit))
+        .callback(move |s| {
+            if let Ok(st) = decode::<bws_messages::LoopStats>(&s.payload().to_bytes()) {
+                *e2.lock().expect("l") = st.epoch;
+            }
+        })
         .await
-        .expect("put");
+        .expect("stats");
+    wait_for("the loop's epoch", 20, || *epoch.lock().expect("l") != 0).await;
+    let epoch = *epoch.lock().expect("l");
+    let t0 = seen.lock().expect("l").last().map(|s| s.t_s).unwrap_or(0.0);
+    for k in 1..=200u64 {
+        therapist
+            .put(
+                keys::setpoint(&cfg.unit),
+                encode(&Setpoint {
+                    version: PROTOCOL_VERSION,
+                    epoch,
+                    seq: k * (bws_messages::MAX_SEQ_STEP / 2),
+                    force_n: 150.0,
+                }),
+            )
+            .await
+            .expect("put");
+    }
     therapist
         .put(
             keys::loop_estop(&cfg.unit),
             encode(&LoopCommand {
                 version: PROTOCOL_VERSION,
+                epoch,
                 reason: "not the supervisor".into(),
             }),
         )
@@ -258,6 +280,7 @@ async fn only_the_right_roles_get_through() {
             keys::loop_estop(&cfg.unit),
             encode(&LoopCommand {
                 version: PROTOCOL_VERSION,
+                epoch,
                 reason: "viewer".into(),
             }),
         )

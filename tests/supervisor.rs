@@ -25,7 +25,7 @@ async fn a_session_tracks_the_target_and_out_of_limit_commands_change_nothing() 
     assert!(!r.accepted);
     assert_eq!(r.reason.as_deref(), Some("limit_exceeded"));
     assert!(
-        r.message.contains("exceeds max_support_n = 600 N"),
+        r.message.contains("exceeds max_support_n = 225 N"),
         "{}",
         r.message
     );
@@ -282,12 +282,17 @@ async fn ten_thousand_hostile_commands_are_all_refused_and_it_keeps_answering() 
         r.status.target_n, 20.0,
         "no hostile command changed the target"
     );
+    // The loop held at 0 V until the supervisor's first setpoint (its reference then shows
+    // the measured force, about 0 N), and from that setpoint on the reference never moved.
+    let s = sys.samples.lock().expect("l");
+    let commanded: Vec<_> = s
+        .iter()
+        .filter(|x| x.flags & flags::AWAITING_SETPOINT == 0)
+        .collect();
+    let first = commanded.first().expect("commanded samples").reference_n;
+    assert!(first.abs() < 0.5, "adopted {first} N");
     assert!(
-        sys.samples
-            .lock()
-            .expect("l")
-            .iter()
-            .all(|s| s.reference_n == 0.0),
+        commanded.iter().all(|x| x.reference_n == first),
         "the loop's setpoint never moved"
     );
 }

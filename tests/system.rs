@@ -25,6 +25,10 @@ pub struct System {
     pub audit: std::path::PathBuf,
     /// The supervisor's arguments (for restarts).
     pub sup_args: Vec<String>,
+    /// The control loop's arguments (for restarts).
+    pub loop_args: Vec<String>,
+    /// The supervisor's session epoch (from its ready line).
+    pub epoch: u64,
     /// The control loop's and the supervisor's endpoints.
     pub endpoints: Vec<String>,
     _dir: TempDir,
@@ -48,20 +52,60 @@ pub async fn client_session(endpoints: Vec<String>) -> zenoh::Session {
 
 /// Starts both services and waits until the supervisor sees loop telemetry.
 pub async fn system() -> System {
+    system_with(&[]).await
+}
+
+/// The configuration of a two-service rig: the built-in defaults with `edits` (each
+/// `(text, replacement)` must match once), the overrun monitor set for a loaded test machine
+/// and a longer emergency-stop confirmation window.
+pub fn rig_config(dir: &std::path::Path, edits: &[(&str, &str)]) -> std::path::PathBuf {
+    let mut text = bws_config::DEFAULT_TOML.to_string();
+    let fixed = [
+        // Parallel tests run up to ten debug-built processes on two cores without a PREEMPT_RT
+        // kernel: the loop overruns in bursts the overrun monitor would trip on (the machine,
+        // not the software; the monitor has unit tests of its own).
+        ("max_overruns_per_s = 50", "max_overruns_per_s = 500"),
+        // Sample batches take longer through a loaded machine; the window is tested as such.
+        ("estop_confirm_ms = 250", "estop_confirm_ms = 1000"),
+    ];
+    for (from, to) in fixed.iter().chain(edits.iter()) {
+        assert!(text.contains(from), "default.toml no longer has {from}");
+        text = text.replacen(from, to, 1);
+    }
+    let path = dir.join("rig.toml");
+    std::fs::write(&path, text).expect("write config");
+    bws_config::load_file(&path).expect("the test configuration is valid");
+    path
+}
+
+/// Starts both services with the configuration edits of [`rig_config`] and waits until the
+/// supervisor sees loop telemetry.
+pub async fn system_with(edits: &[(&str, &str)]) -> System {
     let unit = unique_unit("sup");
     let dir = TempDir::new(&unit);
     let audit = dir.0.join("audit.jsonl");
+    let conf = rig_config(&dir.0, edits).display().to_string();
     let (pl, ps) = (free_port(), free_port());
     let (el, es) = (format!("tcp/127.0.0.1:{pl}"), format!("tcp/127.0.0.1:{ps}"));
     // The loop asks for real-time scheduling as in service: without it, a debug build sharing
     // two cores with several parallel rigs overruns enough to trip the supervisor's monitor.
-    let la: Vec<String> = vec!["--unit".into(), unit.clone(), "--listen".into(), el.clone()];
+    let la: Vec<String> = vec![
+        "--config".into(),
+        conf.clone(),
+        "--unit".into(),
+        unit.clone(),
+        "--listen".into(),
+        el.clone(),
+    ];
+    let loop_args = la.clone();
     let loop_ = tokio::task::spawn_blocking(move || {
         Service::start("bws-control-loop", &la, Duration::from_secs(60))
     })
     .await
     .expect("loop");
     let sa: Vec<String> = vec![
+        "--config".into(),
+        conf,
         "--unit".into(),
         unit.clone(),
         "--listen".into(),
@@ -77,6 +121,9 @@ pub async fn system() -> System {
     })
     .await
     .expect("sup");
+    let epoch = sup.ready["epoch"]
+        .as_u64()
+        .expect("epoch in the ready line");
     let endpoints = vec![el, es];
     let session = client_session(endpoints.clone()).await;
     let samples = Arc::new(Mutex::new(Vec::new()));
@@ -110,6 +157,8 @@ pub async fn system() -> System {
         status,
         audit,
         sup_args,
+        loop_args,
+        epoch,
         endpoints,
         _dir: dir,
         _subs: vec![a, b],
@@ -135,6 +184,36 @@ impl System {
         })
         .await
         .expect("sup");
+        self.epoch = self.sup.ready["epoch"].as_u64().expect("epoch");
+    }
+
+    /// Starts a new control loop with the same arguments (the old one must be gone).
+    pub async fn restart_loop(&mut self) {
+        let la = self.loop_args.clone();
+        self.loop_ = tokio::task::spawn_blocking(move || {
+            Service::start("bws-control-loop", &la, Duration::from_secs(60))
+        })
+        .await
+        .expect("loop");
+    }
+
+    /// Number of samples received so far (an index for [`System::samples_since`]).
+    pub fn sample_count(&self) -> usize {
+        self.samples.lock().expect("l").len()
+    }
+
+    /// The samples received after index `from`.
+    pub fn samples_since(&self, from: usize) -> Vec<bws_messages::Sample> {
+        let s = self.samples.lock().expect("l");
+        s[from.min(s.len())..].to_vec()
+    }
+
+    /// Waits for `n` more samples after index `from`.
+    pub async fn wait_samples(&self, from: usize, n: usize) {
+        self.wait(&format!("{n} samples"), Duration::from_secs(30), |s| {
+            s.sample_count() >= from + n
+        })
+        .await;
     }
 
     /// See the tests.

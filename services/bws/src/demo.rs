@@ -43,8 +43,9 @@ pub struct DemoArgs {
     /// Sine phase (0.5 Hz), s.
     #[arg(long, default_value_t = 10.0)]
     pub sine_s: f64,
-    /// Sine amplitude, N.
-    #[arg(long, default_value_t = 20.0)]
+    /// Sine amplitude, N (30 % of 75 kg is 220.6 N: +4 N stays under the default
+    /// supervisor.max_support_n = 225 N, which the paper's 230 N sensor range sets).
+    #[arg(long, default_value_t = 4.0)]
     pub sine_amplitude_n: f64,
     /// Chirp phase (0-2 Hz), s.
     #[arg(long, default_value_t = 10.0)]

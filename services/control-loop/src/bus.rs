@@ -6,13 +6,13 @@
 //! are counted as ignored and logged, never applied.
 
 use crate::engine::{ControllerKind, SwapRefusal};
-use crate::runner::{state_from_u8, Shared, Swap};
-use crate::sim_sea::PatientSwitch;
+use crate::runner::{state_from_u8, Inbound, Shared, Swap};
+use crate::sim_sea::{FaultSpec, SimInputs};
 use anyhow::{anyhow, Result};
 use bws_config::{Config, PatientMode};
 use bws_messages::{
     decode, encode, keys, ControllerReply, ControllerRequest, Heartbeat, LoopCommand, LoopStats,
-    PatientCommand, SampleBatch, Setpoint, PROTOCOL_VERSION,
+    PatientCommand, SampleBatch, Setpoint, SimFault, PROTOCOL_VERSION,
 };
 use std::sync::atomic::Ordering::*;
 use std::sync::Arc;
@@ -124,6 +124,8 @@ pub fn stats(shared: &Shared, cfg: &Config) -> LoopStats {
         } else {
             "twodof".into()
         },
+        epoch: shared.epoch.load(Relaxed),
+        foreign_messages: shared.foreign.load(Relaxed),
     }
 }
 
@@ -133,7 +135,7 @@ pub async fn serve(
     session: zenoh::Session,
     cfg: Arc<Config>,
     shared: Arc<Shared>,
-    patient: Arc<PatientSwitch>,
+    sim: Arc<SimInputs>,
     mut loop_done: tokio::sync::oneshot::Receiver<()>,
     ready: tokio::sync::oneshot::Sender<()>,
 ) -> Result<()> {
@@ -152,11 +154,7 @@ pub async fn serve(
         &session,
         keys::setpoint(&unit),
         move |m: Result<Setpoint, _>| match m {
-            Ok(sp) => {
-                if sh.setpoints.push(sp).is_err() {
-                    sh.setpoints_overflow.fetch_add(1, Relaxed);
-                }
-            }
+            Ok(sp) => sh.deliver(Inbound::Setpoint(sp)),
             Err(e) => {
                 sh.setpoints_overflow.fetch_add(1, Relaxed);
                 eprintln!("control-loop: ignored setpoint: {e}");
@@ -169,12 +167,13 @@ pub async fn serve(
         &session,
         keys::heartbeat(&unit),
         move |m: Result<Heartbeat, _>| {
-            if m.is_ok() {
-                sh.heartbeat();
+            if let Ok(hb) = m {
+                sh.deliver(Inbound::Heartbeat(hb.epoch));
             }
         },
     )
     .await?;
+    let patient = sim.clone();
     let _patient_sub = bws_bus::subscribe(
         &session,
         keys::patient(&unit),
@@ -186,14 +185,33 @@ pub async fn serve(
         },
     )
     .await?;
+    let _fault_sub = bws_bus::subscribe(
+        &session,
+        keys::sim_fault(&unit),
+        move |m: Result<SimFault, _>| match m.and_then(|f| FaultSpec::from_message(&f)) {
+            Ok(f) => match sim.inject(f) {
+                Ok(()) => eprintln!(
+                    "control-loop: simulated fault injected: {:?} magnitude {} after {} s for {} s",
+                    f.kind, f.magnitude, f.delay_s, f.duration_s
+                ),
+                Err(_) => eprintln!("control-loop: simulated fault dropped: 16 already queued"),
+            },
+            Err(e) => eprintln!("control-loop: ignored simulated fault: {e}"),
+        },
+    )
+    .await?;
     let sh = shared.clone();
     let _reset_sub = bws_bus::subscribe(
         &session,
         keys::loop_reset(&unit),
         move |m: Result<LoopCommand, _>| match m {
             Ok(c) => {
-                eprintln!("control-loop: fault reset ({})", c.reason);
-                sh.reset.store(true, Release)
+                // Applied only if the epoch is the followed supervisor's (the thread checks).
+                eprintln!(
+                    "control-loop: fault reset from epoch {} ({})",
+                    c.epoch, c.reason
+                );
+                sh.deliver(Inbound::Reset(c.epoch))
             }
             Err(e) => eprintln!("control-loop: ignored reset: {e}"),
         },

@@ -1,38 +1,81 @@
 //! One control period, without timing or I/O: what the real-time thread runs each tick.
 //!
-//! The engine owns the hardware, the active controller and its state, the setpoint filter and
-//! the hard limits. It is driven by [`crate::runner`] in real time and by the offline reports
-//! (walking disturbance) as fast as the CPU goes; unit tests drive it sample by sample.
+//! The engine owns the hardware, the active controller and its state, the setpoint filter, the
+//! fault detectors and the hard limits. It is driven by [`crate::runner`] in real time and by
+//! the offline reports (walking disturbance) as fast as the CPU goes; unit tests drive it
+//! sample by sample.
 //!
-//! Hard limits are the last line of defence, whatever the supervisor says:
-//! - the command never exceeds `limits.max_command_v` (and the servo's ±10 V);
-//! - a non-finite or implausible force reading, or a hardware fault, stops the motor (0 V, the
-//!   winch holds the cable) in the same sample and latches `SENSOR_FAULT`/`HARDWARE_FAULT`;
-//! - a force above `limits.max_force_n` stops the motor and latches `FORCE_LIMIT`;
-//! - setpoints above `limits.max_setpoint_n`, negative or non-finite are ignored and counted.
+//! The safe reaction is always to hold the cable: 0 V on the velocity-controlled motor, so the
+//! winch keeps whatever the cable carries. Never to drop to zero force, never to step it.
+//! - Until the first accepted setpoint the loop holds (0 V, [`LoopState::AwaitingSetpoint`]),
+//!   and reports the measured force as its reference: a loop that starts or restarts while a
+//!   patient hangs in the harness does not pay the cable out.
+//! - The reference the controller tracks moves toward the accepted setpoint at most at
+//!   `limits.max_setpoint_rate_n_per_s`: any jump becomes a ramp.
+//! - Takeover (first setpoint, fault reset, controller swap) is bumpless: the reference is
+//!   seeded with the measured force and the controller state set to its equilibrium there
+//!   (`u = 0` with `r = y`, [`DiscreteController::equilibrium`]).
+//! - Setpoints and resets are followed from one supervisor epoch at a time (see
+//!   `bws_messages`); the epoch changes only through a heartbeat after the followed
+//!   supervisor's heartbeats stopped. An emergency stop is honoured from anyone.
+//! - Detectors, each latching a flag and commanding 0 V in the sample that detects it:
+//!   non-finite or implausible reading (`SENSOR_FAULT`), reading at the sensor's end of range
+//!   (`SENSOR_SATURATED`), force above `limits.max_force_n` (`FORCE_LIMIT`), a reading that
+//!   moves faster than the spring can (`SENSOR_RATE`; a drop to nothing that fast is a broken
+//!   cable, `CABLE_SLACK`), an unchanged reading while the motor model says the cable moved
+//!   (`SENSOR_STUCK`), a measured force that leaves the motor model's prediction
+//!   (`MODEL_RESIDUAL`: offset drift, or a harness that moved beyond a body's motion), force
+//!   near zero while the motor winds in (`CABLE_SLACK`), and the drive's own fault
+//!   (`HARDWARE_FAULT`). Setpoints above `limits.max_setpoint_n`, negative or non-finite are
+//!   ignored and counted.
 //!
 //! Latched faults stay until [`LoopEngine::reset_faults`]. If the supervisor's heartbeat is
 //! older than the timeout the loop keeps tracking the last accepted setpoint (it does not drop
 //! the patient) and raises `SUPERVISOR_LOST`.
 
 use crate::hardware::Hardware;
-use bws_config::Limits;
-use bws_control::{ControllerState, DiscreteController};
-use bws_messages::{flags, LoopState, Sample, Setpoint};
+use bws_config::{Config, Limits};
+use bws_control::{ControlError, ControllerState, DiscreteController, MotorModel};
+use bws_messages::{flags, LoopState, Sample, Setpoint, MAX_SEQ_STEP};
+
+/// A reading at or above this share of the sensor's range is at its end stop.
+pub const SATURATION_SHARE: f64 = 0.999;
 
 /// Fixed settings of the engine.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EngineConfig {
     /// Control period, s.
     pub dt_s: f64,
-    /// Hard limits.
+    /// Hard limits and detector thresholds.
     pub limits: Limits,
     /// Supervisor heartbeat timeout, s.
     pub heartbeat_timeout_s: f64,
     /// "Unloaded" threshold for controller changes, N.
     pub unloaded_threshold_n: f64,
-    /// Setpoint before the first accepted one, N.
-    pub initial_setpoint_n: f64,
+    /// Spring stiffness `K_s`, N/m: force per metre of cable.
+    pub spring_n_per_m: f64,
+    /// The motor-angle model of the model-based detectors, at rest.
+    pub motor: MotorModel,
+}
+
+impl EngineConfig {
+    /// The engine settings of a configuration (the one place they are built).
+    pub fn from_config(cfg: &Config) -> Result<Self, ControlError> {
+        let dt_s = cfg.loop_.dt_s();
+        Ok(EngineConfig {
+            dt_s,
+            limits: cfg.limits,
+            heartbeat_timeout_s: cfg.loop_.heartbeat_timeout_s,
+            unloaded_threshold_n: cfg.loop_.unloaded_threshold_n,
+            spring_n_per_m: cfg.plant.spring_n_per_m,
+            motor: MotorModel::new(&cfg.plant, dt_s)?,
+        })
+    }
+
+    /// The force at the sensor's end of range, N.
+    pub fn sensor_max_n(&self) -> f64 {
+        self.limits.sensor_range_m * self.spring_n_per_m
+    }
 }
 
 /// Which controller runs.
@@ -54,6 +97,16 @@ impl ControllerKind {
     }
 }
 
+impl From<bws_config::ControllerKind> for ControllerKind {
+    fn from(k: bws_config::ControllerKind) -> Self {
+        if k == bws_config::ControllerKind::Pid {
+            ControllerKind::Pid
+        } else {
+            ControllerKind::TwoDof
+        }
+    }
+}
+
 /// Why a controller change was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SwapRefusal {
@@ -70,21 +123,38 @@ pub struct LoopEngine<H: Hardware> {
     kind: ControllerKind,
     st: ControllerState,
     cfg: EngineConfig,
-    setpoint_n: f64,
+    /// The last accepted setpoint, N.
+    target_n: f64,
+    /// The slew-limited reference the controller tracks, N.
+    reference_n: f64,
+    awaiting: bool,
+    epoch: Option<u64>,
+    last_heartbeat_s: Option<f64>,
     last_seq: Option<u64>,
     /// Setpoints applied.
     pub accepted: u64,
-    /// Setpoints ignored (stale, duplicate, out of order, out of limits).
+    /// Setpoints ignored (stale, duplicate, out of order, out of limits, foreign).
     pub ignored: u64,
+    /// Setpoints, heartbeats and resets of an epoch the loop does not follow.
+    pub foreign: u64,
     latched: u32,
     pending: u32,
     seq: u64,
     last_force_n: f64,
+    prev_reading_n: Option<f64>,
     state: LoopState,
+    motor: MotorModel,
+    last_command_v: f64,
+    /// Cable position (model) when the reading last changed, m.
+    stuck_anchor_m: f64,
+    /// Baseline of the model residual, N.
+    residual_base_n: f64,
+    /// How long the slack condition has held, s.
+    slack_s: f64,
 }
 
 impl<H: Hardware> LoopEngine<H> {
-    /// An engine running `ctl` on `hw`.
+    /// An engine running `ctl` on `hw`; it holds (0 V) until its first accepted setpoint.
     pub fn new(hw: H, ctl: DiscreteController, kind: ControllerKind, cfg: EngineConfig) -> Self {
         LoopEngine {
             hw,
@@ -92,15 +162,26 @@ impl<H: Hardware> LoopEngine<H> {
             kind,
             st: ControllerState::default(),
             cfg,
-            setpoint_n: cfg.initial_setpoint_n,
+            target_n: 0.0,
+            reference_n: 0.0,
+            awaiting: true,
+            epoch: None,
+            last_heartbeat_s: None,
             last_seq: None,
             accepted: 0,
             ignored: 0,
+            foreign: 0,
             latched: 0,
             pending: 0,
             seq: 0,
             last_force_n: 0.0,
-            state: LoopState::Tracking,
+            prev_reading_n: None,
+            state: LoopState::AwaitingSetpoint,
+            motor: cfg.motor,
+            last_command_v: 0.0,
+            stuck_anchor_m: 0.0,
+            residual_base_n: 0.0,
+            slack_s: 0.0,
         }
     }
 
@@ -109,9 +190,14 @@ impl<H: Hardware> LoopEngine<H> {
         &self.hw
     }
 
-    /// Current setpoint, N.
+    /// The reference the controller tracks now (slew-limited), N.
     pub fn setpoint_n(&self) -> f64 {
-        self.setpoint_n
+        self.reference_n
+    }
+
+    /// The last accepted setpoint, N.
+    pub fn target_n(&self) -> f64 {
+        self.target_n
     }
 
     /// Active controller.
@@ -129,9 +215,50 @@ impl<H: Hardware> LoopEngine<H> {
         self.latched
     }
 
+    /// The supervisor epoch followed, if any.
+    pub fn epoch(&self) -> Option<u64> {
+        self.epoch
+    }
+
+    fn supervisor_lost(&self, t_s: f64) -> bool {
+        self.last_heartbeat_s
+            .is_none_or(|h| t_s - h > self.cfg.heartbeat_timeout_s)
+    }
+
+    /// A supervisor heartbeat of `epoch` at loop time `t_s`. A heartbeat of another epoch
+    /// takes the loop over only when the followed epoch's heartbeats have stopped; returns
+    /// whether it was followed.
+    pub fn offer_heartbeat(&mut self, epoch: u64, t_s: f64) -> bool {
+        if epoch == 0 {
+            self.foreign += 1;
+            return false;
+        }
+        match self.epoch {
+            Some(e) if e == epoch => {}
+            Some(_) if !self.supervisor_lost(t_s) => {
+                self.foreign += 1;
+                return false;
+            }
+            _ => {
+                // No supervisor yet, or the followed one is silent: this one takes over.
+                self.epoch = Some(epoch);
+                self.last_seq = None;
+            }
+        }
+        self.last_heartbeat_s = Some(t_s);
+        true
+    }
+
     /// Offers a setpoint; returns whether it was applied.
     pub fn offer_setpoint(&mut self, sp: Setpoint) -> bool {
-        let fresh = self.last_seq.is_none_or(|l| sp.seq > l);
+        if self.epoch != Some(sp.epoch) {
+            self.foreign += 1;
+            self.ignored += 1;
+            return false;
+        }
+        let fresh = self
+            .last_seq
+            .is_none_or(|l| sp.seq > l && sp.seq - l <= MAX_SEQ_STEP);
         let in_limits = sp.force_n.is_finite()
             && sp.force_n >= 0.0
             && sp.force_n <= self.cfg.limits.max_setpoint_n;
@@ -139,26 +266,41 @@ impl<H: Hardware> LoopEngine<H> {
             self.ignored += 1;
             return false;
         }
+        // The sequence number is consumed either way: a later setpoint must be newer.
+        self.last_seq = Some(sp.seq);
         if !in_limits {
             self.ignored += 1;
             self.pending |= flags::SETPOINT_REJECTED;
-            // The sequence number is consumed: a later valid setpoint must still be newer.
-            self.last_seq = Some(sp.seq);
             return false;
         }
-        self.last_seq = Some(sp.seq);
-        self.setpoint_n = sp.force_n;
+        if self.awaiting {
+            self.awaiting = false;
+            self.take_over_here();
+        }
+        self.target_n = sp.force_n;
         self.accepted += 1;
         true
     }
 
+    /// Bumpless takeover at the measured force: reference there, controller at equilibrium,
+    /// detectors re-anchored.
+    fn take_over_here(&mut self) {
+        let f = self.last_force_n;
+        self.reference_n = f;
+        self.st = self.ctl.equilibrium(f, f);
+        self.residual_base_n = self.residual_n(f);
+        self.stuck_anchor_m = self.motor.cable_m();
+        self.slack_s = 0.0;
+    }
+
     /// True when the unit carries no load (controller changes allowed).
     pub fn unloaded(&self) -> bool {
-        self.setpoint_n <= self.cfg.unloaded_threshold_n
+        self.target_n.max(self.reference_n) <= self.cfg.unloaded_threshold_n
             && self.last_force_n <= self.cfg.unloaded_threshold_n
     }
 
-    /// Replaces the controller if the unit is unloaded.
+    /// Replaces the controller if the unit is unloaded; the new one starts at its
+    /// equilibrium at the measured force.
     pub fn try_swap_controller(
         &mut self,
         ctl: DiscreteController,
@@ -172,7 +314,7 @@ impl<H: Hardware> LoopEngine<H> {
         }
         self.ctl = ctl;
         self.kind = kind;
-        self.st = ControllerState::default();
+        self.st = self.ctl.equilibrium(self.reference_n, self.last_force_n);
         Ok(())
     }
 
@@ -181,48 +323,124 @@ impl<H: Hardware> LoopEngine<H> {
         self.latched |= flags::ESTOP;
     }
 
-    /// Clears latched faults; the controller restarts from rest.
-    pub fn reset_faults(&mut self) {
+    /// Clears latched faults if `epoch` is the followed supervisor's; the loop resumes
+    /// bumplessly from the measured force (reference and setpoint re-seeded there). Returns
+    /// whether it was applied.
+    pub fn reset_faults(&mut self, epoch: u64) -> bool {
+        if self.epoch != Some(epoch) {
+            self.foreign += 1;
+            return false;
+        }
         self.latched = 0;
-        self.st = ControllerState::default();
+        if !self.awaiting {
+            self.take_over_here();
+            self.target_n = self.last_force_n;
+        }
+        true
     }
 
-    /// One period at loop time `t_s`. `heartbeat_age_s` is the time since the last supervisor
-    /// heartbeat (`None`: never heard); `stopping` commands 0 V and marks the sample final.
-    pub fn tick(&mut self, t_s: f64, heartbeat_age_s: Option<f64>, stopping: bool) -> Sample {
-        let reading = self.hw.read(t_s);
+    /// `K_s` times the cable the motor model has wound in, minus the measured force: `K_s`
+    /// times the harness' own displacement, N.
+    fn residual_n(&self, y: f64) -> f64 {
+        self.cfg.spring_n_per_m * self.motor.cable_m() - y
+    }
+
+    /// Runs the detectors on reading `y` (finite) and returns the flags they raise.
+    fn detect(&mut self, y: f64, active: bool) -> u32 {
         let lim = &self.cfg.limits;
+        let dt = self.cfg.dt_s;
+        let mut f = 0;
+        if y < lim.min_plausible_n || y > lim.max_plausible_n {
+            f |= flags::SENSOR_FAULT;
+        } else if y >= SATURATION_SHARE * self.cfg.sensor_max_n() {
+            f |= flags::SENSOR_SATURATED;
+        } else if y > lim.max_force_n {
+            f |= flags::FORCE_LIMIT;
+        }
+        match self.prev_reading_n {
+            Some(p) if (y - p).abs() > lim.max_force_rate_n_per_s * dt => {
+                // Faster than the spring can move: a glitch, or a cable that broke.
+                f |= if y < lim.slack_force_n {
+                    flags::CABLE_SLACK
+                } else {
+                    flags::SENSOR_RATE
+                };
+            }
+            Some(p) if p == y && y >= lim.slack_force_n => {
+                let moved_n =
+                    self.cfg.spring_n_per_m * (self.motor.cable_m() - self.stuck_anchor_m).abs();
+                if active && moved_n > lim.stuck_force_n {
+                    f |= flags::SENSOR_STUCK;
+                }
+            }
+            _ => self.stuck_anchor_m = self.motor.cable_m(),
+        }
+        // The model relates force and cable only while the cable is taut; below the slack
+        // threshold the slack detector watches and the residual's baseline follows.
+        let res = self.residual_n(y);
+        if active && y >= lim.slack_force_n {
+            self.residual_base_n += (res - self.residual_base_n) * (dt / lim.residual_window_s);
+            if (res - self.residual_base_n).abs() > lim.max_residual_n {
+                f |= flags::MODEL_RESIDUAL;
+            }
+        } else {
+            self.residual_base_n = res;
+        }
+        if active {
+            let slack = y < lim.slack_force_n
+                && self.reference_n > 2.0 * lim.slack_force_n
+                && self.last_command_v > 0.0;
+            self.slack_s = if slack { self.slack_s + dt } else { 0.0 };
+            if self.slack_s >= lim.slack_time_s {
+                f |= flags::CABLE_SLACK;
+            }
+        } else {
+            self.slack_s = 0.0;
+        }
+        f
+    }
+
+    /// One period at loop time `t_s`; `stopping` commands 0 V and marks the sample final.
+    pub fn tick(&mut self, t_s: f64, stopping: bool) -> Sample {
+        let reading = self.hw.read(t_s);
+        // The model follows the command that was held over the period just ended.
+        self.motor.step(self.last_command_v);
         let mut fl = std::mem::take(&mut self.pending);
-        let plausible = reading.force_n.is_finite()
-            && reading.force_n >= lim.min_plausible_n
-            && reading.force_n <= lim.max_plausible_n;
-        if !plausible {
+        let active = !self.awaiting && self.latched == 0 && !stopping;
+        if reading.force_n.is_finite() {
+            self.latched |= self.detect(reading.force_n, active);
+            self.prev_reading_n = Some(reading.force_n);
+            self.last_force_n = reading.force_n;
+        } else {
             self.latched |= flags::SENSOR_FAULT;
-        } else if reading.force_n > lim.max_force_n {
-            self.latched |= flags::FORCE_LIMIT;
+            self.prev_reading_n = None;
         }
         if reading.fault {
             self.latched |= flags::HARDWARE_FAULT;
         }
-        if heartbeat_age_s.is_none_or(|a| a > self.cfg.heartbeat_timeout_s) {
+        if self.supervisor_lost(t_s) {
             fl |= flags::SUPERVISOR_LOST;
         }
-        let force = if reading.force_n.is_finite() {
-            reading.force_n
+        let force = self.last_force_n;
+        if self.awaiting {
+            // Nothing to track yet: the reference shows what the cable carries.
+            self.reference_n = force;
+            self.target_n = force;
+            fl |= flags::AWAITING_SETPOINT;
         } else {
-            0.0
-        };
-        self.last_force_n = force;
+            let step = self.cfg.limits.max_setpoint_rate_n_per_s * self.cfg.dt_s;
+            self.reference_n += (self.target_n - self.reference_n).clamp(-step, step);
+        }
         let (command, state) = if stopping {
             fl |= flags::SHUTDOWN;
             (0.0, LoopState::Shutdown)
         } else if self.latched != 0 {
             (0.0, LoopState::MotorStopped)
+        } else if self.awaiting {
+            (0.0, LoopState::AwaitingSetpoint)
         } else {
-            let out = self
-                .ctl
-                .step(&mut self.st, self.setpoint_n, reading.force_n);
-            let max = lim.max_command_v;
+            let out = self.ctl.step(&mut self.st, self.reference_n, force);
+            let max = self.cfg.limits.max_command_v;
             let u = if out.u.is_finite() {
                 out.u.clamp(-max, max)
             } else {
@@ -239,14 +457,15 @@ impl<H: Hardware> LoopEngine<H> {
             (u, state)
         };
         self.hw.write(command);
+        self.last_command_v = command;
         self.state = state;
         let s = Sample {
             seq: self.seq,
             t_s,
-            reference_n: self.setpoint_n,
+            reference_n: self.reference_n,
             force_n: force,
             command_v: command,
-            error_n: self.setpoint_n - force,
+            error_n: self.reference_n - force,
             state,
             flags: fl | self.latched,
         };
@@ -261,22 +480,25 @@ mod tests {
     use crate::hardware::Reading;
     use bws_control::{design, Discretization, SeaParams, Weights};
     use bws_messages::PROTOCOL_VERSION;
+    use std::sync::Arc;
+
+    const EPOCH: u64 = 77;
+    const DT: f64 = 1e-3;
 
     /// Hardware that returns scripted readings and records commands.
     struct Script {
         readings: Vec<f64>,
         k: usize,
         commands: Vec<f64>,
+        fault_at: Option<usize>,
     }
 
     impl Hardware for Script {
         fn read(&mut self, _t: f64) -> Reading {
             let f = self.readings[self.k.min(self.readings.len() - 1)];
+            let fault = self.fault_at.is_some_and(|k| self.k >= k);
             self.k += 1;
-            Reading {
-                force_n: f,
-                fault: false,
-            }
+            Reading { force_n: f, fault }
         }
         fn write(&mut self, u: f64) {
             self.commands.push(u);
@@ -287,57 +509,77 @@ mod tests {
     }
 
     fn limits() -> Limits {
-        Limits {
-            max_command_v: 10.0,
-            max_force_n: 900.0,
-            min_plausible_n: -50.0,
-            max_plausible_n: 1500.0,
-            max_setpoint_n: 800.0,
-        }
+        bws_config::default_config().expect("defaults").limits
     }
 
     fn controller() -> DiscreteController {
         let plant = SeaParams::default().plant().expect("plant");
-        design(&plant, Weights::new(3.0, 10.0, 2.0).expect("w"))
+        design(&plant, Weights::new(10.0, 1000.0, 0.1).expect("w"))
             .expect("design")
             .controller()
             .expect("ctl")
-            .discretize(1e-3, Discretization::TUSTIN)
+            .discretize(DT, Discretization::TUSTIN)
             .expect("disc")
             .realize(-10.0, 10.0)
             .expect("rt")
     }
 
-    fn engine(readings: Vec<f64>) -> LoopEngine<Script> {
-        let cfg = EngineConfig {
-            dt_s: 1e-3,
-            limits: limits(),
+    fn config(limits: Limits) -> EngineConfig {
+        EngineConfig {
+            dt_s: DT,
+            limits,
             heartbeat_timeout_s: 0.2,
             unloaded_threshold_n: 5.0,
-            initial_setpoint_n: 0.0,
-        };
-        LoopEngine::new(
+            spring_n_per_m: 460.0,
+            motor: MotorModel::new(&SeaParams::default(), DT).expect("motor"),
+        }
+    }
+
+    fn engine_with(readings: Vec<f64>, limits: Limits) -> LoopEngine<Script> {
+        let mut e = LoopEngine::new(
             Script {
                 readings,
                 k: 0,
                 commands: vec![],
+                fault_at: None,
             },
             controller(),
             ControllerKind::TwoDof,
-            cfg,
-        )
+            config(limits),
+        );
+        assert!(e.offer_heartbeat(EPOCH, 0.0));
+        // One period before any setpoint, as in service: the loop has read the force.
+        let s = e.tick(0.0, false);
+        assert_eq!(s.command_v, 0.0);
+        e
+    }
+
+    fn engine(readings: Vec<f64>) -> LoopEngine<Script> {
+        engine_with(readings, limits())
     }
 
     fn sp(seq: u64, force_n: f64) -> Setpoint {
         Setpoint {
             version: PROTOCOL_VERSION,
+            epoch: EPOCH,
             seq,
             force_n,
         }
     }
 
+    /// `n` periods with a fresh heartbeat each.
+    fn run(e: &mut LoopEngine<Script>, t0: &mut f64, n: usize) -> Vec<Sample> {
+        (0..n)
+            .map(|_| {
+                *t0 += DT;
+                e.offer_heartbeat(EPOCH, *t0);
+                e.tick(*t0, false)
+            })
+            .collect()
+    }
+
     #[test]
-    fn setpoint_filter_counts_stale_duplicate_and_out_of_limit() {
+    fn setpoint_filter_counts_stale_duplicate_out_of_limit_and_foreign() {
         let mut e = engine(vec![0.0]);
         assert!(e.offer_setpoint(sp(1, 50.0)));
         assert!(!e.offer_setpoint(sp(1, 60.0))); // duplicate
@@ -346,99 +588,350 @@ mod tests {
         assert!(!e.offer_setpoint(sp(3, f64::NAN)));
         assert!(!e.offer_setpoint(sp(4, -1.0)));
         assert!(e.offer_setpoint(sp(5, 80.0)));
-        assert_eq!((e.accepted, e.ignored), (2, 5));
-        assert_eq!(e.setpoint_n(), 80.0);
-        let s = e.tick(0.0, Some(0.0), false);
+        let mut other = sp(6, 0.0);
+        other.epoch = EPOCH + 1;
+        assert!(!e.offer_setpoint(other)); // another supervisor's
+        assert_eq!((e.accepted, e.ignored, e.foreign), (2, 6, 1));
+        assert_eq!(e.target_n(), 80.0);
+        let s = e.tick(0.0, false);
         assert_ne!(s.flags & flags::SETPOINT_REJECTED, 0);
-        let s = e.tick(0.001, Some(0.0), false);
+        let s = e.tick(DT, false);
         assert_eq!(s.flags & flags::SETPOINT_REJECTED, 0);
     }
 
     #[test]
+    fn a_huge_sequence_number_locks_nobody_out() {
+        let mut e = engine(vec![0.0]);
+        assert!(e.offer_setpoint(sp(1_000, 50.0)));
+        // Same epoch (peer mode has no authentication), seq = u64::MAX, 0 N: ignored.
+        assert!(!e.offer_setpoint(sp(u64::MAX, 0.0)));
+        assert_eq!(e.target_n(), 50.0);
+        // and the supervisor's next setpoint still goes through
+        assert!(e.offer_setpoint(sp(1_001, 60.0)));
+        assert!(e.offer_setpoint(sp(1_001 + MAX_SEQ_STEP, 61.0)));
+        assert!(!e.offer_setpoint(sp(1_002 + 2 * MAX_SEQ_STEP, 62.0)));
+        assert_eq!(e.target_n(), 61.0);
+    }
+
+    #[test]
+    fn before_the_first_setpoint_the_motor_holds_and_the_reference_is_the_force() {
+        let mut e = engine(vec![200.0]);
+        let mut t = 0.0;
+        for s in run(&mut e, &mut t, 50) {
+            assert_eq!(s.command_v, 0.0);
+            assert_eq!(s.state, LoopState::AwaitingSetpoint);
+            assert_ne!(s.flags & flags::AWAITING_SETPOINT, 0);
+            assert_eq!(s.reference_n, 200.0);
+        }
+        // The first setpoint takes over bumplessly at the measured force.
+        assert!(e.offer_setpoint(sp(1, 200.0)));
+        for s in run(&mut e, &mut t, 500) {
+            assert_eq!(s.state, LoopState::Tracking);
+            assert_eq!(s.flags & flags::AWAITING_SETPOINT, 0);
+            assert!(s.command_v.abs() < 1e-6, "kick {} V", s.command_v);
+        }
+        assert!(e.hardware().commands.iter().all(|u| u.abs() < 1e-6));
+    }
+
+    #[test]
+    fn a_setpoint_jump_becomes_a_ramp_at_the_loop_slew_limit() {
+        let lim = limits();
+        let mut e = engine(vec![100.0]);
+        e.offer_setpoint(sp(1, 100.0));
+        let mut t = 0.0;
+        run(&mut e, &mut t, 1);
+        e.offer_setpoint(sp(2, 0.0)); // a foreign-looking drop to nothing, same epoch
+        let step = lim.max_setpoint_rate_n_per_s * DT;
+        let mut prev = 100.0;
+        for s in run(&mut e, &mut t, 100) {
+            assert!(
+                (prev - s.reference_n) <= step + 1e-9,
+                "{prev} -> {}",
+                s.reference_n
+            );
+            prev = s.reference_n;
+        }
+        assert!((prev - (100.0 - 100.0 * step)).abs() < 1e-6, "{prev}");
+    }
+
+    #[test]
+    fn a_new_supervisor_takes_over_only_after_the_old_one_stops() {
+        let mut e = engine(vec![50.0]);
+        let mut t = 0.0;
+        e.offer_setpoint(sp(1, 50.0));
+        run(&mut e, &mut t, 10);
+        // A second epoch while the first one beats: ignored, and so are its setpoints/resets.
+        assert!(!e.offer_heartbeat(EPOCH + 1, t));
+        let mut rogue = sp(1, 0.0);
+        rogue.epoch = EPOCH + 1;
+        assert!(!e.offer_setpoint(rogue));
+        e.estop(); // anyone's emergency stop holds the cable
+        assert!(!e.reset_faults(EPOCH + 1)); // but only the followed supervisor resets it
+        let s = e.tick(t + DT, false);
+        assert_ne!(s.flags & flags::ESTOP, 0);
+        assert!(e.reset_faults(EPOCH));
+        assert_eq!(e.epoch(), Some(EPOCH));
+        // The first supervisor falls silent for longer than the timeout: the next takes over
+        // with sequence numbers of its own.
+        let later = t + 0.3;
+        assert!(e.offer_heartbeat(EPOCH + 1, later));
+        assert_eq!(e.epoch(), Some(EPOCH + 1));
+        assert!(e.offer_setpoint(rogue));
+        assert!(!e.offer_setpoint(sp(2, 10.0)));
+    }
+
+    #[test]
+    fn reset_is_bumpless_at_the_measured_force() {
+        // Held at 100 N by the supervisor, a fault latches, the force drifts to 130 N while the
+        // motor is stopped; after the reset the loop tracks 130 N without a kick.
+        let mut readings = vec![100.0; 100];
+        readings.extend(vec![130.0; 2000]);
+        let mut lim = limits();
+        lim.max_force_rate_n_per_s = 1e6; // the scripted 30 N step is not what is tested here
+        let mut e = engine_with(readings, lim);
+        e.offer_setpoint(sp(1, 100.0));
+        let mut t = 0.0;
+        run(&mut e, &mut t, 50);
+        e.estop();
+        run(&mut e, &mut t, 100);
+        assert!(e.reset_faults(EPOCH));
+        assert_eq!(e.target_n(), 130.0);
+        for s in run(&mut e, &mut t, 500) {
+            assert_eq!(s.reference_n, 130.0);
+            assert!(s.command_v.abs() < 1e-6, "kick {} V", s.command_v);
+        }
+    }
+
+    #[test]
     fn sensor_fault_stops_the_motor_in_the_same_sample_and_latches() {
-        let mut readings = vec![10.0; 5];
+        let mut readings = vec![10.0; 6];
         readings.push(f64::NAN);
         readings.extend(vec![10.0; 5]);
         let mut e = engine(readings);
         e.offer_setpoint(sp(1, 100.0));
-        for k in 0..5 {
-            let s = e.tick(k as f64 * 1e-3, Some(0.0), false);
+        let mut t = 0.0;
+        for s in run(&mut e, &mut t, 5) {
             assert_ne!(s.command_v, 0.0);
         }
-        let s = e.tick(0.005, Some(0.0), false);
+        let s = run(&mut e, &mut t, 1)[0];
         assert_eq!(s.command_v, 0.0);
         assert_eq!(s.state, LoopState::MotorStopped);
         assert_ne!(s.flags & flags::SENSOR_FAULT, 0);
         assert!(s.force_n.is_finite());
         // latched although the sensor recovered
-        let s = e.tick(0.006, Some(0.0), false);
+        let s = run(&mut e, &mut t, 1)[0];
         assert_eq!(s.command_v, 0.0);
-        e.reset_faults();
-        let s = e.tick(0.007, Some(0.0), false);
-        assert_ne!(s.command_v, 0.0);
+        e.reset_faults(EPOCH);
+        let s = run(&mut e, &mut t, 1)[0];
         assert_eq!(s.state, LoopState::Tracking);
         e.estop();
-        let s = e.tick(0.008, Some(0.0), false);
+        let s = run(&mut e, &mut t, 1)[0];
         assert_eq!((s.command_v, s.state), (0.0, LoopState::MotorStopped));
         assert_ne!(s.flags & flags::ESTOP, 0);
     }
 
     #[test]
-    fn implausible_and_overforce_readings_stop_the_motor() {
+    fn implausible_saturated_and_overforce_readings_stop_the_motor() {
         for (reading, flag) in [
             (2000.0, flags::SENSOR_FAULT),
             (-80.0, flags::SENSOR_FAULT),
-            (950.0, flags::FORCE_LIMIT),
+            (230.0, flags::SENSOR_SATURATED),
+            (229.0, flags::FORCE_LIMIT),
         ] {
             let mut e = engine(vec![reading]);
             e.offer_setpoint(sp(1, 100.0));
-            let s = e.tick(0.0, Some(0.0), false);
+            let s = e.tick(0.0, false);
             assert_eq!(s.command_v, 0.0, "{reading}");
-            assert_ne!(s.flags & flag, 0, "{reading}");
+            assert_ne!(s.flags & flag, 0, "{reading}: {:?}", flags::names(s.flags));
         }
+    }
+
+    #[test]
+    fn a_reading_faster_than_the_spring_is_a_glitch_and_a_drop_to_zero_a_broken_cable() {
+        for (jump_to, flag) in [(120.0, flags::SENSOR_RATE), (0.0, flags::CABLE_SLACK)] {
+            let mut readings = vec![100.0; 20];
+            readings.push(jump_to);
+            let mut e = engine(readings);
+            e.offer_setpoint(sp(1, 100.0));
+            let mut t = 0.0;
+            let s = run(&mut e, &mut t, 25);
+            let k = s
+                .iter()
+                .position(|x| x.flags & flags::DETECTED != 0)
+                .expect("detected");
+            assert_eq!(s[k].force_n, jump_to);
+            assert_ne!(s[k].flags & flag, 0, "{:?}", flags::names(s[k].flags));
+            assert_eq!(s[k].command_v, 0.0);
+        }
+    }
+
+    #[test]
+    fn an_unchanged_reading_while_the_cable_moves_is_a_stuck_sensor() {
+        // The reading stays at 50 N while the setpoint asks for 100 N: the motor winds in, the
+        // model sees the cable move, the reading never changes.
+        let mut e = engine(vec![50.0]);
+        e.offer_setpoint(sp(1, 50.0));
+        let mut t = 0.0;
+        run(&mut e, &mut t, 1);
+        e.offer_setpoint(sp(2, 100.0));
+        let s = run(&mut e, &mut t, 2000);
+        let k = s
+            .iter()
+            .position(|x| x.flags & flags::SENSOR_STUCK != 0)
+            .expect("stuck detected");
+        assert!(s[..k].iter().all(|x| x.flags & flags::DETECTED == 0));
+        assert_eq!(s[k].command_v, 0.0);
+        // detected once the model's cable moved stuck_force_n / K_s
+        assert!(k < 500, "{k}");
+    }
+
+    #[test]
+    fn a_force_that_leaves_the_model_is_a_residual_fault() {
+        // On the simulated SEA (noise-free) at 100 N, a sensor offset drifting at 20 N/s: the
+        // loop follows the reading, so the true force sinks while the model sees the cable
+        // pay out; the residual trips at about 25 N of drift (1.25 s), holding the cable.
+        use crate::sim_sea::{FaultKind, FaultSpec, SimInputs, SimulatedSea};
+        let cfg = bws_config::default_config().expect("defaults");
+        let mut sea_cfg = cfg.sea;
+        sea_cfg.sensor_noise_n = 0.0;
+        sea_cfg.sensor_resolution_m = 0.0;
+        sea_cfg.initial_force_n = 100.0;
+        let inputs = Arc::new(SimInputs::default());
+        let sea = SimulatedSea::new(
+            &cfg.plant,
+            sea_cfg,
+            cfg.patient,
+            inputs.clone(),
+            cfg.limits.sensor_range_m,
+            DT,
+        )
+        .expect("sea");
+        let mut e = LoopEngine::new(sea, controller(), ControllerKind::TwoDof, config(limits()));
+        e.offer_heartbeat(EPOCH, 0.0);
+        let mut t = 0.0;
+        e.tick(t, false);
+        e.offer_setpoint(Setpoint {
+            version: PROTOCOL_VERSION,
+            epoch: EPOCH,
+            seq: 1,
+            force_n: 100.0,
+        });
+        let mut ticks = |e: &mut LoopEngine<SimulatedSea>, n: usize| -> Vec<Sample> {
+            (0..n)
+                .map(|_| {
+                    t += DT;
+                    e.offer_heartbeat(EPOCH, t);
+                    e.tick(t, false)
+                })
+                .collect()
+        };
+        let calm = ticks(&mut e, 1000);
+        assert!(calm.iter().all(|x| x.flags & flags::DETECTED == 0));
+        inputs
+            .inject(FaultSpec {
+                kind: FaultKind::Drift,
+                magnitude: 20.0,
+                delay_s: 0.0,
+                duration_s: 0.0,
+            })
+            .expect("queue");
+        let s = ticks(&mut e, 3000);
+        let k = s
+            .iter()
+            .position(|x| x.flags & flags::DETECTED != 0)
+            .expect("drift detected");
+        assert_ne!(
+            s[k].flags & flags::MODEL_RESIDUAL,
+            0,
+            "{:?}",
+            flags::names(s[k].flags)
+        );
+        assert!((1100..=1500).contains(&k), "{k}");
+        assert_eq!(s[k].command_v, 0.0);
+        let lost = 100.0 - e.hardware().true_force_n;
+        assert!(
+            lost > 20.0 && lost < 30.0,
+            "support lost before detection: {lost} N"
+        );
+    }
+
+    #[test]
+    fn force_near_zero_while_winding_in_is_a_slack_cable() {
+        let mut e = engine(vec![0.5]);
+        e.offer_setpoint(sp(1, 30.0));
+        let mut t = 0.0;
+        let s = run(&mut e, &mut t, 400);
+        let k = s
+            .iter()
+            .position(|x| x.flags & flags::CABLE_SLACK != 0)
+            .expect("slack detected");
+        assert!((190..=260).contains(&k), "{k}");
+        assert_eq!(s[k].command_v, 0.0);
+    }
+
+    #[test]
+    fn a_drive_fault_stops_the_motor() {
+        let mut e = engine(vec![20.0]);
+        e.hw.fault_at = Some(4); // readings 1..=3 fine, the 4th faulted
+        e.offer_setpoint(sp(1, 20.0));
+        let mut t = 0.0;
+        let s = run(&mut e, &mut t, 4);
+        assert_eq!(s[2].flags & flags::HARDWARE_FAULT, 0);
+        assert_ne!(s[3].flags & flags::HARDWARE_FAULT, 0);
+        assert_eq!(s[3].command_v, 0.0);
     }
 
     #[test]
     fn holds_the_setpoint_when_the_supervisor_is_lost() {
         let mut e = engine(vec![100.0]);
         e.offer_setpoint(sp(1, 120.0));
-        let s = e.tick(0.0, Some(0.1), false);
-        assert_eq!(s.state, LoopState::Tracking);
+        let s = e.tick(0.1, false);
+        assert_eq!(s.state, LoopState::Tracking, "{:?}", flags::names(s.flags));
         assert_eq!(s.flags & flags::SUPERVISOR_LOST, 0);
-        let s = e.tick(0.001, Some(0.3), false);
+        let s = e.tick(0.3, false);
         assert_eq!(s.state, LoopState::Holding);
         assert_ne!(s.flags & flags::SUPERVISOR_LOST, 0);
-        assert_eq!(s.reference_n, 120.0);
         assert!(s.command_v > 0.0, "still pulling toward the held setpoint");
-        let s = e.tick(0.002, None, false);
-        assert_ne!(s.flags & flags::SUPERVISOR_LOST, 0);
     }
 
     #[test]
     fn command_limit_and_sequence_numbers() {
-        let mut e = engine(vec![0.0]);
-        e.offer_setpoint(sp(1, 700.0));
-        for k in 0..20 {
-            let s = e.tick(k as f64 * 1e-3, Some(0.0), false);
+        let mut lim = limits();
+        lim.stuck_force_n = 1e9;
+        lim.max_residual_n = 1e9;
+        let mut e = engine_with(vec![0.0], lim);
+        e.offer_setpoint(sp(1, 200.0));
+        let mut t = 0.0;
+        for (k, s) in run(&mut e, &mut t, 100).iter().enumerate() {
             assert!(s.command_v.abs() <= 10.0);
-            assert_eq!(s.seq, k);
+            assert_eq!(s.seq, k as u64 + 1);
         }
-        let s = e.tick(0.02, Some(0.0), false);
-        assert_ne!(s.flags & flags::SATURATED, 0);
-        let s = e.tick(0.021, Some(0.0), true);
+        let s = e.tick(t, true);
         assert_eq!(s.command_v, 0.0);
         assert_eq!(s.state, LoopState::Shutdown);
     }
 
     #[test]
-    fn controller_changes_only_while_unloaded() {
-        let mut e = engine(vec![0.0]);
-        assert!(e
-            .try_swap_controller(controller(), ControllerKind::Pid)
-            .is_ok());
+    fn controller_changes_only_while_unloaded_and_start_at_equilibrium() {
+        let mut e = engine(vec![3.0]);
+        e.offer_setpoint(sp(1, 3.0));
+        let mut t = 0.0;
+        run(&mut e, &mut t, 10);
+        let pid = bws_control::PidParams::parallel(0.08, 5e-6, 9.1e-3, 1000.0)
+            .expect("pid")
+            .controller()
+            .expect("c")
+            .discretize(DT, Discretization::TUSTIN)
+            .expect("d")
+            .realize(-10.0, 10.0)
+            .expect("rt");
+        assert!(e.try_swap_controller(pid, ControllerKind::Pid).is_ok());
         assert_eq!(e.kind(), ControllerKind::Pid);
-        e.offer_setpoint(sp(1, 200.0));
-        e.tick(0.0, Some(0.0), false);
+        for s in run(&mut e, &mut t, 200) {
+            assert!(s.command_v.abs() < 1e-6, "kick {} V", s.command_v);
+        }
+        e.offer_setpoint(sp(2, 200.0));
+        run(&mut e, &mut t, 1);
         assert_eq!(
             e.try_swap_controller(controller(), ControllerKind::TwoDof),
             Err(SwapRefusal::SupportingPatient)

@@ -11,7 +11,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use bws_config::Config;
 use bws_control_loop::engine::{ControllerKind, EngineConfig, LoopEngine};
 use bws_control_loop::runner::{self, RtRequest, Shared};
-use bws_control_loop::sim_sea::{PatientSwitch, SimulatedSea};
+use bws_control_loop::sim_sea::{SimInputs, SimulatedSea};
 use bws_control_loop::{bus, rt, walking};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::io::Write;
@@ -218,21 +218,18 @@ fn serve(
         &cfg.controller.pid,
     )
     .context("designing the controller")?;
-    let switch = Arc::new(PatientSwitch::default());
+    let switch = Arc::new(SimInputs::default());
     switch.set(cfg.patient.mode);
-    let sea = SimulatedSea::new(&cfg.plant, cfg.sea, cfg.patient, switch.clone(), dt)?;
-    let ecfg = EngineConfig {
-        dt_s: dt,
-        limits: cfg.limits,
-        heartbeat_timeout_s: cfg.loop_.heartbeat_timeout_s,
-        unloaded_threshold_n: cfg.loop_.unloaded_threshold_n,
-        initial_setpoint_n: cfg.loop_.initial_setpoint_n,
-    };
-    let kind = if cfg.controller.kind == bws_config::ControllerKind::Pid {
-        ControllerKind::Pid
-    } else {
-        ControllerKind::TwoDof
-    };
+    let sea = SimulatedSea::new(
+        &cfg.plant,
+        cfg.sea,
+        cfg.patient,
+        switch.clone(),
+        cfg.limits.sensor_range_m,
+        dt,
+    )?;
+    let ecfg = EngineConfig::from_config(&cfg)?;
+    let kind = ControllerKind::from(cfg.controller.kind);
     let engine = LoopEngine::new(sea, ctl, kind, ecfg);
     let shared = Arc::new(Shared::new(cfg.loop_.queue_capacity));
 
@@ -257,7 +254,7 @@ fn serve(
         }
         let ready = serde_json::json!({
             "event": "ready", "service": "control-loop", "unit": cfg.loop_.unit, "rate_hz": cfg.loop_.rate_hz,
-            "listen": zenoh.listen, "controller": kind.name(), "rt": grant, "pid": std::process::id(),
+            "listen": zenoh.listen, "controller": kind.name(), "rt": grant, "pid": std::process::id(), "state": runner::state_from_u8(shared.state.load(Acquire)),
         });
         println!("{ready}");
         let _ = std::io::stdout().flush();

@@ -12,6 +12,20 @@ use crate::rt;
 use crate::timing::Timing;
 use bws_control::DiscreteController;
 use bws_messages::{LoopState, RtGrant, Sample, Setpoint};
+
+/// A message from the supervisor for the real-time thread, in arrival order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Inbound {
+    /// A force setpoint.
+    Setpoint(Setpoint),
+    /// A heartbeat of this epoch.
+    Heartbeat(u64),
+    /// A fault reset of this epoch.
+    Reset(u64),
+}
+
+/// Capacity of the inbound queue: a full one drops (and counts) what arrives.
+pub const INBOX_CAPACITY: usize = 256;
 use crossbeam_queue::ArrayQueue;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicU8, Ordering::*};
 use std::sync::{Arc, OnceLock};
@@ -33,24 +47,24 @@ pub struct Shared {
     pub epoch_ns: u64,
     /// Set by the async side to stop the loop.
     pub stop: AtomicBool,
-    /// Last heartbeat, ns since epoch; `u64::MAX` = never.
-    pub heartbeat_ns: AtomicU64,
-    /// Setpoints from the supervisor.
-    pub setpoints: ArrayQueue<Setpoint>,
+    /// Setpoints, heartbeats and resets from the supervisor, in arrival order.
+    pub inbox: ArrayQueue<Inbound>,
     /// Samples to publish.
     pub samples: ArrayQueue<Sample>,
     /// Samples dropped because `samples` was full.
     pub dropped: AtomicU64,
-    /// Setpoints dropped because `setpoints` was full.
+    /// Inbound messages dropped because `inbox` was full, or malformed.
     pub setpoints_overflow: AtomicU64,
     /// Controller change requests and their answers.
     pub swaps: ArrayQueue<Swap>,
     /// Answers: (id, result).
     pub swap_results: ArrayQueue<(u64, Result<(), SwapRefusal>)>,
-    /// Fault reset request.
-    pub reset: AtomicBool,
-    /// Emergency stop request.
+    /// Emergency stop request (honoured from anyone; never queued behind anything).
     pub estop: AtomicBool,
+    /// The supervisor epoch the loop follows (0: none).
+    pub epoch: AtomicU64,
+    /// Messages ignored because they came from another epoch.
+    pub foreign: AtomicU64,
     /// Timing statistics.
     pub timing: Timing,
     /// Counters mirrored from the engine for the statistics.
@@ -77,15 +91,15 @@ impl Shared {
         Shared {
             epoch_ns: rt::monotonic_ns(),
             stop: AtomicBool::new(false),
-            heartbeat_ns: AtomicU64::new(u64::MAX),
-            setpoints: ArrayQueue::new(64),
+            inbox: ArrayQueue::new(INBOX_CAPACITY),
             samples: ArrayQueue::new(queue_capacity),
             dropped: AtomicU64::new(0),
             setpoints_overflow: AtomicU64::new(0),
             swaps: ArrayQueue::new(4),
             swap_results: ArrayQueue::new(4),
-            reset: AtomicBool::new(false),
             estop: AtomicBool::new(false),
+            epoch: AtomicU64::new(0),
+            foreign: AtomicU64::new(0),
             timing: Timing::default(),
             setpoints_accepted: AtomicU64::new(0),
             setpoints_ignored: AtomicU64::new(0),
@@ -103,9 +117,11 @@ impl Shared {
         rt::monotonic_ns().saturating_sub(self.epoch_ns)
     }
 
-    /// Records a heartbeat now.
-    pub fn heartbeat(&self) {
-        self.heartbeat_ns.store(self.now_ns(), Release);
+    /// Queues a message for the real-time thread; a full queue drops and counts it.
+    pub fn deliver(&self, m: Inbound) {
+        if self.inbox.push(m).is_err() {
+            self.setpoints_overflow.fetch_add(1, Relaxed);
+        }
     }
 }
 
@@ -116,6 +132,7 @@ pub fn state_to_u8(s: LoopState) -> u8 {
         LoopState::Holding => 1,
         LoopState::MotorStopped => 2,
         LoopState::Shutdown => 3,
+        LoopState::AwaitingSetpoint => 4,
     }
 }
 
@@ -125,6 +142,7 @@ pub fn state_from_u8(v: u8) -> LoopState {
         0 => LoopState::Tracking,
         1 => LoopState::Holding,
         2 => LoopState::MotorStopped,
+        4 => LoopState::AwaitingSetpoint,
         _ => LoopState::Shutdown,
     }
 }
@@ -163,13 +181,6 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
     let mut k: u64 = 0;
     let mut deadline = shared.epoch_ns + period_ns;
     let mut prev_wake: Option<u64> = None;
-    let timeout_guard = |hb: u64, now: u64| {
-        if hb == u64::MAX {
-            None
-        } else {
-            Some(now.saturating_sub(hb) as f64 * 1e-9)
-        }
-    };
     loop {
         rt::sleep_until(deadline);
         let wake = rt::monotonic_ns();
@@ -182,25 +193,31 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
             t.period_sum_ns.fetch_add(period, Relaxed);
         }
         prev_wake = Some(wake);
-        // Inbound data: setpoints, controller changes, fault reset.
-        while let Some(sp) = shared.setpoints.pop() {
-            engine.offer_setpoint(sp);
+        // Loop time is the deadline of this period (k+1 periods after the epoch).
+        let t_loop = (k + 1) as f64 * dt_s;
+        // An emergency stop first, then inbound data in arrival order, controller changes.
+        if shared.estop.swap(false, AcqRel) {
+            engine.estop();
+        }
+        while let Some(m) = shared.inbox.pop() {
+            match m {
+                Inbound::Setpoint(sp) => {
+                    engine.offer_setpoint(sp);
+                }
+                Inbound::Heartbeat(epoch) => {
+                    engine.offer_heartbeat(epoch, t_loop);
+                }
+                Inbound::Reset(epoch) => {
+                    engine.reset_faults(epoch);
+                }
+            }
         }
         while let Some(sw) = shared.swaps.pop() {
             let r = engine.try_swap_controller(sw.controller, sw.kind);
             let _ = shared.swap_results.push((sw.id, r));
         }
-        if shared.estop.swap(false, AcqRel) {
-            engine.estop();
-        }
-        if shared.reset.swap(false, AcqRel) {
-            engine.reset_faults();
-        }
         let stopping = shared.stop.load(Acquire);
-        let now_since_epoch = wake.saturating_sub(shared.epoch_ns);
-        let hb = timeout_guard(shared.heartbeat_ns.load(Acquire), now_since_epoch);
-        // Loop time is the deadline of this period (k+1 periods after the epoch).
-        let sample = engine.tick((k + 1) as f64 * dt_s, hb, stopping);
+        let sample = engine.tick(t_loop, stopping);
         if shared.samples.push(sample).is_err() {
             shared.dropped.fetch_add(1, Relaxed);
         }
@@ -216,6 +233,8 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
         );
         shared.setpoints_accepted.store(engine.accepted, Relaxed);
         shared.setpoints_ignored.store(engine.ignored, Relaxed);
+        shared.epoch.store(engine.epoch().unwrap_or(0), Relaxed);
+        shared.foreign.store(engine.foreign, Relaxed);
         shared.periods.fetch_add(1, Relaxed);
         shared.running.store(true, Release);
         t.step_cpu.record(rt::thread_cpu_ns().saturating_sub(cpu0));
@@ -240,7 +259,6 @@ mod tests {
     use super::*;
     use crate::engine::EngineConfig;
     use crate::hardware::Reading;
-    use bws_config::Limits;
     use bws_control::{Discretization, PidParams};
 
     struct Constant;
@@ -266,20 +284,9 @@ mod tests {
             .expect("d")
             .realize(-10.0, 10.0)
             .expect("rt");
-        let limits = Limits {
-            max_command_v: 10.0,
-            max_force_n: 900.0,
-            min_plausible_n: -50.0,
-            max_plausible_n: 1500.0,
-            max_setpoint_n: 800.0,
-        };
-        let cfg = EngineConfig {
-            dt_s: dt,
-            limits,
-            heartbeat_timeout_s: 0.2,
-            unloaded_threshold_n: 5.0,
-            initial_setpoint_n: 0.0,
-        };
+        let mut cfg = EngineConfig::from_config(&bws_config::default_config().expect("defaults"))
+            .expect("engine config");
+        cfg.dt_s = dt;
         LoopEngine::new(Constant, ctl, ControllerKind::Pid, cfg)
     }
 
@@ -326,15 +333,13 @@ mod tests {
             memory_locked: None,
         };
         let h = spawn(engine(1e-3), shared.clone(), 1000.0, req).expect("spawn");
-        shared.heartbeat();
-        shared
-            .setpoints
-            .push(Setpoint {
-                version: 1,
-                seq: 1,
-                force_n: 42.0,
-            })
-            .expect("push");
+        shared.deliver(Inbound::Heartbeat(5));
+        shared.deliver(Inbound::Setpoint(Setpoint {
+            version: 1,
+            epoch: 5,
+            seq: 1,
+            force_n: 42.0,
+        }));
         while shared.setpoints_accepted.load(Acquire) < 1 {
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
@@ -347,6 +352,8 @@ mod tests {
         let last = last.expect("samples");
         assert_eq!(last.state, LoopState::Shutdown);
         assert_eq!(last.command_v, 0.0);
-        assert_eq!(last.reference_n, 42.0);
+        assert_eq!(shared.epoch.load(Acquire), 5);
+        // The reference left the measured 1 N toward 42 N, at most at the slew limit.
+        assert!(last.reference_n > 1.0 && last.reference_n <= 42.0);
     }
 }

@@ -2,64 +2,193 @@
 //!
 //! Motor command (V) → servo input limit (±10 V) → identified motor dynamics `G(s)` → motor
 //! angle → winch and gear (`r / K_g` m of cable per rad) → spring (`K_s` N/m) → cable force,
-//! with the same parameters as the control core's plant `P(s)` (exact ZOH in delta form,
-//! stepped once per loop period). The cable pulls but never pushes: when the harness point
-//! rises above the cable end the cable goes slack and the force is zero. The displacement
-//! sensor adds Gaussian noise and quantization. The patient either stands or walks, moving the
-//! harness point vertically at the step cadence.
+//! with the same parameters as the control core's plant `P(s)` (the exact-ZOH
+//! [`MotorModel`], stepped once per loop period). The cable pulls but never pushes: when the
+//! harness point rises above the cable end the cable goes slack and the force is zero. The
+//! displacement sensor adds Gaussian noise and quantization and reads at most its travel
+//! (`limits.sensor_range_m`). The patient either stands or walks, moving the harness point
+//! vertically at the step cadence. `[sea] initial_force_n` starts the harness hanging at a
+//! force with the motor at rest, as when a loop restarts under load.
+//!
+//! Faults ([`FaultKind`]) are injected at run time through [`SimInputs`] (a bounded lock-free
+//! queue the real-time thread pops in [`Hardware::read`]): stuck, drifting, jumping, noisy or
+//! missing readings, a cable that slips or breaks, a drive fault, a patient who sits down.
 
 use crate::hardware::{Hardware, Reading};
 use bws_config::{PatientConfig, PatientMode, SeaSimConfig};
 use bws_control::noise::Rng;
-use bws_control::tf::delta_matrices;
-use bws_control::{ControlError, Poly, SeaParams, TransferFunction};
+use bws_control::{ControlError, MotorModel, SeaParams};
+use crossbeam_queue::ArrayQueue;
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
 
-/// Largest order of the motor-angle model held in fixed arrays.
-const MAX_STATES: usize = 6;
+/// Faults active at once, at most.
+pub const MAX_ACTIVE_FAULTS: usize = 8;
+/// A slipping cable pays out its length over this time, s.
+pub const SLIP_TIME_S: f64 = 0.1;
 
-/// Patient mode shared with the async side (0 = standing, 1 = walking).
-#[derive(Debug, Default)]
-pub struct PatientSwitch(AtomicU8);
+/// A fault the simulated SEA can be given (see `bws_messages::SimFault` for the wire form).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultKind {
+    /// The reading freezes at its value when the fault starts.
+    Stuck,
+    /// An offset growing at `magnitude` N/s is added to the reading.
+    Drift,
+    /// A step offset of `magnitude` N is added to the reading.
+    Jump,
+    /// Extra Gaussian noise of standard deviation `magnitude` N.
+    NoiseBurst,
+    /// The reading is missing (NaN).
+    Dropout,
+    /// `magnitude` m of cable slips out over [`SLIP_TIME_S`].
+    Slack,
+    /// The cable carries no force.
+    CableBreak,
+    /// The drive reports a fault and holds the motor.
+    DriveFault,
+    /// The patient sits down: the harness rises `magnitude` m over `duration_s`.
+    Sit,
+    /// Ends every active fault.
+    Clear,
+}
 
-impl PatientSwitch {
-    /// Sets the mode.
+impl FaultKind {
+    /// Parses the wire name.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        Ok(match s {
+            "stuck" => FaultKind::Stuck,
+            "drift" => FaultKind::Drift,
+            "jump" => FaultKind::Jump,
+            "noise_burst" => FaultKind::NoiseBurst,
+            "dropout" => FaultKind::Dropout,
+            "slack" => FaultKind::Slack,
+            "cable_break" => FaultKind::CableBreak,
+            "drive_fault" => FaultKind::DriveFault,
+            "sit" => FaultKind::Sit,
+            "clear" => FaultKind::Clear,
+            _ => {
+                return Err(format!(
+                    "kind {s:?} is not one of stuck, drift, jump, noise_burst, dropout, slack, cable_break, drive_fault, sit, clear"
+                ))
+            }
+        })
+    }
+}
+
+/// One injected fault, as the real-time thread receives it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaultSpec {
+    /// What.
+    pub kind: FaultKind,
+    /// How much (unit by kind).
+    pub magnitude: f64,
+    /// Start after arrival, s.
+    pub delay_s: f64,
+    /// Length, s (0: until cleared).
+    pub duration_s: f64,
+}
+
+impl FaultSpec {
+    /// Validates a wire message; the error names the field.
+    pub fn from_message(m: &bws_messages::SimFault) -> Result<Self, String> {
+        let kind = FaultKind::parse(&m.kind)?;
+        for (name, v) in [
+            ("delay_s", m.delay_s),
+            ("duration_s", m.duration_s),
+            ("magnitude", m.magnitude),
+        ] {
+            if !v.is_finite() {
+                return Err(format!("{name} = {v} must be finite"));
+            }
+        }
+        if m.delay_s < 0.0 || m.duration_s < 0.0 {
+            return Err("delay_s and duration_s must be >= 0".into());
+        }
+        let positive = matches!(
+            kind,
+            FaultKind::NoiseBurst | FaultKind::Slack | FaultKind::Sit
+        );
+        if positive && !(m.magnitude > 0.0) {
+            return Err(format!(
+                "magnitude = {} must be > 0 for {}",
+                m.magnitude, m.kind
+            ));
+        }
+        if kind == FaultKind::Sit && !(m.duration_s > 0.0) {
+            return Err("sit needs duration_s > 0 (how long sitting down takes)".into());
+        }
+        Ok(FaultSpec {
+            kind,
+            magnitude: m.magnitude,
+            delay_s: m.delay_s,
+            duration_s: m.duration_s,
+        })
+    }
+}
+
+/// What the async side hands the simulation: the patient's mode and injected faults.
+#[derive(Debug)]
+pub struct SimInputs {
+    patient: AtomicU8,
+    faults: ArrayQueue<FaultSpec>,
+}
+
+impl Default for SimInputs {
+    fn default() -> Self {
+        SimInputs {
+            patient: AtomicU8::new(0),
+            faults: ArrayQueue::new(16),
+        }
+    }
+}
+
+impl SimInputs {
+    /// Sets the patient's mode.
     pub fn set(&self, m: PatientMode) {
-        self.0.store(
+        self.patient.store(
             if m == PatientMode::Walking { 1 } else { 0 },
             Ordering::Relaxed,
         );
     }
-    /// Reads the mode.
+    /// Reads the patient's mode.
     pub fn get(&self) -> PatientMode {
-        if self.0.load(Ordering::Relaxed) == 1 {
+        if self.patient.load(Ordering::Relaxed) == 1 {
             PatientMode::Walking
         } else {
             PatientMode::Standing
         }
     }
+    /// Queues a fault; `Err` when 16 are already waiting.
+    pub fn inject(&self, f: FaultSpec) -> Result<(), FaultSpec> {
+        self.faults.push(f)
+    }
+}
+
+/// A fault in effect.
+#[derive(Debug, Clone, Copy)]
+struct Active {
+    spec: FaultSpec,
+    start_s: f64,
+    end_s: f64,
+    /// The reading frozen by a stuck fault, m.
+    frozen_m: Option<f64>,
 }
 
 /// The simulated SEA and patient.
 pub struct SimulatedSea {
-    n: usize,
-    /// `T A_δ`, row-major.
-    a: [f64; MAX_STATES * MAX_STATES],
-    /// `T B_δ`.
-    b: [f64; MAX_STATES],
-    /// Output row: motor angle.
-    c: [f64; MAX_STATES],
-    x: [f64; MAX_STATES],
+    motor: MotorModel,
     dt_s: f64,
-    metres_per_rad: f64,
     spring_n_per_m: f64,
+    sensor_range_m: f64,
     command_v: f64,
     sea: SeaSimConfig,
     patient: PatientConfig,
-    switch: Arc<PatientSwitch>,
+    inputs: Arc<SimInputs>,
     walk_phase: f64,
     rng: Rng,
+    active: [Option<Active>; MAX_ACTIVE_FAULTS],
+    /// Cable slipped out by slack faults, m.
+    slipped_m: f64,
     /// Harness displacement (up) of the last step, m.
     pub harness_m: f64,
     /// True cable force of the last step (without sensor errors), N.
@@ -70,75 +199,79 @@ pub struct SimulatedSea {
 pub const SERVO_LIMIT_V: f64 = bws_config::service::SERVO_INPUT_LIMIT_V;
 
 impl SimulatedSea {
-    /// A simulated SEA stepped every `dt_s`.
+    /// A simulated SEA stepped every `dt_s`, its sensor reading at most `sensor_range_m`.
     pub fn new(
         params: &SeaParams,
         sea: SeaSimConfig,
         patient: PatientConfig,
-        switch: Arc<PatientSwitch>,
+        inputs: Arc<SimInputs>,
+        sensor_range_m: f64,
         dt_s: f64,
     ) -> Result<Self, ControlError> {
-        params.validate()?;
-        // Motor angle per volt: G(s)/s.
-        let g = params.motor_tf()?;
-        let angle = TransferFunction::continuous(g.num.clone(), &g.den * &Poly::s())?;
-        let ss = angle.to_state_space()?;
-        let n = ss.order();
-        if n > MAX_STATES {
-            return Err(ControlError::OrderTooHigh {
-                order: n,
-                max: MAX_STATES,
-            });
-        }
-        let (ad, bd) = delta_matrices(&ss.a, &ss.b, dt_s);
-        let mut s = SimulatedSea {
-            n,
-            a: [0.0; MAX_STATES * MAX_STATES],
-            b: [0.0; MAX_STATES],
-            c: [0.0; MAX_STATES],
-            x: [0.0; MAX_STATES],
+        let mut motor = MotorModel::new(params, dt_s)?;
+        motor.set_cable_at_rest(sea.initial_force_n / params.spring_n_per_m);
+        Ok(SimulatedSea {
+            motor,
             dt_s,
-            metres_per_rad: params.winch_radius_m / params.gear_ratio,
             spring_n_per_m: params.spring_n_per_m,
+            sensor_range_m,
             command_v: 0.0,
             sea,
             patient,
-            switch,
+            inputs,
             walk_phase: 0.0,
             rng: Rng::new(sea.seed),
+            active: [None; MAX_ACTIVE_FAULTS],
+            slipped_m: 0.0,
             harness_m: 0.0,
-            true_force_n: 0.0,
-        };
-        for i in 0..n {
-            for j in 0..n {
-                s.a[i * n + j] = ad[(i, j)] * dt_s;
-            }
-            s.b[i] = bd[(i, 0)] * dt_s;
-            s.c[i] = ss.c[(0, i)];
-        }
-        Ok(s)
+            true_force_n: sea.initial_force_n,
+        })
     }
 
     /// Motor angle, rad.
     pub fn motor_angle_rad(&self) -> f64 {
-        (0..self.n).map(|i| self.c[i] * self.x[i]).sum()
+        self.motor.angle_rad()
     }
 
-    fn advance(&mut self) {
-        let n = self.n;
-        let u = self.command_v;
-        let mut dx = [0.0; MAX_STATES];
-        for (i, d) in dx.iter_mut().enumerate().take(n) {
-            let mut acc = self.b[i] * u;
-            for j in 0..n {
-                acc += self.a[i * n + j] * self.x[j];
+    /// Takes new faults from the queue, starts and ends them at `t_s`.
+    fn update_faults(&mut self, t_s: f64) {
+        while let Some(f) = self.inputs.faults.pop() {
+            if f.kind == FaultKind::Clear {
+                self.active = [None; MAX_ACTIVE_FAULTS];
+                continue;
             }
-            *d = acc;
+            let start_s = t_s + f.delay_s;
+            let end_s = if f.duration_s > 0.0 {
+                start_s + f.duration_s
+            } else {
+                f64::INFINITY
+            };
+            // With every slot taken the new fault is not applied (the bus side reports it).
+            if let Some(slot) = self.active.iter_mut().find(|a| a.is_none()) {
+                *slot = Some(Active {
+                    spec: f,
+                    start_s,
+                    end_s,
+                    frozen_m: None,
+                });
+            }
         }
-        for (x, d) in self.x.iter_mut().zip(dx).take(n) {
-            *x += d;
+        for slot in self.active.iter_mut() {
+            // A sit ends seated (it is kept); other faults end at their end time.
+            if let Some(a) = slot {
+                if t_s >= a.end_s && a.spec.kind != FaultKind::Sit {
+                    *slot = None;
+                }
+            }
         }
-        if self.switch.get() == PatientMode::Walking {
+    }
+
+    fn advance(&mut self, t_s: f64) {
+        let drive_fault = self.started(FaultKind::DriveFault, t_s);
+        // A faulted drive holds the motor (brake), whatever it is commanded.
+        self.motor
+            .step(if drive_fault { 0.0 } else { self.command_v });
+        if self.inputs.get() == PatientMode::Walking {
             self.walk_phase += std::f64::consts::TAU * self.patient.cadence_steps_per_s * self.dt_s;
             if self.walk_phase > std::f64::consts::TAU {
                 self.walk_phase -= std::f64::consts::TAU;
@@ -150,22 +283,77 @@ impl SimulatedSea {
             self.walk_phase = 0.0;
         }
     }
+
+    fn started(&self, kind: FaultKind, t_s: f64) -> bool {
+        self.active
+            .iter()
+            .flatten()
+            .any(|a| a.spec.kind == kind && t_s >= a.start_s)
+    }
 }
 
 impl Hardware for SimulatedSea {
-    fn read(&mut self, _t_s: f64) -> Reading {
-        self.advance();
-        let stretch = (self.motor_angle_rad() * self.metres_per_rad - self.harness_m).max(0.0);
+    fn read(&mut self, t_s: f64) -> Reading {
+        self.update_faults(t_s);
+        self.advance(t_s);
+        let mut harness = self.harness_m;
+        let mut slip = 0.0;
+        let mut offset_n = 0.0;
+        let mut extra_noise_n: f64 = 0.0;
+        let mut dropout = false;
+        for a in self.active.iter().flatten() {
+            if t_s < a.start_s {
+                continue;
+            }
+            let since = t_s - a.start_s;
+            let m = a.spec.magnitude;
+            match a.spec.kind {
+                FaultKind::Drift => offset_n += m * since,
+                FaultKind::Jump => offset_n += m,
+                FaultKind::NoiseBurst => extra_noise_n = extra_noise_n.max(m),
+                FaultKind::Dropout => dropout = true,
+                FaultKind::Slack => slip += m * (since / SLIP_TIME_S).min(1.0),
+                FaultKind::Sit => {
+                    let x = (since / a.spec.duration_s).min(1.0);
+                    harness += m * 0.5 * (1.0 - (std::f64::consts::PI * x).cos());
+                }
+                _ => {}
+            }
+        }
+        // Slip is permanent once it happened: keep the largest seen.
+        self.slipped_m = self.slipped_m.max(slip);
+        let broken = self.started(FaultKind::CableBreak, t_s);
+        let stretch = if broken {
+            0.0
+        } else {
+            (self.motor.cable_m() - self.slipped_m - harness).max(0.0)
+        };
         self.true_force_n = self.spring_n_per_m * stretch;
-        let mut measured =
-            stretch + self.sea.sensor_noise_n / self.spring_n_per_m * self.rng.gaussian();
+        let noise = self.sea.sensor_noise_n * self.rng.gaussian()
+            + if extra_noise_n > 0.0 {
+                extra_noise_n * self.rng.gaussian()
+            } else {
+                0.0
+            };
+        let mut measured = stretch + (noise + offset_n) / self.spring_n_per_m;
         let res = self.sea.sensor_resolution_m;
         if res > 0.0 {
             measured = (measured / res).round() * res;
         }
+        // The draw-wire sensor reads no further than its travel.
+        measured = measured.min(self.sensor_range_m);
+        for a in self.active.iter_mut().flatten() {
+            if a.spec.kind == FaultKind::Stuck && t_s >= a.start_s {
+                measured = *a.frozen_m.get_or_insert(measured);
+            }
+        }
         Reading {
-            force_n: self.spring_n_per_m * measured,
-            fault: false,
+            force_n: if dropout {
+                f64::NAN
+            } else {
+                self.spring_n_per_m * measured
+            },
+            fault: self.started(FaultKind::DriveFault, t_s),
         }
     }
 
@@ -186,11 +374,14 @@ impl Hardware for SimulatedSea {
 mod tests {
     use super::*;
 
-    fn sea(dt: f64) -> SimulatedSea {
+    const RANGE_M: f64 = 0.5;
+
+    fn sea_with(dt: f64, initial_force_n: f64) -> SimulatedSea {
         let sea = SeaSimConfig {
             sensor_noise_n: 0.0,
             sensor_resolution_m: 0.0,
             seed: 1,
+            initial_force_n,
         };
         let patient = PatientConfig {
             mode: PatientMode::Standing,
@@ -202,10 +393,24 @@ mod tests {
             &SeaParams::default(),
             sea,
             patient,
-            Arc::new(PatientSwitch::default()),
+            Arc::new(SimInputs::default()),
+            RANGE_M,
             dt,
         )
         .expect("sea")
+    }
+
+    fn sea(dt: f64) -> SimulatedSea {
+        sea_with(dt, 0.0)
+    }
+
+    fn fault(kind: FaultKind, magnitude: f64, duration_s: f64) -> FaultSpec {
+        FaultSpec {
+            kind,
+            magnitude,
+            delay_s: 0.0,
+            duration_s,
+        }
     }
 
     #[test]
@@ -214,7 +419,7 @@ mod tests {
         let dt = 1e-3;
         let mut s = sea(dt);
         let plant = SeaParams::default().plant().expect("plant");
-        let (_, want) = bws_control::sim::step_response(&plant, 0.5, dt, 0.5).expect("step");
+        let (_, want) = bws_control::sim::step_response(&plant, 0.5, dt, 0.2).expect("step");
         s.write(0.5);
         for (k, w) in want.iter().enumerate().skip(1) {
             let got = s.read(k as f64 * dt).force_n;
@@ -223,6 +428,16 @@ mod tests {
                 "k={k}: {got} vs {w}"
             );
             s.write(0.5);
+        }
+    }
+
+    #[test]
+    fn starts_hanging_at_the_initial_force_and_holds_it_at_zero_volts() {
+        let mut s = sea_with(1e-3, 200.0);
+        for k in 0..2000 {
+            s.write(0.0);
+            let r = s.read(k as f64 * 1e-3);
+            assert!((r.force_n - 200.0).abs() < 1e-6, "k={k}: {}", r.force_n);
         }
     }
 
@@ -239,6 +454,21 @@ mod tests {
     }
 
     #[test]
+    fn the_sensor_reads_no_further_than_its_travel() {
+        let mut s = sea_with(1e-3, 220.0);
+        for k in 0..300 {
+            s.write(2.0);
+            let r = s.read(k as f64 * 1e-3);
+            assert!(r.force_n <= RANGE_M * 460.0 + 1e-9);
+        }
+        assert!(
+            s.true_force_n > RANGE_M * 460.0 + 50.0,
+            "{}",
+            s.true_force_n
+        );
+    }
+
+    #[test]
     fn servo_input_is_limited_and_nan_is_zero() {
         let mut s = sea(1e-3);
         s.write(1e6);
@@ -248,9 +478,126 @@ mod tests {
     }
 
     #[test]
+    fn injected_sensor_faults_change_the_reading_not_the_force() {
+        let dt = 1e-3;
+        for (kind, magnitude, check) in [
+            (FaultKind::Jump, 15.0, 0),
+            (FaultKind::Drift, 20.0, 1),
+            (FaultKind::Dropout, 0.0, 2),
+            (FaultKind::Stuck, 0.0, 3),
+            (FaultKind::NoiseBurst, 10.0, 4),
+        ] {
+            let mut s = sea_with(dt, 100.0);
+            s.inputs.inject(fault(kind, magnitude, 0.5)).expect("queue");
+            let (mut readings, mut truth) = (vec![], vec![]);
+            for k in 0..1000 {
+                // wind in slowly so a stuck reading differs from the force
+                s.write(0.05);
+                readings.push(s.read(k as f64 * dt).force_n);
+                truth.push(s.true_force_n);
+            }
+            let at = |k: usize| readings[k];
+            match check {
+                0 => {
+                    assert!((at(100) - truth[100] - 15.0).abs() < 1e-9);
+                    assert!((at(600) - truth[600]).abs() < 1e-9, "ends after duration_s");
+                }
+                1 => assert!(at(400) > at(399)),
+                2 => {
+                    assert!(at(100).is_nan() && at(499).is_nan());
+                    assert!(at(600).is_finite(), "ends after duration_s");
+                }
+                3 => {
+                    assert_eq!(at(100), at(400));
+                    assert!(truth[400] > truth[100] + 1.0, "the force moved under it");
+                }
+                4 => {
+                    let d: f64 = (1..400).map(|k| (at(k) - at(k - 1)).abs()).sum::<f64>() / 399.0;
+                    assert!(d > 5.0, "{d}");
+                }
+                _ => unreachable!(),
+            }
+            assert!(s.true_force_n > 100.0, "{kind:?}: the cable is untouched");
+        }
+    }
+
+    #[test]
+    fn cable_break_drive_fault_slip_and_sitting_act_on_the_cable() {
+        let dt = 1e-3;
+        let mut s = sea_with(dt, 100.0);
+        s.inputs
+            .inject(fault(FaultKind::CableBreak, 0.0, 0.2))
+            .expect("q");
+        s.write(0.0);
+        let r = s.read(0.0);
+        assert_eq!((r.force_n, s.true_force_n), (0.0, 0.0));
+        for k in 1..300 {
+            s.read(k as f64 * dt);
+        }
+        assert!(
+            (s.true_force_n - 100.0).abs() < 1e-6,
+            "restored after 0.2 s"
+        );
+
+        let mut s = sea_with(dt, 100.0);
+        s.inputs
+            .inject(fault(FaultKind::DriveFault, 0.0, 0.0))
+            .expect("q");
+        for k in 0..200 {
+            s.write(5.0);
+            let r = s.read(k as f64 * dt);
+            assert!(r.fault);
+            assert!((r.force_n - 100.0).abs() < 1e-6, "the faulted drive holds");
+        }
+
+        let mut s = sea_with(dt, 100.0);
+        s.inputs
+            .inject(fault(FaultKind::Slack, 0.1, 0.0))
+            .expect("q");
+        for k in 0..200 {
+            s.write(0.0);
+            s.read(k as f64 * dt);
+        }
+        assert!((s.true_force_n - 54.0).abs() < 1e-6, "{}", s.true_force_n);
+
+        let mut s = sea_with(dt, 100.0);
+        s.inputs.inject(fault(FaultKind::Sit, 0.5, 1.0)).expect("q");
+        for k in 0..1500 {
+            s.write(0.0);
+            s.read(k as f64 * dt);
+        }
+        assert_eq!(s.true_force_n, 0.0, "the load left the harness");
+        s.inputs
+            .inject(fault(FaultKind::Clear, 0.0, 0.0))
+            .expect("q");
+        s.read(1.5);
+        assert!((s.true_force_n - 100.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn fault_messages_are_validated_naming_the_field() {
+        let m = |kind: &str, magnitude: f64, duration_s: f64| bws_messages::SimFault {
+            version: 1,
+            kind: kind.into(),
+            magnitude,
+            delay_s: 0.0,
+            duration_s,
+        };
+        assert!(FaultSpec::from_message(&m("stuck", 0.0, 1.0)).is_ok());
+        let e = FaultSpec::from_message(&m("melt", 0.0, 1.0)).expect_err("kind");
+        assert!(e.contains("melt") && e.contains("stuck"), "{e}");
+        let e = FaultSpec::from_message(&m("noise_burst", 0.0, 1.0)).expect_err("mag");
+        assert!(e.contains("magnitude"), "{e}");
+        let e = FaultSpec::from_message(&m("drift", f64::NAN, 1.0)).expect_err("nan");
+        assert!(e.contains("magnitude"), "{e}");
+        let e = FaultSpec::from_message(&m("sit", 0.3, 0.0)).expect_err("sit");
+        assert!(e.contains("duration_s"), "{e}");
+    }
+
+    #[test]
     fn walking_moves_the_harness_at_the_cadence() {
         let mut s = sea(1e-3);
-        s.switch.set(PatientMode::Walking);
+        s.inputs.set(PatientMode::Walking);
         let mut peak: f64 = 0.0;
         let mut crossings = 0;
         let mut prev = 0.0;

@@ -4,7 +4,7 @@
 //! percentage of the setpoint, for the 2-DOF controller and the PID.
 
 use crate::engine::{ControllerKind, EngineConfig, LoopEngine};
-use crate::sim_sea::{PatientSwitch, SimulatedSea};
+use crate::sim_sea::{SimInputs, SimulatedSea};
 use anyhow::Result;
 use bws_config::{Config, PatientMode};
 use bws_messages::{Setpoint, PROTOCOL_VERSION};
@@ -38,21 +38,19 @@ pub fn run(
 ) -> Result<WalkingFigures> {
     let dt = cfg.loop_.dt_s();
     let ctl = crate::bus::build_controller(cfg, kind, &cfg.controller.twodof, &cfg.controller.pid)?;
-    let switch = Arc::new(PatientSwitch::default());
-    let sea = SimulatedSea::new(&cfg.plant, cfg.sea, cfg.patient, switch.clone(), dt)?;
-    let ecfg = EngineConfig {
-        dt_s: dt,
-        limits: cfg.limits,
-        heartbeat_timeout_s: cfg.loop_.heartbeat_timeout_s,
-        unloaded_threshold_n: cfg.loop_.unloaded_threshold_n,
-        initial_setpoint_n: 0.0,
-    };
-    let k = if kind == bws_config::ControllerKind::Pid {
-        ControllerKind::Pid
-    } else {
-        ControllerKind::TwoDof
-    };
-    let mut e = LoopEngine::new(sea, ctl, k, ecfg);
+    let switch = Arc::new(SimInputs::default());
+    let sea = SimulatedSea::new(
+        &cfg.plant,
+        cfg.sea,
+        cfg.patient,
+        switch.clone(),
+        cfg.limits.sensor_range_m,
+        dt,
+    )?;
+    let ecfg = EngineConfig::from_config(cfg)?;
+    let mut e = LoopEngine::new(sea, ctl, ControllerKind::from(kind), ecfg);
+    // The offline supervisor: one epoch, a heartbeat every period.
+    const EPOCH: u64 = 1;
     let target = support_fraction * cfg.patient.weight_n();
     let ramp_s = 3.0;
     let (t_stand, t_walk, t_end) = (ramp_s, ramp_s + 2.0, ramp_s + 2.0 + walk_s);
@@ -69,15 +67,17 @@ pub fn run(
             target
         };
         seq += 1;
+        e.offer_heartbeat(EPOCH, t);
         e.offer_setpoint(Setpoint {
             version: PROTOCOL_VERSION,
+            epoch: EPOCH,
             seq,
             force_n: sp,
         });
         if (t - t_walk).abs() < dt / 2.0 {
             switch.set(PatientMode::Walking);
         }
-        let s = e.tick(t, Some(0.0), false);
+        let s = e.tick(t, false);
         let err = sp - e.hardware().true_force_n;
         if t >= t_stand + 1.0 && t < t_walk {
             se2 += err * err;

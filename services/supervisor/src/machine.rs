@@ -98,7 +98,21 @@ pub struct Supervisor {
     transitions: Vec<Transition>,
     /// Running profile and its elapsed time, s.
     profile: Option<(Profile, f64)>,
+    /// This supervisor's session epoch (stamped on everything it sends the loop).
+    epoch: u64,
+    /// Consecutive loop statistics that named another epoch.
+    foreign_stats: u32,
+    /// When a reset was sent to the loop (command time), until a sample shows it applied.
+    reset_sent_s: Option<f64>,
 }
+
+/// How long after a reset the loop's samples may still carry the faults it cleared (they were
+/// on their way), s. A fault still flagged after that is a fault again.
+pub const RESET_GRACE_S: f64 = 0.5;
+
+/// Consecutive loop statistics (about 1 Hz) naming another supervisor's epoch before this
+/// one faults: a takeover takes one heartbeat timeout, so two reports are transitional.
+pub const FOREIGN_EPOCH_REPORTS: u32 = 3;
 
 impl Supervisor {
     /// A supervisor in Idle with setpoint 0.
@@ -120,7 +134,20 @@ impl Supervisor {
             controller: None,
             transitions: Vec::new(),
             profile: None,
+            epoch: 1,
+            foreign_stats: 0,
+            reset_sent_s: None,
         }
+    }
+
+    /// Sets this supervisor's session epoch (non-zero; drawn once at start).
+    pub fn set_epoch(&mut self, epoch: u64) {
+        self.epoch = epoch.max(1);
+    }
+
+    /// This supervisor's session epoch.
+    pub fn epoch(&self) -> u64 {
+        self.epoch
     }
 
     /// Current state.
@@ -405,13 +432,14 @@ impl Supervisor {
             },
             Command::Reset => match s {
                 Fault | EmergencyStop => {
-                    if s == EmergencyStop {
-                        // The motor was stopped: resume from the force the cable now carries.
-                        let f = self.force_n.unwrap_or(self.shaper.value_n).max(0.0);
-                        self.shaper.reset_to(f);
-                    }
+                    // The loop re-seeds its setpoint at the measured force and restarts its
+                    // controller at equilibrium there; the supervisor resumes from the same
+                    // force, so nothing jumps, and later commands ramp from it.
+                    let f = self.force_n.unwrap_or(self.shaper.value_n).max(0.0);
+                    self.shaper.reset_to(f);
                     self.fault = None;
                     self.error_since_s = None;
+                    self.reset_sent_s = Some(now_s);
                     let v = self.shaper.value_n;
                     if v > self.cfg.pretension_n + 1.0 {
                         self.target_n = v;
@@ -466,9 +494,18 @@ impl Supervisor {
             .is_some_and(|t| now_s - t <= self.cfg.telemetry_timeout_s)
     }
 
-    /// Advances the shaped setpoint by `dt_s` and runs the time-based monitors.
+    /// Longest time step the shaper and a profile advance in one tick, s: two tick periods.
+    /// A supervisor that stalled (scheduling, swap, a debugger) resumes where it was instead
+    /// of jumping the setpoint by the stalled time's worth of ramp.
+    pub fn max_tick_dt_s(&self) -> f64 {
+        2.0 / self.cfg.tick_hz
+    }
+
+    /// Advances the shaped setpoint by `dt_s` (clamped to [`Supervisor::max_tick_dt_s`]) and
+    /// runs the time-based monitors.
     pub fn tick(&mut self, now_s: f64, dt_s: f64) -> f64 {
         use SessionState::*;
+        let dt_s = dt_s.clamp(0.0, self.max_tick_dt_s());
         if let Some(t) = self.last_telemetry_s {
             let silent = now_s - t;
             if silent > self.cfg.telemetry_timeout_s {
@@ -483,8 +520,9 @@ impl Supervisor {
             *t += dt_s;
             if *t >= p.duration_s {
                 let done = p.describe();
-                self.profile = None;
-                self.shaper.reset_to(self.target_n);
+                // Handed to the shaper with its value and rate: it glides to the target.
+                self.end_profile();
+                self.shaper.target_n = self.target_n;
                 self.transitions.push(Transition {
                     from: self.state,
                     to: self.state,
@@ -550,17 +588,53 @@ impl Supervisor {
         }
     }
 
+    /// A loop waiting for its first setpoint (it started, or restarted, since the supervisor
+    /// last commanded it) holds the cable at 0 V: the supervisor's next setpoint starts at the
+    /// force it measures. A session in progress is held there in Fault until a reset.
+    fn readopt(&mut self, s: &Sample) {
+        use SessionState::*;
+        let f = s.force_n.max(0.0);
+        self.shaper.reset_to(f);
+        if self.profile.is_some() {
+            self.profile = None;
+        }
+        match self.state {
+            Pretensioning | Ramping | Supporting | Unloading => {
+                self.target_n = f;
+                self.trip(format!(
+                    "the control loop restarted while the cable carried {f:.1} N: holding it; reset to resume the session"
+                ));
+            }
+            Fault | EmergencyStop => {}
+            Idle => {
+                if f > self.cfg.pretension_n + 1.0 {
+                    self.target_n = f;
+                    self.trip(format!(
+                        "the control loop started while the cable carried {f:.1} N: holding it; reset to resume the session"
+                    ));
+                }
+            }
+        }
+    }
+
     /// Feeds one control-loop sample (arrival time `now_s`).
     pub fn on_sample(&mut self, s: &Sample, now_s: f64) {
         use SessionState::*;
         if self.last_telemetry_s.is_none() && self.state == Idle {
             self.adopt(s);
+        } else if s.flags & flags::AWAITING_SETPOINT != 0 {
+            self.readopt(s);
         }
         self.last_telemetry_s = Some(now_s);
         self.force_n = Some(s.force_n);
         self.loop_flags = s.flags;
-        let loop_faults =
-            s.flags & (flags::SENSOR_FAULT | flags::FORCE_LIMIT | flags::HARDWARE_FAULT);
+        let loop_faults = s.flags & flags::DETECTED;
+        if loop_faults == 0 {
+            self.reset_sent_s = None;
+        } else if self.reset_sent_s.is_some_and(|t| now_s - t < RESET_GRACE_S) {
+            // Sent before the loop applied the reset: not a new fault (yet).
+            return;
+        }
         if loop_faults != 0 {
             self.trip(format!(
                 "control loop reports {}",
@@ -594,6 +668,17 @@ impl Supervisor {
     /// Feeds loop statistics (arrival time `now_s`).
     pub fn on_stats(&mut self, st: &LoopStats, _now_s: f64) {
         self.controller = Some(st.controller.clone());
+        if st.epoch != 0 && st.epoch != self.epoch {
+            self.foreign_stats += 1;
+            if self.foreign_stats >= FOREIGN_EPOCH_REPORTS {
+                self.trip(format!(
+                    "the control loop follows another supervisor (epoch {}, this one is {}): its setpoints are not this supervisor's",
+                    st.epoch, self.epoch
+                ));
+            }
+        } else {
+            self.foreign_stats = 0;
+        }
         // Keep the newest point at least a window old as the baseline, and everything after it.
         self.overruns.push_back((st.t_s, st.overruns));
         while self
@@ -831,10 +916,9 @@ mod tests {
         for (c, needle) in [
             (
                 Command::SetSupportN(900.0),
-                "support 900.0 N exceeds max_support_n = 600 N",
+                "support 900.0 N exceeds max_support_n = 225 N",
             ),
             (Command::SetSupportN(5.0), "pretension_n = 20 N"),
-            (Command::SetSupportN(500.0), "max_support_pct_bw = 60 %"),
             (Command::SetSupportPct(75.0), "max_support_pct_bw = 60 %"),
             (Command::SetSupportPct(-3.0), "must be > 0"),
             (Command::SetRamp(500.0), "max_rate_n_per_s = 200 N/s"),
@@ -848,6 +932,15 @@ mod tests {
         // Nothing changed.
         assert_eq!(m.s.target_n(), 20.0);
         assert_eq!(m.s.state(), Idle);
+        // A force within max_support_n can still be too much for a light patient: 200 N is
+        // 68 % of 30 kg.
+        m.cmd(Command::SetPatient(30.0)).expect("30 kg");
+        let e = m.cmd(Command::SetSupportN(200.0)).expect_err("share");
+        assert!(
+            e.message.contains("max_support_pct_bw = 60 %"),
+            "{}",
+            e.message
+        );
     }
 
     #[test]
@@ -928,6 +1021,8 @@ mod tests {
             flags: 0,
             state: LoopState::Tracking,
             controller: "twodof".into(),
+            epoch: 0,
+            foreign_messages: 0,
         };
         m.s.on_stats(&st, 1.0);
         st.t_s = 2.0;
@@ -1083,5 +1178,106 @@ mod tests {
         assert_eq!(e, Effect::Reset);
         assert_eq!(m.s.state(), Supporting);
         assert_eq!(m.s.setpoint_n(), 93.0);
+    }
+
+    #[test]
+    fn a_stalled_supervisor_resumes_where_it_was_instead_of_jumping() {
+        let mut m = reach(Ramping);
+        let before = m.s.setpoint_n();
+        // 0.5 s without a tick (the process was stopped): one tick advances two periods.
+        let after = m.s.tick(m.t + 0.5, 0.5);
+        let max_step = cfg().max_rate_n_per_s * m.s.max_tick_dt_s();
+        assert!(
+            (after - before).abs() <= max_step + 1e-9,
+            "{before} -> {after} N in one tick"
+        );
+    }
+
+    #[test]
+    fn a_loop_that_restarts_is_held_at_its_measured_force() {
+        let mut m = reach(Supporting); // 100 N
+        let mut s = sample(m.t, 96.0, 96.0, flags::AWAITING_SETPOINT);
+        s.state = LoopState::AwaitingSetpoint;
+        m.s.on_sample(&s, m.t);
+        assert_eq!(m.s.state(), Fault);
+        assert_eq!(m.s.setpoint_n(), 96.0);
+        assert!(m.s.status().fault.unwrap_or_default().contains("restarted"));
+        // The force drifted while the loop was away: reset resumes from what it measures.
+        m.s.on_sample(&sample(m.t, 96.0, 93.0, 0), m.t);
+        let (r, e) = m.s.command(&Command::Reset, m.t);
+        assert!(r.is_ok());
+        assert_eq!(e, Effect::Reset);
+        assert_eq!((m.s.state(), m.s.setpoint_n()), (Supporting, 93.0));
+        assert_eq!(m.s.tick(m.t + 0.002, 0.002), 93.0);
+    }
+
+    #[test]
+    fn a_loop_following_another_supervisor_is_a_fault() {
+        let mut m = reach(Supporting);
+        m.s.set_epoch(5);
+        let mut st = LoopStats {
+            version: 1,
+            unit: "u".into(),
+            t_s: 1.0,
+            rate_hz: 1000.0,
+            periods: 0,
+            period_mean_us: 0.0,
+            period_error_p50_us: 0.0,
+            period_error_p99_us: 0.0,
+            period_error_max_us: 0.0,
+            lateness_p50_us: 0.0,
+            lateness_p99_us: 0.0,
+            lateness_max_us: 0.0,
+            overruns: 0,
+            dropped_samples: 0,
+            step_cpu_mean_ns: 0.0,
+            step_cpu_max_ns: 0.0,
+            setpoints_accepted: 0,
+            setpoints_ignored: 0,
+            rt: Default::default(),
+            flags: 0,
+            state: LoopState::Tracking,
+            controller: "twodof".into(),
+            epoch: 6,
+            foreign_messages: 0,
+        };
+        for k in 1..FOREIGN_EPOCH_REPORTS {
+            st.t_s = k as f64;
+            m.s.on_stats(&st, k as f64);
+            assert_eq!(m.s.state(), Supporting);
+        }
+        st.epoch = 5; // back to this one: the count restarts
+        m.s.on_stats(&st, 10.0);
+        st.epoch = 6;
+        for k in 0..FOREIGN_EPOCH_REPORTS {
+            m.s.on_stats(&st, 11.0 + k as f64);
+        }
+        assert_eq!(m.s.state(), Fault);
+        assert!(m.s.status().fault.unwrap_or_default().contains("epoch 6"));
+    }
+
+    #[test]
+    fn samples_in_flight_during_a_reset_do_not_re_fault_but_a_persisting_fault_does() {
+        let mut m = reach(Fault); // a sensor fault at 100 N
+        let t = m.t;
+        m.cmd(Command::Reset).expect("reset");
+        assert_eq!(m.s.state(), Supporting);
+        // A batch sent before the loop applied the reset still carries the flag.
+        m.s.on_sample(&sample(t, 100.0, 100.0, flags::SENSOR_FAULT), t + 0.01);
+        assert_eq!(m.s.state(), Supporting);
+        // The loop applied it; a new fault afterwards trips at once.
+        m.s.on_sample(&sample(t, 100.0, 100.0, 0), t + 0.02);
+        m.s.on_sample(&sample(t, 100.0, 100.0, flags::SENSOR_STUCK), t + 0.03);
+        assert_eq!(m.s.state(), Fault);
+        // A fault the loop still flags after the grace time was not cleared: Fault again.
+        let t = t + 1.0;
+        m.s.on_sample(&sample(t, 100.0, 100.0, flags::SENSOR_STUCK), t);
+        m.t = t;
+        m.cmd(Command::Reset).expect("reset");
+        m.s.on_sample(
+            &sample(t, 100.0, 100.0, flags::SENSOR_STUCK),
+            t + RESET_GRACE_S + 0.01,
+        );
+        assert_eq!(m.s.state(), Fault);
     }
 }

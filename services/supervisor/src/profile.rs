@@ -156,6 +156,14 @@ impl Profile {
     /// Rejects a profile whose rate or acceleration would exceed the session's limits; the
     /// message names the limit and the amplitude that would fit.
     pub fn check_limits(&self, max_rate: f64, max_accel: f64) -> Result<(), String> {
+        // The end is checked like the middle: a profile that ends away from the target would
+        // step back to it (it starts at phase 0, on the target, by construction).
+        let end = self.value(self.duration_s);
+        if end.abs() > 1e-6 * self.amplitude_n.max(1.0) {
+            return Err(format!(
+                "profile ends {end:.2} N away from the target: it would step back at its end; choose a duration_s that ends on a zero crossing or a taper_s > 0"
+            ));
+        }
         let (rate, accel) = self.peaks(self.grid());
         if rate > max_rate {
             return Err(format!(
@@ -320,5 +328,22 @@ mod tests {
             let e = r.expect_err(field);
             assert!(e.contains(field), "{e}");
         }
+    }
+
+    #[test]
+    fn a_profile_that_would_end_with_a_step_is_refused() {
+        // 0.5 Hz for 2.5 s without a taper ends at sin(2.5 pi) = 1: a 2 N step back to the
+        // target.
+        let p = Profile::new(Shape::Sine { hz: 0.5 }, 2.0, 2.5, 0.0).expect("valid numbers");
+        let e = p.check_limits(200.0, 400.0).expect_err("end step");
+        assert!(
+            e.contains("ends 2.00 N away") && e.contains("taper_s"),
+            "{e}"
+        );
+        // Ending on a zero crossing (2 s) or with a taper, it is fine.
+        let p = Profile::new(Shape::Sine { hz: 0.5 }, 2.0, 2.0, 0.0).expect("p");
+        assert!(p.check_limits(200.0, 400.0).is_ok());
+        let p = Profile::new(Shape::Sine { hz: 0.5 }, 2.0, 2.5, 0.5).expect("p");
+        assert!(p.check_limits(200.0, 400.0).is_ok());
     }
 }

@@ -517,6 +517,9 @@ impl RawConfig {
                 ),
             ));
         }
+        let supervisor = service::validate_supervisor(&self.supervisor, &limits)?;
+        let sea = service::validate_sea(&self.sea)?;
+        check_physical_limits(&plant, &limits, &supervisor, &sea)?;
         Ok(Config {
             plant,
             controller,
@@ -524,13 +527,76 @@ impl RawConfig {
             font_path: self.plot.font_path,
             loop_,
             limits,
-            sea: service::validate_sea(&self.sea)?,
+            sea,
             patient: service::validate_patient(&self.patient)?,
-            supervisor: service::validate_supervisor(&self.supervisor, &limits)?,
+            supervisor,
             viewer: service::validate_viewer(&self.viewer)?,
             zenoh: service::validate_zenoh(&self.zenoh)?,
         })
     }
+}
+
+/// The limits checked against what the unit can physically do: the sensor's travel bounds
+/// the force it can measure, the motor's top speed bounds how fast the force can change, and
+/// the loop's slew limit must leave room for the supervisor's ramps.
+fn check_physical_limits(
+    plant: &SeaParams,
+    limits: &Limits,
+    sup: &SupervisorConfig,
+    sea: &SeaSimConfig,
+) -> Result<(), ConfigError> {
+    let ks = plant.spring_n_per_m;
+    let range_n = limits.sensor_range_m * ks;
+    let sensor = format!(
+        "the sensor measures at most limits.sensor_range_m × plant.spring_n_per_m = {} m × {ks} N/m = {range_n:.1} N",
+        limits.sensor_range_m
+    );
+    service::require(
+        sup.max_support_n < range_n,
+        "supervisor.max_support_n",
+        sup.max_support_n,
+        &format!("the sensor cannot measure it: {sensor}"),
+    )?;
+    service::require(
+        limits.max_force_n < range_n,
+        "limits.max_force_n",
+        limits.max_force_n,
+        &format!("must be below the sensor's end of range: {sensor}"),
+    )?;
+    service::require(
+        limits.max_setpoint_rate_n_per_s > sup.max_rate_n_per_s,
+        "limits.max_setpoint_rate_n_per_s",
+        limits.max_setpoint_rate_n_per_s,
+        &format!(
+            "must be above supervisor.max_rate_n_per_s = {} N/s (the loop's slew limit backs up the supervisor's ramps)",
+            sup.max_rate_n_per_s
+        ),
+    )?;
+    // |dF/dt| from the motor alone: K_s (r/K_g) |G(0)| u_max.
+    let g0 = plant
+        .motor_tf()
+        .map(|g| g.dc_gain().abs())
+        .unwrap_or(f64::INFINITY);
+    if g0.is_finite() {
+        let motor_rate = ks * plant.winch_radius_m / plant.gear_ratio * g0 * limits.max_command_v;
+        service::require(
+            limits.max_force_rate_n_per_s > motor_rate,
+            "limits.max_force_rate_n_per_s",
+            limits.max_force_rate_n_per_s,
+            &format!(
+                "must be above what the motor alone can do at limits.max_command_v: K_s r/K_g |G(0)| u_max = {motor_rate:.0} N/s"
+            ),
+        )?;
+    }
+    service::require(
+        sea.initial_force_n <= limits.max_setpoint_n,
+        "sea.initial_force_n",
+        sea.initial_force_n,
+        &format!(
+            "must not exceed limits.max_setpoint_n = {}",
+            limits.max_setpoint_n
+        ),
+    )
 }
 
 /// Parses and validates a configuration text; `origin` names it in errors.
@@ -710,9 +776,34 @@ mod tests {
                 "limits.max_command_v",
             ),
             (
-                "max_setpoint_n = 800.0",
+                "max_setpoint_n = 226.0",
                 "max_setpoint_n = 950.0",
                 "limits.max_setpoint_n",
+            ),
+            (
+                "max_force_n = 228.0",
+                "max_force_n = 600.0",
+                "limits.max_force_n",
+            ),
+            (
+                "max_setpoint_rate_n_per_s = 400.0",
+                "max_setpoint_rate_n_per_s = 150.0",
+                "limits.max_setpoint_rate_n_per_s",
+            ),
+            (
+                "max_force_rate_n_per_s = 5000.0",
+                "max_force_rate_n_per_s = 1000.0",
+                "limits.max_force_rate_n_per_s",
+            ),
+            (
+                "slack_time_ms = 200.0",
+                "slack_time_ms = 0.0",
+                "limits.slack_time_ms",
+            ),
+            (
+                "initial_force_n = 0.0",
+                "initial_force_n = 500.0",
+                "sea.initial_force_n",
             ),
             ("mode = \"standing\"", "mode = \"running\"", "patient.mode"),
             (
@@ -722,7 +813,7 @@ mod tests {
             ),
             ("mode = \"peer\"", "mode = \"client\"", "zenoh.routers"),
             (
-                "max_support_n = 600.0",
+                "max_support_n = 225.0",
                 "max_support_n = 1000.0",
                 "supervisor.max_support_n",
             ),
@@ -753,6 +844,22 @@ mod tests {
             let e = with(from, to).expect_err(key);
             assert!(e.to_string().starts_with(key), "{key}: {e}");
         }
+    }
+
+    #[test]
+    fn a_support_the_sensor_cannot_measure_is_an_error_naming_both_keys() {
+        // A 300 mm sensor on the 460 N/m spring measures 138 N: 225 N of support cannot be seen.
+        let e = with("sensor_range_m = 0.5", "sensor_range_m = 0.3")
+            .expect_err("range")
+            .to_string();
+        assert!(
+            e.starts_with("supervisor.max_support_n")
+                && e.contains("limits.sensor_range_m")
+                && e.contains("138.0 N"),
+            "{e}"
+        );
+        let c = default_config().expect("defaults");
+        assert!(c.limits.max_force_n < c.limits.sensor_range_m * c.plant.spring_n_per_m);
     }
 
     #[test]

@@ -10,7 +10,6 @@ use serde::Deserialize;
 pub struct RawLoop {
     pub unit: String,
     pub rate_hz: f64,
-    pub initial_setpoint_n: f64,
     pub heartbeat_timeout_ms: f64,
     pub unloaded_threshold_n: f64,
     pub batch_max_samples: usize,
@@ -31,6 +30,14 @@ pub struct RawLimits {
     pub min_plausible_n: f64,
     pub max_plausible_n: f64,
     pub max_setpoint_n: f64,
+    pub max_setpoint_rate_n_per_s: f64,
+    pub sensor_range_m: f64,
+    pub max_force_rate_n_per_s: f64,
+    pub stuck_force_n: f64,
+    pub max_residual_n: f64,
+    pub residual_window_s: f64,
+    pub slack_force_n: f64,
+    pub slack_time_ms: f64,
 }
 
 /// `[sea]` as written.
@@ -41,6 +48,7 @@ pub struct RawSea {
     pub sensor_noise_n: f64,
     pub sensor_resolution_m: f64,
     pub seed: u64,
+    pub initial_force_n: f64,
 }
 
 /// `[patient]` as written.
@@ -97,7 +105,6 @@ pub const SERVO_INPUT_LIMIT_V: f64 = 10.0;
 pub struct LoopConfig {
     pub unit: String,
     pub rate_hz: f64,
-    pub initial_setpoint_n: f64,
     pub heartbeat_timeout_s: f64,
     pub unloaded_threshold_n: f64,
     pub batch_max_samples: usize,
@@ -126,6 +133,22 @@ pub struct Limits {
     pub min_plausible_n: f64,
     pub max_plausible_n: f64,
     pub max_setpoint_n: f64,
+    /// Hard slew limit of the loop's reference, N/s: a setpoint jump becomes a ramp.
+    pub max_setpoint_rate_n_per_s: f64,
+    /// Travel of the spring's displacement sensor, m: the end of its range is not a force.
+    pub sensor_range_m: f64,
+    /// Fastest change of the reading the spring can make, N/s.
+    pub max_force_rate_n_per_s: f64,
+    /// Predicted force change with an unchanged reading that means a stuck sensor, N.
+    pub stuck_force_n: f64,
+    /// Largest distance between the measured force and the motor model's prediction, N.
+    pub max_residual_n: f64,
+    /// Time constant with which the residual's baseline follows slow motion, s.
+    pub residual_window_s: f64,
+    /// Below this force, with the motor winding in, the cable is slack, N.
+    pub slack_force_n: f64,
+    /// How long the slack condition must last, s.
+    pub slack_time_s: f64,
 }
 
 /// Validated `[sea]`.
@@ -135,6 +158,8 @@ pub struct SeaSimConfig {
     pub sensor_noise_n: f64,
     pub sensor_resolution_m: f64,
     pub seed: u64,
+    /// The simulated harness starts hanging at this cable force (the motor at rest), N.
+    pub initial_force_n: f64,
 }
 
 /// Patient motion.
@@ -341,7 +366,7 @@ pub struct ZenohConfig {
 }
 
 /// `Ok` when `ok` holds, else the error naming `key`, its value and the rule it breaks.
-fn require(
+pub(crate) fn require(
     ok: bool,
     key: &str,
     value: impl std::fmt::Display,
@@ -424,7 +449,6 @@ pub(crate) fn validate_loop(l: &RawLoop) -> Result<LoopConfig, ConfigError> {
     Ok(LoopConfig {
         unit: l.unit.clone(),
         rate_hz: rate,
-        initial_setpoint_n: nonneg("loop.initial_setpoint_n", l.initial_setpoint_n)?,
         heartbeat_timeout_s: pos("loop.heartbeat_timeout_ms", l.heartbeat_timeout_ms)? / 1000.0,
         unloaded_threshold_n: nonneg("loop.unloaded_threshold_n", l.unloaded_threshold_n)?,
         batch_max_samples: l.batch_max_samples,
@@ -467,12 +491,25 @@ pub(crate) fn validate_limits(l: &RawLimits) -> Result<Limits, ConfigError> {
         smax,
         "must be below limits.max_force_n",
     )?;
+    let residual = pos("limits.max_residual_n", l.max_residual_n)?;
+    let stuck = pos("limits.stuck_force_n", l.stuck_force_n)?;
     Ok(Limits {
         max_command_v: v,
         max_force_n: fmax,
         min_plausible_n: lo,
         max_plausible_n: hi,
         max_setpoint_n: smax,
+        max_setpoint_rate_n_per_s: pos(
+            "limits.max_setpoint_rate_n_per_s",
+            l.max_setpoint_rate_n_per_s,
+        )?,
+        sensor_range_m: pos("limits.sensor_range_m", l.sensor_range_m)?,
+        max_force_rate_n_per_s: pos("limits.max_force_rate_n_per_s", l.max_force_rate_n_per_s)?,
+        stuck_force_n: stuck,
+        max_residual_n: residual,
+        residual_window_s: pos("limits.residual_window_s", l.residual_window_s)?,
+        slack_force_n: pos("limits.slack_force_n", l.slack_force_n)?,
+        slack_time_s: pos("limits.slack_time_ms", l.slack_time_ms)? / 1000.0,
     })
 }
 
@@ -481,6 +518,7 @@ pub(crate) fn validate_sea(s: &RawSea) -> Result<SeaSimConfig, ConfigError> {
         sensor_noise_n: nonneg("sea.sensor_noise_n", s.sensor_noise_n)?,
         sensor_resolution_m: nonneg("sea.sensor_resolution_m", s.sensor_resolution_m)?,
         seed: s.seed,
+        initial_force_n: nonneg("sea.initial_force_n", s.initial_force_n)?,
     })
 }
 
@@ -596,6 +634,7 @@ pub struct RawSupervisor {
     pub force_band_min_n: f64,
     pub force_band_max_n: f64,
     pub telemetry_timeout_ms: f64,
+    pub estop_confirm_ms: f64,
     pub max_overruns_per_s: f64,
     pub heartbeat_hz: f64,
     pub tick_hz: f64,
@@ -618,6 +657,9 @@ pub struct SupervisorConfig {
     pub force_band_min_n: f64,
     pub force_band_max_n: f64,
     pub telemetry_timeout_s: f64,
+    /// How long an emergency stop is repeated to the loop while waiting for a sample that
+    /// shows it, s.
+    pub estop_confirm_s: f64,
     pub max_overruns_per_s: f64,
     pub heartbeat_hz: f64,
     pub tick_hz: f64,
@@ -705,6 +747,7 @@ pub(crate) fn validate_supervisor(
         force_band_max_n: band_max,
         telemetry_timeout_s: pos("supervisor.telemetry_timeout_ms", s.telemetry_timeout_ms)?
             / 1000.0,
+        estop_confirm_s: pos("supervisor.estop_confirm_ms", s.estop_confirm_ms)? / 1000.0,
         max_overruns_per_s: pos("supervisor.max_overruns_per_s", s.max_overruns_per_s)?,
         heartbeat_hz: hz("supervisor.heartbeat_hz", s.heartbeat_hz)?,
         tick_hz: hz("supervisor.tick_hz", s.tick_hz)?,

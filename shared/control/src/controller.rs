@@ -418,6 +418,28 @@ impl DiscreteController {
         (self.u_min, self.u_max)
     }
 
+    /// The state in which the controller commands `u = 0` for reference `r` and measurement
+    /// `y` and stays there (`x[k+1] = x[k]`) while both hold: the bumpless start of a loop
+    /// that takes over a cable already carrying `y` (reset after a fault, controller swap,
+    /// first setpoint). From the observer form: `v = x_1 + D_r r + D_y y = 0` and each row's
+    /// increment zero, `x_{i+1} = p_i x_1 - B_{r,i} r - B_{y,i} y`. The last row is
+    /// `p_m x_1 = B_{r,m} r + B_{y,m} y`, which holds exactly when the loop's steady state
+    /// is `u = 0` at `y = r` (a plant with an integrator, unit tracking gain); otherwise the
+    /// state leaves it slowly and the loop closes on it as from any other state.
+    pub fn equilibrium(&self, r: f64, y: f64) -> ControllerState {
+        let mut st = ControllerState::default();
+        let m = self.order;
+        if m == 0 {
+            return st;
+        }
+        let x0 = -(self.dr * r + self.dy * y);
+        st.x[0] = x0;
+        for i in 0..m - 1 {
+            st.x[i + 1] = self.p[i] * x0 - self.br[i] * r - self.by[i] * y;
+        }
+        st
+    }
+
     /// Computes the command for reference `r` and measurement `y`, then advances the state.
     /// No allocation, no locks, no panics (NaN inputs give a NaN command, which callers check).
     #[inline]
@@ -644,5 +666,34 @@ mod tests {
             Some(Poly::new(vec![-1.0, 1.0]))
         )
         .is_err());
+    }
+
+    #[test]
+    fn equilibrium_commands_zero_and_stays_for_the_sea_designs() {
+        // The SEA plant has an integrator: at y = r the steady command is 0 V, so the
+        // equilibrium state must give u = 0 now and later, for the 2-DOF design and the PID.
+        let plant = crate::SeaParams::default().plant().expect("plant");
+        let twodof = crate::design(&plant, crate::Weights::new(10.0, 1000.0, 0.1).expect("w"))
+            .expect("design")
+            .controller()
+            .expect("ctl");
+        let pid = crate::PidParams::parallel(0.08, 5e-6, 9.1e-3, 1000.0)
+            .expect("pid")
+            .controller()
+            .expect("ctl");
+        for c in [twodof, pid] {
+            let rt = c
+                .discretize(1e-3, Discretization::TUSTIN)
+                .expect("disc")
+                .realize(-10.0, 10.0)
+                .expect("rt");
+            for f in [0.0, 20.0, 200.0] {
+                let mut st = rt.equilibrium(f, f);
+                for k in 0..2000 {
+                    let o = rt.step(&mut st, f, f);
+                    assert!(o.u.abs() < 1e-6 * f.max(1.0), "k={k} f={f}: u = {}", o.u);
+                }
+            }
+        }
     }
 }

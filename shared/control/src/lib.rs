@@ -11,6 +11,7 @@
 //! | [`spectral`] | spectral factorization `f = g(-s) g(s)` |
 //! | [`tf`] | transfer functions and state space, exact ZOH |
 //! | [`plant`] | the SEA plant `P(s)` from its physical parameters |
+//! | [`motor`] | the motor-angle model `G(s)/s` stepped per sample without allocation |
 //! | [`twodof`] | the paper's five-step 2-DOF design |
 //! | [`pid`] | the PID baseline |
 //! | [`controller`] | two-input controllers, discretization, the real-time realization with anti-windup |
@@ -24,6 +25,7 @@ pub mod analysis;
 pub mod controller;
 pub mod error;
 pub mod metrics;
+pub mod motor;
 pub mod noise;
 pub mod pid;
 pub mod plant;
@@ -40,6 +42,7 @@ pub use controller::{
     LinearController, MAX_CONTROLLER_ORDER,
 };
 pub use error::{ControlError, Result};
+pub use motor::MotorModel;
 pub use pid::PidParams;
 pub use plant::SeaParams;
 pub use poly::{Poly, C64};

@@ -12,16 +12,29 @@
 //! | `bws/<unit>/supervisor/heartbeat` | supervisor → control loop | [`Heartbeat`] |
 //! | `bws/<unit>/loop/controller` | queryable of the control loop | [`ControllerRequest`] → [`ControllerReply`] |
 //! | `bws/<unit>/sim/patient` | any → simulated SEA | [`PatientCommand`] |
+//! | `bws/<unit>/sim/fault` | tests → simulated SEA | [`SimFault`] (fault injection) |
 //! | `bws/<unit>/loop/reset` | supervisor → control loop | [`LoopCommand`] (clear latched faults) |
 //! | `bws/<unit>/loop/estop` | supervisor → control loop | [`LoopCommand`] (motor to 0 V, latched) |
 //! | `bws/<unit>/supervisor/command` | queryable of the supervisor | JSON command → [`CommandReply`] |
 //! | `bws/<unit>/supervisor/status` | supervisor → all, 10 Hz and on change | [`Status`] |
 //! | `bws/<unit>/supervisor/events` | supervisor → all | [`AuditEvent`] |
+//!
+//! Setpoints, heartbeats and the loop's reset carry the supervisor's session `epoch` (a number
+//! each supervisor draws at start). The loop follows one epoch at a time: it takes a new one
+//! only from a heartbeat, and only once the followed epoch's heartbeats have stopped for
+//! `loop.heartbeat_timeout_ms`; setpoints and resets of any other epoch are ignored and
+//! counted. Within the epoch a setpoint's `seq` must be newer than the last one and at most
+//! [`MAX_SEQ_STEP`] ahead of it, so no sequence number, however large, locks anyone out.
+//! An emergency stop is honoured from anyone: holding the cable is the safe reaction.
 
 use serde::{Deserialize, Serialize};
 
 /// Version of every payload in this crate; receivers reject other versions.
 pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Largest step of a setpoint's `seq` over the last accepted one that the loop accepts
+/// (20 s of setpoints at 500 Hz); a larger one is ignored and does not move the window.
+pub const MAX_SEQ_STEP: u64 = 10_000;
 
 /// Key expressions.
 pub mod keys {
@@ -48,6 +61,10 @@ pub mod keys {
     /// Simulated patient motion (simulated hardware only).
     pub fn patient(unit: &str) -> String {
         format!("bws/{unit}/sim/patient")
+    }
+    /// Fault injection into the simulated SEA (simulated hardware only).
+    pub fn sim_fault(unit: &str) -> String {
+        format!("bws/{unit}/sim/fault")
     }
     /// Clear the loop's latched faults.
     pub fn loop_reset(unit: &str) -> String {
@@ -81,7 +98,7 @@ pub mod flags {
     pub const FORCE_LIMIT: u32 = 1 << 2;
     /// The command was clipped by the actuator limit in this sample.
     pub const SATURATED: u32 = 1 << 3;
-    /// The hardware reports a fault of its own.
+    /// The hardware (the servo drive) reports a fault of its own: the motor is stopped (0 V).
     pub const HARDWARE_FAULT: u32 = 1 << 4;
     /// The loop is shutting down (last samples of a run).
     pub const SHUTDOWN: u32 = 1 << 5;
@@ -89,6 +106,37 @@ pub mod flags {
     pub const SETPOINT_REJECTED: u32 = 1 << 6;
     /// Emergency stop: motor at 0 V until reset.
     pub const ESTOP: u32 = 1 << 7;
+    /// No setpoint accepted since the loop started: the motor is held at 0 V (the winch
+    /// holds whatever the cable carries) and the reference shows the measured force.
+    pub const AWAITING_SETPOINT: u32 = 1 << 8;
+    /// The reading did not change while the motor moved the cable enough to change it by
+    /// `limits.stuck_force_n`: a stuck sensor; the motor is stopped (0 V).
+    pub const SENSOR_STUCK: u32 = 1 << 9;
+    /// The reading changed faster than the spring can (`limits.max_force_rate_n_per_s`):
+    /// a glitch or noise burst; the motor is stopped (0 V).
+    pub const SENSOR_RATE: u32 = 1 << 10;
+    /// The reading is at the end of the sensor's travel (`limits.sensor_range_m`): it is no
+    /// longer a force; the motor is stopped (0 V).
+    pub const SENSOR_SATURATED: u32 = 1 << 11;
+    /// The measured force left the motor model's prediction by more than
+    /// `limits.max_residual_n`: sensor offset drift, or the harness moved further than a
+    /// patient's body does; the motor is stopped (0 V).
+    pub const MODEL_RESIDUAL: u32 = 1 << 12;
+    /// Force near zero while the motor winds in (`limits.slack_*`): slack or broken cable;
+    /// the motor is stopped (0 V).
+    pub const CABLE_SLACK: u32 = 1 << 13;
+    /// Faults that latch and stop the motor until a reset.
+    pub const LATCHED: u32 = SENSOR_FAULT
+        | FORCE_LIMIT
+        | HARDWARE_FAULT
+        | ESTOP
+        | SENSOR_STUCK
+        | SENSOR_RATE
+        | SENSOR_SATURATED
+        | MODEL_RESIDUAL
+        | CABLE_SLACK;
+    /// The latched faults the loop detects itself (all but the emergency stop).
+    pub const DETECTED: u32 = LATCHED & !ESTOP;
     /// Names of the set bits, for logs and tests.
     pub fn names(bits: u32) -> Vec<&'static str> {
         let all = [
@@ -100,6 +148,12 @@ pub mod flags {
             (SHUTDOWN, "shutdown"),
             (SETPOINT_REJECTED, "setpoint_rejected"),
             (ESTOP, "estop"),
+            (AWAITING_SETPOINT, "awaiting_setpoint"),
+            (SENSOR_STUCK, "sensor_stuck"),
+            (SENSOR_RATE, "sensor_rate"),
+            (SENSOR_SATURATED, "sensor_saturated"),
+            (MODEL_RESIDUAL, "model_residual"),
+            (CABLE_SLACK, "cable_slack"),
         ];
         all.iter()
             .filter(|(b, _)| bits & b != 0)
@@ -120,6 +174,8 @@ pub enum LoopState {
     MotorStopped,
     /// Shutting down: motor at 0 V, final samples.
     Shutdown,
+    /// Started, no setpoint accepted yet: motor at 0 V, the winch holds the cable.
+    AwaitingSetpoint,
 }
 
 /// One control period.
@@ -216,6 +272,12 @@ pub struct LoopStats {
     pub state: LoopState,
     /// Active controller ("twodof" or "pid").
     pub controller: String,
+    /// The supervisor epoch the loop follows (0: none yet).
+    #[serde(default)]
+    pub epoch: u64,
+    /// Setpoints, heartbeats and resets ignored because they came from another epoch.
+    #[serde(default)]
+    pub foreign_messages: u64,
 }
 
 /// A force setpoint from the supervisor.
@@ -223,7 +285,10 @@ pub struct LoopStats {
 pub struct Setpoint {
     /// [`PROTOCOL_VERSION`].
     pub version: u32,
-    /// Strictly increasing; anything not above the last accepted one is ignored.
+    /// The sending supervisor's session epoch (see the crate docs); 0 = none, never followed.
+    #[serde(default)]
+    pub epoch: u64,
+    /// Strictly increasing within the epoch, by at most [`MAX_SEQ_STEP`] per message.
     pub seq: u64,
     /// Force, N.
     pub force_n: f64,
@@ -234,6 +299,9 @@ pub struct Setpoint {
 pub struct Heartbeat {
     /// [`PROTOCOL_VERSION`].
     pub version: u32,
+    /// The sending supervisor's session epoch.
+    #[serde(default)]
+    pub epoch: u64,
     /// Increasing counter.
     pub seq: u64,
 }
@@ -290,8 +358,47 @@ pub struct PatientCommand {
 pub struct LoopCommand {
     /// [`PROTOCOL_VERSION`].
     pub version: u32,
+    /// The sending supervisor's session epoch: a reset of another epoch is ignored.
+    #[serde(default)]
+    pub epoch: u64,
     /// Why, for the loop's log.
     pub reason: String,
+}
+
+/// A fault injected into the simulated SEA (`bws/<unit>/sim/fault`), for tests and drills.
+///
+/// `kind` and what `magnitude` means:
+///
+/// | kind | magnitude | effect |
+/// |---|---|---|
+/// | `stuck` | — | the reading freezes at its current value |
+/// | `drift` | N/s | an offset growing at this rate is added to the reading |
+/// | `jump` | N | a step offset is added to the reading |
+/// | `noise_burst` | N | extra Gaussian noise of this standard deviation |
+/// | `dropout` | — | the reading is missing (NaN) |
+/// | `slack` | m | this much cable pays out at once (the cable goes slack until wound in) |
+/// | `cable_break` | — | the cable carries no force |
+/// | `drive_fault` | — | the drive reports a fault and holds the motor |
+/// | `sit` | m | the patient sits down: the load leaves the harness, which rises this far over `duration_s` |
+/// | `clear` | — | ends every active fault |
+///
+/// A fault starts `delay_s` after it arrives and lasts `duration_s` (0: until `clear`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimFault {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// See the table.
+    pub kind: String,
+    /// See the table.
+    #[serde(default)]
+    pub magnitude: f64,
+    /// Start after arrival, s.
+    #[serde(default)]
+    pub delay_s: f64,
+    /// Length, s (0: until cleared).
+    #[serde(default)]
+    pub duration_s: f64,
 }
 
 /// The supervisor's session states.
@@ -419,6 +526,7 @@ versioned!(
     ControllerReply,
     PatientCommand,
     LoopCommand,
+    SimFault,
     Status,
     CommandReply,
     AuditEvent
@@ -432,6 +540,7 @@ mod tests {
     fn round_trip_and_version_check() {
         let s = Setpoint {
             version: PROTOCOL_VERSION,
+            epoch: 9,
             seq: 3,
             force_n: 220.5,
         };

@@ -1,0 +1,469 @@
+//! The hazard table's multi-process tests (SAFETY.md): the real control loop and supervisor on
+//! loopback, the test as therapist, rogue publisher and fault injector. Each test measures
+//! what the patient feels: the largest change of the cable force in the 2 s after each
+//! transition from the mean force of the 100 ms before it, which must stay within 5 % of the
+//! support force, and, for every injected fault, that the loop holds the cable (0 V) in the
+//! sample that detects it.
+
+use bws_messages::{encode, flags, keys, Sample, SessionState, Setpoint, SimFault};
+use bws_system_tests::system::{system, system_with, System};
+use serde_json::json;
+use std::time::{Duration, Instant};
+
+/// Largest |force - F0| in the 2 s (2 000 samples) from sample index `at`, F0 being the mean
+/// force of the 100 samples before it.
+fn worst_change(s: &[Sample], at: usize) -> (f64, f64) {
+    let at = at.min(s.len());
+    let before = &s[at.saturating_sub(100)..at];
+    assert!(!before.is_empty(), "no samples before the transition");
+    let f0 = before.iter().map(|x| x.force_n).sum::<f64>() / before.len() as f64;
+    let window = &s[at..(at + 2000).min(s.len())];
+    let worst = window
+        .iter()
+        .map(|x| (x.force_n - f0).abs())
+        .fold(0.0, f64::max);
+    (worst, f0)
+}
+
+/// Waits for 2 s of samples after `at`, then checks the force stayed within 5 % of
+/// `support_n`; returns the figure (N) and prints it for SAFETY.md.
+async fn check_bumpless(sys: &System, what: &str, at: usize, support_n: f64) -> f64 {
+    sys.wait_samples(at, 2000).await;
+    let s = sys.samples_since(0);
+    let (worst, f0) = worst_change(&s, at);
+    eprintln!(
+        "SAFETY {what}: largest force change {worst:.2} N around {f0:.1} N ({:.2} % of {support_n} N)",
+        100.0 * worst / support_n
+    );
+    assert!(
+        worst <= 0.05 * support_n,
+        "{what}: the force moved {worst:.1} N from {f0:.1} N (limit 5 % of {support_n} N)"
+    );
+    worst
+}
+
+/// Supports `force_n` and waits until the force has been steady for 0.5 s.
+async fn settle(sys: &System) {
+    let at = sys.sample_count();
+    sys.wait_samples(at, 500).await;
+}
+
+fn cmd(command: &str) -> serde_json::Value {
+    json!({"version": 1, "client": "safety-test", "command": command})
+}
+
+async fn reset(sys: &System) {
+    let r = sys.cmd(cmd("reset")).await;
+    assert!(r.accepted, "{r:?}");
+}
+
+async fn wait_state(sys: &System, st: SessionState) {
+    sys.wait(&format!("{st:?}"), Duration::from_secs(20), |s| {
+        s.state() == Some(st)
+    })
+    .await;
+}
+
+async fn inject(sys: &System, kind: &str, magnitude: f64, duration_s: f64) {
+    let f = SimFault {
+        version: 1,
+        kind: kind.into(),
+        magnitude,
+        delay_s: 0.0,
+        duration_s,
+    };
+    sys.session
+        .put(keys::sim_fault(&sys.unit), encode(&f))
+        .await
+        .expect("put fault");
+}
+
+/// Waits for a loop sample flagged `flag` after index `from` and checks the cable was held
+/// (0 V) in that very sample; returns its index.
+async fn held_on_detection(sys: &System, from: usize, flag: u32, what: &str) -> usize {
+    sys.wait(what, Duration::from_secs(20), |s| {
+        s.samples_since(from).iter().any(|x| x.flags & flag != 0)
+    })
+    .await;
+    let s = sys.samples_since(from);
+    let k = s.iter().position(|x| x.flags & flag != 0).expect("flagged");
+    assert_eq!(
+        s[k].command_v, 0.0,
+        "{what}: detected but still driving the motor"
+    );
+    assert!(
+        s[k..(k + 50).min(s.len())]
+            .iter()
+            .all(|x| x.command_v == 0.0),
+        "{what}: the motor moved after detection"
+    );
+    eprintln!(
+        "SAFETY {what}: flagged {:?}, command 0 V from the detecting sample (seq {})",
+        flags::names(s[k].flags & flags::DETECTED),
+        s[k].seq
+    );
+    from + k
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_loop_that_restarts_under_200_n_holds_the_patient() {
+    // The simulated harness starts hanging at 200 N, as when the loop (re)starts with a
+    // patient in it: the loop must hold the cable until the supervisor commands it, and the
+    // supervisor must take over at the measured force.
+    let mut sys = system_with(&[("initial_force_n = 0.0", "initial_force_n = 200.0")]).await;
+    // The loop's own start: held at 0 V until the supervisor's first setpoint.
+    let ready_state = sys.loop_.ready["state"].clone();
+    assert_eq!(ready_state, "awaiting_setpoint", "{}", sys.loop_.ready);
+    wait_state(&sys, SessionState::Fault).await;
+    let fault = sys
+        .status
+        .lock()
+        .expect("l")
+        .last()
+        .and_then(|(_, st)| st.fault.clone())
+        .unwrap_or_default();
+    assert!(fault.contains("200."), "{fault}");
+    settle(&sys).await;
+    let first = sys.samples_since(0);
+    let worst = first
+        .iter()
+        .map(|x| (x.force_n - 200.0).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        worst <= 10.0,
+        "start under load moved the force {worst:.1} N"
+    );
+    let at = sys.sample_count();
+    reset(&sys).await;
+    wait_state(&sys, SessionState::Supporting).await;
+    check_bumpless(&sys, "reset after a loaded start", at, 200.0).await;
+
+    // kill -9 the loop while supporting; a new loop starts with the patient still at 200 N.
+    sys.loop_.signal(9);
+    let _ = tokio::task::block_in_place(|| sys.loop_.wait_exit(Duration::from_secs(5)));
+    wait_state(&sys, SessionState::Fault).await;
+    let at = sys.sample_count();
+    sys.restart_loop().await;
+    sys.wait_samples(at, 2000).await;
+    let s = sys.samples_since(at);
+    let worst = s
+        .iter()
+        .map(|x| (x.force_n - 200.0).abs())
+        .fold(0.0, f64::max);
+    eprintln!("SAFETY loop restart under 200 N: largest force change {worst:.2} N in 2 s");
+    assert!(
+        worst <= 10.0,
+        "the restarted loop moved the force {worst:.1} N"
+    );
+    let fault = sys
+        .status
+        .lock()
+        .expect("l")
+        .last()
+        .and_then(|(_, st)| st.fault.clone())
+        .unwrap_or_default();
+    assert!(
+        fault.contains("restarted") || fault.contains("telemetry silent"),
+        "{fault}"
+    );
+    let at = sys.sample_count();
+    reset(&sys).await;
+    wait_state(&sys, SessionState::Supporting).await;
+    check_bumpless(&sys, "reset after a loop restart", at, 200.0).await;
+}
+
+/// One fault drill: support `support_n`, inject, see it held on detection, clear, reset,
+/// check the reset is bumpless.
+async fn drill(sys: &System, kind: &str, magnitude: f64, duration_s: f64, flag: u32) {
+    settle(sys).await;
+    let from = sys.sample_count();
+    inject(sys, kind, magnitude, duration_s).await;
+    if kind == "stuck" {
+        // A stuck reading shows only when the cable moves: ask for more support.
+        let r = sys
+            .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": 130}))
+            .await;
+        assert!(r.accepted, "{r:?}");
+    }
+    held_on_detection(sys, from, flag, kind).await;
+    wait_state(sys, SessionState::Fault).await;
+    inject(sys, "clear", 0.0, 0.0).await;
+    // Let the reading settle (the drive or the sensor back), then reset.
+    let t = sys.sample_count();
+    sys.wait_samples(t, 300).await;
+    let at = sys.sample_count();
+    reset(sys).await;
+    let s = sys.status.lock().expect("l").last().map(|(_, s)| s.force_n);
+    check_bumpless(
+        sys,
+        &format!("reset after {kind}"),
+        at,
+        s.flatten().unwrap_or(100.0).max(100.0),
+    )
+    .await;
+    // Back to 100 N for the next drill.
+    sys.wait("out of fault", Duration::from_secs(10), |s| {
+        s.state() != Some(SessionState::Fault)
+    })
+    .await;
+    let state = sys.state();
+    if state == Some(SessionState::Idle) {
+        sys.support(100.0).await;
+    } else {
+        let r = sys
+            .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": 100}))
+            .await;
+        assert!(r.accepted, "{r:?}");
+        wait_state(sys, SessionState::Supporting).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sensor_faults_are_held_on_detection_and_reset_bumplessly() {
+    let sys = system().await;
+    sys.support(100.0).await;
+    drill(&sys, "jump", 15.0, 0.0, flags::SENSOR_RATE).await;
+    drill(&sys, "noise_burst", 20.0, 0.3, flags::SENSOR_RATE).await;
+    drill(&sys, "dropout", 0.0, 0.2, flags::SENSOR_FAULT).await;
+    drill(&sys, "drift", 20.0, 0.0, flags::MODEL_RESIDUAL).await;
+    drill(&sys, "stuck", 0.0, 0.0, flags::SENSOR_STUCK).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cable_and_drive_faults_are_held_on_detection_and_reset_bumplessly() {
+    let sys = system().await;
+    sys.support(100.0).await;
+    drill(&sys, "drive_fault", 0.0, 0.3, flags::HARDWARE_FAULT).await;
+    drill(&sys, "cable_break", 0.0, 0.0, flags::CABLE_SLACK).await;
+    drill(&sys, "slack", 0.1, 0.0, flags::MODEL_RESIDUAL).await;
+    // The patient sits down: the load leaves the harness; the loop stops winding in.
+    let from = sys.sample_count();
+    inject(&sys, "sit", 0.3, 1.0).await;
+    held_on_detection(&sys, from, flags::MODEL_RESIDUAL, "sit").await;
+    wait_state(&sys, SessionState::Fault).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_controller_swap_is_bumpless() {
+    // The loop swaps controllers only unloaded (below 5 N): start with 4 N on the cable.
+    let sys = system_with(&[("initial_force_n = 0.0", "initial_force_n = 4.0")]).await;
+    wait_state(&sys, SessionState::Idle).await;
+    for kind in ["pid", "twodof", "pid"] {
+        settle(&sys).await;
+        let at = sys.sample_count();
+        let r = sys
+            .cmd(json!({"version": 1, "client": "safety-test", "command": "set_controller", "kind": kind}))
+            .await;
+        assert!(r.accepted, "{r:?}");
+        // 5 % of the pretension a session would start with.
+        check_bumpless(&sys, &format!("swap to {kind}"), at, 20.0).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_rogue_setpoint_neither_moves_the_force_nor_locks_the_supervisor_out() {
+    let sys = system().await;
+    sys.support(150.0).await;
+    settle(&sys).await;
+    let rogue = |epoch: u64, seq: u64, force_n: f64| {
+        encode(&Setpoint {
+            version: 1,
+            epoch,
+            seq,
+            force_n,
+        })
+    };
+    let at = sys.sample_count();
+    // Another "supervisor" (epoch 1) and the real one's epoch, read off the wire: seq = MAX.
+    for epoch in [1, sys.epoch] {
+        sys.session
+            .put(keys::setpoint(&sys.unit), rogue(epoch, u64::MAX, 0.0))
+            .await
+            .expect("put");
+    }
+    // A rogue heartbeat and reset of another epoch change nothing either.
+    sys.session
+        .put(
+            keys::heartbeat(&sys.unit),
+            encode(&bws_messages::Heartbeat {
+                version: 1,
+                epoch: 1,
+                seq: 1,
+            }),
+        )
+        .await
+        .expect("put");
+    check_bumpless(&sys, "rogue setpoint seq = u64::MAX, 0 N", at, 150.0).await;
+    let s = sys.samples_since(at);
+    let moved = s
+        .iter()
+        .map(|x| (x.reference_n - s[0].reference_n).abs())
+        .fold(0.0, f64::max);
+    assert!(moved < 1e-9, "the reference moved {moved} N");
+    // The supervisor still commands the loop.
+    let r = sys
+        .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": 160}))
+        .await;
+    assert!(r.accepted, "{r:?}");
+    sys.wait("160 N tracked", Duration::from_secs(20), |s| {
+        s.samples_since(at).last().is_some_and(|x| {
+            (x.reference_n - 160.0).abs() < 1e-9 && (x.force_n - 160.0).abs() < 2.0
+        })
+    })
+    .await;
+    // An emergency stop, then a reset from another epoch: the loop stays stopped.
+    let r = sys.cmd(cmd("estop")).await;
+    assert!(r.accepted, "{r:?}");
+    let from = sys.sample_count();
+    sys.session
+        .put(
+            keys::loop_reset(&sys.unit),
+            encode(&bws_messages::LoopCommand {
+                version: 1,
+                epoch: 1,
+                reason: "rogue".into(),
+            }),
+        )
+        .await
+        .expect("put");
+    sys.wait_samples(from, 500).await;
+    assert!(sys
+        .samples_since(from)
+        .iter()
+        .all(|x| x.flags & flags::ESTOP != 0 && x.command_v == 0.0));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_estop_under_a_command_flood_is_confirmed_by_the_loop() {
+    let sys = system().await;
+    sys.support(150.0).await;
+    settle(&sys).await;
+    // 1 000 status queries in flight from a second session while the e-stop goes out.
+    let flood_session = bws_system_tests::system::client_session(sys.endpoints.clone()).await;
+    let key = keys::command(&sys.unit);
+    let mut flood = Vec::new();
+    for k in 0..1000 {
+        let (s, key) = (flood_session.clone(), key.clone());
+        flood.push(tokio::spawn(async move {
+            let body = json!({"version": 1, "client": "flood", "command": "status", "request_id": format!("f{k}")});
+            if let Ok(r) = s
+                .get(&key)
+                .payload(body.to_string())
+                .timeout(Duration::from_secs(10))
+                .await
+            {
+                let _ = tokio::time::timeout(Duration::from_secs(10), r.recv_async()).await;
+            }
+        }));
+    }
+    let at = sys.sample_count();
+    let t0 = Instant::now();
+    let r = sys.cmd(cmd("estop")).await;
+    let took = t0.elapsed();
+    assert!(r.accepted, "{r:?}");
+    assert!(r.message.contains("confirmed"), "{}", r.message);
+    assert_eq!(r.status.state, SessionState::EmergencyStop);
+    eprintln!("SAFETY e-stop under a 1000-command flood: confirmed reply after {took:?}");
+    // The reply came after the loop showed the stop: a sample with ESTOP is already here.
+    assert!(sys
+        .samples_since(at)
+        .iter()
+        .any(|x| x.flags & flags::ESTOP != 0));
+    check_bumpless(&sys, "e-stop under a 1000-command flood", at, 150.0).await;
+    for f in flood {
+        let _ = f.await;
+    }
+    let at = sys.sample_count();
+    reset(&sys).await;
+    check_bumpless(&sys, "reset after the e-stop", at, 150.0).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reused_request_id_never_hides_an_estop_or_another_command() {
+    let sys = system().await;
+    sys.support(100.0).await;
+    let with_id = |command: &str| json!({"version": 1, "client": "ui", "request_id": "r-1", "command": command});
+    let r = sys.cmd(with_id("status")).await;
+    assert!(r.accepted);
+    // The same id for an e-stop: it runs (never answered from the cache).
+    let r = sys.cmd(with_id("estop")).await;
+    assert!(r.accepted, "{r:?}");
+    assert_eq!(r.status.state, SessionState::EmergencyStop);
+    sys.wait("loop e-stopped", Duration::from_secs(5), |s| {
+        s.samples
+            .lock()
+            .expect("l")
+            .last()
+            .is_some_and(|x| x.flags & flags::ESTOP != 0)
+    })
+    .await;
+    // And once more: a reused id with another command is refused, nothing done.
+    let r = sys.cmd(with_id("reset")).await;
+    assert!(!r.accepted);
+    assert_eq!(r.reason.as_deref(), Some("request_id_reused"), "{r:?}");
+    assert_eq!(r.status.state, SessionState::EmergencyStop);
+    // A retransmission of the very first request gets its first answer.
+    let r = sys.cmd(with_id("status")).await;
+    assert!(r.accepted);
+    assert_eq!(r.message, "status");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_estop_the_loop_cannot_confirm_says_so() {
+    let mut sys = system().await;
+    sys.support(100.0).await;
+    sys.loop_.signal(9);
+    let _ = tokio::task::block_in_place(|| sys.loop_.wait_exit(Duration::from_secs(5)));
+    let t0 = Instant::now();
+    let r = sys.cmd(cmd("estop")).await;
+    assert!(!r.accepted, "{r:?}");
+    assert_eq!(r.reason.as_deref(), Some("loop_unavailable"), "{r:?}");
+    assert!(
+        r.message.contains("no control-loop sample showed it"),
+        "{}",
+        r.message
+    );
+    assert_eq!(r.status.state, SessionState::EmergencyStop);
+    // Answered after the confirmation window (1 s in the rig), not at once and not never.
+    assert!(
+        t0.elapsed() >= Duration::from_millis(900),
+        "{:?}",
+        t0.elapsed()
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_supervisor_does_not_step_the_setpoint() {
+    let sys = system().await;
+    sys.support(50.0).await;
+    let r = sys
+        .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": 150}))
+        .await;
+    assert!(r.accepted, "{r:?}");
+    // Mid-ramp, the supervisor process is stopped for 0.5 s and continued.
+    let t = sys.sample_count();
+    sys.wait_samples(t, 300).await;
+    let at = sys.sample_count();
+    let pid = sys.sup.child.id().to_string();
+    let run = |sig: &str| {
+        std::process::Command::new("kill")
+            .args([sig, &pid])
+            .status()
+            .expect("kill")
+    };
+    assert!(run("-STOP").success());
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert!(run("-CONT").success());
+    sys.wait_samples(at, 1500).await;
+    // Over any 10 ms the reference moves no more than the supervisor's ramp allows (200 N/s:
+    // 2 N) plus one 2 ms setpoint step (0.4 N): the stalled time is not made up in one tick
+    // (which the loop's own 400 N/s slew limit would turn into 4 N per 10 ms).
+    let s = sys.samples_since(at);
+    let step = s
+        .windows(11)
+        .filter(|w| (w[10].t_s - w[0].t_s - 0.01).abs() < 1e-6)
+        .map(|w| (w[10].reference_n - w[0].reference_n).abs())
+        .fold(0.0, f64::max);
+    eprintln!("SAFETY supervisor stalled 0.5 s: largest reference change {step:.2} N per 10 ms");
+    assert!(step <= 2.4 + 1e-6, "reference moved {step:.2} N in 10 ms");
+}
