@@ -370,6 +370,11 @@ async fn an_estop_under_a_command_flood_is_confirmed_by_the_loop() {
         .iter()
         .any(|x| x.flags & flags::ESTOP != 0));
     check_bumpless(&sys, "e-stop under a 1000-command flood", at, 150.0).await;
+    // Heartbeats got through the flood as well: the loop never lost its supervisor.
+    assert!(sys
+        .samples_since(at)
+        .iter()
+        .all(|x| x.flags & flags::SUPERVISOR_LOST == 0));
     for f in flood {
         let _ = f.await;
     }
@@ -466,4 +471,97 @@ async fn a_stalled_supervisor_does_not_step_the_setpoint() {
         .fold(0.0, f64::max);
     eprintln!("SAFETY supervisor stalled 0.5 s: largest reference change {step:.2} N per 10 ms");
     assert!(step <= 2.4 + 1e-6, "reference moved {step:.2} N in 10 ms");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_supervisor_cannot_take_the_loop_from_a_live_one() {
+    let sys = system().await;
+    sys.support(100.0).await;
+    settle(&sys).await;
+    let at = sys.sample_count();
+    // The same unit, another supervisor process (its own port and audit file), started by
+    // mistake while the first one runs.
+    let mut args = sys.sup_args.clone();
+    let i = args.iter().position(|a| a == "--listen").expect("listen") + 1;
+    args[i] = format!("tcp/127.0.0.1:{}", bws_system_tests::free_port());
+    let i = args.iter().position(|a| a == "--audit").expect("audit") + 1;
+    args[i] = format!("{}.second", args[i]);
+    let second = tokio::task::spawn_blocking(move || {
+        bws_system_tests::Service::start("bws-supervisor", &args, Duration::from_secs(60))
+    })
+    .await
+    .expect("second supervisor");
+    let second_epoch = second.ready["epoch"].as_u64().expect("epoch");
+    assert_ne!(second_epoch, sys.epoch);
+    check_bumpless(&sys, "a second supervisor starts", at, 100.0).await;
+    // The loop still follows the first: the second one's setpoints are ignored, the force and
+    // reference stay, and the first still commands it.
+    let s = sys.samples_since(at);
+    assert!(s.iter().all(|x| (x.reference_n - 100.0).abs() < 1e-9));
+    let r = sys
+        .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": 110}))
+        .await;
+    assert!(r.accepted, "{r:?}");
+    sys.wait("110 N", Duration::from_secs(20), |s| {
+        s.samples_since(at)
+            .last()
+            .is_some_and(|x| (x.reference_n - 110.0).abs() < 1e-9)
+    })
+    .await;
+    // The second one knows: it faults on the loop's statistics naming the other epoch.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !second.stderr_text().contains("follows another supervisor") {
+        assert!(
+            Instant::now() < deadline,
+            "the second supervisor never noticed:\n{}",
+            second.stderr_text()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_supervisor_killed_and_restarted_under_load_never_moves_the_force() {
+    let mut sys = system().await;
+    sys.support(150.0).await;
+    settle(&sys).await;
+    let at = sys.sample_count();
+    sys.sup.signal(9);
+    let _ = tokio::task::block_in_place(|| sys.sup.wait_exit(Duration::from_secs(5)));
+    sys.restart_supervisor().await;
+    check_bumpless(&sys, "supervisor kill -9 and restart", at, 150.0).await;
+    sys.wait("new supervisor in fault", Duration::from_secs(20), |s| {
+        s.status.lock().expect("l").last().is_some_and(|(_, st)| {
+            st.state == SessionState::Fault
+                && st.fault.as_deref().unwrap_or_default().contains("150.")
+        })
+    })
+    .await;
+    // The loop follows the new supervisor's epoch.
+    let at = sys.sample_count();
+    reset(&sys).await;
+    check_bumpless(&sys, "reset under the new supervisor", at, 150.0).await;
+    let r = sys
+        .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": 160}))
+        .await;
+    assert!(r.accepted, "{r:?}");
+    sys.wait("160 N under the new supervisor", Duration::from_secs(20), |s| {
+        s.samples_since(at)
+            .last()
+            .is_some_and(|x| (x.reference_n - 160.0).abs() < 1e-9)
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reading_at_the_end_of_the_sensor_is_not_taken_for_a_force() {
+    // 220 N is 2 N under the 230 N the paper's sensor can read: a 10 N glitch puts the reading
+    // at the end of its travel.
+    let sys = system().await;
+    sys.support(220.0).await;
+    settle(&sys).await;
+    let from = sys.sample_count();
+    inject(&sys, "jump", 10.0, 0.0).await;
+    held_on_detection(&sys, from, flags::SENSOR_SATURATED, "saturated sensor").await;
+    wait_state(&sys, SessionState::Fault).await;
 }

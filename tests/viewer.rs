@@ -239,14 +239,34 @@ async fn live_mode_streams_to_a_headless_rerun_server() {
     let saved = dir.0.join("live.rrd");
     let port = free_port();
     let rerun = std::path::Path::new(&python()).with_file_name("rerun");
-    let mut server = std::process::Command::new(&rerun)
+    // The wheel's `rerun` is a Python wrapper that runs the native server as its child: both
+    // go in a process group of their own, and the group is signalled (a guard kills it if the
+    // test fails), so no server outlives the test holding its port.
+    use std::os::unix::process::CommandExt;
+    let server = std::process::Command::new(&rerun)
         .args(["--bind", "127.0.0.1", "--port", &port.to_string(), "--save"])
         .arg(&saved)
         .stdin(std::process::Stdio::null())
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
+        .process_group(0)
         .spawn()
         .unwrap_or_else(|e| panic!("cannot start {} ({e}): run tests/run.sh", rerun.display()));
+    struct Group(std::process::Child);
+    impl Group {
+        fn signal(&self, sig: &str) {
+            let _ = std::process::Command::new("kill")
+                .args([sig, "--", &format!("-{}", self.0.id())])
+                .status();
+        }
+    }
+    impl Drop for Group {
+        fn drop(&mut self) {
+            self.signal("-KILL");
+            let _ = self.0.wait();
+        }
+    }
+    let mut server = Group(server);
     let deadline = std::time::Instant::now() + Duration::from_secs(30);
     while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
         assert!(
@@ -285,19 +305,15 @@ async fn live_mode_streams_to_a_headless_rerun_server() {
     let code = tokio::task::block_in_place(|| viewer.wait_exit(Duration::from_secs(20)));
     assert_eq!(code, Some(0), "{}", viewer.stderr_text());
     loop_.signal(15);
-    // SIGINT makes the server finish its file.
-    let _ = std::process::Command::new("kill")
-        .arg("-INT")
-        .arg(server.id().to_string())
-        .status();
-    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    // SIGINT to the group makes the server finish its file; the wrapper exits after it.
+    server.signal("-INT");
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
     loop {
-        if let Ok(Some(_)) = server.try_wait() {
+        if let Ok(Some(_)) = server.0.try_wait() {
             break;
         }
         if std::time::Instant::now() > deadline {
-            let _ = server.kill();
-            panic!("rerun server did not exit");
+            panic!("rerun server did not exit within 60 s of SIGINT");
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     }

@@ -671,10 +671,27 @@ impl Supervisor {
         if st.epoch != 0 && st.epoch != self.epoch {
             self.foreign_stats += 1;
             if self.foreign_stats >= FOREIGN_EPOCH_REPORTS {
-                self.trip(format!(
-                    "the control loop follows another supervisor (epoch {}, this one is {}): its setpoints are not this supervisor's",
+                let cause = format!(
+                    "the control loop follows another supervisor (epoch {}, this one is {}): it ignores this supervisor's setpoints and resets",
                     st.epoch, self.epoch
-                ));
+                );
+                let faulted = matches!(
+                    self.state,
+                    SessionState::Fault | SessionState::EmergencyStop
+                );
+                if !faulted {
+                    self.trip(cause);
+                } else if self.foreign_stats == FOREIGN_EPOCH_REPORTS {
+                    // Already faulted (say, it started while the loop carried load): the
+                    // cause the therapist sees is this one now.
+                    self.fault = Some(cause.clone());
+                    self.transitions.push(Transition {
+                        from: self.state,
+                        to: self.state,
+                        why: cause,
+                        fault: true,
+                    });
+                }
             }
         } else {
             self.foreign_stats = 0;
