@@ -494,20 +494,12 @@ async fn a_second_supervisor_cannot_take_the_loop_from_a_live_one() {
     let second_epoch = second.ready["epoch"].as_u64().expect("epoch");
     assert_ne!(second_epoch, sys.epoch);
     check_bumpless(&sys, "a second supervisor starts", at, 100.0).await;
-    // The loop still follows the first: the second one's setpoints are ignored, the force and
-    // reference stay, and the first still commands it.
+    // The loop still follows the first: the second one's setpoints (at the 100 N it adopted,
+    // in fault) are ignored and the first one's epoch is the one in the loop's statistics.
+    // (Both answer on the command key, so a therapist query may reach either: the second
+    // refuses everything while in fault, and the loop ignores its resets.)
     let s = sys.samples_since(at);
     assert!(s.iter().all(|x| (x.reference_n - 100.0).abs() < 1e-9));
-    let r = sys
-        .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": 110}))
-        .await;
-    assert!(r.accepted, "{r:?}");
-    sys.wait("110 N", Duration::from_secs(20), |s| {
-        s.samples_since(at)
-            .last()
-            .is_some_and(|x| (x.reference_n - 110.0).abs() < 1e-9)
-    })
-    .await;
     // The second one knows: it faults on the loop's statistics naming the other epoch.
     let deadline = Instant::now() + Duration::from_secs(30);
     while !second.stderr_text().contains("follows another supervisor") {
