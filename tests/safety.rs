@@ -48,6 +48,14 @@ async fn settle(sys: &System) {
     sys.wait_samples(at, 500).await;
 }
 
+/// Asks for `force_n` of support; it must be accepted.
+async fn set_support(sys: &System, force_n: f64) {
+    let r = sys
+        .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": force_n}))
+        .await;
+    assert!(r.accepted, "{r:?}");
+}
+
 fn cmd(command: &str) -> serde_json::Value {
     json!({"version": 1, "client": "safety-test", "command": command})
 }
@@ -180,10 +188,7 @@ async fn drill(sys: &System, kind: &str, magnitude: f64, duration_s: f64, flag: 
     inject(sys, kind, magnitude, duration_s).await;
     if kind == "stuck" {
         // A stuck reading shows only when the cable moves: ask for more support.
-        let r = sys
-            .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": 130}))
-            .await;
-        assert!(r.accepted, "{r:?}");
+        set_support(sys, 130.0).await;
     }
     held_on_detection(sys, from, flag, kind).await;
     wait_state(sys, SessionState::Fault).await;
@@ -210,10 +215,7 @@ async fn drill(sys: &System, kind: &str, magnitude: f64, duration_s: f64, flag: 
     if state == Some(SessionState::Idle) {
         sys.support(100.0).await;
     } else {
-        let r = sys
-            .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": 100}))
-            .await;
-        assert!(r.accepted, "{r:?}");
+        set_support(&sys, 100.0).await;
         wait_state(sys, SessionState::Supporting).await;
     }
 }
@@ -301,10 +303,7 @@ async fn a_rogue_setpoint_neither_moves_the_force_nor_locks_the_supervisor_out()
         .fold(0.0, f64::max);
     assert!(moved < 1e-9, "the reference moved {moved} N");
     // The supervisor still commands the loop.
-    let r = sys
-        .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": 160}))
-        .await;
-    assert!(r.accepted, "{r:?}");
+    set_support(&sys, 160.0).await;
     sys.wait("160 N tracked", Duration::from_secs(20), |s| {
         s.samples_since(at).last().is_some_and(|x| {
             (x.reference_n - 160.0).abs() < 1e-9 && (x.force_n - 160.0).abs() < 2.0
@@ -441,10 +440,7 @@ async fn an_estop_the_loop_cannot_confirm_says_so() {
 async fn a_stalled_supervisor_does_not_step_the_setpoint() {
     let sys = system().await;
     sys.support(50.0).await;
-    let r = sys
-        .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": 150}))
-        .await;
-    assert!(r.accepted, "{r:?}");
+    set_support(&sys, 150.0).await;
     // Mid-ramp, the supervisor process is stopped for 0.5 s and continued.
     let t = sys.sample_count();
     sys.wait_samples(t, 300).await;
@@ -533,15 +529,16 @@ async fn a_supervisor_killed_and_restarted_under_load_never_moves_the_force() {
     let at = sys.sample_count();
     reset(&sys).await;
     check_bumpless(&sys, "reset under the new supervisor", at, 150.0).await;
-    let r = sys
-        .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": 160}))
-        .await;
-    assert!(r.accepted, "{r:?}");
-    sys.wait("160 N under the new supervisor", Duration::from_secs(20), |s| {
-        s.samples_since(at)
-            .last()
-            .is_some_and(|x| (x.reference_n - 160.0).abs() < 1e-9)
-    })
+    set_support(&sys, 160.0).await;
+    sys.wait(
+        "160 N under the new supervisor",
+        Duration::from_secs(20),
+        |s| {
+            s.samples_since(at)
+                .last()
+                .is_some_and(|x| (x.reference_n - 160.0).abs() < 1e-9)
+        },
+    )
     .await;
 }
 

@@ -210,7 +210,6 @@ fn serve(
     } else {
         None
     };
-    let dt = cfg.loop_.dt_s();
     let ctl = bus::build_controller(
         &cfg,
         cfg.controller.kind,
@@ -220,14 +219,7 @@ fn serve(
     .context("designing the controller")?;
     let switch = Arc::new(SimInputs::default());
     switch.set(cfg.patient.mode);
-    let sea = SimulatedSea::new(
-        &cfg.plant,
-        cfg.sea,
-        cfg.patient,
-        switch.clone(),
-        cfg.limits.sensor_range_m,
-        dt,
-    )?;
+    let sea = SimulatedSea::from_config(&cfg, switch.clone())?;
     let ecfg = EngineConfig::from_config(&cfg)?;
     let kind = ControllerKind::from(cfg.controller.kind);
     let engine = LoopEngine::new(sea, ctl, kind, ecfg);

@@ -228,6 +228,22 @@ impl SimulatedSea {
         })
     }
 
+    /// The simulated SEA of a configuration (`[plant]`, `[sea]`, `[patient]`, the sensor's
+    /// range from `[limits]`), stepped at the loop's rate.
+    pub fn from_config(
+        cfg: &bws_config::Config,
+        inputs: Arc<SimInputs>,
+    ) -> Result<Self, ControlError> {
+        SimulatedSea::new(
+            &cfg.plant,
+            cfg.sea,
+            cfg.patient,
+            inputs,
+            cfg.limits.sensor_range_m,
+            cfg.loop_.dt_s(),
+        )
+    }
+
     /// Motor angle, rad.
     pub fn motor_angle_rad(&self) -> f64 {
         self.motor.angle_rad()

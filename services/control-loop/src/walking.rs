@@ -39,14 +39,7 @@ pub fn run(
     let dt = cfg.loop_.dt_s();
     let ctl = crate::bus::build_controller(cfg, kind, &cfg.controller.twodof, &cfg.controller.pid)?;
     let switch = Arc::new(SimInputs::default());
-    let sea = SimulatedSea::new(
-        &cfg.plant,
-        cfg.sea,
-        cfg.patient,
-        switch.clone(),
-        cfg.limits.sensor_range_m,
-        dt,
-    )?;
+    let sea = SimulatedSea::from_config(cfg, switch.clone())?;
     let ecfg = EngineConfig::from_config(cfg)?;
     let mut e = LoopEngine::new(sea, ctl, ControllerKind::from(kind), ecfg);
     // The offline supervisor: one epoch, a heartbeat every period.

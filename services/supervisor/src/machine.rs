@@ -744,6 +744,36 @@ mod tests {
         }
     }
 
+    /// Loop statistics at t = 1 s with nothing to report, naming `epoch`.
+    fn stats(epoch: u64) -> LoopStats {
+        LoopStats {
+            version: 1,
+            unit: "u".into(),
+            t_s: 1.0,
+            rate_hz: 1000.0,
+            periods: 0,
+            period_mean_us: 0.0,
+            period_error_p50_us: 0.0,
+            period_error_p99_us: 0.0,
+            period_error_max_us: 0.0,
+            lateness_p50_us: 0.0,
+            lateness_p99_us: 0.0,
+            lateness_max_us: 0.0,
+            overruns: 0,
+            dropped_samples: 0,
+            step_cpu_mean_ns: 0.0,
+            step_cpu_max_ns: 0.0,
+            setpoints_accepted: 0,
+            setpoints_ignored: 0,
+            rt: Default::default(),
+            flags: 0,
+            state: LoopState::Tracking,
+            controller: "twodof".into(),
+            epoch,
+            foreign_messages: 0,
+        }
+    }
+
     /// A supervisor with a perfectly tracking loop, run until `until` holds or 60 s pass.
     struct Sim {
         s: Supervisor,
@@ -1015,32 +1045,7 @@ mod tests {
         assert_eq!(m.s.state(), Fault);
         // Overruns rising.
         let mut m = reach(Supporting);
-        let mut st = LoopStats {
-            version: 1,
-            unit: "u".into(),
-            t_s: 1.0,
-            rate_hz: 1000.0,
-            periods: 0,
-            period_mean_us: 0.0,
-            period_error_p50_us: 0.0,
-            period_error_p99_us: 0.0,
-            period_error_max_us: 0.0,
-            lateness_p50_us: 0.0,
-            lateness_p99_us: 0.0,
-            lateness_max_us: 0.0,
-            overruns: 0,
-            dropped_samples: 0,
-            step_cpu_mean_ns: 0.0,
-            step_cpu_max_ns: 0.0,
-            setpoints_accepted: 0,
-            setpoints_ignored: 0,
-            rt: Default::default(),
-            flags: 0,
-            state: LoopState::Tracking,
-            controller: "twodof".into(),
-            epoch: 0,
-            foreign_messages: 0,
-        };
+        let mut st = stats(0);
         m.s.on_stats(&st, 1.0);
         st.t_s = 2.0;
         st.overruns = 10;
@@ -1232,32 +1237,7 @@ mod tests {
     fn a_loop_following_another_supervisor_is_a_fault() {
         let mut m = reach(Supporting);
         m.s.set_epoch(5);
-        let mut st = LoopStats {
-            version: 1,
-            unit: "u".into(),
-            t_s: 1.0,
-            rate_hz: 1000.0,
-            periods: 0,
-            period_mean_us: 0.0,
-            period_error_p50_us: 0.0,
-            period_error_p99_us: 0.0,
-            period_error_max_us: 0.0,
-            lateness_p50_us: 0.0,
-            lateness_p99_us: 0.0,
-            lateness_max_us: 0.0,
-            overruns: 0,
-            dropped_samples: 0,
-            step_cpu_mean_ns: 0.0,
-            step_cpu_max_ns: 0.0,
-            setpoints_accepted: 0,
-            setpoints_ignored: 0,
-            rt: Default::default(),
-            flags: 0,
-            state: LoopState::Tracking,
-            controller: "twodof".into(),
-            epoch: 6,
-            foreign_messages: 0,
-        };
+        let mut st = stats(6);
         for k in 1..FOREIGN_EPOCH_REPORTS {
             st.t_s = k as f64;
             m.s.on_stats(&st, k as f64);
