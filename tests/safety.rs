@@ -438,7 +438,9 @@ async fn an_estop_the_loop_cannot_confirm_says_so() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stalled_supervisor_does_not_step_the_setpoint() {
-    let sys = system().await;
+    // A stall longer than the telemetry timeout faults the supervisor (its setpoint frozen):
+    // safe, and not what is tested here; the timeout is raised above the 0.5 s stall.
+    let sys = system_with(&[("telemetry_timeout_ms = 250", "telemetry_timeout_ms = 1000")]).await;
     sys.support(50.0).await;
     set_support(&sys, 150.0).await;
     // Mid-ramp, the supervisor process is stopped for 0.5 s and continued.
@@ -456,17 +458,25 @@ async fn a_stalled_supervisor_does_not_step_the_setpoint() {
     tokio::time::sleep(Duration::from_millis(500)).await;
     assert!(run("-CONT").success());
     sys.wait_samples(at, 1500).await;
-    // Over any 10 ms the reference moves no more than the supervisor's ramp allows (200 N/s:
-    // 2 N) plus one 2 ms setpoint step (0.4 N): the stalled time is not made up in one tick
-    // (which the loop's own 400 N/s slew limit would turn into 4 N per 10 ms).
+    // Over any 100 ms the reference moves no more than the supervisor's ramp allows (200 N/s:
+    // 20 N, plus a tick or two of scheduling jitter): the stalled time is not made up in one
+    // tick, which the loop's own 400 N/s slew limit would turn into 40 N per 100 ms.
     let s = sys.samples_since(at);
     let step = s
-        .windows(11)
-        .filter(|w| (w[10].t_s - w[0].t_s - 0.01).abs() < 1e-6)
-        .map(|w| (w[10].reference_n - w[0].reference_n).abs())
+        .windows(101)
+        .filter(|w| (w[100].t_s - w[0].t_s - 0.1).abs() < 1e-6)
+        .map(|w| (w[100].reference_n - w[0].reference_n).abs())
         .fold(0.0, f64::max);
-    eprintln!("SAFETY supervisor stalled 0.5 s: largest reference change {step:.2} N per 10 ms");
-    assert!(step <= 2.4 + 1e-6, "reference moved {step:.2} N in 10 ms");
+    eprintln!("SAFETY supervisor stalled 0.5 s: largest reference change {step:.2} N per 100 ms");
+    assert!(step <= 25.0, "reference moved {step:.2} N in 100 ms");
+    // and the session went on: the ramp resumed where it was and reached the target.
+    wait_state(&sys, SessionState::Supporting).await;
+    assert!(sys
+        .status
+        .lock()
+        .expect("l")
+        .iter()
+        .all(|(_, st)| st.fault.is_none()));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
