@@ -104,6 +104,9 @@ pub struct Supervisor {
     foreign_stats: u32,
     /// When a reset was sent to the loop (command time), until a sample shows it applied.
     reset_sent_s: Option<f64>,
+    /// The loop's current wait for a first setpoint has been taken over already (later
+    /// samples of the same wait, still on their way, change nothing).
+    awaiting_adopted: bool,
 }
 
 /// How long after a reset the loop's samples may still carry the faults it cleared (they were
@@ -137,6 +140,7 @@ impl Supervisor {
             epoch: 1,
             foreign_stats: 0,
             reset_sent_s: None,
+            awaiting_adopted: false,
         }
     }
 
@@ -620,11 +624,13 @@ impl Supervisor {
     /// Feeds one control-loop sample (arrival time `now_s`).
     pub fn on_sample(&mut self, s: &Sample, now_s: f64) {
         use SessionState::*;
+        let awaiting = s.flags & flags::AWAITING_SETPOINT != 0;
         if self.last_telemetry_s.is_none() && self.state == Idle {
             self.adopt(s);
-        } else if s.flags & flags::AWAITING_SETPOINT != 0 {
+        } else if awaiting && !self.awaiting_adopted {
             self.readopt(s);
         }
+        self.awaiting_adopted = awaiting;
         self.last_telemetry_s = Some(now_s);
         self.force_n = Some(s.force_n);
         self.loop_flags = s.flags;
@@ -1224,6 +1230,12 @@ mod tests {
         assert_eq!(m.s.state(), Fault);
         assert_eq!(m.s.setpoint_n(), 96.0);
         assert!(m.s.status().fault.unwrap_or_default().contains("restarted"));
+        // More samples of the same wait (on their way before the loop took the setpoint)
+        // change nothing.
+        let mut later = sample(m.t, 95.9, 95.9, flags::AWAITING_SETPOINT);
+        later.state = LoopState::AwaitingSetpoint;
+        m.s.on_sample(&later, m.t);
+        assert_eq!(m.s.setpoint_n(), 96.0);
         // The force drifted while the loop was away: reset resumes from what it measures.
         m.s.on_sample(&sample(m.t, 96.0, 93.0, 0), m.t);
         let (r, e) = m.s.command(&Command::Reset, m.t);
