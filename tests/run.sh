@@ -46,13 +46,21 @@ echo "== build (target: $CARGO_TARGET_DIR)"
 cargo build --workspace --bins --locked
 echo "== format check"
 cargo fmt --all -- --check
+echo "== lints"
+if cargo clippy --version >/dev/null 2>&1; then
+  cargo clippy --workspace --all-targets --locked -- -D warnings
+else
+  # The toolchain ships clippy as a rustup component; it cannot be fetched here if missing.
+  echo "warning: cargo clippy is not installed: lints not checked" >&2
+fi
 echo "== benchmarks compile"
 cargo bench --workspace --locked --no-run
 echo "== tests"
 log="$(mktemp)"
 trap 'rm -f "$log"' EXIT
 set +e
-cargo test --workspace --locked 2>&1 | tee "$log"
+# Every test binary runs even after a failure, so the summary counts all of them.
+cargo test --workspace --locked --no-fail-fast 2>&1 | tee "$log"
 status=${PIPESTATUS[0]}
 set -e
 passed=$(awk '/^test result:/ { for (i = 1; i <= NF; i++) if ($(i+1) ~ /^passed/) s += $i } END { print s + 0 }' "$log")

@@ -215,7 +215,7 @@ async fn drill(sys: &System, kind: &str, magnitude: f64, duration_s: f64, flag: 
     if state == Some(SessionState::Idle) {
         sys.support(100.0).await;
     } else {
-        set_support(&sys, 100.0).await;
+        set_support(sys, 100.0).await;
         wait_state(sys, SessionState::Supporting).await;
     }
 }

@@ -340,7 +340,30 @@ fn bench(cfg: Config, zcfg: bws_config::ZenohConfig, b: &BenchArgs) -> Result<()
     if b.json {
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        println!(
+            "{} periods at {rate} Hz in {} s",
+            st.periods, b.seconds
+        );
+        println!(
+            "period error  p50 {:.1} µs  p99 {:.1} µs  max {:.1} µs",
+            st.period_error_p50_us, st.period_error_p99_us, st.period_error_max_us
+        );
+        println!(
+            "wake-up late  p50 {:.1} µs  p99 {:.1} µs  max {:.1} µs",
+            st.lateness_p50_us, st.lateness_p99_us, st.lateness_max_us
+        );
+        println!(
+            "overruns {}  dropped {}  received by the subscriber {received}",
+            st.overruns, st.dropped_samples
+        );
+        println!(
+            "step CPU mean {:.0} ns max {:.0} ns; process CPU {:.1} % of one core; RSS max {:.1} MiB",
+            st.step_cpu_mean_ns,
+            st.step_cpu_max_ns,
+            100.0 * cpu_share,
+            rss as f64 / (1024.0 * 1024.0)
+        );
+        println!("real-time grant: {}", serde_json::to_string(&st.rt)?);
     }
     Ok(())
 }

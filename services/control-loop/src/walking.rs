@@ -48,7 +48,6 @@ pub fn run(
     let ramp_s = 3.0;
     let (t_stand, t_walk, t_end) = (ramp_s, ramp_s + 2.0, ramp_s + 2.0 + walk_s);
     let n = (t_end / dt).round() as usize;
-    let mut seq = 0;
     let (mut se2, mut sn, mut we2, mut wn, mut peak, mut umax, mut sat) =
         (0.0, 0usize, 0.0, 0usize, 0.0f64, 0.0f64, 0usize);
     for i in 0..n {
@@ -59,7 +58,7 @@ pub fn run(
         } else {
             target
         };
-        seq += 1;
+        let seq = i as u64 + 1;
         e.offer_heartbeat(EPOCH, t);
         e.offer_setpoint(Setpoint {
             version: PROTOCOL_VERSION,

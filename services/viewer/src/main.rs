@@ -114,7 +114,7 @@ fn utc_stamp(secs: u64) -> String {
 const BATCH_QUEUE: usize = 4096;
 
 /// What the viewer has seen, for the closing report.
-#[derive(Default)]
+#[derive(Default, Clone)]
 struct Counters {
     samples: u64,
     batches: u64,
@@ -315,7 +315,8 @@ async fn serve(
     if overflowed > 0 {
         eprintln!("bws-viewer: {overflowed} batches dropped: the logging queue ({BATCH_QUEUE} batches) was full");
     }
-    let c = counters.lock().map_err(|_| anyhow!("poisoned"))?;
+    // A copy, so that no lock is held across the awaits below.
+    let c = counters.lock().map_err(|_| anyhow!("poisoned"))?.clone();
     rec.flush_blocking()
         .map_err(|e| anyhow!("flushing the recording: {e}"))?;
     eprintln!(
@@ -332,6 +333,9 @@ async fn serve(
     session.close().await.map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }
+
+/// One number of a sample, for a series.
+type SampleField = fn(&bws_messages::Sample) -> f64;
 
 fn log_batch(rec: &rerun::RecordingStream, counters: &Mutex<Counters>, b: &SampleBatch) {
     if b.samples.is_empty() {
@@ -352,7 +356,7 @@ fn log_batch(rec: &rerun::RecordingStream, counters: &Mutex<Counters>, b: &Sampl
     }
     let times = rerun::TimeColumn::new_duration_secs("loop_time", b.samples.iter().map(|s| s.t_s));
     let seqs = rerun::TimeColumn::new_sequence("loop_seq", b.samples.iter().map(|s| s.seq as i64));
-    let series: [(&str, fn(&bws_messages::Sample) -> f64); 5] = [
+    let series: [(&str, SampleField); 5] = [
         ("force/reference", |s| s.reference_n),
         ("force/measured", |s| s.force_n),
         ("command/u", |s| s.command_v),

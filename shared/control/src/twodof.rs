@@ -199,7 +199,7 @@ pub fn solve_type1_diophantine(a: &Poly, b: &Poly, d: &Poly) -> Result<(Poly, Po
         rhs[k] = ds.coeff(k);
         // p = s p~: coefficient of s^k in a s p~ is sum_i a_{k-1-i} p~_i
         for i in 0..=n {
-            if k >= i + 1 {
+            if k > i {
                 mat[(k, i)] = as_.coeff(k - 1 - i);
             }
         }
