@@ -320,7 +320,17 @@ fn reproduce_compares_every_table_figure() {
         assert!(dir.0.join(name).exists(), "{name} missing");
     }
     let text = bws(&["reproduce"]);
-    assert!(text.stdout.contains("DIFFERS") || text.stdout.contains("matches"));
+    // The steady state is the model's own (unit tracking gain: it matches); the printed
+    // Table I weights do not give Table II's transient (the copy error the report explains).
+    let line = |name: &str| {
+        text.stdout
+            .lines()
+            .find(|l| l.starts_with(name))
+            .unwrap_or_else(|| panic!("no {name} row:\n{}", text.stdout))
+            .to_string()
+    };
+    assert!(line("steady-state force (N)").contains("matches"));
+    assert!(line("rise time 10-90 % (s)").contains("DIFFERS"));
     assert!(text
         .stdout
         .contains("Table I's 2-DOF parameters repeat Table II"));

@@ -154,8 +154,21 @@ async fn killing_the_loop_faults_the_supervisor_within_its_telemetry_timeout() {
     );
     assert!((st.setpoint_n - 60.0).abs() < 1e-9, "the setpoint is held");
     // Reset is accepted (the therapist's decision) but the fault comes back while the loop is gone.
-    let r = sys.cmd(json!({"version": 1, "command": "status"})).await;
-    assert!(r.accepted);
+    let r = sys.cmd(json!({"version": 1, "command": "reset"})).await;
+    assert!(r.accepted, "{r:?}");
+    let after = Instant::now();
+    sys.wait("the fault again", Duration::from_secs(5), |s| {
+        s.status.lock().expect("l").iter().any(|(t, st)| {
+            *t > after
+                && st.state == SessionState::Fault
+                && st
+                    .fault
+                    .as_deref()
+                    .unwrap_or("")
+                    .contains("telemetry silent")
+        })
+    })
+    .await;
 }
 
 /// Generates hostile requests from a seed: malformed JSON, wrong types, unknown commands and

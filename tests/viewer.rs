@@ -153,11 +153,22 @@ async fn sigterm_flushes_a_complete_recording() {
         "recording ends at {last}, the loop had published {at_term} when the viewer was stopped"
     );
     assert!(last - first > 2000, "{first}..{last}");
-    // The viewer reports what it recorded and how many sequence numbers it never saw.
-    assert!(
-        r.viewer.stderr_text().contains("missing from the sequence"),
-        "{}",
-        r.viewer.stderr_text()
+    // The viewer reports what it recorded and how many sequence numbers it never saw: the
+    // count is the recording's.
+    let err = r.viewer.stderr_text();
+    let recorded: u64 = err
+        .split("recorded ")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no closing count: {err}"));
+    assert!(err.contains("missing from the sequence"), "{err}");
+    let rows = rec["series"]["/force/measured"]
+        .as_array()
+        .map_or(0, |a| a.len() as u64);
+    assert_eq!(
+        rows, recorded,
+        "the closing count is what the recording holds"
     );
     assert!(
         rec["counts"]["/timing/overruns"].as_u64().unwrap_or(0) >= 1,

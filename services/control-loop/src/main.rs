@@ -340,10 +340,7 @@ fn bench(cfg: Config, zcfg: bws_config::ZenohConfig, b: &BenchArgs) -> Result<()
     if b.json {
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
-        println!(
-            "{} periods at {rate} Hz in {} s",
-            st.periods, b.seconds
-        );
+        println!("{} periods at {rate} Hz in {} s", st.periods, b.seconds);
         println!(
             "period error  p50 {:.1} µs  p99 {:.1} µs  max {:.1} µs",
             st.period_error_p50_us, st.period_error_p99_us, st.period_error_max_us
