@@ -102,6 +102,7 @@ pub fn stats(shared: &Shared, cfg: &Config) -> LoopStats {
         t_s: shared.now_ns() as f64 * 1e-9,
         rate_hz: cfg.loop_.rate_hz,
         periods: shared.periods.load(Relaxed),
+        startup_ms: shared.startup_ns.load(Relaxed) as f64 * 1e-6,
         period_mean_us: t.period_mean_us(),
         period_error_p50_us: t.period_error.quantile_us(0.5),
         period_error_p99_us: t.period_error.quantile_us(0.99),

@@ -262,7 +262,8 @@ impl<H: Hardware> LoopEngine<H> {
         let in_limits = sp.force_n.is_finite()
             && sp.force_n >= 0.0
             && sp.force_n <= self.cfg.limits.max_setpoint_n;
-        if !fresh {
+        if !fresh || (self.awaiting && self.prev_reading_n.is_none()) {
+            // Stale, or nothing measured yet to take over at (the next one will do).
             self.ignored += 1;
             return false;
         }
@@ -597,6 +598,30 @@ mod tests {
         assert_ne!(s.flags & flags::SETPOINT_REJECTED, 0);
         let s = e.tick(DT, false);
         assert_eq!(s.flags & flags::SETPOINT_REJECTED, 0);
+    }
+
+    #[test]
+    fn no_takeover_before_the_first_reading() {
+        let mut e = LoopEngine::new(
+            Script {
+                readings: vec![150.0],
+                k: 0,
+                commands: vec![],
+                fault_at: None,
+            },
+            controller(),
+            ControllerKind::TwoDof,
+            config(limits()),
+        );
+        e.offer_heartbeat(EPOCH, 0.0);
+        // Nothing measured yet: there is no force to take over at.
+        assert!(!e.offer_setpoint(sp(1, 150.0)));
+        let s = e.tick(0.0, false);
+        assert_eq!(s.state, LoopState::AwaitingSetpoint);
+        assert!(e.offer_setpoint(sp(2, 150.0)));
+        let s = e.tick(DT, false);
+        assert_eq!(s.reference_n, 150.0);
+        assert!(s.command_v.abs() < 1e-9);
     }
 
     #[test]

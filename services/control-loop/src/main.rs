@@ -233,7 +233,21 @@ fn serve(
         let session = bws_bus::open(&zenoh).await?;
         let (done_tx, done_rx) = tokio::sync::oneshot::channel();
         let (ready_tx, ready_rx) = tokio::sync::oneshot::channel();
-        let req = RtRequest { fifo_priority: cfg.loop_.sched_fifo_priority, cpu: cfg.loop_.cpu_affinity, memory_locked };
+        // PM QoS: held (the file open) for as long as the loop runs.
+        let (dma, dma_refused) = match cfg.loop_.cpu_dma_latency_us {
+            Some(us) => match rt::request_cpu_dma_latency(us) {
+                Ok(f) => (Some((f, us)), vec![]),
+                Err(e) => (None, vec![e]),
+            },
+            None => (None, vec![]),
+        };
+        let req = RtRequest {
+            fifo_priority: cfg.loop_.sched_fifo_priority,
+            cpu: cfg.loop_.cpu_affinity,
+            memory_locked,
+            cpu_dma_latency_us: dma.as_ref().map(|(_, us)| *us),
+            refused: dma_refused,
+        };
         let server = tokio::spawn(bus::serve(session.clone(), cfg.clone(), shared.clone(), switch, done_rx, ready_tx));
         ready_rx.await.map_err(|_| anyhow!("the Zenoh side failed before it was ready"))?;
         let handle = runner::spawn(engine, shared.clone(), cfg.loop_.rate_hz, req)?;
@@ -267,6 +281,7 @@ fn serve(
         }
         shared.stop.store(true, Release);
         tokio::task::spawn_blocking(move || handle.join()).await?.map_err(|_| anyhow!("the real-time thread panicked"))?;
+        drop(dma);
         let _ = done_tx.send(());
         server.await??;
         session.close().await.map_err(|e| anyhow!("{e}"))?;

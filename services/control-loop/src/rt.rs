@@ -115,6 +115,32 @@ pub fn apply_to_current_thread(
     g
 }
 
+/// Writes page-sized strides of a `bytes`-long buffer on the calling thread's stack, so that
+/// its pages are mapped (and, with `MCL_FUTURE`, locked) before the first period instead of
+/// faulting in during one.
+#[inline(never)]
+pub fn prefault_stack<const BYTES: usize>() {
+    let mut buf = [0u8; BYTES];
+    for i in (0..BYTES).step_by(4096) {
+        buf[i] = 1;
+    }
+    std::hint::black_box(&buf);
+}
+
+/// The kernel's PM QoS request for CPU wake-up latency (`/dev/cpu_dma_latency`): held while the
+/// returned file stays open, released when it is dropped. `Err` says why it was refused.
+pub fn request_cpu_dma_latency(us: i32) -> Result<std::fs::File, String> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .map_err(|e| format!("/dev/cpu_dma_latency {us} µs refused: {e}"))?;
+    // The interface takes a binary 32-bit value.
+    f.write_all(&us.to_ne_bytes())
+        .map_err(|e| format!("/dev/cpu_dma_latency {us} µs refused: {e}"))?;
+    Ok(f)
+}
+
 /// Process CPU time (user + system), ns, from getrusage.
 pub fn process_cpu_ns() -> u64 {
     // SAFETY: getrusage writes into the rusage we own.

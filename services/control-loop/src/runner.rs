@@ -43,8 +43,13 @@ pub struct Swap {
 
 /// Everything shared between the real-time thread and the async side.
 pub struct Shared {
-    /// Loop epoch (CLOCK_MONOTONIC ns): `t = 0`.
-    pub epoch_ns: u64,
+    /// When this was made (CLOCK_MONOTONIC ns): start-up is measured from here.
+    pub created_ns: u64,
+    /// Loop epoch (CLOCK_MONOTONIC ns): `t = 0`, taken by the real-time thread when it is ready
+    /// to run its first period (scheduling, affinity and memory applied); 0 before.
+    pub epoch_ns: AtomicU64,
+    /// From creation to the epoch, ns: start-up work, never counted as overruns.
+    pub startup_ns: AtomicU64,
     /// Set by the async side to stop the loop.
     pub stop: AtomicBool,
     /// Setpoints, heartbeats and resets from the supervisor, in arrival order.
@@ -89,7 +94,9 @@ impl Shared {
     /// Shared state with the given queue capacity.
     pub fn new(queue_capacity: usize) -> Self {
         Shared {
-            epoch_ns: rt::monotonic_ns(),
+            created_ns: rt::monotonic_ns(),
+            epoch_ns: AtomicU64::new(0),
+            startup_ns: AtomicU64::new(0),
             stop: AtomicBool::new(false),
             inbox: ArrayQueue::new(INBOX_CAPACITY),
             samples: ArrayQueue::new(queue_capacity),
@@ -114,7 +121,10 @@ impl Shared {
 
     /// Now, ns since epoch.
     pub fn now_ns(&self) -> u64 {
-        rt::monotonic_ns().saturating_sub(self.epoch_ns)
+        match self.epoch_ns.load(Acquire) {
+            0 => 0,
+            e => rt::monotonic_ns().saturating_sub(e),
+        }
     }
 
     /// Queues a message for the real-time thread; a full queue drops and counts it.
@@ -156,6 +166,10 @@ pub struct RtRequest {
     pub cpu: Option<usize>,
     /// Result of the process-wide mlockall, if asked for.
     pub memory_locked: Option<Result<(), String>>,
+    /// The PM QoS CPU wake-up latency held for the loop, µs, if granted.
+    pub cpu_dma_latency_us: Option<i32>,
+    /// Requests refused before the thread started (PM QoS), in words.
+    pub refused: Vec<String>,
 }
 
 /// Spawns the loop thread. It runs until `shared.stop`, then runs one final shutdown tick
@@ -169,8 +183,13 @@ pub fn spawn<H: Hardware + 'static>(
     std::thread::Builder::new()
         .name("bws-rt-loop".into())
         .spawn(move || {
-            let grant = rt::apply_to_current_thread(req.fifo_priority, req.cpu, req.memory_locked);
+            let mut grant =
+                rt::apply_to_current_thread(req.fifo_priority, req.cpu, req.memory_locked);
+            grant.cpu_dma_latency_us = req.cpu_dma_latency_us;
+            grant.refused.extend(req.refused);
             let _ = shared.grant.set(grant);
+            // 256 KiB of stack mapped now, not in the middle of a period.
+            rt::prefault_stack::<{ 256 * 1024 }>();
             run(&mut engine, &shared, rate_hz);
         })
 }
@@ -179,7 +198,14 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
     let period_ns = (1e9 / rate_hz).round() as u64;
     let dt_s = period_ns as f64 * 1e-9;
     let mut k: u64 = 0;
-    let mut deadline = shared.epoch_ns + period_ns;
+    // The epoch is now: everything before (thread start, scheduling, the hardware) is
+    // start-up, not a string of missed deadlines.
+    let epoch = rt::monotonic_ns();
+    shared
+        .startup_ns
+        .store(epoch.saturating_sub(shared.created_ns), Release);
+    shared.epoch_ns.store(epoch, Release);
+    let mut deadline = epoch + period_ns;
     let mut prev_wake: Option<u64> = None;
     loop {
         rt::sleep_until(deadline);
@@ -297,6 +323,8 @@ mod tests {
             fifo_priority: 0,
             cpu: None,
             memory_locked: None,
+            cpu_dma_latency_us: None,
+            refused: vec![],
         };
         let h = spawn(engine(1e-3), shared.clone(), 1000.0, req).expect("spawn");
         // Nobody drains: after ~200 ms, 64 samples are queued and the rest dropped.
@@ -331,8 +359,14 @@ mod tests {
             fifo_priority: 0,
             cpu: None,
             memory_locked: None,
+            cpu_dma_latency_us: None,
+            refused: vec![],
         };
         let h = spawn(engine(1e-3), shared.clone(), 1000.0, req).expect("spawn");
+        // A setpoint before the loop's first reading is not taken: wait for a period.
+        while shared.periods.load(Acquire) < 1 {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
         shared.deliver(Inbound::Heartbeat(5));
         shared.deliver(Inbound::Setpoint(Setpoint {
             version: 1,

@@ -758,6 +758,7 @@ mod tests {
             t_s: 1.0,
             rate_hz: 1000.0,
             periods: 0,
+            startup_ms: 0.0,
             period_mean_us: 0.0,
             period_error_p50_us: 0.0,
             period_error_p99_us: 0.0,

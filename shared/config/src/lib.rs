@@ -840,6 +840,11 @@ mod tests {
                 "loop.sched_fifo_priority",
             ),
             ("u_max_v = 10.0", "u_max_v = 12.0", "controller.u_max_v"),
+            (
+                "cpu_dma_latency_us = 0",
+                "cpu_dma_latency_us = -5",
+                "loop.cpu_dma_latency_us",
+            ),
         ] {
             let e = with(from, to).expect_err(key);
             assert!(e.to_string().starts_with(key), "{key}: {e}");

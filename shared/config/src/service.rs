@@ -18,6 +18,8 @@ pub struct RawLoop {
     pub sched_fifo_priority: i32,
     pub cpu_affinity: i32,
     pub lock_memory: bool,
+    #[serde(default)]
+    pub cpu_dma_latency_us: Option<i32>,
 }
 
 /// `[limits]` as written.
@@ -115,6 +117,8 @@ pub struct LoopConfig {
     /// `None` = do not pin.
     pub cpu_affinity: Option<usize>,
     pub lock_memory: bool,
+    /// PM QoS CPU wake-up latency to hold while the loop runs, µs; `None` = leave alone.
+    pub cpu_dma_latency_us: Option<i32>,
 }
 
 impl LoopConfig {
@@ -457,6 +461,17 @@ pub(crate) fn validate_loop(l: &RawLoop) -> Result<LoopConfig, ConfigError> {
         sched_fifo_priority: l.sched_fifo_priority,
         cpu_affinity: usize::try_from(l.cpu_affinity).ok(),
         lock_memory: l.lock_memory,
+        cpu_dma_latency_us: match l.cpu_dma_latency_us {
+            None | Some(-1) => None,
+            Some(us) if us >= 0 => Some(us),
+            Some(us) => {
+                return Err(invalid(
+                    "loop.cpu_dma_latency_us",
+                    us,
+                    "must be -1 (leave alone) or a latency >= 0 µs",
+                ))
+            }
+        },
     })
 }
 

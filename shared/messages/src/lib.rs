@@ -223,6 +223,9 @@ pub struct RtGrant {
     pub memory_locked: bool,
     /// What was asked for and refused, in words.
     pub refused: Vec<String>,
+    /// The PM QoS CPU wake-up latency (`/dev/cpu_dma_latency`) held while the loop runs, µs.
+    #[serde(default)]
+    pub cpu_dma_latency_us: Option<i32>,
 }
 
 /// Loop statistics since start.
@@ -238,6 +241,10 @@ pub struct LoopStats {
     pub rate_hz: f64,
     /// Periods run.
     pub periods: u64,
+    /// Start-up time before the first period (thread start, real-time requests), ms; not
+    /// counted in the timing figures.
+    #[serde(default)]
+    pub startup_ms: f64,
     /// Mean measured period, µs.
     pub period_mean_us: f64,
     /// Median |period - nominal|, µs.
