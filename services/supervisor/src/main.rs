@@ -63,7 +63,7 @@ enum Msg {
 /// Control-loop telemetry, on its own queue (served before commands).
 enum Telemetry {
     Batch(SampleBatch),
-    Stats(LoopStats),
+    Stats(Box<LoopStats>),
 }
 
 /// What the reply cache says of a request.
@@ -384,7 +384,7 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
     let t = tel_tx.clone();
     let _stats = bws_bus::subscribe(&session, keys::stats(&unit), move |m| {
         if let Ok(st) = m {
-            let _ = t.try_send(Telemetry::Stats(st));
+            let _ = t.try_send(Telemetry::Stats(Box::new(st)));
         }
     })
     .await?;
