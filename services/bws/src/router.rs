@@ -37,6 +37,9 @@ pub async fn run(cfg: bws_config::Config, a: &RouterArgs) -> Result<i32> {
         .await
         .map_err(|e| anyhow!("cannot start the router on {}: {e}", listen.join(", ")))?;
     let acl = sec.acl_file.as_ref().map(|p| p.display().to_string());
+    // Signal handlers first: a SIGTERM right after the ready line must still stop cleanly.
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     println!(
         "{}",
         serde_json::json!({"event": "ready", "service": "router", "listen": listen,
@@ -50,9 +53,8 @@ pub async fn run(cfg: bws_config::Config, a: &RouterArgs) -> Result<i32> {
         if sec.auth { "required" } else { "off" },
         acl.as_deref().unwrap_or("off")
     );
-    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
+        _ = int.recv() => {}
         _ = term.recv() => {}
     }
     session.close().await.map_err(|e| anyhow!("{e}"))?;

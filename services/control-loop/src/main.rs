@@ -262,12 +262,15 @@ fn serve(
             "event": "ready", "service": "control-loop", "unit": cfg.loop_.unit, "rate_hz": cfg.loop_.rate_hz,
             "listen": zenoh.listen, "controller": kind.name(), "rt": grant, "pid": std::process::id(), "state": runner::state_from_u8(shared.state.load(Acquire)),
         });
+        // Signal handlers before the ready line: a SIGTERM right after it still holds the
+        // cable and publishes the final sample.
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+        let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
         println!("{ready}");
         let _ = std::io::stdout().flush();
         if let Some(p) = probe {
             let _ = p.send(shared.clone());
         }
-        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
         let limit = async {
             match duration_s {
                 Some(s) => tokio::time::sleep(Duration::from_secs_f64(s)).await,
@@ -275,7 +278,7 @@ fn serve(
             }
         };
         tokio::select! {
-            _ = tokio::signal::ctrl_c() => eprintln!("bws-control-loop: SIGINT, holding and stopping"),
+            _ = int.recv() => eprintln!("bws-control-loop: SIGINT, holding and stopping"),
             _ = term.recv() => eprintln!("bws-control-loop: SIGTERM, holding and stopping"),
             _ = limit => {}
         }

@@ -295,14 +295,16 @@ async fn serve(
         },
     )
     .await?;
+    // Signal handlers first: a SIGTERM right after the ready line must still stop cleanly.
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     println!(
         "{}",
         serde_json::json!({"event": "ready", "service": "viewer", "unit": unit, "recording": path, "pid": std::process::id()})
     );
     let _ = std::io::stdout().flush();
-    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
+        _ = int.recv() => {}
         _ = term.recv() => {}
     }
     // After undeclaring, the worker drains what is queued and ends at the first quiet 50 ms.
