@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # The whole test suite, from a fresh machine: installs what the tests need, builds every
-# binary once into a shared target directory outside the repository, then runs every test.
+# binary once into the repository's ./target (cargo's default, the folder the README's demo
+# command builds into too; $CARGO_TARGET_DIR overrides it for both), then runs every test.
 # README.md's test command and .ci/run both call this script.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/bws/target}"
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
 
 # System packages: a TrueType font for plots (fonts-dejavu-core), openssl, python3-venv.
