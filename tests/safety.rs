@@ -56,6 +56,16 @@ async fn set_support(sys: &System, force_n: f64) {
     assert!(r.accepted, "{r:?}");
 }
 
+/// The fault the supervisor's latest status names ("" if none).
+fn current_fault(sys: &System) -> String {
+    sys.status
+        .lock()
+        .expect("l")
+        .last()
+        .and_then(|(_, st)| st.fault.clone())
+        .unwrap_or_default()
+}
+
 fn cmd(command: &str) -> serde_json::Value {
     json!({"version": 1, "client": "safety-test", "command": command})
 }
@@ -123,13 +133,7 @@ async fn a_loop_that_restarts_under_200_n_holds_the_patient() {
     let ready_state = sys.loop_.ready["state"].clone();
     assert_eq!(ready_state, "awaiting_setpoint", "{}", sys.loop_.ready);
     wait_state(&sys, SessionState::Fault).await;
-    let fault = sys
-        .status
-        .lock()
-        .expect("l")
-        .last()
-        .and_then(|(_, st)| st.fault.clone())
-        .unwrap_or_default();
+    let fault = current_fault(&sys);
     assert!(fault.contains("200."), "{fault}");
     settle(&sys).await;
     let first = sys.samples_since(0);
@@ -163,13 +167,7 @@ async fn a_loop_that_restarts_under_200_n_holds_the_patient() {
         worst <= 10.0,
         "the restarted loop moved the force {worst:.1} N"
     );
-    let fault = sys
-        .status
-        .lock()
-        .expect("l")
-        .last()
-        .and_then(|(_, st)| st.fault.clone())
-        .unwrap_or_default();
+    let fault = current_fault(&sys);
     assert!(
         fault.contains("restarted") || fault.contains("telemetry silent"),
         "{fault}"
