@@ -282,8 +282,7 @@ impl SimulatedSea {
         }
     }
 
-    fn advance(&mut self, t_s: f64) {
-        let drive_fault = self.started(FaultKind::DriveFault, t_s);
+    fn advance(&mut self, drive_fault: bool) {
         // A faulted drive holds the motor (brake), whatever it is commanded.
         self.motor
             .step(if drive_fault { 0.0 } else { self.command_v });
@@ -311,7 +310,8 @@ impl SimulatedSea {
 impl Hardware for SimulatedSea {
     fn read(&mut self, t_s: f64) -> Reading {
         self.update_faults(t_s);
-        self.advance(t_s);
+        let drive_fault = self.started(FaultKind::DriveFault, t_s);
+        self.advance(drive_fault);
         let mut harness = self.harness_m;
         let mut slip = 0.0;
         let mut offset_n = 0.0;
@@ -369,7 +369,7 @@ impl Hardware for SimulatedSea {
             } else {
                 self.spring_n_per_m * measured
             },
-            fault: self.started(FaultKind::DriveFault, t_s),
+            fault: drive_fault,
         }
     }
 

@@ -581,15 +581,11 @@ impl Supervisor {
     /// there in Fault until a therapist reset resumes the session bumplessly; never released.
     fn adopt(&mut self, s: &Sample) {
         let held = s.reference_n.max(0.0);
-        self.shaper.reset_to(held);
-        if held > self.cfg.pretension_n + 1.0 {
-            self.target_n = held;
-            let cause = format!(
-                "supervisor started while the control loop held {held:.1} N: holding it; reset to resume the session"
-            );
-            self.fault = Some(cause.clone());
-            self.go(SessionState::Fault, cause, true);
-        }
+        self.take_over(
+            held,
+            held > self.cfg.pretension_n + 1.0,
+            format!("supervisor started while the control loop held {held:.1} N: holding it; reset to resume the session"),
+        );
     }
 
     /// A loop waiting for its first setpoint (it started, or restarted, since the supervisor
@@ -598,26 +594,26 @@ impl Supervisor {
     fn readopt(&mut self, s: &Sample) {
         use SessionState::*;
         let f = s.force_n.max(0.0);
+        let (loaded, what) = match self.state {
+            Pretensioning | Ramping | Supporting | Unloading => (true, "restarted"),
+            Fault | EmergencyStop => (false, ""),
+            Idle => (f > self.cfg.pretension_n + 1.0, "started"),
+        };
+        self.take_over(
+            f,
+            loaded,
+            format!("the control loop {what} while the cable carried {f:.1} N: holding it; reset to resume the session"),
+        );
+    }
+
+    /// The setpoint jumps to `f` at rest (what the loop holds, so the patient feels nothing);
+    /// a loaded cable is held there in Fault with `cause` until a reset.
+    fn take_over(&mut self, f: f64, loaded: bool, cause: String) {
         self.shaper.reset_to(f);
-        if self.profile.is_some() {
-            self.profile = None;
-        }
-        match self.state {
-            Pretensioning | Ramping | Supporting | Unloading => {
-                self.target_n = f;
-                self.trip(format!(
-                    "the control loop restarted while the cable carried {f:.1} N: holding it; reset to resume the session"
-                ));
-            }
-            Fault | EmergencyStop => {}
-            Idle => {
-                if f > self.cfg.pretension_n + 1.0 {
-                    self.target_n = f;
-                    self.trip(format!(
-                        "the control loop started while the cable carried {f:.1} N: holding it; reset to resume the session"
-                    ));
-                }
-            }
+        self.profile = None;
+        if loaded {
+            self.target_n = f;
+            self.trip(cause);
         }
     }
 

@@ -49,6 +49,8 @@ struct Cli {
 enum Msg {
     Command {
         raw: Vec<u8>,
+        /// Parsed once, in the Zenoh callback (which needs it to queue an e-stop first).
+        parsed: Result<api::Request, Rejection>,
         reply: oneshot::Sender<Vec<u8>>,
     },
     /// The loop answered a forwarded controller change.
@@ -243,12 +245,12 @@ impl Shell {
         &mut self,
         sup: &mut Supervisor,
         raw: Vec<u8>,
+        parsed: Result<api::Request, Rejection>,
         reply: oneshot::Sender<Vec<u8>>,
     ) {
         let from = sup.state();
         let raw_text: String =
             String::from_utf8_lossy(&raw[..raw.len().min(api::MAX_REQUEST_BYTES)]).into_owned();
-        let parsed = api::parse(&raw);
         let retry_key = parsed.as_ref().ok().and_then(ReplyCache::key);
         let mut conflict = None;
         if let (Some(k), Ok(req)) = (&retry_key, &parsed) {
@@ -401,17 +403,23 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
                 .map(|p| p.to_bytes().to_vec())
                 .unwrap_or_default();
             let (rtx, rrx) = oneshot::channel::<Vec<u8>>();
-            let is_estop = api::parse(&raw).is_ok_and(|r| r.command == Command::EStop);
+            let parsed = api::parse(&raw);
+            let is_estop = parsed.as_ref().is_ok_and(|r| r.command == Command::EStop);
+            let msg = Msg::Command {
+                raw,
+                parsed,
+                reply: rtx,
+            };
             let queued = if is_estop {
                 // Never behind other commands; if even that queue is full, the ordinary one.
-                match estop_tx.try_send(Msg::Command { raw, reply: rtx }) {
+                match estop_tx.try_send(msg) {
                     Ok(()) => true,
                     Err(
                         mpsc::error::TrySendError::Full(m) | mpsc::error::TrySendError::Closed(m),
                     ) => t.try_send(m).is_ok(),
                 }
             } else {
-                t.try_send(Msg::Command { raw, reply: rtx }).is_ok()
+                t.try_send(msg).is_ok()
             };
             let key = qkey.clone();
             handle.spawn(async move {
@@ -501,8 +509,8 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
             _ = int.recv() => break,
             _ = term.recv() => break,
             m = estop_rx.recv() => {
-                if let Some(Msg::Command { raw, reply }) = m {
-                    shell.command(&mut sup, raw, reply).await;
+                if let Some(Msg::Command { raw, parsed, reply }) = m {
+                    shell.command(&mut sup, raw, parsed, reply).await;
                     changed = true;
                 }
             }
@@ -537,8 +545,8 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
             m = rx.recv() => {
                 let Some(m) = m else { break };
                 match m {
-                    Msg::Command { raw, reply } => {
-                        shell.command(&mut sup, raw, reply).await;
+                    Msg::Command { raw, parsed, reply } => {
+                        shell.command(&mut sup, raw, parsed, reply).await;
                         changed = true;
                     }
                     Msg::ControllerDone { raw, client, answer, reply } => {
