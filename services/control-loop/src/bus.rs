@@ -143,6 +143,7 @@ pub async fn serve(
     let unit = cfg.loop_.unit.clone();
     let samples_pub = session
         .declare_publisher(keys::samples(&unit))
+        .congestion_control(zenoh::qos::CongestionControl::Block)
         .await
         .map_err(|e| anyhow!("{e}"))?;
     let stats_pub = session

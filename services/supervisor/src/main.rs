@@ -220,6 +220,8 @@ impl Shell {
         };
         self.session
             .put(key, encode(&msg))
+            .priority(bws_bus::CONTROL_PRIORITY)
+            .express(true)
             .await
             .map_err(|e| e.to_string())
     }
@@ -440,10 +442,14 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
         .map_err(|e| anyhow!("{e}"))?;
     let setpoint_pub = session
         .declare_publisher(keys::setpoint(&unit))
+        .priority(bws_bus::CONTROL_PRIORITY)
+        .express(true)
         .await
         .map_err(|e| anyhow!("{e}"))?;
     let heartbeat_pub = session
         .declare_publisher(keys::heartbeat(&unit))
+        .priority(bws_bus::CONTROL_PRIORITY)
+        .express(true)
         .await
         .map_err(|e| anyhow!("{e}"))?;
     let status_pub = session

@@ -9,6 +9,14 @@ use bws_config::{Identity, ZenohConfig};
 use std::path::Path;
 use thiserror::Error;
 
+/// The Zenoh priority of the messages that command the loop (setpoints, heartbeats, e-stop and
+/// hold). Zenoh keeps one transmission queue per priority, so a flood of telemetry (samples at
+/// the default `Data` priority, published with `CongestionControl::Block` so that recordings are
+/// complete) never delays or drops them. They stay on `CongestionControl::Drop`: a sender is
+/// never stalled by a slow receiver, and a lost one is covered by the next (sequence numbers,
+/// the heartbeat timeout, the e-stop's repetition until confirmed).
+pub const CONTROL_PRIORITY: zenoh::qos::Priority = zenoh::qos::Priority::RealTime;
+
 /// Session set-up failures.
 #[derive(Debug, Error)]
 pub enum BusError {
