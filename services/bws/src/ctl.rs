@@ -88,6 +88,14 @@ pub enum Action {
     },
     /// Stop a running sine or chirp (the setpoint glides back to the target).
     StopProfile,
+    /// After a fall: lower the caught patient to the floor at `--rate` (m/s, `5cm/s` or 0.05).
+    Lower {
+        /// Lowering speed: `5cm/s`, `0.05m/s` or `0.05` (m/s).
+        #[arg(long, default_value = "5cm/s")]
+        rate: String,
+    },
+    /// After a fall, the patient standing again: back to the support target.
+    Resume,
     /// Print force and state live until Ctrl-C (or for --seconds).
     Watch {
         /// Stop after this many seconds.
@@ -108,6 +116,8 @@ pub fn command_of(action: &Action) -> Result<Option<serde_json::Value>, String> 
         Action::Reset => json!({"command": "reset"}),
         Action::Status => json!({"command": "status"}),
         Action::StopProfile => json!({"command": "stop_profile"}),
+        Action::Resume => json!({"command": "resume"}),
+        Action::Lower { rate } => json!({"command": "lower", "rate_m_per_s": parse_speed(rate)?}),
         Action::Set { value } => client::support_command(client::parse_support(value)?),
         Action::Ramp { rate } => {
             json!({"command": "set_ramp", "rate_n_per_s": client::parse_rate(rate)?})
@@ -248,6 +258,24 @@ async fn watch(client: &Client, seconds: Option<f64>, hz: f64, timeout: Duration
     Ok(if printed > 0 { 0 } else { EXIT_UNREACHABLE })
 }
 
+/// Parses a lowering speed: `5cm/s`, `0.05m/s` or a bare number of m/s.
+pub fn parse_speed(s: &str) -> Result<f64, String> {
+    let t = s.trim();
+    let (num, scale) = if let Some(n) = t.strip_suffix("cm/s") {
+        (n, 0.01)
+    } else if let Some(n) = t.strip_suffix("m/s") {
+        (n, 1.0)
+    } else {
+        (t, 1.0)
+    };
+    match num.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v * scale),
+        _ => Err(format!(
+            "rate {s:?}: expected a positive speed such as 5cm/s, 0.05m/s or 0.05"
+        )),
+    }
+}
+
 fn watch_line(g: &Latest) -> String {
     let mut s = String::new();
     if let Some(x) = &g.sample {
@@ -262,6 +290,9 @@ fn watch_line(g: &Latest) -> String {
             x.state,
             if fl.is_empty() { "-".to_string() } else { fl.join(",") }
         ));
+        if let Some(z) = x.harness_est_m {
+            s.push_str(&format!("  harness {:+6.1} cm", z * 100.0));
+        }
         if g.dropped > 0 {
             s.push_str(&format!("  dropped {}", g.dropped));
         }

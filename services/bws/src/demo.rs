@@ -451,6 +451,7 @@ async fn session(s: &mut Script<'_>, cfg: &bws_config::Config, a: &DemoArgs) -> 
         encode(&PatientCommand {
             version: PROTOCOL_VERSION,
             mode: mode.into(),
+            duration_s: 0.0,
         })
     };
     s.begin("walking", target);

@@ -7,11 +7,13 @@
 
 use crate::engine::{ControllerKind, SwapRefusal};
 use crate::runner::{state_from_u8, Inbound, Shared, Swap};
+use crate::patient::PatientEvent;
 use crate::sim_sea::{FaultSpec, SimInputs};
 use anyhow::{anyhow, Result};
-use bws_config::{Config, PatientMode};
+use bws_config::Config;
 use bws_messages::{
     decode, encode, keys, ControllerReply, ControllerRequest, Heartbeat, LoopCommand, LoopStats,
+    LowerCommand,
     PatientCommand, SampleBatch, Setpoint, SimFault, PROTOCOL_VERSION,
 };
 use std::sync::atomic::Ordering::*;
@@ -176,14 +178,34 @@ pub async fn serve(
     )
     .await?;
     let patient = sim.clone();
+    let patient_cfg = cfg.patient;
     let _patient_sub = bws_bus::subscribe(
         &session,
         keys::patient(&unit),
         move |m: Result<PatientCommand, _>| match m
-            .and_then(|p| PatientMode::parse("mode", &p.mode).map_err(|e| e.to_string()))
+            .and_then(|p| PatientEvent::from_message(&p, &patient_cfg))
         {
-            Ok(mode) => patient.set(mode),
+            Ok(e) => match patient.event(e) {
+                Ok(()) => eprintln!("control-loop: simulated patient: {e:?}"),
+                Err(_) => eprintln!("control-loop: patient event dropped: 16 already queued"),
+            },
             Err(e) => eprintln!("control-loop: ignored patient command: {e}"),
+        },
+    )
+    .await?;
+    let sh = shared.clone();
+    let _lower_sub = bws_bus::subscribe(
+        &session,
+        keys::loop_lower(&unit),
+        move |m: Result<LowerCommand, _>| match m {
+            Ok(c) => {
+                eprintln!(
+                    "control-loop: lower at {} m/s from epoch {}",
+                    c.rate_m_per_s, c.epoch
+                );
+                sh.deliver(Inbound::Lower(c.epoch, c.rate_m_per_s))
+            }
+            Err(e) => eprintln!("control-loop: ignored lower command: {e}"),
         },
     )
     .await?;

@@ -27,19 +27,31 @@
 //!   (`MODEL_RESIDUAL`: offset drift, or a harness that moved beyond a body's motion), force
 //!   near zero while the motor winds in (`CABLE_SLACK`), and the drive's own fault
 //!   (`HARDWARE_FAULT`). Setpoints above `limits.max_setpoint_n`, negative or non-finite are
-//!   ignored and counted.
+//!   ignored and counted. With a drive that reports its own cable-force estimate (motor
+//!   current) the residual compares the sensor with it instead, which harness motion (walking,
+//!   sitting down, standing up) cannot move.
+//! - Fall detection and arrest ([`FallDetector`], `[fall]`), with a motor encoder: the harness
+//!   height is the cable wound in minus the spring's stretch. A harness that descends fast,
+//!   is well below its slow baseline and still accelerates downward is a fall: `FALL` is
+//!   latched and the winch holds the cable where it was (a position hold on the encoder,
+//!   paying out only while the drive's force estimate is above `fall.peak_force_pct_bw` of
+//!   body weight), state `arrested`, until the supervisor lowers the patient
+//!   ([`LoopEngine::lower`], state `lowering` down to `fall.lowered_force_n`) or resets
+//!   (force tracking resumes bumplessly from the measured force).
 //!
 //! Latched faults stay until [`LoopEngine::reset_faults`]. If the supervisor's heartbeat is
 //! older than the timeout the loop keeps tracking the last accepted setpoint (it does not drop
 //! the patient) and raises `SUPERVISOR_LOST`.
 
-use crate::hardware::Hardware;
-use bws_config::{Config, Limits};
+use crate::hardware::{Hardware, Reading};
+use bws_config::{Config, FallConfig, Limits};
 use bws_control::{ControlError, ControllerState, DiscreteController, MotorModel};
 use bws_messages::{flags, LoopState, Sample, Setpoint, MAX_SEQ_STEP};
 
 /// A reading at or above this share of the sensor's range is at its end stop.
 pub const SATURATION_SHARE: f64 = 0.999;
+/// Time constant of the sensor-versus-drive force residual, s.
+pub const DRIVE_RESIDUAL_TAU_S: f64 = 0.1;
 
 /// Fixed settings of the engine.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -56,6 +68,12 @@ pub struct EngineConfig {
     pub spring_n_per_m: f64,
     /// The motor-angle model of the model-based detectors, at rest.
     pub motor: MotorModel,
+    /// Fall detection and arrest.
+    pub fall: FallConfig,
+    /// The patient's body weight, N (the arrest's force limit is a share of it).
+    pub weight_n: f64,
+    /// Cable speed per volt at steady state, m/s/V (`r / K_g · G(0)`).
+    pub cable_speed_m_per_s_per_v: f64,
 }
 
 impl EngineConfig {
@@ -69,6 +87,9 @@ impl EngineConfig {
             unloaded_threshold_n: cfg.loop_.unloaded_threshold_n,
             spring_n_per_m: cfg.plant.spring_n_per_m,
             motor: MotorModel::new(&cfg.plant, dt_s)?,
+            fall: cfg.fall,
+            weight_n: cfg.patient.weight_n(),
+            cable_speed_m_per_s_per_v: cable_speed_per_volt(&cfg.plant)?,
         })
     }
 
@@ -76,6 +97,76 @@ impl EngineConfig {
     pub fn sensor_max_n(&self) -> f64 {
         self.limits.sensor_range_m * self.spring_n_per_m
     }
+}
+
+/// Steady-state cable speed per volt, m/s/V: `r / K_g · G(0)`.
+pub fn cable_speed_per_volt(p: &bws_control::SeaParams) -> Result<f64, ControlError> {
+    Ok(p.winch_radius_m / p.gear_ratio * p.motor_tf()?.dc_gain())
+}
+
+/// The catch's admittance: cable speed per newton of force error, m/s/N. On the end stop
+/// (15 kN/m) that closes the force loop at about 15 rad/s, inside the motor's 29 rad/s.
+pub const CATCH_ADMITTANCE_M_PER_S_PER_N: f64 = 1e-3;
+/// Longest catch before the winch holds, s (a fall at 30 % is caught in about 0.15 s).
+pub const CATCH_MAX_S: f64 = 0.5;
+/// Most cable the catch winds in before the winch holds, m.
+pub const CATCH_MAX_WIND_M: f64 = 0.05;
+/// Pay-out gain of the arrest above its force limit, V per N of excess (100 N: 1 V).
+pub const ARREST_FORCE_GAIN_V_PER_N: f64 = 0.01;
+/// Damping ratio of the harness-motion estimator.
+pub const ESTIMATOR_DAMPING: f64 = 0.8;
+
+/// The harness-motion estimator and fall test: a second-order state-variable filter on the
+/// harness height (bandwidth `fall.filter_hz`) gives height, velocity and acceleration; a
+/// first-order low-pass (`fall.baseline_s`) gives the baseline the drop is measured from.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FallDetector {
+    /// Filtered height, m.
+    pub z_m: f64,
+    /// Velocity, m/s (up).
+    pub v_m_per_s: f64,
+    /// Acceleration, m/s² (up), low-passed at the same bandwidth.
+    pub a_m_per_s2: f64,
+    /// Slow baseline, m.
+    pub baseline_m: f64,
+}
+
+impl FallDetector {
+    /// At rest at height `z`.
+    pub fn at(z: f64) -> Self {
+        FallDetector {
+            z_m: z,
+            v_m_per_s: 0.0,
+            a_m_per_s2: 0.0,
+            baseline_m: z,
+        }
+    }
+
+    /// Takes the height `z` of one period `dt`; returns whether it looks like a fall.
+    pub fn update(&mut self, z: f64, dt: f64, c: &FallConfig) -> bool {
+        let w = std::f64::consts::TAU * c.filter_hz;
+        let a = w * w * (z - self.z_m) - 2.0 * ESTIMATOR_DAMPING * w * self.v_m_per_s;
+        self.v_m_per_s += a * dt;
+        self.z_m += self.v_m_per_s * dt;
+        self.a_m_per_s2 += (a - self.a_m_per_s2) * (w * dt).min(1.0);
+        self.baseline_m += (self.z_m - self.baseline_m) * (dt / c.baseline_s).min(1.0);
+        -self.v_m_per_s > c.speed_m_per_s
+            && self.baseline_m - self.z_m > c.drop_m
+            && -self.a_m_per_s2 > c.accel_m_per_s2
+    }
+}
+
+/// A caught fall: where the winch holds the cable, and the lowering under way.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Arrest {
+    hold_cable_m: f64,
+    /// Lowering speed, m/s (0: holding).
+    lower_m_per_s: f64,
+    /// Catching: the body's velocity from its momentum (cable force minus weight, the legs
+    /// gone), m/s; `None` once it has stopped and the winch holds.
+    catching_v_m_per_s: Option<f64>,
+    /// How long the catch has lasted, s.
+    catch_s: f64,
 }
 
 /// Which controller runs.
@@ -151,6 +242,17 @@ pub struct LoopEngine<H: Hardware> {
     residual_base_n: f64,
     /// How long the slack condition has held, s.
     slack_s: f64,
+    /// Cable wound in, m: the encoder's when the drive reports one, else the model's.
+    cable_m: f64,
+    encoder: bool,
+    /// Low-passed sensor force minus the drive's estimate, N.
+    drive_residual_n: Option<f64>,
+    last_drive_n: Option<f64>,
+    /// The harness height where the loop took over, m (the estimate is relative to it).
+    harness_origin_m: f64,
+    harness_est_m: Option<f64>,
+    fall: FallDetector,
+    arrest: Option<Arrest>,
 }
 
 impl<H: Hardware> LoopEngine<H> {
@@ -182,7 +284,44 @@ impl<H: Hardware> LoopEngine<H> {
             stuck_anchor_m: 0.0,
             residual_base_n: 0.0,
             slack_s: 0.0,
+            cable_m: 0.0,
+            encoder: false,
+            drive_residual_n: None,
+            last_drive_n: None,
+            harness_origin_m: 0.0,
+            harness_est_m: None,
+            fall: FallDetector::default(),
+            arrest: None,
         }
+    }
+
+    /// The fall detector's state (for reports and tests).
+    pub fn fall_detector(&self) -> &FallDetector {
+        &self.fall
+    }
+
+    /// Lowers a caught patient at `rate_m_per_s` if `epoch` is the followed supervisor's and
+    /// the loop holds a fall; `Err` says why not.
+    pub fn lower(&mut self, epoch: u64, rate_m_per_s: f64) -> Result<(), &'static str> {
+        if self.epoch != Some(epoch) {
+            self.foreign += 1;
+            return Err("foreign_epoch");
+        }
+        if !(rate_m_per_s > 0.0 && rate_m_per_s <= self.cfg.fall.max_lower_rate_m_per_s) {
+            return Err("rate_out_of_range");
+        }
+        match self.arrest.as_mut() {
+            Some(a) if self.latched & flags::FALL != 0 => {
+                a.lower_m_per_s = rate_m_per_s;
+                Ok(())
+            }
+            _ => Err("no_fall_arrested"),
+        }
+    }
+
+    /// The raw harness height (cable minus stretch), m.
+    fn harness_raw_m(&self, y: f64) -> f64 {
+        self.cable_m - y.min(self.cfg.sensor_max_n()) / self.cfg.spring_n_per_m
     }
 
     /// The hardware (for reports that inspect the simulation).
@@ -290,8 +429,11 @@ impl<H: Hardware> LoopEngine<H> {
         self.reference_n = f;
         self.st = self.ctl.equilibrium(f, f);
         self.residual_base_n = self.residual_n(f);
-        self.stuck_anchor_m = self.motor.cable_m();
+        self.stuck_anchor_m = self.cable_m;
         self.slack_s = 0.0;
+        self.harness_origin_m = self.harness_raw_m(f);
+        self.fall = FallDetector::at(0.0);
+        self.arrest = None;
     }
 
     /// True when the unit carries no load (controller changes allowed).
@@ -343,12 +485,12 @@ impl<H: Hardware> LoopEngine<H> {
     /// `K_s` times the cable the motor model has wound in, minus the measured force: `K_s`
     /// times the harness' own displacement, N.
     fn residual_n(&self, y: f64) -> f64 {
-        self.cfg.spring_n_per_m * self.motor.cable_m() - y
+        self.cfg.spring_n_per_m * self.cable_m - y
     }
 
     /// Runs the detectors on reading `y` (finite) and returns the flags they raise.
     fn detect(&mut self, y: f64, active: bool) -> u32 {
-        let lim = &self.cfg.limits;
+        let lim = self.cfg.limits;
         let dt = self.cfg.dt_s;
         let mut f = 0;
         if y < lim.min_plausible_n || y > lim.max_plausible_n {
@@ -369,23 +511,25 @@ impl<H: Hardware> LoopEngine<H> {
             }
             Some(p) if p == y && y >= lim.slack_force_n => {
                 let moved_n =
-                    self.cfg.spring_n_per_m * (self.motor.cable_m() - self.stuck_anchor_m).abs();
+                    self.cfg.spring_n_per_m * (self.cable_m - self.stuck_anchor_m).abs();
                 if active && moved_n > lim.stuck_force_n {
                     f |= flags::SENSOR_STUCK;
                 }
             }
-            _ => self.stuck_anchor_m = self.motor.cable_m(),
+            _ => self.stuck_anchor_m = self.cable_m,
         }
-        // The model relates force and cable only while the cable is taut; below the slack
-        // threshold the slack detector watches and the residual's baseline follows.
-        let res = self.residual_n(y);
-        if active && y >= lim.slack_force_n {
-            self.residual_base_n += (res - self.residual_base_n) * (dt / lim.residual_window_s);
-            if (res - self.residual_base_n).abs() > lim.max_residual_n {
+        if let Some(d) = self.last_drive_n {
+            // Two force channels: the sensor and the drive's current. Harness motion moves
+            // both; a drifting or offset sensor moves one. Compared within the sensor's range.
+            let diff = y - d;
+            let r = self.drive_residual_n.get_or_insert(diff);
+            *r += (diff - *r) * (dt / DRIVE_RESIDUAL_TAU_S).min(1.0);
+            let in_range = y < SATURATION_SHARE * self.cfg.sensor_max_n();
+            if active && in_range && r.abs() > lim.max_residual_n {
                 f |= flags::MODEL_RESIDUAL;
             }
         } else {
-            self.residual_base_n = res;
+            f |= self.model_residual(y, active);
         }
         if active {
             let slack = y < lim.slack_force_n
@@ -401,17 +545,146 @@ impl<H: Hardware> LoopEngine<H> {
         f
     }
 
+    /// Without a drive force channel: the reading against the cable the motor wound in; what
+    /// is left is the harness' own motion (or a sensor offset), beyond `max_residual_n` from a
+    /// baseline that follows slow motion.
+    fn model_residual(&mut self, y: f64, active: bool) -> u32 {
+        let lim = &self.cfg.limits;
+        let dt = self.cfg.dt_s;
+        let mut f = 0;
+        // The model relates force and cable only while the cable is taut; below the slack
+        // threshold the slack detector watches and the residual's baseline follows.
+        let res = self.residual_n(y);
+        if active && y >= lim.slack_force_n {
+            self.residual_base_n += (res - self.residual_base_n) * (dt / lim.residual_window_s);
+            if (res - self.residual_base_n).abs() > lim.max_residual_n {
+                f |= flags::MODEL_RESIDUAL;
+            }
+        } else {
+            self.residual_base_n = res;
+        }
+        f
+    }
+
+    /// The arrest's command: hold (or lower) the cable on the encoder, pay out above the
+    /// force limit; the state it is in.
+    fn arrest_command(&mut self, force: f64) -> (f64, LoopState) {
+        let fc = &self.cfg.fall;
+        let dt = self.cfg.dt_s;
+        let cable = self.cable_m;
+        let v0 = self.fall.v_m_per_s.min(0.0);
+        let a = self.arrest.get_or_insert(Arrest {
+            hold_cable_m: cable,
+            lower_m_per_s: 0.0,
+            catching_v_m_per_s: Some(v0),
+            catch_s: 0.0,
+        });
+        let w = self.cfg.weight_n;
+        let load = self.last_drive_n.unwrap_or(force);
+        let max = self.cfg.limits.max_command_v;
+        if let Some(v) = a.catching_v_m_per_s.as_mut() {
+            // Catch: the winch regulates the cable force to fall.catch_force_pct_bw (an
+            // admittance: cable speed proportional to the force error) until the body's
+            // momentum is spent, then holds where it stopped.
+            *v += (load - w) / (w / bws_config::G) * dt;
+            a.catch_s += dt;
+            // Legs that came back (a stumble) carry weight the observer does not see: the
+            // catch also ends after CATCH_MAX_S or CATCH_MAX_WIND_M of cable wound in, so it
+            // never lifts a patient who stands again.
+            let wound = cable - a.hold_cable_m;
+            if *v >= 0.0 || a.catch_s >= CATCH_MAX_S || wound >= CATCH_MAX_WIND_M {
+                a.catching_v_m_per_s = None;
+                a.hold_cable_m = cable;
+            } else {
+                // Paying out at the body's own speed would keep the stretch (and the force)
+                // where it is: `fall.catch_payout_share` of it softens the catch, the rest
+                // stretches the cable; the admittance term brings the force to the target.
+                let target = fc.catch_force_pct_bw / 100.0 * w;
+                let speed = fc.catch_payout_share * *v
+                    + CATCH_ADMITTANCE_M_PER_S_PER_N * (target - load);
+                let u = speed / self.cfg.cable_speed_m_per_s_per_v;
+                return (
+                    if u.is_finite() { u.clamp(-max, max) } else { 0.0 },
+                    LoopState::Arrested,
+                );
+            }
+        }
+        let mut ff = 0.0;
+        if a.lower_m_per_s > 0.0 {
+            if force < fc.lowered_force_n {
+                // On the floor: hold here.
+                a.lower_m_per_s = 0.0;
+                a.hold_cable_m = cable;
+            } else {
+                a.hold_cable_m -= a.lower_m_per_s * dt;
+                ff = -a.lower_m_per_s / self.cfg.cable_speed_m_per_s_per_v;
+            }
+        }
+        let state = if a.lower_m_per_s > 0.0 {
+            LoopState::Lowering
+        } else {
+            LoopState::Arrested
+        };
+        let mut u = ff + fc.hold_gain_v_per_m * (a.hold_cable_m - cable);
+        let limit = fc.peak_force_pct_bw / 100.0 * w;
+        if load > limit {
+            u -= ARREST_FORCE_GAIN_V_PER_N * (load - limit);
+            // Paid out: that is where the cable is held now.
+            a.hold_cable_m = a.hold_cable_m.min(cable);
+        }
+        (if u.is_finite() { u.clamp(-max, max) } else { 0.0 }, state)
+    }
+
+    /// The drive's channels of this reading: the encoder (else the motor model) gives the
+    /// cable wound in; the drive's force estimate, when finite.
+    fn take_channels(&mut self, r: &Reading) {
+        match r.motor_angle_rad.filter(|a| a.is_finite()) {
+            Some(a) => {
+                self.cable_m = a * self.motor.metres_per_rad();
+                self.encoder = true;
+            }
+            None => {
+                self.cable_m = self.motor.cable_m();
+                self.encoder = false;
+            }
+        }
+        self.last_drive_n = r.drive_force_n.filter(|f| f.is_finite());
+        if self.last_drive_n.is_none() {
+            self.drive_residual_n = None;
+        }
+    }
+
+    /// Updates the harness estimate and, while the loop carries the patient, the fall test.
+    fn watch_for_falls(&mut self, y: f64, stopping: bool) {
+        if !self.encoder || self.awaiting {
+            self.harness_est_m = None;
+            return;
+        }
+        let z = self.harness_raw_m(y) - self.harness_origin_m;
+        self.harness_est_m = Some(z);
+        let fell = self.fall.update(z, self.cfg.dt_s, &self.cfg.fall);
+        let watching = self.cfg.fall.enabled
+            && !stopping
+            && self.latched & (flags::FALL | flags::ESTOP | flags::HARDWARE_FAULT) == 0;
+        if watching && fell {
+            self.latched |= flags::FALL;
+            self.arrest = None;
+        }
+    }
+
     /// One period at loop time `t_s`; `stopping` commands 0 V and marks the sample final.
     pub fn tick(&mut self, t_s: f64, stopping: bool) -> Sample {
         let reading = self.hw.read(t_s);
         // The model follows the command that was held over the period just ended.
         self.motor.step(self.last_command_v);
+        self.take_channels(&reading);
         let mut fl = std::mem::take(&mut self.pending);
         let active = !self.awaiting && self.latched == 0 && !stopping;
         if reading.force_n.is_finite() {
             self.latched |= self.detect(reading.force_n, active);
             self.prev_reading_n = Some(reading.force_n);
             self.last_force_n = reading.force_n;
+            self.watch_for_falls(reading.force_n, stopping);
         } else {
             self.latched |= flags::SENSOR_FAULT;
             self.prev_reading_n = None;
@@ -435,6 +708,10 @@ impl<H: Hardware> LoopEngine<H> {
         let (command, state) = if stopping {
             fl |= flags::SHUTDOWN;
             (0.0, LoopState::Shutdown)
+        } else if self.latched & flags::FALL != 0
+            && self.latched & (flags::ESTOP | flags::HARDWARE_FAULT) == 0
+        {
+            self.arrest_command(force)
         } else if self.latched != 0 {
             (0.0, LoopState::MotorStopped)
         } else if self.awaiting {
@@ -469,6 +746,10 @@ impl<H: Hardware> LoopEngine<H> {
             error_n: self.reference_n - force,
             state,
             flags: fl | self.latched,
+            drive_force_n: self.last_drive_n,
+            harness_est_m: self.harness_est_m,
+            true_force_n: reading.truth.map(|t| t.force_n),
+            harness_m: reading.truth.map(|t| t.harness_m),
         };
         self.seq += 1;
         s
@@ -499,7 +780,11 @@ mod tests {
             let f = self.readings[self.k.min(self.readings.len() - 1)];
             let fault = self.fault_at.is_some_and(|k| self.k >= k);
             self.k += 1;
-            Reading { force_n: f, fault }
+            Reading {
+                force_n: f,
+                fault,
+                ..Reading::default()
+            }
         }
         fn write(&mut self, u: f64) {
             self.commands.push(u);
@@ -533,6 +818,9 @@ mod tests {
             unloaded_threshold_n: 5.0,
             spring_n_per_m: 460.0,
             motor: MotorModel::new(&SeaParams::default(), DT).expect("motor"),
+            fall: bws_config::default_config().expect("defaults").fall,
+            weight_n: 75.0 * 9.806_65,
+            cable_speed_m_per_s_per_v: cable_speed_per_volt(&SeaParams::default()).expect("g"),
         }
     }
 

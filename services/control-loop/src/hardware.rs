@@ -5,13 +5,31 @@
 //! are called from the real-time thread once per period, in this order: [`Hardware::read`],
 //! then [`Hardware::write`]; neither may block, allocate or lock.
 
-/// One reading of the force sensor.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// One reading of the sensors.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Reading {
     /// Cable force: spring displacement times stiffness, N. May be non-finite on a fault.
     pub force_n: f64,
     /// The hardware reports a fault of its own (drive error, broken sensor wire).
     pub fault: bool,
+    /// The motor encoder's angle, rad, if the drive reports one (servo drives do). Without
+    /// it the loop runs its motor model open-loop for the detectors that need the cable's
+    /// position, and fall detection is off.
+    pub motor_angle_rad: Option<f64>,
+    /// The drive's estimate of the cable force from its motor current, N, if it reports
+    /// one: an independent force channel that also reads beyond the sensor's range.
+    pub drive_force_n: Option<f64>,
+    /// What only a simulation knows (true force, true harness height), for telemetry.
+    pub truth: Option<Truth>,
+}
+
+/// The simulation's ground truth of one reading.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Truth {
+    /// The cable force without sensor error or end of range, N.
+    pub force_n: f64,
+    /// The patient's harness height, m (0 = standing).
+    pub harness_m: f64,
 }
 
 /// A force sensor and a motor command output.

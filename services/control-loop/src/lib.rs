@@ -9,7 +9,9 @@
 
 pub mod bus;
 pub mod engine;
+pub mod fall;
 pub mod hardware;
+pub mod patient;
 pub mod rt;
 pub mod runner;
 pub mod sim_sea;

@@ -22,6 +22,8 @@ pub enum Inbound {
     Heartbeat(u64),
     /// A fault reset of this epoch.
     Reset(u64),
+    /// Lower a caught patient: epoch, rate (m/s).
+    Lower(u64, f64),
 }
 
 /// Capacity of the inbound queue: a full one drops (and counts) what arrives.
@@ -143,6 +145,8 @@ pub fn state_to_u8(s: LoopState) -> u8 {
         LoopState::MotorStopped => 2,
         LoopState::Shutdown => 3,
         LoopState::AwaitingSetpoint => 4,
+        LoopState::Arrested => 5,
+        LoopState::Lowering => 6,
     }
 }
 
@@ -153,6 +157,8 @@ pub fn state_from_u8(v: u8) -> LoopState {
         1 => LoopState::Holding,
         2 => LoopState::MotorStopped,
         4 => LoopState::AwaitingSetpoint,
+        5 => LoopState::Arrested,
+        6 => LoopState::Lowering,
         _ => LoopState::Shutdown,
     }
 }
@@ -236,6 +242,11 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
                 Inbound::Reset(epoch) => {
                     engine.reset_faults(epoch);
                 }
+                Inbound::Lower(epoch, rate) => {
+                    // Refused when not arrested, out of range or foreign: the samples show
+                    // whether the loop lowers (state `lowering`).
+                    let _ = engine.lower(epoch, rate);
+                }
             }
         }
         while let Some(sw) = shared.swaps.pop() {
@@ -292,7 +303,7 @@ mod tests {
         fn read(&mut self, _t: f64) -> Reading {
             Reading {
                 force_n: 1.0,
-                fault: false,
+                ..Reading::default()
             }
         }
         fn write(&mut self, _u: f64) {}

@@ -5,21 +5,26 @@
 //! with the same parameters as the control core's plant `P(s)` (the exact-ZOH
 //! [`MotorModel`], stepped once per loop period). The cable pulls but never pushes: when the
 //! harness point rises above the cable end the cable goes slack and the force is zero. The
-//! displacement sensor adds Gaussian noise and quantization and reads at most its travel
-//! (`limits.sensor_range_m`). The patient either stands or walks, moving the harness point
-//! vertically at the step cadence. `[sea] initial_force_n` starts the harness hanging at a
-//! force with the motor at rest, as when a loop restarts under load.
+//! spring stretches up to its travel (`limits.sensor_range_m`, the draw-wire sensor's range);
+//! beyond it a mechanical end stop (`sea.end_stop_*`: cable and harness) carries the load
+//! while the sensor reads its maximum. The displacement sensor adds Gaussian noise and
+//! quantization. The drive reports its motor angle (an encoder of
+//! `sea.encoder_counts_per_rev`) and its own cable-force estimate (motor current, noise
+//! `sea.drive_force_noise_n`), which also reads beyond the sensor's range. The patient is a
+//! body ([`crate::patient`]) the cable and the legs hold up. `[sea] initial_force_n` starts
+//! the harness hanging at a force with the motor at rest, as when a loop restarts under load.
 //!
-//! Faults ([`FaultKind`]) are injected at run time through [`SimInputs`] (a bounded lock-free
-//! queue the real-time thread pops in [`Hardware::read`]): stuck, drifting, jumping, noisy or
-//! missing readings, a cable that slips or breaks, a drive fault, a patient who sits down.
+//! Faults ([`FaultKind`]) and patient events ([`PatientEvent`]) arrive at run time through
+//! [`SimInputs`] (bounded lock-free queues the real-time thread pops in [`Hardware::read`]):
+//! stuck, drifting, jumping, noisy or missing readings, a cable that slips or breaks, a drive
+//! fault; a patient who walks, falls, stumbles, sits down and stands up.
 
-use crate::hardware::{Hardware, Reading};
+use crate::hardware::{Hardware, Reading, Truth};
+use crate::patient::{Body, PatientEvent};
 use bws_config::{PatientConfig, PatientMode, SeaSimConfig};
 use bws_control::noise::Rng;
 use bws_control::{ControlError, MotorModel, SeaParams};
 use crossbeam_queue::ArrayQueue;
-use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
 
 /// Faults active at once, at most.
@@ -46,8 +51,6 @@ pub enum FaultKind {
     CableBreak,
     /// The drive reports a fault and holds the motor.
     DriveFault,
-    /// The patient sits down: the harness rises `magnitude` m over `duration_s`.
-    Sit,
     /// Ends every active fault.
     Clear,
 }
@@ -64,11 +67,10 @@ impl FaultKind {
             "slack" => FaultKind::Slack,
             "cable_break" => FaultKind::CableBreak,
             "drive_fault" => FaultKind::DriveFault,
-            "sit" => FaultKind::Sit,
             "clear" => FaultKind::Clear,
             _ => {
                 return Err(format!(
-                    "kind {s:?} is not one of stuck, drift, jump, noise_burst, dropout, slack, cable_break, drive_fault, sit, clear"
+                    "kind {s:?} is not one of stuck, drift, jump, noise_burst, dropout, slack, cable_break, drive_fault, clear"
                 ))
             }
         })
@@ -104,18 +106,12 @@ impl FaultSpec {
         if m.delay_s < 0.0 || m.duration_s < 0.0 {
             return Err("delay_s and duration_s must be >= 0".into());
         }
-        let positive = matches!(
-            kind,
-            FaultKind::NoiseBurst | FaultKind::Slack | FaultKind::Sit
-        );
+        let positive = matches!(kind, FaultKind::NoiseBurst | FaultKind::Slack);
         if positive && !(m.magnitude > 0.0) {
             return Err(format!(
                 "magnitude = {} must be > 0 for {}",
                 m.magnitude, m.kind
             ));
-        }
-        if kind == FaultKind::Sit && !(m.duration_s > 0.0) {
-            return Err("sit needs duration_s > 0 (how long sitting down takes)".into());
         }
         Ok(FaultSpec {
             kind,
@@ -126,37 +122,34 @@ impl FaultSpec {
     }
 }
 
-/// What the async side hands the simulation: the patient's mode and injected faults.
+/// What the async side hands the simulation: patient events and injected faults.
 #[derive(Debug)]
 pub struct SimInputs {
-    patient: AtomicU8,
+    events: ArrayQueue<PatientEvent>,
     faults: ArrayQueue<FaultSpec>,
 }
 
 impl Default for SimInputs {
     fn default() -> Self {
         SimInputs {
-            patient: AtomicU8::new(0),
+            events: ArrayQueue::new(16),
             faults: ArrayQueue::new(16),
         }
     }
 }
 
 impl SimInputs {
-    /// Sets the patient's mode.
+    /// Sets the patient's posture (standing or walking).
     pub fn set(&self, m: PatientMode) {
-        self.patient.store(
-            if m == PatientMode::Walking { 1 } else { 0 },
-            Ordering::Relaxed,
-        );
-    }
-    /// Reads the patient's mode.
-    pub fn get(&self) -> PatientMode {
-        if self.patient.load(Ordering::Relaxed) == 1 {
-            PatientMode::Walking
+        let _ = self.event(if m == PatientMode::Walking {
+            PatientEvent::Walking
         } else {
-            PatientMode::Standing
-        }
+            PatientEvent::Standing
+        });
+    }
+    /// Queues a patient event; `Err` when 16 are already waiting.
+    pub fn event(&self, e: PatientEvent) -> Result<(), PatientEvent> {
+        self.events.push(e)
     }
     /// Queues a fault; `Err` when 16 are already waiting.
     pub fn inject(&self, f: FaultSpec) -> Result<(), FaultSpec> {
@@ -182,9 +175,9 @@ pub struct SimulatedSea {
     sensor_range_m: f64,
     command_v: f64,
     sea: SeaSimConfig,
-    patient: PatientConfig,
     inputs: Arc<SimInputs>,
-    walk_phase: f64,
+    body: Body,
+    prev_cable_m: f64,
     rng: Rng,
     active: [Option<Active>; MAX_ACTIVE_FAULTS],
     /// Cable slipped out by slack faults, m.
@@ -193,6 +186,40 @@ pub struct SimulatedSea {
     pub harness_m: f64,
     /// True cable force of the last step (without sensor errors), N.
     pub true_force_n: f64,
+}
+
+/// The cable between winch and harness: the spring up to its travel, then the end stop.
+#[derive(Debug, Clone, Copy)]
+struct Cable {
+    spring_n_per_m: f64,
+    travel_m: f64,
+    stop_n_per_m: f64,
+    stop_n_s_per_m: f64,
+}
+
+impl Cable {
+    /// Force at `stretch` (m) stretching at `rate` (m/s); a cable never pushes.
+    fn force(&self, stretch: f64, rate: f64) -> f64 {
+        if stretch <= 0.0 {
+            0.0
+        } else if stretch <= self.travel_m {
+            self.spring_n_per_m * stretch
+        } else {
+            let over = stretch - self.travel_m;
+            self.spring_n_per_m * self.travel_m
+                + (self.stop_n_per_m * over + self.stop_n_s_per_m * rate).max(0.0)
+        }
+    }
+}
+
+/// The stretch (m) at which the cable carries `force_n` at rest: spring, then end stop.
+fn stretch_for(force_n: f64, spring_n_per_m: f64, travel_m: f64, stop_n_per_m: f64) -> f64 {
+    let spring_max = spring_n_per_m * travel_m;
+    if force_n <= spring_max {
+        force_n / spring_n_per_m
+    } else {
+        travel_m + (force_n - spring_max) / stop_n_per_m
+    }
 }
 
 /// The hard input range of the servo drive, V.
@@ -209,17 +236,23 @@ impl SimulatedSea {
         dt_s: f64,
     ) -> Result<Self, ControlError> {
         let mut motor = MotorModel::new(params, dt_s)?;
-        motor.set_cable_at_rest(sea.initial_force_n / params.spring_n_per_m);
+        let stretch = stretch_for(
+            sea.initial_force_n,
+            params.spring_n_per_m,
+            sensor_range_m,
+            sea.end_stop_n_per_m,
+        );
+        motor.set_cable_at_rest(stretch);
         Ok(SimulatedSea {
+            prev_cable_m: motor.cable_m(),
             motor,
             dt_s,
             spring_n_per_m: params.spring_n_per_m,
             sensor_range_m,
             command_v: 0.0,
             sea,
-            patient,
             inputs,
-            walk_phase: 0.0,
+            body: Body::new(patient, sea.initial_force_n),
             rng: Rng::new(sea.seed),
             active: [None; MAX_ACTIVE_FAULTS],
             slipped_m: 0.0,
@@ -249,6 +282,21 @@ impl SimulatedSea {
         self.motor.angle_rad()
     }
 
+    /// The patient's body.
+    pub fn body(&self) -> &Body {
+        &self.body
+    }
+
+    /// The cable's spring and end stop.
+    fn cable(&self) -> Cable {
+        Cable {
+            spring_n_per_m: self.spring_n_per_m,
+            travel_m: self.sensor_range_m,
+            stop_n_per_m: self.sea.end_stop_n_per_m,
+            stop_n_s_per_m: self.sea.end_stop_damping_n_s_per_m,
+        }
+    }
+
     /// Takes new faults from the queue, starts and ends them at `t_s`.
     fn update_faults(&mut self, t_s: f64) {
         while let Some(f) = self.inputs.faults.pop() {
@@ -273,30 +321,33 @@ impl SimulatedSea {
             }
         }
         for slot in self.active.iter_mut() {
-            // A sit ends seated (it is kept); other faults end at their end time.
-            if let Some(a) = slot {
-                if t_s >= a.end_s && a.spec.kind != FaultKind::Sit {
-                    *slot = None;
-                }
+            if slot.is_some_and(|a| t_s >= a.end_s) {
+                *slot = None;
             }
+        }
+        while let Some(e) = self.inputs.events.pop() {
+            self.body.apply(e, t_s);
         }
     }
 
-    fn advance(&mut self, drive_fault: bool) {
+    /// Moves the motor over one period, then the body under the cable it leaves.
+    fn advance(&mut self, t_s: f64, drive_fault: bool, broken: bool) {
         // A faulted drive holds the motor (brake), whatever it is commanded.
         self.motor
             .step(if drive_fault { 0.0 } else { self.command_v });
-        if self.inputs.get() == PatientMode::Walking {
-            self.walk_phase += std::f64::consts::TAU * self.patient.cadence_steps_per_s * self.dt_s;
-            if self.walk_phase > std::f64::consts::TAU {
-                self.walk_phase -= std::f64::consts::TAU;
+        let cable = self.motor.cable_m() - self.slipped_m;
+        let cable_rate = (cable - self.prev_cable_m) / self.dt_s;
+        self.prev_cable_m = cable;
+        let c = self.cable();
+        let force = move |z: f64, v: f64| {
+            if broken {
+                0.0
+            } else {
+                c.force(cable - z, cable_rate - v)
             }
-            self.harness_m = self.patient.amplitude_m * self.walk_phase.sin();
-        } else {
-            // Standing: the harness settles back to rest smoothly from wherever walking left it.
-            self.harness_m *= 0.99;
-            self.walk_phase = 0.0;
-        }
+        };
+        self.body.step(t_s, self.dt_s, force);
+        self.harness_m = self.body.z;
     }
 
     fn started(&self, kind: FaultKind, t_s: f64) -> bool {
@@ -311,8 +362,7 @@ impl Hardware for SimulatedSea {
     fn read(&mut self, t_s: f64) -> Reading {
         self.update_faults(t_s);
         let drive_fault = self.started(FaultKind::DriveFault, t_s);
-        self.advance(drive_fault);
-        let mut harness = self.harness_m;
+        let broken = self.started(FaultKind::CableBreak, t_s);
         let mut slip = 0.0;
         let mut offset_n = 0.0;
         let mut extra_noise_n: f64 = 0.0;
@@ -329,22 +379,18 @@ impl Hardware for SimulatedSea {
                 FaultKind::NoiseBurst => extra_noise_n = extra_noise_n.max(m),
                 FaultKind::Dropout => dropout = true,
                 FaultKind::Slack => slip += m * (since / SLIP_TIME_S).min(1.0),
-                FaultKind::Sit => {
-                    let x = (since / a.spec.duration_s).min(1.0);
-                    harness += m * 0.5 * (1.0 - (std::f64::consts::PI * x).cos());
-                }
                 _ => {}
             }
         }
         // Slip is permanent once it happened: keep the largest seen.
         self.slipped_m = self.slipped_m.max(slip);
-        let broken = self.started(FaultKind::CableBreak, t_s);
+        self.advance(t_s, drive_fault, broken);
         let stretch = if broken {
             0.0
         } else {
-            (self.motor.cable_m() - self.slipped_m - harness).max(0.0)
+            (self.motor.cable_m() - self.slipped_m - self.body.z).max(0.0)
         };
-        self.true_force_n = self.spring_n_per_m * stretch;
+        self.true_force_n = self.body.forces.cable_n;
         let noise = self.sea.sensor_noise_n * self.rng.gaussian()
             + if extra_noise_n > 0.0 {
                 extra_noise_n * self.rng.gaussian()
@@ -363,6 +409,13 @@ impl Hardware for SimulatedSea {
                 measured = *a.frozen_m.get_or_insert(measured);
             }
         }
+        let counts = self.sea.encoder_counts_per_rev;
+        let motor_angle_rad = (counts > 0).then(|| {
+            let q = std::f64::consts::TAU / counts as f64;
+            (self.motor.angle_rad() / q).round() * q
+        });
+        let drive_force_n =
+            Some(self.true_force_n + self.sea.drive_force_noise_n * self.rng.gaussian());
         Reading {
             force_n: if dropout {
                 f64::NAN
@@ -370,6 +423,12 @@ impl Hardware for SimulatedSea {
                 self.spring_n_per_m * measured
             },
             fault: drive_fault,
+            motor_angle_rad,
+            drive_force_n,
+            truth: Some(Truth {
+                force_n: self.true_force_n,
+                harness_m: self.body.z,
+            }),
         }
     }
 
@@ -389,21 +448,31 @@ impl Hardware for SimulatedSea {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use bws_config::PatientModel;
 
     const RANGE_M: f64 = 0.5;
 
+    /// A noiseless SEA whose harness point follows the posture path (the plant identities
+    /// hold exactly only with the harness where the path puts it).
     fn sea_with(dt: f64, initial_force_n: f64) -> SimulatedSea {
+        sea_model(dt, initial_force_n, PatientModel::Prescribed)
+    }
+
+    fn sea_model(dt: f64, initial_force_n: f64, model: PatientModel) -> SimulatedSea {
+        let defaults = bws_config::default_config().expect("defaults");
         let sea = SeaSimConfig {
             sensor_noise_n: 0.0,
             sensor_resolution_m: 0.0,
             seed: 1,
             initial_force_n,
+            drive_force_noise_n: 0.0,
+            encoder_counts_per_rev: 0,
+            ..defaults.sea
         };
         let patient = PatientConfig {
+            model,
             mode: PatientMode::Standing,
-            mass_kg: 75.0,
-            cadence_steps_per_s: 1.8,
-            amplitude_m: 0.025,
+            ..defaults.patient
         };
         SimulatedSea::new(
             &SeaParams::default(),
@@ -576,18 +645,59 @@ mod tests {
         }
         assert!((s.true_force_n - 54.0).abs() < 1e-6, "{}", s.true_force_n);
 
-        let mut s = sea_with(dt, 100.0);
-        s.inputs.inject(fault(FaultKind::Sit, 0.5, 1.0)).expect("q");
-        for k in 0..1500 {
+    }
+
+    #[test]
+    fn beyond_the_springs_travel_the_end_stop_carries_and_the_sensor_reads_its_maximum() {
+        // 300 N at rest: 0.5 m of spring (230 N), the rest on the 15 kN/m end stop.
+        let mut s = sea_model(1e-3, 300.0, PatientModel::Prescribed);
+        let r = s.read(0.0);
+        assert!((s.true_force_n - 300.0).abs() < 1e-6, "{}", s.true_force_n);
+        assert!((r.force_n - RANGE_M * 460.0).abs() < 1e-9);
+        assert!((r.drive_force_n.expect("drive") - 300.0).abs() < 1e-9);
+        // 1 mm more cable: 15 N more on the end stop, the same reading.
+        let ks = 15_000.0;
+        let stretch = stretch_for(300.0, 460.0, RANGE_M, ks);
+        assert!((stretch - (RANGE_M + 70.0 / ks)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_falling_patient_is_caught_by_a_held_cable_on_the_end_stop() {
+        // 0 V holds the winch: the legs give way at 220 N of support; the spring's last 2 cm
+        // and the end stop take the rest of the weight.
+        let dt = 1e-3;
+        let mut s = sea_model(dt, 220.0, PatientModel::Dynamic);
+        s.inputs.event(PatientEvent::Fall(0.2)).expect("q");
+        let (mut low, mut peak) = (0.0f64, 0.0f64);
+        for k in 0..5000 {
             s.write(0.0);
-            s.read(k as f64 * dt);
+            let r = s.read(k as f64 * dt);
+            assert!(r.force_n <= RANGE_M * 460.0 + 1e-9);
+            low = low.min(s.harness_m);
+            peak = peak.max(s.true_force_n);
         }
-        assert_eq!(s.true_force_n, 0.0, "the load left the harness");
-        s.inputs
-            .inject(fault(FaultKind::Clear, 0.0, 0.0))
-            .expect("q");
-        s.read(1.5);
-        assert!((s.true_force_n - 100.0).abs() < 1e-6);
+        let w = 75.0 * crate::patient::G;
+        // At rest: spring at its travel plus (W - 230 N) on the end stop.
+        let rest = -(RANGE_M - 220.0 / 460.0) - (w - 230.0) / 15_000.0;
+        assert!((s.harness_m - rest).abs() < 2e-3, "{} vs {rest}", s.harness_m);
+        assert!((s.true_force_n - w).abs() < 2.0, "{}", s.true_force_n);
+        assert!(low < rest && peak > w, "an overshoot: {low} m, {peak} N");
+    }
+
+    #[test]
+    fn the_drive_reports_its_encoder_quantized() {
+        let mut s = sea_model(1e-3, 0.0, PatientModel::Prescribed);
+        s.sea.encoder_counts_per_rev = 4096;
+        s.write(1.0);
+        let mut r = s.read(0.0);
+        for k in 1..100 {
+            s.write(1.0);
+            r = s.read(k as f64 * 1e-3);
+        }
+        let q = std::f64::consts::TAU / 4096.0;
+        let a = r.motor_angle_rad.expect("encoder");
+        assert!((a / q - (a / q).round()).abs() < 1e-9);
+        assert!((a - s.motor_angle_rad()).abs() <= q / 2.0 + 1e-12);
     }
 
     #[test]
@@ -607,7 +717,7 @@ mod tests {
         let e = FaultSpec::from_message(&m("drift", f64::NAN, 1.0)).expect_err("nan");
         assert!(e.contains("magnitude"), "{e}");
         let e = FaultSpec::from_message(&m("sit", 0.3, 0.0)).expect_err("sit");
-        assert!(e.contains("duration_s"), "{e}");
+        assert!(e.contains("sit") && e.contains("clear"), "{e}");
     }
 
     #[test]

@@ -11,6 +11,8 @@
 //! {"version": 1, "command": "start_profile", "shape": "sine", "amplitude_n": 20, "frequency_hz": 0.5, "duration_s": 10}
 //! {"version": 1, "command": "start_profile", "shape": "chirp", "amplitude_n": 2, "f0_hz": 0, "f1_hz": 2, "duration_s": 10, "taper_s": 1}
 //! {"version": 1, "command": "set_controller", "kind": "pid", "kp": 0.08, "ki": 5e-6, "kd": 0.0091}
+//! {"version": 1, "command": "lower", "rate_m_per_s": 0.05}   // after a fall
+//! {"version": 1, "command": "resume"}                        // after a fall, the patient standing
 //! ```
 
 use crate::profile::{Profile, Shape};
@@ -44,6 +46,10 @@ pub enum Command {
     StartProfile(Profile),
     /// End the running profile (the setpoint glides back to the target).
     StopProfile,
+    /// After a fall: lower the caught patient at this rate, m/s.
+    Lower(f64),
+    /// After a fall, the patient standing again: back to force control and the support target.
+    Resume,
 }
 
 impl Command {
@@ -61,6 +67,8 @@ impl Command {
             Command::Status => "status",
             Command::StartProfile(_) => "start_profile",
             Command::StopProfile => "stop_profile",
+            Command::Lower(_) => "lower",
+            Command::Resume => "resume",
         }
     }
 }
@@ -213,13 +221,18 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
             only(&obj, &["mass_kg"])?;
             Command::SetPatient(number(&obj, "mass_kg")?)
         }
-        "start" | "stop" | "estop" | "reset" | "status" | "stop_profile" => {
+        "lower" => {
+            only(&obj, &["rate_m_per_s"])?;
+            Command::Lower(number(&obj, "rate_m_per_s")?)
+        }
+        "start" | "stop" | "estop" | "reset" | "status" | "stop_profile" | "resume" => {
             only(&obj, &[])?;
             match name {
                 "start" => Command::Start,
                 "stop" => Command::Stop,
                 "estop" => Command::EStop,
                 "reset" => Command::Reset,
+                "resume" => Command::Resume,
                 "stop_profile" => Command::StopProfile,
                 _ => Command::Status,
             }

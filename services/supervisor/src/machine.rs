@@ -1,14 +1,15 @@
 //! The session state machine, the safety limits and the monitors: pure logic, time passed in.
 //!
-//! | state \ command | set_support | set_ramp | set_patient | start | stop | estop | reset | set_controller | start_profile | stop_profile | status |
-//! |---|---|---|---|---|---|---|---|---|---|---|---|
-//! | Idle | store target | yes | yes | → Pretensioning | refused | → EmergencyStop | refused | forwarded to loop | refused | refused | yes |
-//! | Pretensioning | store target | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | refused | refused | yes |
-//! | Ramping | retarget | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | refused | refused | yes |
-//! | Supporting | → Ramping (refused while a profile runs) | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | yes (stays) | → Ramping if one runs | yes |
-//! | Unloading | refused | yes | refused | refused | yes (no-op) | → EmergencyStop | refused | refused | refused | refused | yes |
-//! | Fault | refused | yes | refused | refused | refused | → EmergencyStop | → Supporting / Idle | refused | refused | refused | yes |
-//! | EmergencyStop | refused | yes | refused | refused | refused | yes (again) | → Supporting / Idle | refused | refused | refused | yes |
+//! | state \ command | set_support | set_ramp | set_patient | start | stop | estop | reset | set_controller | start_profile | stop_profile | lower | resume | status |
+//! |---|---|---|---|---|---|---|---|---|---|---|---|---|---|
+//! | Idle | store target | yes | yes | → Pretensioning | refused | → EmergencyStop | refused | forwarded to loop | refused | refused | refused | refused | yes |
+//! | Pretensioning | store target | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | refused | refused | refused | refused | yes |
+//! | Ramping | retarget | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | refused | refused | refused | refused | yes |
+//! | Supporting | → Ramping (refused while a profile runs) | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | yes (stays) | → Ramping if one runs | refused | refused | yes |
+//! | Unloading | refused | yes | refused | refused | yes (no-op) | → EmergencyStop | refused | refused | refused | refused | refused | refused | yes |
+//! | Fault | refused | yes | refused | refused | refused | → EmergencyStop | → Supporting / Idle | refused | refused | refused | refused | refused | yes |
+//! | EmergencyStop | refused | yes | refused | refused | refused | yes (again) | → Supporting / Idle | refused | refused | refused | refused | refused | yes |
+//! | FallArrested | refused | yes | refused | refused | refused | → EmergencyStop | refused (lower or resume) | refused | refused | refused | forwarded to loop (stays) | → Ramping (patient standing) | yes |
 //!
 //! A profile (sine or chirp, [`crate::profile`]) runs on the setpoint around the target while
 //! Supporting; it ends by itself (an event says so), by stop_profile (the setpoint glides back
@@ -26,6 +27,14 @@
 //! setpoint where the loop is; a loop that carries load (the supervisor restarted while a
 //! patient hangs in the harness) is held at that force in Fault until a therapist reset.
 //! Nothing is published to the loop before that first sample.
+//!
+//! Falls: a loop sample flagged `FALL` moves any state but EmergencyStop to FallArrested: the
+//! loop has caught the patient and holds them; the setpoint is frozen, and the supervisor's
+//! monitors only record what they see (the loop keeps holding). `lower` (at most
+//! `max_lower_rate_m_per_s`) has the loop lower the patient to the floor; `resume` is taken
+//! once the loop's harness estimate is back within `resume_height_m` of where the session
+//! started and the force within `max_support_n` (the patient stands again): the loop resets
+//! to force control at the measured force and the session ramps from there to its target.
 //!
 //! Monitors: tracking error above `max_tracking_error_n` for longer than
 //! `max_tracking_error_s` (in the ramping and supporting states); force outside
@@ -61,6 +70,8 @@ pub enum Effect {
     EStop,
     /// Tell the loop to clear its latched faults.
     Reset,
+    /// Tell the loop to lower the caught patient at this rate, m/s.
+    Lower(f64),
     /// Forward a controller change to the loop and relay its answer.
     Controller(ControllerRequest),
 }
@@ -107,6 +118,8 @@ pub struct Supervisor {
     /// The loop's current wait for a first setpoint has been taken over already (later
     /// samples of the same wait, still on their way, change nothing).
     awaiting_adopted: bool,
+    /// The loop's harness estimate in its last sample, m.
+    harness_est_m: Option<f64>,
 }
 
 /// How long after a reset the loop's samples may still carry the faults it cleared (they were
@@ -141,6 +154,7 @@ impl Supervisor {
             foreign_stats: 0,
             reset_sent_s: None,
             awaiting_adopted: false,
+            harness_est_m: None,
         }
     }
 
@@ -198,9 +212,20 @@ impl Supervisor {
     }
 
     fn trip(&mut self, cause: String) {
+        if self.state == SessionState::FallArrested && self.fault.as_deref() != Some(&cause) {
+            // The loop holds the caught patient: the state stays, the therapist sees why.
+            self.transitions.push(Transition {
+                from: self.state,
+                to: self.state,
+                why: cause.clone(),
+                fault: true,
+            });
+            self.fault = Some(cause);
+            return;
+        }
         if matches!(
             self.state,
-            SessionState::Fault | SessionState::EmergencyStop
+            SessionState::Fault | SessionState::EmergencyStop | SessionState::FallArrested
         ) {
             return;
         }
@@ -455,6 +480,50 @@ impl Supervisor {
                 }
                 _ => Err(self.invalid(cmd, "there is no fault to reset")),
             },
+            Command::Lower(rate) => {
+                if s != FallArrested {
+                    Err(self.invalid(cmd, "lowering is for a patient the loop caught in a fall"))
+                } else if !(*rate > 0.0 && *rate <= self.cfg.max_lower_rate_m_per_s) {
+                    Err(reject(
+                        "limit_exceeded",
+                        format!(
+                            "rate_m_per_s = {rate} must be > 0 and at most max_lower_rate_m_per_s = {} m/s",
+                            self.cfg.max_lower_rate_m_per_s
+                        ),
+                    ))
+                } else {
+                    self.transitions.push(Transition {
+                        from: s,
+                        to: s,
+                        why: format!("lowering the patient at {rate} m/s"),
+                        fault: false,
+                    });
+                    return (
+                        Ok(format!("lowering at {rate} m/s until the patient is on the floor")),
+                        Effect::Lower(*rate),
+                    );
+                }
+            }
+            Command::Resume => {
+                if s != FallArrested {
+                    Err(self.invalid(cmd, "resume follows a fall"))
+                } else if let Err(why) = self.standing() {
+                    Err(reject("patient_not_standing", why))
+                } else {
+                    let f = self.force_n.unwrap_or(self.shaper.value_n).max(0.0);
+                    self.shaper.reset_to(f);
+                    self.shaper.target_n = self.target_n;
+                    self.fault = None;
+                    self.error_since_s = None;
+                    self.reset_sent_s = Some(now_s);
+                    self.go(
+                        Ramping,
+                        format!("resume after the fall: from {f:.1} N to {:.1} N", self.target_n),
+                        false,
+                    );
+                    return (Ok("resumed".into()), Effect::Reset);
+                }
+            }
             Command::SetController(req) => {
                 if s != Idle {
                     Err(self.invalid(cmd, "controllers change only while idle"))
@@ -491,6 +560,27 @@ impl Supervisor {
         }
         p.check_limits(self.shaper.max_rate, self.cfg.accel_n_per_s2)
             .map_err(|m| reject("limit_exceeded", m))
+    }
+
+    /// Whether the loop's telemetry shows a patient standing again after a fall.
+    fn standing(&self) -> Result<(), String> {
+        let f = self.force_n.unwrap_or(f64::INFINITY);
+        if f > self.cfg.max_support_n {
+            return Err(format!(
+                "the cable carries {f:.1} N, above max_support_n = {} N: the patient is not standing on their own (lower them first)",
+                self.cfg.max_support_n
+            ));
+        }
+        match self.harness_est_m {
+            Some(z) if z.abs() <= self.cfg.resume_height_m => Ok(()),
+            Some(z) => Err(format!(
+                "the harness is {:.0} cm {} where the session started (resume_height_m = {} m): the patient is not standing",
+                z.abs() * 100.0,
+                if z < 0.0 { "below" } else { "above" },
+                self.cfg.resume_height_m
+            )),
+            None => Err("the loop reports no harness height (no motor encoder)".into()),
+        }
     }
 
     fn telemetry_fresh(&self, now_s: f64) -> bool {
@@ -596,7 +686,7 @@ impl Supervisor {
         let f = s.force_n.max(0.0);
         let (loaded, what) = match self.state {
             Pretensioning | Ramping | Supporting | Unloading => (true, "restarted"),
-            Fault | EmergencyStop => (false, ""),
+            Fault | EmergencyStop | FallArrested => (false, ""),
             Idle => (f > self.cfg.pretension_n + 1.0, "started"),
         };
         self.take_over(
@@ -629,7 +719,23 @@ impl Supervisor {
         self.awaiting_adopted = awaiting;
         self.last_telemetry_s = Some(now_s);
         self.force_n = Some(s.force_n);
+        self.harness_est_m = s.harness_est_m;
         self.loop_flags = s.flags;
+        let fell = s.flags & flags::FALL != 0;
+        if fell && !matches!(self.state, FallArrested | EmergencyStop) {
+            let fresh = self.reset_sent_s.is_none_or(|t| now_s - t >= RESET_GRACE_S);
+            if fresh {
+                self.end_profile();
+                self.shaper.freeze();
+                let cause = format!(
+                    "fall: the control loop caught the patient at {:.1} N and holds them; lower or, once they stand, resume",
+                    s.force_n
+                );
+                self.fault = Some(cause.clone());
+                self.go(FallArrested, cause, true);
+                return;
+            }
+        }
         let loop_faults = s.flags & flags::DETECTED;
         if loop_faults == 0 {
             self.reset_sent_s = None;

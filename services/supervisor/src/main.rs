@@ -306,6 +306,22 @@ impl Shell {
                     eprintln!("bws-supervisor: reset publish failed: {e}");
                 }
             }
+            Effect::Lower(rate) => {
+                let msg = bws_messages::LowerCommand {
+                    version: PROTOCOL_VERSION,
+                    epoch: self.epoch,
+                    rate_m_per_s: rate,
+                };
+                if let Err(e) = self
+                    .session
+                    .put(keys::loop_lower(&self.unit), encode(&msg))
+                    .priority(bws_bus::CONTROL_PRIORITY)
+                    .express(true)
+                    .await
+                {
+                    eprintln!("bws-supervisor: lower publish failed: {e}");
+                }
+            }
             Effect::Controller(req) => {
                 let (s2, t2, key) = (
                     self.session.clone(),

@@ -189,6 +189,7 @@ pub struct RawConfig {
     pub limits: service::RawLimits,
     pub sea: service::RawSea,
     pub patient: service::RawPatient,
+    pub fall: service::RawFall,
     pub supervisor: service::RawSupervisor,
     pub viewer: service::RawViewer,
     pub zenoh: service::RawZenoh,
@@ -320,6 +321,8 @@ pub struct Config {
     pub sea: service::SeaSimConfig,
     /// Simulated patient.
     pub patient: service::PatientConfig,
+    /// Fall detection and arrest in the loop.
+    pub fall: service::FallConfig,
     /// Supervisor settings and safety limits.
     pub supervisor: service::SupervisorConfig,
     /// Viewer outputs.
@@ -520,6 +523,16 @@ impl RawConfig {
         let supervisor = service::validate_supervisor(&self.supervisor, &limits)?;
         let sea = service::validate_sea(&self.sea)?;
         check_physical_limits(&plant, &limits, &supervisor, &sea)?;
+        let fall = service::validate_fall(&self.fall)?;
+        service::require(
+            supervisor.max_lower_rate_m_per_s <= fall.max_lower_rate_m_per_s,
+            "supervisor.max_lower_rate_m_per_s",
+            supervisor.max_lower_rate_m_per_s,
+            &format!(
+                "must not exceed fall.max_lower_rate_m_per_s = {} m/s (the loop refuses faster)",
+                fall.max_lower_rate_m_per_s
+            ),
+        )?;
         Ok(Config {
             plant,
             controller,
@@ -529,6 +542,7 @@ impl RawConfig {
             limits,
             sea,
             patient: service::validate_patient(&self.patient)?,
+            fall,
             supervisor,
             viewer: service::validate_viewer(&self.viewer)?,
             zenoh: service::validate_zenoh(&self.zenoh)?,
@@ -637,7 +651,8 @@ pub fn default_config() -> Result<Config, ConfigError> {
 pub mod paper;
 pub mod service;
 pub use service::{
-    Identity, Limits, LoopConfig, PatientConfig, PatientMode, SeaSimConfig, Security, Service,
+    FallConfig, Identity, Limits, LoopConfig, PatientConfig, PatientMode, PatientModel,
+    SeaSimConfig, G, Security, Service,
     SupervisorConfig, ZenohConfig, ZenohSettings,
 };
 

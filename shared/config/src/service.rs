@@ -51,6 +51,10 @@ pub struct RawSea {
     pub sensor_resolution_m: f64,
     pub seed: u64,
     pub initial_force_n: f64,
+    pub end_stop_n_per_m: f64,
+    pub end_stop_damping_n_s_per_m: f64,
+    pub drive_force_noise_n: f64,
+    pub encoder_counts_per_rev: u32,
 }
 
 /// `[patient]` as written.
@@ -58,10 +62,37 @@ pub struct RawSea {
 #[serde(deny_unknown_fields)]
 #[allow(missing_docs)]
 pub struct RawPatient {
+    pub model: String,
     pub mode: String,
     pub mass_kg: f64,
     pub cadence_steps_per_s: f64,
     pub amplitude_m: f64,
+    pub leg_stiffness_n_per_m: f64,
+    pub leg_damping_n_s_per_m: f64,
+    pub fall_time_s: f64,
+    pub stumble_time_s: f64,
+    pub sit_depth_m: f64,
+    pub sit_time_s: f64,
+    pub floor_drop_m: f64,
+}
+
+/// `[fall]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct RawFall {
+    pub enabled: bool,
+    pub speed_m_per_s: f64,
+    pub drop_m: f64,
+    pub accel_m_per_s2: f64,
+    pub filter_hz: f64,
+    pub baseline_s: f64,
+    pub hold_gain_v_per_m: f64,
+    pub catch_force_pct_bw: f64,
+    pub catch_payout_share: f64,
+    pub peak_force_pct_bw: f64,
+    pub max_lower_rate_m_per_s: f64,
+    pub lowered_force_n: f64,
 }
 
 /// `[zenoh]` as written.
@@ -164,6 +195,55 @@ pub struct SeaSimConfig {
     pub seed: u64,
     /// The simulated harness starts hanging at this cable force (the motor at rest), N.
     pub initial_force_n: f64,
+    /// Stiffness of the mechanical end stop (cable and harness) that carries the load once
+    /// the spring is stretched to the end of its travel (`limits.sensor_range_m`), N/m.
+    pub end_stop_n_per_m: f64,
+    /// Its damping, N·s/m.
+    pub end_stop_damping_n_s_per_m: f64,
+    /// Standard deviation of the drive's cable-force estimate (from its motor current), N.
+    pub drive_force_noise_n: f64,
+    /// Motor encoder resolution, counts per motor revolution (0 = no encoder channel).
+    pub encoder_counts_per_rev: u32,
+}
+
+/// How the simulated patient's harness point moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PatientModel {
+    /// A body of the patient's mass, pulled by the cable and the legs, pulled down by gravity.
+    Dynamic,
+    /// The harness point follows the posture path exactly, whatever the cable does (the
+    /// reference of the earlier figures; falls cannot happen).
+    Prescribed,
+}
+
+/// Validated `[fall]`: detection and arrest in the loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(missing_docs)]
+pub struct FallConfig {
+    pub enabled: bool,
+    /// Downward harness speed above which a fall is possible, m/s.
+    pub speed_m_per_s: f64,
+    /// Drop below the harness' slow baseline above which a fall is possible, m.
+    pub drop_m: f64,
+    /// Downward acceleration above which a fall is possible, m/s².
+    pub accel_m_per_s2: f64,
+    /// Bandwidth of the harness-motion estimator, Hz.
+    pub filter_hz: f64,
+    /// Time constant of the harness' baseline, s.
+    pub baseline_s: f64,
+    /// Gain of the arrest's cable-position hold, V per metre of cable.
+    pub hold_gain_v_per_m: f64,
+    /// Cable force the catch regulates to while the body decelerates, % of body weight.
+    pub catch_force_pct_bw: f64,
+    /// Share of the body's descent speed the catch pays out at (0: the winch holds and the
+    /// cable takes the impact; 1: the stretch stays and only the force loop catches).
+    pub catch_payout_share: f64,
+    /// Cable force the arrest pays out above (the drive's estimate), % of body weight.
+    pub peak_force_pct_bw: f64,
+    /// Fastest lowering the loop accepts, m/s.
+    pub max_lower_rate_m_per_s: f64,
+    /// Lowering ends (the winch holds) when the cable force is below this: on the floor, N.
+    pub lowered_force_n: f64,
 }
 
 /// Patient motion.
@@ -190,16 +270,32 @@ impl PatientMode {
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[allow(missing_docs)]
 pub struct PatientConfig {
+    pub model: PatientModel,
     pub mode: PatientMode,
     pub mass_kg: f64,
     pub cadence_steps_per_s: f64,
     pub amplitude_m: f64,
+    /// Posture stiffness and damping of the legs, N/m and N·s/m.
+    pub leg_stiffness_n_per_m: f64,
+    pub leg_damping_n_s_per_m: f64,
+    /// A fall: leg force decays to zero over this time, s.
+    pub fall_time_s: f64,
+    /// A stumble: leg force is lost for this long, s.
+    pub stumble_time_s: f64,
+    /// Sitting down lowers the harness this far onto a seat, m, over `sit_time_s`.
+    pub sit_depth_m: f64,
+    pub sit_time_s: f64,
+    /// The floor is this far below the standing harness height, m.
+    pub floor_drop_m: f64,
 }
+
+/// Standard gravity, m/s².
+pub const G: f64 = 9.806_65;
 
 impl PatientConfig {
     /// Body weight, N (standard gravity).
     pub fn weight_n(&self) -> f64 {
-        self.mass_kg * 9.806_65
+        self.mass_kg * G
     }
 }
 
@@ -534,15 +630,84 @@ pub(crate) fn validate_sea(s: &RawSea) -> Result<SeaSimConfig, ConfigError> {
         sensor_resolution_m: nonneg("sea.sensor_resolution_m", s.sensor_resolution_m)?,
         seed: s.seed,
         initial_force_n: nonneg("sea.initial_force_n", s.initial_force_n)?,
+        end_stop_n_per_m: pos("sea.end_stop_n_per_m", s.end_stop_n_per_m)?,
+        end_stop_damping_n_s_per_m: nonneg(
+            "sea.end_stop_damping_n_s_per_m",
+            s.end_stop_damping_n_s_per_m,
+        )?,
+        drive_force_noise_n: nonneg("sea.drive_force_noise_n", s.drive_force_noise_n)?,
+        encoder_counts_per_rev: s.encoder_counts_per_rev,
     })
 }
 
 pub(crate) fn validate_patient(p: &RawPatient) -> Result<PatientConfig, ConfigError> {
+    let model = match p.model.as_str() {
+        "dynamic" => PatientModel::Dynamic,
+        "prescribed" => PatientModel::Prescribed,
+        _ => {
+            return Err(invalid(
+                "patient.model",
+                &p.model,
+                "must be \"dynamic\" or \"prescribed\"",
+            ))
+        }
+    };
+    let sit_depth_m = pos("patient.sit_depth_m", p.sit_depth_m)?;
+    let floor_drop_m = pos("patient.floor_drop_m", p.floor_drop_m)?;
+    require(
+        sit_depth_m < floor_drop_m,
+        "patient.sit_depth_m",
+        sit_depth_m,
+        "must be above the floor (less than patient.floor_drop_m)",
+    )?;
     Ok(PatientConfig {
+        model,
         mode: PatientMode::parse("patient.mode", &p.mode)?,
         mass_kg: pos("patient.mass_kg", p.mass_kg)?,
         cadence_steps_per_s: pos("patient.cadence_steps_per_s", p.cadence_steps_per_s)?,
         amplitude_m: nonneg("patient.amplitude_m", p.amplitude_m)?,
+        leg_stiffness_n_per_m: pos("patient.leg_stiffness_n_per_m", p.leg_stiffness_n_per_m)?,
+        leg_damping_n_s_per_m: nonneg("patient.leg_damping_n_s_per_m", p.leg_damping_n_s_per_m)?,
+        fall_time_s: pos("patient.fall_time_s", p.fall_time_s)?,
+        stumble_time_s: pos("patient.stumble_time_s", p.stumble_time_s)?,
+        sit_depth_m,
+        sit_time_s: pos("patient.sit_time_s", p.sit_time_s)?,
+        floor_drop_m,
+    })
+}
+
+pub(crate) fn validate_fall(f: &RawFall) -> Result<FallConfig, ConfigError> {
+    let peak = pos("fall.peak_force_pct_bw", f.peak_force_pct_bw)?;
+    require(
+        peak > 100.0,
+        "fall.peak_force_pct_bw",
+        peak,
+        "must be above 100 % (the arrest must be able to carry the whole body)",
+    )?;
+    let catch = pos("fall.catch_force_pct_bw", f.catch_force_pct_bw)?;
+    require(
+        catch > 100.0 && catch < peak,
+        "fall.catch_force_pct_bw",
+        catch,
+        "must be above 100 % (to decelerate the body) and below fall.peak_force_pct_bw",
+    )?;
+    Ok(FallConfig {
+        enabled: f.enabled,
+        catch_force_pct_bw: catch,
+        catch_payout_share: {
+            let v = nonneg("fall.catch_payout_share", f.catch_payout_share)?;
+            require(v <= 1.0, "fall.catch_payout_share", v, "must be at most 1")?;
+            v
+        },
+        speed_m_per_s: pos("fall.speed_m_per_s", f.speed_m_per_s)?,
+        drop_m: pos("fall.drop_m", f.drop_m)?,
+        accel_m_per_s2: pos("fall.accel_m_per_s2", f.accel_m_per_s2)?,
+        filter_hz: pos("fall.filter_hz", f.filter_hz)?,
+        baseline_s: pos("fall.baseline_s", f.baseline_s)?,
+        hold_gain_v_per_m: pos("fall.hold_gain_v_per_m", f.hold_gain_v_per_m)?,
+        peak_force_pct_bw: peak,
+        max_lower_rate_m_per_s: pos("fall.max_lower_rate_m_per_s", f.max_lower_rate_m_per_s)?,
+        lowered_force_n: pos("fall.lowered_force_n", f.lowered_force_n)?,
     })
 }
 
@@ -654,6 +819,8 @@ pub struct RawSupervisor {
     pub heartbeat_hz: f64,
     pub tick_hz: f64,
     pub audit_path: String,
+    pub max_lower_rate_m_per_s: f64,
+    pub resume_height_m: f64,
 }
 
 /// Validated `[supervisor]`.
@@ -680,6 +847,11 @@ pub struct SupervisorConfig {
     pub tick_hz: f64,
     /// `None` = no audit file.
     pub audit_path: Option<String>,
+    /// Fastest lowering a therapist may command after a fall, m/s.
+    pub max_lower_rate_m_per_s: f64,
+    /// `resume` after a fall needs the loop's harness estimate within this of where the
+    /// session started (the patient stands again), m.
+    pub resume_height_m: f64,
 }
 
 pub(crate) fn validate_supervisor(
@@ -763,6 +935,8 @@ pub(crate) fn validate_supervisor(
         telemetry_timeout_s: pos("supervisor.telemetry_timeout_ms", s.telemetry_timeout_ms)?
             / 1000.0,
         estop_confirm_s: pos("supervisor.estop_confirm_ms", s.estop_confirm_ms)? / 1000.0,
+        max_lower_rate_m_per_s: pos("supervisor.max_lower_rate_m_per_s", s.max_lower_rate_m_per_s)?,
+        resume_height_m: pos("supervisor.resume_height_m", s.resume_height_m)?,
         max_overruns_per_s: pos("supervisor.max_overruns_per_s", s.max_overruns_per_s)?,
         heartbeat_hz: hz("supervisor.heartbeat_hz", s.heartbeat_hz)?,
         tick_hz: hz("supervisor.tick_hz", s.tick_hz)?,

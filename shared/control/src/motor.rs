@@ -128,6 +128,12 @@ impl MotorModel {
         self.angle_rad() * self.metres_per_rad
     }
 
+    /// Cable per motor radian (winch radius over gear ratio), m/rad.
+    #[inline]
+    pub fn metres_per_rad(&self) -> f64 {
+        self.metres_per_rad
+    }
+
     /// Puts the motor at rest (no velocity) at `angle_rad`.
     pub fn set_at_rest(&mut self, angle_rad: f64) {
         for i in 0..self.n {

@@ -15,6 +15,7 @@
 //! | `bws/<unit>/sim/fault` | tests → simulated SEA | [`SimFault`] (fault injection) |
 //! | `bws/<unit>/loop/reset` | supervisor → control loop | [`LoopCommand`] (clear latched faults) |
 //! | `bws/<unit>/loop/estop` | supervisor → control loop | [`LoopCommand`] (motor to 0 V, latched) |
+//! | `bws/<unit>/loop/lower` | supervisor → control loop | [`LowerCommand`] (lower a caught patient) |
 //! | `bws/<unit>/supervisor/command` | queryable of the supervisor | JSON command → [`CommandReply`] |
 //! | `bws/<unit>/supervisor/status` | supervisor → all, 10 Hz and on change | [`Status`] |
 //! | `bws/<unit>/supervisor/events` | supervisor → all | [`AuditEvent`] |
@@ -74,6 +75,10 @@ pub mod keys {
     pub fn loop_estop(unit: &str) -> String {
         format!("bws/{unit}/loop/estop")
     }
+    /// Lower a patient the loop has caught in a fall.
+    pub fn loop_lower(unit: &str) -> String {
+        format!("bws/{unit}/loop/lower")
+    }
     /// Therapist commands (queryable).
     pub fn command(unit: &str) -> String {
         format!("bws/{unit}/supervisor/command")
@@ -125,6 +130,10 @@ pub mod flags {
     /// Force near zero while the motor winds in (`limits.slack_*`): slack or broken cable;
     /// the motor is stopped (0 V).
     pub const CABLE_SLACK: u32 = 1 << 13;
+    /// A fall was detected (`[fall]`): the loop arrests it, holding the cable where it was
+    /// (it pays out only above `fall.peak_force_pct_bw` of body weight), latched until the
+    /// supervisor lowers the patient or resets.
+    pub const FALL: u32 = 1 << 14;
     /// Faults that latch and stop the motor until a reset.
     pub const LATCHED: u32 = SENSOR_FAULT
         | FORCE_LIMIT
@@ -134,7 +143,8 @@ pub mod flags {
         | SENSOR_RATE
         | SENSOR_SATURATED
         | MODEL_RESIDUAL
-        | CABLE_SLACK;
+        | CABLE_SLACK
+        | FALL;
     /// The latched faults the loop detects itself (all but the emergency stop).
     pub const DETECTED: u32 = LATCHED & !ESTOP;
     /// Names of the set bits, for logs and tests.
@@ -154,6 +164,7 @@ pub mod flags {
             (SENSOR_SATURATED, "sensor_saturated"),
             (MODEL_RESIDUAL, "model_residual"),
             (CABLE_SLACK, "cable_slack"),
+            (FALL, "fall"),
         ];
         all.iter()
             .filter(|(b, _)| bits & b != 0)
@@ -176,6 +187,10 @@ pub enum LoopState {
     Shutdown,
     /// Started, no setpoint accepted yet: motor at 0 V, the winch holds the cable.
     AwaitingSetpoint,
+    /// A fall was caught: the winch holds the cable where it was at detection.
+    Arrested,
+    /// Lowering a caught patient at the commanded rate.
+    Lowering,
 }
 
 /// One control period.
@@ -197,6 +212,20 @@ pub struct Sample {
     pub state: LoopState,
     /// [`flags`] bits.
     pub flags: u32,
+    /// The drive's cable-force estimate (motor current), N, when the hardware reports one:
+    /// it also reads beyond the sensor's range.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drive_force_n: Option<f64>,
+    /// The loop's estimate of the harness height (cable wound in minus the spring's
+    /// stretch, from the encoder), m, relative to where the loop took over.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub harness_est_m: Option<f64>,
+    /// Simulated hardware only: the true cable force (no sensor error, no end of range), N.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub true_force_n: Option<f64>,
+    /// Simulated hardware only: the patient's true harness height, m (0 = standing).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub harness_m: Option<f64>,
 }
 
 /// A batch of consecutive samples.
@@ -350,14 +379,42 @@ pub struct ControllerReply {
     pub message: String,
 }
 
-/// Simulated patient motion.
+/// What the simulated patient does (`bws/<unit>/sim/patient`).
+///
+/// | `mode` | effect (dynamic patient, `patient.model = "dynamic"`) |
+/// |---|---|
+/// | `standing` | the legs hold the standing posture |
+/// | `walking` | the legs produce the centre-of-mass oscillation (`patient.cadence_steps_per_s`, `patient.amplitude_m`) |
+/// | `fall` | the legs give way: their force decays to zero over `duration_s` (0: `patient.fall_time_s`) |
+/// | `stumble` | the leg force is lost for `duration_s` (0: `patient.stumble_time_s`), then back |
+/// | `sit` | the patient sits down onto a seat `patient.sit_depth_m` lower, over `duration_s` (0: `patient.sit_time_s`) |
+/// | `stand` | the legs recover and the patient rises to the standing posture over `duration_s` (0: `patient.sit_time_s`) from wherever they are (seat, floor, harness) |
+///
+/// A prescribed patient (`patient.model = "prescribed"`) takes only `standing` and `walking`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PatientCommand {
     /// [`PROTOCOL_VERSION`].
     pub version: u32,
-    /// "standing" or "walking".
+    /// See the table.
     pub mode: String,
+    /// See the table, s.
+    #[serde(default)]
+    pub duration_s: f64,
+}
+
+/// Lower a patient the loop caught in a fall (`bws/<unit>/loop/lower`): the winch pays out
+/// at `rate_m_per_s` (at most `fall.max_lower_rate_m_per_s`) until the cable force is below
+/// `fall.lowered_force_n`. Only the followed epoch's command is applied, only while arrested.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LowerCommand {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// The sending supervisor's session epoch.
+    pub epoch: u64,
+    /// Lowering speed of the cable, m/s (> 0).
+    pub rate_m_per_s: f64,
 }
 
 /// A bare command to the loop (reset, estop).
@@ -386,7 +443,6 @@ pub struct LoopCommand {
 /// | `slack` | m | this much cable pays out at once (the cable goes slack until wound in) |
 /// | `cable_break` | — | the cable carries no force |
 /// | `drive_fault` | — | the drive reports a fault and holds the motor |
-/// | `sit` | m | the patient sits down: the load leaves the harness, which rises this far over `duration_s` |
 /// | `clear` | — | ends every active fault |
 ///
 /// A fault starts `delay_s` after it arrives and lasts `duration_s` (0: until `clear`).
@@ -426,6 +482,9 @@ pub enum SessionState {
     Fault,
     /// Emergency stop: the motor is stopped (winch holds), a therapist reset is needed.
     EmergencyStop,
+    /// The loop caught a fall and holds the patient; the therapist lowers them (`lower`) or,
+    /// once they stand again, resumes the support (`resume`).
+    FallArrested,
 }
 
 /// The supervisor's status.
@@ -533,6 +592,7 @@ versioned!(
     ControllerReply,
     PatientCommand,
     LoopCommand,
+    LowerCommand,
     SimFault,
     Status,
     CommandReply,

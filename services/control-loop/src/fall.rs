@@ -1,0 +1,421 @@
+//! The fall report: the loop engine, the simulated SEA and the dynamic patient run offline
+//! (simulated time, as fast as the CPU goes, the same code as in real time) through scripted
+//! scenarios. An offline supervisor ramps the support to a share of body weight (raised
+//! cosine over 3 s, heartbeat every period), the patient stands for 2 s, then the script's
+//! events happen. Figures come from the simulation's ground truth (true cable force, true
+//! harness height), not from what the loop measured.
+//!
+//! Scenarios: a fall (legs give way over `patient.fall_time_s`) with the arrest on and with
+//! `fall.enabled = false` (the loop as it was: force control, and whatever the other
+//! detectors do); a stumble; sitting down and standing up; long walks at given gaits, where
+//! any `FALL` is a false arrest.
+
+use crate::engine::{ControllerKind, EngineConfig, LoopEngine};
+use crate::patient::PatientEvent;
+use crate::sim_sea::{SimInputs, SimulatedSea};
+use anyhow::Result;
+use bws_config::Config;
+use bws_messages::{flags, LoopState, Setpoint, PROTOCOL_VERSION};
+use std::sync::Arc;
+
+/// Time of the ramp to the support, s.
+pub const RAMP_S: f64 = 3.0;
+/// Standing before the script starts, s.
+pub const SETTLE_S: f64 = 2.0;
+
+/// What one scenario measured.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FallFigures {
+    /// Support, N.
+    pub support_n: f64,
+    /// Body weight, N.
+    pub weight_n: f64,
+    /// First `FALL` after the script started, s after its start.
+    pub detected_s: Option<f64>,
+    /// Harness drop below its height at the script's start, at its lowest, m (true height).
+    pub max_drop_m: f64,
+    /// Harness drop when the fall was detected, m.
+    pub drop_at_detection_m: Option<f64>,
+    /// Peak true cable force after the script started, N.
+    pub peak_force_n: f64,
+    /// Harness drop at the end, m.
+    pub final_drop_m: f64,
+    /// True cable force at the end, N.
+    pub final_force_n: f64,
+    /// Latched flags seen after the script started (besides `FALL`).
+    pub other_faults: u32,
+    /// Loop state at the end.
+    pub final_state: Option<LoopState>,
+    /// Lowering: time from the command to the floor (`fall.lowered_force_n`), s.
+    pub lowered_after_s: Option<f64>,
+    /// Peak true cable force while lowering, N.
+    pub lowering_peak_force_n: f64,
+}
+
+impl FallFigures {
+    /// Peak force over body weight.
+    pub fn peak_over_bw(&self) -> f64 {
+        self.peak_force_n / self.weight_n
+    }
+}
+
+/// A scripted scenario: events at times after the settle phase, for `duration_s` (after the
+/// settle phase), optionally lowering at `lower_m_per_s` once the fall is held `lower_after_s`.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// Support as a share of body weight.
+    pub support_fraction: f64,
+    /// (time after start, event).
+    pub events: Vec<(f64, PatientEvent)>,
+    /// Length after start, s.
+    pub duration_s: f64,
+    /// Lower the patient this long after a detected fall, s, at this rate, m/s.
+    pub lower: Option<(f64, f64)>,
+}
+
+/// Runs a scenario on `cfg` (its `[fall]` decides whether the arrest is on).
+pub fn run(cfg: &Config, sc: &Scenario) -> Result<FallFigures> {
+    let dt = cfg.loop_.dt_s();
+    let ctl = crate::bus::build_controller(
+        cfg,
+        cfg.controller.kind,
+        &cfg.controller.twodof,
+        &cfg.controller.pid,
+    )?;
+    let inputs = Arc::new(SimInputs::default());
+    let sea = SimulatedSea::from_config(cfg, inputs.clone())?;
+    let mut e = LoopEngine::new(
+        sea,
+        ctl,
+        ControllerKind::from(cfg.controller.kind),
+        EngineConfig::from_config(cfg)?,
+    );
+    const EPOCH: u64 = 1;
+    let weight = cfg.patient.weight_n();
+    let target = sc.support_fraction * weight;
+    let t0 = RAMP_S + SETTLE_S;
+    let n = ((t0 + sc.duration_s) / dt).round() as usize;
+    let mut fig = FallFigures {
+        support_n: target,
+        weight_n: weight,
+        ..FallFigures::default()
+    };
+    let mut events = sc.events.clone();
+    events.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut next = 0;
+    let mut z0 = 0.0;
+    let mut lower_sent: Option<f64> = None;
+    for i in 0..n {
+        let t = i as f64 * dt;
+        let sp = if t < RAMP_S {
+            target * 0.5 * (1.0 - (std::f64::consts::PI * t / RAMP_S).cos())
+        } else {
+            target
+        };
+        e.offer_heartbeat(EPOCH, t);
+        e.offer_setpoint(Setpoint {
+            version: PROTOCOL_VERSION,
+            epoch: EPOCH,
+            seq: i as u64 + 1,
+            force_n: sp,
+        });
+        while next < events.len() && t >= t0 + events[next].0 - dt / 2.0 {
+            let _ = inputs.event(events[next].1);
+            next += 1;
+        }
+        if let (Some((after, rate)), Some(d), None) = (sc.lower, fig.detected_s, lower_sent) {
+            if t >= t0 + d + after && e.lower(EPOCH, rate).is_ok() {
+                lower_sent = Some(t);
+            }
+        }
+        let s = e.tick(t, false);
+        let sim = e.hardware();
+        if (t - t0).abs() < dt / 2.0 {
+            z0 = sim.harness_m;
+        }
+        if t < t0 {
+            continue;
+        }
+        let drop = z0 - sim.harness_m;
+        if s.flags & flags::FALL != 0 && fig.detected_s.is_none() {
+            fig.detected_s = Some(t - t0);
+            fig.drop_at_detection_m = Some(drop);
+        }
+        fig.other_faults |= s.flags & flags::LATCHED & !flags::FALL;
+        fig.max_drop_m = fig.max_drop_m.max(drop);
+        if let Some(ts) = lower_sent {
+            if fig.lowered_after_s.is_none() {
+                fig.lowering_peak_force_n = fig.lowering_peak_force_n.max(sim.true_force_n);
+                if s.state == LoopState::Arrested {
+                    fig.lowered_after_s = Some(t - ts);
+                }
+            }
+        } else {
+            fig.peak_force_n = fig.peak_force_n.max(sim.true_force_n);
+        }
+        fig.final_drop_m = drop;
+        fig.final_force_n = sim.true_force_n;
+        fig.final_state = Some(s.state);
+    }
+    Ok(fig)
+}
+
+/// The configuration with fall detection on or off.
+pub fn with_arrest(cfg: &Config, on: bool) -> Config {
+    let mut c = cfg.clone();
+    c.fall.enabled = on;
+    c
+}
+
+/// The fall scenario of the report: the legs give way at `t = 0.5 s`, 3 s to settle.
+pub fn fall(support_fraction: f64, fall_time_s: f64) -> Scenario {
+    Scenario {
+        support_fraction,
+        events: vec![(0.5, PatientEvent::Fall(fall_time_s))],
+        duration_s: 3.5,
+        lower: None,
+    }
+}
+
+/// A walk of `seconds` at the configured gait (the caller sets cadence and amplitude).
+pub fn walk(support_fraction: f64, seconds: f64) -> Scenario {
+    Scenario {
+        support_fraction,
+        events: vec![(0.0, PatientEvent::Walking)],
+        duration_s: seconds,
+        lower: None,
+    }
+}
+
+/// The configuration walking at `cadence` steps/s with `amplitude` m.
+pub fn gait(cfg: &Config, cadence: f64, amplitude: f64) -> Config {
+    let mut c = cfg.clone();
+    c.patient.cadence_steps_per_s = cadence;
+    c.patient.amplitude_m = amplitude;
+    c
+}
+
+/// Every figure of `bws-control-loop fall-report`.
+#[derive(Debug, Clone)]
+pub struct Report {
+    /// (support fraction, without arrest, with arrest).
+    pub falls: Vec<(f64, FallFigures, FallFigures)>,
+    /// (catch_payout_share, figures) of a fall at 30 %.
+    pub tradeoff: Vec<(f64, FallFigures)>,
+    /// A stumble at 30 %.
+    pub stumble: FallFigures,
+    /// Sitting down and standing up at 30 %.
+    pub sit: FallFigures,
+    /// (cadence, amplitude, figures) of the long walks at 30 %.
+    pub walks: Vec<(f64, f64, FallFigures)>,
+    /// A fall at 30 % lowered at 5 cm/s after 1 s.
+    pub lowered: FallFigures,
+}
+
+/// Runs the report's scenarios; walks last `walk_s`.
+pub fn report(cfg: &Config, walk_s: f64) -> Result<Report> {
+    let ft = cfg.patient.fall_time_s;
+    let mut falls = Vec::new();
+    for sf in [0.3, 0.15] {
+        let off = run(&with_arrest(cfg, false), &fall(sf, ft))?;
+        let on = run(cfg, &fall(sf, ft))?;
+        falls.push((sf, off, on));
+    }
+    let mut tradeoff = Vec::new();
+    for share in [0.0, 0.3, 0.5, 0.7, 1.0] {
+        let mut c = cfg.clone();
+        c.fall.catch_payout_share = share;
+        tradeoff.push((share, run(&c, &fall(0.3, ft))?));
+    }
+    let stumble = run(
+        cfg,
+        &Scenario {
+            support_fraction: 0.3,
+            events: vec![(0.5, PatientEvent::Stumble(cfg.patient.stumble_time_s))],
+            duration_s: 3.0,
+            lower: None,
+        },
+    )?;
+    let sit = run(
+        cfg,
+        &Scenario {
+            support_fraction: 0.3,
+            events: vec![
+                (0.0, PatientEvent::Sit(cfg.patient.sit_time_s)),
+                (6.0, PatientEvent::Stand(cfg.patient.sit_time_s)),
+            ],
+            duration_s: 10.0,
+            lower: None,
+        },
+    )?;
+    let mut walks = Vec::new();
+    for (cadence, amp) in [(1.8, 0.025), (2.5, 0.04)] {
+        walks.push((cadence, amp, run(&gait(cfg, cadence, amp), &walk(0.3, walk_s))?));
+    }
+    let mut sc = fall(0.3, ft);
+    sc.lower = Some((1.0, 0.05));
+    sc.duration_s = 40.0;
+    let lowered = run(cfg, &sc)?;
+    Ok(Report {
+        falls,
+        tradeoff,
+        stumble,
+        sit,
+        walks,
+        lowered,
+    })
+}
+
+/// Why a held cable cannot catch a fall at 30 % gently on this unit: the spring's travel left,
+/// the end stop's static sag, and the peak of a step load on it (undamped), N and m.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Physics {
+    /// Spring stretch at the support, m, of its travel.
+    pub stretch_m: f64,
+    /// Travel, m.
+    pub travel_m: f64,
+    /// What the spring carries at the end of its travel, N.
+    pub spring_max_n: f64,
+    /// The end stop's sag under the whole weight, m.
+    pub end_stop_sag_m: f64,
+    /// Peak force when the weight's remainder lands on the end stop as a step, N.
+    pub step_peak_n: f64,
+}
+
+/// [`Physics`] of the configured unit at `support_fraction`.
+pub fn physics(cfg: &Config, support_fraction: f64) -> Physics {
+    let ks = cfg.plant.spring_n_per_m;
+    let travel = cfg.limits.sensor_range_m;
+    let w = cfg.patient.weight_n();
+    let spring_max = ks * travel;
+    let rest = (w - spring_max).max(0.0);
+    Physics {
+        stretch_m: support_fraction * w / ks,
+        travel_m: travel,
+        spring_max_n: spring_max,
+        end_stop_sag_m: rest / cfg.sea.end_stop_n_per_m,
+        step_peak_n: spring_max + 2.0 * rest,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg() -> Config {
+        bws_config::default_config().expect("config")
+    }
+
+    #[test]
+    fn a_fall_at_30_percent_is_caught_within_10_cm_where_force_control_reaches_the_floor() {
+        let c = cfg();
+        let off = run(&with_arrest(&c, false), &fall(0.3, c.patient.fall_time_s)).expect("run");
+        assert!(off.detected_s.is_none());
+        // The force controller pays the cable out at the support force: onto the floor.
+        assert!(off.max_drop_m > 0.8 && off.peak_over_bw() < 0.35, "{off:?}");
+        let on = run(&c, &fall(0.3, c.patient.fall_time_s)).expect("run");
+        let d = on.detected_s.expect("detected");
+        // Within 250 ms of the legs starting to give way, at about 2 cm.
+        assert!(d > 0.5 && d < 0.75, "{on:?}");
+        assert!(on.drop_at_detection_m.expect("drop") < 0.03, "{on:?}");
+        assert!(on.max_drop_m <= 0.10, "{on:?}");
+        // Above the 1.3 × body weight goal (see `physics`), below a held cable's 2 ×.
+        let held = physics(&c, 0.3).step_peak_n;
+        assert!(on.peak_force_n < 1.1 * held && on.peak_over_bw() < 1.8, "{on:?}");
+        assert_eq!(on.final_state, Some(LoopState::Arrested), "{on:?}");
+        // Held: the patient hangs in the harness with the whole weight on the cable.
+        assert!((on.final_force_n - on.weight_n).abs() < 0.05 * on.weight_n, "{on:?}");
+    }
+
+    #[test]
+    fn paying_out_more_while_catching_trades_drop_for_peak_force() {
+        let c = cfg();
+        let mut prev: Option<FallFigures> = None;
+        for share in [0.0, 0.5, 1.0] {
+            let mut k = c.clone();
+            k.fall.catch_payout_share = share;
+            let f = run(&k, &fall(0.3, c.patient.fall_time_s)).expect("run");
+            if let Some(p) = prev {
+                assert!(f.max_drop_m > p.max_drop_m && f.peak_force_n < p.peak_force_n);
+            }
+            prev = Some(f);
+        }
+    }
+
+    #[test]
+    fn a_stumble_that_recovers_is_held_never_lifted() {
+        let c = cfg();
+        let sc = Scenario {
+            support_fraction: 0.3,
+            events: vec![(0.5, PatientEvent::Stumble(c.patient.stumble_time_s))],
+            duration_s: 3.0,
+            lower: None,
+        };
+        let f = run(&c, &sc).expect("run");
+        assert!(f.max_drop_m < 0.10, "{f:?}");
+        // The legs are back: the harness is not above where the patient stood.
+        assert!(f.final_drop_m > -0.01, "{f:?}");
+    }
+
+    #[test]
+    fn without_the_arrest_a_fall_at_15_percent_reaches_the_floor() {
+        // The force controller pays the cable out to keep 15 % while the patient falls.
+        let c = cfg();
+        let off = run(&with_arrest(&c, false), &fall(0.15, c.patient.fall_time_s)).expect("run");
+        assert!(off.detected_s.is_none());
+        assert!(off.max_drop_m > 0.5, "{off:?}");
+        let on = run(&c, &fall(0.15, c.patient.fall_time_s)).expect("run");
+        assert!(on.detected_s.is_some() && on.max_drop_m < 0.5 * off.max_drop_m, "{on:?}");
+    }
+
+    #[test]
+    fn a_caught_patient_is_lowered_to_the_floor_at_the_rate() {
+        let c = cfg();
+        let mut sc = fall(0.3, c.patient.fall_time_s);
+        sc.lower = Some((1.0, 0.05));
+        sc.duration_s = 40.0;
+        let f = run(&c, &sc).expect("run");
+        let t = f.lowered_after_s.expect("lowered");
+        // From the held height to the floor (0.9 m below standing) at 5 cm/s, then the
+        // spring and end stop unloading (W on them) down to fall.lowered_force_n.
+        let held_drop = 0.074;
+        let unload = (0.5 - c.fall.lowered_force_n / 460.0) + (f.weight_n - 230.0) / 15_000.0;
+        let want = (c.patient.floor_drop_m - held_drop + unload) / 0.05;
+        assert!((t - want).abs() < 0.3 * want, "{t} s vs {want} s: {f:?}");
+        assert!(f.lowering_peak_force_n < 1.1 * f.weight_n, "{f:?}");
+        assert!(f.final_force_n < c.fall.lowered_force_n + 5.0, "{f:?}");
+        assert!((f.final_drop_m - c.patient.floor_drop_m).abs() < 0.05, "{f:?}");
+    }
+
+    #[test]
+    fn sitting_down_and_standing_up_is_not_a_fall() {
+        let c = cfg();
+        let sc = Scenario {
+            support_fraction: 0.3,
+            events: vec![
+                (0.0, PatientEvent::Sit(c.patient.sit_time_s)),
+                (6.0, PatientEvent::Stand(c.patient.sit_time_s)),
+            ],
+            duration_s: 10.0,
+            lower: None,
+        };
+        let f = run(&c, &sc).expect("run");
+        assert!(f.detected_s.is_none(), "{f:?}");
+        assert_eq!(f.other_faults, 0, "{:?}", flags::names(f.other_faults));
+        assert!((f.max_drop_m - c.patient.sit_depth_m).abs() < 0.02, "{f:?}");
+        assert!(f.final_drop_m.abs() < 0.01, "{f:?}");
+    }
+
+    #[test]
+    fn a_minute_of_walking_at_either_gait_is_not_a_fall() {
+        // The 10-minute figures are in `bws-control-loop fall-report` (README); here a minute
+        // of each gait keeps the debug-build test short.
+        let c = cfg();
+        for (cadence, amplitude) in [(1.8, 0.025), (2.5, 0.04)] {
+            let g = gait(&c, cadence, amplitude);
+            let f = run(&g, &walk(0.3, 60.0)).expect("run");
+            assert!(f.detected_s.is_none(), "{cadence} steps/s, {amplitude} m: {f:?}");
+            assert_eq!(f.other_faults, 0, "{:?}", flags::names(f.other_faults));
+        }
+    }
+}
