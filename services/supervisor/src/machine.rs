@@ -849,6 +849,19 @@ mod tests {
             error_n: reference - force,
             state: LoopState::Tracking,
             flags: fl,
+            drive_force_n: None,
+            harness_est_m: None,
+            true_force_n: None,
+            harness_m: None,
+        }
+    }
+
+    /// A sample of the loop holding a caught patient: the force and harness height it reports.
+    fn arrested(t: f64, force: f64, harness_m: f64) -> Sample {
+        Sample {
+            state: LoopState::Arrested,
+            harness_est_m: Some(harness_m),
+            ..sample(t, force, force, flags::FALL | flags::SENSOR_SATURATED)
         }
     }
 
@@ -948,12 +961,16 @@ mod tests {
                 m = reach(Supporting);
                 m.cmd(Command::EStop).expect("estop");
             }
+            FallArrested => {
+                m = reach(Supporting);
+                m.s.on_sample(&arrested(m.t, 229.9, -0.07), m.t);
+            }
         }
         assert_eq!(m.s.state(), st);
         m
     }
 
-    const ALL: [SessionState; 7] = [
+    const ALL: [SessionState; 8] = [
         Idle,
         Pretensioning,
         Ramping,
@@ -961,6 +978,7 @@ mod tests {
         Unloading,
         Fault,
         EmergencyStop,
+        FallArrested,
     ];
 
     #[test]
@@ -1004,6 +1022,9 @@ mod tests {
                 vec![Supporting],
             ),
             (Command::StopProfile, vec![]),
+            (Command::Lower(0.05), vec![FallArrested]),
+            // Refused in FallArrested too while the patient hangs (see the fall test).
+            (Command::Resume, vec![]),
         ];
         for (cmd, ok_in) in &table {
             for st in ALL {
@@ -1016,8 +1037,12 @@ mod tests {
                     cmd.name()
                 );
                 if let Err(e) = &r {
-                    assert_eq!(e.reason, "invalid_state", "{} in {st:?}", cmd.name());
-                    assert!(e.message.contains(&format!("{st:?}")), "{e:?}");
+                    if matches!((cmd, st), (Command::Resume, FallArrested)) {
+                        assert_eq!(e.reason, "patient_not_standing", "{e:?}");
+                    } else {
+                        assert_eq!(e.reason, "invalid_state", "{} in {st:?}", cmd.name());
+                        assert!(e.message.contains(&format!("{st:?}")), "{e:?}");
+                    }
                 }
                 let after = m.s.state();
                 let want = match (cmd, st, r.is_ok()) {
@@ -1034,6 +1059,66 @@ mod tests {
                 assert_eq!(after, want, "{} in {st:?}", cmd.name());
             }
         }
+    }
+
+    #[test]
+    fn a_fall_is_held_lowered_and_resumed_only_once_the_patient_stands() {
+        let mut m = reach(Supporting);
+        let before = m.s.setpoint_n();
+        m.s.drain_transitions();
+        // A fall flagged together with other loop faults: the fall wins.
+        m.s.on_sample(&arrested(m.t, 229.9, -0.07), m.t);
+        assert_eq!(m.s.state(), FallArrested);
+        let tr = m.s.drain_transitions();
+        assert_eq!((tr[0].from, tr[0].to, tr[0].fault), (Supporting, FallArrested, true));
+        assert!(tr[0].why.contains("fall"), "{tr:?}");
+        // Frozen: the setpoint does not move while the loop holds.
+        m.t += 1.0;
+        assert_eq!(m.s.tick(m.t, 0.002), before);
+        // Other monitors record, the state stays.
+        m.s.tick(m.t + 10.0, 0.002);
+        assert_eq!(m.s.state(), FallArrested);
+        assert!(m.s.status().fault.expect("cause").contains("telemetry"));
+        m.s.on_sample(&arrested(m.t, 229.9, -0.07), m.t);
+        // Lowering: bounded, forwarded.
+        let (r, e) = m.s.command(&Command::Lower(0.5), m.t);
+        assert_eq!(r.expect_err("too fast").reason, "limit_exceeded");
+        assert_eq!(e, Effect::None);
+        let (r, e) = m.s.command(&Command::Lower(0.05), m.t);
+        assert!(r.is_ok());
+        assert_eq!(e, Effect::Lower(0.05));
+        // Resume: refused while hanging, or while not back at standing height.
+        let e = m.cmd(Command::Resume).expect_err("hanging");
+        assert!(e.message.contains("max_support_n"), "{e:?}");
+        m.s.on_sample(&arrested(m.t, 150.0, -0.4), m.t);
+        let e = m.cmd(Command::Resume).expect_err("low");
+        assert!(e.message.contains("40 cm below"), "{e:?}");
+        m.s.on_sample(&arrested(m.t, 150.0, -0.03), m.t);
+        let (r, e) = m.s.command(&Command::Resume, m.t);
+        assert!(r.is_ok(), "{r:?}");
+        assert_eq!(e, Effect::Reset);
+        assert_eq!(m.s.state(), Ramping);
+        // From the measured force, back to the session's target.
+        assert_eq!(m.s.setpoint_n(), 150.0);
+        assert!(m.s.status().fault.is_none());
+        // The loop's samples still flag the fall until the reset lands: not a new fall.
+        m.s.on_sample(&arrested(m.t + 0.1, 150.0, -0.03), m.t + 0.1);
+        assert_eq!(m.s.state(), Ramping);
+        m.run(10.0);
+        assert_eq!(m.s.state(), Supporting);
+        assert_eq!(m.s.setpoint_n(), before);
+    }
+
+    #[test]
+    fn an_emergency_stop_overrides_a_held_fall_and_a_fall_in_fault_is_a_fall() {
+        let mut m = reach(FallArrested);
+        m.cmd(Command::EStop).expect("estop");
+        assert_eq!(m.s.state(), EmergencyStop);
+        m.s.on_sample(&arrested(m.t, 229.9, -0.07), m.t);
+        assert_eq!(m.s.state(), EmergencyStop, "the e-stop stays");
+        let mut m = reach(Fault);
+        m.s.on_sample(&arrested(m.t, 229.9, -0.07), m.t + 1.0);
+        assert_eq!(m.s.state(), FallArrested);
     }
 
     #[test]
