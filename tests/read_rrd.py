@@ -6,7 +6,10 @@ import sys
 
 import rerun.experimental as ex
 
-LOOP_SERIES = {"/force/reference", "/force/measured", "/command/u", "/error/force", "/status/flags"}
+LOOP_SERIES = {
+    "/force/reference", "/force/measured", "/command/u", "/error/force", "/status/flags",
+    "/force/true", "/force/drive", "/patient/height", "/patient/height_estimate",
+}
 
 
 def main(path: str) -> None:

@@ -230,17 +230,79 @@ async fn sensor_faults_are_held_on_detection_and_reset_bumplessly() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn cable_and_drive_faults_are_held_on_detection_and_reset_bumplessly() {
+async fn cable_and_drive_faults_are_held_and_a_slip_is_wound_back_in() {
     let sys = system().await;
     sys.support(100.0).await;
     drill(&sys, "drive_fault", 0.0, 0.3, flags::HARDWARE_FAULT).await;
     drill(&sys, "cable_break", 0.0, 0.0, flags::CABLE_SLACK).await;
-    drill(&sys, "slack", 0.1, 0.0, flags::MODEL_RESIDUAL).await;
-    // The patient sits down: the load leaves the harness; the loop stops winding in.
+    // 0.1 m of cable slips: both force channels (sensor, drive) see the same drop, the
+    // harness estimate rises (not a fall); the force loop winds the slip back in.
+    settle(&sys).await;
     let from = sys.sample_count();
-    inject(&sys, "sit", 0.3, 1.0).await;
-    held_on_detection(&sys, from, flags::MODEL_RESIDUAL, "sit").await;
-    wait_state(&sys, SessionState::Fault).await;
+    inject(&sys, "slack", 0.1, 0.0).await;
+    let t = sys.sample_count();
+    sys.wait_samples(t, 1500).await;
+    let s = sys.samples_since(from);
+    let low = s
+        .iter()
+        .filter_map(|x| x.true_force_n)
+        .fold(f64::INFINITY, f64::min);
+    let back = s
+        .iter()
+        .position(|x| x.true_force_n.is_some_and(|f| f < 95.0))
+        .and_then(|k| {
+            s[k..]
+                .iter()
+                .position(|x| x.true_force_n.is_some_and(|f| (f - 100.0).abs() < 5.0))
+                .map(|j| s[k + j].t_s - s[k].t_s)
+        })
+        .expect("the force came back within 5 %");
+    eprintln!(
+        "SAFETY slip of 0.1 m at 100 N: true force down to {low:.1} N, back within 5 % after {:.0} ms",
+        back * 1000.0
+    );
+    assert!(low > 40.0, "the slip took the force to {low} N");
+    assert!(back < 0.5, "re-tensioned after {back} s");
+    assert!(s.iter().all(|x| x.flags & flags::LATCHED == 0));
+    assert_eq!(sys.state(), Some(SessionState::Supporting));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sitting_down_and_standing_up_is_neither_a_fault_nor_a_fall() {
+    // The dynamic patient sits 0.45 m down onto a seat over 2.5 s and stands up again: the
+    // harness moves further than any sensor fault the residual watches for (it compares the
+    // sensor with the drive's force, which the motion moves alike).
+    let sys = system().await;
+    sys.support(100.0).await;
+    let from = sys.sample_count();
+    for mode in ["sit", "stand"] {
+        let m = bws_messages::PatientCommand {
+            version: 1,
+            mode: mode.into(),
+            duration_s: 0.0,
+        };
+        sys.session
+            .put(keys::patient(&sys.unit), encode(&m))
+            .await
+            .expect("put");
+        let t = sys.sample_count();
+        sys.wait_samples(t, 4000).await;
+    }
+    let s = sys.samples_since(from);
+    let z: Vec<f64> = s.iter().filter_map(|x| x.harness_m).collect();
+    let lowest = z.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(lowest < -0.4, "the patient sat down ({lowest} m)");
+    assert!(z.last().is_some_and(|z| z.abs() < 0.02), "and stood up");
+    let flagged = s.iter().fold(0, |a, x| a | (x.flags & flags::LATCHED));
+    assert_eq!(flagged, 0, "{:?}", flags::names(flagged));
+    assert_eq!(sys.state(), Some(SessionState::Supporting));
+    let err = s
+        .iter()
+        .map(|x| (x.reference_n - x.force_n).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "SAFETY sit down 0.45 m and stand up at 100 N: no fault, largest force error {err:.1} N"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

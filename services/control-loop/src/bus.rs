@@ -6,15 +6,14 @@
 //! are counted as ignored and logged, never applied.
 
 use crate::engine::{ControllerKind, SwapRefusal};
-use crate::runner::{state_from_u8, Inbound, Shared, Swap};
 use crate::patient::PatientEvent;
+use crate::runner::{state_from_u8, Inbound, Shared, Swap};
 use crate::sim_sea::{FaultSpec, SimInputs};
 use anyhow::{anyhow, Result};
 use bws_config::Config;
 use bws_messages::{
     decode, encode, keys, ControllerReply, ControllerRequest, Heartbeat, LoopCommand, LoopStats,
-    LowerCommand,
-    PatientCommand, SampleBatch, Setpoint, SimFault, PROTOCOL_VERSION,
+    LowerCommand, PatientCommand, SampleBatch, Setpoint, SimFault, PROTOCOL_VERSION,
 };
 use std::sync::atomic::Ordering::*;
 use std::sync::Arc;

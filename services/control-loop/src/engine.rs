@@ -510,8 +510,7 @@ impl<H: Hardware> LoopEngine<H> {
                 };
             }
             Some(p) if p == y && y >= lim.slack_force_n => {
-                let moved_n =
-                    self.cfg.spring_n_per_m * (self.cable_m - self.stuck_anchor_m).abs();
+                let moved_n = self.cfg.spring_n_per_m * (self.cable_m - self.stuck_anchor_m).abs();
                 if active && moved_n > lim.stuck_force_n {
                     f |= flags::SENSOR_STUCK;
                 }
@@ -600,11 +599,15 @@ impl<H: Hardware> LoopEngine<H> {
                 // where it is: `fall.catch_payout_share` of it softens the catch, the rest
                 // stretches the cable; the admittance term brings the force to the target.
                 let target = fc.catch_force_pct_bw / 100.0 * w;
-                let speed = fc.catch_payout_share * *v
-                    + CATCH_ADMITTANCE_M_PER_S_PER_N * (target - load);
+                let speed =
+                    fc.catch_payout_share * *v + CATCH_ADMITTANCE_M_PER_S_PER_N * (target - load);
                 let u = speed / self.cfg.cable_speed_m_per_s_per_v;
                 return (
-                    if u.is_finite() { u.clamp(-max, max) } else { 0.0 },
+                    if u.is_finite() {
+                        u.clamp(-max, max)
+                    } else {
+                        0.0
+                    },
                     LoopState::Arrested,
                 );
             }
@@ -632,7 +635,14 @@ impl<H: Hardware> LoopEngine<H> {
             // Paid out: that is where the cable is held now.
             a.hold_cable_m = a.hold_cable_m.min(cable);
         }
-        (if u.is_finite() { u.clamp(-max, max) } else { 0.0 }, state)
+        (
+            if u.is_finite() {
+                u.clamp(-max, max)
+            } else {
+                0.0
+            },
+            state,
+        )
     }
 
     /// The drive's channels of this reading: the encoder (else the motor model) gives the
@@ -663,9 +673,18 @@ impl<H: Hardware> LoopEngine<H> {
         let z = self.harness_raw_m(y) - self.harness_origin_m;
         self.harness_est_m = Some(z);
         let fell = self.fall.update(z, self.cfg.dt_s, &self.cfg.fall);
-        let watching = self.cfg.fall.enabled
-            && !stopping
-            && self.latched & (flags::FALL | flags::ESTOP | flags::HARDWARE_FAULT) == 0;
+        // A reading the loop no longer trusts (a glitch, a stuck or drifting sensor, a slack
+        // cable) moves the estimate without the harness: no fall is read from it. The end of
+        // the sensor's range and the force limit are what a real fall looks like; they stay.
+        let distrust = flags::FALL
+            | flags::ESTOP
+            | flags::HARDWARE_FAULT
+            | flags::SENSOR_FAULT
+            | flags::SENSOR_RATE
+            | flags::SENSOR_STUCK
+            | flags::MODEL_RESIDUAL
+            | flags::CABLE_SLACK;
+        let watching = self.cfg.fall.enabled && !stopping && self.latched & distrust == 0;
         if watching && fell {
             self.latched |= flags::FALL;
             self.arrest = None;

@@ -250,7 +250,11 @@ pub fn report(cfg: &Config, walk_s: f64) -> Result<Report> {
     )?;
     let mut walks = Vec::new();
     for (cadence, amp) in [(1.8, 0.025), (2.5, 0.04)] {
-        walks.push((cadence, amp, run(&gait(cfg, cadence, amp), &walk(0.3, walk_s))?));
+        walks.push((
+            cadence,
+            amp,
+            run(&gait(cfg, cadence, amp), &walk(0.3, walk_s))?,
+        ));
     }
     let mut sc = fall(0.3, ft);
     sc.lower = Some((1.0, 0.05));
@@ -321,10 +325,16 @@ mod tests {
         assert!(on.max_drop_m <= 0.10, "{on:?}");
         // Above the 1.3 × body weight goal (see `physics`), below a held cable's 2 ×.
         let held = physics(&c, 0.3).step_peak_n;
-        assert!(on.peak_force_n < 1.1 * held && on.peak_over_bw() < 1.8, "{on:?}");
+        assert!(
+            on.peak_force_n < 1.1 * held && on.peak_over_bw() < 1.8,
+            "{on:?}"
+        );
         assert_eq!(on.final_state, Some(LoopState::Arrested), "{on:?}");
         // Held: the patient hangs in the harness with the whole weight on the cable.
-        assert!((on.final_force_n - on.weight_n).abs() < 0.05 * on.weight_n, "{on:?}");
+        assert!(
+            (on.final_force_n - on.weight_n).abs() < 0.05 * on.weight_n,
+            "{on:?}"
+        );
     }
 
     #[test]
@@ -365,7 +375,10 @@ mod tests {
         assert!(off.detected_s.is_none());
         assert!(off.max_drop_m > 0.5, "{off:?}");
         let on = run(&c, &fall(0.15, c.patient.fall_time_s)).expect("run");
-        assert!(on.detected_s.is_some() && on.max_drop_m < 0.5 * off.max_drop_m, "{on:?}");
+        assert!(
+            on.detected_s.is_some() && on.max_drop_m < 0.5 * off.max_drop_m,
+            "{on:?}"
+        );
     }
 
     #[test]
@@ -384,7 +397,10 @@ mod tests {
         assert!((t - want).abs() < 0.3 * want, "{t} s vs {want} s: {f:?}");
         assert!(f.lowering_peak_force_n < 1.1 * f.weight_n, "{f:?}");
         assert!(f.final_force_n < c.fall.lowered_force_n + 5.0, "{f:?}");
-        assert!((f.final_drop_m - c.patient.floor_drop_m).abs() < 0.05, "{f:?}");
+        assert!(
+            (f.final_drop_m - c.patient.floor_drop_m).abs() < 0.05,
+            "{f:?}"
+        );
     }
 
     #[test]
@@ -414,7 +430,10 @@ mod tests {
         for (cadence, amplitude) in [(1.8, 0.025), (2.5, 0.04)] {
             let g = gait(&c, cadence, amplitude);
             let f = run(&g, &walk(0.3, 60.0)).expect("run");
-            assert!(f.detected_s.is_none(), "{cadence} steps/s, {amplitude} m: {f:?}");
+            assert!(
+                f.detected_s.is_none(),
+                "{cadence} steps/s, {amplitude} m: {f:?}"
+            );
             assert_eq!(f.other_faults, 0, "{:?}", flags::names(f.other_faults));
         }
     }

@@ -303,14 +303,22 @@ fn fall_report(cfg: &Config, a: &FallArgs) -> Result<()> {
         "sit down {} m over {} s and stand up: {}; other faults {:?}",
         cfg.patient.sit_depth_m,
         cfg.patient.sit_time_s,
-        if r.sit.detected_s.is_some() { "FALSE ARREST" } else { "no arrest" },
+        if r.sit.detected_s.is_some() {
+            "FALSE ARREST"
+        } else {
+            "no arrest"
+        },
         bws_messages::flags::names(r.sit.other_faults)
     );
     for (c, amp, f) in &r.walks {
         println!(
             "walking {} min at {c} steps/s, {amp} m: {}; other faults {:?}",
             a.walk_minutes,
-            if f.detected_s.is_some() { "FALSE ARREST" } else { "no arrest" },
+            if f.detected_s.is_some() {
+                "FALSE ARREST"
+            } else {
+                "no arrest"
+            },
             bws_messages::flags::names(f.other_faults)
         );
     }

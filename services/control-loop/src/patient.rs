@@ -58,7 +58,10 @@ impl PatientEvent {
         cfg: &PatientConfig,
     ) -> Result<Self, String> {
         if !(m.duration_s.is_finite() && m.duration_s >= 0.0) {
-            return Err(format!("duration_s = {} must be >= 0 and finite", m.duration_s));
+            return Err(format!(
+                "duration_s = {} must be >= 0 and finite",
+                m.duration_s
+            ));
         }
         let or = |d: f64| if m.duration_s > 0.0 { m.duration_s } else { d };
         let e = match m.mode.as_str() {
@@ -188,12 +191,13 @@ impl Body {
             v: 0.0,
             posture: Move::still(0.0),
             walking: cfg.mode == PatientMode::Walking,
-            gait: if cfg.mode == PatientMode::Walking { 1.0 } else { 0.0 },
-            phase: 0.0,
-            strength: Strength::Recovering {
-                from: 1.0,
-                t0: 0.0,
+            gait: if cfg.mode == PatientMode::Walking {
+                1.0
+            } else {
+                0.0
             },
+            phase: 0.0,
+            strength: Strength::Recovering { from: 1.0, t0: 0.0 },
             seat: None,
             support_n,
             forces: BodyForces {
@@ -222,7 +226,11 @@ impl Body {
             PatientEvent::Standing => self.walking = false,
             PatientEvent::Walking => self.walking = true,
             PatientEvent::Fall(dur) => {
-                self.strength = Strength::Failing { from: s, t0: t, dur };
+                self.strength = Strength::Failing {
+                    from: s,
+                    t0: t,
+                    dur,
+                };
             }
             PatientEvent::Stumble(dur) => self.strength = Strength::Lost { t0: t, dur },
             PatientEvent::Sit(dur) => {
@@ -304,7 +312,10 @@ impl Body {
                 + self.cfg.leg_damping_n_s_per_m * (vd - self.v);
             let legs = self.strength.at(ti) * want.clamp(0.0, 3.0 * w);
             let mut contact = 0.0;
-            for ground in [self.seat, Some(-self.cfg.floor_drop_m)].into_iter().flatten() {
+            for ground in [self.seat, Some(-self.cfg.floor_drop_m)]
+                .into_iter()
+                .flatten()
+            {
                 if self.z < ground {
                     contact +=
                         (CONTACT_N_PER_M * (ground - self.z) - CONTACT_N_S_PER_M * self.v).max(0.0);
@@ -368,7 +379,12 @@ mod tests {
         let v0 = b.v;
         b.step(t, dt, |_, _| 0.0);
         t += dt;
-        assert!((b.v - (v0 - G * dt)).abs() < 1e-9, "{} vs {}", b.v, v0 - G * dt);
+        assert!(
+            (b.v - (v0 - G * dt)).abs() < 1e-9,
+            "{} vs {}",
+            b.v,
+            v0 - G * dt
+        );
         for _ in 0..2000 {
             b.step(t, dt, |_, _| 0.0);
             t += dt;

@@ -644,7 +644,6 @@ mod tests {
             s.read(k as f64 * dt);
         }
         assert!((s.true_force_n - 54.0).abs() < 1e-6, "{}", s.true_force_n);
-
     }
 
     #[test]
@@ -679,7 +678,11 @@ mod tests {
         let w = 75.0 * crate::patient::G;
         // At rest: spring at its travel plus (W - 230 N) on the end stop.
         let rest = -(RANGE_M - 220.0 / 460.0) - (w - 230.0) / 15_000.0;
-        assert!((s.harness_m - rest).abs() < 2e-3, "{} vs {rest}", s.harness_m);
+        assert!(
+            (s.harness_m - rest).abs() < 2e-3,
+            "{} vs {rest}",
+            s.harness_m
+        );
         assert!((s.true_force_n - w).abs() < 2.0, "{}", s.true_force_n);
         assert!(low < rest && peak > w, "an overshoot: {low} m, {peak} N");
     }

@@ -499,7 +499,9 @@ impl Supervisor {
                         fault: false,
                     });
                     return (
-                        Ok(format!("lowering at {rate} m/s until the patient is on the floor")),
+                        Ok(format!(
+                            "lowering at {rate} m/s until the patient is on the floor"
+                        )),
                         Effect::Lower(*rate),
                     );
                 }
@@ -518,7 +520,10 @@ impl Supervisor {
                     self.reset_sent_s = Some(now_s);
                     self.go(
                         Ramping,
-                        format!("resume after the fall: from {f:.1} N to {:.1} N", self.target_n),
+                        format!(
+                            "resume after the fall: from {f:.1} N to {:.1} N",
+                            self.target_n
+                        ),
                         false,
                     );
                     return (Ok("resumed".into()), Effect::Reset);
@@ -1070,7 +1075,10 @@ mod tests {
         m.s.on_sample(&arrested(m.t, 229.9, -0.07), m.t);
         assert_eq!(m.s.state(), FallArrested);
         let tr = m.s.drain_transitions();
-        assert_eq!((tr[0].from, tr[0].to, tr[0].fault), (Supporting, FallArrested, true));
+        assert_eq!(
+            (tr[0].from, tr[0].to, tr[0].fault),
+            (Supporting, FallArrested, true)
+        );
         assert!(tr[0].why.contains("fall"), "{tr:?}");
         // Frozen: the setpoint does not move while the loop holds.
         m.t += 1.0;

@@ -70,6 +70,10 @@ fn dashboard() -> rerun::blueprint::Blueprint {
             TextLogView::new("Events").with_origin("/events").into(),
         ])
         .into(),
+        Horizontal::new([TimeSeriesView::new("Patient height (m)")
+            .with_origin("/patient")
+            .into()])
+        .into(),
     ]))
 }
 
@@ -367,14 +371,45 @@ fn log_batch(rec: &rerun::RecordingStream, counters: &Mutex<Counters>, b: &Sampl
     ];
     for (path, f) in series {
         let values: Vec<f64> = b.samples.iter().map(f).collect();
-        match rerun::Scalars::new(values).columns_of_unit_batches() {
-            Ok(cols) => {
-                if let Err(e) = rec.send_columns(path, [times.clone(), seqs.clone()], cols) {
-                    eprintln!("bws-viewer: {path}: {e}");
-                }
-            }
-            Err(e) => eprintln!("bws-viewer: {path}: {e}"),
+        send_series(rec, path, [times.clone(), seqs.clone()], values);
+    }
+    // Channels not every hardware has: logged for the samples that carry them.
+    let optional: [(&str, OptionalField); 4] = [
+        ("force/true", |s| s.true_force_n),
+        ("force/drive", |s| s.drive_force_n),
+        ("patient/height", |s| s.harness_m),
+        ("patient/height_estimate", |s| s.harness_est_m),
+    ];
+    for (path, f) in optional {
+        let some: Vec<(&bws_messages::Sample, f64)> = b
+            .samples
+            .iter()
+            .filter_map(|s| f(s).map(|v| (s, v)))
+            .collect();
+        if some.is_empty() {
+            continue;
         }
+        let t = rerun::TimeColumn::new_duration_secs("loop_time", some.iter().map(|(s, _)| s.t_s));
+        let q = rerun::TimeColumn::new_sequence("loop_seq", some.iter().map(|(s, _)| s.seq as i64));
+        send_series(rec, path, [t, q], some.iter().map(|(_, v)| *v).collect());
+    }
+}
+
+type OptionalField = fn(&bws_messages::Sample) -> Option<f64>;
+
+fn send_series(
+    rec: &rerun::RecordingStream,
+    path: &str,
+    times: [rerun::TimeColumn; 2],
+    values: Vec<f64>,
+) {
+    match rerun::Scalars::new(values).columns_of_unit_batches() {
+        Ok(cols) => {
+            if let Err(e) = rec.send_columns(path, times, cols) {
+                eprintln!("bws-viewer: {path}: {e}");
+            }
+        }
+        Err(e) => eprintln!("bws-viewer: {path}: {e}"),
     }
 }
 

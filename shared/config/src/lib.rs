@@ -652,8 +652,7 @@ pub mod paper;
 pub mod service;
 pub use service::{
     FallConfig, Identity, Limits, LoopConfig, PatientConfig, PatientMode, PatientModel,
-    SeaSimConfig, G, Security, Service,
-    SupervisorConfig, ZenohConfig, ZenohSettings,
+    SeaSimConfig, Security, Service, SupervisorConfig, ZenohConfig, ZenohSettings, G,
 };
 
 #[cfg(test)]

@@ -935,7 +935,10 @@ pub(crate) fn validate_supervisor(
         telemetry_timeout_s: pos("supervisor.telemetry_timeout_ms", s.telemetry_timeout_ms)?
             / 1000.0,
         estop_confirm_s: pos("supervisor.estop_confirm_ms", s.estop_confirm_ms)? / 1000.0,
-        max_lower_rate_m_per_s: pos("supervisor.max_lower_rate_m_per_s", s.max_lower_rate_m_per_s)?,
+        max_lower_rate_m_per_s: pos(
+            "supervisor.max_lower_rate_m_per_s",
+            s.max_lower_rate_m_per_s,
+        )?,
         resume_height_m: pos("supervisor.resume_height_m", s.resume_height_m)?,
         max_overruns_per_s: pos("supervisor.max_overruns_per_s", s.max_overruns_per_s)?,
         heartbeat_hz: hz("supervisor.heartbeat_hz", s.heartbeat_hz)?,

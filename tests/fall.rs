@@ -1,0 +1,246 @@
+//! Multi-process fall drills: the real control loop (simulated SEA with the dynamic patient),
+//! supervisor and viewer on loopback. The patient's legs give way through `sim/patient`; the
+//! loop catches and holds them, the supervisor enters `fall_arrested`, the therapist lowers
+//! them to the floor or, once they stand again, resumes; the recording shows the patient's
+//! height. Figures are the simulation's truth carried in the samples (`true_force_n`,
+//! `harness_m`).
+
+use bws_messages::{encode, flags, keys, LoopState, PatientCommand, Sample, SessionState};
+use bws_system_tests::system::{system, System};
+use bws_system_tests::{free_port, read_back, Service, TempDir};
+use serde_json::json;
+use std::time::Duration;
+
+/// 30 % of the default 75 kg patient's weight, N.
+const SUPPORT_N: f64 = 220.0;
+const WEIGHT_N: f64 = 75.0 * 9.806_65;
+
+async fn patient(sys: &System, mode: &str) {
+    let m = PatientCommand {
+        version: 1,
+        mode: mode.into(),
+        duration_s: 0.0,
+    };
+    sys.session
+        .put(keys::patient(&sys.unit), encode(&m))
+        .await
+        .expect("put patient");
+}
+
+fn cmd(command: &str) -> serde_json::Value {
+    json!({"version": 1, "client": "fall-test", "command": command})
+}
+
+async fn wait_state(sys: &System, st: SessionState, secs: u64) {
+    sys.wait(&format!("{st:?}"), Duration::from_secs(secs), |s| {
+        s.state() == Some(st)
+    })
+    .await;
+}
+
+/// Waits for a sample after `from` that satisfies `pred`; returns its index (from `from`).
+async fn wait_sample(
+    sys: &System,
+    from: usize,
+    what: &str,
+    secs: u64,
+    pred: fn(&Sample) -> bool,
+) -> usize {
+    sys.wait(what, Duration::from_secs(secs), |s| {
+        s.samples_since(from).iter().any(pred)
+    })
+    .await;
+    sys.samples_since(from)
+        .iter()
+        .position(pred)
+        .expect("found")
+}
+
+/// Supports the patient at 30 % and lets them stand for a second; returns the sample index
+/// and the true harness height there.
+async fn supported(sys: &System) -> (usize, f64) {
+    sys.support(SUPPORT_N).await;
+    let t = sys.sample_count();
+    sys.wait_samples(t, 1000).await;
+    let from = sys.sample_count();
+    let z0 = sys.samples_since(from - 1)[0]
+        .harness_m
+        .expect("simulated height");
+    (from, z0)
+}
+
+/// Makes the patient fall and waits for the loop's arrest and the supervisor's state.
+async fn fall(sys: &System, from: usize, z0: f64) -> usize {
+    patient(sys, "fall").await;
+    let k = wait_sample(sys, from, "FALL flag", 20, |x| x.flags & flags::FALL != 0).await;
+    wait_state(sys, SessionState::FallArrested, 20).await;
+    // Let the catch settle, then read the figures off the true height and force.
+    let t = sys.sample_count();
+    sys.wait_samples(t, 1500).await;
+    let s = sys.samples_since(from);
+    let drop = s
+        .iter()
+        .filter_map(|x| x.harness_m)
+        .map(|z| z0 - z)
+        .fold(0.0, f64::max);
+    let peak = s.iter().filter_map(|x| x.true_force_n).fold(0.0, f64::max);
+    eprintln!(
+        "SAFETY fall at {SUPPORT_N} N: FALL after {:.0} ms, max drop {:.1} cm, peak {:.0} N = {:.2} x body weight",
+        (s[k].t_s - s[0].t_s) * 1000.0,
+        drop * 100.0,
+        peak,
+        peak / WEIGHT_N
+    );
+    // The offline figures (fall-report) are 9.8 cm and 1.76 x; the same code runs here.
+    assert!(drop < 0.12, "dropped {drop} m");
+    assert!(peak < 1.9 * WEIGHT_N, "peak {peak} N");
+    let last = *s.last().expect("sample");
+    assert_eq!(last.state, LoopState::Arrested);
+    assert!(
+        (last.true_force_n.expect("true force") - WEIGHT_N).abs() < 0.05 * WEIGHT_N,
+        "held {last:?}"
+    );
+    let st = sys
+        .status
+        .lock()
+        .expect("l")
+        .last()
+        .expect("status")
+        .1
+        .clone();
+    assert!(st.fault.as_deref().unwrap_or("").contains("fall"), "{st:?}");
+    k
+}
+
+/// A viewer recording the unit to `rrd`.
+fn viewer(sys: &System, rrd: &std::path::Path) -> Service {
+    let args = vec![
+        "--unit".into(),
+        sys.unit.clone(),
+        "--listen".into(),
+        format!("tcp/127.0.0.1:{}", free_port()),
+        "--connect".into(),
+        sys.endpoints[0].clone(),
+        "--save".into(),
+        rrd.display().to_string(),
+    ];
+    Service::start("bws-viewer", &args, Duration::from_secs(60))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fall_is_caught_held_lowered_to_the_floor_and_recorded() {
+    let sys = system().await;
+    let dir = TempDir::new(&sys.unit);
+    let rrd = dir.0.join("fall.rrd");
+    let path = rrd.clone();
+    let sys_ref = &sys;
+    let mut view = tokio::task::block_in_place(|| viewer(sys_ref, &path));
+    let (from, z0) = supported(&sys).await;
+    fall(&sys, from, z0).await;
+    // Resuming a patient who hangs in the harness is refused, with the reason.
+    let r = sys.cmd(cmd("resume")).await;
+    assert!(!r.accepted);
+    assert_eq!(r.reason.as_deref(), Some("patient_not_standing"), "{r:?}");
+    // Lowering faster than supervisor.max_lower_rate_m_per_s is refused.
+    let r = sys
+        .cmd(json!({"version": 1, "client": "fall-test", "command": "lower", "rate_m_per_s": 0.5}))
+        .await;
+    assert_eq!(r.reason.as_deref(), Some("limit_exceeded"), "{r:?}");
+    let at = sys.sample_count();
+    let r = sys
+        .cmd(json!({"version": 1, "client": "fall-test", "command": "lower", "rate_m_per_s": 0.1}))
+        .await;
+    assert!(r.accepted, "{r:?}");
+    let k = wait_sample(&sys, at, "lowering", 10, |x| x.state == LoopState::Lowering).await;
+    // On the floor: the winch holds again once the cable force is below fall.lowered_force_n.
+    let done = wait_sample(&sys, at + k, "on the floor", 60, |x| {
+        x.state == LoopState::Arrested
+    })
+    .await;
+    let s = sys.samples_since(at);
+    let lowering = &s[k..k + done + 1];
+    let peak = lowering
+        .iter()
+        .filter_map(|x| x.true_force_n)
+        .fold(0.0, f64::max);
+    let floor = lowering.last().and_then(|x| x.harness_m).expect("height");
+    let secs = lowering.last().expect("s").t_s - lowering[0].t_s;
+    eprintln!(
+        "SAFETY lowering at 10 cm/s: on the floor after {secs:.1} s, harness {:.1} cm, peak {peak:.0} N",
+        floor * 100.0
+    );
+    assert!(peak < 1.15 * WEIGHT_N, "lowering peaked at {peak} N");
+    assert!((floor - z0 + 0.9).abs() < 0.05, "on the floor at {floor} m");
+    assert!(lowering.last().expect("s").force_n < 35.0);
+    assert_eq!(sys.state(), Some(SessionState::FallArrested));
+    let audit = std::fs::read_to_string(&sys.audit).expect("audit");
+    assert!(
+        audit.contains("lowering at 0.1 m/s until the patient is on the floor"),
+        "the lowering is audited:\n{audit}"
+    );
+    // The recording has the patient's height through it all.
+    view.signal(15);
+    let code = tokio::task::block_in_place(|| view.wait_exit(Duration::from_secs(20)));
+    assert_eq!(code, Some(0), "viewer: {}", view.stderr_text());
+    let rec = tokio::task::block_in_place(|| read_back(&rrd));
+    let h = rec["series"]["/patient/height"]
+        .as_array()
+        .expect("height series");
+    let lowest = h
+        .iter()
+        .filter_map(|r| r[2].as_f64())
+        .fold(f64::INFINITY, f64::min);
+    assert!(lowest < z0 - 0.85, "lowest recorded height {lowest} m");
+    assert!(rec["series"]["/patient/height_estimate"]
+        .as_array()
+        .is_some_and(|r| !r.is_empty()));
+    assert!(rec["series"]["/force/true"]
+        .as_array()
+        .is_some_and(|r| !r.is_empty()));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_patient_who_stands_again_is_unloaded_and_resumed() {
+    let sys = system().await;
+    let (from, z0) = supported(&sys).await;
+    fall(&sys, from, z0).await;
+    // The legs come back and the patient rises against the held cable.
+    patient(&sys, "stand").await;
+    let t = sys.sample_count();
+    sys.wait_samples(t, 4000).await;
+    // Still held at the end of the sensor's range: lower a little until they stand unloaded.
+    let at = sys.sample_count();
+    let r = sys
+        .cmd(json!({"version": 1, "client": "fall-test", "command": "lower", "rate_m_per_s": 0.1}))
+        .await;
+    assert!(r.accepted, "{r:?}");
+    let k = wait_sample(&sys, at, "lowering", 10, |x| x.state == LoopState::Lowering).await;
+    wait_sample(&sys, at + k, "unloaded", 30, |x| {
+        x.state == LoopState::Arrested
+    })
+    .await;
+    let at = sys.sample_count();
+    let r = sys.cmd(cmd("resume")).await;
+    assert!(r.accepted, "{r:?}");
+    assert_eq!(r.status.state, SessionState::Ramping);
+    // The loop takes over at the force it measures (bumpless) and the session ramps back.
+    let k = wait_sample(&sys, at, "force control again", 10, |x| {
+        x.flags & flags::FALL == 0 && x.state == LoopState::Tracking
+    })
+    .await;
+    let first = sys.samples_since(at)[k];
+    assert!(
+        (first.reference_n - first.force_n).abs() < 2.0,
+        "takeover at the measured force: {first:?}"
+    );
+    wait_state(&sys, SessionState::Supporting, 30).await;
+    let t = sys.sample_count();
+    sys.wait_samples(t, 500).await;
+    let s = sys.samples_since(t);
+    assert!(
+        s.iter().all(|x| x.flags & flags::LATCHED == 0),
+        "no fault after resuming"
+    );
+    let mean = s.iter().map(|x| x.force_n).sum::<f64>() / s.len() as f64;
+    assert!((mean - SUPPORT_N).abs() < 2.0, "supporting {mean} N");
+}
