@@ -1117,12 +1117,31 @@ mod tests {
         assert!(k < 500, "{k}");
     }
 
-    #[test]
-    fn a_force_that_leaves_the_model_is_a_residual_fault() {
-        // On the simulated SEA (noise-free) at 100 N, a sensor offset drifting at 20 N/s: the
-        // loop follows the reading, so the true force sinks while the model sees the cable
-        // pay out; the residual trips at about 25 N of drift (1.25 s), holding the cable.
-        use crate::sim_sea::{FaultKind, FaultSpec, SimInputs, SimulatedSea};
+    /// Hardware without the drive's channels (no encoder, no drive force): the loop falls
+    /// back on its motor model.
+    struct NoDrive<H: Hardware>(H);
+
+    impl<H: Hardware> Hardware for NoDrive<H> {
+        fn read(&mut self, t: f64) -> Reading {
+            Reading {
+                motor_angle_rad: None,
+                drive_force_n: None,
+                ..self.0.read(t)
+            }
+        }
+        fn write(&mut self, u: f64) {
+            self.0.write(u)
+        }
+        fn name(&self) -> &'static str {
+            "no-drive"
+        }
+    }
+
+    /// The simulated SEA (noise-free sensor) hanging at 100 N, taken over and run 1 s.
+    fn sea_at_100_n<H: Hardware>(
+        wrap: impl FnOnce(crate::sim_sea::SimulatedSea) -> H,
+    ) -> (LoopEngine<H>, Arc<crate::sim_sea::SimInputs>, f64) {
+        use crate::sim_sea::{SimInputs, SimulatedSea};
         let cfg = bws_config::default_config().expect("defaults");
         let mut sea_cfg = cfg.sea;
         sea_cfg.sensor_noise_n = 0.0;
@@ -1138,27 +1157,33 @@ mod tests {
             DT,
         )
         .expect("sea");
-        let mut e = LoopEngine::new(sea, controller(), ControllerKind::TwoDof, config(limits()));
+        let mut e = LoopEngine::new(
+            wrap(sea),
+            controller(),
+            ControllerKind::TwoDof,
+            config(limits()),
+        );
         e.offer_heartbeat(EPOCH, 0.0);
+        e.tick(0.0, false);
+        e.offer_setpoint(sp(1, 100.0));
         let mut t = 0.0;
-        e.tick(t, false);
-        e.offer_setpoint(Setpoint {
-            version: PROTOCOL_VERSION,
-            epoch: EPOCH,
-            seq: 1,
-            force_n: 100.0,
-        });
-        let mut ticks = |e: &mut LoopEngine<SimulatedSea>, n: usize| -> Vec<Sample> {
-            (0..n)
-                .map(|_| {
-                    t += DT;
-                    e.offer_heartbeat(EPOCH, t);
-                    e.tick(t, false)
-                })
-                .collect()
-        };
-        let calm = ticks(&mut e, 1000);
+        let calm = ticks(&mut e, &mut t, 1000);
         assert!(calm.iter().all(|x| x.flags & flags::DETECTED == 0));
+        (e, inputs, t)
+    }
+
+    fn ticks<H: Hardware>(e: &mut LoopEngine<H>, t: &mut f64, n: usize) -> Vec<Sample> {
+        (0..n)
+            .map(|_| {
+                *t += DT;
+                e.offer_heartbeat(EPOCH, *t);
+                e.tick(*t, false)
+            })
+            .collect()
+    }
+
+    fn drift(inputs: &crate::sim_sea::SimInputs) {
+        use crate::sim_sea::{FaultKind, FaultSpec};
         inputs
             .inject(FaultSpec {
                 kind: FaultKind::Drift,
@@ -1167,24 +1192,71 @@ mod tests {
                 duration_s: 0.0,
             })
             .expect("queue");
-        let s = ticks(&mut e, 3000);
+    }
+
+    /// The first detected fault of `s`: its index, and it must be the residual at 0 V.
+    fn residual_at(s: &[Sample]) -> usize {
         let k = s
             .iter()
             .position(|x| x.flags & flags::DETECTED != 0)
-            .expect("drift detected");
+            .expect("detected");
         assert_ne!(
             s[k].flags & flags::MODEL_RESIDUAL,
             0,
             "{:?}",
             flags::names(s[k].flags)
         );
-        assert!((1100..=1500).contains(&k), "{k}");
         assert_eq!(s[k].command_v, 0.0);
+        k
+    }
+
+    #[test]
+    fn a_sensor_that_leaves_the_drive_force_is_a_residual_fault() {
+        // An offset drifting at 20 N/s: the loop follows the reading, so the true force sinks;
+        // the drive's force estimate does not drift, and the residual (low-passed over 0.1 s)
+        // trips at about 25 N of drift.
+        let (mut e, inputs, mut t) = sea_at_100_n(|s| s);
+        drift(&inputs);
+        let s = ticks(&mut e, &mut t, 3000);
+        let k = residual_at(&s);
+        assert!((1200..=1500).contains(&k), "{k}");
         let lost = 100.0 - e.hardware().true_force_n;
         assert!(
-            lost > 20.0 && lost < 30.0,
+            lost > 20.0 && lost < 32.0,
             "support lost before detection: {lost} N"
         );
+    }
+
+    #[test]
+    fn without_a_drive_channel_the_motor_model_catches_the_drift_and_takes_a_sit_for_one() {
+        let (mut e, inputs, mut t) = sea_at_100_n(NoDrive);
+        drift(&inputs);
+        let s = ticks(&mut e, &mut t, 3000);
+        let k = residual_at(&s);
+        assert!((1100..=1500).contains(&k), "{k}");
+        // The limit of a single force channel: a patient who sits down moves the harness as a
+        // drifting sensor would, and is held (0 V) on the residual. With the drive channel the
+        // same sit is no fault (fall::tests::sitting_down_and_standing_up_is_not_a_fall).
+        let (mut e, inputs, mut t) = sea_at_100_n(NoDrive);
+        inputs
+            .event(crate::patient::PatientEvent::Sit(2.5))
+            .expect("q");
+        let s = ticks(&mut e, &mut t, 3000);
+        residual_at(&s);
+        assert!(
+            s.iter().all(|x| x.flags & flags::FALL == 0),
+            "no encoder: no fall detection"
+        );
+    }
+
+    #[test]
+    fn lowering_is_refused_unless_the_followed_supervisor_holds_a_fall() {
+        let (mut e, _, _) = sea_at_100_n(|s| s);
+        assert_eq!(e.lower(EPOCH, 0.05), Err("no_fall_arrested"));
+        assert_eq!(e.lower(EPOCH + 1, 0.05), Err("foreign_epoch"));
+        assert_eq!(e.lower(EPOCH, 0.5), Err("rate_out_of_range"));
+        assert_eq!(e.lower(EPOCH, 0.0), Err("rate_out_of_range"));
+        assert_eq!(e.lower(EPOCH, f64::NAN), Err("rate_out_of_range"));
     }
 
     #[test]

@@ -71,6 +71,8 @@ pub struct Scenario {
     pub duration_s: f64,
     /// Lower the patient this long after a detected fall, s, at this rate, m/s.
     pub lower: Option<(f64, f64)>,
+    /// (time after start, fault) injected into the simulated SEA.
+    pub faults: Vec<(f64, crate::sim_sea::FaultSpec)>,
 }
 
 /// Runs a scenario on `cfg` (its `[fall]` decides whether the arrest is on).
@@ -123,6 +125,11 @@ pub fn run(cfg: &Config, sc: &Scenario) -> Result<FallFigures> {
             let _ = inputs.event(events[next].1);
             next += 1;
         }
+        for (at, f) in &sc.faults {
+            if (t - t0 - at).abs() < dt / 2.0 {
+                let _ = inputs.inject(*f);
+            }
+        }
         if let (Some((after, rate)), Some(d), None) = (sc.lower, fig.detected_s, lower_sent) {
             if t >= t0 + d + after && e.lower(EPOCH, rate).is_ok() {
                 lower_sent = Some(t);
@@ -174,6 +181,7 @@ pub fn fall(support_fraction: f64, fall_time_s: f64) -> Scenario {
         events: vec![(0.5, PatientEvent::Fall(fall_time_s))],
         duration_s: 3.5,
         lower: None,
+        faults: vec![],
     }
 }
 
@@ -184,6 +192,7 @@ pub fn walk(support_fraction: f64, seconds: f64) -> Scenario {
         events: vec![(0.0, PatientEvent::Walking)],
         duration_s: seconds,
         lower: None,
+        faults: vec![],
     }
 }
 
@@ -234,6 +243,7 @@ pub fn report(cfg: &Config, walk_s: f64) -> Result<Report> {
             events: vec![(0.5, PatientEvent::Stumble(cfg.patient.stumble_time_s))],
             duration_s: 3.0,
             lower: None,
+            faults: vec![],
         },
     )?;
     let sit = run(
@@ -246,6 +256,7 @@ pub fn report(cfg: &Config, walk_s: f64) -> Result<Report> {
             ],
             duration_s: 10.0,
             lower: None,
+            faults: vec![],
         },
     )?;
     let mut walks = Vec::new();
@@ -353,6 +364,44 @@ mod tests {
     }
 
     #[test]
+    fn a_sensor_glitch_is_a_sensor_fault_not_a_fall() {
+        // +15 N in one sample reads as 3 cm of sudden drop, and its end as 3 cm of rise: the
+        // glitch detector holds the cable, and the fall detector reads nothing from a reading
+        // the loop distrusts.
+        let c = cfg();
+        let jump = crate::sim_sea::FaultSpec {
+            kind: crate::sim_sea::FaultKind::Jump,
+            magnitude: 15.0,
+            delay_s: 0.0,
+            duration_s: 0.0,
+        };
+        let sc = Scenario {
+            support_fraction: 100.0 / c.patient.weight_n(),
+            events: vec![],
+            duration_s: 2.0,
+            lower: None,
+            faults: vec![
+                (0.5, jump),
+                (
+                    1.0,
+                    crate::sim_sea::FaultSpec {
+                        kind: crate::sim_sea::FaultKind::Clear,
+                        ..jump
+                    },
+                ),
+            ],
+        };
+        let f = run(&c, &sc).expect("run");
+        assert_ne!(
+            f.other_faults & flags::SENSOR_RATE,
+            0,
+            "{:?}",
+            flags::names(f.other_faults)
+        );
+        assert!(f.detected_s.is_none(), "{f:?}");
+    }
+
+    #[test]
     fn a_stumble_that_recovers_is_held_never_lifted() {
         let c = cfg();
         let sc = Scenario {
@@ -360,6 +409,7 @@ mod tests {
             events: vec![(0.5, PatientEvent::Stumble(c.patient.stumble_time_s))],
             duration_s: 3.0,
             lower: None,
+            faults: vec![],
         };
         let f = run(&c, &sc).expect("run");
         assert!(f.max_drop_m < 0.10, "{f:?}");
@@ -414,6 +464,7 @@ mod tests {
             ],
             duration_s: 10.0,
             lower: None,
+            faults: vec![],
         };
         let f = run(&c, &sc).expect("run");
         assert!(f.detected_s.is_none(), "{f:?}");

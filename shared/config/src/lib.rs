@@ -755,6 +755,47 @@ mod tests {
     fn errors_name_the_key() {
         for (from, to, key) in [
             ("rho = 10.0", "rho = -1.0", "controller.twodof.rho"),
+            (
+                "model = \"dynamic\"",
+                "model = \"ragdoll\"",
+                "patient.model",
+            ),
+            (
+                "sit_depth_m = 0.45",
+                "sit_depth_m = 1.2",
+                "patient.sit_depth_m",
+            ),
+            (
+                "fall_time_s = 0.2",
+                "fall_time_s = 0.0",
+                "patient.fall_time_s",
+            ),
+            (
+                "catch_force_pct_bw = 115.0",
+                "catch_force_pct_bw = 140.0",
+                "fall.catch_force_pct_bw",
+            ),
+            (
+                "peak_force_pct_bw = 130.0",
+                "peak_force_pct_bw = 90.0",
+                "fall.peak_force_pct_bw",
+            ),
+            (
+                "catch_payout_share = 0.0",
+                "catch_payout_share = 1.5",
+                "fall.catch_payout_share",
+            ),
+            ("filter_hz = 20.0", "filter_hz = -1.0", "fall.filter_hz"),
+            (
+                "end_stop_n_per_m = 15000.0",
+                "end_stop_n_per_m = 0.0",
+                "sea.end_stop_n_per_m",
+            ),
+            (
+                "max_lower_rate_m_per_s = 0.1\nresume_height_m",
+                "max_lower_rate_m_per_s = 0.5\nresume_height_m",
+                "supervisor.max_lower_rate_m_per_s",
+            ),
             ("kappa = 0.1", "kappa = 0.0", "controller.twodof.kappa"),
             ("dt_s = 0.001", "dt_s = 0.0", "controller.dt_s"),
             ("dt_s = 0.001", "dt_s = 5.0", "controller.dt_s"),
