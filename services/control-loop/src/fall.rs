@@ -474,13 +474,14 @@ mod tests {
     }
 
     #[test]
-    fn a_minute_of_walking_at_either_gait_is_not_a_fall() {
-        // The 10-minute figures are in `bws-control-loop fall-report` (README); here a minute
-        // of each gait keeps the debug-build test short.
+    fn ten_minutes_of_walking_at_either_gait_is_not_a_fall() {
+        // The two gaits, 10 simulated minutes each (0.6 M periods; the crate is
+        // optimized in test builds, so this takes well under a second).
         let c = cfg();
         for (cadence, amplitude) in [(1.8, 0.025), (2.5, 0.04)] {
             let g = gait(&c, cadence, amplitude);
-            let f = run(&g, &walk(0.3, 60.0)).expect("run");
+            let f = run(&g, &walk(0.3, 600.0)).expect("run");
+            assert!((f.max_drop_m - amplitude).abs() < 0.01, "it walked: {f:?}");
             assert!(
                 f.detected_s.is_none(),
                 "{cadence} steps/s, {amplitude} m: {f:?}"
