@@ -173,6 +173,16 @@ async fn a_fall_is_caught_held_lowered_to_the_floor_and_recorded() {
     assert!((floor - z0 + 0.9).abs() < 0.05, "on the floor at {floor} m");
     assert!(lowering.last().expect("s").force_n < 35.0);
     assert_eq!(sys.state(), Some(SessionState::FallArrested));
+
+    // The patient on the floor: the session ends, the loop back to force control.
+    let at = sys.sample_count();
+    let r = sys.cmd(cmd("stop")).await;
+    assert!(r.accepted, "{r:?}");
+    assert_eq!(r.status.state, SessionState::Idle);
+    wait_sample(&sys, at, "force control again", 10, |x| {
+        x.flags & flags::FALL == 0 && x.state == LoopState::Tracking
+    })
+    .await;
     let audit = std::fs::read_to_string(&sys.audit).expect("audit");
     assert!(
         audit.contains("lowering at 0.1 m/s until the patient is on the floor"),

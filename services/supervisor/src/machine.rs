@@ -9,7 +9,7 @@
 //! | Unloading | refused | yes | refused | refused | yes (no-op) | → EmergencyStop | refused | refused | refused | refused | refused | refused | yes |
 //! | Fault | refused | yes | refused | refused | refused | → EmergencyStop | → Supporting / Idle | refused | refused | refused | refused | refused | yes |
 //! | EmergencyStop | refused | yes | refused | refused | refused | yes (again) | → Supporting / Idle | refused | refused | refused | refused | refused | yes |
-//! | FallArrested | refused | yes | refused | refused | refused | → EmergencyStop | refused (lower or resume) | refused | refused | refused | forwarded to loop (stays) | → Ramping (patient standing) | yes |
+//! | FallArrested | refused | yes | refused | refused | → Idle (once lowered) | → EmergencyStop | refused (lower or resume) | refused | refused | refused | forwarded to loop (stays) | → Ramping (patient standing) | yes |
 //!
 //! A profile (sine or chirp, [`crate::profile`]) runs on the setpoint around the target while
 //! Supporting; it ends by itself (an event says so), by stop_profile (the setpoint glides back
@@ -35,6 +35,8 @@
 //! once the loop's harness estimate is back within `resume_height_m` of where the session
 //! started and the force within `max_support_n` (the patient stands again): the loop resets
 //! to force control at the measured force and the session ramps from there to its target.
+//! `stop` ends the session once the patient is lowered (the cable carries no more than the
+//! pretension): the loop resets to force control at the measured force, the supervisor is Idle.
 //!
 //! Monitors: tracking error above `max_tracking_error_n` for longer than
 //! `max_tracking_error_s` (in the ramping and supporting states); force outside
@@ -457,6 +459,31 @@ impl Supervisor {
                     Ok("unloading".into())
                 }
                 Unloading => Ok("already unloading".into()),
+                FallArrested => {
+                    // The session ends once the patient is on the floor (or out of the
+                    // harness): the loop back to force control at what the cable carries.
+                    let f = self.force_n.unwrap_or(f64::INFINITY);
+                    if f > self.cfg.pretension_n + 1.0 {
+                        Err(reject(
+                            "patient_not_lowered",
+                            format!(
+                                "the cable carries {f:.1} N, above the pretension ({} N): lower the patient first",
+                                self.cfg.pretension_n
+                            ),
+                        ))
+                    } else {
+                        self.shaper.reset_to(f.max(0.0));
+                        self.fault = None;
+                        self.error_since_s = None;
+                        self.reset_sent_s = Some(now_s);
+                        self.go(
+                            Idle,
+                            format!("session ended after the fall at {f:.1} N"),
+                            false,
+                        );
+                        return (Ok("session ended".into()), Effect::Reset);
+                    }
+                }
                 _ => Err(self.invalid(cmd, "no session is running")),
             },
             Command::Reset => match s {
@@ -727,9 +754,9 @@ impl Supervisor {
         self.harness_est_m = s.harness_est_m;
         self.loop_flags = s.flags;
         let fell = s.flags & flags::FALL != 0;
-        if fell && !matches!(self.state, FallArrested | EmergencyStop) {
-            let fresh = self.reset_sent_s.is_none_or(|t| now_s - t >= RESET_GRACE_S);
-            if fresh {
+        let fresh = self.reset_sent_s.is_none_or(|t| now_s - t >= RESET_GRACE_S);
+        if fell && fresh && self.state != EmergencyStop {
+            if self.state != FallArrested {
                 self.end_profile();
                 self.shaper.freeze();
                 let cause = format!(
@@ -738,8 +765,10 @@ impl Supervisor {
                 );
                 self.fault = Some(cause.clone());
                 self.go(FallArrested, cause, true);
-                return;
             }
+            // The loop's other flags of a fall (the sensor at its end, the force limit) are
+            // part of it: they do not replace the cause the therapist sees.
+            return;
         }
         let loop_faults = s.flags & flags::DETECTED;
         if loop_faults == 0 {
@@ -1044,6 +1073,8 @@ mod tests {
                 if let Err(e) = &r {
                     if matches!((cmd, st), (Command::Resume, FallArrested)) {
                         assert_eq!(e.reason, "patient_not_standing", "{e:?}");
+                    } else if matches!((cmd, st), (Command::Stop, FallArrested)) {
+                        assert_eq!(e.reason, "patient_not_lowered", "{e:?}");
                     } else {
                         assert_eq!(e.reason, "invalid_state", "{} in {st:?}", cmd.name());
                         assert!(e.message.contains(&format!("{st:?}")), "{e:?}");
@@ -1115,6 +1146,21 @@ mod tests {
         m.run(10.0);
         assert_eq!(m.s.state(), Supporting);
         assert_eq!(m.s.setpoint_n(), before);
+    }
+
+    #[test]
+    fn after_a_fall_the_session_ends_only_once_the_patient_is_lowered() {
+        let mut m = reach(FallArrested);
+        let e = m.cmd(Command::Stop).expect_err("hanging");
+        assert_eq!(e.reason, "patient_not_lowered");
+        // Lowered: the cable carries 12 N, the patient lies on the floor.
+        m.s.on_sample(&arrested(m.t, 12.0, -0.9), m.t);
+        let (r, e) = m.s.command(&Command::Stop, m.t);
+        assert!(r.is_ok(), "{r:?}");
+        assert_eq!(e, Effect::Reset);
+        assert_eq!(m.s.state(), Idle);
+        assert_eq!(m.s.setpoint_n(), 12.0, "from what the cable carries");
+        assert!(m.s.status().fault.is_none());
     }
 
     #[test]

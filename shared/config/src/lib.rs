@@ -525,6 +525,15 @@ impl RawConfig {
         check_physical_limits(&plant, &limits, &supervisor, &sea)?;
         let fall = service::validate_fall(&self.fall)?;
         service::require(
+            fall.lowered_force_n <= supervisor.pretension_n,
+            "fall.lowered_force_n",
+            fall.lowered_force_n,
+            &format!(
+                "must not exceed supervisor.pretension_n = {} N (a session ends after a fall once the cable carries no more than the pretension)",
+                supervisor.pretension_n
+            ),
+        )?;
+        service::require(
             supervisor.max_lower_rate_m_per_s <= fall.max_lower_rate_m_per_s,
             "supervisor.max_lower_rate_m_per_s",
             supervisor.max_lower_rate_m_per_s,
@@ -786,6 +795,11 @@ mod tests {
                 "fall.catch_payout_share",
             ),
             ("filter_hz = 20.0", "filter_hz = -1.0", "fall.filter_hz"),
+            (
+                "lowered_force_n = 15.0",
+                "lowered_force_n = 40.0",
+                "fall.lowered_force_n",
+            ),
             (
                 "end_stop_n_per_m = 15000.0",
                 "end_stop_n_per_m = 0.0",
