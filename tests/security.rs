@@ -187,6 +187,10 @@ async fn only_the_right_roles_get_through() {
             format!("[\"{}\"]", cfg.router.clone().expect("router")),
         ),
         ("scouting/multicast/enabled", "false".into()),
+        // Give up on a refused connection instead of retrying: a refusal is an error, and a
+        // session that just hangs is not counted as one.
+        ("connect/timeout_ms", "3000".into()),
+        ("connect/exit_on_failure", "true".into()),
         (
             "transport/link/tls/root_ca_certificate",
             format!("\"{}\"", certs.join("ca.pem").display()),
@@ -199,13 +203,15 @@ async fn only_the_right_roles_get_through() {
     ] {
         c.insert_json5(k, &v).expect(k);
     }
+    let opened = tokio::time::timeout(Duration::from_secs(15), zenoh::open(c))
+        .await
+        .expect("the refused session must end in an error, not hang");
     assert!(
-        tokio::time::timeout(Duration::from_secs(15), zenoh::open(c))
-            .await
-            .map_or(true, |r| r.is_err()),
+        opened.is_err(),
         "a client without a certificate must not open a session"
     );
-    // ... and bws ctl with logins off says why and exits with an error.
+    // ... and bws ctl with logins off (the access rules still on) is refused on load, naming
+    // both keys: the router would otherwise deny every message without a word.
     let text =
         std::fs::read_to_string(&cfg.path)
             .expect("cfg")
@@ -225,7 +231,7 @@ async fn only_the_right_roles_get_through() {
     .expect("ctl");
     assert_ne!(r.code, Some(0), "{}", r.stdout);
     assert!(
-        r.stderr.contains("cannot open zenoh session"),
+        r.stderr.contains("zenoh.security.acl_file") && r.stderr.contains("zenoh.security.auth"),
         "{}",
         r.stderr
     );

@@ -135,11 +135,11 @@ impl TestConfig {
             ("tls = false".into(), "tls = true".into()),
             ("auth = false".into(), "auth = true".into()),
             (
-                "certs_dir = \"out/certs\"".into(),
+                "certs_dir = \"../out/certs\"".into(),
                 format!("certs_dir = \"{}\"", certs.display()),
             ),
             (
-                "acl_file = \"config/zenoh/acl.json5\"".into(),
+                "acl_file = \"zenoh/acl.json5\"".into(),
                 format!("acl_file = \"{acl}\""),
             ),
         ] {
@@ -212,11 +212,11 @@ impl TestConfig {
                 format!("viewer_listen = \"{}\"", endpoints[2]),
             ),
             (
-                "recordings_dir = \"out/recordings\"".into(),
+                "recordings_dir = \"../out/recordings\"".into(),
                 format!("recordings_dir = \"{}\"", recordings.display()),
             ),
             (
-                "audit_path = \"out/audit.jsonl\"".into(),
+                "audit_path = \"../out/audit.jsonl\"".into(),
                 format!("audit_path = \"{}\"", audit.display()),
             ),
             // Parallel tests run up to ten debug-built processes on two cores with a kernel

@@ -631,13 +631,66 @@ pub fn parse(text: &str, origin: &str) -> Result<Config, ConfigError> {
     raw.validate()
 }
 
-/// Reads, parses and validates a configuration file.
+/// Reads, parses and validates a configuration file; its relative paths
+/// ([`Config::resolve_paths`]) are taken from the file's own folder, wherever the process runs.
 pub fn load_file(path: &Path) -> Result<Config, ConfigError> {
     let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
         path: path.display().to_string(),
         message: e.to_string(),
     })?;
-    parse(&text, &path.display().to_string())
+    let mut c = parse(&text, &path.display().to_string())?;
+    let folder = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    c.resolve_paths(&folder);
+    Ok(c)
+}
+
+/// `a/b/../c` as `a/c`, without touching the file system (a `..` that climbs above the start
+/// is kept).
+fn lexical(p: &Path) -> std::path::PathBuf {
+    use std::path::Component;
+    let mut out: Vec<Component> = Vec::new();
+    for c in p.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir if matches!(out.last(), Some(Component::Normal(_))) => {
+                out.pop();
+            }
+            c => out.push(c),
+        }
+    }
+    if out.is_empty() {
+        return std::path::PathBuf::from(".");
+    }
+    out.iter().collect()
+}
+
+/// Where the built-in configuration's relative paths are taken from: `config/` under the
+/// working directory, as if it were read from the checkout's `config/default.toml`.
+pub const BUILT_IN_FOLDER: &str = "config";
+
+impl Config {
+    /// Makes the relative paths of the configuration (`zenoh.security.certs_dir`,
+    /// `zenoh.security.acl_file`, `supervisor.audit_path`, `viewer.recordings_dir`,
+    /// `plot.font_path`) relative to `folder` (absolute paths stay as they are).
+    pub fn resolve_paths(&mut self, folder: &Path) {
+        let at = |p: &Path| -> std::path::PathBuf {
+            if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                lexical(&folder.join(p))
+            }
+        };
+        let sec = &mut self.zenoh.security;
+        sec.certs_dir = at(&sec.certs_dir);
+        sec.acl_file = sec.acl_file.as_deref().map(at);
+        let text = |s: &str| at(Path::new(s)).display().to_string();
+        self.supervisor.audit_path = self.supervisor.audit_path.as_deref().map(text);
+        self.viewer.recordings_dir = text(&self.viewer.recordings_dir);
+        self.font_path = text(&self.font_path);
+    }
 }
 
 /// The configuration every binary starts from: `flag` (`--config FILE`), else the file named
@@ -652,9 +705,11 @@ pub fn load(flag: Option<&Path>) -> Result<Config, ConfigError> {
     }
 }
 
-/// The built-in default configuration.
+/// The built-in default configuration, its relative paths taken from [`BUILT_IN_FOLDER`].
 pub fn default_config() -> Result<Config, ConfigError> {
-    parse(DEFAULT_TOML, "built-in config/default.toml")
+    let mut c = parse(DEFAULT_TOML, "built-in config/default.toml")?;
+    c.resolve_paths(Path::new(BUILT_IN_FOLDER));
+    Ok(c)
 }
 
 pub mod paper;
@@ -701,6 +756,7 @@ mod tests {
     fn the_secure_file_is_the_default_with_security_on() {
         let d = default_config().expect("default");
         let mut s = parse(SECURE_TOML, "secure").expect("secure");
+        s.resolve_paths(Path::new(BUILT_IN_FOLDER));
         assert_eq!(s.zenoh.mode, "client");
         assert_eq!(s.zenoh.routers, ["quic/localhost:7447"]);
         assert!(s.zenoh.launch_router && s.zenoh.security.tls && s.zenoh.security.auth);
@@ -743,7 +799,7 @@ mod tests {
         );
         let e = parse(&text, "t").expect_err("tcp with tls").to_string();
         assert!(e.contains("zenoh.routers") && e.contains("quic/"), "{e}");
-        let text = SECURE_TOML.replacen("certs_dir = \"out/certs\"", "certs_dir = \"\"", 1);
+        let text = SECURE_TOML.replacen("certs_dir = \"../out/certs\"", "certs_dir = \"\"", 1);
         let e = parse(&text, "t").expect_err("no certs").to_string();
         assert!(e.contains("zenoh.security.certs_dir"), "{e}");
         let e = parse(
@@ -758,6 +814,62 @@ mod tests {
     fn with(replace: &str, by: &str) -> Result<Config, ConfigError> {
         assert!(DEFAULT_TOML.contains(replace), "{replace}");
         parse(&DEFAULT_TOML.replacen(replace, by, 1), "test")
+    }
+
+    #[test]
+    fn relative_paths_are_taken_from_the_config_files_folder() {
+        let dir = std::env::temp_dir().join(format!("bws-config-paths-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("unit.toml");
+        let text = DEFAULT_TOML.replacen(
+            "font_path = \"/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf\"",
+            "font_path = \"/fonts/x.ttf\"",
+            1,
+        );
+        std::fs::write(&path, text).expect("write");
+        let c = load_file(&path).expect("load");
+        let _ = std::fs::remove_dir_all(&dir);
+        let sec = &c.zenoh.security;
+        let up = dir.parent().expect("parent");
+        assert_eq!(sec.certs_dir, up.join("out/certs"));
+        assert_eq!(
+            sec.acl_file.as_deref(),
+            Some(dir.join("zenoh/acl.json5").as_path())
+        );
+        assert_eq!(
+            c.supervisor.audit_path.as_deref(),
+            Some(up.join("out/audit.jsonl").display().to_string().as_str())
+        );
+        assert_eq!(
+            c.viewer.recordings_dir,
+            up.join("out/recordings").display().to_string()
+        );
+        assert_eq!(c.font_path, "/fonts/x.ttf", "absolute paths stay");
+        // The built-in default: as if read from ./config/default.toml.
+        let d = default_config().expect("default");
+        assert_eq!(
+            d.zenoh.security.acl_file.as_deref(),
+            Some(Path::new("config/zenoh/acl.json5"))
+        );
+        assert_eq!(d.viewer.recordings_dir, "out/recordings");
+    }
+
+    #[test]
+    fn access_rules_without_logins_are_refused_in_client_mode() {
+        // Client mode through a router, the default ACL, logins off: the router would deny
+        // every message without a word. Refused on load, naming both keys.
+        let text = DEFAULT_TOML
+            .replacen("mode = \"peer\"", "mode = \"client\"", 1)
+            .replacen("routers = []", "routers = [\"tcp/127.0.0.1:7450\"]", 1);
+        let e = parse(&text, "test").expect_err("acl without auth");
+        let m = e.to_string();
+        assert!(
+            m.contains("zenoh.security.acl_file") && m.contains("zenoh.security.auth"),
+            "{m}"
+        );
+        // Without the rules it is a valid (open) client deployment.
+        let open = text.replacen("acl_file = \"zenoh/acl.json5\"", "acl_file = \"\"", 1);
+        parse(&open, "test").expect("client mode without access control");
     }
 
     #[test]

@@ -743,6 +743,15 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
         ));
     }
     let sec = &z.security;
+    if z.mode == "client" && !sec.acl_file.is_empty() && !sec.auth {
+        // The rules are by role, and the role is the login: without logins the router matches
+        // no rule and denies every message, silently (a session just never gets an answer).
+        return Err(invalid(
+            "zenoh.security.acl_file",
+            &sec.acl_file,
+            "needs zenoh.security.auth = true in client mode (its rules name login roles; without logins the router denies everything); set acl_file = \"\" to run without access control",
+        ));
+    }
     for (key, on) in [
         ("zenoh.security.tls", sec.tls),
         ("zenoh.security.auth", sec.auth),
