@@ -4,8 +4,9 @@
 //! status. `bws ctl` and `bws demo` are built on it; any Zenoh client in any language can do
 //! the same (README: "Therapist commands").
 
-use bws_messages::{decode, keys, CommandReply, Status, PROTOCOL_VERSION};
-use serde_json::Value;
+use bws_messages::command::{Command, Request};
+use bws_messages::{decode, keys, CommandReply, Status};
+
 use std::time::{Duration, Instant};
 
 /// Why a command got no answer.
@@ -136,28 +137,24 @@ impl Client {
         }
     }
 
-    fn body(&self, mut cmd: Value) -> String {
-        if let Value::Object(m) = &mut cmd {
-            m.insert("version".into(), Value::from(PROTOCOL_VERSION));
-            m.insert("client".into(), Value::from(self.name.clone()));
-            let n = self.sent.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            m.insert(
-                "request_id".into(),
-                Value::from(format!("{}-{n}", self.nonce)),
-            );
-        }
-        cmd.to_string()
+    fn body(&self, cmd: Command) -> String {
+        let n = self.sent.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        Request::new(cmd)
+            .from_client(self.name.clone())
+            .with_id(format!("{}-{n}", self.nonce))
+            .to_json()
+            .to_string()
     }
 
-    /// Sends `cmd` (a JSON object with at least `"command"`; version and client are added)
-    /// and returns the supervisor's reply, accepted or not.
+    /// Sends `cmd` (version, client and a fresh request id are added) and returns the
+    /// supervisor's reply, accepted or not.
     ///
     /// The first call waits, with status queries (which change nothing), until the supervisor
     /// answers: a fresh session may still be connecting. The command itself is sent once.
-    pub async fn send(&self, cmd: Value) -> Result<CommandReply, ClientError> {
+    pub async fn send(&self, cmd: Command) -> Result<CommandReply, ClientError> {
         let deadline = Instant::now() + self.timeout;
         if !self.reached.load(std::sync::atomic::Ordering::Relaxed) {
-            let probe = self.body(serde_json::json!({"command": "status"}));
+            let probe = self.body(Command::Status {});
             loop {
                 let left = deadline.saturating_duration_since(Instant::now());
                 if left.is_zero() {
@@ -169,7 +166,7 @@ impl Client {
                 {
                     self.reached
                         .store(true, std::sync::atomic::Ordering::Relaxed);
-                    if cmd["command"] == "status" {
+                    if matches!(cmd, Command::Status {}) {
                         return Ok(r);
                     }
                     break;
@@ -283,11 +280,17 @@ pub fn parse_force(text: &str) -> Result<f64, String> {
         .ok_or_else(|| format!("force \"{text}\": expected a force like 20N"))
 }
 
-/// The JSON of a `set_support` command.
-pub fn support_command(s: Support) -> Value {
+/// The `set_support` command of a support.
+pub fn support_command(s: Support) -> Command {
     match s {
-        Support::Newtons(f) => serde_json::json!({"command": "set_support", "force_n": f}),
-        Support::Percent(p) => serde_json::json!({"command": "set_support", "percent_bw": p}),
+        Support::Newtons(f) => Command::SetSupport {
+            force_n: Some(f),
+            percent_bw: None,
+        },
+        Support::Percent(p) => Command::SetSupport {
+            force_n: None,
+            percent_bw: Some(p),
+        },
     }
 }
 
@@ -347,7 +350,7 @@ mod tests {
     #[test]
     fn support_commands_in_newtons_or_percent() {
         assert_eq!(
-            support_command(Support::Percent(30.0)),
+            serde_json::to_value(support_command(Support::Percent(30.0))).expect("json"),
             serde_json::json!({"command": "set_support", "percent_bw": 30.0})
         );
     }

@@ -4,9 +4,10 @@
 
 use crate::client::{self, Client, ClientError};
 use anyhow::{anyhow, Result};
+use bws_messages::command::{Command, ProfileShape};
 use bws_messages::{keys, CommandReply, SampleBatch, Status};
 use clap::{Args, Subcommand};
-use serde_json::json;
+
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -107,37 +108,53 @@ pub enum Action {
     },
 }
 
-/// The command JSON of an action (None for `watch`).
-pub fn command_of(action: &Action) -> Result<Option<serde_json::Value>, String> {
+/// The command of an action (None for `watch`).
+pub fn command_of(action: &Action) -> Result<Option<Command>, String> {
     Ok(Some(match action {
-        Action::Start => json!({"command": "start"}),
-        Action::Stop => json!({"command": "stop"}),
-        Action::Estop => json!({"command": "estop"}),
-        Action::Reset => json!({"command": "reset"}),
-        Action::Status => json!({"command": "status"}),
-        Action::StopProfile => json!({"command": "stop_profile"}),
-        Action::Resume => json!({"command": "resume"}),
-        Action::Lower { rate } => json!({"command": "lower", "rate_m_per_s": parse_speed(rate)?}),
+        Action::Start => Command::Start {},
+        Action::Stop => Command::Stop {},
+        Action::Estop => Command::Estop {},
+        Action::Reset => Command::Reset {},
+        Action::Status => Command::Status {},
+        Action::StopProfile => Command::StopProfile {},
+        Action::Resume => Command::Resume {},
+        Action::Lower { rate } => Command::Lower {
+            rate_m_per_s: parse_speed(rate)?,
+        },
         Action::Set { value } => client::support_command(client::parse_support(value)?),
-        Action::Ramp { rate } => {
-            json!({"command": "set_ramp", "rate_n_per_s": client::parse_rate(rate)?})
-        }
-        Action::Patient { mass } => {
-            json!({"command": "set_patient", "mass_kg": client::parse_mass(mass)?})
-        }
+        Action::Ramp { rate } => Command::SetRamp {
+            rate_n_per_s: client::parse_rate(rate)?,
+        },
+        Action::Patient { mass } => Command::SetPatient {
+            mass_kg: client::parse_mass(mass)?,
+        },
         Action::Sine {
             amplitude,
             hz,
             seconds,
-        } => json!({"command": "start_profile", "shape": "sine",
-            "amplitude_n": client::parse_force(amplitude)?, "frequency_hz": hz, "duration_s": seconds}),
+        } => Command::StartProfile {
+            shape: ProfileShape::Sine,
+            amplitude_n: client::parse_force(amplitude)?,
+            duration_s: *seconds,
+            taper_s: None,
+            frequency_hz: Some(*hz),
+            f0_hz: None,
+            f1_hz: None,
+        },
         Action::Chirp {
             amplitude,
             from_hz,
             to_hz,
             seconds,
-        } => json!({"command": "start_profile", "shape": "chirp",
-            "amplitude_n": client::parse_force(amplitude)?, "f0_hz": from_hz, "f1_hz": to_hz, "duration_s": seconds}),
+        } => Command::StartProfile {
+            shape: ProfileShape::Chirp,
+            amplitude_n: client::parse_force(amplitude)?,
+            duration_s: *seconds,
+            taper_s: None,
+            frequency_hz: None,
+            f0_hz: Some(*from_hz),
+            f1_hz: Some(*to_hz),
+        },
         Action::Watch { .. } => return Ok(None),
     }))
 }
@@ -309,10 +326,13 @@ fn watch_line(g: &Latest) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use serde_json::json;
 
     #[test]
     fn actions_make_the_documented_commands() {
-        let set = |v: &str| command_of(&Action::Set { value: v.into() });
+        let wire =
+            |a: &Action| command_of(a).map(|c| c.map(|c| serde_json::to_value(c).expect("json")));
+        let set = |v: &str| wire(&Action::Set { value: v.into() });
         assert_eq!(
             set("250N"),
             Ok(Some(json!({"command": "set_support", "force_n": 250.0})))
@@ -323,13 +343,13 @@ mod tests {
         );
         assert!(set("30 kg").is_err());
         assert_eq!(
-            command_of(&Action::Ramp {
+            wire(&Action::Ramp {
                 rate: "50N/s".into()
             }),
             Ok(Some(json!({"command": "set_ramp", "rate_n_per_s": 50.0})))
         );
         assert_eq!(
-            command_of(&Action::Chirp {
+            wire(&Action::Chirp {
                 amplitude: "2N".into(),
                 from_hz: 0.0,
                 to_hz: 2.0,
@@ -339,7 +359,7 @@ mod tests {
                 "amplitude_n": 2.0, "f0_hz": 0.0, "f1_hz": 2.0, "duration_s": 10.0})))
         );
         assert_eq!(
-            command_of(&Action::Watch {
+            wire(&Action::Watch {
                 seconds: None,
                 hz: 5.0
             }),

@@ -11,6 +11,7 @@
 use crate::client::Client;
 use crate::launch::{self, UpArgs};
 use anyhow::{anyhow, bail, Result};
+use bws_messages::command::{Command, ProfileShape};
 use bws_messages::{encode, keys, LoopStats, PatientCommand, SampleBatch, SessionState};
 use bws_messages::{Status, PROTOCOL_VERSION};
 use clap::Args;
@@ -185,22 +186,22 @@ impl Script<'_> {
         Ok(())
     }
 
-    async fn cmd(&mut self, c: serde_json::Value) -> Result<bws_messages::CommandReply> {
-        let r = self.client.send(c.clone()).await?;
+    async fn cmd(&mut self, c: Command) -> Result<bws_messages::CommandReply> {
+        let name = c.name();
+        let r = self.client.send(c).await?;
         if r.accepted {
-            eprintln!(
-                "  {} -> {}",
-                c["command"].as_str().unwrap_or("?"),
-                r.message
-            );
+            eprintln!("  {name} -> {}", r.message);
         }
         Ok(r)
     }
 
-    async fn must(&mut self, c: serde_json::Value) -> Result<()> {
-        let r = self.cmd(c.clone()).await?;
+    async fn must(&mut self, c: Command) -> Result<()> {
+        let shown = serde_json::to_value(&c)
+            .map(|v| v.to_string())
+            .unwrap_or_default();
+        let r = self.cmd(c).await?;
         if !r.accepted {
-            bail!("{c} was refused: {}", r.message);
+            bail!("{shown} was refused: {}", r.message);
         }
         Ok(())
     }
@@ -423,15 +424,19 @@ async fn session(s: &mut Script<'_>, cfg: &bws_config::Config, a: &DemoArgs) -> 
         st.force_n.is_some()
     })
     .await?;
-    s.must(json!({"command": "set_patient", "mass_kg": a.mass_kg}))
-        .await?;
-    s.must(json!({"command": "set_ramp", "rate_n_per_s": a.ramp_n_per_s}))
-        .await?;
-    s.must(json!({"command": "set_support", "percent_bw": a.support_pct}))
-        .await?;
+    s.must(Command::SetPatient { mass_kg: a.mass_kg }).await?;
+    s.must(Command::SetRamp {
+        rate_n_per_s: a.ramp_n_per_s,
+    })
+    .await?;
+    s.must(Command::SetSupport {
+        force_n: None,
+        percent_bw: Some(a.support_pct),
+    })
+    .await?;
 
     s.begin("pretension", sup.pretension_n);
-    s.must(json!({"command": "start"})).await?;
+    s.must(Command::Start {}).await?;
     let ramp_s = target / a.ramp_n_per_s + 10.0;
     s.until("pretension", ramp_s, |st| {
         st.state != SessionState::Pretensioning
@@ -468,12 +473,19 @@ async fn session(s: &mut Script<'_>, cfg: &bws_config::Config, a: &DemoArgs) -> 
         .map_err(|e| anyhow!("{e}"))?;
 
     s.begin("sine", target);
-    s.must(json!({"command": "set_ramp", "rate_n_per_s": sup.max_rate_n_per_s}))
-        .await?;
-    s.must(
-        json!({"command": "start_profile", "shape": "sine", "amplitude_n": a.sine_amplitude_n,
-        "frequency_hz": 0.5, "duration_s": a.sine_s, "taper_s": (a.sine_s / 2.0).min(1.0)}),
-    )
+    s.must(Command::SetRamp {
+        rate_n_per_s: sup.max_rate_n_per_s,
+    })
+    .await?;
+    s.must(Command::StartProfile {
+        shape: ProfileShape::Sine,
+        amplitude_n: a.sine_amplitude_n,
+        duration_s: a.sine_s,
+        taper_s: Some((a.sine_s / 2.0).min(1.0)),
+        frequency_hz: Some(0.5),
+        f0_hz: None,
+        f1_hz: None,
+    })
     .await?;
     s.hold(a.sine_s).await?;
     s.until("sine finished", 5.0, |st| st.profile.is_none())
@@ -483,10 +495,15 @@ async fn session(s: &mut Script<'_>, cfg: &bws_config::Config, a: &DemoArgs) -> 
         .chirp_amplitude_n
         .unwrap_or_else(|| auto_chirp_amplitude(sup.accel_n_per_s2, 2.0));
     s.begin("chirp", target);
-    s.must(
-        json!({"command": "start_profile", "shape": "chirp", "amplitude_n": amp,
-        "f0_hz": 0.0, "f1_hz": 2.0, "duration_s": a.chirp_s}),
-    )
+    s.must(Command::StartProfile {
+        shape: ProfileShape::Chirp,
+        amplitude_n: amp,
+        duration_s: a.chirp_s,
+        taper_s: None,
+        frequency_hz: None,
+        f0_hz: Some(0.0),
+        f1_hz: Some(2.0),
+    })
     .await?;
     s.hold(a.chirp_s).await?;
     s.until("chirp finished", 5.0, |st| st.profile.is_none())
@@ -495,7 +512,10 @@ async fn session(s: &mut Script<'_>, cfg: &bws_config::Config, a: &DemoArgs) -> 
     s.begin("refusal", target);
     let before_t = s.last_t();
     let r = s
-        .cmd(json!({"command": "set_support", "force_n": a.refused_n}))
+        .cmd(Command::SetSupport {
+            force_n: Some(a.refused_n),
+            percent_bw: None,
+        })
         .await?;
     if r.accepted {
         bail!("{} N was accepted: it should break a limit", a.refused_n);
@@ -514,9 +534,11 @@ async fn session(s: &mut Script<'_>, cfg: &bws_config::Config, a: &DemoArgs) -> 
     eprintln!("  force stayed at {after:.1} N");
 
     s.begin("unloading", sup.pretension_n);
-    s.must(json!({"command": "set_ramp", "rate_n_per_s": a.ramp_n_per_s}))
-        .await?;
-    s.must(json!({"command": "stop"})).await?;
+    s.must(Command::SetRamp {
+        rate_n_per_s: a.ramp_n_per_s,
+    })
+    .await?;
+    s.must(Command::Stop {}).await?;
     s.until("unloaded", target / a.ramp_n_per_s + 15.0, |st| {
         st.state == SessionState::Idle
     })

@@ -450,7 +450,7 @@ pub async fn unload(
     interrupt: &mut tokio::signal::unix::Signal,
 ) -> Result<()> {
     let st = client
-        .send(serde_json::json!({"command": "status"}))
+        .send(bws_messages::command::Command::Status {})
         .await?
         .status;
     use SessionState::*;
@@ -471,7 +471,7 @@ pub async fn unload(
         st.setpoint_n
     );
     if st.state != Unloading {
-        let r = client.send(serde_json::json!({"command": "stop"})).await?;
+        let r = client.send(bws_messages::command::Command::Stop {}).await?;
         if !r.accepted {
             eprintln!("bws: stop refused: {}", r.message);
             return Ok(());
@@ -487,7 +487,7 @@ pub async fn unload(
             _ = tokio::time::sleep(Duration::from_millis(100)) => {}
         }
         let st = client
-            .send(serde_json::json!({"command": "status"}))
+            .send(bws_messages::command::Command::Status {})
             .await?
             .status;
         if st.state == Idle {

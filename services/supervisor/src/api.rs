@@ -17,7 +17,6 @@
 
 use crate::profile::{Profile, Shape};
 use bws_messages::{ControllerRequest, PROTOCOL_VERSION};
-use serde_json::{Map, Value};
 
 /// A validated-in-form command (limits are checked by the state machine, which knows them).
 #[derive(Debug, Clone, PartialEq)]
@@ -102,218 +101,144 @@ pub struct Request {
     pub request_id: Option<String>,
 }
 
-fn number(obj: &Map<String, Value>, key: &str) -> Result<f64, Rejection> {
-    match obj.get(key) {
-        None => Err(reject("malformed", format!("missing field \"{key}\""))),
-        Some(Value::Number(n)) => n
-            .as_f64()
-            .filter(|x| x.is_finite())
-            .ok_or_else(|| reject("malformed", format!("\"{key}\" must be a finite number"))),
-        Some(other) => Err(reject(
-            "malformed",
-            format!("\"{key}\" must be a number, not {}", kind(other)),
-        )),
-    }
-}
-
-fn kind(v: &Value) -> &'static str {
-    match v {
-        Value::Null => "null",
-        Value::Bool(_) => "a boolean",
-        Value::Number(_) => "a number",
-        Value::String(_) => "a string",
-        Value::Array(_) => "an array",
-        Value::Object(_) => "an object",
-    }
-}
-
-fn only(obj: &Map<String, Value>, allowed: &[&str]) -> Result<(), Rejection> {
-    for k in obj.keys() {
-        if !["version", "command", "client", "request_id"].contains(&k.as_str())
-            && !allowed.contains(&k.as_str())
-        {
-            return Err(reject("malformed", format!("unknown field \"{k}\"")));
-        }
-    }
-    Ok(())
-}
-
-/// An optional identifier field: a string of up to 64 printable ASCII characters.
-fn short_text(obj: &Map<String, Value>, key: &str) -> Result<Option<String>, Rejection> {
-    match obj.get(key) {
-        None => Ok(None),
-        Some(Value::String(s)) if s.len() <= 64 && s.chars().all(|c| c.is_ascii_graphic()) => {
-            Ok(Some(s.clone()))
-        }
-        Some(_) => Err(reject(
-            "malformed",
-            format!("\"{key}\" must be a string of up to 64 printable ASCII characters"),
-        )),
-    }
-}
-
-/// Fields every `start_profile` takes besides its shape's own.
-const PROFILE_FIELDS: [&str; 4] = ["shape", "amplitude_n", "duration_s", "taper_s"];
-
 /// Largest accepted request, bytes.
-pub const MAX_REQUEST_BYTES: usize = 4096;
+pub const MAX_REQUEST_BYTES: usize = bws_messages::command::MAX_REQUEST_BYTES;
 
-/// Parses one request.
+fn finite(key: &str, v: f64) -> Result<f64, Rejection> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(reject(
+            "malformed",
+            format!("\"{key}\" must be a finite number"),
+        ))
+    }
+}
+
+/// The fields of a profile that its shape does not take.
+fn not_for(shape: &str, fields: &[(&str, Option<f64>)]) -> Result<(), Rejection> {
+    match fields.iter().find(|(_, v)| v.is_some()) {
+        Some((k, _)) => Err(reject(
+            "malformed",
+            format!("unknown field \"{k}\" for a {shape} profile"),
+        )),
+        None => Ok(()),
+    }
+}
+
+fn required(key: &str, v: Option<f64>) -> Result<f64, Rejection> {
+    v.ok_or_else(|| reject("malformed", format!("missing field \"{key}\"")))
+        .and_then(|v| finite(key, v))
+}
+
+/// Parses one request: its structure with the typed protocol of `bws_messages::command`, then
+/// what the types do not say (exactly one support field, a valid profile, a controller kind).
 pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
-    if bytes.len() > MAX_REQUEST_BYTES {
-        return Err(reject(
-            "malformed",
-            format!(
-                "request of {} bytes exceeds {MAX_REQUEST_BYTES}",
-                bytes.len()
-            ),
-        ));
-    }
-    let v: Value = serde_json::from_slice(bytes)
-        .map_err(|e| reject("malformed", format!("not valid JSON: {e}")))?;
-    let Value::Object(obj) = v else {
-        return Err(reject(
-            "malformed",
-            format!("a request must be a JSON object, not {}", kind(&v)),
-        ));
-    };
-    match obj.get("version") {
-        Some(Value::Number(n)) if n.as_u64() == Some(PROTOCOL_VERSION as u64) => {}
-        Some(other) => {
-            return Err(reject(
-                "unsupported_version",
-                format!("\"version\" must be {PROTOCOL_VERSION}, got {other}"),
-            ));
-        }
-        None => return Err(reject("malformed", "missing field \"version\"")),
-    }
-    let client = short_text(&obj, "client")?;
-    let request_id = short_text(&obj, "request_id")?;
-    let name = match obj.get("command") {
-        Some(Value::String(s)) => s.as_str(),
-        Some(other) => {
-            return Err(reject(
-                "malformed",
-                format!("\"command\" must be a string, not {}", kind(other)),
-            ))
-        }
-        None => return Err(reject("malformed", "missing field \"command\"")),
-    };
-    let command = match name {
-        "set_support" => {
-            only(&obj, &["force_n", "percent_bw"])?;
-            match (obj.contains_key("force_n"), obj.contains_key("percent_bw")) {
-                (true, false) => Command::SetSupportN(number(&obj, "force_n")?),
-                (false, true) => Command::SetSupportPct(number(&obj, "percent_bw")?),
-                _ => {
-                    return Err(reject(
-                        "malformed",
-                        "set_support needs exactly one of \"force_n\" or \"percent_bw\"",
-                    ))
-                }
+    use bws_messages::command::{Command as Wire, ProfileShape, Request as WireRequest};
+    let r = WireRequest::parse(bytes).map_err(|e| reject(e.reason, e.message))?;
+    let command = match r.command {
+        Wire::SetSupport {
+            force_n,
+            percent_bw,
+        } => match (force_n, percent_bw) {
+            (Some(f), None) => Command::SetSupportN(finite("force_n", f)?),
+            (None, Some(p)) => Command::SetSupportPct(finite("percent_bw", p)?),
+            _ => {
+                return Err(reject(
+                    "malformed",
+                    "set_support needs exactly one of \"force_n\" or \"percent_bw\"",
+                ))
             }
-        }
-        "set_ramp" => {
-            only(&obj, &["rate_n_per_s"])?;
-            Command::SetRamp(number(&obj, "rate_n_per_s")?)
-        }
-        "set_patient" => {
-            only(&obj, &["mass_kg"])?;
-            Command::SetPatient(number(&obj, "mass_kg")?)
-        }
-        "lower" => {
-            only(&obj, &["rate_m_per_s"])?;
-            Command::Lower(number(&obj, "rate_m_per_s")?)
-        }
-        "start" | "stop" | "estop" | "reset" | "status" | "stop_profile" | "resume" => {
-            only(&obj, &[])?;
-            match name {
-                "start" => Command::Start,
-                "stop" => Command::Stop,
-                "estop" => Command::EStop,
-                "reset" => Command::Reset,
-                "resume" => Command::Resume,
-                "stop_profile" => Command::StopProfile,
-                _ => Command::Status,
-            }
-        }
-        "start_profile" => {
-            let shape = match obj.get("shape") {
-                Some(Value::String(s)) if s == "sine" => {
-                    only(&obj, &[&PROFILE_FIELDS[..], &["frequency_hz"]].concat())?;
+        },
+        Wire::SetRamp { rate_n_per_s } => Command::SetRamp(finite("rate_n_per_s", rate_n_per_s)?),
+        Wire::SetPatient { mass_kg } => Command::SetPatient(finite("mass_kg", mass_kg)?),
+        Wire::Start {} => Command::Start,
+        Wire::Stop {} => Command::Stop,
+        Wire::Estop {} => Command::EStop,
+        Wire::Reset {} => Command::Reset,
+        Wire::Status {} => Command::Status,
+        Wire::StopProfile {} => Command::StopProfile,
+        Wire::Resume {} => Command::Resume,
+        Wire::Lower { rate_m_per_s } => Command::Lower(finite("rate_m_per_s", rate_m_per_s)?),
+        Wire::StartProfile {
+            shape,
+            amplitude_n,
+            duration_s,
+            taper_s,
+            frequency_hz,
+            f0_hz,
+            f1_hz,
+        } => {
+            let shape = match shape {
+                ProfileShape::Sine => {
+                    not_for("sine", &[("f0_hz", f0_hz), ("f1_hz", f1_hz)])?;
                     Shape::Sine {
-                        hz: number(&obj, "frequency_hz")?,
+                        hz: required("frequency_hz", frequency_hz)?,
                     }
                 }
-                Some(Value::String(s)) if s == "chirp" => {
-                    only(&obj, &[&PROFILE_FIELDS[..], &["f0_hz", "f1_hz"]].concat())?;
+                ProfileShape::Chirp => {
+                    not_for("chirp", &[("frequency_hz", frequency_hz)])?;
                     Shape::Chirp {
-                        f0_hz: number(&obj, "f0_hz")?,
-                        f1_hz: number(&obj, "f1_hz")?,
+                        f0_hz: required("f0_hz", f0_hz)?,
+                        f1_hz: required("f1_hz", f1_hz)?,
                     }
                 }
-                _ => {
-                    return Err(reject(
-                        "malformed",
-                        "start_profile needs \"shape\": \"sine\" or \"chirp\"",
-                    ))
-                }
             };
-            let duration = number(&obj, "duration_s")?;
-            let taper = if obj.contains_key("taper_s") {
-                number(&obj, "taper_s")?
-            } else {
-                (duration / 4.0).min(1.0)
+            let duration = finite("duration_s", duration_s)?;
+            let taper = match taper_s {
+                Some(t) => finite("taper_s", t)?,
+                None => (duration / 4.0).min(1.0),
             };
-            let p = Profile::new(shape, number(&obj, "amplitude_n")?, duration, taper)
+            let p = Profile::new(shape, finite("amplitude_n", amplitude_n)?, duration, taper)
                 .map_err(|m| reject("malformed", m))?;
             Command::StartProfile(p)
         }
-        "set_controller" => {
-            let keys = [
-                "kind", "rho", "lambda", "kappa", "kp", "ki", "kd", "n_rad_s",
-            ];
-            only(&obj, &keys)?;
-            let kind_s = match obj.get("kind") {
-                Some(Value::String(s)) if s == "twodof" || s == "pid" => s.clone(),
-                _ => {
-                    return Err(reject(
-                        "malformed",
-                        "set_controller needs \"kind\": \"twodof\" or \"pid\"",
-                    ))
+        Wire::SetController {
+            kind,
+            rho,
+            lambda,
+            kappa,
+            kp,
+            ki,
+            kd,
+            n_rad_s,
+        } => {
+            if kind != "twodof" && kind != "pid" {
+                return Err(reject(
+                    "malformed",
+                    "set_controller needs \"kind\": \"twodof\" or \"pid\"",
+                ));
+            }
+            for (k, v) in [
+                ("rho", rho),
+                ("lambda", lambda),
+                ("kappa", kappa),
+                ("kp", kp),
+                ("ki", ki),
+                ("kd", kd),
+                ("n_rad_s", n_rad_s),
+            ] {
+                if let Some(v) = v {
+                    finite(k, v)?;
                 }
-            };
-            let opt = |k: &str| -> Result<Option<f64>, Rejection> {
-                if obj.contains_key(k) {
-                    number(&obj, k).map(Some)
-                } else {
-                    Ok(None)
-                }
-            };
+            }
             Command::SetController(ControllerRequest {
                 version: PROTOCOL_VERSION,
-                kind: kind_s,
-                rho: opt("rho")?,
-                lambda: opt("lambda")?,
-                kappa: opt("kappa")?,
-                kp: opt("kp")?,
-                ki: opt("ki")?,
-                kd: opt("kd")?,
-                n_rad_s: opt("n_rad_s")?,
+                kind,
+                rho,
+                lambda,
+                kappa,
+                kp,
+                ki,
+                kd,
+                n_rad_s,
             })
-        }
-        other => {
-            let shown: String = other.chars().take(40).collect();
-            return Err(reject(
-                "unknown_command",
-                format!("unknown command \"{shown}\""),
-            ));
         }
     };
     Ok(Request {
         command,
-        client,
-        request_id,
+        client: r.client,
+        request_id: r.request_id,
     })
 }
 

@@ -28,6 +28,8 @@
 //! [`MAX_SEQ_STEP`] ahead of it, so no sequence number, however large, locks anyone out.
 //! An emergency stop is honoured from anyone: holding the cable is the safe reaction.
 
+pub mod command;
+
 use serde::{Deserialize, Serialize};
 
 /// Version of every payload in this crate; receivers reject other versions.
