@@ -14,10 +14,13 @@ pub struct RouterArgs {
     /// Endpoint to listen on (repeatable; default zenoh.router_listen, else zenoh.routers).
     #[arg(long)]
     pub listen: Vec<String>,
+    #[command(flatten)]
+    pub log: bws_service::LogArgs,
 }
 
 /// Runs the router until SIGINT/SIGTERM.
 pub async fn run(cfg: bws_config::Config, a: &RouterArgs) -> Result<i32> {
+    bws_service::init_logging(&a.log)?;
     let listen = if a.listen.is_empty() {
         cfg.zenoh.router_endpoints()
     } else {
@@ -46,7 +49,7 @@ pub async fn run(cfg: bws_config::Config, a: &RouterArgs) -> Result<i32> {
             "tls": sec.tls, "auth": sec.auth, "acl": acl, "pid": std::process::id()})
     );
     let _ = std::io::stdout().flush();
-    eprintln!(
+    tracing::info!(
         "bws router: listening on {} · TLS {} · logins {} · access control {}",
         listen.join(", "),
         if sec.tls { "mutual" } else { "off" },

@@ -160,7 +160,7 @@ pub async fn serve(
             Ok(sp) => sh.deliver(Inbound::Setpoint(sp)),
             Err(e) => {
                 sh.setpoints_overflow.fetch_add(1, Relaxed);
-                eprintln!("control-loop: ignored setpoint: {e}");
+                tracing::warn!("control-loop: ignored setpoint: {e}");
             }
         },
     )
@@ -185,10 +185,10 @@ pub async fn serve(
             .and_then(|p| PatientEvent::from_message(&p, &patient_cfg))
         {
             Ok(e) => match patient.event(e) {
-                Ok(()) => eprintln!("control-loop: simulated patient: {e:?}"),
-                Err(_) => eprintln!("control-loop: patient event dropped: 16 already queued"),
+                Ok(()) => tracing::info!("control-loop: simulated patient: {e:?}"),
+                Err(_) => tracing::warn!("control-loop: patient event dropped: 16 already queued"),
             },
-            Err(e) => eprintln!("control-loop: ignored patient command: {e}"),
+            Err(e) => tracing::warn!("control-loop: ignored patient command: {e}"),
         },
     )
     .await?;
@@ -198,31 +198,35 @@ pub async fn serve(
         keys::loop_lower(&unit),
         move |m: Result<LowerCommand, _>| match m {
             Ok(c) => {
-                eprintln!(
+                tracing::info!(
                     "control-loop: lower at {} m/s from epoch {}",
-                    c.rate_m_per_s, c.epoch
+                    c.rate_m_per_s,
+                    c.epoch
                 );
                 sh.deliver(Inbound::Lower(c.epoch, c.rate_m_per_s))
             }
-            Err(e) => eprintln!("control-loop: ignored lower command: {e}"),
+            Err(e) => tracing::warn!("control-loop: ignored lower command: {e}"),
         },
     )
     .await?;
-    let _fault_sub = bws_bus::subscribe(
-        &session,
-        keys::sim_fault(&unit),
-        move |m: Result<SimFault, _>| match m.and_then(|f| FaultSpec::from_message(&f)) {
-            Ok(f) => match sim.inject(f) {
-                Ok(()) => eprintln!(
+    let _fault_sub =
+        bws_bus::subscribe(
+            &session,
+            keys::sim_fault(&unit),
+            move |m: Result<SimFault, _>| match m.and_then(|f| FaultSpec::from_message(&f)) {
+                Ok(f) => match sim.inject(f) {
+                    Ok(()) => tracing::info!(
                     "control-loop: simulated fault injected: {:?} magnitude {} after {} s for {} s",
                     f.kind, f.magnitude, f.delay_s, f.duration_s
                 ),
-                Err(_) => eprintln!("control-loop: simulated fault dropped: 16 already queued"),
+                    Err(_) => {
+                        tracing::warn!("control-loop: simulated fault dropped: 16 already queued")
+                    }
+                },
+                Err(e) => tracing::warn!("control-loop: ignored simulated fault: {e}"),
             },
-            Err(e) => eprintln!("control-loop: ignored simulated fault: {e}"),
-        },
-    )
-    .await?;
+        )
+        .await?;
     let sh = shared.clone();
     let _reset_sub = bws_bus::subscribe(
         &session,
@@ -230,13 +234,14 @@ pub async fn serve(
         move |m: Result<LoopCommand, _>| match m {
             Ok(c) => {
                 // Applied only if the epoch is the followed supervisor's (the thread checks).
-                eprintln!(
+                tracing::info!(
                     "control-loop: fault reset from epoch {} ({})",
-                    c.epoch, c.reason
+                    c.epoch,
+                    c.reason
                 );
                 sh.deliver(Inbound::Reset(c.epoch))
             }
-            Err(e) => eprintln!("control-loop: ignored reset: {e}"),
+            Err(e) => tracing::warn!("control-loop: ignored reset: {e}"),
         },
     )
     .await?;
@@ -247,7 +252,7 @@ pub async fn serve(
         move |m: Result<LoopCommand, _>| {
             // An emergency stop is honoured even if its payload is malformed.
             let why = m.map(|c| c.reason).unwrap_or_else(|e| e);
-            eprintln!("control-loop: EMERGENCY STOP ({why})");
+            tracing::warn!("control-loop: EMERGENCY STOP ({why})");
             sh.estop.store(true, Release)
         },
     )
@@ -317,7 +322,7 @@ pub async fn serve(
                 },
             };
             if let Err(e) = q.reply(qkey.clone(), answer).await {
-                eprintln!("control-loop: controller reply failed: {e}");
+                tracing::warn!("control-loop: controller reply failed: {e}");
             }
         }
     });
@@ -347,7 +352,7 @@ pub async fn serve(
         if finished || last_stats.elapsed() >= Duration::from_secs(1) {
             last_stats = tokio::time::Instant::now();
             if let Err(e) = stats_pub.put(encode(&stats(&shared, &cfg))).await {
-                eprintln!("control-loop: stats publish failed: {e}");
+                tracing::warn!("control-loop: stats publish failed: {e}");
             }
         }
         if finished {
@@ -370,6 +375,6 @@ async fn publish_batch(
         samples: std::mem::take(batch),
     };
     if let Err(e) = p.put(encode(&msg)).await {
-        eprintln!("control-loop: sample publish failed: {e}");
+        tracing::warn!("control-loop: sample publish failed: {e}");
     }
 }

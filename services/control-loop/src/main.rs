@@ -35,6 +35,8 @@ struct Cli {
     command: Option<Cmd>,
     #[command(flatten)]
     run: RunArgs,
+    #[command(flatten)]
+    log: bws_service::LogArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -110,6 +112,10 @@ struct WalkingArgs {
 
 fn main() {
     let cli = Cli::parse();
+    if let Err(e) = bws_service::init_logging(&cli.log) {
+        eprintln!("bws-control-loop: error: {e}");
+        std::process::exit(2);
+    }
     if let Err(e) = real_main(cli) {
         eprintln!("bws-control-loop: error: {e:#}");
         std::process::exit(2);
@@ -392,7 +398,7 @@ fn serve(
         }
         let grant = shared.grant.get().cloned().unwrap_or_default();
         for r in &grant.refused {
-            eprintln!("bws-control-loop: real-time request refused: {r}");
+            tracing::warn!("bws-control-loop: real-time request refused: {r}");
         }
         let ready = serde_json::json!({
             "event": "ready", "service": "control-loop", "unit": cfg.loop_.unit, "rate_hz": cfg.loop_.rate_hz,
@@ -414,8 +420,8 @@ fn serve(
             }
         };
         tokio::select! {
-            _ = int.recv() => eprintln!("bws-control-loop: SIGINT, holding and stopping"),
-            _ = term.recv() => eprintln!("bws-control-loop: SIGTERM, holding and stopping"),
+            _ = int.recv() => tracing::info!("bws-control-loop: SIGINT, holding and stopping"),
+            _ = term.recv() => tracing::info!("bws-control-loop: SIGTERM, holding and stopping"),
             _ = limit => {}
         }
         shared.stop.store(true, Release);

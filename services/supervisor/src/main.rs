@@ -44,6 +44,8 @@ struct Cli {
     /// Audit file (overrides supervisor.audit_path; "" for none).
     #[arg(long)]
     audit: Option<String>,
+    #[command(flatten)]
+    log: bws_service::LogArgs,
 }
 
 enum Msg {
@@ -141,6 +143,10 @@ fn draw_epoch() -> u64 {
 
 fn main() {
     let cli = Cli::parse();
+    if let Err(e) = bws_service::init_logging(&cli.log) {
+        eprintln!("bws-supervisor: error: {e}");
+        std::process::exit(2);
+    }
     if let Err(e) = run(cli) {
         eprintln!("bws-supervisor: error: {e:#}");
         std::process::exit(2);
@@ -208,7 +214,7 @@ impl Shell {
             force_n: sp,
         };
         if let Err(e) = self.setpoint_pub.put(encode(&msg)).await {
-            eprintln!("bws-supervisor: setpoint publish failed: {e}");
+            tracing::warn!("bws-supervisor: setpoint publish failed: {e}");
         }
     }
 
@@ -231,14 +237,14 @@ impl Shell {
             .loop_command(keys::loop_estop(&self.unit), "therapist emergency stop")
             .await
         {
-            eprintln!("bws-supervisor: emergency stop publish failed (repeating): {e}");
+            tracing::warn!("bws-supervisor: emergency stop publish failed (repeating): {e}");
         }
     }
 
     async fn record(&mut self, ev: AuditEvent) {
         self.audit.write(&ev);
         if let Err(e) = self.events_pub.put(encode(&ev)).await {
-            eprintln!("bws-supervisor: event publish failed: {e}");
+            tracing::warn!("bws-supervisor: event publish failed: {e}");
         }
     }
 
@@ -303,7 +309,7 @@ impl Shell {
                     .loop_command(keys::loop_reset(&self.unit), "therapist reset")
                     .await
                 {
-                    eprintln!("bws-supervisor: reset publish failed: {e}");
+                    tracing::warn!("bws-supervisor: reset publish failed: {e}");
                 }
             }
             Effect::Lower(rate) => {
@@ -319,7 +325,7 @@ impl Shell {
                     .express(true)
                     .await
                 {
-                    eprintln!("bws-supervisor: lower publish failed: {e}");
+                    tracing::warn!("bws-supervisor: lower publish failed: {e}");
                 }
             }
             Effect::Controller(req) => {
@@ -450,7 +456,7 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
                     busy_reply()
                 };
                 if let Err(e) = q.reply(key, bytes).await {
-                    eprintln!("bws-supervisor: reply failed: {e}");
+                    tracing::warn!("bws-supervisor: reply failed: {e}");
                 }
             });
         })
@@ -605,7 +611,7 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
                 to: tr.to,
             };
             if tr.fault {
-                eprintln!("bws-supervisor: FAULT: {}", tr.why);
+                tracing::warn!("bws-supervisor: FAULT: {}", tr.why);
             }
             shell.record(ev).await;
             changed = true;
@@ -619,7 +625,7 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
                 seq: hb_seq,
             };
             if let Err(e) = heartbeat_pub.put(encode(&hb)).await {
-                eprintln!("bws-supervisor: heartbeat publish failed: {e}");
+                tracing::warn!("bws-supervisor: heartbeat publish failed: {e}");
             }
         }
         if changed
@@ -629,14 +635,14 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
             last_state = sup.state();
             last_status = Instant::now();
             if let Err(e) = status_pub.put(encode(&sup.status())).await {
-                eprintln!("bws-supervisor: status publish failed: {e}");
+                tracing::warn!("bws-supervisor: status publish failed: {e}");
             }
         }
     }
     if !shell.pending_estops.is_empty() {
         shell.answer_estops(&sup, false, last_flags).await;
     }
-    eprintln!(
+    tracing::info!(
         "bws-supervisor: stopping; the control loop holds the last setpoint ({:.1} N)",
         sup.setpoint_n()
     );

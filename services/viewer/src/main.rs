@@ -27,6 +27,8 @@ struct Cli {
     config: Option<PathBuf>,
     #[command(flatten)]
     common: bws_bus::CommonArgs,
+    #[command(flatten)]
+    log: bws_service::LogArgs,
     /// Write the recording to this file (default: <recordings dir>/<unit>-<UTC time>.rrd).
     #[arg(long)]
     save: Option<PathBuf>,
@@ -129,6 +131,10 @@ struct Counters {
 
 fn main() {
     let cli = Cli::parse();
+    if let Err(e) = bws_service::init_logging(&cli.log) {
+        eprintln!("bws-viewer: error: {e}");
+        std::process::exit(2);
+    }
     if let Err(e) = run(cli) {
         eprintln!("bws-viewer: error: {e:#}");
         std::process::exit(2);
@@ -222,7 +228,7 @@ async fn serve(
             match batch_rx.recv_timeout(std::time::Duration::from_millis(50)) {
                 Ok(raw) => match decode::<SampleBatch>(&raw) {
                     Ok(b) => log_batch(&r, &c, &b),
-                    Err(e) => eprintln!("bws-viewer: ignored batch: {e}"),
+                    Err(e) => tracing::warn!("bws-viewer: ignored batch: {e}"),
                 },
                 Err(RecvTimeoutError::Timeout) if d.load(std::sync::atomic::Ordering::Acquire) => {
                     break
@@ -315,19 +321,21 @@ async fn serve(
     drop((_samples, _stats, _status, _events));
     done.store(true, std::sync::atomic::Ordering::Release);
     if worker.join().is_err() {
-        eprintln!("bws-viewer: the logging thread panicked");
+        tracing::warn!("bws-viewer: the logging thread panicked");
     }
     let overflowed = overflow.load(std::sync::atomic::Ordering::Relaxed);
     if overflowed > 0 {
-        eprintln!("bws-viewer: {overflowed} batches dropped: the logging queue ({BATCH_QUEUE} batches) was full");
+        tracing::warn!("bws-viewer: {overflowed} batches dropped: the logging queue ({BATCH_QUEUE} batches) was full");
     }
     // A copy, so that no lock is held across the awaits below.
     let c = counters.lock().map_err(|_| anyhow!("poisoned"))?.clone();
     rec.flush_blocking()
         .map_err(|e| anyhow!("flushing the recording: {e}"))?;
-    eprintln!(
+    tracing::info!(
         "bws-viewer: recorded {} samples in {} batches, {} missing from the sequence",
-        c.samples, c.batches, c.missing
+        c.samples,
+        c.batches,
+        c.missing
     );
     println!(
         "{}",
@@ -406,10 +414,10 @@ fn send_series(
     match rerun::Scalars::new(values).columns_of_unit_batches() {
         Ok(cols) => {
             if let Err(e) = rec.send_columns(path, times, cols) {
-                eprintln!("bws-viewer: {path}: {e}");
+                tracing::info!("bws-viewer: {path}: {e}");
             }
         }
-        Err(e) => eprintln!("bws-viewer: {path}: {e}"),
+        Err(e) => tracing::info!("bws-viewer: {path}: {e}"),
     }
 }
 
