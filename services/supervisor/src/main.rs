@@ -400,17 +400,28 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
     let (estop_tx, mut estop_rx) = mpsc::channel::<Msg>(64);
     let (tel_tx, mut tel_rx) = mpsc::channel::<Telemetry>(4096);
 
-    let t = tel_tx.clone();
+    // A full telemetry queue (the actor stalled for 40 s of batches) drops and says so: the
+    // monitors then see a silent loop and fault, which is the safe reading.
+    let lost = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let queue = |t: &mpsc::Sender<Telemetry>, lost: &std::sync::atomic::AtomicU64, m| {
+        if t.try_send(m).is_err() {
+            let n = lost.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            if n == 1 || n % 1000 == 0 {
+                tracing::warn!("bws-supervisor: telemetry queue full: {n} messages dropped");
+            }
+        }
+    };
+    let (t, l) = (tel_tx.clone(), lost.clone());
     let _samples = bws_bus::subscribe(&session, keys::samples(&unit), move |m| {
         if let Ok(b) = m {
-            let _ = t.try_send(Telemetry::Batch(b));
+            queue(&t, &l, Telemetry::Batch(b));
         }
     })
     .await?;
-    let t = tel_tx.clone();
+    let (t, l) = (tel_tx.clone(), lost.clone());
     let _stats = bws_bus::subscribe(&session, keys::stats(&unit), move |m| {
         if let Ok(st) = m {
-            let _ = t.try_send(Telemetry::Stats(Box::new(st)));
+            queue(&t, &l, Telemetry::Stats(Box::new(st)));
         }
     })
     .await?;
