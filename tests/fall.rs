@@ -5,7 +5,7 @@
 //! height. Figures are the simulation's truth carried in the samples (`true_force_n`,
 //! `harness_m`).
 
-use bws_messages::{encode, flags, keys, LoopState, PatientCommand, Sample, SessionState};
+use bws_messages::{flags, LoopState, Sample, SessionState};
 use bws_system_tests::system::{system, System};
 use bws_system_tests::{free_port, read_back, Service, TempDir};
 use serde_json::json;
@@ -14,18 +14,6 @@ use std::time::Duration;
 /// 30 % of the default 75 kg patient's weight, N.
 const SUPPORT_N: f64 = 220.0;
 const WEIGHT_N: f64 = 75.0 * 9.806_65;
-
-async fn patient(sys: &System, mode: &str) {
-    let m = PatientCommand {
-        version: 1,
-        mode: mode.into(),
-        duration_s: 0.0,
-    };
-    sys.session
-        .put(keys::patient(&sys.unit), encode(&m))
-        .await
-        .expect("put patient");
-}
 
 fn cmd(command: &str) -> serde_json::Value {
     json!({"version": 1, "client": "fall-test", "command": command})
@@ -71,7 +59,7 @@ async fn supported(sys: &System) -> (usize, f64) {
 
 /// Makes the patient fall and waits for the loop's arrest and the supervisor's state.
 async fn fall(sys: &System, from: usize, z0: f64) -> usize {
-    patient(sys, "fall").await;
+    sys.patient("fall").await;
     let k = wait_sample(sys, from, "FALL flag", 20, |x| x.flags & flags::FALL != 0).await;
     wait_state(sys, SessionState::FallArrested, 20).await;
     // Let the catch settle, then read the figures off the true height and force.
@@ -112,6 +100,23 @@ async fn fall(sys: &System, from: usize, z0: f64) -> usize {
     k
 }
 
+/// Lowers the caught patient at 10 cm/s until the loop holds again (cable force below
+/// `fall.lowered_force_n`); returns the sample index of the command, and the indices (from
+/// it) where lowering began and where it ended.
+async fn lower(sys: &System, secs: u64) -> (usize, usize, usize) {
+    let at = sys.sample_count();
+    let r = sys
+        .cmd(json!({"version": 1, "client": "fall-test", "command": "lower", "rate_m_per_s": 0.1}))
+        .await;
+    assert!(r.accepted, "{r:?}");
+    let k = wait_sample(sys, at, "lowering", 10, |x| x.state == LoopState::Lowering).await;
+    let done = wait_sample(sys, at + k, "lowered", secs, |x| {
+        x.state == LoopState::Arrested
+    })
+    .await;
+    (at, k, done)
+}
+
 /// A viewer recording the unit to `rrd`.
 fn viewer(sys: &System, rrd: &std::path::Path) -> Service {
     let args = vec![
@@ -146,17 +151,8 @@ async fn a_fall_is_caught_held_lowered_to_the_floor_and_recorded() {
         .cmd(json!({"version": 1, "client": "fall-test", "command": "lower", "rate_m_per_s": 0.5}))
         .await;
     assert_eq!(r.reason.as_deref(), Some("limit_exceeded"), "{r:?}");
-    let at = sys.sample_count();
-    let r = sys
-        .cmd(json!({"version": 1, "client": "fall-test", "command": "lower", "rate_m_per_s": 0.1}))
-        .await;
-    assert!(r.accepted, "{r:?}");
-    let k = wait_sample(&sys, at, "lowering", 10, |x| x.state == LoopState::Lowering).await;
     // On the floor: the winch holds again once the cable force is below fall.lowered_force_n.
-    let done = wait_sample(&sys, at + k, "on the floor", 60, |x| {
-        x.state == LoopState::Arrested
-    })
-    .await;
+    let (at, k, done) = lower(&sys, 60).await;
     let s = sys.samples_since(at);
     let lowering = &s[k..k + done + 1];
     let peak = lowering
@@ -215,20 +211,11 @@ async fn a_patient_who_stands_again_is_unloaded_and_resumed() {
     let (from, z0) = supported(&sys).await;
     fall(&sys, from, z0).await;
     // The legs come back and the patient rises against the held cable.
-    patient(&sys, "stand").await;
+    sys.patient("stand").await;
     let t = sys.sample_count();
     sys.wait_samples(t, 4000).await;
     // Still held at the end of the sensor's range: lower a little until they stand unloaded.
-    let at = sys.sample_count();
-    let r = sys
-        .cmd(json!({"version": 1, "client": "fall-test", "command": "lower", "rate_m_per_s": 0.1}))
-        .await;
-    assert!(r.accepted, "{r:?}");
-    let k = wait_sample(&sys, at, "lowering", 10, |x| x.state == LoopState::Lowering).await;
-    wait_sample(&sys, at + k, "unloaded", 30, |x| {
-        x.state == LoopState::Arrested
-    })
-    .await;
+    lower(&sys, 30).await;
     let at = sys.sample_count();
     let r = sys.cmd(cmd("resume")).await;
     assert!(r.accepted, "{r:?}");

@@ -276,15 +276,7 @@ async fn sitting_down_and_standing_up_is_neither_a_fault_nor_a_fall() {
     sys.support(100.0).await;
     let from = sys.sample_count();
     for mode in ["sit", "stand"] {
-        let m = bws_messages::PatientCommand {
-            version: 1,
-            mode: mode.into(),
-            duration_s: 0.0,
-        };
-        sys.session
-            .put(keys::patient(&sys.unit), encode(&m))
-            .await
-            .expect("put");
+        sys.patient(mode).await;
         let t = sys.sample_count();
         sys.wait_samples(t, 4000).await;
     }

@@ -290,6 +290,19 @@ impl System {
             .unwrap_or(0.0)
     }
 
+    /// Tells the simulated patient what to do (`sim/patient`: walking, fall, sit, stand ...).
+    pub async fn patient(&self, mode: &str) {
+        let m = bws_messages::PatientCommand {
+            version: 1,
+            mode: mode.into(),
+            duration_s: 0.0,
+        };
+        self.session
+            .put(keys::patient(&self.unit), bws_messages::encode(&m))
+            .await
+            .expect("put patient");
+    }
+
     /// See the tests.
     pub async fn support(&self, force_n: f64) {
         let r = self
