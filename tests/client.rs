@@ -7,28 +7,14 @@ use bws_system_tests::system::{system, System};
 use bws_system_tests::{bws_in, unique_unit, Run, TempDir, TestConfig};
 use std::time::{Duration, Instant};
 
-/// `bws ctl` arguments that reach the rig's services as `client`.
-fn ctl_args(sys: &System, client: &str, args: &[&str]) -> Vec<String> {
-    let mut all: Vec<String> = vec!["ctl".into(), "--unit".into(), sys.unit.clone()];
-    for e in &sys.endpoints {
-        all.extend(["--connect".into(), e.clone()]);
-    }
-    all.extend(["--client".into(), client.into()]);
-    all.extend(args.iter().map(|s| s.to_string()));
-    all
-}
-
 fn run_bws(all: &[String]) -> Run {
     let refs: Vec<&str> = all.iter().map(String::as_str).collect();
     bws_in(&std::env::temp_dir(), &refs, Duration::from_secs(30))
 }
 
-/// `bws ctl` against the rig's services, off the async runtime.
+/// `bws ctl` against the rig's services.
 async fn ctl_async(sys: &System, client: &str, args: &[&str]) -> Run {
-    let all = ctl_args(sys, client, args);
-    tokio::task::spawn_blocking(move || run_bws(&all))
-        .await
-        .expect("ctl")
+    sys.ctl(client, args).await
 }
 
 #[test]
@@ -170,7 +156,7 @@ async fn ctl_runs_a_session_and_prints_every_reply() {
 async fn two_clients_at_once_are_both_answered_and_audited() {
     let sys = system().await;
     let run = |who: &'static str, n: usize| {
-        let base = ctl_args(&sys, who, &["set"]);
+        let base = sys.ctl_args(who, &["set"]);
         std::thread::spawn(move || {
             (0..n)
                 .map(|k| {

@@ -290,6 +290,28 @@ impl System {
             .unwrap_or(0.0)
     }
 
+    /// The `bws` arguments of `bws ctl <args>` against this rig's services as `client`.
+    pub fn ctl_args(&self, client: &str, args: &[&str]) -> Vec<String> {
+        let mut all: Vec<String> = vec!["ctl".into(), "--unit".into(), self.unit.clone()];
+        for e in &self.endpoints {
+            all.extend(["--connect".into(), e.clone()]);
+        }
+        all.extend(["--client".into(), client.into()]);
+        all.extend(args.iter().map(|s| s.to_string()));
+        all
+    }
+
+    /// `bws ctl <args>` against this rig's services as `client` (off the async runtime).
+    pub async fn ctl(&self, client: &str, args: &[&str]) -> crate::Run {
+        let all = self.ctl_args(client, args);
+        tokio::task::spawn_blocking(move || {
+            let refs: Vec<&str> = all.iter().map(String::as_str).collect();
+            crate::bws_in(&std::env::temp_dir(), &refs, Duration::from_secs(30))
+        })
+        .await
+        .expect("ctl")
+    }
+
     /// Tells the simulated patient what to do (`sim/patient`: walking, fall, sit, stand ...).
     pub async fn patient(&self, mode: &str) {
         let m = bws_messages::PatientCommand {
