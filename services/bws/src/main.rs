@@ -14,7 +14,8 @@
 //! arguments or configuration), 3 no supervisor answered (`ctl`).
 
 mod args;
-mod client;
+// The therapist client, shared with anyone who builds one (`bws-client`).
+use bws_client as client;
 mod ctl;
 mod demo;
 mod design;

@@ -1,8 +1,32 @@
-//! The therapist client: one Zenoh session that sends JSON commands to the supervisor's
-//! queryable (`bws/<unit>/supervisor/command`) and decodes its replies, plus the parsing of the
+//! # bws-client: the therapist client
+//!
+//! One Zenoh session that sends typed commands ([`bws_messages::command::Command`]) to the
+//! supervisor's queryable (`bws/<unit>/supervisor/command`) and decodes its replies: every
+//! command goes out with the client's name and a fresh `request_id`, and is sent again with the
+//! same id when its reply is lost, so the supervisor executes it at most once. Subscriptions to
+//! the status and the loop's telemetry decode their payloads. Also the parsing of the
 //! quantities people type (`250N`, `30%`, `50N/s`, `75kg`) and the one-line rendering of a
-//! status. `bws ctl` and `bws demo` are built on it; any Zenoh client in any language can do
-//! the same (README: "Therapist commands").
+//! status. `bws ctl`, `bws demo` and the launcher are built on it; any Zenoh client in any
+//! language can do the same (README: "Therapist commands").
+//!
+//! ```no_run
+//! # async fn run() -> Result<(), bws_client::ClientError> {
+//! use bws_messages::command::Command;
+//! let cfg = bws_config::default_config().expect("defaults");
+//! let client = bws_client::Client::connect(
+//!     &cfg.zenoh.client(),
+//!     "bws1",
+//!     "ward-3-tablet",
+//!     std::time::Duration::from_secs(3),
+//! )
+//! .await?;
+//! let reply = client
+//!     .send(Command::SetSupport { force_n: None, percent_bw: Some(30.0) })
+//!     .await?;
+//! println!("{}: {}", if reply.accepted { "accepted" } else { "rejected" }, reply.message);
+//! println!("{}", bws_client::status_line(&reply.status));
+//! # Ok(()) }
+//! ```
 
 use bws_messages::command::{Command, Request};
 use bws_messages::{decode, keys, CommandReply, Status};
@@ -10,9 +34,14 @@ use bws_messages::{decode, keys, CommandReply, Status};
 use std::time::{Duration, Instant};
 
 /// Why a command got no answer.
-#[derive(Debug)]
+#[derive(Debug, thiserror::Error)]
 pub enum ClientError {
     /// No supervisor answered within the timeout.
+    #[error(
+        "no supervisor answered on {key} within {:.1} s (looked at {}): is bws-supervisor running for this unit and reachable?",
+        waited.as_secs_f64(),
+        if endpoints.is_empty() { "no endpoints".to_string() } else { endpoints.join(", ") }
+    )]
     Unreachable {
         /// The key queried.
         key: String,
@@ -22,35 +51,12 @@ pub enum ClientError {
         endpoints: Vec<String>,
     },
     /// The answer was not a reply of this protocol.
+    #[error("the supervisor's reply is not understood: {0}")]
     BadReply(String),
     /// The session could not be opened or a query not sent.
+    #[error("{0}")]
     Bus(String),
 }
-
-impl std::fmt::Display for ClientError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            ClientError::Unreachable {
-                key,
-                waited,
-                endpoints,
-            } => write!(
-                f,
-                "no supervisor answered on {key} within {:.1} s (looked at {}): is bws-supervisor running for this unit and reachable?",
-                waited.as_secs_f64(),
-                if endpoints.is_empty() {
-                    "no endpoints".to_string()
-                } else {
-                    endpoints.join(", ")
-                }
-            ),
-            ClientError::BadReply(m) => write!(f, "the supervisor's reply is not understood: {m}"),
-            ClientError::Bus(m) => write!(f, "{m}"),
-        }
-    }
-}
-
-impl std::error::Error for ClientError {}
 
 /// A connected therapist client.
 pub struct Client {
