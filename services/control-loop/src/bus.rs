@@ -19,34 +19,6 @@ use std::sync::atomic::Ordering::*;
 use std::sync::Arc;
 use std::time::Duration;
 
-/// Builds the real-time controller the configuration asks for, at the loop's rate.
-pub fn build_controller(
-    cfg: &Config,
-    kind: bws_config::ControllerKind,
-    twodof: &bws_config::TwoDofConfig,
-    pid: &bws_control::PidParams,
-) -> Result<bws_control::DiscreteController> {
-    let plant = cfg.plant.plant()?;
-    let ctl = bws_config::build_controller(kind, twodof, pid, &plant)?;
-    let lim = cfg.controller.u_max_v.min(cfg.limits.max_command_v);
-    let d = ctl.discretize(cfg.loop_.dt_s(), cfg.controller.discretization)?;
-    let a = bws_control::analysis::analyze_discrete_poles(
-        &plant,
-        &d,
-        cfg.controller.computation_delay,
-    )?;
-    if let Some(p) = a
-        .iter()
-        .find(|&&p| !bws_control::tf::delta_is_stable(p, cfg.loop_.dt_s()))
-    {
-        return Err(anyhow!(
-            "the sampled loop at {} Hz would be unstable (pole at delta = {p})",
-            cfg.loop_.rate_hz
-        ));
-    }
-    Ok(d.realize(-lim, lim)?)
-}
-
 /// Maps the request to validated parameters and a controller.
 fn controller_from_request(
     cfg: &Config,
@@ -74,7 +46,7 @@ fn controller_from_request(
         p.tracking_time_s,
     )
     .map_err(|e| anyhow!("{e}"))?;
-    let c = build_controller(cfg, kind, &twodof, &pid)?;
+    let c = crate::build::controller(cfg, kind, &twodof, &pid)?;
     Ok((
         c,
         if kind == bws_config::ControllerKind::Pid {

@@ -10,13 +10,10 @@
 //! detectors do); a stumble; sitting down and standing up; long walks at given gaits, where
 //! any `FALL` is a false arrest.
 
-use crate::engine::{ControllerKind, EngineConfig, LoopEngine};
 use crate::patient::PatientEvent;
-use crate::sim_sea::{SimInputs, SimulatedSea};
 use anyhow::Result;
 use bws_config::Config;
 use bws_messages::{flags, LoopState, Setpoint, PROTOCOL_VERSION};
-use std::sync::Arc;
 
 /// Time of the ramp to the support, s.
 pub const RAMP_S: f64 = 3.0;
@@ -78,20 +75,7 @@ pub struct Scenario {
 /// Runs a scenario on `cfg` (its `[fall]` decides whether the arrest is on).
 pub fn run(cfg: &Config, sc: &Scenario) -> Result<FallFigures> {
     let dt = cfg.loop_.dt_s();
-    let ctl = crate::bus::build_controller(
-        cfg,
-        cfg.controller.kind,
-        &cfg.controller.twodof,
-        &cfg.controller.pid,
-    )?;
-    let inputs = Arc::new(SimInputs::default());
-    let sea = SimulatedSea::from_config(cfg, inputs.clone())?;
-    let mut e = LoopEngine::new(
-        sea,
-        ctl,
-        ControllerKind::from(cfg.controller.kind),
-        EngineConfig::from_config(cfg)?,
-    );
+    let (mut e, inputs) = crate::build::simulated(cfg, cfg.controller.kind)?;
     const EPOCH: u64 = 1;
     let weight = cfg.patient.weight_n();
     let target = sc.support_fraction * weight;

@@ -7,6 +7,7 @@
 //! the hard limits; [`timing`] the lock-free statistics; [`rt`] the Linux real-time calls;
 //! [`walking`] the offline walking-disturbance report.
 
+pub mod build;
 pub mod bus;
 pub mod engine;
 pub mod fall;

@@ -10,9 +10,7 @@
 
 use anyhow::{anyhow, bail, Context, Result};
 use bws_config::Config;
-use bws_control_loop::engine::{ControllerKind, EngineConfig, LoopEngine};
 use bws_control_loop::runner::{self, RtRequest, Shared};
-use bws_control_loop::sim_sea::{SimInputs, SimulatedSea};
 use bws_control_loop::{bus, fall, rt, walking};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::io::Write;
@@ -352,19 +350,10 @@ fn serve(
     } else {
         None
     };
-    let ctl = bus::build_controller(
-        &cfg,
-        cfg.controller.kind,
-        &cfg.controller.twodof,
-        &cfg.controller.pid,
-    )
-    .context("designing the controller")?;
-    let switch = Arc::new(SimInputs::default());
+    let (engine, switch) = bws_control_loop::build::simulated(&cfg, cfg.controller.kind)
+        .context("designing the controller")?;
     switch.set(cfg.patient.mode);
-    let sea = SimulatedSea::from_config(&cfg, switch.clone())?;
-    let ecfg = EngineConfig::from_config(&cfg)?;
-    let kind = ControllerKind::from(cfg.controller.kind);
-    let engine = LoopEngine::new(sea, ctl, kind, ecfg);
+    let engine_kind = engine.kind();
     let shared = Arc::new(Shared::new(cfg.loop_.queue_capacity));
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -402,7 +391,7 @@ fn serve(
         }
         let ready = serde_json::json!({
             "event": "ready", "service": "control-loop", "unit": cfg.loop_.unit, "rate_hz": cfg.loop_.rate_hz,
-            "listen": zenoh.listen, "controller": kind.name(), "rt": grant, "pid": std::process::id(), "state": runner::state_from_u8(shared.state.load(Acquire)),
+            "listen": zenoh.listen, "controller": engine_kind.name(), "rt": grant, "pid": std::process::id(), "state": runner::state_from_u8(shared.state.load(Acquire)),
         });
         // Signal handlers before the ready line: a SIGTERM right after it still holds the
         // cable and publishes the final sample.

@@ -3,12 +3,9 @@
 //! force, standing, and walking; the force error over the walking phase is reported as a
 //! percentage of the setpoint, for the 2-DOF controller and the PID.
 
-use crate::engine::{ControllerKind, EngineConfig, LoopEngine};
-use crate::sim_sea::{SimInputs, SimulatedSea};
 use anyhow::Result;
 use bws_config::{Config, PatientMode};
 use bws_messages::{Setpoint, PROTOCOL_VERSION};
-use std::sync::Arc;
 
 /// Figures of one controller.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -37,11 +34,7 @@ pub fn run(
     walk_s: f64,
 ) -> Result<WalkingFigures> {
     let dt = cfg.loop_.dt_s();
-    let ctl = crate::bus::build_controller(cfg, kind, &cfg.controller.twodof, &cfg.controller.pid)?;
-    let switch = Arc::new(SimInputs::default());
-    let sea = SimulatedSea::from_config(cfg, switch.clone())?;
-    let ecfg = EngineConfig::from_config(cfg)?;
-    let mut e = LoopEngine::new(sea, ctl, ControllerKind::from(kind), ecfg);
+    let (mut e, switch) = crate::build::simulated(cfg, kind)?;
     // The offline supervisor: one epoch, a heartbeat every period.
     const EPOCH: u64 = 1;
     let target = support_fraction * cfg.patient.weight_n();

@@ -1,0 +1,56 @@
+//! One place that builds the loop from a configuration: the discrete controller (designed,
+//! discretized at the loop's rate, checked for sampled-loop stability, realized within the
+//! command limit) and the engine on the simulated SEA. The service, its controller swaps and
+//! the offline reports (walking, falls) all build theirs here.
+
+use crate::engine::{ControllerKind, EngineConfig, LoopEngine};
+use crate::sim_sea::{SimInputs, SimulatedSea};
+use anyhow::{anyhow, Result};
+use bws_config::Config;
+use std::sync::Arc;
+
+/// Builds the real-time controller the configuration asks for, at the loop's rate.
+pub fn controller(
+    cfg: &Config,
+    kind: bws_config::ControllerKind,
+    twodof: &bws_config::TwoDofConfig,
+    pid: &bws_control::PidParams,
+) -> Result<bws_control::DiscreteController> {
+    let plant = cfg.plant.plant()?;
+    let ctl = bws_config::build_controller(kind, twodof, pid, &plant)?;
+    let lim = cfg.controller.u_max_v.min(cfg.limits.max_command_v);
+    let d = ctl.discretize(cfg.loop_.dt_s(), cfg.controller.discretization)?;
+    let a = bws_control::analysis::analyze_discrete_poles(
+        &plant,
+        &d,
+        cfg.controller.computation_delay,
+    )?;
+    if let Some(p) = a
+        .iter()
+        .find(|&&p| !bws_control::tf::delta_is_stable(p, cfg.loop_.dt_s()))
+    {
+        return Err(anyhow!(
+            "the sampled loop at {} Hz would be unstable (pole at delta = {p})",
+            cfg.loop_.rate_hz
+        ));
+    }
+    Ok(d.realize(-lim, lim)?)
+}
+
+/// The engine running the configured controller (`kind`) on the simulated SEA of `cfg`, and
+/// the inputs (patient events, faults) the simulation takes.
+pub fn simulated(
+    cfg: &Config,
+    kind: bws_config::ControllerKind,
+) -> Result<(LoopEngine<SimulatedSea>, Arc<SimInputs>)> {
+    let ctl = controller(cfg, kind, &cfg.controller.twodof, &cfg.controller.pid)?;
+    let inputs = Arc::new(SimInputs::default());
+    let sea = SimulatedSea::from_config(cfg, inputs.clone())?;
+    let engine = LoopEngine::new(
+        sea,
+        ctl,
+        ControllerKind::from(kind),
+        EngineConfig::from_config(cfg)?,
+    );
+    Ok((engine, inputs))
+}
