@@ -15,7 +15,7 @@ use bws_messages::SessionState;
 use clap::Args;
 use serde_json::Value;
 use std::collections::VecDeque;
-use std::io::{BufRead, Write};
+use std::io::BufRead;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::{mpsc, Arc, Mutex};
@@ -403,13 +403,14 @@ pub async fn bring_up(
     let zc = cfg.zenoh.client();
     let z = &cfg.zenoh;
     let recording = stack.recording().unwrap_or_else(|| "(none)".into());
-    println!(
-        "{}",
-        serde_json::json!({"event": "ready", "service": "bws-up", "unit": unit,
-            "recording": recording, "mode": z.mode, "connect": zc.connect,
-            "pids": stack.procs.iter().map(|p| (p.name.to_string(), p.ready["pid"].clone())).collect::<serde_json::Map<_, _>>()})
-    );
-    let _ = std::io::stdout().flush();
+    bws_service::announce(&bws_messages::ServiceLine::new(
+        bws_messages::Lifecycle::Ready,
+        "bws-up",
+        Some(&unit),
+        serde_json::json!({"recording": recording, "mode": z.mode, "connect": zc.connect,
+            "pids": stack.procs.iter().map(|p| (p.name.to_string(), p.ready["pid"].clone()))
+                .collect::<serde_json::Map<_, _>>()}),
+    ));
     eprintln!("bws up: unit {unit}, simulated SEA, all services ready");
     if z.mode == "client" {
         let sec = &z.security;

@@ -6,7 +6,6 @@
 
 use anyhow::{anyhow, bail, Result};
 use clap::Args;
-use std::io::Write;
 
 /// `bws router` options.
 #[derive(Debug, Clone, Args)]
@@ -43,12 +42,12 @@ pub async fn run(cfg: bws_config::Config, a: &RouterArgs) -> Result<i32> {
     // Signal handlers first: a SIGTERM right after the ready line must still stop cleanly.
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
-    println!(
-        "{}",
-        serde_json::json!({"event": "ready", "service": "router", "listen": listen,
-            "tls": sec.tls, "auth": sec.auth, "acl": acl, "pid": std::process::id()})
-    );
-    let _ = std::io::stdout().flush();
+    bws_service::announce(&bws_messages::ServiceLine::new(
+        bws_messages::Lifecycle::Ready,
+        "router",
+        None,
+        serde_json::json!({"listen": listen, "tls": sec.tls, "auth": sec.auth, "acl": acl}),
+    ));
     tracing::info!(
         "bws router: listening on {} · TLS {} · logins {} · access control {}",
         listen.join(", "),

@@ -379,8 +379,17 @@ fn serve(
             cpu_dma_latency_us: dma.as_ref().map(|(_, us)| *us),
             refused: dma_refused,
         };
-        let server = tokio::spawn(bus::serve(session.clone(), cfg.clone(), shared.clone(), switch, done_rx, ready_tx));
-        ready_rx.await.map_err(|_| anyhow!("the Zenoh side failed before it was ready"))?;
+        let server = tokio::spawn(bus::serve(
+            session.clone(),
+            cfg.clone(),
+            shared.clone(),
+            switch,
+            done_rx,
+            ready_tx,
+        ));
+        ready_rx
+            .await
+            .map_err(|_| anyhow!("the Zenoh side failed before it was ready"))?;
         let handle = runner::spawn(engine, shared.clone(), cfg.loop_.rate_hz, req)?;
         while !shared.running.load(Acquire) {
             tokio::time::sleep(Duration::from_millis(1)).await;
@@ -389,15 +398,21 @@ fn serve(
         for r in &grant.refused {
             tracing::warn!("bws-control-loop: real-time request refused: {r}");
         }
-        let ready = serde_json::json!({
-            "event": "ready", "service": "control-loop", "unit": cfg.loop_.unit, "rate_hz": cfg.loop_.rate_hz,
-            "listen": zenoh.listen, "controller": engine_kind.name(), "rt": grant, "pid": std::process::id(), "state": runner::state_from_u8(shared.state.load(Acquire)),
-        });
+        let ready = bws_messages::ServiceLine::new(
+            bws_messages::Lifecycle::Ready,
+            "control-loop",
+            Some(&cfg.loop_.unit),
+            serde_json::json!({
+                "rate_hz": cfg.loop_.rate_hz, "listen": zenoh.listen,
+                "controller": engine_kind.name(), "rt": grant,
+                "state": runner::state_from_u8(shared.state.load(Acquire)),
+            }),
+        );
         // Signal handlers before the ready line: a SIGTERM right after it still holds the
         // cable and publishes the final sample.
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
         let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
-        println!("{ready}");
+        bws_service::announce(&ready);
         let _ = std::io::stdout().flush();
         if let Some(p) = probe {
             let _ = p.send(shared.clone());
@@ -414,7 +429,9 @@ fn serve(
             _ = limit => {}
         }
         shared.stop.store(true, Release);
-        tokio::task::spawn_blocking(move || handle.join()).await?.map_err(|_| anyhow!("the real-time thread panicked"))?;
+        tokio::task::spawn_blocking(move || handle.join())
+            .await?
+            .map_err(|_| anyhow!("the real-time thread panicked"))?;
         drop(dma);
         let _ = done_tx.send(());
         server.await??;

@@ -24,7 +24,6 @@ use bws_supervisor::api::{self, Command, Rejection};
 use bws_supervisor::audit::AuditLog;
 use bws_supervisor::machine::{Effect, Supervisor};
 use clap::Parser;
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tokio::sync::{mpsc, oneshot};
@@ -530,12 +529,12 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
     let mut estop_repeat = tokio::time::interval(ESTOP_REPEAT);
     estop_repeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
 
-    println!(
-        "{}",
-        serde_json::json!({"event": "ready", "service": "supervisor", "unit": unit, "listen": z.listen, "pid": std::process::id(),
-            "audit": scfg.audit_path, "epoch": epoch})
-    );
-    let _ = std::io::stdout().flush();
+    bws_service::announce(&bws_messages::ServiceLine::new(
+        bws_messages::Lifecycle::Ready,
+        "supervisor",
+        Some(&unit),
+        serde_json::json!({"listen": z.listen, "audit": scfg.audit_path, "epoch": epoch}),
+    ));
 
     let mut last_state = sup.state();
     let mut last_flags: Option<u32> = None;

@@ -10,7 +10,6 @@
 use anyhow::{anyhow, bail, Context, Result};
 use bws_messages::{decode, keys, AuditEvent, LoopStats, SampleBatch, Status};
 use clap::Parser;
-use std::io::Write;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -308,11 +307,12 @@ async fn serve(
     // Signal handlers first: a SIGTERM right after the ready line must still stop cleanly.
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
-    println!(
-        "{}",
-        serde_json::json!({"event": "ready", "service": "viewer", "unit": unit, "recording": path, "pid": std::process::id()})
-    );
-    let _ = std::io::stdout().flush();
+    bws_service::announce(&bws_messages::ServiceLine::new(
+        bws_messages::Lifecycle::Ready,
+        "viewer",
+        Some(&unit),
+        serde_json::json!({"recording": path}),
+    ));
     tokio::select! {
         _ = int.recv() => {}
         _ = term.recv() => {}
@@ -337,13 +337,13 @@ async fn serve(
         c.batches,
         c.missing
     );
-    println!(
-        "{}",
-        serde_json::json!({"event": "stopped", "service": "viewer", "unit": unit, "recording": path,
-            "samples": c.samples, "batches": c.batches, "missing": c.missing,
-            "batches_overflowed": overflowed})
-    );
-    let _ = std::io::stdout().flush();
+    bws_service::announce(&bws_messages::ServiceLine::new(
+        bws_messages::Lifecycle::Stopped,
+        "viewer",
+        Some(&unit),
+        serde_json::json!({"recording": path, "samples": c.samples, "batches": c.batches,
+            "missing": c.missing, "batches_overflowed": overflowed}),
+    ));
     session.close().await.map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }

@@ -576,6 +576,59 @@ pub fn encode<T: Serialize>(v: &T) -> Vec<u8> {
     serde_json::to_vec(v).unwrap_or_default()
 }
 
+/// What a lifecycle line says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Lifecycle {
+    /// The service is up: its subscriptions and signal handlers are in place.
+    Ready,
+    /// The service has stopped cleanly (its closing report).
+    Stopped,
+}
+
+/// The one JSON line a service prints on stdout when it is up (`ready`, which launchers and
+/// tests wait for) and, for some, when it stops (`stopped`, with a closing report): the event,
+/// the service, its unit and process id, and what is particular to it (`details`, flattened:
+/// the control loop's `rate_hz`, `rt` grant and `state`, the supervisor's `epoch`, the
+/// viewer's `recording` ...).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ServiceLine {
+    /// Ready or stopped.
+    pub event: Lifecycle,
+    /// `control-loop`, `supervisor`, `viewer`, `router`, `bws-up`.
+    pub service: String,
+    /// The unit served, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unit: Option<String>,
+    /// The process id.
+    pub pid: u32,
+    /// The rest of the line.
+    #[serde(flatten)]
+    pub details: serde_json::Map<String, serde_json::Value>,
+}
+
+impl ServiceLine {
+    /// A line of this process for `service`; `details` must be a JSON object (anything else is
+    /// left out).
+    pub fn new(
+        event: Lifecycle,
+        service: &str,
+        unit: Option<&str>,
+        details: serde_json::Value,
+    ) -> Self {
+        ServiceLine {
+            event,
+            service: service.to_string(),
+            unit: unit.map(str::to_string),
+            pid: std::process::id(),
+            details: match details {
+                serde_json::Value::Object(m) => m,
+                _ => serde_json::Map::new(),
+            },
+        }
+    }
+}
+
 /// Payloads with a protocol version.
 pub trait Versioned {
     /// The payload's version field.

@@ -90,9 +90,38 @@ pub fn init_logging(args: &LogArgs) -> Result<(), LogError> {
     Ok(())
 }
 
+/// Prints a lifecycle line ([`bws_messages::ServiceLine`]) on stdout and flushes it: the
+/// `ready` line that launchers and tests wait for (install signal handlers before it), or the
+/// `stopped` report.
+pub fn announce(line: &bws_messages::ServiceLine) {
+    use std::io::Write;
+    let text = serde_json::to_string(line).unwrap_or_default();
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{text}");
+    let _ = out.flush();
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_ready_line_is_flat_json_with_the_details() {
+        let l = bws_messages::ServiceLine::new(
+            bws_messages::Lifecycle::Ready,
+            "supervisor",
+            Some("bws1"),
+            serde_json::json!({"epoch": 7, "listen": ["tcp/127.0.0.1:7448"]}),
+        );
+        let v = serde_json::to_value(&l).expect("json");
+        assert_eq!(v["event"], "ready");
+        assert_eq!(v["service"], "supervisor");
+        assert_eq!(v["unit"], "bws1");
+        assert_eq!(v["epoch"], 7);
+        assert_eq!(v["pid"], std::process::id());
+        let back: bws_messages::ServiceLine = serde_json::from_value(v).expect("back");
+        assert_eq!(back, l);
+    }
 
     #[test]
     fn the_default_filter_parses_and_a_bad_one_is_named() {
