@@ -59,6 +59,8 @@ pub struct Proc {
     pub ready: Value,
     tail: Arc<Mutex<VecDeque<String>>>,
     events: Arc<Mutex<Vec<Value>>>,
+    /// Set by the stdout reader at end of file: every line the process printed is in `events`.
+    stdout_done: Arc<std::sync::atomic::AtomicBool>,
     exited: Option<std::process::ExitStatus>,
 }
 
@@ -99,7 +101,10 @@ impl Proc {
         });
         let (tx, rx) = mpsc::channel();
         let ev = events.clone();
+        let stdout_done = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let done = stdout_done.clone();
         std::thread::spawn(move || {
+            let _mark = DoneOnDrop(done);
             let Some(out) = out else { return };
             for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
                 if let Ok(v) = serde_json::from_str::<Value>(&line) {
@@ -118,6 +123,7 @@ impl Proc {
             ready: Value::Null,
             tail,
             events,
+            stdout_done,
             exited: None,
         };
         let deadline = Instant::now() + timeout;
@@ -154,8 +160,18 @@ impl Proc {
             .unwrap_or_default()
     }
 
-    /// The JSON lines it printed on stdout.
+    /// The JSON lines it printed on stdout. Once the process has exited, it waits (up to 2 s)
+    /// for the reader to reach the end of the pipe, so that the last line (a closing report)
+    /// is there: the exit is seen before the pipe is drained.
     pub fn events(&self) -> Vec<Value> {
+        if self.exited.is_some() {
+            let deadline = Instant::now() + Duration::from_secs(2);
+            while !self.stdout_done.load(std::sync::atomic::Ordering::Acquire)
+                && Instant::now() < deadline
+            {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
         self.events.lock().map(|e| e.clone()).unwrap_or_default()
     }
 
@@ -200,6 +216,15 @@ impl Proc {
         }
         self.kill();
         format!("killed after {:.0} s without exiting", grace.as_secs_f64())
+    }
+}
+
+/// Sets its flag when dropped (the end of the reader thread, however it ends).
+struct DoneOnDrop(Arc<std::sync::atomic::AtomicBool>);
+
+impl Drop for DoneOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, std::sync::atomic::Ordering::Release);
     }
 }
 
