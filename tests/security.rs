@@ -41,7 +41,11 @@ fn the_demo_runs_with_security_on() {
     );
     assert_eq!(summary["phases"].as_array().map(Vec::len), Some(8));
     let rec = &summary["recording"];
-    assert!(rec["samples"].as_u64().unwrap_or(0) > 10_000, "{rec}");
+    assert!(
+        rec["samples"].as_u64().unwrap_or(0) > 10_000,
+        "{rec}\n{}",
+        run.stderr
+    );
     // Telemetry is droppable by design (a slow recorder must never hold up the supervisor's
     // monitors); through the QUIC router none was lost in runs alone, so allow 2 % for a
     // machine shared with the other tests.

@@ -383,11 +383,17 @@ impl Stack {
         let mut report = Vec::new();
         for name in ["supervisor", "control-loop", "viewer", "router"] {
             if let Some(p) = self.procs.iter_mut().find(|p| p.name == name) {
-                if name == "viewer" {
-                    // The loop's final batch is on the wire when it exits; let it arrive.
+                let grace = if name == "viewer" {
+                    // The loop's final batch is on the wire when it exits; let it arrive. The
+                    // viewer then flushes the recording and closes its session (through the
+                    // router in client mode): on a loaded machine that can take more than the
+                    // others' 10 s, and killing it would lose the closing report.
                     std::thread::sleep(Duration::from_millis(300));
-                }
-                report.push(format!("{name} {}", p.stop(Duration::from_secs(10))));
+                    Duration::from_secs(30)
+                } else {
+                    Duration::from_secs(10)
+                };
+                report.push(format!("{name} {}", p.stop(grace)));
             }
         }
         if report.is_empty() {
