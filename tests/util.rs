@@ -335,10 +335,35 @@ pub fn demo(cfg: &TestConfig, cwd: &std::path::Path, args: &[&str]) -> (Run, ser
     (run, summary)
 }
 
-/// A free TCP port on 127.0.0.1 (bound, then released for the service to take).
+/// A free TCP port on 127.0.0.1 for a service to listen on, below the kernel's ephemeral
+/// range (`/proc/sys/net/ipv4/ip_local_port_range`). A port the kernel hands out for `bind(0)`
+/// is in that range, and so is the local port of every outgoing connection: between the test
+/// releasing it and the service binding it, any Zenoh session connecting somewhere could take
+/// it ("Address already in use"). Below the range only another listener can, and within this
+/// process every port is handed out once (a counter), across processes from a pid-seeded start.
 pub fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
-    l.local_addr().expect("addr").port()
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    const LOW: u32 = 10_000;
+    let ephemeral_low = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|t| {
+            t.split_whitespace()
+                .next()
+                .and_then(|x| x.parse::<u32>().ok())
+        })
+        .filter(|&p| p > LOW + 1000)
+        .unwrap_or(32_768);
+    let span = ephemeral_low - LOW;
+    let seed = std::process::id().wrapping_mul(7919) % span;
+    for _ in 0..span {
+        let k = NEXT.fetch_add(1, Ordering::Relaxed);
+        let port = (LOW + (seed + k * 13) % span) as u16;
+        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+            return port;
+        }
+    }
+    panic!("no free port below the ephemeral range {ephemeral_low}")
 }
 
 /// A unique unit name for one test, so parallel tests never share Zenoh keys.
