@@ -214,8 +214,10 @@ impl Supervisor {
     }
 
     fn trip(&mut self, cause: String) {
-        if self.state == SessionState::FallArrested && self.fault.as_deref() != Some(&cause) {
-            // The loop holds the caught patient: the state stays, the therapist sees why.
+        let fall_cause_only = self.fault.as_deref().is_none_or(|f| f.starts_with("fall:"));
+        if self.state == SessionState::FallArrested && fall_cause_only {
+            // The loop holds the caught patient: the state stays, the therapist sees the first
+            // monitor that tripped since (once: a silence's cause changes with every tick).
             self.transitions.push(Transition {
                 from: self.state,
                 to: self.state,
@@ -1118,6 +1120,11 @@ mod tests {
         m.s.tick(m.t + 10.0, 0.002);
         assert_eq!(m.s.state(), FallArrested);
         assert!(m.s.status().fault.expect("cause").contains("telemetry"));
+        // Recorded once, not on every tick of the silence.
+        m.s.drain_transitions();
+        m.s.tick(m.t + 10.01, 0.002);
+        m.s.tick(m.t + 10.02, 0.002);
+        assert!(m.s.drain_transitions().is_empty());
         m.s.on_sample(&arrested(m.t, 229.9, -0.07), m.t);
         // Lowering: bounded, forwarded.
         let (r, e) = m.s.command(&Command::Lower(0.5), m.t);
