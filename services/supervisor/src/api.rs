@@ -104,17 +104,6 @@ pub struct Request {
 /// Largest accepted request, bytes.
 pub const MAX_REQUEST_BYTES: usize = bws_messages::command::MAX_REQUEST_BYTES;
 
-fn finite(key: &str, v: f64) -> Result<f64, Rejection> {
-    if v.is_finite() {
-        Ok(v)
-    } else {
-        Err(reject(
-            "malformed",
-            format!("\"{key}\" must be a finite number"),
-        ))
-    }
-}
-
 /// The fields of a profile that its shape does not take.
 fn not_for(shape: &str, fields: &[(&str, Option<f64>)]) -> Result<(), Rejection> {
     match fields.iter().find(|(_, v)| v.is_some()) {
@@ -128,11 +117,12 @@ fn not_for(shape: &str, fields: &[(&str, Option<f64>)]) -> Result<(), Rejection>
 
 fn required(key: &str, v: Option<f64>) -> Result<f64, Rejection> {
     v.ok_or_else(|| reject("malformed", format!("missing field \"{key}\"")))
-        .and_then(|v| finite(key, v))
 }
 
 /// Parses one request: its structure with the typed protocol of `bws_messages::command`, then
 /// what the types do not say (exactly one support field, a valid profile, a controller kind).
+/// Numbers need no finiteness check: JSON has no NaN or infinity, and serde_json refuses a
+/// number out of `f64`'s range (`1e400`) as invalid JSON.
 pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
     use bws_messages::command::{Command as Wire, ProfileShape, Request as WireRequest};
     let r = WireRequest::parse(bytes).map_err(|e| reject(e.reason, e.message))?;
@@ -141,8 +131,8 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
             force_n,
             percent_bw,
         } => match (force_n, percent_bw) {
-            (Some(f), None) => Command::SetSupportN(finite("force_n", f)?),
-            (None, Some(p)) => Command::SetSupportPct(finite("percent_bw", p)?),
+            (Some(f), None) => Command::SetSupportN(f),
+            (None, Some(p)) => Command::SetSupportPct(p),
             _ => {
                 return Err(reject(
                     "malformed",
@@ -150,8 +140,8 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
                 ))
             }
         },
-        Wire::SetRamp { rate_n_per_s } => Command::SetRamp(finite("rate_n_per_s", rate_n_per_s)?),
-        Wire::SetPatient { mass_kg } => Command::SetPatient(finite("mass_kg", mass_kg)?),
+        Wire::SetRamp { rate_n_per_s } => Command::SetRamp(rate_n_per_s),
+        Wire::SetPatient { mass_kg } => Command::SetPatient(mass_kg),
         Wire::Start {} => Command::Start,
         Wire::Stop {} => Command::Stop,
         Wire::Estop {} => Command::EStop,
@@ -159,7 +149,7 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
         Wire::Status {} => Command::Status,
         Wire::StopProfile {} => Command::StopProfile,
         Wire::Resume {} => Command::Resume,
-        Wire::Lower { rate_m_per_s } => Command::Lower(finite("rate_m_per_s", rate_m_per_s)?),
+        Wire::Lower { rate_m_per_s } => Command::Lower(rate_m_per_s),
         Wire::StartProfile {
             shape,
             amplitude_n,
@@ -184,12 +174,8 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
                     }
                 }
             };
-            let duration = finite("duration_s", duration_s)?;
-            let taper = match taper_s {
-                Some(t) => finite("taper_s", t)?,
-                None => (duration / 4.0).min(1.0),
-            };
-            let p = Profile::new(shape, finite("amplitude_n", amplitude_n)?, duration, taper)
+            let taper = taper_s.unwrap_or((duration_s / 4.0).min(1.0));
+            let p = Profile::new(shape, amplitude_n, duration_s, taper)
                 .map_err(|m| reject("malformed", m))?;
             Command::StartProfile(p)
         }
@@ -208,19 +194,6 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
                     "malformed",
                     "set_controller needs \"kind\": \"twodof\" or \"pid\"",
                 ));
-            }
-            for (k, v) in [
-                ("rho", rho),
-                ("lambda", lambda),
-                ("kappa", kappa),
-                ("kp", kp),
-                ("ki", ki),
-                ("kd", kd),
-                ("n_rad_s", n_rad_s),
-            ] {
-                if let Some(v) = v {
-                    finite(k, v)?;
-                }
             }
             Command::SetController(ControllerRequest {
                 version: PROTOCOL_VERSION,
