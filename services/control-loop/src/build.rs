@@ -4,6 +4,7 @@
 //! the offline reports (walking, falls) all build theirs here.
 
 use crate::engine::{ControllerKind, EngineConfig, LoopEngine};
+use crate::hardware::Hardware;
 use crate::sim_sea::{SimInputs, SimulatedSea};
 use anyhow::{anyhow, Result};
 use bws_config::Config;
@@ -53,4 +54,33 @@ pub fn simulated(
         EngineConfig::from_config(cfg)?,
     );
     Ok((engine, inputs))
+}
+
+/// The session epoch of the offline supervisor.
+pub const OFFLINE_EPOCH: u64 = 1;
+
+/// The offline supervisor of the reports, for period `i` (time `i · dt`): a heartbeat, and the
+/// setpoint `target` ramped up over `ramp_s` with a raised cosine, as the supervisor shapes it.
+/// Returns the setpoint sent.
+pub fn offline_supervisor<H: Hardware>(
+    e: &mut LoopEngine<H>,
+    i: usize,
+    dt: f64,
+    target: f64,
+    ramp_s: f64,
+) -> f64 {
+    let t = i as f64 * dt;
+    let sp = if t < ramp_s {
+        target * 0.5 * (1.0 - (std::f64::consts::PI * t / ramp_s).cos())
+    } else {
+        target
+    };
+    e.offer_heartbeat(OFFLINE_EPOCH, t);
+    e.offer_setpoint(bws_messages::Setpoint {
+        version: bws_messages::PROTOCOL_VERSION,
+        epoch: OFFLINE_EPOCH,
+        seq: i as u64 + 1,
+        force_n: sp,
+    });
+    sp
 }

@@ -99,6 +99,16 @@ impl EngineConfig {
     }
 }
 
+/// A command within `±max` V; a non-finite one is 0 V (the winch holds).
+#[inline]
+fn limited(u: f64, max: f64) -> f64 {
+    if u.is_finite() {
+        u.clamp(-max, max)
+    } else {
+        0.0
+    }
+}
+
 /// Steady-state cable speed per volt, m/s/V: `r / K_g · G(0)`.
 pub fn cable_speed_per_volt(p: &bws_control::SeaParams) -> Result<f64, ControlError> {
     Ok(p.winch_radius_m / p.gear_ratio * p.motor_tf()?.dc_gain())
@@ -602,14 +612,7 @@ impl<H: Hardware> LoopEngine<H> {
                 let speed =
                     fc.catch_payout_share * *v + CATCH_ADMITTANCE_M_PER_S_PER_N * (target - load);
                 let u = speed / self.cfg.cable_speed_m_per_s_per_v;
-                return (
-                    if u.is_finite() {
-                        u.clamp(-max, max)
-                    } else {
-                        0.0
-                    },
-                    LoopState::Arrested,
-                );
+                return (limited(u, max), LoopState::Arrested);
             }
         }
         let mut ff = 0.0;
@@ -635,14 +638,7 @@ impl<H: Hardware> LoopEngine<H> {
             // Paid out: that is where the cable is held now.
             a.hold_cable_m = a.hold_cable_m.min(cable);
         }
-        (
-            if u.is_finite() {
-                u.clamp(-max, max)
-            } else {
-                0.0
-            },
-            state,
-        )
+        (limited(u, max), state)
     }
 
     /// The drive's channels of this reading: the encoder (else the motor model) gives the
@@ -738,11 +734,7 @@ impl<H: Hardware> LoopEngine<H> {
         } else {
             let out = self.ctl.step(&mut self.st, self.reference_n, force);
             let max = self.cfg.limits.max_command_v;
-            let u = if out.u.is_finite() {
-                out.u.clamp(-max, max)
-            } else {
-                0.0
-            };
+            let u = limited(out.u, max);
             if out.saturated || u != out.u {
                 fl |= flags::SATURATED;
             }

@@ -13,7 +13,7 @@
 use crate::patient::PatientEvent;
 use anyhow::Result;
 use bws_config::Config;
-use bws_messages::{flags, LoopState, Setpoint, PROTOCOL_VERSION};
+use bws_messages::{flags, LoopState};
 
 /// Time of the ramp to the support, s.
 pub const RAMP_S: f64 = 3.0;
@@ -76,7 +76,6 @@ pub struct Scenario {
 pub fn run(cfg: &Config, sc: &Scenario) -> Result<FallFigures> {
     let dt = cfg.loop_.dt_s();
     let (mut e, inputs) = crate::build::simulated(cfg, cfg.controller.kind)?;
-    const EPOCH: u64 = 1;
     let weight = cfg.patient.weight_n();
     let target = sc.support_fraction * weight;
     let t0 = RAMP_S + SETTLE_S;
@@ -93,18 +92,7 @@ pub fn run(cfg: &Config, sc: &Scenario) -> Result<FallFigures> {
     let mut lower_sent: Option<f64> = None;
     for i in 0..n {
         let t = i as f64 * dt;
-        let sp = if t < RAMP_S {
-            target * 0.5 * (1.0 - (std::f64::consts::PI * t / RAMP_S).cos())
-        } else {
-            target
-        };
-        e.offer_heartbeat(EPOCH, t);
-        e.offer_setpoint(Setpoint {
-            version: PROTOCOL_VERSION,
-            epoch: EPOCH,
-            seq: i as u64 + 1,
-            force_n: sp,
-        });
+        crate::build::offline_supervisor(&mut e, i, dt, target, RAMP_S);
         while next < events.len() && t >= t0 + events[next].0 - dt / 2.0 {
             let _ = inputs.event(events[next].1);
             next += 1;
@@ -115,7 +103,7 @@ pub fn run(cfg: &Config, sc: &Scenario) -> Result<FallFigures> {
             }
         }
         if let (Some((after, rate)), Some(d), None) = (sc.lower, fig.detected_s, lower_sent) {
-            if t >= t0 + d + after && e.lower(EPOCH, rate).is_ok() {
+            if t >= t0 + d + after && e.lower(crate::build::OFFLINE_EPOCH, rate).is_ok() {
                 lower_sent = Some(t);
             }
         }

@@ -5,7 +5,6 @@
 
 use anyhow::Result;
 use bws_config::{Config, PatientMode};
-use bws_messages::{Setpoint, PROTOCOL_VERSION};
 
 /// Figures of one controller.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -35,8 +34,6 @@ pub fn run(
 ) -> Result<WalkingFigures> {
     let dt = cfg.loop_.dt_s();
     let (mut e, switch) = crate::build::simulated(cfg, kind)?;
-    // The offline supervisor: one epoch, a heartbeat every period.
-    const EPOCH: u64 = 1;
     let target = support_fraction * cfg.patient.weight_n();
     let ramp_s = 3.0;
     let (t_stand, t_walk, t_end) = (ramp_s, ramp_s + 2.0, ramp_s + 2.0 + walk_s);
@@ -45,20 +42,7 @@ pub fn run(
         (0.0, 0usize, 0.0, 0usize, 0.0f64, 0.0f64, 0usize);
     for i in 0..n {
         let t = i as f64 * dt;
-        // Shaped setpoint: a smooth (raised-cosine) ramp, as the supervisor sends it.
-        let sp = if t < ramp_s {
-            target * 0.5 * (1.0 - (std::f64::consts::PI * t / ramp_s).cos())
-        } else {
-            target
-        };
-        let seq = i as u64 + 1;
-        e.offer_heartbeat(EPOCH, t);
-        e.offer_setpoint(Setpoint {
-            version: PROTOCOL_VERSION,
-            epoch: EPOCH,
-            seq,
-            force_n: sp,
-        });
+        let sp = crate::build::offline_supervisor(&mut e, i, dt, target, ramp_s);
         if (t - t_walk).abs() < dt / 2.0 {
             switch.set(PatientMode::Walking);
         }
