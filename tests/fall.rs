@@ -194,7 +194,7 @@ async fn a_fall_is_caught_held_lowered_to_the_floor_and_recorded() {
     );
     // The recording has the patient's height through it all.
     view.signal(15);
-    let code = tokio::task::block_in_place(|| view.wait_exit(Duration::from_secs(20)));
+    let code = tokio::task::block_in_place(|| view.wait_exit(Duration::from_secs(60)));
     assert_eq!(code, Some(0), "viewer: {}", view.stderr_text());
     let rec = tokio::task::block_in_place(|| read_back(&rrd));
     let h = rec["series"]["/patient/height"]

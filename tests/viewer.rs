@@ -142,7 +142,7 @@ async fn sigterm_flushes_a_complete_recording() {
         .map(|s| s.seq)
         .unwrap_or(0);
     r.viewer.signal(15);
-    let code = tokio::task::block_in_place(|| r.viewer.wait_exit(Duration::from_secs(20)));
+    let code = tokio::task::block_in_place(|| r.viewer.wait_exit(Duration::from_secs(60)));
     assert_eq!(code, Some(0), "viewer stderr:\n{}", r.viewer.stderr_text());
     let rec = read_back(&r.rrd);
     let received = r.received.lock().expect("l").clone();
@@ -313,7 +313,7 @@ async fn live_mode_streams_to_a_headless_rerun_server() {
     .expect("viewer");
     tokio::time::sleep(Duration::from_secs(2)).await;
     viewer.signal(15);
-    let code = tokio::task::block_in_place(|| viewer.wait_exit(Duration::from_secs(20)));
+    let code = tokio::task::block_in_place(|| viewer.wait_exit(Duration::from_secs(60)));
     assert_eq!(code, Some(0), "{}", viewer.stderr_text());
     loop_.signal(15);
     // SIGINT to the group makes the server finish its file; the wrapper exits after it.

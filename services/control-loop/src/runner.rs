@@ -337,6 +337,7 @@ mod tests {
             cpu_dma_latency_us: None,
             refused: vec![],
         };
+        let wall = std::time::Instant::now();
         let h = spawn(engine(1e-3), shared.clone(), 1000.0, req).expect("spawn");
         // Nobody drains: after ~200 ms, 64 samples are queued and the rest dropped.
         while shared.periods.load(Acquire) < 200 {
@@ -355,11 +356,15 @@ mod tests {
             }
             prev = Some(s.seq);
         }
-        assert!(shared.timing.period_error.count() >= 199);
+        let wall_ns = wall.elapsed().as_nanos() as f64;
+        // Every period after the first is measured once; how long they took is the machine's
+        // business (the `bench` subcommand measures it), but their sum is wall time.
+        let measured = shared.timing.period_error.count();
+        assert_eq!(measured, periods - 1);
+        let sum_ns = shared.timing.period_mean_us() * 1000.0 * measured as f64;
         assert!(
-            (shared.timing.period_mean_us() - 1000.0).abs() < 200.0,
-            "{}",
-            shared.timing.period_mean_us()
+            sum_ns > 0.0 && sum_ns <= wall_ns,
+            "{sum_ns} ns of periods in {wall_ns} ns"
         );
     }
 

@@ -1,28 +1,21 @@
-//! `bws-supervisor`: the supervisor service binary.
+//! `bws-supervisor`: the supervisor service binary, the wiring of
+//! [`bws_supervisor::actor::Actor`] to Zenoh.
 //!
-//! One actor task owns the [`Supervisor`] state machine; Zenoh callbacks and the command
-//! queryable send it messages. Every tick (`supervisor.tick_hz`) it advances the shaped
-//! setpoint and publishes it to the control loop (the only writer of that key); it sends the
-//! heartbeat at `supervisor.heartbeat_hz`, publishes status at 10 Hz and on every change, and
-//! writes every command, transition and fault to the event stream and the audit file.
-//! Prints `{"event":"ready",...}` on stdout when up; SIGINT/SIGTERM stop it (the loop then
-//! holds the last setpoint and flags the supervisor as lost).
-//!
-//! Everything sent to the loop carries this supervisor's session epoch (drawn at start). An
-//! emergency stop has a queue of its own ahead of other commands, is repeated to the loop every
-//! 5 ms until a loop sample shows `ESTOP`, and is answered only then (or, after
-//! `supervisor.estop_confirm_ms`, with `loop_unavailable` naming what was seen); it is never
-//! answered from the reply cache, and a cached reply is returned only for the same command
-//! under the same `request_id` (another command under a used id is refused).
+//! One task owns the actor; Zenoh callbacks and the command queryable queue its inputs
+//! (emergency stops on a queue of their own, served before everything but signals; telemetry
+//! before other commands), a `supervisor.tick_hz` timer ticks it, and this file performs the
+//! outputs it leaves: the setpoint and the heartbeat (the only writer of those keys), loop
+//! commands, status, events (also written to the audit file) and replies. Every publishing
+//! error is logged with what it was for; a lost e-stop is repeated by the actor until the loop
+//! shows it. Prints the `ready` line once subscribed and with its signal handlers installed;
+//! SIGINT/SIGTERM stop it (the loop then holds the last setpoint and flags the supervisor as
+//! lost) and print `stopped`.
 
 use anyhow::{anyhow, Context, Result};
-use bws_messages::{
-    decode, encode, flags, keys, AuditEvent, CommandReply, ControllerReply, Heartbeat, LoopCommand,
-    LoopStats, SampleBatch, SessionState, Setpoint, PROTOCOL_VERSION,
-};
+use bws_messages::{decode, encode, keys, ControllerReply};
+use bws_supervisor::actor::{busy_reply, Actor, Output, Telemetry, ESTOP_REPEAT_S};
 use bws_supervisor::api::{self, Command, Rejection};
 use bws_supervisor::audit::AuditLog;
-use bws_supervisor::machine::{Effect, Supervisor};
 use clap::Parser;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -47,88 +40,23 @@ struct Cli {
     log: bws_service::LogArgs,
 }
 
+/// A reply channel back to the queryable's task.
+type Reply = oneshot::Sender<Vec<u8>>;
+
 enum Msg {
     Command {
         raw: Vec<u8>,
         /// Parsed once, in the Zenoh callback (which needs it to queue an e-stop first).
         parsed: Result<api::Request, Rejection>,
-        reply: oneshot::Sender<Vec<u8>>,
+        reply: Reply,
     },
     /// The loop answered a forwarded controller change.
     ControllerDone {
         raw: String,
         client: Option<String>,
         answer: Result<ControllerReply, String>,
-        reply: oneshot::Sender<Vec<u8>>,
+        reply: Reply,
     },
-}
-
-/// Control-loop telemetry, on its own queue (served before commands).
-enum Telemetry {
-    Batch(SampleBatch),
-    Stats(Box<LoopStats>),
-}
-
-/// What the reply cache says of a request.
-enum Cached {
-    /// Not seen: execute it.
-    Miss,
-    /// The same request again (a retransmission): the first answer, nothing executed twice.
-    Hit(Vec<u8>),
-    /// The id was used for a different command: rejected, nothing executed.
-    Conflict,
-}
-
-/// The last replies by (client, request_id) with the command they answered, so a client that
-/// lost a reply can ask again without the command running twice, and a reused id with another
-/// command is refused instead of being answered with an old reply.
-#[derive(Default)]
-struct ReplyCache {
-    entries: std::collections::VecDeque<(String, Command, Vec<u8>)>,
-}
-
-impl ReplyCache {
-    /// Requests remembered.
-    const CAPACITY: usize = 256;
-
-    fn key(req: &api::Request) -> Option<String> {
-        let id = req.request_id.as_ref()?;
-        Some(format!("{}\u{0}{id}", req.client.as_deref().unwrap_or("")))
-    }
-
-    fn get(&self, key: &str, cmd: &Command) -> Cached {
-        match self.entries.iter().find(|(k, _, _)| k == key) {
-            None => Cached::Miss,
-            Some((_, c, reply)) if c == cmd => Cached::Hit(reply.clone()),
-            Some(_) => Cached::Conflict,
-        }
-    }
-
-    fn put(&mut self, key: String, cmd: Command, reply: Vec<u8>) {
-        if self.entries.len() == Self::CAPACITY {
-            self.entries.pop_front();
-        }
-        self.entries.push_back((key, cmd, reply));
-    }
-}
-
-/// An emergency stop waiting for the loop to show it.
-struct PendingEstop {
-    reply: oneshot::Sender<Vec<u8>>,
-    raw: String,
-    client: Option<String>,
-    from: SessionState,
-    since: Instant,
-}
-
-/// The repeat period of an unconfirmed emergency stop.
-const ESTOP_REPEAT: Duration = Duration::from_millis(5);
-
-fn now_unix() -> f64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_secs_f64())
-        .unwrap_or(0.0)
 }
 
 /// A session epoch: distinct for every supervisor start (clock and process id), never 0.
@@ -174,217 +102,95 @@ fn run(cli: Cli) -> Result<()> {
     rt.block_on(serve(cfg, z, audit))
 }
 
-/// The actor's outside world: the publishers it writes and the state of its conversations.
-struct Shell {
+/// The publishers the actor's outputs go to.
+struct Wires {
     session: zenoh::Session,
     unit: String,
-    setpoint_pub: zenoh::pubsub::Publisher<'static>,
-    events_pub: zenoh::pubsub::Publisher<'static>,
+    setpoint: zenoh::pubsub::Publisher<'static>,
+    heartbeat: zenoh::pubsub::Publisher<'static>,
+    status: zenoh::pubsub::Publisher<'static>,
+    events: zenoh::pubsub::Publisher<'static>,
     audit: AuditLog,
-    epoch: u64,
-    sp_seq: u64,
-    last_tick_s: f64,
-    clock: Instant,
-    replies: ReplyCache,
-    pending_estops: Vec<PendingEstop>,
-    estop_deadline: Option<Instant>,
-    estop_confirm: Duration,
     tx: mpsc::Sender<Msg>,
 }
 
-impl Shell {
-    fn now(&self) -> f64 {
-        self.clock.elapsed().as_secs_f64()
-    }
-
-    /// Advances the shaper and publishes the setpoint (nothing before the first sample).
-    async fn publish_setpoint(&mut self, sup: &mut Supervisor) {
-        if !sup.has_telemetry() {
-            return;
-        }
-        let t = self.now();
-        let sp = sup.tick(t, (t - self.last_tick_s).max(0.0));
-        self.last_tick_s = t;
-        self.sp_seq += 1;
-        let msg = Setpoint {
-            version: PROTOCOL_VERSION,
-            epoch: self.epoch,
-            seq: self.sp_seq,
-            force_n: sp,
-        };
-        if let Err(e) = self.setpoint_pub.put(encode(&msg)).await {
-            tracing::warn!("bws-supervisor: setpoint publish failed: {e}");
-        }
-    }
-
-    async fn loop_command(&self, key: String, reason: &str) -> Result<(), String> {
-        let msg = LoopCommand {
-            version: PROTOCOL_VERSION,
-            epoch: self.epoch,
-            reason: reason.into(),
-        };
+impl Wires {
+    /// A one-shot command to the loop: control priority, never dropped for congestion.
+    async fn loop_command(&self, key: String, payload: Vec<u8>) -> Result<(), zenoh::Error> {
         self.session
-            .put(key, encode(&msg))
+            .put(key, payload)
             .priority(bws_bus::CONTROL_PRIORITY)
+            .congestion_control(bws_bus::COMMAND_CONGESTION)
             .express(true)
             .await
-            .map_err(|e| e.to_string())
     }
 
-    async fn send_estop(&self) {
-        if let Err(e) = self
-            .loop_command(keys::loop_estop(&self.unit), "therapist emergency stop")
-            .await
-        {
-            tracing::warn!("bws-supervisor: emergency stop publish failed (repeating): {e}");
-        }
-    }
-
-    async fn record(&mut self, ev: AuditEvent) {
-        self.audit.write(&ev);
-        if let Err(e) = self.events_pub.put(encode(&ev)).await {
-            tracing::warn!("bws-supervisor: event publish failed: {e}");
-        }
-    }
-
-    /// Handles one therapist command.
-    async fn command(
-        &mut self,
-        sup: &mut Supervisor,
-        raw: Vec<u8>,
-        parsed: Result<api::Request, Rejection>,
-        reply: oneshot::Sender<Vec<u8>>,
-    ) {
-        let from = sup.state();
-        let raw_text: String =
-            String::from_utf8_lossy(&raw[..raw.len().min(api::MAX_REQUEST_BYTES)]).into_owned();
-        let retry_key = parsed.as_ref().ok().and_then(ReplyCache::key);
-        let mut conflict = None;
-        if let (Some(k), Ok(req)) = (&retry_key, &parsed) {
-            // An emergency stop always runs: never an old answer for it.
-            if req.command != Command::EStop {
-                match self.replies.get(k, &req.command) {
-                    Cached::Hit(cached) => {
-                        let _ = reply.send(cached);
-                        return;
-                    }
-                    Cached::Conflict => {
-                        conflict = Some(api::reject(
-                            "request_id_reused",
-                            format!(
-                                "request_id {:?} was already used by this client for another command; nothing was done: send it with a new request_id",
-                                req.request_id.as_deref().unwrap_or("")
-                            ),
-                        ))
-                    }
-                    Cached::Miss => {}
+    /// Performs the actor's outputs in order; a failed publish is logged with what it was.
+    async fn perform(&mut self, outputs: Vec<Output<Reply>>) {
+        for o in outputs {
+            let (what, r) = match o {
+                Output::Setpoint(m) => ("setpoint", self.setpoint.put(encode(&m)).await),
+                Output::Heartbeat(m) => ("heartbeat", self.heartbeat.put(encode(&m)).await),
+                Output::EStop(m) => (
+                    "emergency stop (repeated until the loop shows it)",
+                    self.loop_command(keys::loop_estop(&self.unit), encode(&m))
+                        .await,
+                ),
+                Output::Reset(m) => (
+                    "reset",
+                    self.loop_command(keys::loop_reset(&self.unit), encode(&m))
+                        .await,
+                ),
+                Output::Lower(m) => (
+                    "lower",
+                    self.loop_command(keys::loop_lower(&self.unit), encode(&m))
+                        .await,
+                ),
+                Output::Status(m) => ("status", self.status.put(encode(&*m)).await),
+                Output::Event(ev) => {
+                    self.audit.write(&ev);
+                    ("event", self.events.put(encode(&*ev)).await)
                 }
-            }
-        }
-        let (client, cmd, result, effect) = match (parsed, conflict) {
-            (Err(rej), _) => (None, None, Err(rej), Effect::None),
-            (Ok(req), Some(rej)) => (req.client, None, Err(rej), Effect::None),
-            (Ok(req), None) => {
-                let (r, e) = sup.command(&req.command, self.now());
-                (req.client, Some(req.command), r, e)
-            }
-        };
-        match effect {
-            Effect::EStop => {
-                self.send_estop().await;
-                let now = Instant::now();
-                self.estop_deadline.get_or_insert(now + self.estop_confirm);
-                self.pending_estops.push(PendingEstop {
-                    reply,
-                    raw: raw_text,
+                Output::Reply(reply, bytes) => {
+                    // The queryable's task is gone only if the client's query timed out.
+                    let _ = reply.send(bytes);
+                    continue;
+                }
+                Output::ForwardController {
+                    request,
+                    raw,
                     client,
-                    from,
-                    since: now,
-                });
-                return;
-            }
-            Effect::Reset => {
-                if let Err(e) = self
-                    .loop_command(keys::loop_reset(&self.unit), "therapist reset")
-                    .await
-                {
-                    tracing::warn!("bws-supervisor: reset publish failed: {e}");
-                }
-            }
-            Effect::Lower(rate) => {
-                let msg = bws_messages::LowerCommand {
-                    version: PROTOCOL_VERSION,
-                    epoch: self.epoch,
-                    rate_m_per_s: rate,
-                };
-                if let Err(e) = self
-                    .session
-                    .put(keys::loop_lower(&self.unit), encode(&msg))
-                    .priority(bws_bus::CONTROL_PRIORITY)
-                    .express(true)
-                    .await
-                {
-                    tracing::warn!("bws-supervisor: lower publish failed: {e}");
-                }
-            }
-            Effect::Controller(req) => {
-                let (s2, t2, key) = (
-                    self.session.clone(),
-                    self.tx.clone(),
-                    keys::controller(&self.unit),
-                );
-                tokio::spawn(async move {
-                    let answer = forward_controller(&s2, &key, &req).await;
-                    let _ = t2
-                        .send(Msg::ControllerDone {
-                            raw: raw_text,
+                    reply,
+                } => {
+                    let (s, tx, key) = (
+                        self.session.clone(),
+                        self.tx.clone(),
+                        keys::controller(&self.unit),
+                    );
+                    tokio::spawn(async move {
+                        let answer = forward_controller(&s, &key, &request).await;
+                        let done = Msg::ControllerDone {
+                            raw,
                             client,
                             answer,
                             reply,
-                        })
-                        .await;
-                });
-                return;
-            }
-            Effect::None => {}
-        }
-        // The new setpoint goes out first: it is what the patient feels.
-        if result.is_ok() {
-            self.publish_setpoint(sup).await;
-        }
-        let out = reply_bytes(sup, &result);
-        if let (Some(k), Some(c)) = (retry_key, cmd) {
-            self.replies.put(k, c, out.clone());
-        }
-        let _ = reply.send(out);
-        let ev = audit_event(&result, client, Some(raw_text), from, sup.state());
-        self.record(ev).await;
-    }
-
-    /// Answers the pending emergency stops: confirmed by a loop sample, or not in time.
-    async fn answer_estops(&mut self, sup: &Supervisor, confirmed: bool, last_flags: Option<u32>) {
-        self.estop_deadline = None;
-        for p in std::mem::take(&mut self.pending_estops) {
-            let ms = p.since.elapsed().as_secs_f64() * 1000.0;
-            let result: Result<String, Rejection> = if confirmed {
-                Ok(format!(
-                    "emergency stop: the control loop confirmed it after {ms:.0} ms: motor stopped (0 V), the winch holds the cable; reset to resume"
-                ))
-            } else {
-                Err(api::reject(
-                    "loop_unavailable",
-                    format!(
-                        "emergency stop sent for {ms:.0} ms (supervisor.estop_confirm_ms) but no control-loop sample showed it ({}): the supervisor is in emergency_stop with the setpoint frozen; check the unit and its loop",
-                        match last_flags {
-                            Some(f) => format!("last sample flags: [{}]", flags::names(f).join(", ")),
-                            None => "no telemetry".into(),
+                        };
+                        if tx.send(done).await.is_err() {
+                            tracing::warn!(
+                                "bws-supervisor: stopping: a controller change's answer is lost"
+                            );
                         }
-                    ),
-                ))
+                    });
+                    continue;
+                }
+                Output::Warn(w) => {
+                    tracing::warn!("bws-supervisor: {w}");
+                    continue;
+                }
             };
-            let _ = p.reply.send(reply_bytes(sup, &result));
-            let ev = audit_event(&result, p.client, Some(p.raw), p.from, sup.state());
-            self.record(ev).await;
+            if let Err(e) = r {
+                tracing::warn!("bws-supervisor: {what} publish failed: {e}");
+            }
         }
     }
 }
@@ -472,62 +278,42 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
         })
         .await
         .map_err(|e| anyhow!("{e}"))?;
-    let setpoint_pub = session
-        .declare_publisher(keys::setpoint(&unit))
-        .priority(bws_bus::CONTROL_PRIORITY)
-        .express(true)
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
-    let heartbeat_pub = session
-        .declare_publisher(keys::heartbeat(&unit))
-        .priority(bws_bus::CONTROL_PRIORITY)
-        .express(true)
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
-    let status_pub = session
-        .declare_publisher(keys::status(&unit))
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
-    let events_pub = session
-        .declare_publisher(keys::events(&unit))
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
-
-    let scfg = cfg.supervisor.clone();
-    let mut sup = Supervisor::new(scfg.clone(), &unit, cfg.patient.mass_kg);
-    let epoch = draw_epoch();
-    sup.set_epoch(epoch);
-    let tick_dt = 1.0 / scfg.tick_hz;
-    let mut tick = tokio::time::interval(Duration::from_secs_f64(tick_dt));
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let hb_every = Duration::from_secs_f64(1.0 / scfg.heartbeat_hz);
-    let mut last_hb = Instant::now() - hb_every;
-    let mut last_status = Instant::now();
-    let mut hb_seq = 0u64;
-    let mut shell = Shell {
+    let publisher = |key: String, control: bool| {
+        let s = session.clone();
+        async move {
+            let p = s.declare_publisher(key);
+            let p = if control {
+                p.priority(bws_bus::CONTROL_PRIORITY).express(true)
+            } else {
+                p
+            };
+            p.await.map_err(|e| anyhow!("{e}"))
+        }
+    };
+    let mut wires = Wires {
         session: session.clone(),
         unit: unit.clone(),
-        setpoint_pub,
-        events_pub,
+        setpoint: publisher(keys::setpoint(&unit), true).await?,
+        heartbeat: publisher(keys::heartbeat(&unit), true).await?,
+        status: publisher(keys::status(&unit), false).await?,
+        events: publisher(keys::events(&unit), false).await?,
         audit,
-        epoch,
-        // Sequence numbers count within this supervisor's epoch (the loop restarts its
-        // window when a new epoch takes over).
-        sp_seq: 0,
-        last_tick_s: 0.0,
-        clock: Instant::now(),
-        replies: ReplyCache::default(),
-        pending_estops: Vec::new(),
-        estop_deadline: None,
-        estop_confirm: Duration::from_secs_f64(scfg.estop_confirm_s),
         tx: tx.clone(),
     };
-    // Signal streams made once: a `ctrl_c()` future made anew each turn of the loop misses a
-    // signal that arrives between two turns.
+
+    let scfg = cfg.supervisor.clone();
+    let epoch = draw_epoch();
+    let mut actor = Actor::<Reply>::new(scfg.clone(), &unit, cfg.patient.mass_kg, epoch);
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / scfg.tick_hz));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut estop_repeat = tokio::time::interval(Duration::from_secs_f64(ESTOP_REPEAT_S));
+    estop_repeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    // Signal streams made once, before the ready line: a `ctrl_c()` future made anew each turn
+    // of the loop misses a signal that arrives between two turns.
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
-    let mut estop_repeat = tokio::time::interval(ESTOP_REPEAT);
-    estop_repeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let clock = Instant::now();
+    let now = || clock.elapsed().as_secs_f64();
 
     bws_service::announce(&bws_messages::ServiceLine::new(
         bws_messages::Lifecycle::Ready,
@@ -536,176 +322,46 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
         serde_json::json!({"listen": z.listen, "audit": scfg.audit_path, "epoch": epoch}),
     ));
 
-    let mut last_state = sup.state();
-    let mut last_flags: Option<u32> = None;
     loop {
-        let mut changed = false;
-        let mut publish_now = false;
-        let estop_pending = !shell.pending_estops.is_empty();
+        let estop_pending = actor.estop_pending();
         tokio::select! {
             biased;
             _ = int.recv() => break,
             _ = term.recv() => break,
-            m = estop_rx.recv() => {
-                if let Some(Msg::Command { raw, parsed, reply }) = m {
-                    shell.command(&mut sup, raw, parsed, reply).await;
-                    changed = true;
+            Some(Msg::Command { raw, parsed, reply }) = estop_rx.recv() => {
+                actor.handle_command(&raw, parsed, reply, now());
+            }
+            Some(m) = tel_rx.recv() => actor.handle_telemetry(m, now()),
+            _ = estop_repeat.tick(), if estop_pending => actor.estop_repeat(now()),
+            _ = tick.tick() => actor.tick(now()),
+            m = rx.recv() => match m {
+                None => break,
+                Some(Msg::Command { raw, parsed, reply }) => {
+                    actor.handle_command(&raw, parsed, reply, now());
                 }
-            }
-            m = tel_rx.recv() => {
-                let t = shell.now();
-                match m {
-                    Some(Telemetry::Batch(b)) => {
-                        let mut stopped = false;
-                        for s in &b.samples {
-                            sup.on_sample(s, t);
-                            stopped |= s.flags & flags::ESTOP != 0;
-                            last_flags = Some(s.flags);
-                        }
-                        if stopped && !shell.pending_estops.is_empty() {
-                            shell.answer_estops(&sup, true, last_flags).await;
-                            changed = true;
-                        }
-                    }
-                    Some(Telemetry::Stats(st)) => sup.on_stats(&st, t),
-                    _ => {}
+                Some(Msg::ControllerDone { raw, client, answer, reply }) => {
+                    actor.controller_done(raw, client, answer, reply, now());
                 }
-            }
-            _ = estop_repeat.tick(), if estop_pending => {
-                if shell.estop_deadline.is_some_and(|d| Instant::now() >= d) {
-                    shell.answer_estops(&sup, false, last_flags).await;
-                    changed = true;
-                } else {
-                    shell.send_estop().await;
-                }
-            }
-            _ = tick.tick() => { publish_now = true; }
-            m = rx.recv() => {
-                let Some(m) = m else { break };
-                match m {
-                    Msg::Command { raw, parsed, reply } => {
-                        shell.command(&mut sup, raw, parsed, reply).await;
-                        changed = true;
-                    }
-                    Msg::ControllerDone { raw, client, answer, reply } => {
-                        let result: Result<String, Rejection> = match answer {
-                            Ok(r) if r.accepted => Ok(r.message),
-                            Ok(r) => Err(api::reject("loop_refused", format!("{} ({})", r.message, r.reason.unwrap_or_default()))),
-                            Err(e) => Err(api::reject("loop_unavailable", e)),
-                        };
-                        let _ = reply.send(reply_bytes(&sup, &result));
-                        let ev = audit_event(&result, client, Some(raw), sup.state(), sup.state());
-                        shell.record(ev).await;
-                    }
-                }
-            }
+            },
         }
-        if publish_now {
-            shell.publish_setpoint(&mut sup).await;
-        }
-        for tr in sup.drain_transitions() {
-            let ev = AuditEvent {
-                version: PROTOCOL_VERSION,
-                time_unix_s: now_unix(),
-                kind: if tr.fault {
-                    "fault".into()
-                } else {
-                    "transition".into()
-                },
-                client: None,
-                command: None,
-                accepted: None,
-                reason: None,
-                message: tr.why.clone(),
-                from: tr.from,
-                to: tr.to,
-            };
-            if tr.fault {
-                tracing::warn!("bws-supervisor: FAULT: {}", tr.why);
-            }
-            shell.record(ev).await;
-            changed = true;
-        }
-        if last_hb.elapsed() >= hb_every {
-            last_hb = Instant::now();
-            hb_seq += 1;
-            let hb = Heartbeat {
-                version: PROTOCOL_VERSION,
-                epoch,
-                seq: hb_seq,
-            };
-            if let Err(e) = heartbeat_pub.put(encode(&hb)).await {
-                tracing::warn!("bws-supervisor: heartbeat publish failed: {e}");
-            }
-        }
-        if changed
-            || sup.state() != last_state
-            || last_status.elapsed() >= Duration::from_millis(100)
-        {
-            last_state = sup.state();
-            last_status = Instant::now();
-            if let Err(e) = status_pub.put(encode(&sup.status())).await {
-                tracing::warn!("bws-supervisor: status publish failed: {e}");
-            }
-        }
+        let outputs = std::mem::take(&mut actor.outputs);
+        wires.perform(outputs).await;
     }
-    if !shell.pending_estops.is_empty() {
-        shell.answer_estops(&sup, false, last_flags).await;
-    }
+    actor.shutdown(now());
+    let outputs = std::mem::take(&mut actor.outputs);
+    wires.perform(outputs).await;
+    let held = actor.supervisor().setpoint_n();
     tracing::info!(
-        "bws-supervisor: stopping; the control loop holds the last setpoint ({:.1} N)",
-        sup.setpoint_n()
+        "bws-supervisor: stopping; the control loop holds the last setpoint ({held:.1} N)"
     );
     session.close().await.map_err(|e| anyhow!("{e}"))?;
+    bws_service::announce(&bws_messages::ServiceLine::new(
+        bws_messages::Lifecycle::Stopped,
+        "supervisor",
+        Some(&unit),
+        serde_json::json!({"setpoint_n": held}),
+    ));
     Ok(())
-}
-
-/// Reply when the actor's queue is full: rejected, retry later (status unknown here).
-fn busy_reply() -> Vec<u8> {
-    serde_json::to_vec(&serde_json::json!({
-        "version": PROTOCOL_VERSION, "accepted": false, "reason": "busy",
-        "message": "the supervisor is overloaded; the command was not applied, retry", "status": null
-    }))
-    .unwrap_or_default()
-}
-
-fn reply_bytes(sup: &Supervisor, r: &Result<String, Rejection>) -> Vec<u8> {
-    let (accepted, reason, message) = match r {
-        Ok(m) => (true, None, m.clone()),
-        Err(e) => (false, Some(e.reason.to_string()), e.message.clone()),
-    };
-    encode(&CommandReply {
-        version: PROTOCOL_VERSION,
-        accepted,
-        reason,
-        message,
-        status: sup.status(),
-    })
-}
-
-fn audit_event(
-    r: &Result<String, Rejection>,
-    client: Option<String>,
-    raw: Option<String>,
-    from: SessionState,
-    to: SessionState,
-) -> AuditEvent {
-    let (accepted, reason, message) = match r {
-        Ok(m) => (true, None, m.clone()),
-        Err(e) => (false, Some(e.reason.to_string()), e.message.clone()),
-    };
-    AuditEvent {
-        version: PROTOCOL_VERSION,
-        time_unix_s: now_unix(),
-        kind: "command".into(),
-        client,
-        command: raw,
-        accepted: Some(accepted),
-        reason,
-        message,
-        from,
-        to,
-    }
 }
 
 async fn forward_controller(

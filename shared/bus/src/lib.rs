@@ -12,10 +12,25 @@ use thiserror::Error;
 /// The Zenoh priority of the messages that command the loop (setpoints, heartbeats, e-stop and
 /// hold). Zenoh keeps one transmission queue per priority, so a flood of telemetry (samples at
 /// the default `Data` priority, published with `CongestionControl::Block` so that recordings are
-/// complete) never delays or drops them. They stay on `CongestionControl::Drop`: a sender is
-/// never stalled by a slow receiver, and a lost one is covered by the next (sequence numbers,
-/// the heartbeat timeout, the e-stop's repetition until confirmed).
+/// complete) never delays or drops them. Setpoints and heartbeats stay on
+/// `CongestionControl::Drop`: a sender is never stalled by a slow receiver, and a lost one is
+/// covered by the next (sequence numbers, the heartbeat timeout). The one-shot commands use
+/// [`COMMAND_CONGESTION`].
 pub const CONTROL_PRIORITY: zenoh::qos::Priority = zenoh::qos::Priority::RealTime;
+
+/// Batches in each link's `RealTime` transmission queue (Zenoh's default is 2). Every express
+/// message is a batch of its own, and a supervisor turn can send a setpoint, a heartbeat and a
+/// reset together: with 2 batches and Zenoh's 1 ms `wait_before_drop`, a transmission task
+/// descheduled for a millisecond on a loaded machine dropped the reset (found under the
+/// parallel test suite: the loop never saw it and the session stayed in fault). 16 is Zenoh's
+/// maximum; batches are allocated lazily, so an idle queue costs nothing.
+pub const CONTROL_QUEUE_BATCHES: u32 = 16;
+
+/// The congestion control of the one-shot commands to the loop (reset, lower, e-stop): a sender
+/// waits for a free batch rather than drop them, since nothing repeats a reset or a lower. Zenoh
+/// closes a link that stays full for `wait_before_close` (5 s), which the heartbeat timeout and
+/// the telemetry timeout on either side then see. Setpoints and heartbeats keep `Drop`.
+pub const COMMAND_CONGESTION: zenoh::qos::CongestionControl = zenoh::qos::CongestionControl::Block;
 
 /// Session set-up failures.
 #[derive(Debug, Error)]
@@ -228,7 +243,17 @@ pub fn zenoh_config(z: &ZenohConfig) -> Result<zenoh::Config, BusError> {
     if let Some(id) = &z.identity {
         apply_identity(&mut c, id, false)?;
     }
+    control_queue(&mut c)?;
     Ok(c)
+}
+
+/// Sizes the `RealTime` transmission queue ([`CONTROL_QUEUE_BATCHES`]).
+fn control_queue(c: &mut zenoh::Config) -> Result<(), BusError> {
+    set(
+        c,
+        "transport/link/tx/queue/size/real_time",
+        CONTROL_QUEUE_BATCHES.to_string(),
+    )
 }
 
 /// The configuration of the deployment's router (`bws router`): router mode on
@@ -267,6 +292,7 @@ pub fn router_config(
             BusError::Security(format!("zenoh.security.acl_file {}: {e}", acl.display()))
         })?;
     }
+    control_queue(&mut c)?;
     Ok(c)
 }
 
@@ -291,7 +317,12 @@ mod tests {
             multicast_scouting: false,
             identity: None,
         };
-        assert!(zenoh_config(&z).is_ok());
+        let c = zenoh_config(&z).expect("config");
+        assert_eq!(
+            c.get_json("transport/link/tx/queue/size/real_time")
+                .expect("key"),
+            CONTROL_QUEUE_BATCHES.to_string()
+        );
         let bad = ZenohConfig {
             mode: "sideways".into(),
             ..z

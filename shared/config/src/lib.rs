@@ -1009,6 +1009,7 @@ mod tests {
                 "supervisor.default_rate_n_per_s",
             ),
             ("tick_hz = 500", "tick_hz = 5000", "supervisor.tick_hz"),
+            ("tick_hz = 500", "tick_hz = 40", "supervisor.heartbeat_hz"),
             ("mode = \"save\"", "mode = \"print\"", "viewer.mode"),
             (
                 "live_url = \"rerun+http://127.0.0.1:9876/proxy\"",

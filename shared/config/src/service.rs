@@ -951,7 +951,19 @@ pub(crate) fn validate_supervisor(
         resume_height_m: pos("supervisor.resume_height_m", s.resume_height_m)?,
         max_overruns_per_s: pos("supervisor.max_overruns_per_s", s.max_overruns_per_s)?,
         heartbeat_hz: hz("supervisor.heartbeat_hz", s.heartbeat_hz)?,
-        tick_hz: hz("supervisor.tick_hz", s.tick_hz)?,
+        tick_hz: if s.heartbeat_hz > s.tick_hz {
+            // The heartbeat goes out on a tick: it cannot be faster.
+            return Err(invalid(
+                "supervisor.heartbeat_hz",
+                s.heartbeat_hz,
+                format!(
+                    "must not exceed supervisor.tick_hz = {} (heartbeats are sent on ticks)",
+                    s.tick_hz
+                ),
+            ));
+        } else {
+            hz("supervisor.tick_hz", s.tick_hz)?
+        },
         audit_path: if s.audit_path.is_empty() {
             None
         } else {
