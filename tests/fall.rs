@@ -73,7 +73,8 @@ async fn fall(sys: &System, from: usize, z0: f64) -> usize {
         .fold(0.0, f64::max);
     let peak = s.iter().filter_map(|x| x.true_force_n).fold(0.0, f64::max);
     eprintln!(
-        "SAFETY fall at {SUPPORT_N} N: FALL after {:.0} ms, max drop {:.1} cm, peak {:.0} N = {:.2} x body weight",
+        "SAFETY fall at {SUPPORT_N} N: FALL after {:.0} ms, max drop {:.1} cm, peak {:.0} N = \
+         {:.2} x body weight",
         (s[k].t_s - s[0].t_s) * 1000.0,
         drop * 100.0,
         peak,
@@ -169,7 +170,8 @@ async fn a_fall_is_caught_held_lowered_to_the_floor_and_recorded() {
     let floor = lowering.last().and_then(|x| x.harness_m).expect("height");
     let secs = lowering.last().expect("s").t_s - lowering[0].t_s;
     eprintln!(
-        "SAFETY lowering at 10 cm/s: on the floor after {secs:.1} s, harness {:.1} cm, peak {peak:.0} N",
+        "SAFETY lowering at 10 cm/s: on the floor after {secs:.1} s, harness {:.1} cm, peak \
+         {peak:.0} N",
         floor * 100.0
     );
     // Within the arrest's force limit (fall.peak_force_pct_bw, 130 %): the catch may still ring.

@@ -47,7 +47,9 @@ fn main() {
             }
             target = if k % 2 == 0 { 100.1 } else { 100.0 };
             let sent = Instant::now();
-            let r = sys.cmd(json!({"version": 1, "command": "set_support", "force_n": target})).await;
+            let r = sys
+                .cmd(json!({"version": 1, "command": "set_support", "force_n": target}))
+                .await;
             assert!(r.accepted, "{r:?}");
             loop {
                 if let Some((at, v)) = *last.lock().expect("l") {
@@ -62,7 +64,8 @@ fn main() {
         lat.sort_by(|a, b| a.total_cmp(b));
         let q = |p: f64| lat[((p * lat.len() as f64).ceil() as usize).clamp(1, lat.len()) - 1];
         println!(
-            "command -> setpoint latency over {} commands: p50 {:.0} us, p99 {:.0} us, max {:.0} us",
+            "command -> setpoint latency over {} commands: p50 {:.0} us, p99 {:.0} us, max \
+             {:.0} us",
             lat.len(),
             q(0.5),
             q(0.99),

@@ -32,7 +32,8 @@ async fn check_bumpless(sys: &System, what: &str, at: usize, support_n: f64) -> 
     let s = sys.samples_since(0);
     let (worst, f0) = worst_change(&s, at);
     eprintln!(
-        "SAFETY {what}: largest force change {worst:.2} N around {f0:.1} N ({:.2} % of {support_n} N)",
+        "SAFETY {what}: largest force change {worst:.2} N around {f0:.1} N ({:.2} % of \
+         {support_n} N)",
         100.0 * worst / support_n
     );
     assert!(
@@ -265,7 +266,8 @@ async fn cable_and_drive_faults_are_held_and_a_slip_is_wound_back_in() {
         })
         .expect("the force came back within 5 %");
     eprintln!(
-        "SAFETY slip of 0.1 m at 100 N: true force down to {low:.1} N, back within 5 % after {:.0} ms",
+        "SAFETY slip of 0.1 m at 100 N: true force down to {low:.1} N, back within 5 % after \
+         {:.0} ms",
         back * 1000.0
     );
     assert!(low > 40.0, "the slip took the force to {low} N");

@@ -21,7 +21,8 @@ pub fn binary(name: &str) -> PathBuf {
     let path = dir.join(name);
     assert!(
         path.exists(),
-        "{} not found: build the binaries first (cargo build --workspace --bins), as tests/run.sh does",
+        "{} not found: build the binaries first (cargo build --workspace --bins), as \
+         tests/run.sh does",
         path.display()
     );
     path
@@ -308,7 +309,8 @@ pub fn read_back(path: &std::path::Path) -> serde_json::Value {
         .output()
         .unwrap_or_else(|e| {
             panic!(
-                "cannot run {} ({e}): run tests/run.sh, which installs rerun-sdk into a virtual environment",
+                "cannot run {} ({e}): run tests/run.sh, which installs rerun-sdk into a virtual \
+                 environment",
                 python()
             )
         });

@@ -261,7 +261,8 @@ async fn watch(client: &Client, seconds: Option<f64>, hz: f64, timeout: Duration
         if !seen {
             if start.elapsed() > timeout {
                 eprintln!(
-                    "error: no status or samples from unit {} within {:.1} s: are the services running and reachable?",
+                    "error: no status or samples from unit {} within {:.1} s: are the services \
+                     running and reachable?",
                     client.unit(),
                     timeout.as_secs_f64()
                 );
@@ -298,14 +299,19 @@ fn watch_line(g: &Latest) -> String {
     if let Some(x) = &g.sample {
         let fl = bws_messages::flags::names(x.flags);
         s.push_str(&format!(
-            "t {:8.2} s  force {:7.1} N  reference {:7.1} N  error {:+6.2} N  command {:+6.2} V  loop {:?}  flags {}",
+            "t {:8.2} s  force {:7.1} N  reference {:7.1} N  error {:+6.2} N  command {:+6.2} V \
+              loop {:?}  flags {}",
             x.t_s,
             x.force_n,
             x.reference_n,
             x.error_n,
             x.command_v,
             x.state,
-            if fl.is_empty() { "-".to_string() } else { fl.join(",") }
+            if fl.is_empty() {
+                "-".to_string()
+            } else {
+                fl.join(",")
+            }
         ));
         if let Some(z) = x.harness_est_m {
             s.push_str(&format!("  harness {:+6.1} cm", z * 100.0));

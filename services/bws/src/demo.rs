@@ -375,7 +375,8 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &DemoArgs)
     }
     if let Some(st) = &g.stats {
         println!(
-            "\nloop: {} periods at {} Hz · period error p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs · {} overruns · {} samples dropped · step {:.1} µs · SCHED_FIFO {}",
+            "\nloop: {} periods at {} Hz · period error p50 {:.0} µs, p99 {:.0} µs, max {:.0} \
+             µs · {} overruns · {} samples dropped · step {:.1} µs · SCHED_FIFO {}",
             st.periods,
             st.rate_hz,
             st.period_error_p50_us,

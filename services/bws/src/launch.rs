@@ -342,7 +342,8 @@ impl Stack {
             if !exe.exists() {
                 stack.stop();
                 bail!(
-                    "{} not found: build every binary first (cargo build --release --bins), or point --bin-dir / BWS_BIN_DIR at them",
+                    "{} not found: build every binary first (cargo build --release --bins), or \
+                     point --bin-dir / BWS_BIN_DIR at them",
                     exe.display()
                 );
             }
@@ -460,10 +461,12 @@ pub async fn bring_up(
     }
     eprintln!("  recording: {recording}");
     eprintln!(
-        "  therapist client: bws ctl --unit {unit} status   (set 30%, start, watch, stop, estop ...)"
+        "  therapist client: bws ctl --unit {unit} status   (set 30%, start, watch, stop, estop \
+         ...)"
     );
     eprintln!(
-        "  any Zenoh client: connect to {} and query bws/{unit}/supervisor/command (README: Therapist commands)",
+        "  any Zenoh client: connect to {} and query bws/{unit}/supervisor/command (README: \
+         Therapist commands)",
         if z.mode == "client" {
             z.routers.first().cloned().unwrap_or_default()
         } else {
@@ -492,14 +495,16 @@ pub async fn unload(
     if done(&st) {
         if matches!(st.state, Fault | EmergencyStop) {
             eprintln!(
-                "bws: stopping in state {:?} while the loop holds {:.1} N: the loop holds, then stops the motor (the winch holds the cable)",
+                "bws: stopping in state {:?} while the loop holds {:.1} N: the loop holds, then \
+                 stops the motor (the winch holds the cable)",
                 st.state, st.setpoint_n
             );
         }
         return Ok(());
     }
     eprintln!(
-        "bws: unloading the patient from {:.1} N to the pretension before stopping (Ctrl-C again to skip)",
+        "bws: unloading the patient from {:.1} N to the pretension before stopping (Ctrl-C \
+         again to skip)",
         st.setpoint_n
     );
     if st.state != Unloading {

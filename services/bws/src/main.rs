@@ -43,13 +43,7 @@ fn main() {
 
 fn run(cli: args::Cli) -> Result<i32> {
     let config = load_config(cli.config.as_deref())?;
-    let async_rt = || {
-        tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .context("starting the async runtime")
-    };
+    let async_rt = || bws_service::runtime(2).context("starting the async runtime");
     // The services get the same configuration file: the flag, else $BWS_CONFIG (inherited).
     let file = cli.config.clone();
     match cli.command {

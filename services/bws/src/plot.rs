@@ -11,7 +11,10 @@ static FONT: OnceLock<std::result::Result<(), String>> = OnceLock::new();
 fn register(font_path: &str) -> Result<()> {
     FONT.get_or_init(|| {
         let bytes = std::fs::read(font_path).map_err(|e| {
-            format!("plots need a TrueType font at {font_path} ({e}); install Debian's fonts-dejavu-core or set plot.font_path")
+            format!(
+                "plots need a TrueType font at {font_path} ({e}); install Debian's \
+             fonts-dejavu-core or set plot.font_path"
+            )
         })?;
         let leaked: &'static [u8] = Box::leak(bytes.into_boxed_slice());
         plotters::style::register_font("sans-serif", FontStyle::Normal, leaked)

@@ -90,7 +90,8 @@ pub fn poles_text(p: &[C64]) -> String {
 /// Margins as one text line.
 pub fn margins_text(m: &Margins) -> String {
     format!(
-        "GM {} dB (at {} rad/s), gain-reduction margin {} dB, PM {} deg at crossover {} rad/s, Ms {:.4} at {:.3} rad/s",
+        "GM {} dB (at {} rad/s), gain-reduction margin {} dB, PM {} deg at crossover {} rad/s, \
+         Ms {:.4} at {:.3} rad/s",
         num(m.gain_margin_db),
         num(m.phase_crossover_rad_s),
         num(m.gain_reduction_margin_db),

@@ -131,18 +131,24 @@ pub fn run(cfg: &Config, a: &ReproduceArgs) -> Result<()> {
     let mut differs = 0usize;
     let mut compared = 0usize;
     text += &format!(
-        "Reproducing Sun et al. in simulation: P(s) = {:.2}/(s^3 + 39.2 s^2 + 840 s), dt = {dt} s, Tustin, no command limit\n",
+        "Reproducing Sun et al. in simulation: P(s) = {:.2}/(s^3 + 39.2 s^2 + 840 s), dt = {dt} \
+         s, Tustin, no command limit\n",
         plant.num.coeff(0)
     );
-    text += &format!("(the paper prints 183440; PID derivative filter N = {n} rad/s, which the paper does not give)\n\n");
+    text += &format!(
+        "(the paper prints 183440; PID derivative filter N = {n} rad/s, which the \
+     paper does not give)\n\n"
+    );
     text += "Note: Table I's 2-DOF parameters repeat Table II's 2-DOF figures digit for digit\n";
-    text += "(rho = rise time, kappa = settling time, lambda = overshoot in N): they are run as printed.\n\n";
+    text += "(rho = rise time, kappa = settling time, lambda = overshoot in N): they are run as \
+     printed.\n\n";
     let mut sim1 = Vec::new();
     for g in &paper.groups {
         let r2 = run_scenario(&plant, &twodof(&plant, g.twodof)?, &step, &base)?;
         let rp = run_scenario(&plant, &pid(&g.pid)?, &step, &base)?;
         text += &format!(
-            "Simulation 1, group {} (10 N step): 2-DOF rho={} kappa={} lambda={}; PID Kp={} Ki={} Kd={}\n",
+            "Simulation 1, group {} (10 N step): 2-DOF rho={} kappa={} lambda={}; PID Kp={} \
+             Ki={} Kd={}\n",
             g.name, g.twodof.rho, g.twodof.kappa, g.twodof.lambda, g.pid.kp, g.pid.ki, g.pid.kd
         );
         text += &format!(
@@ -242,7 +248,8 @@ pub fn run(cfg: &Config, a: &ReproduceArgs) -> Result<()> {
         ),
     ];
     text += &format!(
-        "Simulation 2, group {} (10 N step, input disturbance sigma {} V, noise sigma {} N, seed {}):\n",
+        "Simulation 2, group {} (10 N step, input disturbance sigma {} V, noise sigma {} N, \
+         seed {}):\n",
         g.name, paper.sim2_sigma_d_v, paper.sim2_sigma_n_n, paper.sim2_seed
     );
     text += &format!("{:<34}{:>12}{:>12}\n", "", "2-DOF", "PID");
@@ -369,8 +376,14 @@ pub fn run(cfg: &Config, a: &ReproduceArgs) -> Result<()> {
         ),
     ];
     text += &format!(
-        "Experiments (Table III), simulated with the +-{lim} V servo limit: 2-DOF rho={} kappa={} lambda={}; PID Kp={} Ki={} Kd={}\n",
-        w.rho, w.kappa, w.lambda, paper.experiment_pid.kp, paper.experiment_pid.ki, paper.experiment_pid.kd
+        "Experiments (Table III), simulated with the +-{lim} V servo limit: 2-DOF rho={} \
+         kappa={} lambda={}; PID Kp={} Ki={} Kd={}\n",
+        w.rho,
+        w.kappa,
+        w.lambda,
+        paper.experiment_pid.kp,
+        paper.experiment_pid.ki,
+        paper.experiment_pid.kd
     );
     text += &format!(
         "{} Hz sine, amplitude {} N:\n",
@@ -413,7 +426,11 @@ pub fn run(cfg: &Config, a: &ReproduceArgs) -> Result<()> {
             &[("2-DOF", &e2.trace), ("PID", &ep.trace)],
         )?;
     }
-    text += &format!("\nTable II: {differs} of {compared} printed figures differ from ours by more than {:.0} %.\n", REL_TOL * 100.0);
+    text += &format!(
+        "\nTable II: {differs} of {compared} printed figures differ from ours by \
+     more than {:.0} %.\n",
+        REL_TOL * 100.0
+    );
     out["table2_compared"] = json!(compared);
     out["table2_differ"] = json!(differs);
     if a.json {

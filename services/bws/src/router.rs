@@ -40,8 +40,7 @@ pub async fn run(cfg: bws_config::Config, a: &RouterArgs) -> Result<i32> {
         .map_err(|e| anyhow!("cannot start the router on {}: {e}", listen.join(", ")))?;
     let acl = sec.acl_file.as_ref().map(|p| p.display().to_string());
     // Signal handlers first: a SIGTERM right after the ready line must still stop cleanly.
-    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
-    let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
+    let mut signals = bws_service::Signals::install()?;
     bws_service::announce(&bws_messages::ServiceLine::new(
         bws_messages::Lifecycle::Ready,
         "router",
@@ -55,10 +54,14 @@ pub async fn run(cfg: bws_config::Config, a: &RouterArgs) -> Result<i32> {
         if sec.auth { "required" } else { "off" },
         acl.as_deref().unwrap_or("off")
     );
-    tokio::select! {
-        _ = int.recv() => {}
-        _ = term.recv() => {}
-    }
+    let sig = signals.recv().await;
+    tracing::info!("bws router: {sig}, closing");
     session.close().await.map_err(|e| anyhow!("{e}"))?;
+    bws_service::announce(&bws_messages::ServiceLine::new(
+        bws_messages::Lifecycle::Stopped,
+        "router",
+        None,
+        serde_json::json!({"listen": listen}),
+    ));
     Ok(0)
 }

@@ -163,7 +163,8 @@ pub fn run(cfg: &Config, a: &SimulateArgs) -> Result<()> {
             );
         } else if a.u_max.is_none() && r.signal.max_abs_u_v > cfg.controller.u_max_v {
             println!(
-                "note: max |u| {:.1} V exceeds the servo's +-{} V input; add --u-max {} to simulate the limit",
+                "note: max |u| {:.1} V exceeds the servo's +-{} V input; add --u-max {} to \
+                 simulate the limit",
                 r.signal.max_abs_u_v, cfg.controller.u_max_v, cfg.controller.u_max_v
             );
         }

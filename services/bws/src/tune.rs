@@ -11,7 +11,10 @@ use serde_json::json;
 /// Runs the subcommand.
 pub fn run(cfg: &Config, a: &TuneArgs) -> Result<()> {
     if a.controller != ControllerArg::Twodof {
-        bail!("tune supports --controller twodof only: its tracking response depends on rho alone, while the PID's three gains trade tracking against robustness");
+        bail!(
+            "tune supports --controller twodof only: its tracking response depends on rho \
+         alone, while the PID's three gains trade tracking against robustness"
+        );
     }
     let plant = cfg.plant.plant()?;
     let step = a.step.unwrap_or(cfg.simulation.step_n);
@@ -65,7 +68,8 @@ pub fn run(cfg: &Config, a: &TuneArgs) -> Result<()> {
             w.rho, r.evaluations, w.lambda, w.kappa
         );
         println!(
-            "exact continuous response to a {step} N step: time to 90 % {} s, overshoot {:.2} %, max |u| {:.3} V",
+            "exact continuous response to a {step} N step: time to 90 % {} s, overshoot {:.2} \
+             %, max |u| {:.3} V",
             num(r.metrics.time_to_90_s),
             r.metrics.overshoot_pct,
             r.max_abs_u_v

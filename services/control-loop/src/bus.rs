@@ -242,57 +242,8 @@ pub async fn serve(
                 .payload()
                 .map(|p| p.to_bytes().to_vec())
                 .unwrap_or_default();
-            let answer = match decode::<ControllerRequest>(&body) {
-                Err(e) => reply(false, Some("malformed_request"), e),
-                Ok(req) => match controller_from_request(&qcfg, &req) {
-                    Err(e) => reply(false, Some("invalid_parameters"), format!("{e:#}")),
-                    Ok((ctl, kind)) => {
-                        let id = next_id;
-                        next_id += 1;
-                        if qshared
-                            .swaps
-                            .push(Swap {
-                                id,
-                                controller: ctl,
-                                kind,
-                            })
-                            .is_err()
-                        {
-                            reply(
-                                false,
-                                Some("busy"),
-                                "another controller change is in progress".into(),
-                            )
-                        } else {
-                            let mut result = None;
-                            for _ in 0..500 {
-                                if let Some((rid, r)) = qshared.swap_results.pop() {
-                                    if rid == id {
-                                        result = Some(r);
-                                        break;
-                                    }
-                                }
-                                tokio::time::sleep(Duration::from_millis(1)).await;
-                            }
-                            match result {
-                                Some(Ok(())) => reply(true, None, format!("now running {}", kind.name())),
-                                Some(Err(SwapRefusal::SupportingPatient)) => reply(
-                                    false,
-                                    Some("supporting_patient"),
-                                    format!(
-                                        "the unit is supporting a patient (setpoint or force above loop.unloaded_threshold_n = {} N): unload first",
-                                        qcfg.loop_.unloaded_threshold_n
-                                    ),
-                                ),
-                                Some(Err(SwapRefusal::WrongSampleTime)) => {
-                                    reply(false, Some("wrong_sample_time"), "controller sample time differs from the loop's".into())
-                                }
-                                None => reply(false, Some("loop_not_answering"), "the real-time loop did not answer within 500 ms".into()),
-                            }
-                        }
-                    }
-                },
-            };
+            let answer = controller_change(&qcfg, &qshared, &body, next_id).await;
+            next_id += 1;
             if let Err(e) = q.reply(qkey.clone(), answer).await {
                 tracing::warn!("control-loop: controller reply failed: {e}");
             }
@@ -348,5 +299,59 @@ async fn publish_batch(
     };
     if let Err(e) = p.put(encode(&msg)).await {
         tracing::warn!("control-loop: sample publish failed: {e}");
+    }
+}
+
+/// One controller-change request: designed here, handed to the real-time thread, which swaps
+/// it in only while unloaded; its answer (waited for up to 500 ms) as the reply's bytes.
+async fn controller_change(cfg: &Config, shared: &Shared, body: &[u8], id: u64) -> Vec<u8> {
+    let req = match decode::<ControllerRequest>(body) {
+        Err(e) => return reply(false, Some("malformed_request"), e),
+        Ok(req) => req,
+    };
+    let (controller, kind) = match controller_from_request(cfg, &req) {
+        Err(e) => return reply(false, Some("invalid_parameters"), format!("{e:#}")),
+        Ok(c) => c,
+    };
+    let swap = Swap {
+        id,
+        controller,
+        kind,
+    };
+    if shared.swaps.push(swap).is_err() {
+        let why = "another controller change is in progress";
+        return reply(false, Some("busy"), why.into());
+    }
+    let mut result = None;
+    for _ in 0..500 {
+        if let Some((rid, r)) = shared.swap_results.pop() {
+            if rid == id {
+                result = Some(r);
+                break;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    match result {
+        Some(Ok(())) => reply(true, None, format!("now running {}", kind.name())),
+        Some(Err(SwapRefusal::SupportingPatient)) => reply(
+            false,
+            Some("supporting_patient"),
+            format!(
+                "the unit is supporting a patient (setpoint or force above \
+                 loop.unloaded_threshold_n = {} N): unload first",
+                cfg.loop_.unloaded_threshold_n
+            ),
+        ),
+        Some(Err(SwapRefusal::WrongSampleTime)) => reply(
+            false,
+            Some("wrong_sample_time"),
+            "controller sample time differs from the loop's".into(),
+        ),
+        None => reply(
+            false,
+            Some("loop_not_answering"),
+            "the real-time loop did not answer within 500 ms".into(),
+        ),
     }
 }

@@ -69,7 +69,8 @@ struct RunArgs {
     /// Controller (overrides controller.kind).
     #[arg(long, value_enum)]
     controller: Option<CtlArg>,
-    /// Ask for no real-time scheduling or memory locking (overrides loop.sched_fifo_priority and loop.lock_memory).
+    /// Ask for no real-time scheduling or memory locking (overrides loop.sched_fifo_priority
+    /// and loop.lock_memory).
     #[arg(long)]
     no_rt: bool,
     /// Stop by itself after this many seconds.
@@ -108,22 +109,14 @@ struct WalkingArgs {
     json: bool,
 }
 
-fn main() {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    if let Err(e) = bws_service::init_logging(&cli.log) {
-        eprintln!("bws-control-loop: error: {e}");
-        std::process::exit(2);
-    }
-    if let Err(e) = real_main(cli) {
-        eprintln!("bws-control-loop: error: {e:#}");
-        std::process::exit(2);
-    }
+    bws_service::main("bws-control-loop", cli.log.clone(), || real_main(cli))
 }
 
 /// The configuration, with command-line overrides, and this process's Zenoh session settings.
 fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<(Config, bws_config::ZenohConfig)> {
-    let mut cfg = bws_config::load(path).context("loading the configuration")?;
-    let z = a.common.apply(&mut cfg, bws_config::Service::ControlLoop)?;
+    let (mut cfg, z) = bws_service::configure(path, &a.common, bws_config::Service::ControlLoop)?;
     if let Some(r) = a.rate_hz {
         if !(100.0..=20_000.0).contains(&r) {
             bail!("--rate-hz {r}: must be within 100..=20000");
@@ -177,8 +170,11 @@ fn walking_report(cfg: &Config, w: &WalkingArgs) -> Result<()> {
     if w.json {
         let f = |x: &walking::WalkingFigures| {
             serde_json::json!({
-                "setpoint_n": x.setpoint_n, "rms_error_pct": x.rms_error_pct, "peak_error_pct": x.peak_error_pct,
-                "standing_rms_error_pct": x.standing_rms_error_pct, "max_command_v": x.max_command_v,
+                "setpoint_n": x.setpoint_n,
+                "rms_error_pct": x.rms_error_pct,
+                "peak_error_pct": x.peak_error_pct,
+                "standing_rms_error_pct": x.standing_rms_error_pct,
+                "max_command_v": x.max_command_v,
                 "saturated_samples": x.saturated_samples,
             })
         };
@@ -190,7 +186,8 @@ fn walking_report(cfg: &Config, w: &WalkingArgs) -> Result<()> {
         );
     } else {
         println!(
-            "walking at {:.0} % of {} kg ({:.1} N), cadence {} steps/s, amplitude {} m, {} s at {} Hz",
+            "walking at {:.0} % of {} kg ({:.1} N), cadence {} steps/s, amplitude {} m, {} s at \
+             {} Hz",
             w.support * 100.0,
             cfg.patient.mass_kg,
             two.setpoint_n,
@@ -235,15 +232,43 @@ fn fall_report(cfg: &Config, a: &FallArgs) -> Result<()> {
     let r = fall::report(cfg, a.walk_minutes * 60.0)?;
     let p = fall::physics(cfg, 0.3);
     if a.json {
+        let falls: Vec<_> = r
+            .falls
+            .iter()
+            .map(|(sf, off, on)| {
+                serde_json::json!({
+                    "support_fraction": sf,
+                    "without_arrest": fall_json(off),
+                    "with_arrest": fall_json(on),
+                })
+            })
+            .collect();
+        let tradeoff: Vec<_> = r
+            .tradeoff
+            .iter()
+            .map(|(share, f)| {
+                serde_json::json!({"catch_payout_share": share, "figures": fall_json(f)})
+            })
+            .collect();
+        let walks: Vec<_> = r
+            .walks
+            .iter()
+            .map(|(c, amp, f)| {
+                serde_json::json!({
+                    "cadence_steps_per_s": c,
+                    "amplitude_m": amp,
+                    "minutes": a.walk_minutes,
+                    "false_arrest": f.detected_s.is_some(),
+                    "figures": fall_json(f),
+                })
+            })
+            .collect();
         let j = serde_json::json!({
-            "falls": r.falls.iter().map(|(sf, off, on)| serde_json::json!({
-                "support_fraction": sf, "without_arrest": fall_json(off), "with_arrest": fall_json(on)})).collect::<Vec<_>>(),
-            "tradeoff": r.tradeoff.iter().map(|(share, f)| serde_json::json!({
-                "catch_payout_share": share, "figures": fall_json(f)})).collect::<Vec<_>>(),
-            "stumble": fall_json(&r.stumble), "sit_and_stand": fall_json(&r.sit),
-            "walks": r.walks.iter().map(|(c, amp, f)| serde_json::json!({
-                "cadence_steps_per_s": c, "amplitude_m": amp, "minutes": a.walk_minutes,
-                "false_arrest": f.detected_s.is_some(), "figures": fall_json(f)})).collect::<Vec<_>>(),
+            "falls": falls,
+            "tradeoff": tradeoff,
+            "stumble": fall_json(&r.stumble),
+            "sit_and_stand": fall_json(&r.sit),
+            "walks": walks,
             "lowered": fall_json(&r.lowered),
             "physics_at_30_pct": {"stretch_m": p.stretch_m, "travel_m": p.travel_m,
                 "spring_max_n": p.spring_max_n, "end_stop_sag_m": p.end_stop_sag_m,
@@ -254,7 +279,8 @@ fn fall_report(cfg: &Config, a: &FallArgs) -> Result<()> {
     }
     let w = cfg.patient.weight_n();
     println!(
-        "falls of a {} kg patient ({w:.0} N), legs giving way over {} s, at {} Hz; true force and height",
+        "falls of a {} kg patient ({w:.0} N), legs giving way over {} s, at {} Hz; true force \
+         and height",
         cfg.patient.mass_kg, cfg.patient.fall_time_s, cfg.loop_.rate_hz
     );
     let det = |f: &fall::FallFigures| match (f.detected_s, f.drop_at_detection_m) {
@@ -279,7 +305,10 @@ fn fall_report(cfg: &Config, a: &FallArgs) -> Result<()> {
             );
         }
     }
-    println!("catch trade-off at 30 % (fall.catch_payout_share: how much of the body's speed the winch pays out while catching):");
+    println!(
+        "catch trade-off at 30 % (fall.catch_payout_share: how much of the body's speed \
+     the winch pays out while catching):"
+    );
     for (share, f) in &r.tradeoff {
         println!(
             "  share {share:.1}: max drop {:.1} cm, peak {:.0} N = {:.2} × body weight",
@@ -289,12 +318,20 @@ fn fall_report(cfg: &Config, a: &FallArgs) -> Result<()> {
         );
     }
     println!(
-        "why not 10 cm and 1.3 × body weight here: at 30 % the spring is stretched {:.3} m of its {:.3} m travel \
-         ({:.0} N at the end), so {:.0} N of the weight lands on the end stop ({:.0} N/m, {:.1} cm of sag); a held \
-         cable loaded that way peaks at {:.0} N = {:.2} × body weight (undamped step load) even with no speed at contact, \
-         and the winch (about 35 ms to change speed) cannot pay out fast enough on a stop that stiff to soften it",
-        p.stretch_m, p.travel_m, p.spring_max_n, w - p.spring_max_n, cfg.sea.end_stop_n_per_m,
-        p.end_stop_sag_m * 100.0, p.step_peak_n, p.step_peak_n / w
+        "why not 10 cm and 1.3 × body weight here: at 30 % the spring is stretched {:.3} m of \
+         its {:.3} m travel ({:.0} N at the end), so {:.0} N of the weight lands on the end \
+         stop ({:.0} N/m, {:.1} cm of sag); a held cable loaded that way peaks at {:.0} N = \
+         {:.2} × body weight (undamped step load) even with no speed at contact, and the winch \
+         (about 35 ms to change speed) cannot pay out fast enough on a stop that stiff to \
+         soften it",
+        p.stretch_m,
+        p.travel_m,
+        p.spring_max_n,
+        w - p.spring_max_n,
+        cfg.sea.end_stop_n_per_m,
+        p.end_stop_sag_m * 100.0,
+        p.step_peak_n,
+        p.step_peak_n / w
     );
     println!(
         "stumble ({} s without leg force): {}; max drop {:.1} cm, peak {:.0} N",
@@ -328,8 +365,11 @@ fn fall_report(cfg: &Config, a: &FallArgs) -> Result<()> {
     }
     let l = &r.lowered;
     println!(
-        "lowering at 5 cm/s after the arrest: on the floor after {}, peak force while lowering {:.0} N, final force {:.0} N",
-        l.lowered_after_s.map(|t| format!("{t:.1} s")).unwrap_or_else(|| "never".into()),
+        "lowering at 5 cm/s after the arrest: on the floor after {}, peak force while lowering \
+         {:.0} N, final force {:.0} N",
+        l.lowered_after_s
+            .map(|t| format!("{t:.1} s"))
+            .unwrap_or_else(|| "never".into()),
         l.lowering_peak_force_n,
         l.final_force_n
     );
@@ -356,11 +396,7 @@ fn serve(
     let engine_kind = engine.kind();
     let shared = Arc::new(Shared::new(cfg.loop_.queue_capacity));
 
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    runtime.block_on(async move {
+    bws_service::runtime(2)?.block_on(async move {
         let session = bws_bus::open(&zenoh).await?;
         let (done_tx, done_rx) = tokio::sync::oneshot::channel();
         let (ready_tx, ready_rx) = tokio::sync::oneshot::channel();
@@ -410,8 +446,7 @@ fn serve(
         );
         // Signal handlers before the ready line: a SIGTERM right after it still holds the
         // cable and publishes the final sample.
-        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
-        let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
+        let mut signals = bws_service::Signals::install()?;
         bws_service::announce(&ready);
         let _ = std::io::stdout().flush();
         if let Some(p) = probe {
@@ -424,8 +459,7 @@ fn serve(
             }
         };
         tokio::select! {
-            _ = int.recv() => tracing::info!("bws-control-loop: SIGINT, holding and stopping"),
-            _ = term.recv() => tracing::info!("bws-control-loop: SIGTERM, holding and stopping"),
+            sig = signals.recv() => tracing::info!("bws-control-loop: {sig}, holding and stopping"),
             _ = limit => {}
         }
         shared.stop.store(true, Release);
@@ -436,6 +470,17 @@ fn serve(
         let _ = done_tx.send(());
         server.await??;
         session.close().await.map_err(|e| anyhow!("{e}"))?;
+        bws_service::announce(&bws_messages::ServiceLine::new(
+            bws_messages::Lifecycle::Stopped,
+            "control-loop",
+            Some(&cfg.loop_.unit),
+            serde_json::json!({
+                "periods": shared.periods.load(Acquire),
+                "dropped": shared.dropped.load(Acquire),
+                "overruns": shared.timing.overruns.load(Acquire),
+                "state": runner::state_from_u8(shared.state.load(Acquire)),
+            }),
+        ));
         Ok::<_, anyhow::Error>(())
     })
 }
@@ -495,13 +540,23 @@ fn bench(cfg: Config, zcfg: bws_config::ZenohConfig, b: &BenchArgs) -> Result<()
     let mut st = bus::stats(&shared, &cfg2);
     st.rate_hz = rate;
     let out = serde_json::json!({
-        "rate_hz": rate, "seconds": b.seconds, "periods": st.periods,
-        "period_error_p50_us": st.period_error_p50_us, "period_error_p99_us": st.period_error_p99_us,
-        "period_error_max_us": st.period_error_max_us, "lateness_p50_us": st.lateness_p50_us,
-        "lateness_p99_us": st.lateness_p99_us, "lateness_max_us": st.lateness_max_us, "overruns": st.overruns,
-        "dropped_samples": st.dropped_samples, "samples_received_by_subscriber": received,
-        "step_cpu_mean_ns": st.step_cpu_mean_ns, "step_cpu_max_ns": st.step_cpu_max_ns,
-        "process_cpu_share_of_one_core": cpu_share, "rss_max_bytes": rss, "rt": st.rt,
+        "rate_hz": rate,
+        "seconds": b.seconds,
+        "periods": st.periods,
+        "period_error_p50_us": st.period_error_p50_us,
+        "period_error_p99_us": st.period_error_p99_us,
+        "period_error_max_us": st.period_error_max_us,
+        "lateness_p50_us": st.lateness_p50_us,
+        "lateness_p99_us": st.lateness_p99_us,
+        "lateness_max_us": st.lateness_max_us,
+        "overruns": st.overruns,
+        "dropped_samples": st.dropped_samples,
+        "samples_received_by_subscriber": received,
+        "step_cpu_mean_ns": st.step_cpu_mean_ns,
+        "step_cpu_max_ns": st.step_cpu_max_ns,
+        "process_cpu_share_of_one_core": cpu_share,
+        "rss_max_bytes": rss,
+        "rt": st.rt,
     });
     if b.json {
         println!("{}", serde_json::to_string_pretty(&out)?);
@@ -520,7 +575,8 @@ fn bench(cfg: Config, zcfg: bws_config::ZenohConfig, b: &BenchArgs) -> Result<()
             st.overruns, st.dropped_samples
         );
         println!(
-            "step CPU mean {:.0} ns max {:.0} ns; process CPU {:.1} % of one core; RSS max {:.1} MiB",
+            "step CPU mean {:.0} ns max {:.0} ns; process CPU {:.1} % of one core; RSS max \
+             {:.1} MiB",
             st.step_cpu_mean_ns,
             st.step_cpu_max_ns,
             100.0 * cpu_share,

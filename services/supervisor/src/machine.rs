@@ -293,7 +293,8 @@ impl Supervisor {
             return Err(reject(
                 "limit_exceeded",
                 format!(
-                    "support {f:.1} N is {pct:.1} % of the {} kg patient's weight, above max_support_pct_bw = {} %",
+                    "support {f:.1} N is {pct:.1} % of the {} kg patient's weight, above \
+                     max_support_pct_bw = {} %",
                     self.mass_kg, c.max_support_pct_bw
                 ),
             ));
@@ -375,7 +376,11 @@ impl Supervisor {
                             } else if *p > self.cfg.max_support_pct_bw {
                                 Err(reject(
                                     "limit_exceeded",
-                                    format!("support {p} % of body weight exceeds max_support_pct_bw = {} %", self.cfg.max_support_pct_bw),
+                                    format!(
+                                        "support {p} % of body weight exceeds \
+                                     max_support_pct_bw = {} %",
+                                        self.cfg.max_support_pct_bw
+                                    ),
                                 ))
                             } else {
                                 Ok(p / 100.0 * self.mass_kg * G)
@@ -469,7 +474,8 @@ impl Supervisor {
                         Err(reject(
                             "patient_not_lowered",
                             format!(
-                                "the cable carries {f:.1} N, above the pretension ({} N): lower the patient first",
+                                "the cable carries {f:.1} N, above the pretension ({} N): lower \
+                                 the patient first",
                                 self.cfg.pretension_n
                             ),
                         ))
@@ -516,7 +522,8 @@ impl Supervisor {
                     Err(reject(
                         "limit_exceeded",
                         format!(
-                            "rate_m_per_s = {rate} must be > 0 and at most max_lower_rate_m_per_s = {} m/s",
+                            "rate_m_per_s = {rate} must be > 0 and at most \
+                             max_lower_rate_m_per_s = {} m/s",
                             self.cfg.max_lower_rate_m_per_s
                         ),
                     ))
@@ -601,14 +608,16 @@ impl Supervisor {
         let f = self.force_n.unwrap_or(f64::INFINITY);
         if f > self.cfg.max_support_n {
             return Err(format!(
-                "the cable carries {f:.1} N, above max_support_n = {} N: the patient is not standing on their own (lower them first)",
+                "the cable carries {f:.1} N, above max_support_n = {} N: the patient is not \
+                 standing on their own (lower them first)",
                 self.cfg.max_support_n
             ));
         }
         match self.harness_est_m {
             Some(z) if z.abs() <= self.cfg.resume_height_m => Ok(()),
             Some(z) => Err(format!(
-                "the harness is {:.0} cm {} where the session started (resume_height_m = {} m): the patient is not standing",
+                "the harness is {:.0} cm {} where the session started (resume_height_m = {} m): \
+                 the patient is not standing",
                 z.abs() * 100.0,
                 if z < 0.0 { "below" } else { "above" },
                 self.cfg.resume_height_m
@@ -708,7 +717,10 @@ impl Supervisor {
         self.take_over(
             held,
             held > self.cfg.pretension_n + 1.0,
-            format!("supervisor started while the control loop held {held:.1} N: holding it; reset to resume the session"),
+            format!(
+                "supervisor started while the control loop held {held:.1} N: holding it; \
+             reset to resume the session"
+            ),
         );
     }
 
@@ -726,7 +738,10 @@ impl Supervisor {
         self.take_over(
             f,
             loaded,
-            format!("the control loop {what} while the cable carried {f:.1} N: holding it; reset to resume the session"),
+            format!(
+                "the control loop {what} while the cable carried {f:.1} N: holding it; \
+             reset to resume the session"
+            ),
         );
     }
 
@@ -762,7 +777,8 @@ impl Supervisor {
                 self.end_profile();
                 self.shaper.freeze();
                 let cause = format!(
-                    "fall: the control loop caught the patient at {:.1} N and holds them; lower or, once they stand, resume",
+                    "fall: the control loop caught the patient at {:.1} N and holds them; lower \
+                     or, once they stand, resume",
                     s.force_n
                 );
                 self.fault = Some(cause.clone());
@@ -792,7 +808,8 @@ impl Supervisor {
             let since = *self.error_since_s.get_or_insert(s.t_s);
             if s.t_s - since > self.cfg.max_tracking_error_s {
                 self.trip(format!(
-                    "tracking error {err:.1} N above max_tracking_error_n = {} N for more than max_tracking_error_s = {} s",
+                    "tracking error {err:.1} N above max_tracking_error_n = {} N for more than \
+                     max_tracking_error_s = {} s",
                     self.cfg.max_tracking_error_n, self.cfg.max_tracking_error_s
                 ));
             }
@@ -816,7 +833,8 @@ impl Supervisor {
             self.foreign_stats += 1;
             if self.foreign_stats >= FOREIGN_EPOCH_REPORTS {
                 let cause = format!(
-                    "the control loop follows another supervisor (epoch {}, this one is {}): it ignores this supervisor's setpoints and resets",
+                    "the control loop follows another supervisor (epoch {}, this one is {}): it \
+                     ignores this supervisor's setpoints and resets",
                     st.epoch, self.epoch
                 );
                 let faulted = matches!(
@@ -855,7 +873,8 @@ impl Supervisor {
                 let rate = st.overruns.saturating_sub(n0) as f64 / dt;
                 if rate > self.cfg.max_overruns_per_s {
                     self.trip(format!(
-                        "loop overruns rising: {rate:.0}/s over the last {dt:.0} s, above max_overruns_per_s = {}",
+                        "loop overruns rising: {rate:.0}/s over the last {dt:.0} s, above \
+                         max_overruns_per_s = {}",
                         self.cfg.max_overruns_per_s
                     ));
                 }

@@ -68,23 +68,17 @@ fn draw_epoch() -> u64 {
     (nanos ^ (u64::from(std::process::id()) << 40)).max(1)
 }
 
-fn main() {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    if let Err(e) = bws_service::init_logging(&cli.log) {
-        eprintln!("bws-supervisor: error: {e}");
-        std::process::exit(2);
-    }
-    if let Err(e) = run(cli) {
-        eprintln!("bws-supervisor: error: {e:#}");
-        std::process::exit(2);
-    }
+    bws_service::main("bws-supervisor", cli.log.clone(), || run(cli))
 }
 
 fn run(cli: Cli) -> Result<()> {
-    let mut cfg = bws_config::load(cli.config.as_deref()).context("loading the configuration")?;
-    let z = cli
-        .common
-        .apply(&mut cfg, bws_config::Service::Supervisor)?;
+    let (mut cfg, z) = bws_service::configure(
+        cli.config.as_deref(),
+        &cli.common,
+        bws_config::Service::Supervisor,
+    )?;
     if let Some(a) = &cli.audit {
         cfg.supervisor.audit_path = if a.is_empty() { None } else { Some(a.clone()) };
     }
@@ -95,11 +89,7 @@ fn run(cli: Cli) -> Result<()> {
             .map(std::path::Path::new),
     )
     .with_context(|| format!("opening the audit file {:?}", cfg.supervisor.audit_path))?;
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    rt.block_on(serve(cfg, z, audit))
+    bws_service::runtime(2)?.block_on(serve(cfg, z, audit))
 }
 
 /// The publishers the actor's outputs go to.
@@ -308,10 +298,7 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut estop_repeat = tokio::time::interval(Duration::from_secs_f64(ESTOP_REPEAT_S));
     estop_repeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    // Signal streams made once, before the ready line: a `ctrl_c()` future made anew each turn
-    // of the loop misses a signal that arrives between two turns.
-    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
-    let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
+    let mut signals = bws_service::Signals::install()?;
     let clock = Instant::now();
     let now = || clock.elapsed().as_secs_f64();
 
@@ -326,8 +313,10 @@ async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: Audit
         let estop_pending = actor.estop_pending();
         tokio::select! {
             biased;
-            _ = int.recv() => break,
-            _ = term.recv() => break,
+            sig = signals.recv() => {
+                tracing::info!("bws-supervisor: {sig}");
+                break;
+            }
             Some(Msg::Command { raw, parsed, reply }) = estop_rx.recv() => {
                 actor.handle_command(&raw, parsed, reply, now());
             }

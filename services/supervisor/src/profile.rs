@@ -161,19 +161,22 @@ impl Profile {
         let end = self.value(self.duration_s);
         if end.abs() > 1e-6 * self.amplitude_n.max(1.0) {
             return Err(format!(
-                "profile ends {end:.2} N away from the target: it would step back at its end; choose a duration_s that ends on a zero crossing or a taper_s > 0"
+                "profile ends {end:.2} N away from the target: it would step back at its end; \
+                 choose a duration_s that ends on a zero crossing or a taper_s > 0"
             ));
         }
         let (rate, accel) = self.peaks(self.grid());
         if rate > max_rate {
             return Err(format!(
-                "profile peak rate {rate:.1} N/s exceeds the setpoint rate {max_rate} N/s (set_ramp, at most max_rate_n_per_s); amplitude_n <= {:.2} N fits",
+                "profile peak rate {rate:.1} N/s exceeds the setpoint rate {max_rate} N/s \
+                 (set_ramp, at most max_rate_n_per_s); amplitude_n <= {:.2} N fits",
                 self.amplitude_n * max_rate / rate
             ));
         }
         if accel > max_accel {
             return Err(format!(
-                "profile peak acceleration {accel:.1} N/s^2 exceeds accel_n_per_s2 = {max_accel} N/s^2; amplitude_n <= {:.2} N fits",
+                "profile peak acceleration {accel:.1} N/s^2 exceeds accel_n_per_s2 = \
+                 {max_accel} N/s^2; amplitude_n <= {:.2} N fits",
                 self.amplitude_n * max_accel / accel
             ));
         }

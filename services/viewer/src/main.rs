@@ -128,31 +128,30 @@ struct Counters {
     last_t_s: f64,
 }
 
-fn main() {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    if let Err(e) = bws_service::init_logging(&cli.log) {
-        eprintln!("bws-viewer: error: {e}");
-        std::process::exit(2);
-    }
-    if let Err(e) = run(cli) {
-        eprintln!("bws-viewer: error: {e:#}");
-        std::process::exit(2);
-    }
+    bws_service::main("bws-viewer", cli.log.clone(), || run(cli))
 }
 
 fn run(cli: Cli) -> Result<()> {
     if let Some(p) = &cli.write_dashboard {
         return write_dashboard(p);
     }
-    let mut cfg = bws_config::load(cli.config.as_deref()).context("loading the configuration")?;
-    let z = cli.common.apply(&mut cfg, bws_config::Service::Viewer)?;
+    let (cfg, z) = bws_service::configure(
+        cli.config.as_deref(),
+        &cli.common,
+        bws_config::Service::Viewer,
+    )?;
     let save = cfg.viewer.save && !cli.no_save;
     let live = cli
         .live
         .clone()
         .or_else(|| cfg.viewer.live.then(|| cfg.viewer.live_url.clone()));
     if !save && live.is_none() {
-        bail!("nothing to do: no recording (--no-save or viewer.mode = \"live\") and no live viewer (--live URL or viewer.mode)");
+        bail!(
+            "nothing to do: no recording (--no-save or viewer.mode = \"live\") and no live \
+         viewer (--live URL or viewer.mode)"
+        );
     }
     let recordings_dir = cli
         .recordings_dir
@@ -196,10 +195,7 @@ fn run(cli: Cli) -> Result<()> {
             make_default: true,
         },
     )?;
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let rt = bws_service::runtime(2)?;
     let limits = (cfg.supervisor.max_support_n, cfg.limits.max_force_n);
     rt.block_on(serve(rec, z, unit, path_out, limits))
 }
@@ -305,18 +301,15 @@ async fn serve(
     )
     .await?;
     // Signal handlers first: a SIGTERM right after the ready line must still stop cleanly.
-    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
-    let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
+    let mut signals = bws_service::Signals::install()?;
     bws_service::announce(&bws_messages::ServiceLine::new(
         bws_messages::Lifecycle::Ready,
         "viewer",
         Some(&unit),
         serde_json::json!({"recording": path}),
     ));
-    tokio::select! {
-        _ = int.recv() => {}
-        _ = term.recv() => {}
-    }
+    let sig = signals.recv().await;
+    tracing::info!("bws-viewer: {sig}, flushing the recording");
     // After undeclaring, the worker drains what is queued and ends at the first quiet 50 ms.
     drop((_samples, _stats, _status, _events));
     done.store(true, std::sync::atomic::Ordering::Release);
@@ -325,7 +318,10 @@ async fn serve(
     }
     let overflowed = overflow.load(std::sync::atomic::Ordering::Relaxed);
     if overflowed > 0 {
-        tracing::warn!("bws-viewer: {overflowed} batches dropped: the logging queue ({BATCH_QUEUE} batches) was full");
+        tracing::warn!(
+            "bws-viewer: {overflowed} batches dropped: the logging queue \
+         ({BATCH_QUEUE} batches) was full"
+        );
     }
     // A copy, so that no lock is held across the awaits below.
     let c = counters.lock().map_err(|_| anyhow!("poisoned"))?.clone();

@@ -170,7 +170,8 @@ fn set(c: &mut zenoh::Config, key: &'static str, value: String) -> Result<(), Bu
 fn existing(key: &'static str, p: &Path) -> Result<String, BusError> {
     if !p.is_file() {
         return Err(BusError::Security(format!(
-            "{key}: {} is missing (make the deployment's certificates with config/zenoh/make-certs.sh, see zenoh.security.certs_dir)",
+            "{key}: {} is missing (make the deployment's certificates with \
+             config/zenoh/make-certs.sh, see zenoh.security.certs_dir)",
             p.display()
         )));
     }

@@ -38,7 +38,8 @@ use std::time::{Duration, Instant};
 pub enum ClientError {
     /// No supervisor answered within the timeout.
     #[error(
-        "no supervisor answered on {key} within {:.1} s (looked at {}): is bws-supervisor running for this unit and reachable?",
+        "no supervisor answered on {key} within {:.1} s (looked at {}): is bws-supervisor \
+         running for this unit and reachable?",
         waited.as_secs_f64(),
         if endpoints.is_empty() { "no endpoints".to_string() } else { endpoints.join(", ") }
     )]
@@ -311,7 +312,8 @@ pub fn status_line(st: &Status) -> String {
         .map(|f| format!("{f:.1} N"))
         .unwrap_or_else(|| "no telemetry".into());
     let mut s = format!(
-        "state {state} · target {:.1} N · setpoint {:.1} N · force {force} · rate {} N/s · patient {} kg",
+        "state {state} · target {:.1} N · setpoint {:.1} N · force {force} · rate {} N/s · \
+         patient {} kg",
         st.target_n, st.setpoint_n, st.rate_n_per_s, st.patient_mass_kg
     );
     if let Some(c) = &st.controller {

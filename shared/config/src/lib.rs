@@ -529,7 +529,8 @@ impl RawConfig {
             "fall.lowered_force_n",
             fall.lowered_force_n,
             &format!(
-                "must not exceed supervisor.pretension_n = {} N (a session ends after a fall once the cable carries no more than the pretension)",
+                "must not exceed supervisor.pretension_n = {} N (a session ends after a fall \
+                 once the cable carries no more than the pretension)",
                 supervisor.pretension_n
             ),
         )?;
@@ -571,7 +572,8 @@ fn check_physical_limits(
     let ks = plant.spring_n_per_m;
     let range_n = limits.sensor_range_m * ks;
     let sensor = format!(
-        "the sensor measures at most limits.sensor_range_m × plant.spring_n_per_m = {} m × {ks} N/m = {range_n:.1} N",
+        "the sensor measures at most limits.sensor_range_m × plant.spring_n_per_m = {} m × {ks} \
+         N/m = {range_n:.1} N",
         limits.sensor_range_m
     );
     service::require(
@@ -591,7 +593,8 @@ fn check_physical_limits(
         "limits.max_setpoint_rate_n_per_s",
         limits.max_setpoint_rate_n_per_s,
         &format!(
-            "must be above supervisor.max_rate_n_per_s = {} N/s (the loop's slew limit backs up the supervisor's ramps)",
+            "must be above supervisor.max_rate_n_per_s = {} N/s (the loop's slew limit backs up \
+             the supervisor's ramps)",
             sup.max_rate_n_per_s
         ),
     )?;
@@ -607,7 +610,8 @@ fn check_physical_limits(
             "limits.max_force_rate_n_per_s",
             limits.max_force_rate_n_per_s,
             &format!(
-                "must be above what the motor alone can do at limits.max_command_v: K_s r/K_g |G(0)| u_max = {motor_rate:.0} N/s"
+                "must be above what the motor alone can do at limits.max_command_v: K_s r/K_g \
+                 |G(0)| u_max = {motor_rate:.0} N/s"
             ),
         )?;
     }

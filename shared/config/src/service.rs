@@ -749,7 +749,8 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
         return Err(invalid(
             "zenoh.security.acl_file",
             &sec.acl_file,
-            "needs zenoh.security.auth = true in client mode (its rules name login roles; without logins the router denies everything); set acl_file = \"\" to run without access control",
+            "needs zenoh.security.auth = true in client mode (its rules name login roles; \
+             without logins the router denies everything); set acl_file = \"\" to run without access control",
         ));
     }
     for (key, on) in [
@@ -760,7 +761,8 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
             return Err(invalid(
                 key,
                 "true",
-                "needs zenoh.mode = \"client\": the services then reach each other only through the router, which enforces it",
+                "needs zenoh.mode = \"client\": the services then reach each other only through \
+                 the router, which enforces it",
             ));
         }
         if on && sec.certs_dir.is_empty() {

@@ -160,7 +160,8 @@ impl LinearController {
                 return Err(ControlError::SampleTimeTooLarge {
                     dt_s,
                     reason: format!(
-                        "a controller mode at |s| = {fast:.4e} rad/s is beyond the Nyquist frequency pi/dt = {nyquist:.4e} rad/s"
+                        "a controller mode at |s| = {fast:.4e} rad/s is beyond the Nyquist \
+                         frequency pi/dt = {nyquist:.4e} rad/s"
                     ),
                 });
             }

@@ -35,7 +35,10 @@ pub enum ControlError {
         den_degree: usize,
     },
     /// A polynomial given for spectral factorization is not even.
-    #[error("polynomial is not even (f(-s) != f(s)): odd coefficient {index} is {ratio:.3e} of the largest")]
+    #[error(
+        "polynomial is not even (f(-s) != f(s)): odd coefficient {index} is {ratio:.3e} of \
+     the largest"
+    )]
     NotEven {
         /// Index (power of s) of the worst odd coefficient.
         index: usize,
@@ -54,7 +57,10 @@ pub enum ControlError {
     #[error("polynomial cannot be written as g(-s)g(s): {0}")]
     NotFactorable(&'static str),
     /// The Diophantine equation a p + b q = d has no unique solution (a and b share a root).
-    #[error("Diophantine equation a p + b q = d is singular: a(s) and b(s) are not coprime (or s*a and b share the root at 0)")]
+    #[error(
+        "Diophantine equation a p + b q = d is singular: a(s) and b(s) are not coprime (or \
+     s*a and b share the root at 0)"
+    )]
     SingularDiophantine,
     /// The root finder did not converge.
     #[error("polynomial root finder did not converge for degree {degree}")]

@@ -203,7 +203,9 @@ pub fn simulate_into(
         SimMode::Continuous => {
             if spec.u_max_v.is_some() {
                 return Err(ControlError::InvalidSimulation(
-                    "the continuous mode is the exact linear loop: it has no saturation (drop --u-max or use a discrete mode)".into(),
+                    "the continuous mode is the exact linear loop: it has no saturation (drop \
+                     --u-max or use a discrete mode)"
+                        .into(),
                 ));
             }
             let css = ctl.state_space();
@@ -270,7 +272,8 @@ fn check_sampled_loop(
                 return Err(ControlError::SampleTimeTooLarge {
                     dt_s,
                     reason: format!(
-                        "the continuous loop is stable but the sampled loop has a pole at |z| = {:.6} >= 1",
+                        "the continuous loop is stable but the sampled loop has a pole at |z| = \
+                         {:.6} >= 1",
                         worst.norm()
                     ),
                 });

@@ -126,7 +126,8 @@ pub fn tune_rho(plant: &TransferFunction, targets: &TuneTargets) -> Result<TuneR
             .fold(f64::INFINITY, f64::min);
         let why = if fastest > targets.time_to_90_s {
             format!(
-                "time to 90 % of {} s is faster than any rho in [{lo:e}, {hi:e}] reaches (fastest {fastest:.4} s)",
+                "time to 90 % of {} s is faster than any rho in [{lo:e}, {hi:e}] reaches \
+                 (fastest {fastest:.4} s)",
                 targets.time_to_90_s
             )
         } else if targets.max_overshoot_pct.is_some_and(|o| least_os > o) {

@@ -133,7 +133,9 @@ pub fn design(plant: &TransferFunction, weights: Weights) -> Result<TwoDofDesign
     if b.coeff(0) == 0.0 {
         return Err(ControlError::InvalidModel {
             what: "plant",
-            reason: "b(0) = 0: a zero at s = 0 would cancel the controller's integrator (C1 needs b(0) != 0)".into(),
+            reason: "b(0) = 0: a zero at s = 0 would cancel the controller's integrator (C1 \
+             needs b(0) != 0)"
+                .into(),
         });
     }
     let aa = &a.compose_neg() * a;

@@ -1,9 +1,21 @@
 //! # bws-service: what every bws service binary starts with
 //!
-//! Structured logs through `tracing`: [`LogArgs`] (`--log-level`, `--log-format text|json`,
-//! else `RUST_LOG`) and [`init_logging`], which sends them to stderr: one line per event, in
-//! text for people (`INFO bws-supervisor: ...`) or JSON for log shippers. By default the bws
-//! crates log at `info` and everything else (Zenoh, Rerun) at `warn`.
+//! The skeleton of `bws-control-loop`, `bws-supervisor`, `bws-viewer` and `bws router`:
+//!
+//! - [`main`]: logging from the flags, then the service's body; an error ends the process
+//!   with [`EXIT_FAILURE`] and one clear line, a clean stop with 0.
+//! - [`configure`]: the configuration file (`--config`, else `$BWS_CONFIG`, else the built-in
+//!   `config/default.toml`) with the common flags ([`bws_bus::CommonArgs`]: unit, listen,
+//!   connect, mode) applied, and this service's Zenoh session settings.
+//! - [`runtime`]: the Tokio runtime for the Zenoh side.
+//! - [`Signals`]: SIGINT and SIGTERM, installed once and *before* the ready line, so a signal
+//!   right after `ready` still stops the service cleanly (final sample, recording flushed).
+//! - [`announce`]: the typed `ready` and `stopped` lines ([`bws_messages::ServiceLine`]) that
+//!   launchers and tests wait for.
+//! - Structured logs through `tracing`: [`LogArgs`] (`--log-level`, `--log-format text|json`,
+//!   else `RUST_LOG`) and [`init_logging`], which sends them to stderr: one line per event, in
+//!   text for people (`INFO bws-supervisor: ...`) or JSON for log shippers. By default the bws
+//!   crates log at `info` and everything else (Zenoh, Rerun) at `warn`.
 //!
 //! ```
 //! use clap::Parser;
@@ -90,6 +102,88 @@ pub fn init_logging(args: &LogArgs) -> Result<(), LogError> {
     Ok(())
 }
 
+/// The exit status of a service that could not start (configuration, ports, certificates) or
+/// failed while running. A service stopped by SIGINT/SIGTERM exits with 0.
+pub const EXIT_FAILURE: u8 = 2;
+
+/// A service's `main`: installs logging from `log`, runs `body`, and turns its error into one
+/// line on stderr (`<name>: error: <cause: cause ...>`) and [`EXIT_FAILURE`].
+pub fn main<E: std::fmt::Display>(
+    name: &str,
+    log: LogArgs,
+    body: impl FnOnce() -> Result<(), E>,
+) -> std::process::ExitCode {
+    if let Err(e) = init_logging(&log) {
+        eprintln!("{name}: error: {e}");
+        return std::process::ExitCode::from(EXIT_FAILURE);
+    }
+    match body() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{name}: error: {e:#}");
+            std::process::ExitCode::from(EXIT_FAILURE)
+        }
+    }
+}
+
+/// Why a service could not read its configuration.
+#[derive(Debug, Error)]
+pub enum StartError {
+    /// The configuration file is missing or invalid (the message names the key).
+    #[error("loading the configuration: {0}")]
+    Config(#[from] bws_config::ConfigError),
+    /// A common flag is invalid.
+    #[error("{0}")]
+    Flags(#[from] bws_bus::BusError),
+}
+
+/// The configuration (`path`, else `$BWS_CONFIG`, else the built-in defaults) with the common
+/// flags applied, and service `me`'s Zenoh session settings.
+pub fn configure(
+    path: Option<&std::path::Path>,
+    common: &bws_bus::CommonArgs,
+    me: bws_config::Service,
+) -> Result<(bws_config::Config, bws_config::ZenohConfig), StartError> {
+    let mut cfg = bws_config::load(path)?;
+    let z = common.apply(&mut cfg, me)?;
+    Ok((cfg, z))
+}
+
+/// The multi-thread Tokio runtime of a service's Zenoh side (Zenoh needs the multi-thread
+/// scheduler), with `workers` threads.
+pub fn runtime(workers: usize) -> std::io::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(workers)
+        .enable_all()
+        .build()
+}
+
+/// SIGINT and SIGTERM, installed once (a `ctrl_c()` future made anew each turn of a loop
+/// misses a signal that arrives between two turns). Install before the ready line.
+pub struct Signals {
+    term: tokio::signal::unix::Signal,
+    int: tokio::signal::unix::Signal,
+}
+
+impl Signals {
+    /// Installs the handlers (inside a Tokio runtime).
+    pub fn install() -> std::io::Result<Self> {
+        use tokio::signal::unix::{signal, SignalKind};
+        Ok(Self {
+            term: signal(SignalKind::terminate())?,
+            int: signal(SignalKind::interrupt())?,
+        })
+    }
+
+    /// Waits for the next SIGINT or SIGTERM and says which.
+    pub async fn recv(&mut self) -> &'static str {
+        tokio::select! {
+            _ = self.int.recv() => "SIGINT",
+            _ = self.term.recv() => "SIGTERM",
+        }
+    }
+}
+
 /// Prints a lifecycle line ([`bws_messages::ServiceLine`]) on stdout and flushes it: the
 /// `ready` line that launchers and tests wait for (install signal handlers before it), or the
 /// `stopped` report.
@@ -104,6 +198,48 @@ pub fn announce(line: &bws_messages::ServiceLine) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn main_maps_errors_to_the_failure_status() {
+        let log = LogArgs::default();
+        assert_eq!(
+            main("t", log.clone(), || Ok::<(), String>(())),
+            std::process::ExitCode::SUCCESS
+        );
+        assert_eq!(
+            main("t", log.clone(), || Err("no".to_string())),
+            std::process::ExitCode::from(EXIT_FAILURE)
+        );
+    }
+
+    #[test]
+    fn configure_applies_the_common_flags_and_names_a_bad_one() {
+        let common = bws_bus::CommonArgs {
+            unit: Some("ward-7".into()),
+            ..Default::default()
+        };
+        let (cfg, _) = configure(None, &common, bws_config::Service::Supervisor).expect("defaults");
+        assert_eq!(cfg.loop_.unit, "ward-7");
+        let bad = bws_bus::CommonArgs {
+            mode: Some("sideways".into()),
+            ..Default::default()
+        };
+        let e = configure(None, &bad, bws_config::Service::Supervisor)
+            .expect_err("bad mode")
+            .to_string();
+        assert!(e.contains("--mode sideways"), "{e}");
+    }
+
+    #[tokio::test]
+    async fn signals_are_received_once_installed() {
+        let mut s = Signals::install().expect("install");
+        let sent = std::process::Command::new("kill")
+            .args(["-TERM", &std::process::id().to_string()])
+            .status()
+            .expect("kill");
+        assert!(sent.success());
+        assert_eq!(s.recv().await, "SIGTERM");
+    }
 
     #[test]
     fn a_ready_line_is_flat_json_with_the_details() {
