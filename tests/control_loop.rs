@@ -138,7 +138,7 @@ impl Rig {
 fn req(kind: &str) -> ControllerRequest {
     ControllerRequest {
         version: PROTOCOL_VERSION,
-        kind: kind.into(),
+        kind: kind.parse().expect("a controller kind"),
         rho: None,
         lambda: None,
         kappa: None,

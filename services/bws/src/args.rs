@@ -35,15 +35,6 @@ pub enum Command {
     Router(crate::router::RouterArgs),
 }
 
-/// Controller family.
-#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
-pub enum ControllerArg {
-    /// The paper's 2-DOF controller.
-    Twodof,
-    /// The PID baseline.
-    Pid,
-}
-
 /// Discretization for `design`.
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
 pub enum DiscArg {
@@ -137,9 +128,9 @@ pub struct DesignArgs {
 #[derive(Debug, Clone, Args)]
 #[command(allow_negative_numbers = true)]
 pub struct SimulateArgs {
-    /// Controller (default: the configuration's controller.kind).
-    #[arg(long, value_enum)]
-    pub controller: Option<ControllerArg>,
+    /// Controller: twodof or pid (default: the configuration's controller.kind).
+    #[arg(long)]
+    pub controller: Option<bws_messages::ControllerKind>,
     #[command(flatten)]
     pub weights: WeightArgs,
     #[command(flatten)]
@@ -218,9 +209,9 @@ pub struct ReproduceArgs {
 #[derive(Debug, Clone, Args)]
 #[command(allow_negative_numbers = true)]
 pub struct TuneArgs {
-    /// Controller to tune (only the 2-DOF has a one-parameter tracking response).
-    #[arg(long, value_enum, default_value = "twodof")]
-    pub controller: ControllerArg,
+    /// Controller to tune: twodof (only the 2-DOF has a one-parameter tracking response).
+    #[arg(long, default_value = "twodof")]
+    pub controller: bws_messages::ControllerKind,
     /// Longest acceptable time from the step to 90 %, s.
     #[arg(long)]
     pub target_time_to_90: f64,

@@ -1,6 +1,6 @@
 //! `bws simulate`: one closed-loop run, its figures, and optionally CSV and a plot.
 
-use crate::args::{ControllerArg, ScenarioArg, SimDiscArg, SimulateArgs};
+use crate::args::{ScenarioArg, SimDiscArg, SimulateArgs};
 use crate::report::{metrics_json, metrics_text};
 use anyhow::{Context, Result};
 use bws_config::{validate_pid, Config, ControllerKind};
@@ -47,11 +47,7 @@ fn controller(
     a: &SimulateArgs,
     plant: &TransferFunction,
 ) -> Result<(ControllerKind, LinearController)> {
-    let kind = match a.controller {
-        Some(ControllerArg::Twodof) => ControllerKind::TwoDof,
-        Some(ControllerArg::Pid) => ControllerKind::Pid,
-        None => cfg.controller.kind,
-    };
+    let kind = a.controller.unwrap_or(cfg.controller.kind);
     let w = crate::design::weights(cfg, a.weights.rho, a.weights.lambda, a.weights.kappa)?;
     let p = cfg.controller.pid;
     let pid = validate_pid(
@@ -129,10 +125,7 @@ pub fn run(cfg: &Config, a: &SimulateArgs) -> Result<()> {
     if let Some(path) = &a.csv {
         write_csv(path, &r.trace).with_context(|| format!("writing {}", path.display()))?;
     }
-    let kind_name = match kind {
-        ControllerKind::TwoDof => "twodof",
-        ControllerKind::Pid => "pid",
-    };
+    let kind_name = kind.name();
     if let Some(path) = &a.plot {
         let title = format!("{kind_name}, {:?} scenario", a.scenario).to_lowercase();
         crate::plot::trace_png(path, &cfg.font_path, &title, &[(kind_name, &r.trace)])

@@ -1,6 +1,6 @@
 //! `bws tune`: the largest rho meeting step-response targets, verified in a sampled run.
 
-use crate::args::{ControllerArg, TuneArgs};
+use crate::args::TuneArgs;
 use crate::report::{metrics_json, metrics_text, num};
 use anyhow::{bail, Context, Result};
 use bws_config::Config;
@@ -10,7 +10,7 @@ use serde_json::json;
 
 /// Runs the subcommand.
 pub fn run(cfg: &Config, a: &TuneArgs) -> Result<()> {
-    if a.controller != ControllerArg::Twodof {
+    if a.controller != bws_messages::ControllerKind::TwoDof {
         bail!(
             "tune supports --controller twodof only: its tracking response depends on rho \
          alone, while the PID's three gains trade tracking against robustness"

@@ -3,7 +3,7 @@
 //! command limit) and the engine on the simulated SEA. The service, its controller swaps and
 //! the offline reports (walking, falls) all build theirs here.
 
-use crate::engine::{ControllerKind, EngineConfig, LoopEngine};
+use crate::engine::{EngineConfig, LoopEngine};
 use crate::hardware::Hardware;
 use crate::sim_sea::{SimInputs, SimulatedSea};
 use anyhow::{anyhow, Result};
@@ -47,12 +47,7 @@ pub fn simulated(
     let ctl = controller(cfg, kind, &cfg.controller.twodof, &cfg.controller.pid)?;
     let inputs = Arc::new(SimInputs::default());
     let sea = SimulatedSea::from_config(cfg, inputs.clone())?;
-    let engine = LoopEngine::new(
-        sea,
-        ctl,
-        ControllerKind::from(kind),
-        EngineConfig::from_config(cfg)?,
-    );
+    let engine = LoopEngine::new(sea, ctl, kind, EngineConfig::from_config(cfg)?);
     Ok((engine, inputs))
 }
 

@@ -24,7 +24,7 @@ fn controller_from_request(
     cfg: &Config,
     r: &ControllerRequest,
 ) -> Result<(bws_control::DiscreteController, ControllerKind)> {
-    let kind = bws_config::ControllerKind::parse("kind", &r.kind).map_err(|e| anyhow!("{e}"))?;
+    let kind = r.kind;
     let w = cfg.controller.twodof.weights;
     let twodof = bws_config::TwoDofConfig {
         weights: bws_config::validate_weights(
@@ -46,15 +46,7 @@ fn controller_from_request(
         p.tracking_time_s,
     )
     .map_err(|e| anyhow!("{e}"))?;
-    let c = crate::build::controller(cfg, kind, &twodof, &pid)?;
-    Ok((
-        c,
-        if kind == bws_config::ControllerKind::Pid {
-            ControllerKind::Pid
-        } else {
-            ControllerKind::TwoDof
-        },
-    ))
+    Ok((crate::build::controller(cfg, kind, &twodof, &pid)?, kind))
 }
 
 fn reply(accepted: bool, reason: Option<&str>, message: String) -> Vec<u8> {
@@ -94,9 +86,9 @@ pub fn stats(shared: &Shared, cfg: &Config) -> LoopStats {
         flags: shared.flags.load(Relaxed),
         state: state_from_u8(shared.state.load(Relaxed)),
         controller: if shared.controller.load(Relaxed) == 1 {
-            "pid".into()
+            ControllerKind::Pid
         } else {
-            "twodof".into()
+            ControllerKind::TwoDof
         },
         epoch: shared.epoch.load(Relaxed),
         foreign_messages: shared.foreign.load(Relaxed),

@@ -179,34 +179,7 @@ struct Arrest {
     catch_s: f64,
 }
 
-/// Which controller runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ControllerKind {
-    /// 2-DOF.
-    TwoDof,
-    /// PID.
-    Pid,
-}
-
-impl ControllerKind {
-    /// Wire name.
-    pub fn name(self) -> &'static str {
-        match self {
-            ControllerKind::TwoDof => "twodof",
-            ControllerKind::Pid => "pid",
-        }
-    }
-}
-
-impl From<bws_config::ControllerKind> for ControllerKind {
-    fn from(k: bws_config::ControllerKind) -> Self {
-        if k == bws_config::ControllerKind::Pid {
-            ControllerKind::Pid
-        } else {
-            ControllerKind::TwoDof
-        }
-    }
-}
+pub use bws_messages::ControllerKind;
 
 /// Why a controller change was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

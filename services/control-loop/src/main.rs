@@ -12,7 +12,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use bws_config::Config;
 use bws_control_loop::runner::{self, RtRequest, Shared};
 use bws_control_loop::{bus, fall, rt, walking};
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand};
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering::*;
@@ -66,9 +66,9 @@ struct RunArgs {
     /// Loop rate, Hz (overrides loop.rate_hz).
     #[arg(long)]
     rate_hz: Option<f64>,
-    /// Controller (overrides controller.kind).
-    #[arg(long, value_enum)]
-    controller: Option<CtlArg>,
+    /// Controller: twodof or pid (overrides controller.kind).
+    #[arg(long)]
+    controller: Option<bws_messages::ControllerKind>,
     /// Ask for no real-time scheduling or memory locking (overrides loop.sched_fifo_priority
     /// and loop.lock_memory).
     #[arg(long)]
@@ -76,12 +76,6 @@ struct RunArgs {
     /// Stop by itself after this many seconds.
     #[arg(long)]
     duration_s: Option<f64>,
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum CtlArg {
-    Twodof,
-    Pid,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -124,10 +118,7 @@ fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<(Config, bws_conf
         cfg.loop_.rate_hz = r;
     }
     if let Some(c) = a.controller {
-        cfg.controller.kind = match c {
-            CtlArg::Twodof => bws_config::ControllerKind::TwoDof,
-            CtlArg::Pid => bws_config::ControllerKind::Pid,
-        };
+        cfg.controller.kind = c;
     }
     if a.no_rt {
         cfg.loop_.sched_fifo_priority = 0;

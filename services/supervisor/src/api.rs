@@ -188,25 +188,17 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
             ki,
             kd,
             n_rad_s,
-        } => {
-            if kind != "twodof" && kind != "pid" {
-                return Err(reject(
-                    "malformed",
-                    "set_controller needs \"kind\": \"twodof\" or \"pid\"",
-                ));
-            }
-            Command::SetController(ControllerRequest {
-                version: PROTOCOL_VERSION,
-                kind,
-                rho,
-                lambda,
-                kappa,
-                kp,
-                ki,
-                kd,
-                n_rad_s,
-            })
-        }
+        } => Command::SetController(ControllerRequest {
+            version: PROTOCOL_VERSION,
+            kind,
+            rho,
+            lambda,
+            kappa,
+            kp,
+            ki,
+            kd,
+            n_rad_s,
+        }),
     };
     Ok(Request {
         command,

@@ -107,7 +107,7 @@ pub struct Supervisor {
     loop_flags: u32,
     /// (loop time, overrun count) of recent statistics, for the windowed overrun rate.
     overruns: std::collections::VecDeque<(f64, u64)>,
-    controller: Option<String>,
+    controller: Option<bws_messages::ControllerKind>,
     transitions: Vec<Transition>,
     /// Running profile and its elapsed time, s.
     profile: Option<(Profile, f64)>,
@@ -251,7 +251,7 @@ impl Supervisor {
             rate_n_per_s: self.shaper.max_rate,
             patient_mass_kg: self.mass_kg,
             fault: self.fault.clone(),
-            controller: self.controller.clone(),
+            controller: self.controller,
             loop_flags: self.loop_flags,
             profile: self.profile.as_ref().map(|(p, _)| p.describe()),
         }
@@ -828,7 +828,7 @@ impl Supervisor {
 
     /// Feeds loop statistics (arrival time `now_s`).
     pub fn on_stats(&mut self, st: &LoopStats, _now_s: f64) {
-        self.controller = Some(st.controller.clone());
+        self.controller = Some(st.controller);
         if st.epoch != 0 && st.epoch != self.epoch {
             self.foreign_stats += 1;
             if self.foreign_stats >= FOREIGN_EPOCH_REPORTS {
@@ -945,7 +945,7 @@ mod tests {
             rt: Default::default(),
             flags: 0,
             state: LoopState::Tracking,
-            controller: "twodof".into(),
+            controller: bws_messages::ControllerKind::TwoDof,
             epoch,
             foreign_messages: 0,
         }
@@ -1041,7 +1041,7 @@ mod tests {
         // (command, states where accepted, state after when it changes)
         let ctl = ControllerRequest {
             version: 1,
-            kind: "pid".into(),
+            kind: bws_messages::ControllerKind::Pid,
             rho: None,
             lambda: None,
             kappa: None,

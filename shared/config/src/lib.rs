@@ -197,24 +197,12 @@ pub struct RawConfig {
 
 // ---------------------------------------------------------------- typed (validated)
 
-/// Which controller runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ControllerKind {
-    /// The paper's 2-DOF controller.
-    TwoDof,
-    /// The PID baseline.
-    Pid,
-}
+pub use bws_messages::ControllerKind;
 
-impl ControllerKind {
-    /// Parses `"twodof"` or `"pid"`.
-    pub fn parse(key: &str, s: &str) -> Result<Self, ConfigError> {
-        match s {
-            "twodof" | "2dof" => Ok(ControllerKind::TwoDof),
-            "pid" => Ok(ControllerKind::Pid),
-            _ => Err(invalid(key, s, "must be \"twodof\" or \"pid\"")),
-        }
-    }
+/// Parses `key`'s value as a controller kind (`"twodof"` or `"pid"`); the error names the key.
+pub fn controller_kind(key: &str, s: &str) -> Result<ControllerKind, ConfigError> {
+    s.parse()
+        .map_err(|_| invalid(key, s, "must be \"twodof\" or \"pid\""))
 }
 
 /// Anti-windup choice of the 2-DOF controller.
@@ -484,7 +472,7 @@ impl RawConfig {
             c.pid.tracking_time_s,
         )?;
         let controller = ControllerConfig {
-            kind: ControllerKind::parse("controller.kind", &c.kind)?,
+            kind: controller_kind("controller.kind", &c.kind)?,
             dt_s,
             discretization: parse_discretization(
                 "controller.discretization",

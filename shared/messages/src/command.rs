@@ -116,7 +116,7 @@ pub enum Command {
     /// Change the loop's controller (idle only); unset parameters keep the configured ones.
     SetController {
         /// `twodof` or `pid`.
-        kind: String,
+        kind: crate::ControllerKind,
         /// 2-DOF weight ρ.
         #[serde(
             default,
@@ -430,7 +430,7 @@ mod tests {
             },
             Command::StopProfile {},
             Command::SetController {
-                kind: "pid".into(),
+                kind: crate::ControllerKind::Pid,
                 rho: None,
                 lambda: None,
                 kappa: None,

@@ -35,6 +35,50 @@ use serde::{Deserialize, Serialize};
 /// Version of every payload in this crate; receivers reject other versions.
 pub const PROTOCOL_VERSION: u32 = 1;
 
+/// Which controller runs: the paper's 2-DOF controller or the PID baseline. Written `"twodof"`
+/// (also accepted: `"2dof"`) or `"pid"` on the wire, in configuration and on command lines; the
+/// one type for it everywhere.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ControllerKind {
+    /// The paper's 2-DOF controller.
+    #[default]
+    #[serde(alias = "2dof")]
+    TwoDof,
+    /// The PID baseline.
+    Pid,
+}
+
+impl ControllerKind {
+    /// Both, in the order reports list them.
+    pub const ALL: [ControllerKind; 2] = [ControllerKind::TwoDof, ControllerKind::Pid];
+
+    /// The wire name.
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerKind::TwoDof => "twodof",
+            ControllerKind::Pid => "pid",
+        }
+    }
+}
+
+impl std::fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for ControllerKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "twodof" | "2dof" => Ok(ControllerKind::TwoDof),
+            "pid" => Ok(ControllerKind::Pid),
+            _ => Err(format!("{s:?}: must be \"twodof\" or \"pid\"")),
+        }
+    }
+}
+
 /// Largest step of a setpoint's `seq` over the last accepted one that the loop accepts
 /// (20 s of setpoints at 500 Hz); a larger one is ignored and does not move the window.
 pub const MAX_SEQ_STEP: u64 = 10_000;
@@ -308,8 +352,8 @@ pub struct LoopStats {
     pub flags: u32,
     /// Current state.
     pub state: LoopState,
-    /// Active controller ("twodof" or "pid").
-    pub controller: String,
+    /// Active controller.
+    pub controller: ControllerKind,
     /// The supervisor epoch the loop follows (0: none yet).
     #[serde(default)]
     pub epoch: u64,
@@ -350,8 +394,8 @@ pub struct Heartbeat {
 pub struct ControllerRequest {
     /// [`PROTOCOL_VERSION`].
     pub version: u32,
-    /// "twodof" or "pid".
-    pub kind: String,
+    /// Which controller.
+    pub kind: ControllerKind,
     /// 2-DOF weights (kind = "twodof").
     pub rho: Option<f64>,
     /// 2-DOF disturbance weight.
@@ -511,7 +555,7 @@ pub struct Status {
     /// Active fault cause, if any.
     pub fault: Option<String>,
     /// Active controller as reported by the loop.
-    pub controller: Option<String>,
+    pub controller: Option<ControllerKind>,
     /// Loop flags of the last sample.
     pub loop_flags: u32,
     /// The setpoint profile running (sine or chirp), if any; absent in older payloads.
@@ -657,6 +701,30 @@ versioned!(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_controller_kind_has_one_spelling_out_and_two_in() {
+        for k in ControllerKind::ALL {
+            let text = serde_json::to_string(&k).expect("json");
+            assert_eq!(text, format!("\"{}\"", k.name()));
+            assert_eq!(
+                serde_json::from_str::<ControllerKind>(&text).expect("back"),
+                k
+            );
+            assert_eq!(k.name().parse::<ControllerKind>(), Ok(k));
+        }
+        assert_eq!(
+            serde_json::from_str::<ControllerKind>("\"2dof\"").ok(),
+            Some(ControllerKind::TwoDof)
+        );
+        assert_eq!("2dof".parse::<ControllerKind>(), Ok(ControllerKind::TwoDof));
+        let e = "lqr".parse::<ControllerKind>().expect_err("lqr");
+        assert!(
+            e.contains("lqr") && e.contains("twodof") && e.contains("pid"),
+            "{e}"
+        );
+        assert!(serde_json::from_str::<ControllerKind>("\"PID\"").is_err());
+    }
 
     #[test]
     fn round_trip_and_version_check() {
