@@ -5,18 +5,19 @@
 //! height. Figures are the simulation's truth carried in the samples (`true_force_n`,
 //! `harness_m`).
 
+use bws_messages::command::Command;
 use bws_messages::{flags, LoopState, Sample, SessionState};
 use bws_system_tests::system::{system, System};
 use bws_system_tests::{free_port, read_back, Service, TempDir};
-use serde_json::json;
 use std::time::Duration;
 
 /// 30 % of the default 75 kg patient's weight, N.
 const SUPPORT_N: f64 = 220.0;
 const WEIGHT_N: f64 = 75.0 * 9.806_65;
 
-fn cmd(command: &str) -> serde_json::Value {
-    json!({"version": 1, "client": "fall-test", "command": command})
+/// Sends `cmd` as the therapist client "fall-test".
+async fn cmd(sys: &System, cmd: Command) -> bws_messages::CommandReply {
+    sys.cmd_as("fall-test", cmd).await
 }
 
 async fn wait_state(sys: &System, st: SessionState, secs: u64) {
@@ -151,13 +152,11 @@ async fn a_fall_is_caught_held_lowered_to_the_floor_and_recorded() {
     let (from, z0) = supported(&sys).await;
     fall(&sys, from, z0).await;
     // Resuming a patient who hangs in the harness is refused, with the reason.
-    let r = sys.cmd(cmd("resume")).await;
+    let r = cmd(&sys, Command::Resume {}).await;
     assert!(!r.accepted);
     assert_eq!(r.reason.as_deref(), Some("patient_not_standing"), "{r:?}");
     // Lowering faster than supervisor.max_lower_rate_m_per_s is refused.
-    let r = sys
-        .cmd(json!({"version": 1, "client": "fall-test", "command": "lower", "rate_m_per_s": 0.5}))
-        .await;
+    let r = cmd(&sys, Command::Lower { rate_m_per_s: 0.5 }).await;
     assert_eq!(r.reason.as_deref(), Some("limit_exceeded"), "{r:?}");
     // On the floor: the winch holds again once the cable force is below fall.lowered_force_n.
     let (at, k, done) = lower(&sys, 60).await;
@@ -182,7 +181,7 @@ async fn a_fall_is_caught_held_lowered_to_the_floor_and_recorded() {
 
     // The patient on the floor: the session ends, the loop back to force control.
     let at = sys.sample_count();
-    let r = sys.cmd(cmd("stop")).await;
+    let r = cmd(&sys, Command::Stop {}).await;
     assert!(r.accepted, "{r:?}");
     assert_eq!(r.status.state, SessionState::Idle);
     wait_sample(&sys, at, "force control again", 10, |x| {

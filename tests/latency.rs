@@ -7,9 +7,9 @@
 //! (the supervisor publishes the next point of the shaped trajectory as soon as it has handled
 //! the command). The loop applies a setpoint at its next period, at most one period later.
 
+use bws_messages::command::Command;
 use bws_messages::{decode, keys, Setpoint};
 use bws_system_tests::system::system;
-use serde_json::json;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -48,7 +48,10 @@ fn main() {
             target = if k % 2 == 0 { 100.1 } else { 100.0 };
             let sent = Instant::now();
             let r = sys
-                .cmd(json!({"version": 1, "command": "set_support", "force_n": target}))
+                .cmd(Command::SetSupport {
+                    force_n: Some(target),
+                    percent_bw: None,
+                })
                 .await;
             assert!(r.accepted, "{r:?}");
             loop {

@@ -5,9 +5,9 @@
 //! support force, and, for every injected fault, that the loop holds the cable (0 V) in the
 //! sample that detects it.
 
+use bws_messages::command::{Command, Request};
 use bws_messages::{encode, flags, keys, Sample, SessionState, Setpoint, SimFault};
 use bws_system_tests::system::{system, system_with, System};
-use serde_json::json;
 use std::time::{Duration, Instant};
 
 /// Largest |force - F0| in the 2 s (2 000 samples) from sample index `at`, F0 being the mean
@@ -51,9 +51,14 @@ async fn settle(sys: &System) {
 
 /// Asks for `force_n` of support; it must be accepted.
 async fn set_support(sys: &System, force_n: f64) {
-    let r = sys
-        .cmd(json!({"version": 1, "client": "safety-test", "command": "set_support", "force_n": force_n}))
-        .await;
+    let r = cmd(
+        sys,
+        Command::SetSupport {
+            force_n: Some(force_n),
+            percent_bw: None,
+        },
+    )
+    .await;
     assert!(r.accepted, "{r:?}");
 }
 
@@ -67,12 +72,13 @@ fn current_fault(sys: &System) -> String {
         .unwrap_or_default()
 }
 
-fn cmd(command: &str) -> serde_json::Value {
-    json!({"version": 1, "client": "safety-test", "command": command})
+/// Sends `cmd` as the therapist client "safety-test".
+async fn cmd(sys: &System, cmd: Command) -> bws_messages::CommandReply {
+    sys.cmd_as("safety-test", cmd).await
 }
 
 async fn reset(sys: &System) {
-    let r = sys.cmd(cmd("reset")).await;
+    let r = cmd(sys, Command::Reset {}).await;
     assert!(r.accepted, "{r:?}");
 }
 
@@ -311,12 +317,21 @@ async fn a_controller_swap_is_bumpless() {
     // The loop swaps controllers only unloaded (below 5 N): start with 4 N on the cable.
     let sys = system_with(&[("initial_force_n = 0.0", "initial_force_n = 4.0")]).await;
     wait_state(&sys, SessionState::Idle).await;
-    for kind in ["pid", "twodof", "pid"] {
+    use bws_messages::ControllerKind::{Pid, TwoDof};
+    for kind in [Pid, TwoDof, Pid] {
         settle(&sys).await;
         let at = sys.sample_count();
-        let r = sys
-            .cmd(json!({"version": 1, "client": "safety-test", "command": "set_controller", "kind": kind}))
-            .await;
+        let change = Command::SetController {
+            kind,
+            rho: None,
+            lambda: None,
+            kappa: None,
+            kp: None,
+            ki: None,
+            kd: None,
+            n_rad_s: None,
+        };
+        let r = cmd(&sys, change).await;
         assert!(r.accepted, "{r:?}");
         // 5 % of the pretension a session would start with.
         check_bumpless(&sys, &format!("swap to {kind}"), at, 20.0).await;
@@ -372,7 +387,7 @@ async fn a_rogue_setpoint_neither_moves_the_force_nor_locks_the_supervisor_out()
     })
     .await;
     // An emergency stop, then a reset from another epoch: the loop stays stopped.
-    let r = sys.cmd(cmd("estop")).await;
+    let r = cmd(&sys, Command::Estop {}).await;
     assert!(r.accepted, "{r:?}");
     let from = sys.sample_count();
     sys.session
@@ -409,7 +424,10 @@ async fn an_estop_under_a_command_flood_is_confirmed_by_the_loop() {
     for k in 0..1000 {
         let (s, key) = (flood_session.clone(), key.clone());
         flood.push(tokio::spawn(async move {
-            let body = json!({"version": 1, "client": "flood", "command": "status", "request_id": format!("f{k}")});
+            let body = Request::new(Command::Status {})
+                .from_client("flood")
+                .with_id(format!("f{k}"))
+                .to_json();
             if let Ok(r) = s
                 .get(&key)
                 .payload(body.to_string())
@@ -422,7 +440,7 @@ async fn an_estop_under_a_command_flood_is_confirmed_by_the_loop() {
     }
     let at = sys.sample_count();
     let t0 = Instant::now();
-    let r = sys.cmd(cmd("estop")).await;
+    let r = cmd(&sys, Command::Estop {}).await;
     let took = t0.elapsed();
     assert!(r.accepted, "{r:?}");
     assert!(r.message.contains("confirmed"), "{}", r.message);
@@ -454,11 +472,11 @@ async fn an_estop_under_a_command_flood_is_confirmed_by_the_loop() {
 async fn a_reused_request_id_never_hides_an_estop_or_another_command() {
     let sys = system().await;
     sys.support(100.0).await;
-    let with_id = |command: &str| json!({"version": 1, "client": "ui", "request_id": "r-1", "command": command});
-    let r = sys.cmd(with_id("status")).await;
+    let with_id = |c: Command| Request::new(c).from_client("ui").with_id("r-1");
+    let r = sys.request(with_id(Command::Status {})).await;
     assert!(r.accepted);
     // The same id for an e-stop: it runs (never answered from the cache).
-    let r = sys.cmd(with_id("estop")).await;
+    let r = sys.request(with_id(Command::Estop {})).await;
     assert!(r.accepted, "{r:?}");
     assert_eq!(r.status.state, SessionState::EmergencyStop);
     sys.wait("loop e-stopped", Duration::from_secs(5), |s| {
@@ -470,12 +488,12 @@ async fn a_reused_request_id_never_hides_an_estop_or_another_command() {
     })
     .await;
     // And once more: a reused id with another command is refused, nothing done.
-    let r = sys.cmd(with_id("reset")).await;
+    let r = sys.request(with_id(Command::Reset {})).await;
     assert!(!r.accepted);
     assert_eq!(r.reason.as_deref(), Some("request_id_reused"), "{r:?}");
     assert_eq!(r.status.state, SessionState::EmergencyStop);
     // A retransmission of the very first request gets its first answer.
-    let r = sys.cmd(with_id("status")).await;
+    let r = sys.request(with_id(Command::Status {})).await;
     assert!(r.accepted);
     assert_eq!(r.message, "status");
 }
@@ -487,7 +505,7 @@ async fn an_estop_the_loop_cannot_confirm_says_so() {
     sys.loop_.signal(9);
     let _ = tokio::task::block_in_place(|| sys.loop_.wait_exit(Duration::from_secs(5)));
     let t0 = Instant::now();
-    let r = sys.cmd(cmd("estop")).await;
+    let r = cmd(&sys, Command::Estop {}).await;
     assert!(!r.accepted, "{r:?}");
     assert_eq!(r.reason.as_deref(), Some("loop_unavailable"), "{r:?}");
     assert!(

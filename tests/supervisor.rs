@@ -1,9 +1,9 @@
 //! Multi-process tests of the supervisor with the control loop: both real binaries on free
 //! loopback ports, the test acting as the therapist client over Zenoh.
 
+use bws_messages::command::Command;
 use bws_messages::{flags, SessionState};
 use bws_system_tests::system::system;
-use serde_json::json;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -20,7 +20,10 @@ async fn a_session_tracks_the_target_and_out_of_limit_commands_change_nothing() 
     assert!((f - 100.0).abs() < 2.0, "supporting {f} N");
     // Out of limit: rejected with the limit's name, and the force does not move.
     let r = sys
-        .cmd(json!({"version": 1, "client": "test", "command": "set_support", "force_n": 900}))
+        .cmd(Command::SetSupport {
+            force_n: Some(900.0),
+            percent_bw: None,
+        })
         .await;
     assert!(!r.accepted);
     assert_eq!(r.reason.as_deref(), Some("limit_exceeded"));
@@ -47,9 +50,7 @@ async fn a_session_tracks_the_target_and_out_of_limit_commands_change_nothing() 
     }
     assert_eq!(sys.state(), Some(SessionState::Supporting));
     // Stop: unload to the pretension, back to Idle.
-    let r = sys
-        .cmd(json!({"version": 1, "client": "test", "command": "stop"}))
-        .await;
+    let r = sys.cmd(Command::Stop {}).await;
     assert!(r.accepted);
     sys.wait("idle", Duration::from_secs(20), |s| {
         s.state() == Some(SessionState::Idle)
@@ -162,7 +163,7 @@ async fn killing_the_loop_faults_the_supervisor_within_its_telemetry_timeout() {
     assert!(silent_ms >= 250.0, "faulted before the timeout: {fault}");
     assert!((st.setpoint_n - 60.0).abs() < 1e-9, "the setpoint is held");
     // Reset is accepted (the therapist's decision) but the fault comes back while the loop is gone.
-    let r = sys.cmd(json!({"version": 1, "command": "reset"})).await;
+    let r = sys.cmd(Command::Reset {}).await;
     assert!(r.accepted, "{r:?}");
     let after = Instant::now();
     sys.wait("the fault again", Duration::from_secs(5), |s| {
@@ -296,7 +297,7 @@ async fn ten_thousand_hostile_commands_are_all_refused_and_it_keeps_answering() 
     eprintln!("hostile commands: {N} sent, {ans} answered, {acc} accepted");
     assert_eq!(acc, 0, "supervisor stderr:\n{}", sys.sup.stderr_text());
     assert_eq!(ans, N, "every command gets an answer");
-    let r = sys.cmd(json!({"version": 1, "command": "status"})).await;
+    let r = sys.cmd(Command::Status {}).await;
     assert!(r.accepted);
     assert_eq!(r.status.state, SessionState::Idle);
     assert_eq!(

@@ -2,8 +2,8 @@
 //! command-latency benchmark.
 
 use crate::{free_port, unique_unit, Service, TempDir};
+use bws_messages::command::{Command, Request};
 use bws_messages::{decode, keys, CommandReply, SampleBatch, SessionState, Status};
-use serde_json::json;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -216,20 +216,29 @@ impl System {
         .await;
     }
 
-    /// See the tests.
-    pub async fn cmd(&self, v: serde_json::Value) -> CommandReply {
-        let replies = self
-            .session
-            .get(keys::command(&self.unit))
-            .payload(v.to_string())
-            .timeout(Duration::from_secs(5))
+    /// Sends `cmd` as the therapist client "test" (`bws-client`: a fresh `request_id`, resent
+    /// with the same id if a reply is lost) and returns the supervisor's reply.
+    pub async fn cmd(&self, cmd: Command) -> CommandReply {
+        self.cmd_as("test", cmd).await
+    }
+
+    /// Sends `cmd` as the therapist client `client`.
+    pub async fn cmd_as(&self, client: &str, cmd: Command) -> CommandReply {
+        let c = bws_client::Client::on_session(
+            self.session.clone(),
+            &self.unit,
+            client,
+            Duration::from_secs(15),
+        );
+        c.send(cmd).await.expect("the supervisor answers")
+    }
+
+    /// Sends exactly this request (its client and `request_id` as given, no resend): for the
+    /// tests of the reply cache.
+    pub async fn request(&self, req: Request) -> CommandReply {
+        self.cmd_raw(req.to_json().to_string().into_bytes())
             .await
-            .expect("get");
-        let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async())
-            .await
-            .expect("reply timeout")
-            .expect("reply");
-        decode(&r.result().expect("ok").payload().to_bytes()).expect("reply json")
+            .expect("the supervisor answers")
     }
 
     /// See the tests.
@@ -327,18 +336,19 @@ impl System {
 
     /// See the tests.
     pub async fn support(&self, force_n: f64) {
-        let r = self
-            .cmd(
-                json!({"version": 1, "client": "test", "command": "set_ramp", "rate_n_per_s": 200}),
-            )
-            .await;
-        assert!(r.accepted, "{r:?}");
-        let r = self.cmd(json!({"version": 1, "client": "test", "command": "set_support", "force_n": force_n})).await;
-        assert!(r.accepted, "{r:?}");
-        let r = self
-            .cmd(json!({"version": 1, "client": "test", "command": "start"}))
-            .await;
-        assert!(r.accepted, "{r:?}");
+        for c in [
+            Command::SetRamp {
+                rate_n_per_s: 200.0,
+            },
+            Command::SetSupport {
+                force_n: Some(force_n),
+                percent_bw: None,
+            },
+            Command::Start {},
+        ] {
+            let r = self.cmd(c).await;
+            assert!(r.accepted, "{r:?}");
+        }
         self.wait("supporting", Duration::from_secs(20), |s| {
             s.state() == Some(SessionState::Supporting)
         })

@@ -88,12 +88,32 @@ impl Client {
             .await
             .map_err(|_| ClientError::Bus("opening the zenoh session timed out".into()))?
             .map_err(|e| ClientError::Bus(e.to_string()))?;
-        Ok(Client {
+        let mut c = Client::new(session, unit, name, timeout);
+        c.endpoints = z.connect.clone();
+        Ok(c)
+    }
+
+    /// A client on a session the caller already has and has seen the supervisor on (a tool or a
+    /// test that also subscribes and publishes on it): no status probe before the first
+    /// command, which is still sent again under its id until `timeout` if a reply is lost.
+    pub fn on_session(
+        session: zenoh::Session,
+        unit: &str,
+        name: &str,
+        timeout: Duration,
+    ) -> Client {
+        let c = Client::new(session, unit, name, timeout);
+        c.reached.store(true, std::sync::atomic::Ordering::Relaxed);
+        c
+    }
+
+    fn new(session: zenoh::Session, unit: &str, name: &str, timeout: Duration) -> Client {
+        Client {
             session,
             unit: unit.to_string(),
             name: name.to_string(),
             timeout,
-            endpoints: z.connect.clone(),
+            endpoints: Vec::new(),
             reached: std::sync::atomic::AtomicBool::new(false),
             nonce: format!(
                 "{:x}{:x}",
@@ -104,7 +124,7 @@ impl Client {
                     .unwrap_or(0)
             ),
             sent: std::sync::atomic::AtomicU64::new(0),
-        })
+        }
     }
 
     /// The Zenoh session (for subscriptions next to the commands).
