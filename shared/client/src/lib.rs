@@ -155,6 +155,9 @@ impl Client {
                 Ok(sample) => decode::<CommandReply>(&sample.payload().to_bytes())
                     .map(Some)
                     .map_err(ClientError::BadReply),
+                // Zenoh answers a query nobody replied to in time with an error reply
+                // "Timeout": no answer, not a bad one.
+                Err(e) if e.payload().to_bytes().as_ref() == b"Timeout" => Ok(None),
                 Err(e) => Err(ClientError::BadReply(format!(
                     "error reply: {}",
                     String::from_utf8_lossy(&e.payload().to_bytes())
@@ -203,10 +206,17 @@ impl Client {
         // The command goes out with a request id; if its reply is lost on the way it is sent
         // again with the same id, and the supervisor answers from its cache instead of
         // executing it twice.
+        // An emergency stop is answered once the loop shows it (up to the supervisor's
+        // estop_confirm_ms): it gets the whole timeout for one attempt.
+        let patient = matches!(cmd, Command::Estop {});
         let body = self.body(cmd);
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
-            let wait = left.clamp(Duration::from_millis(200), ATTEMPT);
+            let wait = if patient {
+                left.max(Duration::from_millis(200))
+            } else {
+                left.clamp(Duration::from_millis(200), ATTEMPT)
+            };
             if let Some(r) = self.query(body.clone(), wait).await? {
                 return Ok(r);
             }
@@ -355,6 +365,89 @@ pub fn status_line(st: &Status) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A session that talks to nobody but itself (peer, no endpoints, no scouting).
+    async fn alone() -> zenoh::Session {
+        let z = bws_config::ZenohConfig {
+            mode: "peer".into(),
+            listen: vec![],
+            connect: vec![],
+            multicast_scouting: false,
+            identity: None,
+        };
+        bws_bus::open(&z).await.expect("session")
+    }
+
+    fn reply_json() -> Vec<u8> {
+        serde_json::to_vec(&serde_json::json!({
+            "version": 1, "accepted": true, "reason": null, "message": "ramp 40 N/s",
+            "status": {"version": 1, "unit": "late", "state": "idle", "target_n": 0.0,
+                "setpoint_n": 0.0, "force_n": null, "rate_n_per_s": 40.0,
+                "patient_mass_kg": 75.0, "fault": null, "controller": "twodof",
+                "loop_flags": 0}
+        }))
+        .expect("json")
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_silent_supervisor_is_unreachable_not_a_bad_reply() {
+        let s = alone().await;
+        // Keeps every query open and never answers: Zenoh times each one out.
+        let held = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let h = held.clone();
+        let q = s
+            .declare_queryable(keys::command("lonely"))
+            .callback(move |q| h.lock().expect("lock").push(q))
+            .await
+            .expect("queryable");
+        let c = Client::on_session(s.clone(), "lonely", "t", Duration::from_millis(1500));
+        let e = c.send(Command::Start {}).await.expect_err("no answer");
+        assert!(matches!(e, ClientError::Unreachable { .. }), "{e}");
+        assert!(
+            held.lock().expect("lock").len() >= 2,
+            "sent again after a timeout"
+        );
+        drop(q);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_late_reply_is_asked_for_again_under_the_same_id() {
+        let s = alone().await;
+        let ids = std::sync::Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
+        let seen = ids.clone();
+        let q = s
+            .declare_queryable(keys::command("late"))
+            .callback(move |q| {
+                let body: serde_json::Value = q
+                    .payload()
+                    .and_then(|p| serde_json::from_slice(&p.to_bytes()).ok())
+                    .unwrap_or_default();
+                let mut ids = seen.lock().expect("lock");
+                ids.push(body["request_id"].as_str().unwrap_or("").to_string());
+                // The first attempt's reply is lost; the second is answered.
+                if ids.len() >= 2 {
+                    let key = q.key_expr().clone().into_owned();
+                    tokio::spawn(async move {
+                        let _ = q.reply(key, reply_json()).await;
+                    });
+                }
+            })
+            .await
+            .expect("queryable");
+        let c = Client::on_session(s.clone(), "late", "t", Duration::from_secs(5));
+        let r = c
+            .send(Command::SetRamp { rate_n_per_s: 40.0 })
+            .await
+            .expect("answered");
+        assert!(r.accepted && r.message == "ramp 40 N/s", "{r:?}");
+        let ids = ids.lock().expect("lock").clone();
+        assert_eq!(ids.len(), 2, "{ids:?}");
+        assert!(
+            !ids[0].is_empty() && ids[0] == ids[1],
+            "one id for both attempts: {ids:?}"
+        );
+        drop(q);
+    }
 
     #[test]
     fn quantities_as_typed() {
