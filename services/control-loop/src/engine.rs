@@ -518,7 +518,7 @@ impl<H: Hardware> LoopEngine<H> {
                 && self.reference_n > 2.0 * lim.slack_force_n
                 && self.last_command_v > 0.0;
             self.slack_s = if slack { self.slack_s + dt } else { 0.0 };
-            if self.slack_s >= lim.slack_time_s {
+            if self.slack_s >= lim.slack_time_s() {
                 f |= flags::CABLE_SLACK;
             }
         } else {

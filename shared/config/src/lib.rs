@@ -186,10 +186,10 @@ pub struct RawConfig {
     pub plot: RawPlot,
     #[serde(rename = "loop")]
     pub loop_: service::RawLoop,
-    pub limits: service::RawLimits,
-    pub sea: service::RawSea,
+    pub limits: service::Limits,
+    pub sea: service::SeaSimConfig,
     pub patient: service::RawPatient,
-    pub fall: service::RawFall,
+    pub fall: service::FallConfig,
     pub supervisor: service::RawSupervisor,
     pub viewer: service::RawViewer,
     pub zenoh: service::RawZenoh,
@@ -497,7 +497,8 @@ impl RawConfig {
             seed: s.seed,
         };
         let loop_ = service::validate_loop(&self.loop_)?;
-        let limits = service::validate_limits(&self.limits)?;
+        service::validate_limits(&self.limits)?;
+        let limits = self.limits;
         if controller.u_max_v > limits.max_command_v {
             return Err(invalid(
                 "controller.u_max_v",
@@ -509,9 +510,11 @@ impl RawConfig {
             ));
         }
         let supervisor = service::validate_supervisor(&self.supervisor, &limits)?;
-        let sea = service::validate_sea(&self.sea)?;
+        service::validate_sea(&self.sea)?;
+        let sea = self.sea;
         check_physical_limits(&plant, &limits, &supervisor, &sea)?;
-        let fall = service::validate_fall(&self.fall)?;
+        service::validate_fall(&self.fall)?;
+        let fall = self.fall;
         service::require(
             fall.lowered_force_n <= supervisor.pretension_n,
             "fall.lowered_force_n",

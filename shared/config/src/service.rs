@@ -22,41 +22,6 @@ pub struct RawLoop {
     pub cpu_dma_latency_us: Option<i32>,
 }
 
-/// `[limits]` as written.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-#[allow(missing_docs)]
-pub struct RawLimits {
-    pub max_command_v: f64,
-    pub max_force_n: f64,
-    pub min_plausible_n: f64,
-    pub max_plausible_n: f64,
-    pub max_setpoint_n: f64,
-    pub max_setpoint_rate_n_per_s: f64,
-    pub sensor_range_m: f64,
-    pub max_force_rate_n_per_s: f64,
-    pub stuck_force_n: f64,
-    pub max_residual_n: f64,
-    pub residual_window_s: f64,
-    pub slack_force_n: f64,
-    pub slack_time_ms: f64,
-}
-
-/// `[sea]` as written.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-#[allow(missing_docs)]
-pub struct RawSea {
-    pub sensor_noise_n: f64,
-    pub sensor_resolution_m: f64,
-    pub seed: u64,
-    pub initial_force_n: f64,
-    pub end_stop_n_per_m: f64,
-    pub end_stop_damping_n_s_per_m: f64,
-    pub drive_force_noise_n: f64,
-    pub encoder_counts_per_rev: u32,
-}
-
 /// `[patient]` as written.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -74,25 +39,6 @@ pub struct RawPatient {
     pub sit_depth_m: f64,
     pub sit_time_s: f64,
     pub floor_drop_m: f64,
-}
-
-/// `[fall]` as written.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-#[allow(missing_docs)]
-pub struct RawFall {
-    pub enabled: bool,
-    pub speed_m_per_s: f64,
-    pub drop_m: f64,
-    pub accel_m_per_s2: f64,
-    pub filter_hz: f64,
-    pub baseline_s: f64,
-    pub hold_gain_v_per_m: f64,
-    pub catch_force_pct_bw: f64,
-    pub catch_payout_share: f64,
-    pub peak_force_pct_bw: f64,
-    pub max_lower_rate_m_per_s: f64,
-    pub lowered_force_n: f64,
 }
 
 /// `[zenoh]` as written.
@@ -159,8 +105,9 @@ impl LoopConfig {
     }
 }
 
-/// Validated `[limits]`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// `[limits]`: read as written, checked in place by [`validate_limits`].
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 #[allow(missing_docs)]
 pub struct Limits {
     pub max_command_v: f64,
@@ -182,12 +129,20 @@ pub struct Limits {
     pub residual_window_s: f64,
     /// Below this force, with the motor winding in, the cable is slack, N.
     pub slack_force_n: f64,
-    /// How long the slack condition must last, s.
-    pub slack_time_s: f64,
+    /// How long the slack condition must last, ms.
+    pub slack_time_ms: f64,
 }
 
-/// Validated `[sea]`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+impl Limits {
+    /// How long the slack condition must last, s.
+    pub fn slack_time_s(&self) -> f64 {
+        self.slack_time_ms / 1000.0
+    }
+}
+
+/// `[sea]`: read as written, checked in place by [`validate_sea`].
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 #[allow(missing_docs)]
 pub struct SeaSimConfig {
     pub sensor_noise_n: f64,
@@ -216,8 +171,10 @@ pub enum PatientModel {
     Prescribed,
 }
 
-/// Validated `[fall]`: detection and arrest in the loop.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// `[fall]`: detection and arrest in the loop; read as written, checked in place by
+/// [`validate_fall`].
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 #[allow(missing_docs)]
 pub struct FallConfig {
     pub enabled: bool,
@@ -571,7 +528,8 @@ pub(crate) fn validate_loop(l: &RawLoop) -> Result<LoopConfig, ConfigError> {
     })
 }
 
-pub(crate) fn validate_limits(l: &RawLimits) -> Result<Limits, ConfigError> {
+/// Checks `[limits]`; the error names the key.
+pub fn validate_limits(l: &Limits) -> Result<(), ConfigError> {
     let v = pos("limits.max_command_v", l.max_command_v)?;
     if v > SERVO_INPUT_LIMIT_V {
         return Err(invalid(
@@ -602,42 +560,32 @@ pub(crate) fn validate_limits(l: &RawLimits) -> Result<Limits, ConfigError> {
         smax,
         "must be below limits.max_force_n",
     )?;
-    let residual = pos("limits.max_residual_n", l.max_residual_n)?;
-    let stuck = pos("limits.stuck_force_n", l.stuck_force_n)?;
-    Ok(Limits {
-        max_command_v: v,
-        max_force_n: fmax,
-        min_plausible_n: lo,
-        max_plausible_n: hi,
-        max_setpoint_n: smax,
-        max_setpoint_rate_n_per_s: pos(
-            "limits.max_setpoint_rate_n_per_s",
-            l.max_setpoint_rate_n_per_s,
-        )?,
-        sensor_range_m: pos("limits.sensor_range_m", l.sensor_range_m)?,
-        max_force_rate_n_per_s: pos("limits.max_force_rate_n_per_s", l.max_force_rate_n_per_s)?,
-        stuck_force_n: stuck,
-        max_residual_n: residual,
-        residual_window_s: pos("limits.residual_window_s", l.residual_window_s)?,
-        slack_force_n: pos("limits.slack_force_n", l.slack_force_n)?,
-        slack_time_s: pos("limits.slack_time_ms", l.slack_time_ms)? / 1000.0,
-    })
+    pos("limits.max_residual_n", l.max_residual_n)?;
+    pos("limits.stuck_force_n", l.stuck_force_n)?;
+    pos(
+        "limits.max_setpoint_rate_n_per_s",
+        l.max_setpoint_rate_n_per_s,
+    )?;
+    pos("limits.sensor_range_m", l.sensor_range_m)?;
+    pos("limits.max_force_rate_n_per_s", l.max_force_rate_n_per_s)?;
+    pos("limits.residual_window_s", l.residual_window_s)?;
+    pos("limits.slack_force_n", l.slack_force_n)?;
+    pos("limits.slack_time_ms", l.slack_time_ms)?;
+    Ok(())
 }
 
-pub(crate) fn validate_sea(s: &RawSea) -> Result<SeaSimConfig, ConfigError> {
-    Ok(SeaSimConfig {
-        sensor_noise_n: nonneg("sea.sensor_noise_n", s.sensor_noise_n)?,
-        sensor_resolution_m: nonneg("sea.sensor_resolution_m", s.sensor_resolution_m)?,
-        seed: s.seed,
-        initial_force_n: nonneg("sea.initial_force_n", s.initial_force_n)?,
-        end_stop_n_per_m: pos("sea.end_stop_n_per_m", s.end_stop_n_per_m)?,
-        end_stop_damping_n_s_per_m: nonneg(
-            "sea.end_stop_damping_n_s_per_m",
-            s.end_stop_damping_n_s_per_m,
-        )?,
-        drive_force_noise_n: nonneg("sea.drive_force_noise_n", s.drive_force_noise_n)?,
-        encoder_counts_per_rev: s.encoder_counts_per_rev,
-    })
+/// Checks `[sea]`; the error names the key.
+pub fn validate_sea(s: &SeaSimConfig) -> Result<(), ConfigError> {
+    nonneg("sea.sensor_noise_n", s.sensor_noise_n)?;
+    nonneg("sea.sensor_resolution_m", s.sensor_resolution_m)?;
+    nonneg("sea.initial_force_n", s.initial_force_n)?;
+    pos("sea.end_stop_n_per_m", s.end_stop_n_per_m)?;
+    nonneg(
+        "sea.end_stop_damping_n_s_per_m",
+        s.end_stop_damping_n_s_per_m,
+    )?;
+    nonneg("sea.drive_force_noise_n", s.drive_force_noise_n)?;
+    Ok(())
 }
 
 pub(crate) fn validate_patient(p: &RawPatient) -> Result<PatientConfig, ConfigError> {
@@ -676,7 +624,8 @@ pub(crate) fn validate_patient(p: &RawPatient) -> Result<PatientConfig, ConfigEr
     })
 }
 
-pub(crate) fn validate_fall(f: &RawFall) -> Result<FallConfig, ConfigError> {
+/// Checks `[fall]`; the error names the key.
+pub fn validate_fall(f: &FallConfig) -> Result<(), ConfigError> {
     let peak = pos("fall.peak_force_pct_bw", f.peak_force_pct_bw)?;
     require(
         peak > 100.0,
@@ -691,24 +640,22 @@ pub(crate) fn validate_fall(f: &RawFall) -> Result<FallConfig, ConfigError> {
         catch,
         "must be above 100 % (to decelerate the body) and below fall.peak_force_pct_bw",
     )?;
-    Ok(FallConfig {
-        enabled: f.enabled,
-        catch_force_pct_bw: catch,
-        catch_payout_share: {
-            let v = nonneg("fall.catch_payout_share", f.catch_payout_share)?;
-            require(v <= 1.0, "fall.catch_payout_share", v, "must be at most 1")?;
-            v
-        },
-        speed_m_per_s: pos("fall.speed_m_per_s", f.speed_m_per_s)?,
-        drop_m: pos("fall.drop_m", f.drop_m)?,
-        accel_m_per_s2: pos("fall.accel_m_per_s2", f.accel_m_per_s2)?,
-        filter_hz: pos("fall.filter_hz", f.filter_hz)?,
-        baseline_s: pos("fall.baseline_s", f.baseline_s)?,
-        hold_gain_v_per_m: pos("fall.hold_gain_v_per_m", f.hold_gain_v_per_m)?,
-        peak_force_pct_bw: peak,
-        max_lower_rate_m_per_s: pos("fall.max_lower_rate_m_per_s", f.max_lower_rate_m_per_s)?,
-        lowered_force_n: pos("fall.lowered_force_n", f.lowered_force_n)?,
-    })
+    let share = nonneg("fall.catch_payout_share", f.catch_payout_share)?;
+    require(
+        share <= 1.0,
+        "fall.catch_payout_share",
+        share,
+        "must be at most 1",
+    )?;
+    pos("fall.speed_m_per_s", f.speed_m_per_s)?;
+    pos("fall.drop_m", f.drop_m)?;
+    pos("fall.accel_m_per_s2", f.accel_m_per_s2)?;
+    pos("fall.filter_hz", f.filter_hz)?;
+    pos("fall.baseline_s", f.baseline_s)?;
+    pos("fall.hold_gain_v_per_m", f.hold_gain_v_per_m)?;
+    pos("fall.max_lower_rate_m_per_s", f.max_lower_rate_m_per_s)?;
+    pos("fall.lowered_force_n", f.lowered_force_n)?;
+    Ok(())
 }
 
 pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError> {
