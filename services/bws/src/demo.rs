@@ -108,18 +108,13 @@ fn figures(points: &[(f64, f64)], phases: &[Phase], end_t: f64) -> Vec<PhaseFigu
     let mut out = Vec::new();
     for (k, ph) in phases.iter().enumerate() {
         let stop = phases.get(k + 1).map_or(end_t, |n| n.start_t);
-        let errs: Vec<f64> = points
-            .iter()
-            .filter(|(t, _)| *t > ph.start_t && *t <= stop)
-            .map(|(_, e)| *e)
-            .collect();
-        let n = errs.len();
-        let rms = if n == 0 {
-            0.0
-        } else {
-            (errs.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt()
-        };
-        let peak = errs.iter().fold(0.0f64, |m, e| m.max(e.abs()));
+        let e = bws_control::metrics::ErrorStats::of(
+            points
+                .iter()
+                .filter(|(t, _)| *t > ph.start_t && *t <= stop)
+                .map(|(_, e)| *e),
+        );
+        let (n, rms, peak) = (e.count(), e.rms(), e.peak());
         out.push(PhaseFigures {
             phase: ph.name.to_string(),
             seconds: stop - ph.start_t,

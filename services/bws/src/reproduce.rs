@@ -230,12 +230,8 @@ pub fn run(cfg: &Config, a: &ReproduceArgs) -> Result<()> {
     // Disturbance rejection: tracking error after the step has settled (last 80 % of the run).
     let late_rms = |r: &Run| {
         let k = r.trace.t_s.len() / 5;
-        let e: Vec<f64> = r.trace.r_n[k..]
-            .iter()
-            .zip(&r.trace.y_n[k..])
-            .map(|(a, b)| (a - b).powi(2))
-            .collect();
-        (e.iter().sum::<f64>() / e.len().max(1) as f64).sqrt()
+        let e = r.trace.r_n[k..].iter().zip(&r.trace.y_n[k..]);
+        bws_control::metrics::ErrorStats::of(e.map(|(a, b)| a - b)).rms()
     };
     let claims2 = vec![
         claim(

@@ -38,8 +38,13 @@ pub fn run(
     let ramp_s = 3.0;
     let (t_stand, t_walk, t_end) = (ramp_s, ramp_s + 2.0, ramp_s + 2.0 + walk_s);
     let n = (t_end / dt).round() as usize;
-    let (mut se2, mut sn, mut we2, mut wn, mut peak, mut umax, mut sat) =
-        (0.0, 0usize, 0.0, 0usize, 0.0f64, 0.0f64, 0usize);
+    use bws_control::metrics::ErrorStats;
+    let (mut standing, mut walking, mut command) = (
+        ErrorStats::default(),
+        ErrorStats::default(),
+        ErrorStats::default(),
+    );
+    let mut sat = 0usize;
     for i in 0..n {
         let t = i as f64 * dt;
         let sp = crate::build::offline_supervisor(&mut e, i, dt, target, ramp_s);
@@ -49,14 +54,11 @@ pub fn run(
         let s = e.tick(t, false);
         let err = sp - e.hardware().true_force_n;
         if t >= t_stand + 1.0 && t < t_walk {
-            se2 += err * err;
-            sn += 1;
+            standing.add(err);
         }
         if t >= t_walk + 1.0 {
-            we2 += err * err;
-            wn += 1;
-            peak = peak.max(err.abs());
-            umax = umax.max(s.command_v.abs());
+            walking.add(err);
+            command.add(s.command_v);
             if s.flags & bws_messages::flags::SATURATED != 0 {
                 sat += 1;
             }
@@ -64,10 +66,10 @@ pub fn run(
     }
     Ok(WalkingFigures {
         setpoint_n: target,
-        rms_error_pct: 100.0 * (we2 / wn.max(1) as f64).sqrt() / target,
-        peak_error_pct: 100.0 * peak / target,
-        standing_rms_error_pct: 100.0 * (se2 / sn.max(1) as f64).sqrt() / target,
-        max_command_v: umax,
+        rms_error_pct: 100.0 * walking.rms() / target,
+        peak_error_pct: 100.0 * walking.peak() / target,
+        standing_rms_error_pct: 100.0 * standing.rms() / target,
+        max_command_v: command.peak(),
         saturated_samples: sat,
     })
 }

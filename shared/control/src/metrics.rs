@@ -101,29 +101,93 @@ pub fn step_metrics(t: &[f64], y: &[f64], t0: f64, r0: f64, r1: f64) -> Option<S
     })
 }
 
+/// The RMS and the peak of a signal, accumulated sample by sample (nothing stored, so it
+/// serves long simulations as well as recorded slices). Empty: both 0.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ErrorStats {
+    n: usize,
+    sum_sq: f64,
+    peak: f64,
+}
+
+impl ErrorStats {
+    /// The statistics of `values`.
+    pub fn of(values: impl IntoIterator<Item = f64>) -> Self {
+        let mut s = Self::default();
+        for v in values {
+            s.add(v);
+        }
+        s
+    }
+
+    /// Adds one sample.
+    pub fn add(&mut self, v: f64) {
+        self.n += 1;
+        self.sum_sq += v * v;
+        self.peak = self.peak.max(v.abs());
+    }
+
+    /// Samples added.
+    pub fn count(&self) -> usize {
+        self.n
+    }
+
+    /// Root mean square.
+    pub fn rms(&self) -> f64 {
+        if self.n == 0 {
+            0.0
+        } else {
+            (self.sum_sq / self.n as f64).sqrt()
+        }
+    }
+
+    /// Largest magnitude.
+    pub fn peak(&self) -> f64 {
+        self.peak
+    }
+
+    /// Sum of squares (times the sample time: the energy of a command).
+    pub fn sum_sq(&self) -> f64 {
+        self.sum_sq
+    }
+}
+
 /// RMS error, command RMS, energy and peak over a record sampled every `dt_s`.
 pub fn signal_metrics(r: &[f64], y: &[f64], u: &[f64], dt_s: f64) -> SignalMetrics {
-    let n = r.len().min(y.len()).max(1) as f64;
-    let e2: f64 = r.iter().zip(y).map(|(a, b)| (a - b) * (a - b)).sum();
-    let emax = r
-        .iter()
-        .zip(y)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f64::max);
-    let u2: f64 = u.iter().map(|x| x * x).sum();
-    let umax = u.iter().map(|x| x.abs()).fold(0.0, f64::max);
+    let e = ErrorStats::of(r.iter().zip(y).map(|(a, b)| a - b));
+    let u = ErrorStats::of(u.iter().copied());
     SignalMetrics {
-        rms_error_n: (e2 / n).sqrt(),
-        max_abs_error_n: emax,
-        rms_u_v: (u2 / u.len().max(1) as f64).sqrt(),
-        energy_u_v2s: u2 * dt_s,
-        max_abs_u_v: umax,
+        rms_error_n: e.rms(),
+        max_abs_error_n: e.peak(),
+        rms_u_v: u.rms(),
+        energy_u_v2s: u.sum_sq() * dt_s,
+        max_abs_u_v: u.peak(),
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn error_stats_by_hand() {
+        let s = ErrorStats::of([3.0, -4.0]);
+        assert_eq!(s.count(), 2);
+        assert!((s.rms() - 12.5f64.sqrt()).abs() < 1e-15);
+        assert_eq!(s.peak(), 4.0);
+        assert_eq!(s.sum_sq(), 25.0);
+        // A constant magnitude: RMS = peak; otherwise RMS < peak.
+        let c = ErrorStats::of([2.0, -2.0, 2.0]);
+        assert!((c.rms() - c.peak()).abs() < 1e-15);
+        assert!(s.rms() < s.peak());
+        // A sine's RMS is its amplitude over sqrt(2) (whole periods).
+        let n = 10_000;
+        let sine = ErrorStats::of((0..n).map(|k| 3.0 * (2.0 * PI_ * k as f64 / n as f64).sin()));
+        assert!((sine.rms() - 3.0 / 2f64.sqrt()).abs() < 1e-9);
+        assert_eq!(ErrorStats::default().rms(), 0.0);
+    }
+
+    const PI_: f64 = std::f64::consts::PI;
 
     #[test]
     fn first_order_step_by_hand() {
