@@ -37,7 +37,7 @@ pub struct System {
 
 /// The test's own Zenoh session: a peer that only connects to `endpoints` (10 s timeout).
 pub async fn client_session(endpoints: Vec<String>) -> zenoh::Session {
-    let zc = bws_config::ZenohConfig {
+    let zc = bws_bus::ZenohConfig {
         mode: "peer".into(),
         listen: vec![],
         connect: endpoints,

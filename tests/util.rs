@@ -161,12 +161,12 @@ impl TestConfig {
         tls: bool,
         auth: bool,
     ) -> Result<zenoh::Session, String> {
-        let z = bws_config::ZenohConfig {
+        let z = bws_bus::ZenohConfig {
             mode: "client".into(),
             listen: vec![],
             connect: vec![self.router.clone().expect("a secure config")],
             multicast_scouting: false,
-            identity: Some(bws_config::Identity {
+            identity: Some(bws_bus::Identity {
                 name: name.into(),
                 tls,
                 auth,

@@ -11,6 +11,7 @@
 
 use crate::client::Client;
 use anyhow::{anyhow, bail, Context, Result};
+use bws_bus::Topology;
 use bws_messages::SessionState;
 use clap::Args;
 use serde_json::Value;

@@ -5,6 +5,7 @@
 //! settings (README: "Deploying across machines") does the same job.
 
 use anyhow::{anyhow, bail, Result};
+use bws_bus::Topology;
 use clap::Args;
 
 /// `bws router` options.

@@ -109,7 +109,7 @@ fn main() -> std::process::ExitCode {
 }
 
 /// The configuration, with command-line overrides, and this process's Zenoh session settings.
-fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<(Config, bws_config::ZenohConfig)> {
+fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<(Config, bws_bus::ZenohConfig)> {
     let (mut cfg, z) = bws_service::configure(path, &a.common, bws_config::Service::ControlLoop)?;
     if let Some(r) = a.rate_hz {
         if !(100.0..=20_000.0).contains(&r) {
@@ -370,7 +370,7 @@ fn fall_report(cfg: &Config, a: &FallArgs) -> Result<()> {
 /// Runs the service. `probe` (bench) gets the session to attach a subscriber.
 fn serve(
     cfg: Config,
-    zenoh: bws_config::ZenohConfig,
+    zenoh: bws_bus::ZenohConfig,
     duration_s: Option<f64>,
     probe: Option<tokio::sync::oneshot::Sender<Arc<Shared>>>,
 ) -> Result<()> {
@@ -476,7 +476,7 @@ fn serve(
     })
 }
 
-fn bench(cfg: Config, zcfg: bws_config::ZenohConfig, b: &BenchArgs) -> Result<()> {
+fn bench(cfg: Config, zcfg: bws_bus::ZenohConfig, b: &BenchArgs) -> Result<()> {
     let unit = cfg.loop_.unit.clone();
     let rate = cfg.loop_.rate_hz;
     let (tx, rx) = tokio::sync::oneshot::channel();
@@ -491,7 +491,7 @@ fn bench(cfg: Config, zcfg: bws_config::ZenohConfig, b: &BenchArgs) -> Result<()
         .build()?;
     let (received, shared) = rt.block_on(async move {
         let shared = rx.await.map_err(|_| anyhow!("service failed to start"))?;
-        let sub_cfg = bws_config::ZenohConfig {
+        let sub_cfg = bws_bus::ZenohConfig {
             mode: "peer".into(),
             listen: vec![],
             connect: listen,

@@ -185,7 +185,7 @@ impl Wires {
     }
 }
 
-async fn serve(cfg: bws_config::Config, z: bws_config::ZenohConfig, audit: AuditLog) -> Result<()> {
+async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog) -> Result<()> {
     let unit = cfg.loop_.unit.clone();
     let session = bws_bus::open(&z).await?;
     // Telemetry and commands have separate queues, and telemetry is served first: a flood of

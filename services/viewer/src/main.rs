@@ -202,7 +202,7 @@ fn run(cli: Cli) -> Result<()> {
 
 async fn serve(
     rec: rerun::RecordingStream,
-    z: bws_config::ZenohConfig,
+    z: bws_bus::ZenohConfig,
     unit: String,
     path: Option<PathBuf>,
     (max_support_n, max_force_n): (f64, f64),

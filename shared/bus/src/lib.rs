@@ -3,9 +3,10 @@
 //! Every service opens its session here so that mode, endpoints and scouting are set the same
 //! way everywhere: peer mode on loopback by default, multicast scouting off, listen and connect
 //! endpoints explicit (client mode goes through a router for multi-host deployments), and
-//! [`subscribe`] turns samples into decoded messages.
+//! [`subscribe`] turns samples into decoded messages. [`Topology`] derives each process's
+//! session settings ([`ZenohConfig`]) from the deployment's `[zenoh]` section.
 
-use bws_config::{Identity, ZenohConfig};
+use bws_config::{Service, ZenohSettings};
 use std::path::Path;
 use thiserror::Error;
 
@@ -31,6 +32,114 @@ pub const CONTROL_QUEUE_BATCHES: u32 = 16;
 /// closes a link that stays full for `wait_before_close` (5 s), which the heartbeat timeout and
 /// the telemetry timeout on either side then see. Setpoints and heartbeats keep `Drop`.
 pub const COMMAND_CONGESTION: zenoh::qos::CongestionControl = zenoh::qos::CongestionControl::Block;
+
+/// Who a session is, for TLS and authentication: files `<certs_dir>/<name>.pem`,
+/// `<name>-key.pem`, `<name>.password` and `ca.pem`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Identity {
+    /// Role name.
+    pub name: String,
+    /// Mutual TLS with `<name>.pem`.
+    pub tls: bool,
+    /// Log in as `name` with `<name>.password`.
+    pub auth: bool,
+    /// Where the files are.
+    pub certs_dir: std::path::PathBuf,
+}
+
+impl Identity {
+    /// A file of this identity's (or the CA's) in the certificates folder.
+    pub fn file(&self, suffix: &str) -> std::path::PathBuf {
+        self.certs_dir.join(format!("{}{suffix}", self.name))
+    }
+}
+
+/// One process's Zenoh session settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ZenohConfig {
+    /// "peer" or "client".
+    pub mode: String,
+    /// Endpoints to listen on.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to.
+    pub connect: Vec<String>,
+    /// Multicast scouting on or off.
+    pub multicast_scouting: bool,
+    /// TLS and login identity (None = plain, anonymous).
+    pub identity: Option<Identity>,
+}
+
+/// The deployment's topology (`[zenoh]`) as each process's session settings.
+pub trait Topology {
+    /// The session of one service: in peer mode it listens on its own endpoint and connects to
+    /// the other services'; in client mode it connects to the routers.
+    fn session(&self, me: Service) -> ZenohConfig;
+    /// The session of a therapist client or any other tool (`bws ctl`, `bws demo`, tests): in
+    /// peer mode it listens nowhere and connects to the three services; in client mode it
+    /// connects to the routers.
+    fn client(&self) -> ZenohConfig;
+    /// This deployment's identity `name` (None when security is off).
+    fn identity(&self, name: &str) -> Option<Identity>;
+    /// Where the router listens: `router_listen`, else the `routers` endpoints.
+    fn router_endpoints(&self) -> Vec<String>;
+}
+
+impl Topology for ZenohSettings {
+    fn session(&self, me: Service) -> ZenohConfig {
+        session_as(self, me, me.name())
+    }
+
+    fn client(&self) -> ZenohConfig {
+        let mut z = session_as(self, Service::Viewer, "therapist");
+        if self.mode != "client" {
+            z.listen.clear();
+            z.connect.push(self.viewer_listen.clone());
+        }
+        z
+    }
+
+    fn identity(&self, name: &str) -> Option<Identity> {
+        let s = &self.security;
+        (s.tls || s.auth).then(|| Identity {
+            name: name.to_string(),
+            tls: s.tls,
+            auth: s.auth,
+            certs_dir: s.certs_dir.clone(),
+        })
+    }
+
+    fn router_endpoints(&self) -> Vec<String> {
+        if self.router_listen.is_empty() {
+            self.routers.clone()
+        } else {
+            self.router_listen.clone()
+        }
+    }
+}
+
+fn session_as(z: &ZenohSettings, me: Service, name: &str) -> ZenohConfig {
+    if z.mode == "client" {
+        return ZenohConfig {
+            mode: z.mode.clone(),
+            listen: vec![],
+            connect: z.routers.clone(),
+            multicast_scouting: z.multicast_scouting,
+            identity: z.identity(name),
+        };
+    }
+    let others = [Service::ControlLoop, Service::Supervisor, Service::Viewer]
+        .into_iter()
+        .filter(|&s| s != me)
+        .map(|s| z.listen_of(s).to_string())
+        .collect();
+    ZenohConfig {
+        mode: z.mode.clone(),
+        listen: vec![z.listen_of(me).to_string()],
+        connect: others,
+        multicast_scouting: z.multicast_scouting,
+        identity: z.identity(name),
+    }
+}
 
 /// Session set-up failures.
 #[derive(Debug, Error)]
@@ -308,6 +417,55 @@ pub async fn open(z: &ZenohConfig) -> Result<zenoh::Session, BusError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_client_connects_to_every_service_or_to_the_routers() {
+        let c = bws_config::default_config().expect("default");
+        let z = c.zenoh.client();
+        assert!(z.listen.is_empty());
+        assert_eq!(
+            z.connect,
+            [
+                "tcp/127.0.0.1:7447",
+                "tcp/127.0.0.1:7448",
+                "tcp/127.0.0.1:7449"
+            ]
+        );
+        let mut zs = c.zenoh.clone();
+        zs.routers = vec!["tcp/10.0.0.2:7447".into()];
+        zs.mode = "client".into();
+        assert_eq!(zs.client().connect, ["tcp/10.0.0.2:7447"]);
+    }
+
+    #[test]
+    fn the_secure_file_is_the_default_with_security_on() {
+        let d = bws_config::default_config().expect("default");
+        let mut s = bws_config::parse(bws_config::SECURE_TOML, "secure").expect("secure");
+        s.resolve_paths(Path::new(bws_config::BUILT_IN_FOLDER));
+        assert_eq!(s.zenoh.mode, "client");
+        assert_eq!(s.zenoh.routers, ["quic/localhost:7447"]);
+        assert!(s.zenoh.launch_router && s.zenoh.security.tls && s.zenoh.security.auth);
+        let id = s
+            .zenoh
+            .session(bws_config::Service::Supervisor)
+            .identity
+            .expect("identity");
+        assert_eq!(id.name, "supervisor");
+        assert_eq!(
+            id.file(".pem"),
+            std::path::Path::new("out/certs/supervisor.pem")
+        );
+        assert_eq!(s.zenoh.client().identity.expect("id").name, "therapist");
+        assert_eq!(s.zenoh.router_endpoints(), ["quic/localhost:7447"]);
+        // Everything else is the default.
+        s.zenoh = d.zenoh.clone();
+        assert_eq!(s, d);
+        assert!(d
+            .zenoh
+            .session(bws_config::Service::Viewer)
+            .identity
+            .is_none());
+    }
 
     #[test]
     fn builds_a_loopback_peer_config() {

@@ -11,6 +11,7 @@
 //!
 //! ```no_run
 //! # async fn run() -> Result<(), bws_client::ClientError> {
+//! use bws_bus::Topology;
 //! use bws_messages::command::Command;
 //! let cfg = bws_config::default_config().expect("defaults");
 //! let client = bws_client::Client::connect(
@@ -79,7 +80,7 @@ impl Client {
     /// Opens the session. `name` goes into every command's `client` field (the audit log's
     /// record of who did what); `timeout` bounds every command.
     pub async fn connect(
-        z: &bws_config::ZenohConfig,
+        z: &bws_bus::ZenohConfig,
         unit: &str,
         name: &str,
         timeout: Duration,
@@ -368,7 +369,7 @@ mod tests {
 
     /// A session that talks to nobody but itself (peer, no endpoints, no scouting).
     async fn alone() -> zenoh::Session {
-        let z = bws_config::ZenohConfig {
+        let z = bws_bus::ZenohConfig {
             mode: "peer".into(),
             listen: vec![],
             connect: vec![],

@@ -710,8 +710,8 @@ pub fn default_config() -> Result<Config, ConfigError> {
 pub mod paper;
 pub mod service;
 pub use service::{
-    FallConfig, Identity, Limits, LoopConfig, PatientConfig, PatientMode, PatientModel,
-    SeaSimConfig, Security, Service, SupervisorConfig, ZenohConfig, ZenohSettings, G,
+    FallConfig, Limits, LoopConfig, PatientConfig, PatientMode, PatientModel, SeaSimConfig,
+    Security, Service, SupervisorConfig, ZenohSettings, G,
 };
 
 #[cfg(test)]
@@ -729,25 +729,6 @@ mod tests {
     }
 
     #[test]
-    fn a_client_connects_to_every_service_or_to_the_routers() {
-        let c = default_config().expect("default");
-        let z = c.zenoh.client();
-        assert!(z.listen.is_empty());
-        assert_eq!(
-            z.connect,
-            [
-                "tcp/127.0.0.1:7447",
-                "tcp/127.0.0.1:7448",
-                "tcp/127.0.0.1:7449"
-            ]
-        );
-        let r = with("routers = []", "routers = [\"tcp/10.0.0.2:7447\"]").expect("routers");
-        let mut zs = r.zenoh.clone();
-        zs.mode = "client".into();
-        assert_eq!(zs.client().connect, ["tcp/10.0.0.2:7447"]);
-    }
-
-    #[test]
     fn the_secure_file_is_the_default_with_security_on() {
         let d = default_config().expect("default");
         let mut s = parse(SECURE_TOML, "secure").expect("secure");
@@ -755,22 +736,13 @@ mod tests {
         assert_eq!(s.zenoh.mode, "client");
         assert_eq!(s.zenoh.routers, ["quic/localhost:7447"]);
         assert!(s.zenoh.launch_router && s.zenoh.security.tls && s.zenoh.security.auth);
-        let id = s
-            .zenoh
-            .session(Service::Supervisor)
-            .identity
-            .expect("identity");
-        assert_eq!(id.name, "supervisor");
         assert_eq!(
-            id.file(".pem"),
-            std::path::Path::new("out/certs/supervisor.pem")
+            s.zenoh.security.certs_dir,
+            std::path::Path::new("out/certs")
         );
-        assert_eq!(s.zenoh.client().identity.expect("id").name, "therapist");
-        assert_eq!(s.zenoh.router_endpoints(), ["quic/localhost:7447"]);
         // Everything else is the default.
         s.zenoh = d.zenoh.clone();
         assert_eq!(s, d);
-        assert!(d.zenoh.session(Service::Viewer).identity.is_none());
     }
 
     #[test]

@@ -291,27 +291,6 @@ pub struct Security {
     pub acl_file: Option<std::path::PathBuf>,
 }
 
-/// Who a session is, for TLS and authentication: files `<certs_dir>/<name>.pem`,
-/// `<name>-key.pem`, `<name>.password` and `ca.pem`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Identity {
-    /// Role name.
-    pub name: String,
-    /// Mutual TLS with `<name>.pem`.
-    pub tls: bool,
-    /// Log in as `name` with `<name>.password`.
-    pub auth: bool,
-    /// Where the files are.
-    pub certs_dir: std::path::PathBuf,
-}
-
-impl Identity {
-    /// A file of this identity's (or the CA's) in the certificates folder.
-    pub fn file(&self, suffix: &str) -> std::path::PathBuf {
-        self.certs_dir.join(format!("{}{suffix}", self.name))
-    }
-}
-
 /// Validated `[zenoh]`: the deployment's topology.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ZenohSettings {
@@ -336,90 +315,14 @@ pub struct ZenohSettings {
 }
 
 impl ZenohSettings {
-    fn listen_of(&self, s: Service) -> &str {
+    /// The listen endpoint of service `s` in peer mode.
+    pub fn listen_of(&self, s: Service) -> &str {
         match s {
             Service::ControlLoop => &self.control_loop_listen,
             Service::Supervisor => &self.supervisor_listen,
             Service::Viewer => &self.viewer_listen,
         }
     }
-
-    /// The session configuration of one service: in peer mode it listens on its own endpoint
-    /// and connects to the other services'; in client mode it connects to the routers.
-    pub fn session(&self, me: Service) -> ZenohConfig {
-        self.session_as(me, me.name())
-    }
-
-    /// This deployment's identity `name` (None when security is off).
-    pub fn identity(&self, name: &str) -> Option<Identity> {
-        let s = &self.security;
-        (s.tls || s.auth).then(|| Identity {
-            name: name.to_string(),
-            tls: s.tls,
-            auth: s.auth,
-            certs_dir: s.certs_dir.clone(),
-        })
-    }
-
-    fn session_as(&self, me: Service, name: &str) -> ZenohConfig {
-        if self.mode == "client" {
-            return ZenohConfig {
-                mode: self.mode.clone(),
-                listen: vec![],
-                connect: self.routers.clone(),
-                multicast_scouting: self.multicast_scouting,
-                identity: self.identity(name),
-            };
-        }
-        let others = [Service::ControlLoop, Service::Supervisor, Service::Viewer]
-            .into_iter()
-            .filter(|&s| s != me)
-            .map(|s| self.listen_of(s).to_string())
-            .collect();
-        ZenohConfig {
-            mode: self.mode.clone(),
-            listen: vec![self.listen_of(me).to_string()],
-            connect: others,
-            multicast_scouting: self.multicast_scouting,
-            identity: self.identity(name),
-        }
-    }
-
-    /// Where the router listens: `router_listen`, else the `routers` endpoints.
-    pub fn router_endpoints(&self) -> Vec<String> {
-        if self.router_listen.is_empty() {
-            self.routers.clone()
-        } else {
-            self.router_listen.clone()
-        }
-    }
-}
-
-impl ZenohSettings {
-    /// The session of a therapist client or any other tool (`bws ctl`, `bws demo`, tests): in
-    /// peer mode it listens nowhere and connects to the three services; in client mode it
-    /// connects to the routers.
-    pub fn client(&self) -> ZenohConfig {
-        let mut z = self.session_as(Service::Viewer, "therapist");
-        if self.mode != "client" {
-            z.listen.clear();
-            z.connect.push(self.viewer_listen.clone());
-        }
-        z
-    }
-}
-
-/// One process's Zenoh session settings.
-#[derive(Debug, Clone, PartialEq)]
-#[allow(missing_docs)]
-pub struct ZenohConfig {
-    /// "peer" or "client".
-    pub mode: String,
-    pub listen: Vec<String>,
-    pub connect: Vec<String>,
-    pub multicast_scouting: bool,
-    /// TLS and login identity (None = plain, anonymous).
-    pub identity: Option<Identity>,
 }
 
 /// `Ok` when `ok` holds, else the error naming `key`, its value and the rule it breaks.

@@ -143,7 +143,7 @@ pub fn configure(
     path: Option<&std::path::Path>,
     common: &bws_bus::CommonArgs,
     me: bws_config::Service,
-) -> Result<(bws_config::Config, bws_config::ZenohConfig), StartError> {
+) -> Result<(bws_config::Config, bws_bus::ZenohConfig), StartError> {
     let mut cfg = bws_config::load(path)?;
     let z = common.apply(&mut cfg, me)?;
     Ok((cfg, z))
