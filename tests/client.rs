@@ -330,7 +330,7 @@ async fn a_retransmitted_command_runs_once() {
         .await
         .expect("reply");
     assert!(!other.accepted);
-    assert_eq!(other.reason.as_deref(), Some("invalid_state"));
+    assert_eq!(other.reason, Some(bws_messages::Reason::InvalidState));
     let audit = std::fs::read_to_string(&sys.audit).expect("audit");
     let starts = audit
         .lines()

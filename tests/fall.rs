@@ -154,10 +154,14 @@ async fn a_fall_is_caught_held_lowered_to_the_floor_and_recorded() {
     // Resuming a patient who hangs in the harness is refused, with the reason.
     let r = cmd(&sys, Command::Resume {}).await;
     assert!(!r.accepted);
-    assert_eq!(r.reason.as_deref(), Some("patient_not_standing"), "{r:?}");
+    assert_eq!(
+        r.reason,
+        Some(bws_messages::Reason::PatientNotStanding),
+        "{r:?}"
+    );
     // Lowering faster than supervisor.max_lower_rate_m_per_s is refused.
     let r = cmd(&sys, Command::Lower { rate_m_per_s: 0.5 }).await;
-    assert_eq!(r.reason.as_deref(), Some("limit_exceeded"), "{r:?}");
+    assert_eq!(r.reason, Some(bws_messages::Reason::LimitExceeded), "{r:?}");
     // On the floor: the winch holds again once the cable force is below fall.lowered_force_n.
     let (at, k, done) = lower(&sys, 60).await;
     let s = sys.samples_since(at);

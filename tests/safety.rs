@@ -490,7 +490,11 @@ async fn a_reused_request_id_never_hides_an_estop_or_another_command() {
     // And once more: a reused id with another command is refused, nothing done.
     let r = sys.request(with_id(Command::Reset {})).await;
     assert!(!r.accepted);
-    assert_eq!(r.reason.as_deref(), Some("request_id_reused"), "{r:?}");
+    assert_eq!(
+        r.reason,
+        Some(bws_messages::Reason::RequestIdReused),
+        "{r:?}"
+    );
     assert_eq!(r.status.state, SessionState::EmergencyStop);
     // A retransmission of the very first request gets its first answer.
     let r = sys.request(with_id(Command::Status {})).await;
@@ -507,7 +511,11 @@ async fn an_estop_the_loop_cannot_confirm_says_so() {
     let t0 = Instant::now();
     let r = cmd(&sys, Command::Estop {}).await;
     assert!(!r.accepted, "{r:?}");
-    assert_eq!(r.reason.as_deref(), Some("loop_unavailable"), "{r:?}");
+    assert_eq!(
+        r.reason,
+        Some(bws_messages::Reason::LoopUnavailable),
+        "{r:?}"
+    );
     assert!(
         r.message.contains("no control-loop sample showed it"),
         "{}",

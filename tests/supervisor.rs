@@ -26,7 +26,7 @@ async fn a_session_tracks_the_target_and_out_of_limit_commands_change_nothing() 
         })
         .await;
     assert!(!r.accepted);
-    assert_eq!(r.reason.as_deref(), Some("limit_exceeded"));
+    assert_eq!(r.reason, Some(bws_messages::Reason::LimitExceeded));
     assert!(
         r.message.contains("exceeds max_support_n = 225 N"),
         "{}",

@@ -169,7 +169,7 @@ pub fn print_reply(r: &CommandReply, as_json: bool) -> i32 {
     } else {
         eprintln!(
             "rejected ({}): {}",
-            r.reason.as_deref().unwrap_or("unknown"),
+            r.reason.map_or("unknown", |x| x.as_str()),
             r.message
         );
         eprintln!("  {}", client::status_line(&r.status));

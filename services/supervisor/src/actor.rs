@@ -259,7 +259,7 @@ impl<R> Actor<R> {
                     }
                     Cached::Conflict => {
                         conflict = Some(api::reject(
-                            "request_id_reused",
+                            bws_messages::Reason::RequestIdReused,
                             format!(
                                 "request_id {:?} was already used by this client for another \
                                  command; nothing was done: send it with a new request_id",
@@ -342,10 +342,10 @@ impl<R> Actor<R> {
         let result: Result<String, Rejection> = match answer {
             Ok(r) if r.accepted => Ok(r.message),
             Ok(r) => Err(api::reject(
-                "loop_refused",
+                bws_messages::Reason::LoopRefused,
                 format!("{} ({})", r.message, r.reason.unwrap_or_default()),
             )),
-            Err(e) => Err(api::reject("loop_unavailable", e)),
+            Err(e) => Err(api::reject(bws_messages::Reason::LoopUnavailable, e)),
         };
         let out = self.reply_bytes(&result);
         self.outputs.push(Output::Reply(reply, out));
@@ -466,7 +466,7 @@ impl<R> Actor<R> {
                     None => "no telemetry".into(),
                 };
                 Err(api::reject(
-                    "loop_unavailable",
+                    bws_messages::Reason::LoopUnavailable,
                     format!(
                         "emergency stop sent for {ms:.0} ms (supervisor.estop_confirm_ms) but no \
                          control-loop sample showed it ({seen}): the supervisor is in \
@@ -489,10 +489,10 @@ impl<R> Actor<R> {
     }
 }
 
-fn split(r: &Result<String, Rejection>) -> (bool, Option<String>, String) {
+fn split(r: &Result<String, Rejection>) -> (bool, Option<bws_messages::Reason>, String) {
     match r {
         Ok(m) => (true, None, m.clone()),
-        Err(e) => (false, Some(e.reason.to_string()), e.message.clone()),
+        Err(e) => (false, Some(e.reason), e.message.clone()),
     }
 }
 
@@ -526,14 +526,16 @@ fn audit_event(
     }
 }
 
-/// The reply when the actor's queue is full: rejected, retry later (status unknown there).
-pub fn busy_reply() -> Vec<u8> {
-    serde_json::to_vec(&serde_json::json!({
-        "version": PROTOCOL_VERSION, "accepted": false, "reason": "busy",
-        "message": "the supervisor is overloaded; the command was not applied, retry",
-        "status": null
-    }))
-    .unwrap_or_default()
+/// The reply when the actor's queue is full: rejected (`busy`), nothing applied, with the
+/// status last published.
+pub fn busy_reply(status: Status) -> Vec<u8> {
+    encode(&CommandReply {
+        version: PROTOCOL_VERSION,
+        accepted: false,
+        reason: Some(bws_messages::Reason::Busy),
+        message: "the supervisor is overloaded; the command was not applied, retry".into(),
+        status,
+    })
 }
 
 #[cfg(test)]
@@ -694,7 +696,7 @@ mod tests {
         a.estop_repeat(confirm);
         let r = reply_of(&take(&mut a), 1).expect("answered");
         assert!(!r.accepted);
-        assert_eq!(r.reason.as_deref(), Some("loop_unavailable"));
+        assert_eq!(r.reason, Some(bws_messages::Reason::LoopUnavailable));
         assert!(r.message.contains("no telemetry"), "{}", r.message);
         assert_eq!(r.status.state, SessionState::EmergencyStop);
     }
@@ -727,7 +729,7 @@ mod tests {
         );
         let out = take(&mut a);
         let r = reply_of(&out, 3).expect("reply");
-        assert_eq!(r.reason.as_deref(), Some("request_id_reused"));
+        assert_eq!(r.reason, Some(bws_messages::Reason::RequestIdReused));
         assert_eq!(r.status.state, SessionState::Idle);
         // An e-stop under the same id runs.
         send(
@@ -786,12 +788,22 @@ mod tests {
         a.controller_done(raw, client, Ok(answer), 1, 0.1);
         let r = reply_of(&take(&mut a), 1).expect("reply");
         assert!(!r.accepted);
-        assert_eq!(r.reason.as_deref(), Some("loop_refused"));
+        assert_eq!(r.reason, Some(bws_messages::Reason::LoopRefused));
         assert!(
             r.message.contains("closed loop unstable (unstable)"),
             "{}",
             r.message
         );
+    }
+
+    #[test]
+    fn a_busy_reply_is_a_reply_clients_can_read() {
+        let a = actor();
+        let r: CommandReply =
+            serde_json::from_slice(&busy_reply(a.supervisor().status())).expect("a reply");
+        assert!(!r.accepted);
+        assert_eq!(r.reason, Some(bws_messages::Reason::Busy));
+        assert_eq!(r.status.unit, "t");
     }
 
     #[test]

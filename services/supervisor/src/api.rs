@@ -16,7 +16,7 @@
 //! ```
 
 use crate::profile::{Profile, Shape};
-use bws_messages::{ControllerRequest, PROTOCOL_VERSION};
+use bws_messages::{ControllerRequest, Reason, PROTOCOL_VERSION};
 
 /// A validated-in-form command (limits are checked by the state machine, which knows them).
 #[derive(Debug, Clone, PartialEq)]
@@ -76,13 +76,13 @@ impl Command {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Rejection {
     /// Machine-readable reason.
-    pub reason: &'static str,
+    pub reason: Reason,
     /// Human sentence naming the field or limit.
     pub message: String,
 }
 
 /// Rejection helper.
-pub fn reject(reason: &'static str, message: impl Into<String>) -> Rejection {
+pub fn reject(reason: Reason, message: impl Into<String>) -> Rejection {
     Rejection {
         reason,
         message: message.into(),
@@ -108,7 +108,7 @@ pub const MAX_REQUEST_BYTES: usize = bws_messages::command::MAX_REQUEST_BYTES;
 fn not_for(shape: &str, fields: &[(&str, Option<f64>)]) -> Result<(), Rejection> {
     match fields.iter().find(|(_, v)| v.is_some()) {
         Some((k, _)) => Err(reject(
-            "malformed",
+            Reason::Malformed,
             format!("unknown field \"{k}\" for a {shape} profile"),
         )),
         None => Ok(()),
@@ -116,7 +116,7 @@ fn not_for(shape: &str, fields: &[(&str, Option<f64>)]) -> Result<(), Rejection>
 }
 
 fn required(key: &str, v: Option<f64>) -> Result<f64, Rejection> {
-    v.ok_or_else(|| reject("malformed", format!("missing field \"{key}\"")))
+    v.ok_or_else(|| reject(Reason::Malformed, format!("missing field \"{key}\"")))
 }
 
 /// Parses one request: its structure with the typed protocol of `bws_messages::command`, then
@@ -135,7 +135,7 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
             (None, Some(p)) => Command::SetSupportPct(p),
             _ => {
                 return Err(reject(
-                    "malformed",
+                    Reason::Malformed,
                     "set_support needs exactly one of \"force_n\" or \"percent_bw\"",
                 ))
             }
@@ -176,7 +176,7 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
             };
             let taper = taper_s.unwrap_or((duration_s / 4.0).min(1.0));
             let p = Profile::new(shape, amplitude_n, duration_s, taper)
-                .map_err(|m| reject("malformed", m))?;
+                .map_err(|m| reject(Reason::Malformed, m))?;
             Command::StartProfile(p)
         }
         Wire::SetController {
@@ -326,7 +326,7 @@ mod tests {
             ),
         ] {
             let e = p(s).expect_err(s);
-            assert_eq!(e.reason, reason, "{s}: {e:?}");
+            assert_eq!(e.reason.as_str(), reason, "{s}: {e:?}");
             assert!(e.message.contains(needle), "{s}: {e:?}");
         }
         assert!(parse(&vec![b' '; MAX_REQUEST_BYTES + 1]).is_err());
@@ -349,7 +349,7 @@ mod tests {
             ),
         ] {
             let e = p(s).expect_err(s);
-            assert_eq!(e.reason, "malformed", "{s}");
+            assert_eq!(e.reason.as_str(), "malformed", "{s}");
             assert!(e.message.contains(needle), "{s}: {e:?}");
         }
     }

@@ -259,7 +259,7 @@ impl Supervisor {
 
     fn invalid(&self, cmd: &Command, why: &str) -> Rejection {
         reject(
-            "invalid_state",
+            bws_messages::Reason::InvalidState,
             format!(
                 "{} is not allowed in state {:?}: {why}",
                 cmd.name(),
@@ -272,7 +272,7 @@ impl Supervisor {
         let c = &self.cfg;
         if f > c.max_support_n {
             return Err(reject(
-                "limit_exceeded",
+                bws_messages::Reason::LimitExceeded,
                 format!(
                     "support {f:.1} N exceeds max_support_n = {} N",
                     c.max_support_n
@@ -281,7 +281,7 @@ impl Supervisor {
         }
         if f < c.pretension_n {
             return Err(reject(
-                "limit_exceeded",
+                bws_messages::Reason::LimitExceeded,
                 format!(
                     "support {f:.1} N is below pretension_n = {} N (the cable must stay taut)",
                     c.pretension_n
@@ -291,7 +291,7 @@ impl Supervisor {
         let pct = 100.0 * f / (self.mass_kg * G);
         if pct > c.max_support_pct_bw {
             return Err(reject(
-                "limit_exceeded",
+                bws_messages::Reason::LimitExceeded,
                 format!(
                     "support {f:.1} N is {pct:.1} % of the {} kg patient's weight, above \
                      max_support_pct_bw = {} %",
@@ -323,12 +323,12 @@ impl Supervisor {
             Command::SetRamp(r) => {
                 if !(*r > 0.0) {
                     Err(reject(
-                        "limit_exceeded",
+                        bws_messages::Reason::LimitExceeded,
                         format!("rate {r} N/s must be > 0"),
                     ))
                 } else if *r > self.cfg.max_rate_n_per_s {
                     Err(reject(
-                        "limit_exceeded",
+                        bws_messages::Reason::LimitExceeded,
                         format!(
                             "rate {r} N/s exceeds max_rate_n_per_s = {} N/s",
                             self.cfg.max_rate_n_per_s
@@ -370,12 +370,12 @@ impl Supervisor {
                         Command::SetSupportPct(p) => {
                             if !(*p > 0.0) {
                                 Err(reject(
-                                    "limit_exceeded",
+                                    bws_messages::Reason::LimitExceeded,
                                     format!("support {p} % must be > 0"),
                                 ))
                             } else if *p > self.cfg.max_support_pct_bw {
                                 Err(reject(
-                                    "limit_exceeded",
+                                    bws_messages::Reason::LimitExceeded,
                                     format!(
                                         "support {p} % of body weight exceeds \
                                      max_support_pct_bw = {} %",
@@ -414,7 +414,7 @@ impl Supervisor {
                     Err(self.invalid(cmd, "the patient is set between sessions"))
                 } else if !(*m >= MASS_RANGE_KG.0 && *m <= MASS_RANGE_KG.1) {
                     Err(reject(
-                        "limit_exceeded",
+                        bws_messages::Reason::LimitExceeded,
                         format!(
                             "mass_kg = {m} is outside {}..={} kg",
                             MASS_RANGE_KG.0, MASS_RANGE_KG.1
@@ -443,7 +443,7 @@ impl Supervisor {
                     Err(self.invalid(cmd, "a session is already running or needs a reset"))
                 } else if !self.telemetry_fresh(now_s) {
                     Err(reject(
-                        "loop_unavailable",
+                        bws_messages::Reason::LoopUnavailable,
                         "no telemetry from the control loop: it is not running or not reachable",
                     ))
                 } else {
@@ -472,7 +472,7 @@ impl Supervisor {
                     let f = self.force_n.unwrap_or(f64::INFINITY);
                     if f > self.cfg.pretension_n + 1.0 {
                         Err(reject(
-                            "patient_not_lowered",
+                            bws_messages::Reason::PatientNotLowered,
                             format!(
                                 "the cable carries {f:.1} N, above the pretension ({} N): lower \
                                  the patient first",
@@ -520,7 +520,7 @@ impl Supervisor {
                     Err(self.invalid(cmd, "lowering is for a patient the loop caught in a fall"))
                 } else if !(*rate > 0.0 && *rate <= self.cfg.max_lower_rate_m_per_s) {
                     Err(reject(
-                        "limit_exceeded",
+                        bws_messages::Reason::LimitExceeded,
                         format!(
                             "rate_m_per_s = {rate} must be > 0 and at most \
                              max_lower_rate_m_per_s = {} m/s",
@@ -546,7 +546,7 @@ impl Supervisor {
                 if s != FallArrested {
                     Err(self.invalid(cmd, "resume follows a fall"))
                 } else if let Err(why) = self.standing() {
-                    Err(reject("patient_not_standing", why))
+                    Err(reject(bws_messages::Reason::PatientNotStanding, why))
                 } else {
                     let f = self.force_n.unwrap_or(self.shaper.value_n).max(0.0);
                     self.shaper.reset_to(f);
@@ -592,7 +592,7 @@ impl Supervisor {
         })?;
         if lo < self.cfg.pretension_n {
             return Err(reject(
-                "limit_exceeded",
+                bws_messages::Reason::LimitExceeded,
                 format!(
                     "profile trough {lo:.1} N is below pretension_n = {} N",
                     self.cfg.pretension_n
@@ -600,7 +600,7 @@ impl Supervisor {
             ));
         }
         p.check_limits(self.shaper.max_rate, self.cfg.accel_n_per_s2)
-            .map_err(|m| reject("limit_exceeded", m))
+            .map_err(|m| reject(bws_messages::Reason::LimitExceeded, m))
     }
 
     /// Whether the loop's telemetry shows a patient standing again after a fall.
@@ -1093,11 +1093,16 @@ mod tests {
                 );
                 if let Err(e) = &r {
                     if matches!((cmd, st), (Command::Resume, FallArrested)) {
-                        assert_eq!(e.reason, "patient_not_standing", "{e:?}");
+                        assert_eq!(e.reason, bws_messages::Reason::PatientNotStanding, "{e:?}");
                     } else if matches!((cmd, st), (Command::Stop, FallArrested)) {
-                        assert_eq!(e.reason, "patient_not_lowered", "{e:?}");
+                        assert_eq!(e.reason, bws_messages::Reason::PatientNotLowered, "{e:?}");
                     } else {
-                        assert_eq!(e.reason, "invalid_state", "{} in {st:?}", cmd.name());
+                        assert_eq!(
+                            e.reason,
+                            bws_messages::Reason::InvalidState,
+                            "{} in {st:?}",
+                            cmd.name()
+                        );
                         assert!(e.message.contains(&format!("{st:?}")), "{e:?}");
                     }
                 }
@@ -1147,7 +1152,10 @@ mod tests {
         m.s.on_sample(&arrested(m.t, 229.9, -0.07), m.t);
         // Lowering: bounded, forwarded.
         let (r, e) = m.s.command(&Command::Lower(0.5), m.t);
-        assert_eq!(r.expect_err("too fast").reason, "limit_exceeded");
+        assert_eq!(
+            r.expect_err("too fast").reason,
+            bws_messages::Reason::LimitExceeded
+        );
         assert_eq!(e, Effect::None);
         let (r, e) = m.s.command(&Command::Lower(0.05), m.t);
         assert!(r.is_ok());
@@ -1178,7 +1186,7 @@ mod tests {
     fn after_a_fall_the_session_ends_only_once_the_patient_is_lowered() {
         let mut m = reach(FallArrested);
         let e = m.cmd(Command::Stop).expect_err("hanging");
-        assert_eq!(e.reason, "patient_not_lowered");
+        assert_eq!(e.reason, bws_messages::Reason::PatientNotLowered);
         // Lowered: the cable carries 12 N, the patient lies on the floor.
         m.s.on_sample(&arrested(m.t, 12.0, -0.9), m.t);
         let (r, e) = m.s.command(&Command::Stop, m.t);
@@ -1247,7 +1255,7 @@ mod tests {
             (Command::SetPatient(5.0), "10..=300 kg"),
         ] {
             let e = m.cmd(c.clone()).expect_err(c.name());
-            assert_eq!(e.reason, "limit_exceeded");
+            assert_eq!(e.reason, bws_messages::Reason::LimitExceeded);
             assert!(e.message.contains(needle), "{c:?}: {}", e.message);
         }
         // Nothing changed.
@@ -1268,7 +1276,10 @@ mod tests {
     fn start_needs_telemetry() {
         let mut s = Supervisor::new(cfg(), "u", 75.0);
         let (r, _) = s.command(&Command::Start, 0.0);
-        assert_eq!(r.expect_err("no loop").reason, "loop_unavailable");
+        assert_eq!(
+            r.expect_err("no loop").reason,
+            bws_messages::Reason::LoopUnavailable
+        );
     }
 
     #[test]
@@ -1357,11 +1368,11 @@ mod tests {
         m.cmd(Command::StartProfile(sine)).expect("sine fits");
         assert!(m.s.status().profile.is_some());
         let e = m.cmd(Command::SetSupportN(150.0)).expect_err("busy");
-        assert_eq!(e.reason, "invalid_state");
+        assert_eq!(e.reason, bws_messages::Reason::InvalidState);
         let e = m
             .cmd(Command::StartProfile(sine))
             .expect_err("one at a time");
-        assert_eq!(e.reason, "invalid_state");
+        assert_eq!(e.reason, bws_messages::Reason::InvalidState);
         // The setpoint is the target plus the profile, tick by tick.
         let dt = 0.002;
         let mut t_p = 0.0;

@@ -12,12 +12,13 @@
 //! lost) and print `stopped`.
 
 use anyhow::{anyhow, Context, Result};
-use bws_messages::{decode, encode, keys, ControllerReply};
+use bws_messages::{decode, encode, keys, ControllerReply, Status};
 use bws_supervisor::actor::{busy_reply, Actor, Output, Telemetry, ESTOP_REPEAT_S};
 use bws_supervisor::api::{self, Command, Rejection};
 use bws_supervisor::audit::AuditLog;
 use clap::Parser;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tokio::sync::{mpsc, oneshot};
 
@@ -102,6 +103,8 @@ struct Wires {
     events: zenoh::pubsub::Publisher<'static>,
     audit: AuditLog,
     tx: mpsc::Sender<Msg>,
+    /// The status last published, for the replies the queryable gives itself (busy).
+    last_status: Arc<Mutex<Status>>,
 }
 
 impl Wires {
@@ -136,7 +139,12 @@ impl Wires {
                     self.loop_command(keys::loop_lower(&self.unit), encode(&m))
                         .await,
                 ),
-                Output::Status(m) => ("status", self.status.put(encode(&*m)).await),
+                Output::Status(m) => {
+                    if let Ok(mut last) = self.last_status.lock() {
+                        *last = (*m).clone();
+                    }
+                    ("status", self.status.put(encode(&*m)).await)
+                }
                 Output::Event(ev) => {
                     self.audit.write(&ev);
                     ("event", self.events.put(encode(&*ev)).await)
@@ -225,6 +233,11 @@ async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog
     let t = tx.clone();
     let qkey = keys::command(&unit);
     let handle = tokio::runtime::Handle::current();
+    let scfg = cfg.supervisor.clone();
+    let epoch = draw_epoch();
+    let mut actor = Actor::<Reply>::new(scfg.clone(), &unit, cfg.patient.mass_kg, epoch);
+    let last_status = Arc::new(Mutex::new(actor.supervisor().status()));
+    let status_for_busy = last_status.clone();
     let _queryable = session
         .declare_queryable(keys::command(&unit))
         .callback(move |q| {
@@ -252,14 +265,18 @@ async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog
                 t.try_send(msg).is_ok()
             };
             let key = qkey.clone();
+            // Refused here when the actor's queue is full, with the status last published.
+            let busy = match (queued, status_for_busy.lock()) {
+                (false, Ok(st)) => Some(busy_reply(st.clone())),
+                _ => None,
+            };
             handle.spawn(async move {
-                let bytes = if queued {
-                    match tokio::time::timeout(Duration::from_secs(5), rrx).await {
+                let bytes = match busy {
+                    Some(b) => b,
+                    None => match tokio::time::timeout(Duration::from_secs(5), rrx).await {
                         Ok(Ok(b)) => b,
                         _ => return,
-                    }
-                } else {
-                    busy_reply()
+                    },
                 };
                 if let Err(e) = q.reply(key, bytes).await {
                     tracing::warn!("bws-supervisor: reply failed: {e}");
@@ -289,11 +306,9 @@ async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog
         events: publisher(keys::events(&unit), false).await?,
         audit,
         tx: tx.clone(),
+        last_status,
     };
 
-    let scfg = cfg.supervisor.clone();
-    let epoch = draw_epoch();
-    let mut actor = Actor::<Reply>::new(scfg.clone(), &unit, cfg.patient.mass_kg, epoch);
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / scfg.tick_hz));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut estop_repeat = tokio::time::interval(Duration::from_secs_f64(ESTOP_REPEAT_S));

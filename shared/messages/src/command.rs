@@ -238,14 +238,14 @@ pub struct Request {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ParseError {
     /// `malformed`, `unsupported_version` or `unknown_command`.
-    pub reason: &'static str,
+    pub reason: crate::Reason,
     /// What is wrong, naming the field.
     pub message: String,
 }
 
 fn malformed(message: impl Into<String>) -> ParseError {
     ParseError {
-        reason: "malformed",
+        reason: crate::Reason::Malformed,
         message: message.into(),
     }
 }
@@ -353,7 +353,7 @@ impl Request {
             Some(Value::Number(n)) if n.as_u64() == Some(PROTOCOL_VERSION as u64) => {}
             Some(other) => {
                 return Err(ParseError {
-                    reason: "unsupported_version",
+                    reason: crate::Reason::UnsupportedVersion,
                     message: format!("\"version\" must be {PROTOCOL_VERSION}, got {other}"),
                 })
             }
@@ -365,7 +365,7 @@ impl Request {
             Some(Value::String(s)) if Command::NAMES.contains(&s.as_str()) => {}
             Some(Value::String(s)) => {
                 return Err(ParseError {
-                    reason: "unknown_command",
+                    reason: crate::Reason::UnknownCommand,
                     message: format!(
                         "unknown command \"{s}\"; known: {}",
                         Command::NAMES.join(", ")
@@ -512,7 +512,7 @@ mod tests {
             ),
         ] {
             let e = parse(s).expect_err(s);
-            assert_eq!(e.reason, reason, "{s}: {e:?}");
+            assert_eq!(e.reason.as_str(), reason, "{s}: {e:?}");
             assert!(e.message.contains(says), "{s}: {}", e.message);
         }
         let big = format!(

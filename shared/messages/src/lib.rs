@@ -563,6 +563,64 @@ pub struct Status {
     pub profile: Option<String>,
 }
 
+/// Why the supervisor rejected a command: the machine-readable half of a rejection (the
+/// message says the rest, naming the field or the limit). Written in snake case on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reason {
+    /// Not a request of this protocol: bad JSON, a missing, unknown or mistyped field.
+    Malformed,
+    /// A `version` other than [`PROTOCOL_VERSION`].
+    UnsupportedVersion,
+    /// A `command` the supervisor does not know.
+    UnknownCommand,
+    /// Not allowed in the session's state.
+    InvalidState,
+    /// Beyond a configured limit (the message names it).
+    LimitExceeded,
+    /// The control loop did not answer (or did not show an e-stop in time).
+    LoopUnavailable,
+    /// The control loop refused a controller change.
+    LoopRefused,
+    /// `resume` after a fall while the patient is not standing.
+    PatientNotStanding,
+    /// `stop` after a fall before the patient is lowered.
+    PatientNotLowered,
+    /// A `request_id` this client already used for another command.
+    RequestIdReused,
+    /// The supervisor's queue is full: nothing was applied, retry.
+    Busy,
+    /// A reason this version does not know (a newer supervisor's).
+    #[serde(other)]
+    Other,
+}
+
+impl Reason {
+    /// The wire name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Reason::Malformed => "malformed",
+            Reason::UnsupportedVersion => "unsupported_version",
+            Reason::UnknownCommand => "unknown_command",
+            Reason::InvalidState => "invalid_state",
+            Reason::LimitExceeded => "limit_exceeded",
+            Reason::LoopUnavailable => "loop_unavailable",
+            Reason::LoopRefused => "loop_refused",
+            Reason::PatientNotStanding => "patient_not_standing",
+            Reason::PatientNotLowered => "patient_not_lowered",
+            Reason::RequestIdReused => "request_id_reused",
+            Reason::Busy => "busy",
+            Reason::Other => "other",
+        }
+    }
+}
+
+impl std::fmt::Display for Reason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// The reply to every therapist command.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CommandReply {
@@ -570,8 +628,8 @@ pub struct CommandReply {
     pub version: u32,
     /// Accepted or rejected.
     pub accepted: bool,
-    /// Machine-readable reason when rejected (`limit_exceeded`, `invalid_state`, `malformed`, ...).
-    pub reason: Option<String>,
+    /// Machine-readable reason when rejected.
+    pub reason: Option<Reason>,
     /// A sentence for people; names the limit broken.
     pub message: String,
     /// Status after the command.
@@ -594,7 +652,7 @@ pub struct AuditEvent {
     /// Accepted?
     pub accepted: Option<bool>,
     /// Reason code when rejected.
-    pub reason: Option<String>,
+    pub reason: Option<Reason>,
     /// Human sentence.
     pub message: String,
     /// State before.
@@ -701,6 +759,24 @@ versioned!(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_reason_is_its_snake_case_name_and_an_unknown_one_is_other() {
+        for r in [
+            Reason::Malformed,
+            Reason::LimitExceeded,
+            Reason::RequestIdReused,
+            Reason::Busy,
+        ] {
+            let text = serde_json::to_string(&r).expect("json");
+            assert_eq!(text, format!("\"{}\"", r.as_str()));
+            assert_eq!(serde_json::from_str::<Reason>(&text).expect("back"), r);
+        }
+        assert_eq!(
+            serde_json::from_str::<Reason>("\"overheated\"").expect("other"),
+            Reason::Other
+        );
+    }
 
     #[test]
     fn a_controller_kind_has_one_spelling_out_and_two_in() {
