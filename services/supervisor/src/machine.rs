@@ -46,7 +46,7 @@
 
 use crate::api::{reject, Command, Rejection};
 use crate::profile::Profile;
-use crate::shaper::Shaper;
+use crate::shaper::{Shaper, ShaperLimits};
 use bws_config::SupervisorConfig;
 use bws_messages::{
     flags, ControllerRequest, LoopStats, Sample, SessionState, Status, PROTOCOL_VERSION,
@@ -99,6 +99,8 @@ pub struct Supervisor {
     state: SessionState,
     target_n: f64,
     shaper: Shaper,
+    /// The shaper's limits (the rate changes with `set_ramp`).
+    ramp: ShaperLimits,
     mass_kg: f64,
     fault: Option<String>,
     force_n: Option<f64>,
@@ -135,13 +137,18 @@ pub const FOREIGN_EPOCH_REPORTS: u32 = 3;
 impl Supervisor {
     /// A supervisor in Idle with setpoint 0.
     pub fn new(cfg: SupervisorConfig, unit: &str, mass_kg: f64) -> Self {
-        let shaper = Shaper::new(0.0, cfg.default_rate_n_per_s, cfg.accel_n_per_s2);
+        let shaper = Shaper::new(0.0);
+        let limits = ShaperLimits {
+            max_rate: cfg.default_rate_n_per_s,
+            accel: cfg.accel_n_per_s2,
+        };
         Supervisor {
             target_n: cfg.pretension_n,
             cfg,
             unit: unit.to_string(),
             state: SessionState::Idle,
             shaper,
+            ramp: limits,
             mass_kg,
             fault: None,
             force_n: None,
@@ -248,7 +255,7 @@ impl Supervisor {
             target_n: self.target_n,
             setpoint_n: self.shaper.value_n,
             force_n: self.force_n,
-            rate_n_per_s: self.shaper.max_rate,
+            rate_n_per_s: self.ramp.max_rate,
             patient_mass_kg: self.mass_kg,
             fault: self.fault.clone(),
             controller: self.controller,
@@ -335,7 +342,7 @@ impl Supervisor {
                         ),
                     ))
                 } else {
-                    self.shaper.max_rate = *r;
+                    self.ramp.max_rate = *r;
                     Ok(format!("setpoint rate {r} N/s"))
                 }
             }
@@ -599,7 +606,7 @@ impl Supervisor {
                 ),
             ));
         }
-        p.check_limits(self.shaper.max_rate, self.cfg.accel_n_per_s2)
+        p.check_limits(self.ramp.max_rate, self.cfg.accel_n_per_s2)
             .map_err(|m| reject(bws_messages::Reason::LimitExceeded, m))
     }
 
@@ -675,7 +682,7 @@ impl Supervisor {
             return self.shaper.value_n;
         }
         if matches!(self.state, Pretensioning | Ramping | Unloading | Supporting) {
-            self.shaper.step(dt_s);
+            self.shaper.step(&self.ramp, dt_s);
             if self.shaper.arrived() {
                 match self.state {
                     Pretensioning => {
