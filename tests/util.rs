@@ -341,8 +341,10 @@ pub fn demo(cfg: &TestConfig, cwd: &std::path::Path, args: &[&str]) -> (Run, ser
 /// range (`/proc/sys/net/ipv4/ip_local_port_range`). A port the kernel hands out for `bind(0)`
 /// is in that range, and so is the local port of every outgoing connection: between the test
 /// releasing it and the service binding it, any Zenoh session connecting somewhere could take
-/// it ("Address already in use"). Below the range only another listener can, and within this
-/// process every port is handed out once (a counter), across processes from a pid-seeded start.
+/// it ("Address already in use"). Below the range only another listener can: within this
+/// process every port is handed out once (a counter), and across the test processes of every
+/// suite running on the machine each port is claimed once ([`claim_port`]), so no two tests
+/// are ever given the same port, even with several suites in parallel.
 pub fn free_port() -> u16 {
     use std::sync::atomic::{AtomicU32, Ordering};
     static NEXT: AtomicU32 = AtomicU32::new(0);
@@ -361,11 +363,41 @@ pub fn free_port() -> u16 {
     for _ in 0..span {
         let k = NEXT.fetch_add(1, Ordering::Relaxed);
         let port = (LOW + (seed + k * 13) % span) as u16;
-        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+        if claim_port(port) && std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
             return port;
         }
     }
     panic!("no free port below the ephemeral range {ephemeral_low}")
+}
+
+/// How long a port claim holds: longer than any test, so a killed suite's claims expire.
+const CLAIM_FOR: Duration = Duration::from_secs(15 * 60);
+
+/// Claims `port` for this process among all bws test processes on the machine: a file created
+/// atomically (`create_new`) in `$TMPDIR/bws-test-ports`. A claim older than [`CLAIM_FOR`] is
+/// stale (its test is long over) and taken over.
+fn claim_port(port: u16) -> bool {
+    let dir = std::env::temp_dir().join("bws-test-ports");
+    if std::fs::create_dir_all(&dir).is_err() {
+        return true; // no shared folder: the bind check alone
+    }
+    let file = dir.join(port.to_string());
+    let create = || {
+        std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&file)
+            .is_ok()
+    };
+    if create() {
+        return true;
+    }
+    let stale = std::fs::metadata(&file)
+        .and_then(|m| m.modified())
+        .ok()
+        .and_then(|t| t.elapsed().ok())
+        .is_some_and(|age| age > CLAIM_FOR);
+    stale && std::fs::remove_file(&file).is_ok() && create()
 }
 
 /// A unique unit name for one test, so parallel tests never share Zenoh keys.
@@ -480,5 +512,23 @@ impl Drop for Service {
             let _ = self.child.kill();
             let _ = self.child.wait();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_port_is_handed_out_once_across_processes() {
+        let p = free_port();
+        // Claimed: no other test process (nor this one) can claim it again.
+        assert!(!claim_port(p));
+        let q = free_port();
+        assert_ne!(p, q);
+        assert!(std::env::temp_dir()
+            .join("bws-test-ports")
+            .join(q.to_string())
+            .exists());
     }
 }
