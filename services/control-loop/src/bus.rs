@@ -135,7 +135,7 @@ pub async fn serve(
         keys::heartbeat(&unit),
         move |m: Result<Heartbeat, _>| {
             if let Ok(hb) = m {
-                sh.deliver(Inbound::Heartbeat(hb.epoch));
+                sh.heartbeat(hb.epoch);
             }
         },
     )

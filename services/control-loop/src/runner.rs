@@ -18,16 +18,18 @@ use bws_messages::{LoopState, RtGrant, Sample, Setpoint};
 pub enum Inbound {
     /// A force setpoint.
     Setpoint(Setpoint),
-    /// A heartbeat of this epoch.
-    Heartbeat(u64),
     /// A fault reset of this epoch.
     Reset(u64),
     /// Lower a caught patient: epoch, rate (m/s).
     Lower(u64, f64),
 }
 
-/// Capacity of the inbound queue: a full one drops (and counts) what arrives.
+/// Capacity of the setpoint queue: a full one drops (and counts) what arrives.
 pub const INBOX_CAPACITY: usize = 256;
+
+/// Capacity of the queue of resets and lower commands (a few a session), apart from the
+/// setpoints so that no setpoint flood can crowd them out.
+pub const COMMANDS_CAPACITY: usize = 16;
 use crossbeam_queue::ArrayQueue;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicU8, Ordering::*};
 use std::sync::{Arc, OnceLock};
@@ -54,8 +56,15 @@ pub struct Shared {
     pub startup_ns: AtomicU64,
     /// Set by the async side to stop the loop.
     pub stop: AtomicBool,
-    /// Setpoints, heartbeats and resets from the supervisor, in arrival order.
+    /// Setpoints, in arrival order.
     pub inbox: ArrayQueue<Inbound>,
+    /// Resets and lower commands, in arrival order (served before the setpoints).
+    pub commands: ArrayQueue<Inbound>,
+    /// Heartbeats of the followed epoch received (a counter: nothing can crowd it out).
+    pub beats_followed: AtomicU64,
+    /// The latest heartbeat's epoch when it is not the followed one (0: none since the last
+    /// period): a supervisor that may take over once the followed one is silent.
+    pub beat_other: AtomicU64,
     /// Samples to publish.
     pub samples: ArrayQueue<Sample>,
     /// Samples dropped because `samples` was full.
@@ -101,6 +110,9 @@ impl Shared {
             startup_ns: AtomicU64::new(0),
             stop: AtomicBool::new(false),
             inbox: ArrayQueue::new(INBOX_CAPACITY),
+            commands: ArrayQueue::new(COMMANDS_CAPACITY),
+            beats_followed: AtomicU64::new(0),
+            beat_other: AtomicU64::new(0),
             samples: ArrayQueue::new(queue_capacity),
             dropped: AtomicU64::new(0),
             setpoints_overflow: AtomicU64::new(0),
@@ -129,11 +141,40 @@ impl Shared {
         }
     }
 
-    /// Queues a message for the real-time thread; a full queue drops and counts it.
+    /// Queues a message for the real-time thread (setpoints in one queue, resets and lower
+    /// commands in another); a full queue drops and counts it.
     pub fn deliver(&self, m: Inbound) {
-        if self.inbox.push(m).is_err() {
+        let q = match m {
+            Inbound::Setpoint(_) => &self.inbox,
+            Inbound::Reset(_) | Inbound::Lower(..) => &self.commands,
+        };
+        if q.push(m).is_err() {
             self.setpoints_overflow.fetch_add(1, Relaxed);
         }
+    }
+
+    /// A heartbeat of `epoch`: counted when it is the followed epoch's, else kept as the
+    /// latest other epoch's. Never queued, so a flood of setpoints (or of another epoch's
+    /// heartbeats) cannot make the followed supervisor look lost.
+    pub fn heartbeat(&self, epoch: u64) {
+        if epoch != 0 && epoch == self.epoch.load(Acquire) {
+            self.beats_followed.fetch_add(1, AcqRel);
+        } else {
+            self.beat_other.store(epoch, Release);
+        }
+    }
+
+    /// For the real-time thread, once a period: whether the followed epoch beat since
+    /// `seen` (updated), and another epoch's latest heartbeat, if any.
+    pub fn take_heartbeats(&self, seen: &mut u64) -> (bool, Option<u64>) {
+        let beats = self.beats_followed.load(Acquire);
+        let followed = beats != *seen;
+        *seen = beats;
+        let other = match self.beat_other.swap(0, AcqRel) {
+            0 => None,
+            e => Some(e),
+        };
+        (followed, other)
     }
 }
 
@@ -213,6 +254,7 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
     shared.epoch_ns.store(epoch, Release);
     let mut deadline = epoch + period_ns;
     let mut prev_wake: Option<u64> = None;
+    let mut seen_beats = 0u64;
     loop {
         rt::sleep_until(deadline);
         let wake = rt::monotonic_ns();
@@ -227,17 +269,22 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
         prev_wake = Some(wake);
         // Loop time is the deadline of this period (k+1 periods after the epoch).
         let t_loop = (k + 1) as f64 * dt_s;
-        // An emergency stop first, then inbound data in arrival order, controller changes.
+        // An emergency stop first, then heartbeats, resets and lower commands, setpoints in
+        // arrival order, controller changes.
         if shared.estop.swap(false, AcqRel) {
             engine.estop();
         }
-        while let Some(m) = shared.inbox.pop() {
+        let (followed, other) = shared.take_heartbeats(&mut seen_beats);
+        if let (true, Some(e)) = (followed, engine.epoch()) {
+            engine.offer_heartbeat(e, t_loop);
+        }
+        if let Some(e) = other {
+            engine.offer_heartbeat(e, t_loop);
+        }
+        while let Some(m) = shared.commands.pop().or_else(|| shared.inbox.pop()) {
             match m {
                 Inbound::Setpoint(sp) => {
                     engine.offer_setpoint(sp);
-                }
-                Inbound::Heartbeat(epoch) => {
-                    engine.offer_heartbeat(epoch, t_loop);
                 }
                 Inbound::Reset(epoch) => {
                     engine.reset_faults(epoch);
@@ -369,6 +416,41 @@ mod tests {
     }
 
     #[test]
+    fn a_setpoint_flood_crowds_out_no_heartbeat_and_no_reset() {
+        let shared = Shared::new(64);
+        // Nobody drains: the setpoint queue is full, as under a rogue peer's flood.
+        let foreign = |seq| {
+            Inbound::Setpoint(Setpoint {
+                version: 1,
+                epoch: 9,
+                seq,
+                force_n: 0.0,
+            })
+        };
+        for seq in 0..(INBOX_CAPACITY as u64 + 100) {
+            shared.deliver(foreign(seq));
+        }
+        assert_eq!(shared.setpoints_overflow.load(Acquire), 100);
+        let mut seen = 0;
+        // A supervisor's first heartbeat (no epoch followed yet) still arrives...
+        shared.heartbeat(5);
+        assert_eq!(shared.take_heartbeats(&mut seen), (false, Some(5)));
+        // ...and, once its epoch is followed, every one is counted, whatever else arrives.
+        shared.epoch.store(5, Release);
+        shared.heartbeat(5);
+        shared.heartbeat(7); // another epoch's
+        shared.deliver(foreign(1_000));
+        assert_eq!(shared.take_heartbeats(&mut seen), (true, Some(7)));
+        assert_eq!(shared.take_heartbeats(&mut seen), (false, None));
+        // A reset and a lower command have a queue of their own, served first.
+        shared.deliver(Inbound::Reset(5));
+        shared.deliver(Inbound::Lower(5, 0.05));
+        assert!(matches!(shared.commands.pop(), Some(Inbound::Reset(5))));
+        assert!(matches!(shared.commands.pop(), Some(Inbound::Lower(5, _))));
+        assert_eq!(shared.setpoints_overflow.load(Acquire), 101);
+    }
+
+    #[test]
     fn setpoints_cross_to_the_loop_and_stop_is_final() {
         let shared = Arc::new(Shared::new(4096));
         let req = RtRequest {
@@ -383,7 +465,7 @@ mod tests {
         while shared.periods.load(Acquire) < 1 {
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
-        shared.deliver(Inbound::Heartbeat(5));
+        shared.heartbeat(5);
         shared.deliver(Inbound::Setpoint(Setpoint {
             version: 1,
             epoch: 5,
