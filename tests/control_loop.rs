@@ -136,17 +136,7 @@ impl Rig {
 }
 
 fn req(kind: &str) -> ControllerRequest {
-    ControllerRequest {
-        version: PROTOCOL_VERSION,
-        kind: kind.parse().expect("a controller kind"),
-        rho: None,
-        lambda: None,
-        kappa: None,
-        kp: None,
-        ki: None,
-        kd: None,
-        n_rad_s: None,
-    }
+    ControllerRequest::to(kind.parse().expect("a controller kind"))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

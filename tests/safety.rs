@@ -321,17 +321,7 @@ async fn a_controller_swap_is_bumpless() {
     for kind in [Pid, TwoDof, Pid] {
         settle(&sys).await;
         let at = sys.sample_count();
-        let change = Command::SetController {
-            kind,
-            rho: None,
-            lambda: None,
-            kappa: None,
-            kp: None,
-            ki: None,
-            kd: None,
-            n_rad_s: None,
-        };
-        let r = cmd(&sys, change).await;
+        let r = cmd(&sys, Command::set_controller(kind)).await;
         assert!(r.accepted, "{r:?}");
         // 5 % of the pretension a session would start with.
         check_bumpless(&sys, &format!("swap to {kind}"), at, 20.0).await;

@@ -132,7 +132,6 @@ pub struct Actor<R> {
     last_tick_s: Option<f64>,
     next_hb_s: Option<f64>,
     last_status_s: f64,
-    last_state: SessionState,
     last_flags: Option<u32>,
     heartbeat_period_s: f64,
     estop_confirm_s: f64,
@@ -151,7 +150,6 @@ impl<R> Actor<R> {
         let estop_confirm_s = cfg.estop_confirm_s;
         let mut sup = Supervisor::new(cfg, unit, patient_mass_kg);
         sup.set_epoch(epoch);
-        let last_state = sup.state();
         Self {
             sup,
             epoch,
@@ -160,7 +158,6 @@ impl<R> Actor<R> {
             last_tick_s: None,
             next_hb_s: None,
             last_status_s: 0.0,
-            last_state,
             last_flags: None,
             heartbeat_period_s,
             estop_confirm_s,
@@ -175,11 +172,6 @@ impl<R> Actor<R> {
     /// The state machine (read-only).
     pub fn supervisor(&self) -> &Supervisor {
         &self.sup
-    }
-
-    /// This supervisor's session epoch.
-    pub fn epoch(&self) -> u64 {
-        self.epoch
     }
 
     /// Whether an emergency stop waits for the loop's confirmation (the wiring then calls
@@ -291,6 +283,9 @@ impl<R> Actor<R> {
                     from,
                     since_s: now_s,
                 });
+                // The transition to emergency_stop is audited now; the command itself once
+                // the loop has answered.
+                self.transitions();
                 return;
             }
             Effect::Reset => {
@@ -394,34 +389,37 @@ impl<R> Actor<R> {
     pub fn tick(&mut self, now_s: f64) {
         self.setpoint(now_s);
         self.transitions();
-        // On a schedule (period after period, a nanosecond's grace for the clock's rounding),
-        // so the rate is heartbeat_hz whatever the tick rate; after a stall, from now on.
-        if self.next_hb_s.is_none_or(|t| now_s >= t - 1e-9) {
-            let next = self.next_hb_s.unwrap_or(now_s) + self.heartbeat_period_s;
-            self.next_hb_s = Some(if next > now_s {
-                next
-            } else {
-                now_s + self.heartbeat_period_s
-            });
-            self.hb_seq += 1;
-            self.outputs.push(Output::Heartbeat(Heartbeat {
-                version: PROTOCOL_VERSION,
-                epoch: self.epoch,
-                seq: self.hb_seq,
-            }));
-        }
+        self.heartbeat(now_s);
         self.publish_status(now_s);
     }
 
-    /// The status, if anything changed or it is due.
+    /// The heartbeat, when it is due: on a schedule (period after period, a nanosecond's grace
+    /// for the clock's rounding, from now on after a stall), so the rate is heartbeat_hz
+    /// whatever calls it. [`Actor::tick`] does; the wiring also calls it after every turn, so
+    /// that no run of other inputs (a telemetry backlog, a command flood) delays it.
+    pub fn heartbeat(&mut self, now_s: f64) {
+        if self.next_hb_s.is_some_and(|t| now_s < t - 1e-9) {
+            return;
+        }
+        let next = self.next_hb_s.unwrap_or(now_s) + self.heartbeat_period_s;
+        self.next_hb_s = Some(if next > now_s {
+            next
+        } else {
+            now_s + self.heartbeat_period_s
+        });
+        self.hb_seq += 1;
+        self.outputs.push(Output::Heartbeat(Heartbeat {
+            version: PROTOCOL_VERSION,
+            epoch: self.epoch,
+            seq: self.hb_seq,
+        }));
+    }
+
+    /// The status, if anything changed (a command or an event: every state change is a
+    /// transition event) or it is due.
     fn publish_status(&mut self, now_s: f64) {
-        let state = self.sup.state();
-        if self.status_due
-            || state != self.last_state
-            || now_s - self.last_status_s >= STATUS_PERIOD_S
-        {
+        if self.status_due || now_s - self.last_status_s >= STATUS_PERIOD_S {
             self.status_due = false;
-            self.last_state = state;
             self.last_status_s = now_s;
             self.outputs
                 .push(Output::Status(Box::new(self.sup.status())));

@@ -72,14 +72,9 @@ impl Command {
     }
 }
 
-/// Why a command was refused.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Rejection {
-    /// Machine-readable reason.
-    pub reason: Reason,
-    /// Human sentence naming the field or limit.
-    pub message: String,
-}
+/// Why a command was refused: the protocol's reason and a sentence naming the field or limit
+/// (the same type the protocol's parser refuses with).
+pub use bws_messages::command::ParseError as Rejection;
 
 /// Rejection helper.
 pub fn reject(reason: Reason, message: impl Into<String>) -> Rejection {
@@ -125,7 +120,7 @@ fn required(key: &str, v: Option<f64>) -> Result<f64, Rejection> {
 /// number out of `f64`'s range (`1e400`) as invalid JSON.
 pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
     use bws_messages::command::{Command as Wire, ProfileShape, Request as WireRequest};
-    let r = WireRequest::parse(bytes).map_err(|e| reject(e.reason, e.message))?;
+    let r = WireRequest::parse(bytes)?;
     let command = match r.command {
         Wire::SetSupport {
             force_n,

@@ -1046,17 +1046,7 @@ mod tests {
     #[test]
     fn transition_table_every_command_in_every_state() {
         // (command, states where accepted, state after when it changes)
-        let ctl = ControllerRequest {
-            version: 1,
-            kind: bws_messages::ControllerKind::Pid,
-            rho: None,
-            lambda: None,
-            kappa: None,
-            kp: None,
-            ki: None,
-            kd: None,
-            n_rad_s: None,
-        };
+        let ctl = ControllerRequest::to(bws_messages::ControllerKind::Pid);
         let table: Vec<(Command, Vec<SessionState>)> = vec![
             (
                 Command::SetSupportN(150.0),

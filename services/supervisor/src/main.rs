@@ -348,6 +348,8 @@ async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog
                 }
             },
         }
+        // Whatever the turn served, the heartbeat goes out when it is due.
+        actor.heartbeat(now());
         let outputs = std::mem::take(&mut actor.outputs);
         wires.perform(outputs).await;
     }

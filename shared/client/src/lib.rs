@@ -181,7 +181,8 @@ impl Client {
     /// supervisor's reply, accepted or not.
     ///
     /// The first call waits, with status queries (which change nothing), until the supervisor
-    /// answers: a fresh session may still be connecting. The command itself is sent once.
+    /// answers: a fresh session may still be connecting. The command is executed at most once:
+    /// a lost reply is asked for again under the same `request_id`.
     pub async fn send(&self, cmd: Command) -> Result<CommandReply, ClientError> {
         let deadline = Instant::now() + self.timeout;
         if !self.reached.load(std::sync::atomic::Ordering::Relaxed) {

@@ -177,6 +177,20 @@ pub enum Command {
 }
 
 impl Command {
+    /// A controller change to `kind` with the configured parameters (no override set).
+    pub fn set_controller(kind: crate::ControllerKind) -> Command {
+        Command::SetController {
+            kind,
+            rho: None,
+            lambda: None,
+            kappa: None,
+            kp: None,
+            ki: None,
+            kd: None,
+            n_rad_s: None,
+        }
+    }
+
     /// Every command's wire name.
     pub const NAMES: [&'static str; 13] = [
         "set_support",
@@ -234,10 +248,12 @@ pub struct Request {
     pub command: Command,
 }
 
-/// Why a request is not one, with the protocol's reason code.
+/// Why a request is not one (or, in the supervisor, why a command was refused), with the
+/// protocol's reason code.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ParseError {
-    /// `malformed`, `unsupported_version` or `unknown_command`.
+    /// `malformed`, `unsupported_version` or `unknown_command` from the parser; any
+    /// [`crate::Reason`] from the supervisor.
     pub reason: crate::Reason,
     /// What is wrong, naming the field.
     pub message: String,

@@ -412,6 +412,23 @@ pub struct ControllerRequest {
     pub n_rad_s: Option<f64>,
 }
 
+impl ControllerRequest {
+    /// A change to `kind` with the configured parameters (no override set).
+    pub fn to(kind: ControllerKind) -> Self {
+        ControllerRequest {
+            version: PROTOCOL_VERSION,
+            kind,
+            rho: None,
+            lambda: None,
+            kappa: None,
+            kp: None,
+            ki: None,
+            kd: None,
+            n_rad_s: None,
+        }
+    }
+}
+
 /// The control loop's answer to a [`ControllerRequest`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ControllerReply {
