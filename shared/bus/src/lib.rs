@@ -127,9 +127,14 @@ fn session_as(z: &ZenohSettings, me: Service, name: &str) -> ZenohConfig {
             identity: z.identity(name),
         };
     }
-    let others = [Service::ControlLoop, Service::Supervisor, Service::Viewer]
-        .into_iter()
-        .filter(|&s| s != me)
+    let others = [
+        Service::ControlLoop,
+        Service::Supervisor,
+        Service::Viewer,
+        Service::IoNode,
+    ]
+    .into_iter()
+    .filter(|&s| s != me && (s != Service::IoNode || z.io_node))
         .map(|s| z.listen_of(s).to_string())
         .collect();
     ZenohConfig {

@@ -193,6 +193,10 @@ pub struct RawConfig {
     pub supervisor: service::RawSupervisor,
     pub viewer: service::RawViewer,
     pub zenoh: service::RawZenoh,
+    #[serde(default)]
+    pub hardware: service::HardwareConfig,
+    #[serde(default)]
+    pub io: service::IoConfig,
 }
 
 // ---------------------------------------------------------------- typed (validated)
@@ -317,6 +321,10 @@ pub struct Config {
     pub viewer: service::ViewerConfig,
     /// Zenoh topology.
     pub zenoh: service::ZenohSettings,
+    /// What the loop runs against.
+    pub hardware: service::HardwareConfig,
+    /// The I/O node link.
+    pub io: service::IoConfig,
 }
 
 /// Parses a discretization name.
@@ -546,7 +554,16 @@ impl RawConfig {
             fall,
             supervisor,
             viewer: service::validate_viewer(&self.viewer)?,
-            zenoh: service::validate_zenoh(&self.zenoh)?,
+            zenoh: {
+                let mut z = service::validate_zenoh(&self.zenoh)?;
+                z.io_node = self.hardware.kind == service::HardwareKind::IoNode;
+                z
+            },
+            hardware: self.hardware,
+            io: {
+                service::validate_io(&self.io)?;
+                self.io
+            },
         })
     }
 }
@@ -710,7 +727,7 @@ pub fn default_config() -> Result<Config, ConfigError> {
 pub mod paper;
 pub mod service;
 pub use service::{
-    FallConfig, Limits, LoopConfig, PatientConfig, PatientMode, PatientModel, SeaSimConfig,
+    HardwareConfig, HardwareKind, IoConfig, FallConfig, Limits, LoopConfig, PatientConfig, PatientMode, PatientModel, SeaSimConfig,
     Security, Service, SupervisorConfig, ZenohSettings, G,
 };
 
@@ -740,9 +757,21 @@ mod tests {
             s.zenoh.security.certs_dir,
             std::path::Path::new("out/certs")
         );
-        // Everything else is the default.
+        // Everything else is the default ([hardware] and [io] are left out of the secure file:
+        // their built-in defaults are default.toml's).
         s.zenoh = d.zenoh.clone();
         assert_eq!(s, d);
+        assert_eq!(d.io, IoConfig::default());
+        assert_eq!(d.hardware.kind, HardwareKind::Simulated);
+        let io = parse(
+            &DEFAULT_TOML.replace("kind = \"simulated\"", "kind = \"io_node\""),
+            "t",
+        )
+        .expect("io_node");
+        assert!(io.zenoh.io_node && !d.zenoh.io_node);
+        let bad = DEFAULT_TOML.replace("kind = \"simulated\"", "kind = \"serial\"");
+        let e = parse(&bad, "t").expect_err("unknown kind").to_string();
+        assert!(e.contains("serial") && e.contains("io_node"), "{e}");
     }
 
     #[test]
@@ -993,6 +1022,19 @@ mod tests {
                 "cpu_dma_latency_us = 0",
                 "cpu_dma_latency_us = -5",
                 "loop.cpu_dma_latency_us",
+            ),
+            ("watchdog_ms = 50.0", "watchdog_ms = 1.0", "io.watchdog_ms"),
+            ("node_rate_hz = 1000.0", "node_rate_hz = 5.0", "io.node_rate_hz"),
+            (
+                "max_reading_age_ms = 10.0",
+                "max_reading_age_ms = 0.0",
+                "io.max_reading_age_ms",
+            ),
+            ("max_answer_lag = 20", "max_answer_lag = 0", "io.max_answer_lag"),
+            (
+                "io_node_listen = \"tcp/127.0.0.1:7450\"",
+                "io_node_listen = \"127.0.0.1\"",
+                "zenoh.io_node_listen",
             ),
         ] {
             let e = with(from, to).expect_err(key);

@@ -56,8 +56,123 @@ pub struct RawZenoh {
     pub router_listen: Vec<String>,
     #[serde(default)]
     pub launch_router: bool,
+    /// Peer mode: where the I/O node listens (with `hardware.kind = "io_node"`).
+    #[serde(default = "default_io_node_listen")]
+    pub io_node_listen: String,
     #[serde(default)]
     pub security: RawSecurity,
+}
+
+fn default_io_node_listen() -> String {
+    "tcp/127.0.0.1:7450".into()
+}
+
+/// What the loop runs against: `[hardware] kind`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HardwareKind {
+    /// The simulated SEA and patient inside the loop's process (the default: simplest and
+    /// fastest, one process less).
+    #[default]
+    Simulated,
+    /// A remote I/O node over Zenoh (`bws/<unit>/io/reading` and `.../io/command`): a real
+    /// unit's node, or the simulated SEA as its own process (`bws-sea-node`).
+    IoNode,
+}
+
+impl HardwareKind {
+    /// Its name in the configuration.
+    pub fn name(self) -> &'static str {
+        match self {
+            HardwareKind::Simulated => "simulated",
+            HardwareKind::IoNode => "io_node",
+        }
+    }
+}
+
+/// `[hardware]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HardwareConfig {
+    /// `"simulated"` or `"io_node"`.
+    pub kind: HardwareKind,
+}
+
+/// `[io]`: the I/O node link (see `bws_messages::io`), read as written and checked in place
+/// by [`validate_io`].
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IoConfig {
+    /// The node's period rate, Hz (`bws-sea-node`; a real node has its own).
+    pub node_rate_hz: f64,
+    /// The node's command watchdog: no valid command within it → 0 V, ms.
+    pub watchdog_ms: f64,
+    /// The node's output range, ±V: commands beyond it are clamped on the node too.
+    pub output_range_v: f64,
+    /// The node refuses a command that answers a reading more than this many readings older
+    /// than its newest (a command delayed in the network).
+    pub max_answer_lag: u32,
+    /// The loop: a reading older than this is a sensor fault (hold), ms.
+    pub max_reading_age_ms: f64,
+    /// The loop: more missed readings than this between two received ones is a sensor fault.
+    pub max_missed: u32,
+    /// Motor encoder counts per revolution the node reports (0: the node has no encoder).
+    pub encoder_counts_per_rev: u32,
+    /// How long the loop waits at start for the node's first reading, s.
+    pub connect_timeout_s: f64,
+}
+
+impl Default for IoConfig {
+    fn default() -> Self {
+        IoConfig {
+            node_rate_hz: 1000.0,
+            watchdog_ms: 50.0,
+            output_range_v: 10.0,
+            max_answer_lag: 20,
+            max_reading_age_ms: 10.0,
+            max_missed: 5,
+            encoder_counts_per_rev: 4096,
+            connect_timeout_s: 10.0,
+        }
+    }
+}
+
+impl IoConfig {
+    /// The node's period, s.
+    pub fn node_dt_s(&self) -> f64 {
+        1.0 / self.node_rate_hz
+    }
+}
+
+/// Checks `[io]`; the error names the key.
+pub fn validate_io(io: &IoConfig) -> Result<(), ConfigError> {
+    require(
+        (100.0..=20_000.0).contains(&io.node_rate_hz),
+        "io.node_rate_hz",
+        io.node_rate_hz,
+        "must be within 100..=20000",
+    )?;
+    pos("io.watchdog_ms", io.watchdog_ms)?;
+    pos("io.output_range_v", io.output_range_v)?;
+    pos("io.max_reading_age_ms", io.max_reading_age_ms)?;
+    pos("io.connect_timeout_s", io.connect_timeout_s)?;
+    require(
+        io.max_answer_lag >= 1,
+        "io.max_answer_lag",
+        io.max_answer_lag,
+        "must be at least 1 (a command answers the newest reading or an older one)",
+    )?;
+    require(
+        io.watchdog_ms >= 2000.0 / io.node_rate_hz,
+        "io.watchdog_ms",
+        io.watchdog_ms,
+        &format!(
+            "must span at least two node periods ({} ms at io.node_rate_hz = {})",
+            2000.0 / io.node_rate_hz,
+            io.node_rate_hz
+        ),
+    )?;
+    Ok(())
 }
 
 /// `[zenoh.security]` as written.
@@ -265,6 +380,8 @@ pub enum Service {
     Supervisor,
     /// The viewer.
     Viewer,
+    /// The I/O node (`bws-sea-node`, or a unit's firmware).
+    IoNode,
 }
 
 impl Service {
@@ -274,6 +391,7 @@ impl Service {
             Service::ControlLoop => "control-loop",
             Service::Supervisor => "supervisor",
             Service::Viewer => "viewer",
+            Service::IoNode => "io-node",
         }
     }
 }
@@ -310,6 +428,10 @@ pub struct ZenohSettings {
     pub router_listen: Vec<String>,
     /// `bws up` starts a router first.
     pub launch_router: bool,
+    /// The I/O node's listen endpoint in peer mode.
+    pub io_node_listen: String,
+    /// The deployment has an I/O node (`hardware.kind = "io_node"`): peers connect to it.
+    pub io_node: bool,
     /// TLS, authentication, access control.
     pub security: Security,
 }
@@ -321,6 +443,7 @@ impl ZenohSettings {
             Service::ControlLoop => &self.control_loop_listen,
             Service::Supervisor => &self.supervisor_listen,
             Service::Viewer => &self.viewer_listen,
+            Service::IoNode => &self.io_node_listen,
         }
     }
 }
@@ -572,6 +695,7 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
     check_endpoint("zenoh.control_loop_listen", &z.control_loop_listen)?;
     check_endpoint("zenoh.supervisor_listen", &z.supervisor_listen)?;
     check_endpoint("zenoh.viewer_listen", &z.viewer_listen)?;
+    check_endpoint("zenoh.io_node_listen", &z.io_node_listen)?;
     for ep in &z.routers {
         check_endpoint("zenoh.routers", ep)?;
     }
@@ -649,6 +773,8 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
         routers: z.routers.clone(),
         router_listen: z.router_listen.clone(),
         launch_router: z.launch_router,
+        io_node_listen: z.io_node_listen.clone(),
+        io_node: false,
         security: Security {
             tls: sec.tls,
             auth: sec.auth,

@@ -29,6 +29,7 @@
 //! An emergency stop is honoured from anyone: holding the cable is the safe reaction.
 
 pub mod command;
+pub mod io;
 
 use serde::{Deserialize, Serialize};
 
