@@ -1,6 +1,6 @@
 //! One place that builds the loop from a configuration: the discrete controller (designed,
 //! discretized at the loop's rate, checked for sampled-loop stability, realized within the
-//! command limit) and the engine on the simulated SEA. The service, its controller swaps and
+//! command limit) and the engine on the configured hardware (the simulated SEA or an I/O node). The service, its controller swaps and
 //! the offline reports (walking, falls) all build theirs here.
 
 use crate::engine::{EngineConfig, LoopEngine};
@@ -44,11 +44,44 @@ pub fn simulated(
     cfg: &Config,
     kind: bws_config::ControllerKind,
 ) -> Result<(LoopEngine<SimulatedSea>, Arc<SimInputs>)> {
-    let ctl = controller(cfg, kind, &cfg.controller.twodof, &cfg.controller.pid)?;
     let inputs = Arc::new(SimInputs::default());
     let sea = SimulatedSea::from_config(cfg, inputs.clone())?;
-    let engine = LoopEngine::new(sea, ctl, kind, EngineConfig::from_config(cfg)?);
-    Ok((engine, inputs))
+    Ok((engine(cfg, kind, sea)?, inputs))
+}
+
+/// The engine running the configured controller (`kind`) on hardware `hw`.
+pub fn engine<H: Hardware>(
+    cfg: &Config,
+    kind: bws_config::ControllerKind,
+    hw: H,
+) -> Result<LoopEngine<H>> {
+    let ctl = controller(cfg, kind, &cfg.controller.twodof, &cfg.controller.pid)?;
+    Ok(LoopEngine::new(hw, ctl, kind, EngineConfig::from_config(cfg)?))
+}
+
+/// The hardware `[hardware] kind` names, boxed: the in-process simulated SEA (with the inputs
+/// its patient events and faults go to) or the I/O node link (with the link the Zenoh side
+/// feeds).
+pub fn hardware(
+    cfg: &Config,
+) -> Result<(
+    Box<dyn Hardware>,
+    Option<Arc<SimInputs>>,
+    Option<Arc<crate::io_node::IoLink>>,
+)> {
+    Ok(match cfg.hardware.kind {
+        bws_config::HardwareKind::Simulated => {
+            let inputs = Arc::new(SimInputs::default());
+            inputs.set(cfg.patient.mode);
+            let sea = SimulatedSea::from_config(cfg, inputs.clone())?;
+            (Box::new(sea), Some(inputs), None)
+        }
+        bws_config::HardwareKind::IoNode => {
+            let link = Arc::new(crate::io_node::IoLink::new(crate::io_node::new_session()));
+            let hw = crate::io_node::IoNodeHardware::new(link.clone(), &cfg.io);
+            (Box::new(hw), None, Some(link))
+        }
+    })
 }
 
 /// The session epoch of the offline supervisor.

@@ -92,7 +92,54 @@ pub fn stats(shared: &Shared, cfg: &Config) -> LoopStats {
         },
         epoch: shared.epoch.load(Relaxed),
         foreign_messages: shared.foreign.load(Relaxed),
+        io: shared.io.get().map(|l| l.stats()),
     }
+}
+
+/// Patient events and fault injection for a simulated SEA (`bws/<unit>/sim/patient` and
+/// `.../sim/fault`), queued into `sim`: the loop's in-process simulation and `bws-sea-node`
+/// take them the same way. `who` names the service in logs.
+pub async fn subscribe_sim(
+    session: &zenoh::Session,
+    unit: &str,
+    patient_cfg: bws_config::PatientConfig,
+    sim: Arc<SimInputs>,
+    who: &'static str,
+) -> Result<[zenoh::pubsub::Subscriber<()>; 2]> {
+    let patient = sim.clone();
+    let patient_sub = bws_bus::subscribe(
+        session,
+        keys::patient(unit),
+        move |m: Result<PatientCommand, _>| match m
+            .and_then(|p| PatientEvent::from_message(&p, &patient_cfg))
+        {
+            Ok(e) => match patient.event(e) {
+                Ok(()) => tracing::info!("{who}: simulated patient: {e:?}"),
+                Err(_) => tracing::warn!("{who}: patient event dropped: 16 already queued"),
+            },
+            Err(e) => tracing::warn!("{who}: ignored patient command: {e}"),
+        },
+    )
+    .await?;
+    let fault_sub = bws_bus::subscribe(
+        session,
+        keys::sim_fault(unit),
+        move |m: Result<SimFault, _>| match m.and_then(|f| FaultSpec::from_message(&f)) {
+            Ok(f) => match sim.inject(f) {
+                Ok(()) => tracing::info!(
+                    "{who}: simulated fault injected: {:?} magnitude {} after {} s for {} s",
+                    f.kind,
+                    f.magnitude,
+                    f.delay_s,
+                    f.duration_s
+                ),
+                Err(e) => tracing::warn!("{who}: simulated fault {:?} not injected: {e}", f.kind),
+            },
+            Err(e) => tracing::warn!("{who}: ignored simulated fault: {e}"),
+        },
+    )
+    .await?;
+    Ok([patient_sub, fault_sub])
 }
 
 /// Declares everything and runs until `shared.stop` is set and the loop thread has finished
@@ -101,7 +148,7 @@ pub async fn serve(
     session: zenoh::Session,
     cfg: Arc<Config>,
     shared: Arc<Shared>,
-    sim: Arc<SimInputs>,
+    sim: Option<Arc<SimInputs>>,
     mut loop_done: tokio::sync::oneshot::Receiver<()>,
     ready: tokio::sync::oneshot::Sender<()>,
 ) -> Result<()> {
@@ -140,22 +187,10 @@ pub async fn serve(
         },
     )
     .await?;
-    let patient = sim.clone();
-    let patient_cfg = cfg.patient;
-    let _patient_sub = bws_bus::subscribe(
-        &session,
-        keys::patient(&unit),
-        move |m: Result<PatientCommand, _>| match m
-            .and_then(|p| PatientEvent::from_message(&p, &patient_cfg))
-        {
-            Ok(e) => match patient.event(e) {
-                Ok(()) => tracing::info!("control-loop: simulated patient: {e:?}"),
-                Err(_) => tracing::warn!("control-loop: patient event dropped: 16 already queued"),
-            },
-            Err(e) => tracing::warn!("control-loop: ignored patient command: {e}"),
-        },
-    )
-    .await?;
+    let _sim_subs = match sim {
+        Some(sim) => Some(subscribe_sim(&session, &unit, cfg.patient, sim, "control-loop").await?),
+        None => None,
+    };
     let sh = shared.clone();
     let _lower_sub = bws_bus::subscribe(
         &session,
@@ -173,24 +208,6 @@ pub async fn serve(
         },
     )
     .await?;
-    let _fault_sub =
-        bws_bus::subscribe(
-            &session,
-            keys::sim_fault(&unit),
-            move |m: Result<SimFault, _>| match m.and_then(|f| FaultSpec::from_message(&f)) {
-                Ok(f) => match sim.inject(f) {
-                    Ok(()) => tracing::info!(
-                    "control-loop: simulated fault injected: {:?} magnitude {} after {} s for {} s",
-                    f.kind, f.magnitude, f.delay_s, f.duration_s
-                ),
-                    Err(_) => {
-                        tracing::warn!("control-loop: simulated fault dropped: 16 already queued")
-                    }
-                },
-                Err(e) => tracing::warn!("control-loop: ignored simulated fault: {e}"),
-            },
-        )
-        .await?;
     let sh = shared.clone();
     let _reset_sub = bws_bus::subscribe(
         &session,

@@ -12,6 +12,7 @@ pub mod bus;
 pub mod engine;
 pub mod fall;
 pub mod hardware;
+pub mod io_node;
 pub mod patient;
 pub mod rt;
 pub mod runner;

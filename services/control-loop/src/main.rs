@@ -11,7 +11,7 @@
 use anyhow::{anyhow, bail, Context, Result};
 use bws_config::Config;
 use bws_control_loop::runner::{self, RtRequest, Shared};
-use bws_control_loop::{bus, fall, rt, walking};
+use bws_control_loop::{build, bus, fall, io_node, rt, walking};
 use clap::{Args, Parser, Subcommand};
 use std::io::Write;
 use std::path::PathBuf;
@@ -381,11 +381,15 @@ fn serve(
     } else {
         None
     };
-    let (engine, switch) = bws_control_loop::build::simulated(&cfg, cfg.controller.kind)
-        .context("designing the controller")?;
-    switch.set(cfg.patient.mode);
+    let (hw, sim, link) = build::hardware(&cfg).context("opening the hardware")?;
+    let hardware_name = hw.name();
+    let engine =
+        build::engine(&cfg, cfg.controller.kind, hw).context("designing the controller")?;
     let engine_kind = engine.kind();
     let shared = Arc::new(Shared::new(cfg.loop_.queue_capacity));
+    if let Some(l) = &link {
+        let _ = shared.io.set(l.clone());
+    }
 
     bws_service::runtime(2)?.block_on(async move {
         let session = bws_bus::open(&zenoh).await?;
@@ -410,13 +414,18 @@ fn serve(
             session.clone(),
             cfg.clone(),
             shared.clone(),
-            switch,
+            sim,
             done_rx,
             ready_tx,
         ));
         ready_rx
             .await
             .map_err(|_| anyhow!("the Zenoh side failed before it was ready"))?;
+        // An I/O node is open once its first reading arrived (before the epoch).
+        let io_side = match &link {
+            Some(l) => Some(io_node::connect(&session, &cfg, l.clone()).await?),
+            None => None,
+        };
         let handle = runner::spawn(engine, shared.clone(), cfg.loop_.rate_hz, req)?;
         while !shared.running.load(Acquire) {
             tokio::time::sleep(Duration::from_millis(1)).await;
@@ -431,7 +440,8 @@ fn serve(
             Some(&cfg.loop_.unit),
             serde_json::json!({
                 "rate_hz": cfg.loop_.rate_hz, "listen": zenoh.listen,
-                "controller": engine_kind.name(), "rt": grant,
+                "controller": engine_kind.name(), "rt": grant, "hardware": hardware_name,
+                "io_session": link.as_ref().map(|l| l.session),
                 "state": runner::state_from_u8(shared.state.load(Acquire)),
             }),
         );
@@ -458,6 +468,9 @@ fn serve(
             .await?
             .map_err(|_| anyhow!("the real-time thread panicked"))?;
         drop(dma);
+        if let Some(side) = io_side {
+            side.close();
+        }
         let _ = done_tx.send(());
         server.await??;
         session.close().await.map_err(|e| anyhow!("{e}"))?;

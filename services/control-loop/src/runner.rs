@@ -99,6 +99,8 @@ pub struct Shared {
     pub grant: OnceLock<RtGrant>,
     /// Set when the thread has run its first period.
     pub running: AtomicBool,
+    /// The I/O node link, with `hardware.kind = "io_node"` (for the statistics).
+    pub io: OnceLock<Arc<crate::io_node::IoLink>>,
 }
 
 impl Shared {
@@ -130,6 +132,7 @@ impl Shared {
             periods: AtomicU64::new(0),
             grant: OnceLock::new(),
             running: AtomicBool::new(false),
+            io: OnceLock::new(),
         }
     }
 

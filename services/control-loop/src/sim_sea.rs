@@ -53,9 +53,18 @@ pub enum FaultKind {
     DriveFault,
     /// Ends every active fault.
     Clear,
+    /// The I/O node sends no readings for `duration_s` (`bws-sea-node` only).
+    IoStall,
+    /// The I/O node skips `magnitude` reading sequence numbers once (`bws-sea-node` only).
+    IoGap,
 }
 
 impl FaultKind {
+    /// A fault of the I/O node's link, not of the SEA: only `bws-sea-node` simulates it.
+    pub fn is_link(self) -> bool {
+        matches!(self, FaultKind::IoStall | FaultKind::IoGap)
+    }
+
     /// Parses the wire name.
     pub fn parse(s: &str) -> Result<Self, String> {
         Ok(match s {
@@ -68,9 +77,12 @@ impl FaultKind {
             "cable_break" => FaultKind::CableBreak,
             "drive_fault" => FaultKind::DriveFault,
             "clear" => FaultKind::Clear,
+            "io_stall" => FaultKind::IoStall,
+            "io_gap" => FaultKind::IoGap,
             _ => {
                 return Err(format!(
-                    "kind {s:?} is not one of stuck, drift, jump, noise_burst, dropout, slack, cable_break, drive_fault, clear"
+                    "kind {s:?} is not one of stuck, drift, jump, noise_burst, dropout, slack, \
+                     cable_break, drive_fault, clear, io_stall, io_gap"
                 ))
             }
         })
@@ -106,7 +118,13 @@ impl FaultSpec {
         if m.delay_s < 0.0 || m.duration_s < 0.0 {
             return Err("delay_s and duration_s must be >= 0".into());
         }
-        let positive = matches!(kind, FaultKind::NoiseBurst | FaultKind::Slack);
+        let positive = matches!(
+            kind,
+            FaultKind::NoiseBurst | FaultKind::Slack | FaultKind::IoGap
+        );
+        if kind == FaultKind::IoStall && !(m.duration_s > 0.0) {
+            return Err("duration_s must be > 0 for io_stall".into());
+        }
         if positive && !(m.magnitude > 0.0) {
             return Err(format!(
                 "magnitude = {} must be > 0 for {}",
@@ -127,6 +145,7 @@ impl FaultSpec {
 pub struct SimInputs {
     events: ArrayQueue<PatientEvent>,
     faults: ArrayQueue<FaultSpec>,
+    link_faults: Option<ArrayQueue<FaultSpec>>,
 }
 
 impl Default for SimInputs {
@@ -134,6 +153,7 @@ impl Default for SimInputs {
         SimInputs {
             events: ArrayQueue::new(16),
             faults: ArrayQueue::new(16),
+            link_faults: None,
         }
     }
 }
@@ -151,9 +171,36 @@ impl SimInputs {
     pub fn event(&self, e: PatientEvent) -> Result<(), PatientEvent> {
         self.events.push(e)
     }
-    /// Queues a fault; `Err` when 16 are already waiting.
-    pub fn inject(&self, f: FaultSpec) -> Result<(), FaultSpec> {
-        self.faults.push(f)
+    /// Inputs of a simulation behind an I/O node link, which also takes the link's faults
+    /// ([`FaultKind::is_link`], popped with [`SimInputs::take_link_fault`]).
+    pub fn with_link() -> Self {
+        SimInputs {
+            link_faults: Some(ArrayQueue::new(16)),
+            ..Default::default()
+        }
+    }
+
+    /// Queues a fault; `Err` names why it was not (16 already waiting; a link fault for a
+    /// simulation without a link).
+    pub fn inject(&self, f: FaultSpec) -> Result<(), String> {
+        let q = match (&self.link_faults, f.kind.is_link()) {
+            (Some(q), true) => q,
+            (None, true) => {
+                return Err(format!(
+                    "{:?} is a fault of the I/O node link: it needs hardware.kind = \"io_node\" \
+                     with bws-sea-node",
+                    f.kind
+                ))
+            }
+            (_, false) => &self.faults,
+        };
+        q.push(f)
+            .map_err(|_| "dropped: 16 faults already queued".to_string())
+    }
+
+    /// The next link fault that arrived, for the I/O node.
+    pub fn take_link_fault(&self) -> Option<FaultSpec> {
+        self.link_faults.as_ref().and_then(|q| q.pop())
     }
 }
 

@@ -955,6 +955,7 @@ mod tests {
             controller: bws_messages::ControllerKind::TwoDof,
             epoch,
             foreign_messages: 0,
+            io: None,
         }
     }
 

@@ -361,6 +361,51 @@ pub struct LoopStats {
     /// Setpoints, heartbeats and resets ignored because they came from another epoch.
     #[serde(default)]
     pub foreign_messages: u64,
+    /// The I/O node link (with `hardware.kind = "io_node"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub io: Option<IoLinkStats>,
+}
+
+/// Statistics of the loop's I/O node link (`bws_messages::io`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct IoLinkStats {
+    /// Readings received in order.
+    pub readings: u64,
+    /// Readings missed (sequence gaps), in total.
+    pub missed: u64,
+    /// Readings ignored: duplicates or reordered.
+    pub out_of_order: u64,
+    /// Frames that did not decode (length, version, non-finite values).
+    pub malformed: u64,
+    /// Age of the reading each period used (arrival to use), µs.
+    pub reading_age_p50_us: f64,
+    /// 99th percentile.
+    pub reading_age_p99_us: f64,
+    /// Largest.
+    pub reading_age_max_us: f64,
+    /// Round trip the node measured: from sending a reading to receiving the command that
+    /// answers it, µs.
+    pub round_trip_p50_us: f64,
+    /// 99th percentile.
+    pub round_trip_p99_us: f64,
+    /// Largest.
+    pub round_trip_max_us: f64,
+    /// Jitter of the round trip: p99 minus p50, µs.
+    pub round_trip_jitter_us: f64,
+    /// Commands handed to the sender.
+    pub commands: u64,
+    /// Commands replaced by a newer one before the sender published them.
+    pub commands_superseded: u64,
+    /// Periods the link was faulted, by cause: no reading yet, stale, gap, node watchdog.
+    pub stale_periods: u64,
+    /// Sequence gaps beyond `io.max_missed`.
+    pub gap_events: u64,
+    /// Periods with the node's watchdog tripped on this loop's commands.
+    pub watchdog_periods: u64,
+    /// The node's fault bits in its latest reading (`io::faults`).
+    pub node_faults: u16,
+    /// The link's latest fault ("" when fine): no_reading, stale, gap, watchdog.
+    pub last_fault: String,
 }
 
 /// A force setpoint from the supervisor.
