@@ -301,6 +301,7 @@ impl Stack {
         unit: &str,
         a: &UpArgs,
         with_router: bool,
+        io_node: bool,
     ) -> Result<Stack> {
         if !(a.ready_timeout_s > 0.0 && a.ready_timeout_s.is_finite()) {
             bail!("--ready-timeout-s {}: must be > 0", a.ready_timeout_s);
@@ -329,6 +330,10 @@ impl Stack {
             ("supervisor", "bws-supervisor", common.clone()),
             ("viewer", "bws-viewer", viewer),
         ];
+        // The I/O node before the loop: the loop opens its hardware by hearing the node.
+        if io_node {
+            plan.insert(0, ("sea-node", "bws-sea-node", common.clone()));
+        }
         if with_router {
             plan.insert(0, ("router", "bws", router));
         }
@@ -375,15 +380,16 @@ impl Stack {
             .and_then(|p| p.ready["recording"].as_str().map(str::to_string))
     }
 
-    /// Stops supervisor, loop, then viewer (each SIGTERM, SIGKILL after a grace); returns a
-    /// one-line account.
+    /// Stops supervisor, loop, viewer, then the I/O node (it holds the patient until the loop
+    /// has stopped) and the router (each SIGTERM, SIGKILL after a grace); returns a one-line
+    /// account.
     pub fn stop(&mut self) -> String {
         if self.stopped {
             return "already stopped".into();
         }
         self.stopped = true;
         let mut report = Vec::new();
-        for name in ["supervisor", "control-loop", "viewer", "router"] {
+        for name in ["supervisor", "control-loop", "viewer", "sea-node", "router"] {
             if let Some(p) = self.procs.iter_mut().find(|p| p.name == name) {
                 let grace = if name == "viewer" {
                     // The loop's final batch is on the wire when it exits; let it arrive. The
@@ -432,7 +438,13 @@ pub async fn bring_up(
     // Started right here, on the thread that runs `block_on` (the main thread), not on a
     // blocking-pool thread: PR_SET_PDEATHSIG fires when the *thread* that forked the child
     // exits, and pool threads retire after 10 s idle (found by the demo test).
-    let stack = Stack::start(config.as_deref(), &unit, a, cfg.zenoh.launch_router)?;
+    let stack = Stack::start(
+        config.as_deref(),
+        &unit,
+        a,
+        cfg.zenoh.launch_router,
+        cfg.hardware.kind == bws_config::HardwareKind::IoNode,
+    )?;
     let zc = cfg.zenoh.client();
     let z = &cfg.zenoh;
     let recording = stack.recording().unwrap_or_else(|| "(none)".into());
