@@ -648,3 +648,218 @@ async fn a_reading_at_the_end_of_the_sensor_is_not_taken_for_a_force() {
     held_on_detection(&sys, from, flags::SENSOR_SATURATED, "saturated sensor").await;
     wait_state(&sys, SessionState::Fault).await;
 }
+
+/// The I/O node's readings received after `since`, in order.
+fn readings_since(sys: &System, since: Instant) -> Vec<(Instant, bws_messages::io::Reading)> {
+    sys.readings
+        .lock()
+        .expect("l")
+        .iter()
+        .filter(|(t, _)| *t >= since)
+        .copied()
+        .collect()
+}
+
+/// Waits until the node has sent readings for `span` after `since`.
+async fn wait_readings(sys: &System, since: Instant, span: Duration) {
+    sys.wait("node readings", Duration::from_secs(20), |s| {
+        readings_since(s, since)
+            .last()
+            .is_some_and(|(t, _)| t.duration_since(since) >= span)
+    })
+    .await;
+}
+
+/// The latest loop statistics' I/O link figures.
+fn io_stats(sys: &System) -> bws_messages::IoLinkStats {
+    sys.stats
+        .lock()
+        .expect("l")
+        .iter()
+        .rev()
+        .find_map(|s| s.io.clone())
+        .expect("loop statistics with I/O link figures")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_loop_killed_under_200_n_leaves_the_io_node_holding_and_a_new_loop_adopts_the_force() {
+    use bws_messages::io::faults;
+    use bws_system_tests::system::{system_on, Node};
+    // The patient hangs at 200 N in the I/O node's own process (bws-sea-node): killing the
+    // loop does not restart the patient, as on a real unit.
+    let mut sys = system_on(
+        &[("initial_force_n = 0.0", "initial_force_n = 200.0")],
+        Some(Node::Sea),
+    )
+    .await;
+    assert_eq!(
+        sys.loop_.ready["hardware"], "io-node",
+        "{}",
+        sys.loop_.ready
+    );
+    wait_state(&sys, SessionState::Fault).await;
+    let at = sys.sample_count();
+    reset(&sys).await;
+    wait_state(&sys, SessionState::Supporting).await;
+    check_bumpless(&sys, "io node: reset after a loaded start", at, 200.0).await;
+
+    // kill -9 the loop: the node drives its last command for io.command_hold_ms (5 ms), then
+    // 0 V, and its watchdog trips (200 ms in the test rig); the patient stays within 5 % of
+    // 200 N.
+    let killed = Instant::now();
+    sys.loop_.signal(9);
+    let _ = tokio::task::block_in_place(|| sys.loop_.wait_exit(Duration::from_secs(5)));
+    wait_readings(&sys, killed, Duration::from_millis(1500)).await;
+    let r = readings_since(&sys, killed);
+    let worst = r
+        .iter()
+        .map(|(_, x)| (f64::from(x.force_n) - 200.0).abs())
+        .fold(0.0, f64::max);
+    let tripped = r
+        .iter()
+        .find(|(_, x)| x.faults & faults::WATCHDOG != 0)
+        .map(|(t, x)| (t.duration_since(killed), *x))
+        .expect("the node's watchdog tripped");
+    eprintln!(
+        "SAFETY io node, loop killed under 200 N: watchdog after {:?}, force within {worst:.2} N \
+         over 1.5 s",
+        tripped.0
+    );
+    let worst_at = r
+        .iter()
+        .max_by(|a, b| {
+            (f64::from(a.1.force_n) - 200.0)
+                .abs()
+                .total_cmp(&(f64::from(b.1.force_n) - 200.0).abs())
+        })
+        .map(|(t, x)| (t.duration_since(killed), *x));
+    assert!(
+        worst <= 10.0,
+        "the node let the force move {worst:.1} N: {worst_at:?}"
+    );
+    assert_eq!(tripped.1.output_v, 0.0, "the tripped node drives 0 V");
+    assert!(
+        r.iter()
+            .skip_while(|(_, x)| x.faults & faults::WATCHDOG == 0)
+            .all(|(_, x)| x.output_v == 0.0 && x.faults & faults::WATCHDOG != 0),
+        "once tripped the node holds at 0 V until a new loop commands it"
+    );
+    let holding = r
+        .iter()
+        .find(|(_, x)| x.faults & faults::HOLDING != 0)
+        .expect("the node held at 0 V before the watchdog");
+    assert_eq!(holding.1.output_v, 0.0);
+
+    // A new loop (a new session) adopts the held force: no fault of its own from the old
+    // watchdog bit, no force change; the supervisor resumes after a reset.
+    wait_state(&sys, SessionState::Fault).await;
+    let at = sys.sample_count();
+    sys.restart_loop().await;
+    sys.wait_samples(at, 2000).await;
+    let s = sys.samples_since(at);
+    let worst = s
+        .iter()
+        .map(|x| (x.force_n - 200.0).abs())
+        .fold(0.0, f64::max);
+    eprintln!("SAFETY io node, new loop under 200 N: largest force change {worst:.2} N in 2 s");
+    assert!(worst <= 10.0, "the new loop moved the force {worst:.1} N");
+    assert!(
+        s.iter().all(|x| x.flags & flags::DETECTED == 0),
+        "the old loop's watchdog is not the new loop's fault: {:?}",
+        s.iter()
+            .map(|x| flags::names(x.flags))
+            .find(|f| !f.is_empty())
+    );
+    let at = sys.sample_count();
+    reset(&sys).await;
+    wait_state(&sys, SessionState::Supporting).await;
+    check_bumpless(&sys, "io node: reset after a loop restart", at, 200.0).await;
+    let io = io_stats(&sys);
+    eprintln!(
+        "io link: round trip p50 {} µs p99 {} µs, reading age p50 {} µs p99 {} µs",
+        io.round_trip_p50_us, io.round_trip_p99_us, io.reading_age_p50_us, io.reading_age_p99_us
+    );
+    assert!(io.readings > 1000 && io.round_trip_p50_us > 0.0, "{io:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_io_node_watchdog_stale_readings_and_sequence_gaps_each_hold_the_cable() {
+    use bws_messages::io::faults;
+    use bws_system_tests::system::{system_on, Node};
+    let sys = system_on(&[], Some(Node::Sea)).await;
+    sys.support(100.0).await;
+    // A stalled link: no readings for 0.5 s (io.max_reading_age_ms is 100 ms in the rig).
+    // A sequence gap: 50 readings skipped (io.max_missed = 5).
+    let stale = |io: &bws_messages::IoLinkStats| io.stale_periods;
+    let gaps = |io: &bws_messages::IoLinkStats| io.gap_events;
+    for (kind, magnitude, duration_s, cause, count) in [
+        ("io_stall", 0.0, 0.5, "stale", &stale as &dyn Fn(&_) -> u64),
+        ("io_gap", 50.0, 0.0, "gap", &gaps),
+    ] {
+        settle(&sys).await;
+        let before = count(&io_stats(&sys));
+        let from = sys.sample_count();
+        inject(&sys, kind, magnitude, duration_s).await;
+        held_on_detection(&sys, from, flags::SENSOR_FAULT, kind).await;
+        wait_state(&sys, SessionState::Fault).await;
+        sys.wait(
+            &format!("loop statistics counting {cause}"),
+            Duration::from_secs(10),
+            |s| {
+                s.stats
+                    .lock()
+                    .expect("l")
+                    .last()
+                    .and_then(|st| st.io.as_ref())
+                    .is_some_and(|io| count(io) > before)
+            },
+        )
+        .await;
+        let t = sys.sample_count();
+        sys.wait_samples(t, 300).await;
+        let at = sys.sample_count();
+        reset(&sys).await;
+        check_bumpless(&sys, &format!("io node: reset after {kind}"), at, 100.0).await;
+        wait_state(&sys, SessionState::Supporting).await;
+    }
+    // The node's watchdog: the loop frozen (SIGSTOP) for 1 s sends no commands; the node
+    // holds at 0 V within its watchdog; the loop, thawed, sees its own commands timed out
+    // (or its readings stale) and holds too.
+    settle(&sys).await;
+    let from = sys.sample_count();
+    let frozen = Instant::now();
+    sys.loop_.signal(libc::SIGSTOP);
+    wait_readings(&sys, frozen, Duration::from_millis(1000)).await;
+    sys.loop_.signal(libc::SIGCONT);
+    let r = readings_since(&sys, frozen);
+    let trip = r
+        .iter()
+        .position(|(_, x)| x.faults & faults::WATCHDOG != 0)
+        .expect("the node's watchdog tripped while the loop was frozen");
+    assert!(r[trip..]
+        .iter()
+        .take_while(|(_, x)| x.faults & faults::WATCHDOG != 0)
+        .all(|(_, x)| x.output_v == 0.0));
+    let worst = r
+        .iter()
+        .map(|(_, x)| (f64::from(x.force_n) - 100.0).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "SAFETY io node watchdog: tripped {:?} after the freeze, force within {worst:.2} N",
+        r[trip].0.duration_since(frozen)
+    );
+    assert!(worst <= 5.0, "the node let the force move {worst:.1} N");
+    held_on_detection(
+        &sys,
+        from,
+        flags::HARDWARE_FAULT | flags::SENSOR_FAULT,
+        "thawed loop",
+    )
+    .await;
+    wait_state(&sys, SessionState::Fault).await;
+    let t = sys.sample_count();
+    sys.wait_samples(t, 300).await;
+    let at = sys.sample_count();
+    reset(&sys).await;
+    check_bumpless(&sys, "io node: reset after the watchdog", at, 100.0).await;
+}

@@ -31,6 +31,14 @@ pub struct System {
     pub epoch: u64,
     /// The control loop's and the supervisor's endpoints.
     pub endpoints: Vec<String>,
+    /// The I/O node process, when the loop runs against one.
+    pub node: Option<Service>,
+    /// The I/O node's endpoint.
+    pub node_endpoint: Option<String>,
+    /// Every I/O node reading received, with its arrival time.
+    pub readings: Arc<Mutex<Vec<(Instant, bws_messages::io::Reading)>>>,
+    /// Every loop statistics message received.
+    pub stats: Arc<Mutex<Vec<bws_messages::LoopStats>>>,
     _dir: TempDir,
     _subs: Vec<zenoh::pubsub::Subscriber<()>>,
 }
@@ -81,12 +89,71 @@ pub fn rig_config(dir: &std::path::Path, edits: &[(&str, &str)]) -> std::path::P
 /// Starts both services with the configuration edits of [`rig_config`] and waits until the
 /// supervisor sees loop telemetry.
 pub async fn system_with(edits: &[(&str, &str)]) -> System {
+    system_on(edits, None).await
+}
+
+/// The I/O node a rig's loop runs against.
+pub enum Node {
+    /// `bws-sea-node`, the simulated SEA as its own process.
+    Sea,
+    /// Another program taking `--unit U --listen E` after its own arguments (the Python node).
+    Program(std::path::PathBuf, Vec<String>),
+}
+
+/// The configuration edits of a rig with an I/O node: `hardware.kind = "io_node"`, and link
+/// limits for a loaded test machine (parallel debug-built rigs on two cores delay a Zenoh
+/// callback by tens of ms now and then; the defaults are for a unit's own computer). Each
+/// test of a link fault makes the fault longer than these.
+pub const IO_NODE_EDITS: [(&str, &str); 4] = [
+    ("kind = \"simulated\"", "kind = \"io_node\""),
+    ("max_reading_age_ms = 10.0", "max_reading_age_ms = 100.0"),
+    ("watchdog_ms = 50.0", "watchdog_ms = 200.0"),
+    ("max_answer_lag = 20", "max_answer_lag = 200"),
+];
+
+/// Starts the rig (with an I/O node first when `node` says so, the loop connected to it) and
+/// waits until the supervisor sees loop telemetry.
+pub async fn system_on(edits: &[(&str, &str)], node: Option<Node>) -> System {
     let unit = unique_unit("sup");
     let dir = TempDir::new(&unit);
     let audit = dir.0.join("audit.jsonl");
-    let conf = rig_config(&dir.0, edits).display().to_string();
+    let all_edits: Vec<(&str, &str)> = match node {
+        Some(_) => IO_NODE_EDITS.iter().chain(edits).copied().collect(),
+        None => edits.to_vec(),
+    };
+    let conf = rig_config(&dir.0, &all_edits).display().to_string();
     let (pl, ps) = (free_port(), free_port());
     let (el, es) = (format!("tcp/127.0.0.1:{pl}"), format!("tcp/127.0.0.1:{ps}"));
+    let node_endpoint = node
+        .as_ref()
+        .map(|_| format!("tcp/127.0.0.1:{}", free_port()));
+    let node = match (node, &node_endpoint) {
+        (Some(n), Some(en)) => {
+            let own = vec![
+                "--unit".to_string(),
+                unit.clone(),
+                "--listen".into(),
+                en.clone(),
+            ];
+            let (program, name, mut args) = match n {
+                Node::Sea => (
+                    crate::binary("bws-sea-node"),
+                    "bws-sea-node".to_string(),
+                    vec!["--config".to_string(), conf.clone()],
+                ),
+                Node::Program(p, a) => (p.clone(), p.display().to_string(), a),
+            };
+            args.extend(own);
+            Some(
+                tokio::task::spawn_blocking(move || {
+                    Service::start_program(&program, &name, &args, Duration::from_secs(60))
+                })
+                .await
+                .expect("node"),
+            )
+        }
+        _ => None,
+    };
     // The loop asks for real-time scheduling as in service: without it, a debug build sharing
     // two cores with several parallel rigs overruns enough to trip the supervisor's monitor.
     let la: Vec<String> = vec![
@@ -97,6 +164,10 @@ pub async fn system_with(edits: &[(&str, &str)]) -> System {
         "--listen".into(),
         el.clone(),
     ];
+    let mut la = la;
+    if let Some(en) = &node_endpoint {
+        la.extend(["--connect".into(), en.clone()]);
+    }
     let loop_args = la.clone();
     let loop_ = tokio::task::spawn_blocking(move || {
         Service::start("bws-control-loop", &la, Duration::from_secs(60))
@@ -125,7 +196,14 @@ pub async fn system_with(edits: &[(&str, &str)]) -> System {
         .as_u64()
         .expect("epoch in the ready line");
     let endpoints = vec![el, es];
-    let session = client_session(endpoints.clone()).await;
+    let session = client_session(
+        endpoints
+            .iter()
+            .chain(node_endpoint.iter())
+            .cloned()
+            .collect(),
+    )
+    .await;
     let samples = Arc::new(Mutex::new(Vec::new()));
     let status = Arc::new(Mutex::new(Vec::new()));
     let s2 = samples.clone();
@@ -148,6 +226,28 @@ pub async fn system_with(edits: &[(&str, &str)]) -> System {
         })
         .await
         .expect("sub");
+    let readings = Arc::new(Mutex::new(Vec::new()));
+    let r2 = readings.clone();
+    let c = session
+        .declare_subscriber(bws_messages::io::reading_key(&unit))
+        .callback(move |s| {
+            if let Ok(r) = bws_messages::io::Reading::decode(&s.payload().to_bytes()) {
+                r2.lock().expect("lock").push((Instant::now(), r));
+            }
+        })
+        .await
+        .expect("sub");
+    let stats = Arc::new(Mutex::new(Vec::new()));
+    let st3 = stats.clone();
+    let d = session
+        .declare_subscriber(keys::stats(&unit))
+        .callback(move |s| {
+            if let Ok(st) = decode::<bws_messages::LoopStats>(&s.payload().to_bytes()) {
+                st3.lock().expect("lock").push(st);
+            }
+        })
+        .await
+        .expect("sub");
     let sys = System {
         loop_,
         sup,
@@ -160,8 +260,12 @@ pub async fn system_with(edits: &[(&str, &str)]) -> System {
         loop_args,
         epoch,
         endpoints,
+        node,
+        node_endpoint,
+        readings,
+        stats,
         _dir: dir,
-        _subs: vec![a, b],
+        _subs: vec![a, b, c, d],
     };
     // Ready when the supervisor sees loop telemetry (a start would otherwise be refused).
     sys.wait("supervisor sees the loop", Duration::from_secs(20), |s| {

@@ -424,8 +424,19 @@ pub struct Service {
 impl Service {
     /// Starts `name` with `args` and waits (up to `timeout`) for its ready line on stdout.
     pub fn start(name: &str, args: &[String], timeout: Duration) -> Service {
+        Service::start_program(&binary(name), name, args, timeout)
+    }
+
+    /// Starts `program` (named `name` in messages) with `args` and waits (up to `timeout`)
+    /// for its ready line (`{"event":"ready",...}`) on stdout.
+    pub fn start_program(
+        program: &std::path::Path,
+        name: &str,
+        args: &[String],
+        timeout: Duration,
+    ) -> Service {
         use std::io::BufRead;
-        let mut child = Command::new(binary(name))
+        let mut child = Command::new(program)
             .args(args)
             .env_remove("BWS_CONFIG")
             .stdin(Stdio::null())
@@ -477,10 +488,12 @@ impl Service {
         let pid = self.child.id() as i32;
         // SIGTERM/SIGKILL to our own child, through the `kill` command to keep tests free of unsafe code.
         let name = match sig {
-            15 => "TERM",
-            9 => "KILL",
-            2 => "INT",
-            _ => "TERM",
+            libc::SIGTERM => "TERM",
+            libc::SIGKILL => "KILL",
+            libc::SIGINT => "INT",
+            libc::SIGSTOP => "STOP",
+            libc::SIGCONT => "CONT",
+            _ => panic!("Service::signal: signal {sig} is not one the tests send"),
         };
         let _ = Command::new("kill")
             .arg(format!("-{name}"))

@@ -56,7 +56,12 @@ pub fn engine<H: Hardware>(
     hw: H,
 ) -> Result<LoopEngine<H>> {
     let ctl = controller(cfg, kind, &cfg.controller.twodof, &cfg.controller.pid)?;
-    Ok(LoopEngine::new(hw, ctl, kind, EngineConfig::from_config(cfg)?))
+    Ok(LoopEngine::new(
+        hw,
+        ctl,
+        kind,
+        EngineConfig::from_config(cfg)?,
+    ))
 }
 
 /// The hardware `[hardware] kind` names, boxed: the in-process simulated SEA (with the inputs

@@ -174,11 +174,7 @@ impl IoNodeHardware {
         let session = link.session;
         IoNodeHardware {
             link,
-            monitor: LinkMonitor::new(
-                (io.max_reading_age_ms * 1e6) as u64,
-                io.max_missed,
-                session,
-            ),
+            monitor: LinkMonitor::new((io.max_reading_age_ms * 1e6) as u64, io.max_missed, session),
             counts_per_rev: io.encoder_counts_per_rev,
             encoder: None,
             answers: 0,
@@ -208,7 +204,9 @@ impl IoNodeHardware {
         l.out_of_order.store(self.monitor.out_of_order, Relaxed);
         let checked = self.monitor.check(now_ns).map(|(r, age)| (*r, age));
         let fault = checked.as_ref().err().copied();
-        l.last_fault.store(fault_code(fault), Relaxed);
+        if fault.is_some() {
+            l.last_fault.store(fault_code(fault), Relaxed);
+        }
         let r = match checked {
             Ok((r, age)) => {
                 l.age.record(age);
@@ -442,18 +440,30 @@ mod tests {
     fn fresh_readings_are_used_and_a_stale_one_is_a_sensor_fault() {
         let link = Arc::new(IoLink::new(5));
         let mut hw = IoNodeHardware::new(link.clone(), &io_cfg());
-        assert!(hw.read_at(0).force_n.is_nan(), "no reading yet: not a force");
+        assert!(
+            hw.read_at(0).force_n.is_nan(),
+            "no reading yet: not a force"
+        );
         link.deliver(&frame(1, 200.0, 0, 5)).expect("frame");
         let now = rt::monotonic_ns();
         let r = hw.read_at(now);
-        assert_eq!((r.force_n, r.fault, r.drive_force_n), (200.0, false, Some(200.0)));
+        assert_eq!(
+            (r.force_n, r.fault, r.drive_force_n),
+            (200.0, false, Some(200.0))
+        );
         assert!(r.motor_angle_rad.is_some());
         // 10 ms later (io.max_reading_age_ms) nothing new arrived: stale.
         assert!(hw.read_at(now + 10_000_001).force_n.is_nan());
         let s = link.stats();
-        assert_eq!((s.readings, s.stale_periods, s.last_fault.as_str()), (1, 2, "stale"));
+        assert_eq!(
+            (s.readings, s.stale_periods, s.last_fault.as_str()),
+            (1, 2, "stale")
+        );
         // (1 µs histogram bins)
-        assert!((s.round_trip_p50_us - 700.0).abs() <= 1.0, "the node's round trip: {s:?}");
+        assert!(
+            (s.round_trip_p50_us - 700.0).abs() <= 1.0,
+            "the node's round trip: {s:?}"
+        );
     }
 
     #[test]
@@ -468,16 +478,20 @@ mod tests {
         assert!(hw.read_at(now).force_n.is_nan());
         assert_eq!(link.stats().gap_events, 1);
         // The node's watchdog on this loop's commands: a hardware fault, the force still read.
-        link.deliver(&frame(9, 100.0, faults::WATCHDOG, 5)).expect("frame");
+        link.deliver(&frame(9, 100.0, faults::WATCHDOG, 5))
+            .expect("frame");
         let r = hw.read_at(now);
         assert!(r.fault && r.force_n == 100.0);
         // Left over from a previous loop (session 4): no fault, the held force is adopted.
-        link.deliver(&frame(10, 100.0, faults::WATCHDOG, 4)).expect("frame");
+        link.deliver(&frame(10, 100.0, faults::WATCHDOG, 4))
+            .expect("frame");
         assert!(!hw.read_at(now).fault);
         // The node's own bits.
-        link.deliver(&frame(11, 100.0, faults::SENSOR, 5)).expect("frame");
+        link.deliver(&frame(11, 100.0, faults::SENSOR, 5))
+            .expect("frame");
         assert!(hw.read_at(now).force_n.is_nan());
-        link.deliver(&frame(12, 100.0, faults::DRIVE, 5)).expect("frame");
+        link.deliver(&frame(12, 100.0, faults::DRIVE, 5))
+            .expect("frame");
         assert!(hw.read_at(now).fault);
         // Malformed frames are counted and never used.
         assert!(link.deliver(&[1, 2, 3]).is_err());

@@ -96,6 +96,7 @@ impl Node {
             inputs,
             gate: CommandGate::new(
                 (cfg.io.watchdog_ms * 1000.0) as u64,
+                (cfg.io.command_hold_ms * 1000.0) as u64,
                 cfg.io.output_range_v as f32,
                 cfg.io.max_answer_lag,
             ),
@@ -196,8 +197,11 @@ impl Node {
 }
 
 fn real_main(cli: Cli) -> Result<()> {
-    let (mut cfg, z) =
-        bws_service::configure(cli.config.as_deref(), &cli.common, bws_config::Service::IoNode)?;
+    let (mut cfg, z) = bws_service::configure(
+        cli.config.as_deref(),
+        &cli.common,
+        bws_config::Service::IoNode,
+    )?;
     if cli.no_rt {
         cfg.loop_.sched_fifo_priority = 0;
     }
@@ -217,16 +221,18 @@ fn real_main(cli: Cli) -> Result<()> {
         let command_key = io::command_key(&unit);
         let _commands_sub = session
             .declare_subscriber(&command_key)
-            .callback(move |s| match io::Command::decode(&s.payload().to_bytes()) {
-                Ok(c) => {
-                    let _ = q.force_push((c, now_us()));
-                }
-                Err(e) => {
-                    if n.malformed.fetch_add(1, Relaxed) < 3 {
-                        tracing::warn!("bws-sea-node: ignored command frame: {e}");
+            .callback(
+                move |s| match io::Command::decode(&s.payload().to_bytes()) {
+                    Ok(c) => {
+                        let _ = q.force_push((c, now_us()));
                     }
-                }
-            })
+                    Err(e) => {
+                        if n.malformed.fetch_add(1, Relaxed) < 3 {
+                            tracing::warn!("bws-sea-node: ignored command frame: {e}");
+                        }
+                    }
+                },
+            )
             .await
             .map_err(|e| anyhow!("subscribing to {command_key}: {e}"))?;
         let _sim_subs = bws_control_loop::bus::subscribe_sim(
@@ -356,7 +362,11 @@ mod tests {
         }
         let r = last.expect("a reading");
         assert!((f64::from(r.force_n) - 200.0).abs() < 10.0, "{r:?}");
-        assert_eq!(r.faults & faults::WATCHDOG, faults::WATCHDOG, "watchdog after 50 ms");
+        assert_eq!(
+            r.faults & faults::WATCHDOG,
+            faults::WATCHDOG,
+            "watchdog after 50 ms"
+        );
         assert_eq!(r.output_v, 0.0);
         assert_eq!(node.gate.trips, 1);
         assert_eq!((r.command_session, r.command_seq), (3, 1));
@@ -371,13 +381,19 @@ mod tests {
         let r2 = node.period(2, 2000).expect("reading");
         assert_eq!(r2.output_v, 10.0, "clamped to io.output_range_v");
         assert_eq!(r2.faults & faults::CLAMPED, faults::CLAMPED);
-        assert_eq!(r2.latency_us, 600, "reading 1 sent at 1000 µs, answered at 1600 µs");
+        assert_eq!(
+            r2.latency_us, 600,
+            "reading 1 sent at 1000 µs, answered at 1600 µs"
+        );
         for k in 3..300 {
             node.period(k, k * 1000);
             node.command(&cmd(k as u32, node.seq, 2.0), k * 1000 + 500, &n);
         }
         let r = node.period(300, 300_000).expect("reading");
-        assert!(f64::from(r.force_n) > 60.0, "winding in raises the force: {r:?}");
+        assert!(
+            f64::from(r.force_n) > 60.0,
+            "winding in raises the force: {r:?}"
+        );
         assert!(r.channels & channels::ENCODER != 0 && r.channels & channels::DRIVE_FORCE != 0);
     }
 
@@ -390,10 +406,14 @@ mod tests {
             delay_s: 0.0,
             duration_s,
         };
-        node.inputs.inject(spec(FaultKind::IoGap, 7.0, 0.0)).expect("gap");
+        node.inputs
+            .inject(spec(FaultKind::IoGap, 7.0, 0.0))
+            .expect("gap");
         let a = node.period(1, 1000).expect("reading");
         assert_eq!(a.seq, 8, "seven skipped");
-        node.inputs.inject(spec(FaultKind::IoStall, 0.0, 0.01)).expect("stall");
+        node.inputs
+            .inject(spec(FaultKind::IoStall, 0.0, 0.01))
+            .expect("stall");
         assert!(node.period(2, 2000).is_none());
         assert!(node.period(3, 11_999).is_none());
         assert!(node.period(4, 12_000).is_some(), "10 ms later it resumes");

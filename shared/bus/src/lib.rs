@@ -135,8 +135,8 @@ fn session_as(z: &ZenohSettings, me: Service, name: &str) -> ZenohConfig {
     ]
     .into_iter()
     .filter(|&s| s != me && (s != Service::IoNode || z.io_node))
-        .map(|s| z.listen_of(s).to_string())
-        .collect();
+    .map(|s| z.listen_of(s).to_string())
+    .collect();
     ZenohConfig {
         mode: z.mode.clone(),
         listen: vec![z.listen_of(me).to_string()],

@@ -727,8 +727,8 @@ pub fn default_config() -> Result<Config, ConfigError> {
 pub mod paper;
 pub mod service;
 pub use service::{
-    HardwareConfig, HardwareKind, IoConfig, FallConfig, Limits, LoopConfig, PatientConfig, PatientMode, PatientModel, SeaSimConfig,
-    Security, Service, SupervisorConfig, ZenohSettings, G,
+    FallConfig, HardwareConfig, HardwareKind, IoConfig, Limits, LoopConfig, PatientConfig,
+    PatientMode, PatientModel, SeaSimConfig, Security, Service, SupervisorConfig, ZenohSettings, G,
 };
 
 #[cfg(test)]
@@ -1024,13 +1024,26 @@ mod tests {
                 "loop.cpu_dma_latency_us",
             ),
             ("watchdog_ms = 50.0", "watchdog_ms = 1.0", "io.watchdog_ms"),
-            ("node_rate_hz = 1000.0", "node_rate_hz = 5.0", "io.node_rate_hz"),
+            (
+                "command_hold_ms = 5.0",
+                "command_hold_ms = 80.0",
+                "io.command_hold_ms",
+            ),
+            (
+                "node_rate_hz = 1000.0",
+                "node_rate_hz = 5.0",
+                "io.node_rate_hz",
+            ),
             (
                 "max_reading_age_ms = 10.0",
                 "max_reading_age_ms = 0.0",
                 "io.max_reading_age_ms",
             ),
-            ("max_answer_lag = 20", "max_answer_lag = 0", "io.max_answer_lag"),
+            (
+                "max_answer_lag = 20",
+                "max_answer_lag = 0",
+                "io.max_answer_lag",
+            ),
             (
                 "io_node_listen = \"tcp/127.0.0.1:7450\"",
                 "io_node_listen = \"127.0.0.1\"",

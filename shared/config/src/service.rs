@@ -105,8 +105,10 @@ pub struct HardwareConfig {
 pub struct IoConfig {
     /// The node's period rate, Hz (`bws-sea-node`; a real node has its own).
     pub node_rate_hz: f64,
-    /// The node's command watchdog: no valid command within it → 0 V, ms.
+    /// The node's command watchdog: no valid command within it → 0 V and a fault, ms.
     pub watchdog_ms: f64,
+    /// The longest the node drives a command without a fresher one (then 0 V, no fault), ms.
+    pub command_hold_ms: f64,
     /// The node's output range, ±V: commands beyond it are clamped on the node too.
     pub output_range_v: f64,
     /// The node refuses a command that answers a reading more than this many readings older
@@ -127,6 +129,7 @@ impl Default for IoConfig {
         IoConfig {
             node_rate_hz: 1000.0,
             watchdog_ms: 50.0,
+            command_hold_ms: 5.0,
             output_range_v: 10.0,
             max_answer_lag: 20,
             max_reading_age_ms: 10.0,
@@ -171,6 +174,13 @@ pub fn validate_io(io: &IoConfig) -> Result<(), ConfigError> {
             2000.0 / io.node_rate_hz,
             io.node_rate_hz
         ),
+    )?;
+    pos("io.command_hold_ms", io.command_hold_ms)?;
+    require(
+        io.command_hold_ms <= io.watchdog_ms,
+        "io.command_hold_ms",
+        io.command_hold_ms,
+        &format!("must not exceed io.watchdog_ms = {}", io.watchdog_ms),
     )?;
     Ok(())
 }

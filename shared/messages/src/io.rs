@@ -11,10 +11,12 @@
 //! - [`Command`] on [`command_key`] (`bws/<unit>/io/command`), loop → node, once every loop
 //!   period: the loop's session, sequence, the reading it answers, the command in V, flags.
 //!
-//! The node's own safety is [`CommandGate`]: a command watchdog (no valid command within
-//! `io.watchdog_ms` → 0 V, the winch holds, and [`faults::WATCHDOG`] until a fresh command
-//! answers a reading sent after the trip), and the output clamped to the servo's range on the
-//! node side too. The loop's side is [`LinkMonitor`]: a reading older than
+//! The node's own safety is [`CommandGate`]: a command is driven for at most
+//! `io.command_hold_ms` without a fresher one (then 0 V, the winch holds, [`faults::HOLDING`]:
+//! a late packet is not a fault, but a dead loop's last command is never driven on), a command
+//! watchdog (no valid command within `io.watchdog_ms` → 0 V and [`faults::WATCHDOG`] until a
+//! fresh command answers a reading sent after the trip), and the output clamped to the servo's
+//! range on the node side too. The loop's side is [`LinkMonitor`]: a reading older than
 //! `io.max_reading_age_ms` or a sequence gap of more than `io.max_missed` readings is a sensor
 //! fault, and the loop holds. Both are pure (time is passed in) and tested here; README gives
 //! the C structs.
@@ -57,6 +59,10 @@ pub mod faults {
     pub const SENSOR: u16 = 1 << 2;
     /// The last command was beyond the servo's range and was clamped by the node.
     pub const CLAMPED: u16 = 1 << 3;
+    /// No fresh command within `io.command_hold_ms`: the node drives 0 V (the winch holds)
+    /// until the next valid command. Not a fault (a late packet); the watchdog follows if
+    /// commands stay away.
+    pub const HOLDING: u16 = 1 << 4;
     /// Names of the set bits.
     pub fn names(bits: u16) -> Vec<&'static str> {
         [
@@ -64,6 +70,7 @@ pub mod faults {
             (DRIVE, "drive"),
             (SENSOR, "sensor"),
             (CLAMPED, "clamped"),
+            (HOLDING, "holding"),
         ]
         .iter()
         .filter(|(b, _)| bits & b != 0)
@@ -111,7 +118,8 @@ impl std::error::Error for FrameError {}
 /// struct bws_io_reading {          /* 52 bytes, little-endian, no padding */
 ///     uint8_t  version;            /*  0: 1 */
 ///     uint8_t  channels;           /*  1: bit0 encoder, bit1 drive force, bit2 velocity */
-///     uint16_t faults;             /*  2: bit0 watchdog, bit1 drive, bit2 sensor, bit3 clamped */
+///     uint16_t faults;             /*  2: bit0 watchdog, bit1 drive, bit2 sensor, bit3 clamped,
+///                                         bit4 holding */
 ///     uint32_t seq;                /*  4: +1 every node period (wraps) */
 ///     uint64_t node_time_us;       /*  8: the node's monotonic clock */
 ///     int32_t  raw;                /* 16: force sensor, ADC counts */
@@ -317,6 +325,8 @@ pub enum Refusal {
 #[derive(Debug, Clone)]
 pub struct CommandGate {
     watchdog_us: u64,
+    hold_us: u64,
+    holding: bool,
     max_v: f32,
     max_answer_lag: u32,
     output_v: f32,
@@ -332,11 +342,15 @@ pub struct CommandGate {
 }
 
 impl CommandGate {
-    /// A gate with the watchdog (µs), the servo's range (±`max_v`) and the oldest reading a
-    /// command may answer (`max_answer_lag` readings behind the newest sent).
-    pub fn new(watchdog_us: u64, max_v: f32, max_answer_lag: u32) -> Self {
+    /// A gate with the watchdog (µs), the longest a command is driven without a fresher one
+    /// (`hold_us`, at most the watchdog: then 0 V, no fault), the servo's range (±`max_v`)
+    /// and the oldest reading a command may answer (`max_answer_lag` readings behind the
+    /// newest sent).
+    pub fn new(watchdog_us: u64, hold_us: u64, max_v: f32, max_answer_lag: u32) -> Self {
         CommandGate {
             watchdog_us,
+            hold_us: hold_us.min(watchdog_us),
+            holding: false,
             max_v,
             max_answer_lag,
             output_v: 0.0,
@@ -360,6 +374,7 @@ impl CommandGate {
         self.last = Some((c.session, c.seq));
         self.last_valid_us = Some(now_us);
         self.tripped_at = None;
+        self.holding = false;
         let v = c.command_v.clamp(-self.max_v, self.max_v);
         self.clamped = v != c.command_v;
         self.output_v = v;
@@ -387,12 +402,20 @@ impl CommandGate {
         Ok(())
     }
 
-    /// Once per node period, before driving the output: trips the watchdog when no valid
-    /// command arrived within it (`reading_seq` is the reading about to be sent). Returns the
-    /// output to drive, V.
+    /// Once per node period, before driving the output: no valid command within the hold
+    /// time → 0 V; within the watchdog → the watchdog trips (`reading_seq` is the reading
+    /// about to be sent). Returns the output to drive, V.
     pub fn tick(&mut self, now_us: u64, reading_seq: u32) -> f32 {
         if let Some(t) = self.last_valid_us {
-            if self.tripped_at.is_none() && now_us.saturating_sub(t) > self.watchdog_us {
+            let silent = now_us.saturating_sub(t);
+            if !self.holding && silent > self.hold_us {
+                // A stale command is never driven on: a dead loop's last (noisy) command
+                // would wind or pay the cable out for the whole watchdog.
+                self.holding = true;
+                self.output_v = 0.0;
+                self.clamped = false;
+            }
+            if self.tripped_at.is_none() && silent > self.watchdog_us {
                 self.tripped_at = Some(reading_seq);
                 self.trips += 1;
                 self.output_v = 0.0;
@@ -410,6 +433,9 @@ impl CommandGate {
         }
         if self.clamped {
             f |= faults::CLAMPED;
+        }
+        if self.holding && self.tripped_at.is_none() {
+            f |= faults::HOLDING;
         }
         f
     }
@@ -613,7 +639,7 @@ mod tests {
 
     #[test]
     fn the_gate_clamps_and_refuses_replays_and_stale_commands() {
-        let mut g = CommandGate::new(50_000, 10.0, 8);
+        let mut g = CommandGate::new(50_000, 50_000, 10.0, 8);
         assert_eq!(g.tick(0, 0), 0.0, "0 V before any command");
         assert_eq!(g.faults(), 0, "no watchdog before any command");
         assert_eq!(g.offer(&cmd(7, 1, 0, 25.0), 100, 0), Ok(()));
@@ -621,7 +647,10 @@ mod tests {
         assert_eq!(g.faults(), faults::CLAMPED);
         assert_eq!(g.offer(&cmd(7, 1, 1, 1.0), 1_100, 1), Err(Refusal::Old));
         assert_eq!(g.offer(&cmd(7, 2, 1, -1.0), 1_100, 20), Err(Refusal::Stale));
-        assert_eq!(g.offer(&cmd(0, 3, 20, 1.0), 1_100, 20), Err(Refusal::NoSession));
+        assert_eq!(
+            g.offer(&cmd(0, 3, 20, 1.0), 1_100, 20),
+            Err(Refusal::NoSession)
+        );
         assert_eq!(g.offer(&cmd(7, 3, 21, 1.0), 1_100, 20), Err(Refusal::Stale));
         assert_eq!(g.offer(&cmd(7, 4, 15, -2.0), 1_200, 20), Ok(()));
         assert_eq!(g.tick(2_000, 21), -2.0);
@@ -634,19 +663,30 @@ mod tests {
 
     #[test]
     fn the_watchdog_holds_until_a_command_answers_a_reading_after_the_trip() {
-        let mut g = CommandGate::new(50_000, 10.0, 100);
+        let mut g = CommandGate::new(50_000, 5_000, 10.0, 100);
         g.offer(&cmd(7, 1, 0, 3.0), 0, 0).expect("first");
-        // Within the watchdog the last command is driven.
-        assert_eq!(g.tick(50_000, 50), 3.0);
-        assert_eq!(g.tick(50_001, 51), 0.0, "tripped: 0 V");
+        // Within the hold time the last command is driven, then 0 V without a fault.
+        assert_eq!(g.tick(5_000, 5), 3.0);
+        assert_eq!(g.tick(5_001, 6), 0.0);
+        assert_eq!(g.faults(), faults::HOLDING);
+        // A late command (any fresh one of the session) resumes at once.
+        assert_eq!(g.offer(&cmd(7, 2, 6, 2.0), 6_000, 6), Ok(()));
+        assert_eq!((g.tick(7_000, 7), g.faults()), (2.0, 0));
+        assert_eq!(g.tick(12_001, 12), 0.0);
+        assert_eq!(g.tick(50_000, 50), 0.0);
+        assert_eq!(g.faults(), faults::HOLDING, "not yet the watchdog");
+        assert_eq!(g.tick(56_001, 51), 0.0, "tripped: 0 V");
         assert_eq!(g.faults(), faults::WATCHDOG);
         assert_eq!(g.trips, 1);
         // The stalled loop resumes with commands computed before the trip: refused.
-        assert_eq!(g.offer(&cmd(7, 2, 40, 3.0), 60_000, 60), Err(Refusal::NotFresh));
+        assert_eq!(
+            g.offer(&cmd(7, 3, 40, 3.0), 60_000, 60),
+            Err(Refusal::NotFresh)
+        );
         assert_eq!(g.tick(61_000, 61), 0.0);
         assert_eq!(g.faults(), faults::WATCHDOG);
         // One that saw a reading from after the trip is fresh.
-        assert_eq!(g.offer(&cmd(7, 3, 51, 0.0), 62_000, 62), Ok(()));
+        assert_eq!(g.offer(&cmd(7, 4, 51, 0.0), 62_000, 62), Ok(()));
         assert_eq!(g.faults(), 0);
         assert_eq!(g.tick(63_000, 63), 0.0);
         assert_eq!(g.trips, 1, "one trip, counted once");

@@ -404,7 +404,7 @@ pub struct IoLinkStats {
     pub watchdog_periods: u64,
     /// The node's fault bits in its latest reading (`io::faults`).
     pub node_faults: u16,
-    /// The link's latest fault ("" when fine): no_reading, stale, gap, watchdog.
+    /// The link's most recent fault ("" if none yet): no_reading, stale, gap, watchdog.
     pub last_fault: String,
 }
 
