@@ -78,6 +78,17 @@ struct RunArgs {
     duration_s: Option<f64>,
 }
 
+/// The hardware a benchmark runs against.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum BenchHardware {
+    /// The in-process simulated SEA.
+    Simulated,
+    /// `bws-sea-node` in its own process, over the I/O node protocol.
+    IoNode,
+    /// Both, one after the other, side by side.
+    Both,
+}
+
 #[derive(Debug, Clone, Args)]
 struct BenchArgs {
     #[command(flatten)]
@@ -85,6 +96,10 @@ struct BenchArgs {
     /// Length of the measurement, s.
     #[arg(long, default_value_t = 60.0)]
     seconds: f64,
+    /// Hardware (default: `[hardware] kind`); `io-node` starts `bws-sea-node` (beside this
+    /// binary) on `zenoh.io_node_listen`.
+    #[arg(long, value_enum)]
+    hardware: Option<BenchHardware>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -137,7 +152,7 @@ fn real_main(cli: Cli) -> Result<()> {
         }
         Some(Cmd::Bench(b)) => {
             let (cfg, z) = load(cli.config.as_deref(), &b.run)?;
-            bench(cfg, z, &b)
+            bench_all(cfg, z, &b, cli.config.as_deref())
         }
         Some(Cmd::Run(a)) => {
             let (cfg, z) = load(cli.config.as_deref(), &a)?;
@@ -489,7 +504,131 @@ fn serve(
     })
 }
 
-fn bench(cfg: Config, zcfg: bws_bus::ZenohConfig, b: &BenchArgs) -> Result<()> {
+/// `bws-sea-node` started for a benchmark, stopped (killed) when dropped.
+struct BenchNode(std::process::Child);
+
+impl Drop for BenchNode {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts `bws-sea-node` beside this binary on `listen` and waits for its ready line.
+fn start_node(config: Option<&std::path::Path>, unit: &str, listen: &str) -> Result<BenchNode> {
+    use std::io::BufRead;
+    let exe = std::env::current_exe()?
+        .parent()
+        .map(|d| d.join("bws-sea-node"))
+        .ok_or_else(|| anyhow!("this binary has no folder"))?;
+    let mut cmd = std::process::Command::new(&exe);
+    if let Some(c) = config {
+        cmd.arg("--config").arg(c);
+    }
+    let mut child = cmd
+        .args(["--unit", unit, "--listen", listen, "--log-level", "warn"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .with_context(|| format!("starting {} (build every binary first)", exe.display()))?;
+    let out = child.stdout.take().ok_or_else(|| anyhow!("no stdout"))?;
+    let node = BenchNode(child);
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if line.contains("\"event\":\"ready\"") {
+                let _ = tx.send(());
+            }
+        }
+    });
+    rx.recv_timeout(Duration::from_secs(30))
+        .map_err(|_| anyhow!("bws-sea-node was not ready within 30 s"))?;
+    Ok(node)
+}
+
+fn bench_all(
+    cfg: Config,
+    zcfg: bws_bus::ZenohConfig,
+    b: &BenchArgs,
+    config: Option<&std::path::Path>,
+) -> Result<()> {
+    use bws_config::HardwareKind;
+    let kinds = match b.hardware {
+        Some(BenchHardware::Simulated) => vec![HardwareKind::Simulated],
+        Some(BenchHardware::IoNode) => vec![HardwareKind::IoNode],
+        Some(BenchHardware::Both) => vec![HardwareKind::Simulated, HardwareKind::IoNode],
+        None => vec![cfg.hardware.kind],
+    };
+    let mut results = Vec::new();
+    for kind in kinds {
+        let mut c = cfg.clone();
+        let mut z = zcfg.clone();
+        c.hardware.kind = kind;
+        let _node = match kind {
+            HardwareKind::IoNode => {
+                let ep = c.zenoh.io_node_listen.clone();
+                if !z.connect.contains(&ep) {
+                    z.connect.push(ep.clone());
+                }
+                Some(start_node(config, &c.loop_.unit, &ep)?)
+            }
+            HardwareKind::Simulated => None,
+        };
+        results.push((kind, bench(c, z, b)?));
+    }
+    if results.len() == 2 {
+        let (a, n) = (&results[0].1, &results[1].1);
+        let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        if b.json {
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&serde_json::json!({
+                    "simulated": a, "io_node": n,
+                }))?
+            );
+        } else {
+            println!("\nside by side ({} s each)", b.seconds);
+            println!("{:<28}{:>14}{:>14}{:>10}", "", "in-process", "io node", "ratio");
+            for k in [
+                "lateness_p50_us",
+                "lateness_p99_us",
+                "period_error_p99_us",
+                "step_cpu_mean_ns",
+                "process_cpu_share_of_one_core",
+            ] {
+                println!(
+                    "{k:<28}{:>14.2}{:>14.2}{:>10.2}",
+                    f(a, k),
+                    f(n, k),
+                    f(n, k) / f(a, k)
+                );
+            }
+            let io = &n["io"];
+            println!(
+                "io node: reading age p50 {} µs p99 {} µs max {} µs; round trip (reading out → \
+                 command in, the node's clock) p50 {} µs p99 {} µs max {} µs, jitter {} µs; \
+                 {} readings, {} missed",
+                io["reading_age_p50_us"],
+                io["reading_age_p99_us"],
+                io["reading_age_max_us"],
+                io["round_trip_p50_us"],
+                io["round_trip_p99_us"],
+                io["round_trip_max_us"],
+                io["round_trip_jitter_us"],
+                io["readings"],
+                io["missed"]
+            );
+        }
+    } else if let Some((_, v)) = results.first() {
+        if b.json {
+            println!("{}", serde_json::to_string_pretty(v)?);
+        }
+    }
+    Ok(())
+}
+
+/// One benchmark run; prints its text report unless `--json`, returns the figures.
+fn bench(cfg: Config, zcfg: bws_bus::ZenohConfig, b: &BenchArgs) -> Result<serde_json::Value> {
+    let hardware = cfg.hardware.kind;
     let unit = cfg.loop_.unit.clone();
     let rate = cfg.loop_.rate_hz;
     let (tx, rx) = tokio::sync::oneshot::channel();
@@ -561,11 +700,16 @@ fn bench(cfg: Config, zcfg: bws_bus::ZenohConfig, b: &BenchArgs) -> Result<()> {
         "process_cpu_share_of_one_core": cpu_share,
         "rss_max_bytes": rss,
         "rt": st.rt,
+        "hardware": hardware.name(),
+        "io": st.io,
     });
-    if b.json {
-        println!("{}", serde_json::to_string_pretty(&out)?);
-    } else {
-        println!("{} periods at {rate} Hz in {} s", st.periods, b.seconds);
+    if !b.json {
+        println!(
+            "{} periods at {rate} Hz in {} s ({})",
+            st.periods,
+            b.seconds,
+            hardware.name()
+        );
         println!(
             "period error  p50 {:.1} µs  p99 {:.1} µs  max {:.1} µs",
             st.period_error_p50_us, st.period_error_p99_us, st.period_error_max_us
@@ -587,6 +731,9 @@ fn bench(cfg: Config, zcfg: bws_bus::ZenohConfig, b: &BenchArgs) -> Result<()> {
             rss as f64 / (1024.0 * 1024.0)
         );
         println!("real-time grant: {}", serde_json::to_string(&st.rt)?);
+        if let Some(io) = &st.io {
+            println!("io link: {}", serde_json::to_string(io)?);
+        }
     }
-    Ok(())
+    Ok(out)
 }
