@@ -64,16 +64,18 @@ pub fn engine<H: Hardware>(
     ))
 }
 
-/// The hardware `[hardware] kind` names, boxed: the in-process simulated SEA (with the inputs
-/// its patient events and faults go to) or the I/O node link (with the link the Zenoh side
-/// feeds).
-pub fn hardware(
-    cfg: &Config,
-) -> Result<(
+/// Opened hardware: the boxed hardware, the simulation's inputs (in-process simulated SEA) and
+/// the I/O node link (io_node).
+pub type Opened = (
     Box<dyn Hardware>,
     Option<Arc<SimInputs>>,
     Option<Arc<crate::io_node::IoLink>>,
-)> {
+);
+
+/// The hardware `[hardware] kind` names, boxed: the in-process simulated SEA (with the inputs
+/// its patient events and faults go to) or the I/O node link (with the link the Zenoh side
+/// feeds).
+pub fn hardware(cfg: &Config) -> Result<Opened> {
     Ok(match cfg.hardware.kind {
         bws_config::HardwareKind::Simulated => {
             let inputs = Arc::new(SimInputs::default());

@@ -587,7 +587,10 @@ fn bench_all(
             );
         } else {
             println!("\nside by side ({} s each)", b.seconds);
-            println!("{:<28}{:>14}{:>14}{:>10}", "", "in-process", "io node", "ratio");
+            println!(
+                "{:<28}{:>14}{:>14}{:>10}",
+                "", "in-process", "io node", "ratio"
+            );
             for k in [
                 "lateness_p50_us",
                 "lateness_p99_us",
