@@ -102,6 +102,53 @@ fn demo_runs_a_whole_session_end_to_end() {
     assert_eq!(refused["reason"], "limit_exceeded");
 }
 
+#[test]
+fn demo_runs_against_the_simulated_sea_as_its_own_io_node_process() {
+    let dir = TempDir::new("demo-io");
+    let cfg = TestConfig::write(&dir.0, &unique_unit("demoio"));
+    for (from, to) in bws_system_tests::system::IO_NODE_EDITS {
+        cfg.edit(from, to);
+    }
+    let (run, summary) = demo(
+        &cfg,
+        &dir.0,
+        &[
+            "--standing-s",
+            "1",
+            "--walking-s",
+            "3",
+            "--sine-s",
+            "2",
+            "--chirp-s",
+            "2",
+        ],
+    );
+    assert_eq!(summary["faults"], serde_json::json!([]), "{}", run.stderr);
+    // bws demo started bws-sea-node (its pid is in the launcher's ready line) before the loop.
+    let up = run
+        .stdout
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v["event"] == "ready" && v["service"] == "bws-up")
+        .expect("the launcher's ready line");
+    assert!(up["pids"]["sea-node"].as_u64().is_some(), "{up}");
+    let walking = summary["phases"]
+        .as_array()
+        .expect("phases")
+        .iter()
+        .find(|p| p["phase"] == "walking")
+        .cloned()
+        .expect("walking");
+    assert!(
+        walking["rms_error_pct"].as_f64().expect("pct") < 1.0,
+        "{walking}"
+    );
+    let io = &summary["loop"]["io"];
+    assert!(io["readings"].as_u64().expect("io readings") > 5000, "{io}");
+    assert_eq!(io["gap_events"], 0, "{io}");
+    assert_eq!(io["watchdog_periods"], 0, "{io}");
+}
+
 /// Starts `bws up` with `cfg`.
 fn up(cfg: &TestConfig) -> Service {
     let args: Vec<String> = vec![

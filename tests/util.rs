@@ -192,6 +192,13 @@ impl TestConfig {
         }
     }
 
+    /// Replaces `from` (which must be there) by `to` in the written file.
+    pub fn edit(&self, from: &str, to: &str) {
+        let text = std::fs::read_to_string(&self.path).expect("read config");
+        assert!(text.contains(from), "the test configuration has no {from}");
+        std::fs::write(&self.path, text.replacen(from, to, 1)).expect("write config");
+    }
+
     /// Writes `<dir>/bws.toml`.
     pub fn write(dir: &std::path::Path, unit: &str) -> TestConfig {
         let endpoints = [0; 3].map(|_| format!("tcp/127.0.0.1:{}", free_port()));
@@ -211,6 +218,10 @@ impl TestConfig {
             (
                 "viewer_listen = \"tcp/127.0.0.1:7449\"".into(),
                 format!("viewer_listen = \"{}\"", endpoints[2]),
+            ),
+            (
+                "io_node_listen = \"tcp/127.0.0.1:7450\"".into(),
+                format!("io_node_listen = \"tcp/127.0.0.1:{}\"", free_port()),
             ),
             (
                 "recordings_dir = \"../out/recordings\"".into(),
