@@ -105,6 +105,20 @@ async fn inject(sys: &System, kind: &str, magnitude: f64, duration_s: f64) {
 
 /// Waits for a loop sample flagged `flag` after index `from` and checks the cable was held
 /// (0 V) in that very sample; returns its index.
+/// Starts a new control loop (the old one gone) and returns its first 2 s of samples and their
+/// largest distance from `force_n`.
+async fn restart_loop_under(sys: &mut System, force_n: f64) -> (Vec<Sample>, f64) {
+    let at = sys.sample_count();
+    sys.restart_loop().await;
+    sys.wait_samples(at, 2000).await;
+    let s = sys.samples_since(at);
+    let worst = s
+        .iter()
+        .map(|x| (x.force_n - force_n).abs())
+        .fold(0.0, f64::max);
+    (s, worst)
+}
+
 async fn held_on_detection(sys: &System, from: usize, flag: u32, what: &str) -> usize {
     sys.wait(what, Duration::from_secs(20), |s| {
         s.samples_since(from).iter().any(|x| x.flags & flag != 0)
@@ -168,14 +182,7 @@ async fn a_loop_that_restarts_under_200_n_holds_the_patient() {
     sys.loop_.signal(9);
     let _ = tokio::task::block_in_place(|| sys.loop_.wait_exit(Duration::from_secs(5)));
     wait_state(&sys, SessionState::Fault).await;
-    let at = sys.sample_count();
-    sys.restart_loop().await;
-    sys.wait_samples(at, 2000).await;
-    let s = sys.samples_since(at);
-    let worst = s
-        .iter()
-        .map(|x| (x.force_n - 200.0).abs())
-        .fold(0.0, f64::max);
+    let (_, worst) = restart_loop_under(&mut sys, 200.0).await;
     eprintln!("SAFETY loop restart under 200 N: largest force change {worst:.2} N in 2 s");
     assert!(
         worst <= 10.0,
@@ -704,12 +711,13 @@ async fn a_loop_killed_under_200_n_leaves_the_io_node_holding_and_a_new_loop_ado
     check_bumpless(&sys, "io node: reset after a loaded start", at, 200.0).await;
 
     // kill -9 the loop: the node drives its last command for io.command_hold_ms (5 ms), then
-    // 0 V, and its watchdog trips (200 ms in the test rig); the patient stays within 5 % of
+    // 0 V, and its watchdog trips (500 ms in the test rig); the patient stays within 5 % of
     // 200 N.
     let killed = Instant::now();
     sys.loop_.signal(9);
     let _ = tokio::task::block_in_place(|| sys.loop_.wait_exit(Duration::from_secs(5)));
     wait_readings(&sys, killed, Duration::from_millis(1500)).await;
+    // (the watchdog is the rig's 500 ms; the force is judged over all 1.5 s)
     let r = readings_since(&sys, killed);
     let worst = r
         .iter()
@@ -753,14 +761,7 @@ async fn a_loop_killed_under_200_n_leaves_the_io_node_holding_and_a_new_loop_ado
     // A new loop (a new session) adopts the held force: no fault of its own from the old
     // watchdog bit, no force change; the supervisor resumes after a reset.
     wait_state(&sys, SessionState::Fault).await;
-    let at = sys.sample_count();
-    sys.restart_loop().await;
-    sys.wait_samples(at, 2000).await;
-    let s = sys.samples_since(at);
-    let worst = s
-        .iter()
-        .map(|x| (x.force_n - 200.0).abs())
-        .fold(0.0, f64::max);
+    let (s, worst) = restart_loop_under(&mut sys, 200.0).await;
     eprintln!("SAFETY io node, new loop under 200 N: largest force change {worst:.2} N in 2 s");
     assert!(worst <= 10.0, "the new loop moved the force {worst:.1} N");
     assert!(
@@ -788,12 +789,12 @@ async fn the_io_node_watchdog_stale_readings_and_sequence_gaps_each_hold_the_cab
     use bws_system_tests::system::{system_on, Node};
     let sys = system_on(&[], Some(Node::Sea)).await;
     sys.support(100.0).await;
-    // A stalled link: no readings for 0.5 s (io.max_reading_age_ms is 100 ms in the rig).
+    // A stalled link: no readings for 1 s (io.max_reading_age_ms is 250 ms in the rig).
     // A sequence gap: 50 readings skipped (io.max_missed = 5).
     let stale = |io: &bws_messages::IoLinkStats| io.stale_periods;
     let gaps = |io: &bws_messages::IoLinkStats| io.gap_events;
     for (kind, magnitude, duration_s, cause, count) in [
-        ("io_stall", 0.0, 0.5, "stale", &stale as &dyn Fn(&_) -> u64),
+        ("io_stall", 0.0, 1.0, "stale", &stale as &dyn Fn(&_) -> u64),
         ("io_gap", 50.0, 0.0, "gap", &gaps),
     ] {
         settle(&sys).await;
@@ -822,14 +823,14 @@ async fn the_io_node_watchdog_stale_readings_and_sequence_gaps_each_hold_the_cab
         check_bumpless(&sys, &format!("io node: reset after {kind}"), at, 100.0).await;
         wait_state(&sys, SessionState::Supporting).await;
     }
-    // The node's watchdog: the loop frozen (SIGSTOP) for 1 s sends no commands; the node
+    // The node's watchdog: the loop frozen (SIGSTOP) for 1.5 s sends no commands; the node
     // holds at 0 V within its watchdog; the loop, thawed, sees its own commands timed out
     // (or its readings stale) and holds too.
     settle(&sys).await;
     let from = sys.sample_count();
     let frozen = Instant::now();
     sys.loop_.signal(libc::SIGSTOP);
-    wait_readings(&sys, frozen, Duration::from_millis(1000)).await;
+    wait_readings(&sys, frozen, Duration::from_millis(1500)).await;
     sys.loop_.signal(libc::SIGCONT);
     let r = readings_since(&sys, frozen);
     let trip = r

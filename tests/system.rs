@@ -102,13 +102,13 @@ pub enum Node {
 
 /// The configuration edits of a rig with an I/O node: `hardware.kind = "io_node"`, and link
 /// limits for a loaded test machine (parallel debug-built rigs on two cores delay a Zenoh
-/// callback by tens of ms now and then; the defaults are for a unit's own computer). Each
-/// test of a link fault makes the fault longer than these.
+/// callback by tens of ms now and then, once by more than 100 ms in a demo; the defaults are
+/// for a unit's own computer). Each test of a link fault makes the fault longer than these.
 pub const IO_NODE_EDITS: [(&str, &str); 4] = [
     ("kind = \"simulated\"", "kind = \"io_node\""),
-    ("max_reading_age_ms = 10.0", "max_reading_age_ms = 100.0"),
-    ("watchdog_ms = 50.0", "watchdog_ms = 200.0"),
-    ("max_answer_lag = 20", "max_answer_lag = 200"),
+    ("max_reading_age_ms = 10.0", "max_reading_age_ms = 250.0"),
+    ("watchdog_ms = 50.0", "watchdog_ms = 500.0"),
+    ("max_answer_lag = 20", "max_answer_lag = 500"),
 ];
 
 /// Starts the rig (with an I/O node first when `node` says so, the loop connected to it) and

@@ -50,10 +50,10 @@ for h in "${hosts[@]}"; do
 done
 issue router "$san"
 : > credentials.txt
-for name in control-loop supervisor viewer therapist; do
+for name in control-loop supervisor viewer therapist io-node; do
   issue "$name" "DNS:$name"
   openssl rand -hex 24 > "$name.password"
   printf '%s:%s\n' "$name" "$(cat "$name.password")" >> credentials.txt
 done
 rm -f ca.srl
-echo "certificates and passwords for router, control-loop, supervisor, viewer, therapist in $dir"
+echo "certificates and passwords for router, control-loop, supervisor, viewer, therapist, io-node in $dir"

@@ -456,7 +456,11 @@ pub async fn bring_up(
             "pids": stack.procs.iter().map(|p| (p.name.to_string(), p.ready["pid"].clone()))
                 .collect::<serde_json::Map<_, _>>()}),
     ));
-    eprintln!("bws up: unit {unit}, simulated SEA, all services ready");
+    let hardware = match cfg.hardware.kind {
+        bws_config::HardwareKind::Simulated => "the simulated SEA in the loop's process",
+        bws_config::HardwareKind::IoNode => "the I/O node bws-sea-node",
+    };
+    eprintln!("bws up: unit {unit}, {hardware}, all services ready");
     if z.mode == "client" {
         let sec = &z.security;
         eprintln!(

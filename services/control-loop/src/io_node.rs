@@ -351,10 +351,17 @@ pub async fn connect(
         .await
         .map_err(|e| anyhow!("declaring {}: {e}", io::command_key(unit)))?;
     let l = link.clone();
+    // Just below the loop's own priority: a command waits for nothing but the loop itself.
+    let prio = (cfg.loop_.sched_fifo_priority - 1).max(0);
     let sender = std::thread::Builder::new()
         .name("bws-io-sender".into())
         .spawn(move || {
             use zenoh::Wait;
+            if prio > 0 {
+                for r in rt::apply_to_current_thread(prio, None, None).refused {
+                    tracing::warn!("control-loop: I/O sender real-time request refused: {r}");
+                }
+            }
             run_sender(&l, |b| {
                 if let Err(e) = publisher.put(b.to_vec()).wait() {
                     tracing::warn!("control-loop: I/O command not sent: {e}");
