@@ -226,15 +226,21 @@ async fn drill(sys: &System, kind: &str, magnitude: f64, duration_s: f64, flag: 
     )
     .await;
     // Back to 100 N for the next drill.
+    back_to_support(sys, 100.0).await;
+}
+
+/// After a reset: out of fault, then supporting `force_n` again (a new session if the reset
+/// left the supervisor idle).
+async fn back_to_support(sys: &System, force_n: f64) {
     sys.wait("out of fault", Duration::from_secs(10), |s| {
         s.state() != Some(SessionState::Fault)
     })
     .await;
     let state = sys.state();
     if state == Some(SessionState::Idle) {
-        sys.support(100.0).await;
+        sys.support(force_n).await;
     } else {
-        set_support(sys, 100.0).await;
+        set_support(sys, force_n).await;
         wait_state(sys, SessionState::Supporting).await;
     }
 }
@@ -656,6 +662,10 @@ async fn a_reading_at_the_end_of_the_sensor_is_not_taken_for_a_force() {
     wait_state(&sys, SessionState::Fault).await;
 }
 
+/// The I/O node rigs take turns (each is three processes exchanging 2 000 frames/s in debug
+/// builds besides the telemetry; two at once on two cores delayed readings by tens of ms).
+static IO_RIGS: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 /// The I/O node's readings received after `since`, in order.
 fn readings_since(sys: &System, since: Instant) -> Vec<(Instant, bws_messages::io::Reading)> {
     sys.readings
@@ -690,6 +700,7 @@ fn io_stats(sys: &System) -> bws_messages::IoLinkStats {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_loop_killed_under_200_n_leaves_the_io_node_holding_and_a_new_loop_adopts_the_force() {
+    let _turn = IO_RIGS.lock().await;
     use bws_messages::io::faults;
     use bws_system_tests::system::{system_on, Node};
     // The patient hangs at 200 N in the I/O node's own process (bws-sea-node): killing the
@@ -785,17 +796,18 @@ async fn a_loop_killed_under_200_n_leaves_the_io_node_holding_and_a_new_loop_ado
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_io_node_watchdog_stale_readings_and_sequence_gaps_each_hold_the_cable() {
+    let _turn = IO_RIGS.lock().await;
     use bws_messages::io::faults;
     use bws_system_tests::system::{system_on, Node};
     let sys = system_on(&[], Some(Node::Sea)).await;
     sys.support(100.0).await;
-    // A stalled link: no readings for 1 s (io.max_reading_age_ms is 250 ms in the rig).
-    // A sequence gap: 50 readings skipped (io.max_missed = 5).
+    // A stalled link: no readings for 2 s (io.max_reading_age_ms is 1 s in the rig).
+    // A sequence gap: 500 readings skipped (io.max_missed is 100 in the rig).
     let stale = |io: &bws_messages::IoLinkStats| io.stale_periods;
     let gaps = |io: &bws_messages::IoLinkStats| io.gap_events;
     for (kind, magnitude, duration_s, cause, count) in [
-        ("io_stall", 0.0, 1.0, "stale", &stale as &dyn Fn(&_) -> u64),
-        ("io_gap", 50.0, 0.0, "gap", &gaps),
+        ("io_stall", 0.0, 2.0, "stale", &stale as &dyn Fn(&_) -> u64),
+        ("io_gap", 500.0, 0.0, "gap", &gaps),
     ] {
         settle(&sys).await;
         let before = count(&io_stats(&sys));
@@ -816,21 +828,46 @@ async fn the_io_node_watchdog_stale_readings_and_sequence_gaps_each_hold_the_cab
             },
         )
         .await;
+        // The link back: 300 ms of readings after the fault was seen (a stall outlasts the
+        // loop's staleness limit; a reset before its end would fault again).
+        let n0 = sys.readings.lock().expect("l").len();
+        sys.wait("readings again", Duration::from_secs(20), |s| {
+            s.readings.lock().expect("l").len() >= n0 + 300
+        })
+        .await;
         let t = sys.sample_count();
         sys.wait_samples(t, 300).await;
+        // What the patient felt across the fault: the loop did not control on the frozen
+        // reading (0 V once it was older than io.command_hold_ms), so the force the readings
+        // show afterwards is the force before.
+        let mean = |s: &[Sample]| s.iter().map(|x| x.force_n).sum::<f64>() / s.len() as f64;
+        let all = sys.samples_since(0);
+        let f_before = mean(&all[from.saturating_sub(100)..from]);
+        let f_after = mean(&all[all.len() - 100..]);
+        eprintln!("SAFETY {kind}: force {f_before:.1} N before, {f_after:.1} N after");
+        assert!(
+            (f_after - f_before).abs() <= 5.0,
+            "{kind}: the force moved from {f_before:.1} N to {f_after:.1} N"
+        );
         let at = sys.sample_count();
         reset(&sys).await;
         check_bumpless(&sys, &format!("io node: reset after {kind}"), at, 100.0).await;
-        wait_state(&sys, SessionState::Supporting).await;
+        back_to_support(&sys, 100.0).await;
     }
-    // The node's watchdog: the loop frozen (SIGSTOP) for 1.5 s sends no commands; the node
+    // The node's watchdog: the loop frozen (SIGSTOP) for 2.5 s sends no commands; the node
     // holds at 0 V within its watchdog; the loop, thawed, sees its own commands timed out
     // (or its readings stale) and holds too.
     settle(&sys).await;
     let from = sys.sample_count();
+    let f0 = sys
+        .samples_since(from - 100)
+        .iter()
+        .map(|x| x.force_n)
+        .sum::<f64>()
+        / 100.0;
     let frozen = Instant::now();
     sys.loop_.signal(libc::SIGSTOP);
-    wait_readings(&sys, frozen, Duration::from_millis(1500)).await;
+    wait_readings(&sys, frozen, Duration::from_millis(2500)).await;
     sys.loop_.signal(libc::SIGCONT);
     let r = readings_since(&sys, frozen);
     let trip = r
@@ -843,10 +880,11 @@ async fn the_io_node_watchdog_stale_readings_and_sequence_gaps_each_hold_the_cab
         .all(|(_, x)| x.output_v == 0.0));
     let worst = r
         .iter()
-        .map(|(_, x)| (f64::from(x.force_n) - 100.0).abs())
+        .map(|(_, x)| (f64::from(x.force_n) - f0).abs())
         .fold(0.0, f64::max);
     eprintln!(
-        "SAFETY io node watchdog: tripped {:?} after the freeze, force within {worst:.2} N",
+        "SAFETY io node watchdog: tripped {:?} after the freeze, force within {worst:.2} N of \
+         {f0:.1} N",
         r[trip].0.duration_since(frozen)
     );
     assert!(worst <= 5.0, "the node let the force move {worst:.1} N");

@@ -101,14 +101,19 @@ pub enum Node {
 }
 
 /// The configuration edits of a rig with an I/O node: `hardware.kind = "io_node"`, and link
-/// limits for a loaded test machine (parallel debug-built rigs on two cores delay a Zenoh
-/// callback by tens of ms now and then, once by more than 100 ms in a demo; the defaults are
-/// for a unit's own computer). Each test of a link fault makes the fault longer than these.
-pub const IO_NODE_EDITS: [(&str, &str); 4] = [
+/// limits for a loaded test machine. Parallel debug-built rigs on two cores delay the node's
+/// readings by tens of ms now and then (once by more than 100 ms, then 250 ms, in a suite run)
+/// and Zenoh's `Drop` congestion control drops some; the defaults (10 ms, 5 readings) are for a
+/// unit's own computer. While readings are late the loop holds the cable anyway
+/// (`io.command_hold_ms`, here 10 ms), so the longer limits only delay the latched fault. Each
+/// test of a link fault makes the fault larger than these.
+pub const IO_NODE_EDITS: [(&str, &str); 6] = [
     ("kind = \"simulated\"", "kind = \"io_node\""),
-    ("max_reading_age_ms = 10.0", "max_reading_age_ms = 250.0"),
+    ("command_hold_ms = 5.0", "command_hold_ms = 10.0"),
+    ("max_reading_age_ms = 10.0", "max_reading_age_ms = 1000.0"),
+    ("max_missed = 5", "max_missed = 100"),
     ("watchdog_ms = 50.0", "watchdog_ms = 500.0"),
-    ("max_answer_lag = 20", "max_answer_lag = 500"),
+    ("max_answer_lag = 20", "max_answer_lag = 2000"),
 ];
 
 /// Starts the rig (with an I/O node first when `node` says so, the loop connected to it) and

@@ -14,7 +14,8 @@
 //! winch holds); the node's "drive" bit, or its watchdog tripping on this loop's commands, is
 //! a hardware fault (`HARDWARE_FAULT`, 0 V). A watchdog bit left from a previous loop
 //! instance (another session) is not: a loop that restarts under load adopts the force the
-//! node held. [`IoNodeHardware::write`] queues the command for the sender thread
+//! node held. A reading older than `io.command_hold_ms` (but not yet stale) is not controlled
+//! on: the command is 0 V until a newer one arrives. [`IoNodeHardware::write`] queues the command for the sender thread
 //! ([`run_sender`]) and wakes it (`unpark`: an atomic and at most one futex wake, never a
 //! wait), which publishes the newest command on Zenoh.
 
@@ -58,6 +59,7 @@ pub struct IoLink {
     stale_periods: AtomicU64,
     gap_events: AtomicU64,
     watchdog_periods: AtomicU64,
+    late_periods: AtomicU64,
     node_faults: AtomicU16,
     last_fault: AtomicU8,
 }
@@ -113,6 +115,7 @@ impl IoLink {
             stale_periods: AtomicU64::new(0),
             gap_events: AtomicU64::new(0),
             watchdog_periods: AtomicU64::new(0),
+            late_periods: AtomicU64::new(0),
             node_faults: AtomicU16::new(0),
             last_fault: AtomicU8::new(0),
         }
@@ -150,6 +153,7 @@ impl IoLink {
             stale_periods: self.stale_periods.load(Relaxed),
             gap_events: self.gap_events.load(Relaxed),
             watchdog_periods: self.watchdog_periods.load(Relaxed),
+            late_periods: self.late_periods.load(Relaxed),
             node_faults: self.node_faults.load(Relaxed),
             last_fault: fault_name(self.last_fault.load(Relaxed)).into(),
         }
@@ -166,6 +170,10 @@ pub struct IoNodeHardware {
     answers: u32,
     seq: u32,
     last_latency_seq: u32,
+    /// A reading older than this is not controlled on: the command is 0 V until a newer one.
+    hold_ns: u64,
+    /// This period's reading is older than `hold_ns` (or none is usable).
+    late: bool,
 }
 
 impl IoNodeHardware {
@@ -180,6 +188,8 @@ impl IoNodeHardware {
             answers: 0,
             seq: 0,
             last_latency_seq: 0,
+            hold_ns: (io.command_hold_ms * 1e6) as u64,
+            late: true,
         }
     }
 
@@ -206,6 +216,10 @@ impl IoNodeHardware {
         let fault = checked.as_ref().err().copied();
         if fault.is_some() {
             l.last_fault.store(fault_code(fault), Relaxed);
+        }
+        self.late = !matches!(checked, Ok((_, age)) if age <= self.hold_ns);
+        if self.late {
+            l.late_periods.fetch_add(1, Relaxed);
         }
         let r = match checked {
             Ok((r, age)) => {
@@ -264,6 +278,11 @@ impl Hardware for IoNodeHardware {
     }
 
     fn write(&mut self, command_v: f64) {
+        // A command computed from a reading older than io.command_hold_ms is not driven: the
+        // cable is held (0 V) until a newer reading arrives (the node does the same with late
+        // commands). Without it, the loop controlled blind on a frozen reading until the
+        // staleness fault (13 N of drift at 100 N with the test rig's 250 ms limit).
+        let command_v = if self.late { 0.0 } else { command_v };
         self.seq = self.seq.wrapping_add(1).max(1);
         let c = Command {
             flags: if command_v == 0.0 {
@@ -503,6 +522,25 @@ mod tests {
         // Malformed frames are counted and never used.
         assert!(link.deliver(&[1, 2, 3]).is_err());
         assert_eq!(link.stats().malformed, 1);
+    }
+
+    #[test]
+    fn a_late_reading_is_not_controlled_on() {
+        let link = Arc::new(IoLink::new(5));
+        let mut hw = IoNodeHardware::new(link.clone(), &io_cfg());
+        link.deliver(&frame(1, 100.0, 0, 5)).expect("frame");
+        let now = rt::monotonic_ns();
+        hw.read_at(now);
+        hw.write(2.0);
+        // 6 ms later (io.command_hold_ms = 5) nothing new: still no fault, but 0 V.
+        let r = hw.read_at(now + 6_000_000);
+        assert_eq!(r.force_n, 100.0);
+        hw.write(2.0);
+        let sent: Vec<f32> = std::iter::from_fn(|| link.commands.pop())
+            .map(|c| c.command_v)
+            .collect();
+        assert_eq!(sent, [2.0, 0.0]);
+        assert_eq!(link.stats().late_periods, 1);
     }
 
     #[test]

@@ -402,6 +402,9 @@ pub struct IoLinkStats {
     pub gap_events: u64,
     /// Periods with the node's watchdog tripped on this loop's commands.
     pub watchdog_periods: u64,
+    /// Periods held at 0 V because the newest reading was older than `io.command_hold_ms`.
+    #[serde(default)]
+    pub late_periods: u64,
     /// The node's fault bits in its latest reading (`io::faults`).
     pub node_faults: u16,
     /// The link's most recent fault ("" if none yet): no_reading, stale, gap, watchdog.
