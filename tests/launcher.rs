@@ -115,17 +115,8 @@ fn demo_runs_against_the_simulated_sea_as_its_own_io_node_process() {
     for (from, to) in bws_system_tests::system::IO_NODE_EDITS {
         cfg.edit(from, to);
     }
-    // Fall detection off and the reading-rate limit raised in this run: under the parallel
-    // suite the node's readings reach the loop tens of ms late now and then, then in a burst,
-    // and the detectors, which differentiate on the loop's clock, took that for a fall (once:
-    // a false arrest) and for a reading faster than the spring (once: sensor_rate). Both hold
-    // the cable; known limitation, SAFETY.md row 35. The arrest and the rate detector are
-    // tested with the in-process SEA (tests/fall.rs, tests/safety.rs).
-    cfg.edit("enabled = true", "enabled = false");
-    cfg.edit(
-        "max_force_rate_n_per_s = 5000.0",
-        "max_force_rate_n_per_s = 20000.0",
-    );
+    // With fall detection and every detector on: readings that reach the loop late and then
+    // in a burst are judged on the node's own time (SAFETY.md row 35).
     let (run, summary) = demo(
         &cfg,
         &dir.0,

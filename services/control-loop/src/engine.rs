@@ -50,6 +50,8 @@ use bws_messages::{flags, LoopState, Sample, Setpoint, MAX_SEQ_STEP};
 
 /// A reading at or above this share of the sensor's range is at its end stop.
 pub const SATURATION_SHARE: f64 = 0.999;
+/// Most loop-period steps the fall estimator takes for one late reading.
+pub const MAX_FALL_SUBSTEPS: f64 = 1000.0;
 /// Time constant of the sensor-versus-drive force residual, s.
 pub const DRIVE_RESIDUAL_TAU_S: f64 = 0.1;
 
@@ -472,9 +474,11 @@ impl<H: Hardware> LoopEngine<H> {
     }
 
     /// Runs the detectors on reading `y` (finite) and returns the flags they raise.
-    fn detect(&mut self, y: f64, active: bool) -> u32 {
+    /// `dt` is the time since the previous reading (0: the same reading again: nothing that
+    /// differentiates learns from it).
+    fn detect(&mut self, y: f64, active: bool, dt: f64) -> u32 {
         let lim = self.cfg.limits;
-        let dt = self.cfg.dt_s;
+        let fresh = dt > 0.0;
         let mut f = 0;
         if y < lim.min_plausible_n || y > lim.max_plausible_n {
             f |= flags::SENSOR_FAULT;
@@ -484,6 +488,7 @@ impl<H: Hardware> LoopEngine<H> {
             f |= flags::FORCE_LIMIT;
         }
         match self.prev_reading_n {
+            _ if !fresh => {}
             Some(p) if (y - p).abs() > lim.max_force_rate_n_per_s * dt => {
                 // Faster than the spring can move: a glitch, or a cable that broke.
                 f |= if y < lim.slack_force_n {
@@ -500,7 +505,9 @@ impl<H: Hardware> LoopEngine<H> {
             }
             _ => self.stuck_anchor_m = self.cable_m,
         }
-        if let Some(d) = self.last_drive_n {
+        if !fresh {
+            // The residuals learn nothing from a repeated reading.
+        } else if let Some(d) = self.last_drive_n {
             // Two force channels: the sensor and the drive's current. Harness motion moves
             // both; a drifting or offset sensor moves one. Compared within the sensor's range.
             let diff = y - d;
@@ -511,9 +518,10 @@ impl<H: Hardware> LoopEngine<H> {
                 f |= flags::MODEL_RESIDUAL;
             }
         } else {
-            f |= self.model_residual(y, active);
+            f |= self.model_residual(y, active, dt);
         }
         if active {
+            let dt = self.cfg.dt_s;
             let slack = y < lim.slack_force_n
                 && self.reference_n > 2.0 * lim.slack_force_n
                 && self.last_command_v > 0.0;
@@ -530,9 +538,8 @@ impl<H: Hardware> LoopEngine<H> {
     /// Without a drive force channel: the reading against the cable the motor wound in; what
     /// is left is the harness' own motion (or a sensor offset), beyond `max_residual_n` from a
     /// baseline that follows slow motion.
-    fn model_residual(&mut self, y: f64, active: bool) -> u32 {
+    fn model_residual(&mut self, y: f64, active: bool, dt: f64) -> u32 {
         let lim = &self.cfg.limits;
-        let dt = self.cfg.dt_s;
         let mut f = 0;
         // The model relates force and cable only while the cable is taut; below the slack
         // threshold the slack detector watches and the residual's baseline follows.
@@ -634,14 +641,24 @@ impl<H: Hardware> LoopEngine<H> {
     }
 
     /// Updates the harness estimate and, while the loop carries the patient, the fall test.
-    fn watch_for_falls(&mut self, y: f64, stopping: bool) {
+    fn watch_for_falls(&mut self, y: f64, stopping: bool, dt: f64) {
         if !self.encoder || self.awaiting {
             self.harness_est_m = None;
             return;
         }
         let z = self.harness_raw_m(y) - self.harness_origin_m;
         self.harness_est_m = Some(z);
-        let fell = self.fall.update(z, self.cfg.dt_s, &self.cfg.fall);
+        if dt <= 0.0 {
+            // The same reading again: the harness estimate has nothing new.
+            return;
+        }
+        // A reading that spans several periods (late over a network) is taken in loop-period
+        // steps: the estimator's explicit update is stable only for short steps.
+        let steps = (dt / self.cfg.dt_s).round().clamp(1.0, MAX_FALL_SUBSTEPS);
+        let mut fell = false;
+        for _ in 0..steps as usize {
+            fell = self.fall.update(z, dt / steps, &self.cfg.fall);
+        }
         // A reading the loop no longer trusts (a glitch, a stuck or drifting sensor, a slack
         // cable) moves the estimate without the harness: no fall is read from it. The end of
         // the sensor's range and the force limit are what a real fall looks like; they stay.
@@ -669,10 +686,11 @@ impl<H: Hardware> LoopEngine<H> {
         let mut fl = std::mem::take(&mut self.pending);
         let active = !self.awaiting && self.latched == 0 && !stopping;
         if reading.force_n.is_finite() {
-            self.latched |= self.detect(reading.force_n, active);
+            let dt = reading.since_last_s.unwrap_or(self.cfg.dt_s);
+            self.latched |= self.detect(reading.force_n, active, dt);
             self.prev_reading_n = Some(reading.force_n);
             self.last_force_n = reading.force_n;
-            self.watch_for_falls(reading.force_n, stopping);
+            self.watch_for_falls(reading.force_n, stopping, dt);
         } else {
             self.latched |= flags::SENSOR_FAULT;
             self.prev_reading_n = None;
@@ -757,16 +775,20 @@ mod tests {
         k: usize,
         commands: Vec<f64>,
         fault_at: Option<usize>,
+        /// `since_last_s` of each reading (empty: one loop period each).
+        since: Vec<Option<f64>>,
     }
 
     impl Hardware for Script {
         fn read(&mut self, _t: f64) -> Reading {
             let f = self.readings[self.k.min(self.readings.len() - 1)];
             let fault = self.fault_at.is_some_and(|k| self.k >= k);
+            let since_last_s = self.since.get(self.k).copied().flatten();
             self.k += 1;
             Reading {
                 force_n: f,
                 fault,
+                since_last_s,
                 ..Reading::default()
             }
         }
@@ -815,6 +837,7 @@ mod tests {
                 k: 0,
                 commands: vec![],
                 fault_at: None,
+                since: vec![],
             },
             controller(),
             ControllerKind::TwoDof,
@@ -880,6 +903,7 @@ mod tests {
                 k: 0,
                 commands: vec![],
                 fault_at: None,
+                since: vec![],
             },
             controller(),
             ControllerKind::TwoDof,
@@ -1060,6 +1084,40 @@ mod tests {
             assert_ne!(s[k].flags & flag, 0, "{:?}", flags::names(s[k].flags));
             assert_eq!(s[k].command_v, 0.0);
         }
+    }
+
+    #[test]
+    fn a_reading_late_over_a_network_is_judged_on_its_own_time() {
+        // The same 100 N for 40 periods (nothing new arrived), then 120 N that the hardware
+        // says came 41 ms after the previous reading: 490 N/s, well within the spring's rate,
+        // where one loop period would make it a glitch (the previous test). Repeats are no
+        // stuck sensor either, and the fall estimator takes the late reading in steps.
+        let mut readings = vec![100.0; 21];
+        let mut since = vec![None; 21];
+        readings.extend([100.0; 40]);
+        since.extend([Some(0.0); 40]);
+        readings.push(120.0);
+        since.push(Some(0.041));
+        readings.extend([120.0; 10]);
+        since.extend([Some(0.001); 10]);
+        let mut e = engine(readings);
+        e.hw.since = since;
+        e.hw.k = 1;
+        e.offer_setpoint(sp(1, 100.0));
+        let mut t = 0.0;
+        let s = run(&mut e, &mut t, 70);
+        assert!(
+            s.iter().all(|x| x.flags & flags::DETECTED == 0),
+            "{:?}",
+            s.iter()
+                .map(|x| flags::names(x.flags))
+                .find(|f| !f.is_empty())
+        );
+        // Without the hardware's time the same jump is a glitch.
+        let mut e = engine(vec![100.0; 21].into_iter().chain([120.0; 10]).collect());
+        e.offer_setpoint(sp(1, 100.0));
+        let s = run(&mut e, &mut t, 30);
+        assert!(s.iter().any(|x| x.flags & flags::SENSOR_RATE != 0));
     }
 
     #[test]

@@ -21,6 +21,12 @@ pub struct Reading {
     pub drive_force_n: Option<f64>,
     /// What only a simulation knows (true force, true harness height), for telemetry.
     pub truth: Option<Truth>,
+    /// Time since the previous reading this hardware returned, by the hardware's own clock, s:
+    /// `Some(0.0)` when nothing new arrived (the same reading again), `None` for exactly one
+    /// loop period (hardware sampled by the loop itself). The detectors that differentiate
+    /// (reading rate, stuck sensor, residual filters, fall) use it, so a reading that arrives
+    /// late and then in a burst over a network is not taken for a jump.
+    pub since_last_s: Option<f64>,
 }
 
 /// The simulation's ground truth of one reading.

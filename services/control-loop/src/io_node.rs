@@ -174,6 +174,8 @@ pub struct IoNodeHardware {
     hold_ns: u64,
     /// This period's reading is older than `hold_ns` (or none is usable).
     late: bool,
+    /// The (seq, node time) of the reading returned last.
+    last_used: Option<(u32, u64)>,
 }
 
 impl IoNodeHardware {
@@ -190,6 +192,7 @@ impl IoNodeHardware {
             last_latency_seq: 0,
             hold_ns: (io.command_hold_ms * 1e6) as u64,
             late: true,
+            last_used: None,
         }
     }
 
@@ -248,6 +251,14 @@ impl IoNodeHardware {
         };
         l.node_faults.store(r.faults, Relaxed);
         self.answers = r.seq;
+        let since_last_s = self.last_used.map(|(seq, t_us)| {
+            if seq == r.seq {
+                0.0
+            } else {
+                r.node_time_us.saturating_sub(t_us) as f64 * 1e-6
+            }
+        });
+        self.last_used = Some((r.seq, r.node_time_us));
         if r.command_session == l.session
             && r.latency_us != NO_LATENCY
             && r.command_seq != self.last_latency_seq
@@ -268,6 +279,7 @@ impl IoNodeHardware {
             drive_force_n: (r.channels & channels::DRIVE_FORCE != 0)
                 .then_some(f64::from(r.drive_force_n)),
             truth: None,
+            since_last_s,
         }
     }
 }

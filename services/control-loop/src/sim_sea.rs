@@ -476,6 +476,7 @@ impl Hardware for SimulatedSea {
                 force_n: self.true_force_n,
                 harness_m: self.body.z,
             }),
+            since_last_s: None,
         }
     }
 
