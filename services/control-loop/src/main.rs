@@ -545,6 +545,41 @@ fn start_node(config: Option<&std::path::Path>, unit: &str, listen: &str) -> Res
     Ok(node)
 }
 
+/// The machine's own floor, measured in the same run: a bare loop on the same clock (absolute
+/// `CLOCK_MONOTONIC` sleeps), at the same SCHED_FIFO priority, on the same CPU, under the same PM
+/// QoS request, with nothing else in the period (cyclictest's measurement, without rt-tests).
+fn bare_loop(cfg: &Config, seconds: f64) -> Result<bws_control_loop::timing::Wakeups> {
+    let rate = cfg.loop_.rate_hz;
+    let (prio, cpu) = (cfg.loop_.sched_fifo_priority, cfg.loop_.cpu_affinity);
+    let dma = cfg
+        .loop_
+        .cpu_dma_latency_us
+        .and_then(|us| rt::request_cpu_dma_latency(us).ok());
+    let t = std::thread::Builder::new()
+        .name("bws-bare-loop".into())
+        .spawn(move || {
+            let _ = rt::apply_to_current_thread(prio, cpu, None);
+            rt::prefault_stack::<{ 256 * 1024 }>();
+            let h = bws_control_loop::timing::Histogram::default();
+            let period_ns = (1e9 / rate).round() as u64;
+            let n = (seconds * rate).round() as u64;
+            let mut deadline = rt::monotonic_ns() + period_ns;
+            for _ in 0..n {
+                rt::sleep_until(deadline);
+                let wake = rt::monotonic_ns();
+                h.record(wake.saturating_sub(deadline));
+                deadline += period_ns;
+                if deadline < wake {
+                    deadline = wake + period_ns;
+                }
+            }
+            h.wakeups(seconds, period_ns / 1000)
+        })?;
+    let w = t.join().map_err(|_| anyhow!("the bare loop panicked"))?;
+    drop(dma);
+    Ok(w)
+}
+
 fn bench_all(
     cfg: Config,
     zcfg: bws_bus::ZenohConfig,
@@ -552,6 +587,20 @@ fn bench_all(
     config: Option<&std::path::Path>,
 ) -> Result<()> {
     use bws_config::HardwareKind;
+    let baseline = bare_loop(&cfg, b.seconds)?;
+    if !b.json {
+        println!(
+            "bare loop (the machine's floor, same clock, priority, CPU and PM QoS, {} s): \
+             wake-up late p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs, {:.2} late \
+             periods/s",
+            b.seconds,
+            baseline.p50_us,
+            baseline.p99_us,
+            baseline.p999_us,
+            baseline.max_us,
+            baseline.late_per_s
+        );
+    }
     let kinds = match b.hardware {
         Some(BenchHardware::Simulated) => vec![HardwareKind::Simulated],
         Some(BenchHardware::IoNode) => vec![HardwareKind::IoNode],
@@ -574,6 +623,34 @@ fn bench_all(
             HardwareKind::Simulated => None,
         };
         results.push((kind, bench(c, z, b)?));
+    }
+    // Each service run against the baseline: ratios of p50, p99, p99.9, max, late periods/s.
+    let ratio = |x: f64, base: f64| if base > 0.0 { x / base } else { f64::NAN };
+    for (kind, v) in &mut results {
+        let w: bws_control_loop::timing::Wakeups = serde_json::from_value(v["wakeups"].clone())
+            .map_err(|e| anyhow!("wake-up figures: {e}"))?;
+        let r = serde_json::json!({
+            "p50": ratio(w.p50_us, baseline.p50_us),
+            "p99": ratio(w.p99_us, baseline.p99_us),
+            "p999": ratio(w.p999_us, baseline.p999_us),
+            "max": ratio(w.max_us, baseline.max_us),
+            "late_per_s": ratio(w.late_per_s, baseline.late_per_s),
+        });
+        if !b.json {
+            println!(
+                "{} vs the bare loop: p50 {:.2}×, p99 {:.2}×, p99.9 {:.2}×, max {:.2}×, late \
+                 periods/s {:.2} vs {:.2}",
+                kind.name(),
+                r["p50"].as_f64().unwrap_or(f64::NAN),
+                r["p99"].as_f64().unwrap_or(f64::NAN),
+                r["p999"].as_f64().unwrap_or(f64::NAN),
+                r["max"].as_f64().unwrap_or(f64::NAN),
+                w.late_per_s,
+                baseline.late_per_s
+            );
+        }
+        v["vs_bare_loop"] = r;
+        v["bare_loop"] = serde_json::to_value(baseline)?;
     }
     if results.len() == 2 {
         let (a, n) = (&results[0].1, &results[1].1);
@@ -705,6 +782,7 @@ fn bench(cfg: Config, zcfg: bws_bus::ZenohConfig, b: &BenchArgs) -> Result<serde
         "rt": st.rt,
         "hardware": hardware.name(),
         "io": st.io,
+        "wakeups": shared.timing.lateness.wakeups(b.seconds, (1e6 / rate).round() as u64),
     });
     if !b.json {
         println!(

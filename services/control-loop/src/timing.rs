@@ -75,6 +75,46 @@ impl Histogram {
         }
         BINS as f64
     }
+
+    /// Values of at least `us` µs (by bin: `us` itself counts).
+    pub fn count_at_least_us(&self, us: u64) -> u64 {
+        let from = (us as usize).min(BINS - 1);
+        self.bins[from..]
+            .iter()
+            .map(|b| u64::from(b.load(Relaxed)))
+            .sum()
+    }
+
+    /// The wake-up figures of this histogram (of lateness, ns) over `seconds`, a wake-up
+    /// later than `period_us` counted as late.
+    pub fn wakeups(&self, seconds: f64, period_us: u64) -> Wakeups {
+        Wakeups {
+            p50_us: self.quantile_us(0.5),
+            p99_us: self.quantile_us(0.99),
+            p999_us: self.quantile_us(0.999),
+            max_us: self.max_ns() as f64 / 1000.0,
+            late_per_s: self.count_at_least_us(period_us) as f64 / seconds.max(1e-9),
+            count: self.count(),
+        }
+    }
+}
+
+/// Wake-up lateness of a loop, summarized: what `bench` compares between the bare loop and
+/// the service loop.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Wakeups {
+    /// Median lateness, µs.
+    pub p50_us: f64,
+    /// 99th percentile, µs.
+    pub p99_us: f64,
+    /// 99.9th percentile, µs.
+    pub p999_us: f64,
+    /// Largest, µs.
+    pub max_us: f64,
+    /// Wake-ups more than one period late, per second.
+    pub late_per_s: f64,
+    /// Wake-ups measured.
+    pub count: u64,
 }
 
 /// All timing figures of the loop.
@@ -107,6 +147,22 @@ impl Timing {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wakeup_figures_count_the_late_ones() {
+        let h = Histogram::default();
+        for us in [10u64, 20, 30, 1000, 2500] {
+            h.record(us * 1000);
+        }
+        let w = h.wakeups(2.0, 1000);
+        assert_eq!(w.count, 5);
+        assert_eq!(
+            w.late_per_s, 1.0,
+            "two of five at or beyond one period, in 2 s"
+        );
+        assert_eq!(w.max_us, 2500.0);
+        assert_eq!(h.count_at_least_us(0), 5);
+    }
 
     #[test]
     fn quantiles_by_hand() {
