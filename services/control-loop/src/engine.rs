@@ -736,6 +736,11 @@ impl<H: Hardware> LoopEngine<H> {
             };
             (u, state)
         };
+        // Nothing is driven on a reading older than the hardware's hold time (an I/O node link
+        // running late), whatever computed the command: the cable is held (0 V), and the
+        // sample and the motor model say so. (Without it the loop controlled blind on a frozen
+        // reading until the staleness fault: 13 N of drift at 100 N with a 250 ms limit.)
+        let command = if reading.late { 0.0 } else { command };
         self.hw.write(command);
         self.last_command_v = command;
         self.state = state;
@@ -1084,6 +1089,60 @@ mod tests {
             assert_ne!(s[k].flags & flag, 0, "{:?}", flags::names(s[k].flags));
             assert_eq!(s[k].command_v, 0.0);
         }
+    }
+
+    #[test]
+    fn a_late_reading_is_not_driven_and_the_sample_says_so() {
+        struct Late(bool);
+        impl Hardware for Late {
+            fn read(&mut self, _t: f64) -> Reading {
+                Reading {
+                    force_n: 80.0,
+                    late: self.0,
+                    ..Reading::default()
+                }
+            }
+            fn write(&mut self, _u: f64) {}
+            fn name(&self) -> &'static str {
+                "late"
+            }
+        }
+        let mut e = LoopEngine::new(
+            Late(false),
+            controller(),
+            ControllerKind::TwoDof,
+            config(limits()),
+        );
+        e.offer_heartbeat(EPOCH, 0.0);
+        e.tick(0.0, false);
+        e.offer_setpoint(sp(1, 100.0));
+        let mut t = 0.0;
+        for _ in 0..20 {
+            t += DT;
+            e.offer_heartbeat(EPOCH, t);
+            assert!(
+                e.tick(t, false).command_v != 0.0,
+                "tracking on fresh readings"
+            );
+        }
+        e.hw.0 = true;
+        t += DT;
+        e.offer_heartbeat(EPOCH, t);
+        let s = e.tick(t, false);
+        assert_eq!(
+            (s.command_v, s.state, s.flags & flags::DETECTED),
+            (0.0, LoopState::Tracking, 0)
+        );
+        assert_eq!(
+            e.last_command_v, 0.0,
+            "the motor model follows what was driven"
+        );
+        // Nor is a held fall's command driven on a late reading.
+        e.latched |= flags::FALL;
+        e.hw.0 = true;
+        t += DT;
+        let s = e.tick(t, false);
+        assert_eq!((s.command_v, s.state), (0.0, LoopState::Arrested));
     }
 
     #[test]

@@ -27,6 +27,9 @@ pub struct Reading {
     /// (reading rate, stuck sensor, residual filters, fall) use it, so a reading that arrives
     /// late and then in a burst over a network is not taken for a jump.
     pub since_last_s: Option<f64>,
+    /// The reading is older than the hardware's hold time (`io.command_hold_ms` on an I/O
+    /// node link): the loop does not control on it and holds the cable (0 V) this period.
+    pub late: bool,
 }
 
 /// The simulation's ground truth of one reading.

@@ -14,8 +14,8 @@
 //! winch holds); the node's "drive" bit, or its watchdog tripping on this loop's commands, is
 //! a hardware fault (`HARDWARE_FAULT`, 0 V). A watchdog bit left from a previous loop
 //! instance (another session) is not: a loop that restarts under load adopts the force the
-//! node held. A reading older than `io.command_hold_ms` (but not yet stale) is not controlled
-//! on: the command is 0 V until a newer one arrives. [`IoNodeHardware::write`] queues the command for the sender thread
+//! node held. A reading older than `io.command_hold_ms` (but not yet stale) is marked
+//! [`Reading::late`]: the engine does not control on it and holds (0 V) until a newer one. [`IoNodeHardware::write`] queues the command for the sender thread
 //! ([`run_sender`]) and wakes it (`unpark`: an atomic and at most one futex wake, never a
 //! wait), which publishes the newest command on Zenoh.
 
@@ -64,24 +64,19 @@ pub struct IoLink {
     last_fault: AtomicU8,
 }
 
-fn fault_code(f: Option<LinkFault>) -> u8 {
-    match f {
-        None => 0,
-        Some(LinkFault::NoReading) => 1,
-        Some(LinkFault::Stale) => 2,
-        Some(LinkFault::Gap) => 3,
-        Some(LinkFault::Watchdog) => 4,
-    }
+/// A link fault as an atomic's value: 0 none, else its place in [`LinkFault::ALL`] + 1.
+fn fault_code(f: LinkFault) -> u8 {
+    LinkFault::ALL
+        .iter()
+        .position(|&g| g == f)
+        .map_or(0, |i| i as u8 + 1)
 }
 
 fn fault_name(code: u8) -> &'static str {
-    match code {
-        1 => LinkFault::NoReading.name(),
-        2 => LinkFault::Stale.name(),
-        3 => LinkFault::Gap.name(),
-        4 => LinkFault::Watchdog.name(),
-        _ => "",
-    }
+    (code as usize)
+        .checked_sub(1)
+        .and_then(|i| LinkFault::ALL.get(i))
+        .map_or("", |f| f.name())
 }
 
 /// A session number for a new loop instance: never 0, different at each start.
@@ -217,8 +212,8 @@ impl IoNodeHardware {
         l.out_of_order.store(self.monitor.out_of_order, Relaxed);
         let checked = self.monitor.check(now_ns).map(|(r, age)| (*r, age));
         let fault = checked.as_ref().err().copied();
-        if fault.is_some() {
-            l.last_fault.store(fault_code(fault), Relaxed);
+        if let Some(f) = fault {
+            l.last_fault.store(fault_code(f), Relaxed);
         }
         self.late = !matches!(checked, Ok((_, age)) if age <= self.hold_ns);
         if self.late {
@@ -280,6 +275,7 @@ impl IoNodeHardware {
                 .then_some(f64::from(r.drive_force_n)),
             truth: None,
             since_last_s,
+            late: self.late,
         }
     }
 }
@@ -290,11 +286,6 @@ impl Hardware for IoNodeHardware {
     }
 
     fn write(&mut self, command_v: f64) {
-        // A command computed from a reading older than io.command_hold_ms is not driven: the
-        // cable is held (0 V) until a newer reading arrives (the node does the same with late
-        // commands). Without it, the loop controlled blind on a frozen reading until the
-        // staleness fault (13 N of drift at 100 N with the test rig's 250 ms limit).
-        let command_v = if self.late { 0.0 } else { command_v };
         self.seq = self.seq.wrapping_add(1).max(1);
         let c = Command {
             flags: if command_v == 0.0 {
@@ -537,21 +528,18 @@ mod tests {
     }
 
     #[test]
-    fn a_late_reading_is_not_controlled_on() {
+    fn a_reading_older_than_the_hold_time_is_marked_late() {
         let link = Arc::new(IoLink::new(5));
         let mut hw = IoNodeHardware::new(link.clone(), &io_cfg());
         link.deliver(&frame(1, 100.0, 0, 5)).expect("frame");
         let now = rt::monotonic_ns();
-        hw.read_at(now);
-        hw.write(2.0);
-        // 6 ms later (io.command_hold_ms = 5) nothing new: still no fault, but 0 V.
+        assert!(!hw.read_at(now).late);
+        // 6 ms later (io.command_hold_ms = 5) nothing new: still no fault, but late.
         let r = hw.read_at(now + 6_000_000);
-        assert_eq!(r.force_n, 100.0);
-        hw.write(2.0);
-        let sent: Vec<f32> = std::iter::from_fn(|| link.commands.pop())
-            .map(|c| c.command_v)
-            .collect();
-        assert_eq!(sent, [2.0, 0.0]);
+        assert_eq!(
+            (r.force_n, r.late, r.since_last_s),
+            (100.0, true, Some(0.0))
+        );
         assert_eq!(link.stats().late_periods, 1);
     }
 

@@ -626,9 +626,7 @@ fn bench_all(
     }
     // Each service run against the baseline: ratios of p50, p99, p99.9, max, late periods/s.
     let ratio = |x: f64, base: f64| if base > 0.0 { x / base } else { f64::NAN };
-    for (kind, v) in &mut results {
-        let w: bws_control_loop::timing::Wakeups = serde_json::from_value(v["wakeups"].clone())
-            .map_err(|e| anyhow!("wake-up figures: {e}"))?;
+    for (kind, (v, w)) in &mut results {
         let r = serde_json::json!({
             "p50": ratio(w.p50_us, baseline.p50_us),
             "p99": ratio(w.p99_us, baseline.p99_us),
@@ -653,7 +651,7 @@ fn bench_all(
         v["bare_loop"] = serde_json::to_value(baseline)?;
     }
     if results.len() == 2 {
-        let (a, n) = (&results[0].1, &results[1].1);
+        let (a, n) = (&results[0].1 .0, &results[1].1 .0);
         let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
         if b.json {
             println!(
@@ -698,7 +696,7 @@ fn bench_all(
                 io["missed"]
             );
         }
-    } else if let Some((_, v)) = results.first() {
+    } else if let Some((_, (v, _))) = results.first() {
         if b.json {
             println!("{}", serde_json::to_string_pretty(v)?);
         }
@@ -707,7 +705,11 @@ fn bench_all(
 }
 
 /// One benchmark run; prints its text report unless `--json`, returns the figures.
-fn bench(cfg: Config, zcfg: bws_bus::ZenohConfig, b: &BenchArgs) -> Result<serde_json::Value> {
+fn bench(
+    cfg: Config,
+    zcfg: bws_bus::ZenohConfig,
+    b: &BenchArgs,
+) -> Result<(serde_json::Value, bws_control_loop::timing::Wakeups)> {
     let hardware = cfg.hardware.kind;
     let unit = cfg.loop_.unit.clone();
     let rate = cfg.loop_.rate_hz;
@@ -762,6 +764,10 @@ fn bench(cfg: Config, zcfg: bws_bus::ZenohConfig, b: &BenchArgs) -> Result<serde
     let cfg2 = bws_config::default_config()?;
     let mut st = bus::stats(&shared, &cfg2);
     st.rate_hz = rate;
+    let wakeups = shared
+        .timing
+        .lateness
+        .wakeups(b.seconds, (1e6 / rate).round() as u64);
     let out = serde_json::json!({
         "rate_hz": rate,
         "seconds": b.seconds,
@@ -782,7 +788,7 @@ fn bench(cfg: Config, zcfg: bws_bus::ZenohConfig, b: &BenchArgs) -> Result<serde
         "rt": st.rt,
         "hardware": hardware.name(),
         "io": st.io,
-        "wakeups": shared.timing.lateness.wakeups(b.seconds, (1e6 / rate).round() as u64),
+        "wakeups": wakeups,
     });
     if !b.json {
         println!(
@@ -816,5 +822,5 @@ fn bench(cfg: Config, zcfg: bws_bus::ZenohConfig, b: &BenchArgs) -> Result<serde
             println!("io link: {}", serde_json::to_string(io)?);
         }
     }
-    Ok(out)
+    Ok((out, wakeups))
 }

@@ -477,6 +477,7 @@ impl Hardware for SimulatedSea {
                 harness_m: self.body.z,
             }),
             since_last_s: None,
+            late: false,
         }
     }
 

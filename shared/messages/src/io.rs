@@ -460,6 +460,14 @@ pub enum LinkFault {
 }
 
 impl LinkFault {
+    /// Every link fault.
+    pub const ALL: [LinkFault; 4] = [
+        LinkFault::NoReading,
+        LinkFault::Stale,
+        LinkFault::Gap,
+        LinkFault::Watchdog,
+    ];
+
     /// Its name in statistics and logs.
     pub fn name(self) -> &'static str {
         match self {

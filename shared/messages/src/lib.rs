@@ -396,7 +396,8 @@ pub struct IoLinkStats {
     pub commands: u64,
     /// Commands replaced by a newer one before the sender published them.
     pub commands_superseded: u64,
-    /// Periods the link was faulted, by cause: no reading yet, stale, gap, node watchdog.
+    /// Periods without a usable reading: none yet, or the newest older than
+    /// `io.max_reading_age_ms`.
     pub stale_periods: u64,
     /// Sequence gaps beyond `io.max_missed`.
     pub gap_events: u64,
