@@ -82,6 +82,29 @@ fn benches(c: &mut Criterion) {
             })
         },
     );
+    let noisy = SimSpec {
+        sigma_d_v: 0.05,
+        sigma_n_n: 0.5,
+        ..spec
+    };
+    c.bench_function(
+        "simulate 10 s chirp at 1 kHz with disturbance and sensor noise, reusing the buffers",
+        |b| {
+            let mut seed = 0;
+            b.iter(|| {
+                seed += 1;
+                bws_control::simulate_into(
+                    black_box(&plant),
+                    black_box(&ctl),
+                    black_box(&chirp),
+                    &SimSpec { seed, ..noisy },
+                    &mut trace,
+                )
+                .expect("sim");
+                trace.y_n.len()
+            })
+        },
+    );
 }
 
 fn parts(c: &mut Criterion) {

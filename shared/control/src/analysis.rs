@@ -111,6 +111,24 @@ pub fn analyze_discrete_poles(
     c: &DiscreteTf,
     delay: bool,
 ) -> Result<Vec<C64>> {
+    discrete_characteristic(plant, c, delay)?.roots()
+}
+
+/// The sampled loop's stability from its characteristic polynomial without its roots
+/// ([`crate::tf::delta_poly_is_stable`]): `None` when that test cannot decide.
+pub fn discrete_loop_is_stable(
+    plant: &TransferFunction,
+    c: &DiscreteTf,
+    delay: bool,
+) -> Result<Option<bool>> {
+    Ok(crate::tf::delta_poly_is_stable(
+        &discrete_characteristic(plant, c, delay)?,
+        c.dt_s,
+    ))
+}
+
+/// `z^delay A_d den - B_d num_y` in δ.
+fn discrete_characteristic(plant: &TransferFunction, c: &DiscreteTf, delay: bool) -> Result<Poly> {
     let pd = plant.zoh(c.dt_s)?;
     let den = &pd.den * &c.den;
     let den = if delay {
@@ -118,7 +136,7 @@ pub fn analyze_discrete_poles(
     } else {
         den
     };
-    (&den - &(&pd.num * &c.num_y)).roots()
+    Ok(&den - &(&pd.num * &c.num_y))
 }
 
 /// Frequency range that brackets every interesting feature of `l`.

@@ -443,7 +443,9 @@ impl DiscreteController {
 
     /// Computes the command for reference `r` and measurement `y`, then advances the state.
     /// No allocation, no locks, no panics (NaN inputs give a NaN command, which callers check).
-    #[inline]
+    // Always inlined: in a simulation's loop a call puts the state through memory on the
+    // critical path from one sample to the next.
+    #[inline(always)]
     pub fn step(&self, st: &mut ControllerState, r: f64, y: f64) -> ControllerOutput {
         let m = self.order;
         let x0 = if m > 0 { st.x[0] } else { 0.0 };

@@ -136,8 +136,12 @@ pub fn simulate_into(
         &mut trace.u_v,
     ] {
         v.clear();
-        v.reserve(n);
+        v.resize(n, 0.0);
     }
+    for (k, t) in trace.t_s.iter_mut().enumerate() {
+        *t = k as f64 * spec.dt_s;
+    }
+    reference.sample_into(spec.dt_s, &mut trace.r_n);
     trace.saturated_samples = 0;
     let pss = plant.to_state_space()?;
     match spec.mode {
@@ -147,58 +151,32 @@ pub fn simulate_into(
             let lim = spec.u_max_v.unwrap_or(f64::INFINITY);
             let rt = dtf.realize(-lim, lim)?;
             // Plant in delta form, x += T (A_δ x + B_δ u): the exact ZOH without rounding near
-            // z = 1. Plain row-major arrays: this loop is the hot path of every simulation.
+            // z = 1.
             let (ad, bd) = delta_matrices(&pss.a, &pss.b, spec.dt_s);
+            let loop_ = SampledLoop {
+                rt: &rt,
+                delay,
+                sigma_d_v: spec.sigma_d_v,
+                sigma_n_n: spec.sigma_n_n,
+            };
             let np = pss.order();
-            let a: Vec<f64> = (0..np * np)
-                .map(|k| ad[(k / np, k % np)] * spec.dt_s)
-                .collect();
-            let b: Vec<f64> = (0..np).map(|i| bd[(i, 0)] * spec.dt_s).collect();
-            let c: Vec<f64> = (0..np).map(|i| pss.c[(0, i)]).collect();
-            let mut x = vec![0.0; np];
-            let mut dx = vec![0.0; np];
-            let mut st = ControllerState::default();
-            let mut u_prev = 0.0;
-            let noisy = spec.sigma_d_v > 0.0 || spec.sigma_n_n > 0.0;
-            for k in 0..n {
-                let t = k as f64 * spec.dt_s;
-                let r = reference.value(t);
-                let y: f64 = c.iter().zip(&x).map(|(ci, xi)| ci * xi).sum();
-                // Both streams are drawn whenever either is on, so each depends only on the seed.
-                let (d, nz) = if noisy {
-                    (
-                        spec.sigma_d_v * rng.gaussian(),
-                        spec.sigma_n_n * rng.gaussian(),
-                    )
-                } else {
-                    (0.0, 0.0)
-                };
-                let out = rt.step(&mut st, r, y + nz);
-                if out.saturated {
-                    trace.saturated_samples += 1;
+            let run = match np {
+                0..=3 => SampledLoop::run::<3>,
+                4 => SampledLoop::run::<4>,
+                5 | 6 => SampledLoop::run::<6>,
+                7 | 8 => SampledLoop::run::<8>,
+                9..=MAX_PLANT_ORDER => SampledLoop::run::<MAX_PLANT_ORDER>,
+                _ => {
+                    return Err(ControlError::InvalidSimulation(format!(
+                        "the plant has order {np}; the simulation takes at most \
+                         {MAX_PLANT_ORDER}"
+                    )))
                 }
-                let applied = if delay {
-                    std::mem::replace(&mut u_prev, out.u)
-                } else {
-                    out.u
-                };
-                let w = applied + d;
-                for i in 0..np {
-                    dx[i] = b[i] * w
-                        + a[i * np..(i + 1) * np]
-                            .iter()
-                            .zip(&x)
-                            .map(|(aij, xj)| aij * xj)
-                            .sum::<f64>();
-                }
-                for i in 0..np {
-                    x[i] += dx[i];
-                }
-                trace.t_s.push(t);
-                trace.r_n.push(r);
-                trace.y_n.push(y);
-                trace.u_v.push(out.u);
-            }
+            };
+            let at = |i: usize, j: usize| ad[(i, j)] * spec.dt_s;
+            let bt = |i: usize| bd[(i, 0)] * spec.dt_s;
+            let c = |i: usize| pss.c[(0, i)];
+            run(&loop_, np, &at, &bt, &c, &mut rng, trace);
         }
         SimMode::Continuous => {
             if spec.u_max_v.is_some() {
@@ -233,8 +211,7 @@ pub fn simulate_into(
             let (phi, gamma) = zoh_matrices(&a, &b, spec.dt_s);
             let mut x = DVector::<f64>::zeros(nx);
             for k in 0..n {
-                let t = k as f64 * spec.dt_s;
-                let r = reference.value(t);
+                let r = trace.r_n[k];
                 let (d, nz) = (
                     spec.sigma_d_v * rng.gaussian(),
                     spec.sigma_n_n * rng.gaussian(),
@@ -243,14 +220,105 @@ pub fn simulate_into(
                 let u = (cc * x.rows(np, nc))[(0, 0)] + dr * r + dy * (y + nz);
                 let w = DVector::from_vec(vec![r, d, nz]);
                 x = &phi * &x + &gamma * w;
-                trace.t_s.push(t);
-                trace.r_n.push(r);
-                trace.y_n.push(y);
-                trace.u_v.push(u);
+                trace.y_n[k] = y;
+                trace.u_v[k] = u;
             }
         }
     }
     Ok(())
+}
+
+/// Largest plant order [`simulate`] takes.
+pub const MAX_PLANT_ORDER: usize = 16;
+
+/// The discrete loop's settings, for [`SampledLoop::run`].
+struct SampledLoop<'a> {
+    rt: &'a crate::controller::DiscreteController,
+    delay: bool,
+    sigma_d_v: f64,
+    sigma_n_n: f64,
+}
+
+impl SampledLoop<'_> {
+    /// Runs the sampled loop over `trace` (its columns sized, `t_s` and `r_n` filled), the
+    /// plant given by its delta-form entries `T A_δ` (`at`), `T B_δ` (`bt`) and `C` (`c`) and
+    /// compiled for order `N >= np` (the states beyond `np` are zero and stay zero, so the
+    /// padding changes no result). This loop is the hot path of every simulation: fixed-size
+    /// arrays, and the next output computed straight from the current state and command,
+    /// `y[k+1] = (C + C T A_δ) x[k] + C T B_δ w[k]`, so the chain from one controller step to
+    /// the next is one multiply-add; the state update runs beside it.
+    #[allow(clippy::too_many_arguments)]
+    fn run<const N: usize>(
+        &self,
+        np: usize,
+        at: &dyn Fn(usize, usize) -> f64,
+        bt: &dyn Fn(usize) -> f64,
+        c: &dyn Fn(usize) -> f64,
+        rng: &mut Rng,
+        trace: &mut SimTrace,
+    ) {
+        let (mut a, mut b, mut cy) = ([[0.0; N]; N], [0.0; N], [0.0; N]);
+        let mut cb = 0.0;
+        for (i, row) in a.iter_mut().enumerate().take(np) {
+            b[i] = bt(i);
+            cb += c(i) * b[i];
+            cy[i] = c(i);
+            for (j, aij) in row.iter_mut().enumerate().take(np) {
+                *aij = at(i, j);
+            }
+        }
+        for (j, cyj) in cy.iter_mut().enumerate().take(np) {
+            *cyj += (0..np).map(|i| c(i) * a[i][j]).sum::<f64>();
+        }
+        let mut x = [0.0; N];
+        let mut st = ControllerState::default();
+        let mut u_prev = 0.0;
+        let noisy = self.sigma_d_v > 0.0 || self.sigma_n_n > 0.0;
+        let mut y = 0.0; // C x[0], x[0] = 0
+        let mut saturated = 0;
+        for ((&r, y_out), u_out) in trace
+            .r_n
+            .iter()
+            .zip(trace.y_n.iter_mut())
+            .zip(trace.u_v.iter_mut())
+        {
+            // Both streams are drawn whenever either is on, so each depends only on the seed.
+            let (d, nz) = if noisy {
+                (
+                    self.sigma_d_v * rng.gaussian(),
+                    self.sigma_n_n * rng.gaussian(),
+                )
+            } else {
+                (0.0, 0.0)
+            };
+            let out = self.rt.step(&mut st, r, y + nz);
+            saturated += usize::from(out.saturated);
+            let applied = if self.delay {
+                std::mem::replace(&mut u_prev, out.u)
+            } else {
+                out.u
+            };
+            let w = applied + d;
+            let mut y_next = cb * w;
+            for j in 0..N {
+                y_next += cy[j] * x[j];
+            }
+            let mut dx = [0.0; N];
+            for i in 0..N {
+                dx[i] = b[i] * w;
+                for j in 0..N {
+                    dx[i] += a[i][j] * x[j];
+                }
+            }
+            for i in 0..N {
+                x[i] += dx[i];
+            }
+            *y_out = y;
+            *u_out = out.u;
+            y = y_next;
+        }
+        trace.saturated_samples = saturated;
+    }
 }
 
 /// Errors unless the sampled loop is stable; blames the sample time when the continuous loop
@@ -262,6 +330,9 @@ fn check_sampled_loop(
     delay: bool,
     dt_s: f64,
 ) -> Result<()> {
+    if crate::analysis::discrete_loop_is_stable(plant, dtf, delay)? == Some(true) {
+        return Ok(());
+    }
     let deltas = crate::analysis::analyze_discrete_poles(plant, dtf, delay)?;
     if let Some(bad) = deltas.iter().copied().find(|&d| !delta_is_stable(d, dt_s)) {
         let worst = z_of_delta(bad, dt_s);

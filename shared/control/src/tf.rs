@@ -333,6 +333,68 @@ pub fn delta_is_stable(delta: C64, dt_s: f64) -> bool {
     2.0 * delta.re + dt_s * delta.norm_sqr() < 0.0
 }
 
+/// Whether every root of the δ-polynomial `p` satisfies [`delta_is_stable`], decided without
+/// computing roots where the answer is clear: `Some(true)` or `Some(false)` from the Routh
+/// array of `p` taken to the `w` plane (`z = (1 + w)/(1 - w)`, so `δ = (2/T) w/(1 - w)` and
+/// the unit disc is the left half-plane), `None` when an entry of the array's first column is
+/// too close to zero to trust (a root near `|z| = 1`, at `z = -1`, or rounding): the caller
+/// then decides from the roots. O(n²) flops where the roots cost an eigenvalue problem.
+pub fn delta_poly_is_stable(p: &Poly, dt_s: f64) -> Option<bool> {
+    let n = p.degree();
+    if p.is_zero() || !p.is_finite() || !(dt_s > 0.0) {
+        return None;
+    }
+    // Q(w) = sum_k a_k (2/T)^k w^k (1 - w)^(n - k), ascending coefficients.
+    let mut q = vec![0.0; n + 1];
+    let one_minus_w = Poly::new(vec![1.0, -1.0]);
+    let mut tail = Poly::constant(1.0); // (1 - w)^(n - k), built from k = n down
+    for k in (0..=n).rev() {
+        let a = p.coeff(k) * (2.0 / dt_s).powi(k as i32);
+        for (i, c) in tail.coeffs().iter().enumerate() {
+            q[k + i] += a * c;
+        }
+        tail = &tail * &one_minus_w;
+    }
+    let scale = q.iter().fold(0.0_f64, |m, c| m.max(c.abs()));
+    if !(scale > 0.0) || !scale.is_finite() {
+        return None;
+    }
+    let tiny = 1e-9;
+    if q[n].abs() <= tiny * scale {
+        return None; // degree drops: a root at or near z = -1
+    }
+    let sign = q[n].signum();
+    let desc: Vec<f64> = q.iter().rev().map(|c| c * sign / scale).collect();
+    let mut prev: Vec<f64> = desc.iter().step_by(2).copied().collect();
+    let mut cur: Vec<f64> = desc.iter().skip(1).step_by(2).copied().collect();
+    for _ in 0..n {
+        let row_max = cur.iter().fold(0.0_f64, |m, c| m.max(c.abs()));
+        let lead = cur.first().copied().unwrap_or(0.0);
+        if lead.abs() <= tiny * row_max.max(prev[0].abs()) {
+            return None;
+        }
+        if lead < 0.0 {
+            return Some(false);
+        }
+        let next: Vec<f64> = (0..prev
+            .len()
+            .saturating_sub(1)
+            .max(cur.len().saturating_sub(1)))
+            .map(|i| {
+                let a = prev.get(i + 1).copied().unwrap_or(0.0);
+                let b = cur.get(i + 1).copied().unwrap_or(0.0);
+                a - prev[0] * b / lead
+            })
+            .collect();
+        prev = cur;
+        cur = next;
+        if cur.is_empty() {
+            break;
+        }
+    }
+    Some(true)
+}
+
 /// The same polynomial in `z`: substitutes `δ = (z - 1)/T`.
 pub fn delta_to_z(p: &Poly, dt_s: f64) -> Poly {
     p.compose(&Poly::new(vec![-1.0 / dt_s, 1.0 / dt_s]))
@@ -341,6 +403,47 @@ pub fn delta_to_z(p: &Poly, dt_s: f64) -> Poly {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_routh_verdict_on_delta_polynomials_agrees_with_their_roots() {
+        use crate::noise::Rng;
+        let dt = 1e-3;
+        let mut rng = Rng::new(7);
+        let (mut decided, mut stable) = (0, 0);
+        for trial in 0..4000 {
+            let n = 1 + trial % 9;
+            // roots in δ from z = rho e^{i theta} near and across the unit circle, in pairs
+            let mut roots = Vec::new();
+            while roots.len() < n {
+                let rho = 0.2 + 1.0 * rng.uniform();
+                let th = std::f64::consts::PI * rng.uniform();
+                let z = C64::from_polar(rho, th);
+                let d = (z - C64::new(1.0, 0.0)) / dt;
+                if roots.len() + 2 <= n && th > 1e-3 {
+                    roots.push(d);
+                    roots.push(d.conj());
+                } else {
+                    roots.push(C64::new(d.re, 0.0) + C64::new(z.norm() - z.re, 0.0) / dt);
+                }
+            }
+            let p = Poly::from_roots(&roots, 1.0 + 3.0 * rng.uniform());
+            let truth = roots.iter().all(|&d| delta_is_stable(d, dt));
+            if let Some(v) = delta_poly_is_stable(&p, dt) {
+                decided += 1;
+                stable += usize::from(v);
+                assert_eq!(v, truth, "trial {trial}: roots {roots:?}");
+            }
+        }
+        // the fast path decides nearly everything and sees both verdicts
+        assert!(decided > 3800, "decided {decided}");
+        assert!(
+            stable > 200 && stable < decided - 200,
+            "stable {stable} of {decided}"
+        );
+        // a root on the circle (z = -1 and z = 1) is left to the roots
+        let p = Poly::from_roots(&[C64::new(-2.0 / dt, 0.0), C64::new(-5.0, 0.0)], 1.0);
+        assert_eq!(delta_poly_is_stable(&p, dt), None);
+    }
 
     #[test]
     fn realization_matches_transfer_function() {
