@@ -1,17 +1,145 @@
-//! Benchmark: latency from a therapist command to the setpoint it produces on the wire, over
-//! 1000 commands. Run with `cargo build --release --bins && cargo bench -p bws-system-tests
-//! --bench latency` (the release binaries sit beside the bench executable).
+//! Benchmark: latency from a therapist command to the setpoint it produces, over 1000
+//! commands, measured at each stage. Run with `cargo build --release --bins && cargo bench -p
+//! bws-system-tests --bench latency` (the release binaries sit beside the bench executable).
 //!
-//! While supporting 100 N, each command moves the target by ±0.1 N; the latency is the time
-//! from sending the command to receiving the first setpoint that differs from the steady one
-//! (the supervisor publishes the next point of the shaped trajectory as soon as it has handled
-//! the command). The loop applies a setpoint at its next period, at most one period later.
+//! While supporting 100 N, each command moves the target by ±0.1 N (the supervisor publishes
+//! the next point of the shaped trajectory as soon as it has handled the command). For each
+//! command, from the instant before it is sent (CLOCK_MONOTONIC, the same clock in every
+//! process on this host):
+//! - `on the wire`: this process's setpoint subscriber receives the first new setpoint (one
+//!   hop from the supervisor, as the loop is);
+//! - `in the loop's queue`: the loop process's subscriber queued it for the real-time thread
+//!   (`SetpointReceipt::queued_ns`, published back in the sample batches);
+//! - `first sample`: the real-time thread computed the first sample that uses it
+//!   (`SetpointReceipt::used_ns`: at most one period after the queue);
+//! - `reply`: the command's reply arrived here (two hops: command in, reply out).
+//!
+//! First, the floor in the same run, with the services running: two bare Zenoh sessions of this process, connected over
+//! loopback TCP with the services' settings, measure one `put` hop (half a ping-pong of
+//! express `RealTime` messages, answered in the callback) and one `get` hop (to the
+//! queryable's callback), 1000 times each. A command crosses one of each before the loop has
+//! it, plus the supervisor's own work.
 
 use bws_messages::command::Command;
-use bws_messages::{decode, keys, Setpoint};
+use bws_messages::{decode, keys, SampleBatch, Setpoint, SetpointReceipt};
 use bws_system_tests::system::system;
+use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+/// CLOCK_MONOTONIC, ns: the clock the loop stamps its receipts with (std's `Instant` is the
+/// same clock but does not show its value).
+#[allow(unsafe_code)]
+fn monotonic_ns() -> u64 {
+    // SAFETY: clock_gettime writes into the timespec we own.
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// The `p` quantile of sorted values.
+fn quantile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((p * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1]
+}
+
+/// The two hops a command takes, bare: one `put` (half a round trip) and one `get`, µs each.
+async fn zenoh_floor() -> (Vec<f64>, Vec<f64>) {
+    use std::time::Instant;
+    let port = bws_system_tests::free_port();
+    let cfg = |listen: Vec<String>, connect: Vec<String>| bws_bus::ZenohConfig {
+        mode: "peer".into(),
+        listen,
+        connect,
+        multicast_scouting: false,
+        identity: None,
+    };
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let a = bws_bus::open(&cfg(vec![ep.clone()], vec![]))
+        .await
+        .expect("a");
+    let b = bws_bus::open(&cfg(vec![], vec![ep])).await.expect("b");
+    let pong = b
+        .declare_publisher("bws/floor/pong")
+        .priority(bws_bus::CONTROL_PRIORITY)
+        .express(true)
+        .await
+        .expect("pong");
+    let _echo = b
+        .declare_subscriber("bws/floor/ping")
+        .callback(move |s| {
+            use zenoh::Wait;
+            let _ = pong.put(s.payload().clone()).wait();
+        })
+        .await
+        .expect("echo");
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+    let t2 = tx.clone();
+    let _back = a
+        .declare_subscriber("bws/floor/pong")
+        .callback(move |_| {
+            let _ = t2.send(Instant::now());
+        })
+        .await
+        .expect("back");
+    let _q = b
+        .declare_queryable("bws/floor/cmd")
+        .callback(move |q| {
+            let _ = tx.send(Instant::now());
+            drop(q);
+        })
+        .await
+        .expect("queryable");
+    let ping = a
+        .declare_publisher("bws/floor/ping")
+        .priority(bws_bus::CONTROL_PRIORITY)
+        .express(true)
+        .await
+        .expect("ping");
+    // Until both directions are routed.
+    loop {
+        ping.put(vec![0u8; 64]).await.expect("put");
+        if tokio::time::timeout(Duration::from_millis(100), rx.recv())
+            .await
+            .is_ok()
+        {
+            break;
+        }
+    }
+    let (mut put_hop, mut get_hop) = (vec![], vec![]);
+    for _ in 0..1000 {
+        let t = Instant::now();
+        ping.put(vec![0u8; 64]).await.expect("put");
+        let at = rx.recv().await.expect("pong");
+        put_hop.push(at.duration_since(t).as_secs_f64() * 1e6 / 2.0);
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    for _ in 0..1000 {
+        let t = Instant::now();
+        let replies = a
+            .get("bws/floor/cmd")
+            .payload(vec![0u8; 64])
+            .priority(bws_bus::CONTROL_PRIORITY)
+            .express(true)
+            .timeout(Duration::from_millis(50))
+            .await
+            .expect("get");
+        let at = rx.recv().await.expect("query");
+        get_hop.push(at.duration_since(t).as_secs_f64() * 1e6);
+        let _ = replies.recv_async().await;
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    (put_hop, get_hop)
+}
+
+fn summary(name: &str, mut v: Vec<f64>) -> serde_json::Value {
+    v.sort_by(|a, b| a.total_cmp(b));
+    let (p50, p99, max) = (quantile(&v, 0.5), quantile(&v, 0.99), v[v.len() - 1]);
+    println!("{name:<34} p50 {p50:>6.0} µs   p99 {p99:>6.0} µs   max {max:>6.0} µs");
+    serde_json::json!({"p50_us": p50, "p99_us": p99, "max_us": max, "count": v.len()})
+}
 
 fn main() {
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -22,57 +150,106 @@ fn main() {
     rt.block_on(async {
         let sys = system().await;
         sys.support(100.0).await;
-        let last: Arc<Mutex<Option<(Instant, f64)>>> = Arc::new(Mutex::new(None));
+        // The floor with the services running (the same load on the machine's two cores).
+        let (put_hop, get_hop) = zenoh_floor().await;
+        println!("the floor, this run (two bare Zenoh sessions over loopback TCP):");
+        let floor = serde_json::json!({
+            "put_hop": summary("one put hop", put_hop),
+            "get_hop": summary("one get hop (to the queryable)", get_hop),
+        });
+        // The newest setpoint seen here: (arrival ns, seq, force).
+        let last: Arc<Mutex<Option<(u64, u64, f64)>>> = Arc::new(Mutex::new(None));
         let l2 = last.clone();
         let _sub = sys
             .session
             .declare_subscriber(keys::setpoint(&sys.unit))
             .callback(move |s| {
+                let at = monotonic_ns();
                 if let Ok(sp) = decode::<Setpoint>(&s.payload().to_bytes()) {
-                    *l2.lock().expect("l") = Some((Instant::now(), sp.force_n));
+                    *l2.lock().expect("l") = Some((at, sp.seq, sp.force_n));
                 }
             })
             .await
             .expect("sub");
-        let mut lat = Vec::new();
+        let receipts: Arc<Mutex<HashMap<u64, SetpointReceipt>>> = Arc::default();
+        let r2 = receipts.clone();
+        let _samples = sys
+            .session
+            .declare_subscriber(keys::samples(&sys.unit))
+            .callback(move |s| {
+                if let Ok(b) = decode::<SampleBatch>(&s.payload().to_bytes()) {
+                    let mut m = r2.lock().expect("r");
+                    for r in b.setpoints {
+                        m.insert(r.seq, r);
+                    }
+                }
+            })
+            .await
+            .expect("samples sub");
+        let (mut wire, mut queue, mut used, mut reply, mut in_loop) =
+            (vec![], vec![], vec![], vec![], vec![]);
         let mut target = 100.0;
         for k in 0..1000 {
             // Wait until the setpoint is steady at the current target.
             loop {
-                let v = last.lock().expect("l").map(|x| x.1);
+                let v = last.lock().expect("l").map(|x| x.2);
                 if v == Some(target) {
                     break;
                 }
                 tokio::time::sleep(Duration::from_millis(1)).await;
             }
+            let old = target;
             target = if k % 2 == 0 { 100.1 } else { 100.0 };
-            let sent = Instant::now();
+            let sent = monotonic_ns();
             let r = sys
                 .cmd(Command::SetSupport {
                     force_n: Some(target),
                     percent_bw: None,
                 })
                 .await;
+            let replied = monotonic_ns();
             assert!(r.accepted, "{r:?}");
-            loop {
-                if let Some((at, v)) = *last.lock().expect("l") {
-                    if at > sent && v != if target == 100.1 { 100.0 } else { 100.1 } {
-                        lat.push(at.duration_since(sent).as_secs_f64() * 1e6);
-                        break;
+            let (arrived, seq) = loop {
+                if let Some((at, seq, v)) = *last.lock().expect("l") {
+                    if at > sent && v != old {
+                        break (at, seq);
                     }
                 }
                 tokio::time::sleep(Duration::from_micros(200)).await;
+            };
+            // Its receipt comes back with the next sample batch.
+            let wait_from = std::time::Instant::now();
+            let receipt = loop {
+                if let Some(r) = receipts.lock().expect("r").get(&seq).copied() {
+                    break Some(r);
+                }
+                if wait_from.elapsed() > Duration::from_secs(2) {
+                    break None;
+                }
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            };
+            let us = |ns: u64| ns.saturating_sub(sent) as f64 / 1000.0;
+            wire.push(us(arrived));
+            reply.push(us(replied));
+            if let Some(r) = receipt {
+                queue.push(us(r.queued_ns));
+                used.push(us(r.used_ns));
+                in_loop.push(r.used_ns.saturating_sub(r.queued_ns) as f64 / 1000.0);
             }
         }
-        lat.sort_by(|a, b| a.total_cmp(b));
-        let q = |p: f64| lat[((p * lat.len() as f64).ceil() as usize).clamp(1, lat.len()) - 1];
-        println!(
-            "command -> setpoint latency over {} commands: p50 {:.0} us, p99 {:.0} us, max \
-             {:.0} us",
-            lat.len(),
-            q(0.5),
-            q(0.99),
-            lat[lat.len() - 1]
-        );
+        let n = wire.len();
+        println!("therapist command -> setpoint, {n} commands (from the instant before sending):");
+        let j = serde_json::json!({
+            "floor": floor,
+            "commands": n,
+            "on_the_wire": summary("on the wire (this process)", wire),
+            "in_the_loop_queue": summary("in the loop process's queue", queue),
+            "first_sample": summary("first sample that uses it", used),
+            "queue_to_first_sample": summary("  of which queue -> first sample", in_loop),
+            "reply": summary("reply received (two hops)", reply),
+        });
+        if std::env::args().any(|a| a == "--json") {
+            println!("{}", serde_json::to_string_pretty(&j).expect("json"));
+        }
     });
 }

@@ -93,6 +93,46 @@ pub fn stats(shared: &Shared, cfg: &Config) -> LoopStats {
         epoch: shared.epoch.load(Relaxed),
         foreign_messages: shared.foreign.load(Relaxed),
         io: shared.io.get().map(|l| l.stats()),
+        late: late_stats(shared),
+        setpoint_path: bws_messages::SetpointPathStats {
+            count: t.setpoint_queue_to_use.count(),
+            queue_to_use_p50_us: t.setpoint_queue_to_use.quantile_us(0.5),
+            queue_to_use_p99_us: t.setpoint_queue_to_use.quantile_us(0.99),
+            queue_to_use_max_us: t.setpoint_queue_to_use.max_ns() as f64 / 1000.0,
+        },
+    }
+}
+
+/// The late periods so far: counts, and the latest events (each also logged once).
+fn late_stats(shared: &Shared) -> bws_messages::LateStats {
+    let t = &shared.timing;
+    let mut recent = shared.recent_late.lock().unwrap_or_else(|e| e.into_inner());
+    while let Some(e) = shared.late_events.pop() {
+        tracing::debug!(
+            "control-loop: period at {:.3} s started {:.0} µs late: {} (step before {:.0} µs, \
+             {} minor/{} major faults, {} preempted, {} voluntary switches, publisher {})",
+            e.t_s,
+            e.lateness_us,
+            e.cause.name(),
+            e.prev_step_us,
+            e.minor_faults,
+            e.major_faults,
+            e.involuntary_switches,
+            e.voluntary_switches,
+            if e.publishing { "busy" } else { "idle" }
+        );
+        if recent.len() == bws_messages::LateStats::RECENT {
+            recent.pop_front();
+        }
+        recent.push_back(e);
+    }
+    bws_messages::LateStats {
+        events: t.late_events.load(Relaxed),
+        by_cause: std::array::from_fn(|i| t.late_by_cause[i].load(Relaxed)),
+        minor_faults: t.minor_faults.load(Relaxed),
+        major_faults: t.major_faults.load(Relaxed),
+        involuntary_switches: t.involuntary_switches.load(Relaxed),
+        recent: recent.iter().copied().collect(),
     }
 }
 
@@ -168,7 +208,7 @@ pub async fn serve(
         &session,
         keys::setpoint(&unit),
         move |m: Result<Setpoint, _>| match m {
-            Ok(sp) => sh.deliver(Inbound::Setpoint(sp)),
+            Ok(sp) => sh.deliver(Inbound::Setpoint(sp, crate::rt::monotonic_ns())),
             Err(e) => {
                 sh.setpoints_overflow.fetch_add(1, Relaxed);
                 tracing::warn!("control-loop: ignored setpoint: {e}");
@@ -272,6 +312,7 @@ pub async fn serve(
                 _ = &mut loop_done => { finished = true; }
             }
         }
+        shared.publishing.store(true, Relaxed);
         while let Some(s) = shared.samples.pop() {
             batch.push(s);
             if batch.len() == max {
@@ -287,6 +328,7 @@ pub async fn serve(
                 tracing::warn!("control-loop: stats publish failed: {e}");
             }
         }
+        shared.publishing.store(false, Relaxed);
         if finished {
             break;
         }
@@ -305,6 +347,7 @@ async fn publish_batch(
         unit: unit.to_string(),
         dropped_total: shared.dropped.load(Relaxed),
         samples: std::mem::take(batch),
+        setpoints: std::iter::from_fn(|| shared.receipts.pop()).collect(),
     };
     if let Err(e) = p.put(encode(&msg)).await {
         tracing::warn!("control-loop: sample publish failed: {e}");

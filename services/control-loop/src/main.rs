@@ -396,6 +396,14 @@ fn serve(
     } else {
         None
     };
+    // With the loop pinned, every other thread of the process (tokio, Zenoh, the I/O sender,
+    // the publisher) is kept off its CPU: they are created after this and inherit the mask.
+    let mut refused_early = vec![];
+    if let Some(c) = cfg.loop_.cpu_affinity {
+        if let Err(e) = rt::avoid_cpu(c) {
+            refused_early.push(e);
+        }
+    }
     let (hw, sim, link) = build::hardware(&cfg).context("opening the hardware")?;
     let hardware_name = hw.name();
     let engine =
@@ -413,10 +421,10 @@ fn serve(
         // PM QoS: held (the file open) for as long as the loop runs.
         let (dma, dma_refused) = match cfg.loop_.cpu_dma_latency_us {
             Some(us) => match rt::request_cpu_dma_latency(us) {
-                Ok(f) => (Some((f, us)), vec![]),
-                Err(e) => (None, vec![e]),
+                Ok(f) => (Some((f, us)), refused_early),
+                Err(e) => (None, [refused_early, vec![e]].concat()),
             },
-            None => (None, vec![]),
+            None => (None, refused_early),
         };
         let req = RtRequest {
             fifo_priority: cfg.loop_.sched_fifo_priority,
@@ -704,6 +712,50 @@ fn bench_all(
     Ok(())
 }
 
+/// The late periods of a run by cause, the worst of the latest, and the hypervisor's steal.
+fn print_late(late: &bws_messages::LateStats, steal_ms: &[f64]) {
+    let causes: Vec<String> = bws_messages::LateCause::ALL
+        .iter()
+        .map(|&c| format!("{} {}", c.name(), late.count(c)))
+        .filter(|s| !s.ends_with(" 0"))
+        .collect();
+    println!(
+        "late periods (≥ 1 period): {}{}; loop thread: {} minor / {} major page faults, {} \
+         times preempted",
+        late.events,
+        if causes.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", causes.join(", "))
+        },
+        late.minor_faults,
+        late.major_faults,
+        late.involuntary_switches
+    );
+    let mut worst = late.recent.clone();
+    worst.sort_by(|a, b| b.lateness_us.total_cmp(&a.lateness_us));
+    for e in worst.iter().take(5) {
+        println!(
+            "  at {:.3} s: {:.0} µs late, {} (step before {:.0} µs, {} faults, {} preempted, \
+             publisher {})",
+            e.t_s,
+            e.lateness_us,
+            e.cause.name(),
+            e.prev_step_us,
+            e.minor_faults + e.major_faults,
+            e.involuntary_switches,
+            if e.publishing { "busy" } else { "idle" }
+        );
+    }
+    if !steal_ms.is_empty() {
+        let per: Vec<String> = steal_ms.iter().map(|m| format!("{m:.0}")).collect();
+        println!(
+            "hypervisor steal during the run: {} ms per CPU (time the machine's CPUs did not run)",
+            per.join(" / ")
+        );
+    }
+}
+
 /// One benchmark run; prints its text report unless `--json`, returns the figures.
 fn bench(
     cfg: Config,
@@ -747,6 +799,7 @@ fn bench(
             .await
             .map_err(|e| anyhow!("{e}"))?;
         let cpu0 = rt::process_cpu_ns();
+        let steal0 = rt::steal_ns_per_cpu();
         let t0 = std::time::Instant::now();
         let mut rss_max = 0;
         while !shared.stop.load(Acquire) {
@@ -754,13 +807,18 @@ fn bench(
             tokio::time::sleep(Duration::from_millis(200)).await;
         }
         let cpu = (rt::process_cpu_ns() - cpu0) as f64 / t0.elapsed().as_nanos() as f64;
+        let steal: Vec<f64> = rt::steal_ns_per_cpu()
+            .iter()
+            .zip(&steal0)
+            .map(|(a, b)| a.saturating_sub(*b) as f64 * 1e-6)
+            .collect();
         tokio::time::sleep(Duration::from_millis(300)).await;
-        Ok::<_, anyhow::Error>(((count.load(Relaxed), cpu, rss_max), shared))
+        Ok::<_, anyhow::Error>(((count.load(Relaxed), cpu, rss_max, steal), shared))
     })?;
     service
         .join()
         .map_err(|_| anyhow!("service thread panicked"))??;
-    let (received, cpu_share, rss) = received;
+    let (received, cpu_share, rss, steal_ms) = received;
     let cfg2 = bws_config::default_config()?;
     let mut st = bus::stats(&shared, &cfg2);
     st.rate_hz = rate;
@@ -789,6 +847,8 @@ fn bench(
         "hardware": hardware.name(),
         "io": st.io,
         "wakeups": wakeups,
+        "late": st.late,
+        "hypervisor_steal_ms_per_cpu": steal_ms,
     });
     if !b.json {
         println!(
@@ -818,6 +878,7 @@ fn bench(
             rss as f64 / (1024.0 * 1024.0)
         );
         println!("real-time grant: {}", serde_json::to_string(&st.rt)?);
+        print_late(&st.late, &steal_ms);
         if let Some(io) = &st.io {
             println!("io link: {}", serde_json::to_string(io)?);
         }

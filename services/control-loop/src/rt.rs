@@ -50,10 +50,26 @@ pub fn sleep_until(deadline_ns: u64) {
     }
 }
 
+/// `MCL_ONFAULT` (Linux 4.4+, `<linux/mman.h>`; not in the libc crate for glibc targets).
+const MCL_ONFAULT: libc::c_int = 4;
+
 /// Locks current and future memory (process-wide). Returns the refusal if any.
+///
+/// `MCL_ONFAULT`: pages are locked as they are first touched, not populated when mapped.
+/// Without it every later mapping is faulted in whole inside `mmap`: each Zenoh or tokio
+/// thread's 8 MiB stack, each allocator arena, in the kernel, with `mmap_lock` held, which on a
+/// kernel without preemption (`PREEMPT_NONE`) runs ahead of the real-time thread on its CPU.
+/// What the loop thread touches is touched before its first period (the stack is pre-faulted,
+/// the queues and histograms are written when made), so it takes no faults in its periods
+/// either way; the statistics count its faults (`late.minor_faults`) to show it.
 pub fn lock_memory() -> Result<(), String> {
     // SAFETY: mlockall takes flags only.
-    let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+    let mut r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | MCL_ONFAULT) };
+    if r != 0 && std::io::Error::last_os_error().raw_os_error() == Some(libc::EINVAL) {
+        // A kernel before 4.4: without MCL_ONFAULT.
+        // SAFETY: as above.
+        r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+    }
     if r == 0 {
         Ok(())
     } else {
@@ -139,6 +155,97 @@ pub fn request_cpu_dma_latency(us: i32) -> Result<std::fs::File, String> {
     f.write_all(&us.to_ne_bytes())
         .map_err(|e| format!("/dev/cpu_dma_latency {us} µs refused: {e}"))?;
     Ok(f)
+}
+
+/// The calling thread's page faults and context switches so far (`getrusage(RUSAGE_THREAD)`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ThreadUsage {
+    /// Minor page faults.
+    pub minor_faults: u64,
+    /// Major page faults.
+    pub major_faults: u64,
+    /// Voluntary context switches (sleeps, blocking calls).
+    pub voluntary_switches: u64,
+    /// Involuntary context switches (preempted).
+    pub involuntary_switches: u64,
+}
+
+impl ThreadUsage {
+    /// The calling thread's, now.
+    pub fn now() -> Self {
+        // SAFETY: getrusage writes into the rusage we own.
+        let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+        unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut ru) };
+        ThreadUsage {
+            minor_faults: ru.ru_minflt as u64,
+            major_faults: ru.ru_majflt as u64,
+            voluntary_switches: ru.ru_nvcsw as u64,
+            involuntary_switches: ru.ru_nivcsw as u64,
+        }
+    }
+
+    /// What happened between `earlier` and `self`.
+    pub fn since(&self, earlier: &ThreadUsage) -> ThreadUsage {
+        ThreadUsage {
+            minor_faults: self.minor_faults.saturating_sub(earlier.minor_faults),
+            major_faults: self.major_faults.saturating_sub(earlier.major_faults),
+            voluntary_switches: self
+                .voluntary_switches
+                .saturating_sub(earlier.voluntary_switches),
+            involuntary_switches: self
+                .involuntary_switches
+                .saturating_sub(earlier.involuntary_switches),
+        }
+    }
+}
+
+/// Restricts the calling thread (and the threads it creates later, which inherit its mask)
+/// to every online CPU but `cpu`: the process's other threads kept off the real-time thread's
+/// CPU. `Err` says why not (one CPU only, or refused).
+pub fn avoid_cpu(cpu: usize) -> Result<(), String> {
+    // SAFETY: sysconf takes a constant.
+    let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    let online = usize::try_from(online)
+        .unwrap_or(0)
+        .min(libc::CPU_SETSIZE as usize);
+    if online < 2 || cpu >= online {
+        return Err(format!(
+            "keeping the other threads off CPU {cpu}: {online} CPU(s) online, nowhere else to \
+             run them"
+        ));
+    }
+    // SAFETY: cpu_set_t is plain data, zero-initialised then set through the libc macros.
+    let r = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for c in (0..online).filter(|&c| c != cpu) {
+            libc::CPU_SET(c, &mut set);
+        }
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(format!(
+            "keeping the other threads off CPU {cpu} refused: {}",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
+
+/// Time the hypervisor ran something else while each CPU had work (`steal` in `/proc/stat`),
+/// ns per CPU in CPU order; empty where the kernel does not say.
+pub fn steal_ns_per_cpu() -> Vec<u64> {
+    // SAFETY: sysconf takes a constant.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as u64;
+    std::fs::read_to_string("/proc/stat")
+        .map(|s| {
+            s.lines()
+                .filter(|l| l.starts_with("cpu") && !l.starts_with("cpu "))
+                .filter_map(|l| l.split_whitespace().nth(8)?.parse::<u64>().ok())
+                .map(|ticks| ticks * 1_000_000_000 / hz)
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 /// Process CPU time (user + system), ns, from getrusage.

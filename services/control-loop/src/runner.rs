@@ -11,13 +11,13 @@ use crate::hardware::Hardware;
 use crate::rt;
 use crate::timing::Timing;
 use bws_control::DiscreteController;
-use bws_messages::{LoopState, RtGrant, Sample, Setpoint};
+use bws_messages::{LateCause, LateEvent, LoopState, RtGrant, Sample, Setpoint, SetpointReceipt};
 
 /// A message from the supervisor for the real-time thread, in arrival order.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Inbound {
-    /// A force setpoint.
-    Setpoint(Setpoint),
+    /// A force setpoint, and when the subscriber queued it (CLOCK_MONOTONIC ns).
+    Setpoint(Setpoint, u64),
     /// A fault reset of this epoch.
     Reset(u64),
     /// Lower a caught patient: epoch, rate (m/s).
@@ -26,6 +26,10 @@ pub enum Inbound {
 
 /// Capacity of the setpoint queue: a full one drops (and counts) what arrives.
 pub const INBOX_CAPACITY: usize = 256;
+
+/// Capacity of the queues of late-period events and setpoint receipts to the async side (a
+/// full one drops the oldest).
+pub const REPORT_CAPACITY: usize = 256;
 
 /// Capacity of the queue of resets and lower commands (a few a session), apart from the
 /// setpoints so that no setpoint flood can crowd them out.
@@ -101,6 +105,15 @@ pub struct Shared {
     pub running: AtomicBool,
     /// The I/O node link, with `hardware.kind = "io_node"` (for the statistics).
     pub io: OnceLock<Arc<crate::io_node::IoLink>>,
+    /// Late periods, attributed, for the statistics (oldest dropped when full).
+    pub late_events: ArrayQueue<LateEvent>,
+    /// The latest late periods reported; touched by the async side only.
+    pub recent_late: std::sync::Mutex<std::collections::VecDeque<LateEvent>>,
+    /// Accepted setpoints' arrival and first use, for the sample batches (oldest dropped).
+    pub receipts: ArrayQueue<SetpointReceipt>,
+    /// Set by the async side while it publishes samples or statistics (what ran when a
+    /// period was late).
+    pub publishing: AtomicBool,
 }
 
 impl Shared {
@@ -133,6 +146,10 @@ impl Shared {
             grant: OnceLock::new(),
             running: AtomicBool::new(false),
             io: OnceLock::new(),
+            late_events: ArrayQueue::new(REPORT_CAPACITY),
+            recent_late: Default::default(),
+            receipts: ArrayQueue::new(REPORT_CAPACITY),
+            publishing: AtomicBool::new(false),
         }
     }
 
@@ -148,7 +165,7 @@ impl Shared {
     /// commands in another); a full queue drops and counts it.
     pub fn deliver(&self, m: Inbound) {
         let q = match m {
-            Inbound::Setpoint(_) => &self.inbox,
+            Inbound::Setpoint(..) => &self.inbox,
             Inbound::Reset(_) | Inbound::Lower(..) => &self.commands,
         };
         if q.push(m).is_err() {
@@ -244,6 +261,41 @@ pub fn spawn<H: Hardware + 'static>(
         })
 }
 
+/// What the real-time thread knows of the period before the current one, reported with a
+/// late wake-up.
+#[derive(Debug, Clone, Copy, Default)]
+struct PrevStep {
+    /// Its wall time, ns.
+    wall_ns: u64,
+    /// Faults and switches from the end of the step before it to its own end.
+    usage: rt::ThreadUsage,
+}
+
+/// The cause of a step that ran past the next deadline, from its faults and switches (one
+/// voluntary switch is the sleep before it), the most telling first: faults (which may also
+/// sleep), blocking, preemption, else its own work.
+fn attribute_step(usage: &rt::ThreadUsage) -> LateCause {
+    if usage.minor_faults + usage.major_faults > 0 {
+        LateCause::PageFaults
+    } else if usage.voluntary_switches > 1 {
+        LateCause::Blocked
+    } else if usage.involuntary_switches > 0 {
+        LateCause::Preempted
+    } else {
+        LateCause::LongStep
+    }
+}
+
+/// Counts and queues one late period.
+fn report_late(shared: &Shared, e: LateEvent) {
+    let t = &shared.timing;
+    t.late_events.fetch_add(1, Relaxed);
+    if let Some(i) = LateCause::ALL.iter().position(|&c| c == e.cause) {
+        t.late_by_cause[i].fetch_add(1, Relaxed);
+    }
+    shared.late_events.force_push(e);
+}
+
 fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
     let period_ns = (1e9 / rate_hz).round() as u64;
     let dt_s = period_ns as f64 * 1e-9;
@@ -258,12 +310,15 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
     let mut deadline = epoch + period_ns;
     let mut prev_wake: Option<u64> = None;
     let mut seen_beats = 0u64;
+    let mut usage_prev = rt::ThreadUsage::now();
+    let mut prev = PrevStep::default();
     loop {
         rt::sleep_until(deadline);
         let wake = rt::monotonic_ns();
         let cpu0 = rt::thread_cpu_ns();
         let t = &shared.timing;
-        t.lateness.record(wake.saturating_sub(deadline));
+        let lateness = wake.saturating_sub(deadline);
+        t.lateness.record(lateness);
         if let Some(p) = prev_wake {
             let period = wake - p;
             t.period_error.record(period.abs_diff(period_ns));
@@ -272,6 +327,24 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
         prev_wake = Some(wake);
         // Loop time is the deadline of this period (k+1 periods after the epoch).
         let t_loop = (k + 1) as f64 * dt_s;
+        if lateness >= period_ns {
+            // Asleep at the deadline (a step that ran over resynchronizes to a future one):
+            // nothing of the thread's own delayed it.
+            report_late(
+                shared,
+                LateEvent {
+                    t_s: t_loop,
+                    lateness_us: lateness as f64 / 1000.0,
+                    cause: LateCause::LateWakeup,
+                    prev_step_us: prev.wall_ns as f64 / 1000.0,
+                    minor_faults: prev.usage.minor_faults,
+                    major_faults: prev.usage.major_faults,
+                    involuntary_switches: prev.usage.involuntary_switches,
+                    voluntary_switches: prev.usage.voluntary_switches,
+                    publishing: shared.publishing.load(Relaxed),
+                },
+            );
+        }
         // An emergency stop first, then heartbeats, resets and lower commands, setpoints in
         // arrival order, controller changes.
         if shared.estop.swap(false, AcqRel) {
@@ -284,10 +357,14 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
         if let Some(e) = other {
             engine.offer_heartbeat(e, t_loop);
         }
+        // The newest setpoint applied this period, with when it was queued.
+        let mut taken: Option<(Setpoint, u64)> = None;
         while let Some(m) = shared.commands.pop().or_else(|| shared.inbox.pop()) {
             match m {
-                Inbound::Setpoint(sp) => {
-                    engine.offer_setpoint(sp);
+                Inbound::Setpoint(sp, queued_ns) => {
+                    if engine.offer_setpoint(sp) {
+                        taken = Some((sp, queued_ns));
+                    }
                 }
                 Inbound::Reset(epoch) => {
                     engine.reset_faults(epoch);
@@ -305,6 +382,18 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
         }
         let stopping = shared.stop.load(Acquire);
         let sample = engine.tick(t_loop, stopping);
+        if let Some((sp, queued_ns)) = taken {
+            let used_ns = rt::monotonic_ns();
+            t.setpoint_queue_to_use
+                .record(used_ns.saturating_sub(queued_ns));
+            shared.receipts.force_push(SetpointReceipt {
+                epoch: sp.epoch,
+                seq: sp.seq,
+                queued_ns,
+                used_ns,
+                sample_seq: sample.seq,
+            });
+        }
         if shared.samples.push(sample).is_err() {
             shared.dropped.fetch_add(1, Relaxed);
         }
@@ -325,11 +414,41 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
         shared.periods.fetch_add(1, Relaxed);
         shared.running.store(true, Release);
         t.step_cpu.record(rt::thread_cpu_ns().saturating_sub(cpu0));
+        // Faults and switches of this period (one getrusage, after the step's work).
+        let end = rt::monotonic_ns();
+        let usage = rt::ThreadUsage::now();
+        let d = usage.since(&usage_prev);
+        usage_prev = usage;
+        t.minor_faults.fetch_add(d.minor_faults, Relaxed);
+        t.major_faults.fetch_add(d.major_faults, Relaxed);
+        t.involuntary_switches
+            .fetch_add(d.involuntary_switches, Relaxed);
+        prev = PrevStep {
+            wall_ns: end.saturating_sub(wake),
+            usage: d,
+        };
         if stopping {
             return;
         }
         k += 1;
         deadline += period_ns;
+        if wake < deadline && deadline <= end {
+            // Woke in time for the next deadline, and the step itself ran past it.
+            report_late(
+                shared,
+                LateEvent {
+                    t_s: (k + 1) as f64 * dt_s,
+                    lateness_us: (end - deadline) as f64 / 1000.0,
+                    cause: attribute_step(&d),
+                    prev_step_us: prev.wall_ns as f64 / 1000.0,
+                    minor_faults: d.minor_faults,
+                    major_faults: d.major_faults,
+                    involuntary_switches: d.involuntary_switches,
+                    voluntary_switches: d.voluntary_switches,
+                    publishing: shared.publishing.load(Relaxed),
+                },
+            );
+        }
         let now = rt::monotonic_ns();
         if deadline <= now {
             // Missed: count every skipped deadline and resynchronize.
@@ -423,12 +542,15 @@ mod tests {
         let shared = Shared::new(64);
         // Nobody drains: the setpoint queue is full, as under a rogue peer's flood.
         let foreign = |seq| {
-            Inbound::Setpoint(Setpoint {
-                version: 1,
-                epoch: 9,
-                seq,
-                force_n: 0.0,
-            })
+            Inbound::Setpoint(
+                Setpoint {
+                    version: 1,
+                    epoch: 9,
+                    seq,
+                    force_n: 0.0,
+                },
+                0,
+            )
         };
         for seq in 0..(INBOX_CAPACITY as u64 + 100) {
             shared.deliver(foreign(seq));
@@ -469,12 +591,15 @@ mod tests {
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
         shared.heartbeat(5);
-        shared.deliver(Inbound::Setpoint(Setpoint {
-            version: 1,
-            epoch: 5,
-            seq: 1,
-            force_n: 42.0,
-        }));
+        shared.deliver(Inbound::Setpoint(
+            Setpoint {
+                version: 1,
+                epoch: 5,
+                seq: 1,
+                force_n: 42.0,
+            },
+            rt::monotonic_ns(),
+        ));
         while shared.setpoints_accepted.load(Acquire) < 1 {
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
@@ -490,5 +615,123 @@ mod tests {
         assert_eq!(shared.epoch.load(Acquire), 5);
         // The reference left the measured 1 N toward 42 N, at most at the slew limit.
         assert!(last.reference_n > 1.0 && last.reference_n <= 42.0);
+        // Its receipt: queued, then used by a sample of this run, after it was queued.
+        let r = shared
+            .receipts
+            .pop()
+            .expect("a receipt for the accepted setpoint");
+        assert_eq!((r.epoch, r.seq), (5, 1));
+        assert!(r.used_ns >= r.queued_ns && r.sample_seq <= last.seq);
+        assert_eq!(shared.timing.setpoint_queue_to_use.count(), 1);
+    }
+
+    /// Hardware whose read misbehaves once, in period `at`: sleeps, spins or touches fresh
+    /// memory for about 5 ms.
+    struct Misbehaves {
+        period: u64,
+        at: u64,
+        how: &'static str,
+    }
+
+    impl Hardware for Misbehaves {
+        fn read(&mut self, _t: f64) -> Reading {
+            self.period += 1;
+            if self.period == self.at {
+                let t0 = std::time::Instant::now();
+                match self.how {
+                    "sleep" => std::thread::sleep(std::time::Duration::from_millis(5)),
+                    "spin" => while t0.elapsed() < std::time::Duration::from_millis(5) {},
+                    _ => {
+                        // 64 MiB never touched before: thousands of page faults.
+                        let mut v = vec![0u8; 64 << 20];
+                        for i in (0..v.len()).step_by(4096) {
+                            v[i] = 1;
+                        }
+                        std::hint::black_box(&v);
+                    }
+                }
+            }
+            Reading {
+                force_n: 1.0,
+                ..Reading::default()
+            }
+        }
+        fn write(&mut self, _u: f64) {}
+        fn name(&self) -> &'static str {
+            "misbehaves"
+        }
+    }
+
+    #[test]
+    fn a_step_that_runs_over_is_attributed_to_what_it_did() {
+        let pid = PidParams::parallel(0.01, 0.0, 0.0, 100.0)
+            .expect("pid")
+            .controller()
+            .expect("c")
+            .discretize(1e-3, Discretization::TUSTIN)
+            .expect("d")
+            .realize(-10.0, 10.0)
+            .expect("rt");
+        let cfg = EngineConfig::from_config(&bws_config::default_config().expect("defaults"))
+            .expect("engine config");
+        for (how, want) in [
+            ("sleep", LateCause::Blocked),
+            ("faults", LateCause::PageFaults),
+        ] {
+            let hw = Misbehaves {
+                period: 0,
+                at: 50,
+                how,
+            };
+            let engine = LoopEngine::new(hw, pid, ControllerKind::Pid, cfg);
+            let shared = Arc::new(Shared::new(4096));
+            let req = RtRequest {
+                fifo_priority: 0,
+                cpu: None,
+                memory_locked: None,
+                cpu_dma_latency_us: None,
+                refused: vec![],
+            };
+            let h = spawn(engine, shared.clone(), 1000.0, req).expect("spawn");
+            while shared.periods.load(Acquire) < 100 {
+                std::thread::sleep(std::time::Duration::from_millis(5));
+            }
+            shared.stop.store(true, Release);
+            h.join().expect("join");
+            let events: Vec<LateEvent> = std::iter::from_fn(|| shared.late_events.pop()).collect();
+            // The misbehaving step is reported for what it did (a loaded machine may add late
+            // wake-ups of its own, reported as such).
+            let e = events
+                .iter()
+                .find(|e| e.cause != LateCause::LateWakeup)
+                .unwrap_or_else(|| panic!("{how}: no step overrun among {events:?}"));
+            assert_eq!(e.cause, want, "{how}: {e:?}");
+            assert!(e.prev_step_us >= 1000.0, "{how}: {e:?}");
+            assert!(
+                shared.timing.late_events.load(Acquire) >= 1
+                    && shared.timing.late_by_cause[LateCause::ALL
+                        .iter()
+                        .position(|&c| c == want)
+                        .expect("a cause")]
+                    .load(Acquire)
+                        >= 1
+            );
+            if want == LateCause::PageFaults {
+                assert!(e.minor_faults > 1000, "{e:?}");
+                assert!(shared.timing.minor_faults.load(Acquire) >= e.minor_faults);
+            }
+        }
+        // and the classification itself
+        let u = |minor, inv, vol| rt::ThreadUsage {
+            minor_faults: minor,
+            major_faults: 0,
+            voluntary_switches: vol,
+            involuntary_switches: inv,
+        };
+        assert_eq!(attribute_step(&u(0, 0, 1)), LateCause::LongStep);
+        assert_eq!(attribute_step(&u(0, 1, 1)), LateCause::Preempted);
+        assert_eq!(attribute_step(&u(0, 0, 3)), LateCause::Blocked);
+        assert_eq!(attribute_step(&u(0, 2, 3)), LateCause::Blocked);
+        assert_eq!(attribute_step(&u(2, 1, 3)), LateCause::PageFaults);
     }
 }

@@ -130,6 +130,18 @@ pub struct Timing {
     pub step_cpu: Histogram,
     /// Deadlines missed entirely.
     pub overruns: AtomicU64,
+    /// Periods that started a whole period or more late.
+    pub late_events: AtomicU64,
+    /// Of those, by cause (`bws_messages::LateCause::ALL`'s order).
+    pub late_by_cause: [AtomicU64; 5],
+    /// The real-time thread's minor page faults since the epoch.
+    pub minor_faults: AtomicU64,
+    /// Its major page faults since the epoch.
+    pub major_faults: AtomicU64,
+    /// Its involuntary context switches since the epoch.
+    pub involuntary_switches: AtomicU64,
+    /// Accepted setpoints, from queued by the subscriber to the first sample that used them.
+    pub setpoint_queue_to_use: Histogram,
 }
 
 impl Timing {

@@ -2,10 +2,10 @@
 //! loop telemetry, the clock) and its outputs (setpoint, heartbeat, loop commands, status,
 //! events, replies), with no Zenoh in it and time passed in, so that it is tested as it runs.
 //!
-//! The binary's `serve()` is wiring only: Zenoh callbacks queue inputs, one task calls
-//! [`Actor::handle_command`], [`Actor::handle_telemetry`], [`Actor::estop_repeat`] and
-//! [`Actor::tick`], and performs the [`Output`]s they leave in [`Actor::outputs`] in order,
-//! handling each publishing error. The reply handle `R` is the transport's (a `oneshot` sender
+//! The binary's `serve()` is wiring only: the command callback calls [`Actor::handle_command`]
+//! (and publishes the setpoints it leaves at once), one task calls [`Actor::handle_telemetry`],
+//! [`Actor::estop_repeat`] and [`Actor::tick`], and performs the [`Output`]s left in
+//! [`Actor::outputs`] in order, handling each publishing error. The reply handle `R` is the transport's (a `oneshot` sender
 //! in the service, anything in tests).
 //!
 //! Rules kept here: the new setpoint goes out before the reply to the command that caused it;
@@ -139,9 +139,15 @@ pub struct Actor<R> {
     pending_estops: Vec<PendingEstop<R>>,
     estop_deadline_s: Option<f64>,
     status_due: bool,
+    /// Where setpoints go the moment they are computed, if set ([`Actor::publish_setpoints`]);
+    /// else they are queued as [`Output::Setpoint`].
+    setpoint_sink: Option<SetpointSink>,
     /// What to do, in order; the wiring drains it after every call.
     pub outputs: Vec<Output<R>>,
 }
+
+/// A function that publishes one setpoint without waiting.
+pub type SetpointSink = Box<dyn FnMut(&Setpoint) + Send>;
 
 impl<R> Actor<R> {
     /// A supervisor of `unit` with session `epoch` (stamped on everything it sends the loop).
@@ -165,8 +171,17 @@ impl<R> Actor<R> {
             pending_estops: Vec::new(),
             estop_deadline_s: None,
             status_due: true,
+            setpoint_sink: None,
             outputs: Vec::new(),
         }
+    }
+
+    /// From now on every setpoint is handed to `sink` the moment it is computed, inside the
+    /// call that computes it, ahead of the reply, audit and status work of that call (the
+    /// wiring publishes it from there: nothing between a command and what the patient feels
+    /// but the state machine). `sink` must not wait: setpoints use `Drop` congestion.
+    pub fn publish_setpoints(&mut self, sink: SetpointSink) {
+        self.setpoint_sink = Some(sink);
     }
 
     /// The state machine (read-only).
@@ -202,12 +217,16 @@ impl<R> Actor<R> {
         let force_n = self.sup.tick(now_s, dt);
         self.last_tick_s = Some(now_s);
         self.sp_seq += 1;
-        self.outputs.push(Output::Setpoint(Setpoint {
+        let sp = Setpoint {
             version: PROTOCOL_VERSION,
             epoch: self.epoch,
             seq: self.sp_seq,
             force_n,
-        }));
+        };
+        match &mut self.setpoint_sink {
+            Some(sink) => sink(&sp),
+            None => self.outputs.push(Output::Setpoint(sp)),
+        }
     }
 
     fn reply_bytes(&self, r: &Result<String, Rejection>) -> Vec<u8> {
@@ -568,6 +587,7 @@ mod tests {
                 true_force_n: None,
                 harness_m: None,
             }],
+            setpoints: vec![],
         })
     }
 
@@ -625,6 +645,25 @@ mod tests {
             }
         }
         assert_eq!(hb, (1..=50).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn with_a_sink_every_setpoint_is_handed_over_at_once_in_order_and_never_queued() {
+        let mut a = actor();
+        let got: std::sync::Arc<std::sync::Mutex<Vec<u64>>> = Default::default();
+        let g = got.clone();
+        a.publish_setpoints(Box::new(move |sp| g.lock().expect("g").push(sp.seq)));
+        a.handle_telemetry(batch(0.0, 0.0, 0), 0.0);
+        take(&mut a);
+        a.tick(0.002);
+        send(&mut a, r#"{"version":1,"command":"start"}"#, 7, 0.003);
+        // handed over inside the command's call, before its reply was even queued
+        assert_eq!(*got.lock().expect("g"), vec![1, 2]);
+        a.tick(0.004);
+        let out = take(&mut a);
+        assert_eq!(count(&out, |o| matches!(o, Output::Setpoint(_))), 0);
+        assert!(reply_of(&out, 7).is_some_and(|r| r.accepted));
+        assert_eq!(*got.lock().expect("g"), vec![1, 2, 3]);
     }
 
     #[test]

@@ -956,6 +956,8 @@ mod tests {
             epoch,
             foreign_messages: 0,
             io: None,
+            late: Default::default(),
+            setpoint_path: Default::default(),
         }
     }
 

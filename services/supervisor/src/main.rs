@@ -1,20 +1,23 @@
 //! `bws-supervisor`: the supervisor service binary, the wiring of
 //! [`bws_supervisor::actor::Actor`] to Zenoh.
 //!
-//! One task owns the actor; Zenoh callbacks and the command queryable queue its inputs
-//! (emergency stops on a queue of their own, served before everything but signals; telemetry
-//! before other commands), a `supervisor.tick_hz` timer ticks it, and this file performs the
-//! outputs it leaves: the setpoint and the heartbeat (the only writer of those keys), loop
-//! commands, status, events (also written to the audit file) and replies. Every publishing
+//! The actor sits behind a mutex, locked for one call at a time and never across an `await`.
+//! The command queryable executes each command in Zenoh's callback and publishes the setpoint
+//! it causes from there at once (no task hop between a therapist's command and what the patient
+//! feels); the service's task, woken, performs the rest of what it left. That task also feeds
+//! the actor telemetry (queued by the subscribers, served first) and ticks it at
+//! `supervisor.tick_hz`, and this file performs the outputs it leaves: the setpoint and the
+//! heartbeat (the only writer of those keys), loop commands, status, events (also written to
+//! the audit file) and replies, in the order the actor left them. Every publishing
 //! error is logged with what it was for; a lost e-stop is repeated by the actor until the loop
 //! shows it. Prints the `ready` line once subscribed and with its signal handlers installed;
 //! SIGINT/SIGTERM stop it (the loop then holds the last setpoint and flags the supervisor as
 //! lost) and print `stopped`.
 
 use anyhow::{anyhow, Context, Result};
-use bws_messages::{decode, encode, keys, ControllerReply, Status};
+use bws_messages::{decode, encode, keys, ControllerReply};
 use bws_supervisor::actor::{busy_reply, Actor, Output, Telemetry, ESTOP_REPEAT_S};
-use bws_supervisor::api::{self, Command, Rejection};
+use bws_supervisor::api::{self, Command};
 use bws_supervisor::audit::AuditLog;
 use clap::Parser;
 use std::path::PathBuf;
@@ -45,12 +48,6 @@ struct Cli {
 type Reply = oneshot::Sender<Vec<u8>>;
 
 enum Msg {
-    Command {
-        raw: Vec<u8>,
-        /// Parsed once, in the Zenoh callback (which needs it to queue an e-stop first).
-        parsed: Result<api::Request, Rejection>,
-        reply: Reply,
-    },
     /// The loop answered a forwarded controller change.
     ControllerDone {
         raw: String,
@@ -58,6 +55,19 @@ enum Msg {
         answer: Result<ControllerReply, String>,
         reply: Reply,
     },
+}
+
+/// Outputs waiting to be performed beyond which a new command is answered `busy` without being
+/// executed (an emergency stop never is): a command flood cannot grow the backlog of replies,
+/// audit records and status messages without bound.
+const MAX_PENDING_OUTPUTS: usize = 1024;
+
+/// The actor, shared by the command callback and the service's task; locked for the length of
+/// one call, never across an `await`.
+type SharedActor = Arc<Mutex<Actor<Reply>>>;
+
+fn lock(a: &SharedActor) -> std::sync::MutexGuard<'_, Actor<Reply>> {
+    a.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// A session epoch: distinct for every supervisor start (clock and process id), never 0.
@@ -97,14 +107,12 @@ fn run(cli: Cli) -> Result<()> {
 struct Wires {
     session: zenoh::Session,
     unit: String,
-    setpoint: zenoh::pubsub::Publisher<'static>,
+    setpoint: Arc<zenoh::pubsub::Publisher<'static>>,
     heartbeat: zenoh::pubsub::Publisher<'static>,
     status: zenoh::pubsub::Publisher<'static>,
     events: zenoh::pubsub::Publisher<'static>,
     audit: AuditLog,
     tx: mpsc::Sender<Msg>,
-    /// The status last published, for the replies the queryable gives itself (busy).
-    last_status: Arc<Mutex<Status>>,
 }
 
 impl Wires {
@@ -139,12 +147,7 @@ impl Wires {
                     self.loop_command(keys::loop_lower(&self.unit), encode(&m))
                         .await,
                 ),
-                Output::Status(m) => {
-                    if let Ok(mut last) = self.last_status.lock() {
-                        *last = (*m).clone();
-                    }
-                    ("status", self.status.put(encode(&*m)).await)
-                }
+                Output::Status(m) => ("status", self.status.put(encode(&*m)).await),
                 Output::Event(ev) => {
                     self.audit.write(&ev);
                     ("event", self.events.put(encode(&*ev)).await)
@@ -196,11 +199,10 @@ impl Wires {
 async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog) -> Result<()> {
     let unit = cfg.loop_.unit.clone();
     let session = bws_bus::open(&z).await?;
-    // Telemetry and commands have separate queues, and telemetry is served first: a flood of
-    // commands must never starve the monitors (a dropped batch would look like a silent loop).
-    // Emergency stops have a queue of their own, served before everything but signals.
+    // Telemetry has its own queue, served first: a flood of commands must never starve the
+    // monitors (a dropped batch would look like a silent loop). Commands are executed in
+    // Zenoh's callback itself (below), emergency stops included.
     let (tx, mut rx) = mpsc::channel::<Msg>(256);
-    let (estop_tx, mut estop_rx) = mpsc::channel::<Msg>(64);
     let (tel_tx, mut tel_rx) = mpsc::channel::<Telemetry>(4096);
 
     // A full telemetry queue (the actor stalled for 40 s of batches) drops and says so: the
@@ -228,63 +230,16 @@ async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog
         }
     })
     .await?;
-    // Commands go straight from Zenoh's callback into the actor's queue (no task hop on the
-    // way in: the setpoint they cause is what the patient feels); the reply is sent by a task.
-    let t = tx.clone();
     let qkey = keys::command(&unit);
     let handle = tokio::runtime::Handle::current();
     let scfg = cfg.supervisor.clone();
     let epoch = draw_epoch();
-    let mut actor = Actor::<Reply>::new(scfg.clone(), &unit, cfg.patient.mass_kg, epoch);
-    let last_status = Arc::new(Mutex::new(actor.supervisor().status()));
-    let status_for_busy = last_status.clone();
-    let _queryable = session
-        .declare_queryable(keys::command(&unit))
-        .callback(move |q| {
-            let raw = q
-                .payload()
-                .map(|p| p.to_bytes().to_vec())
-                .unwrap_or_default();
-            let (rtx, rrx) = oneshot::channel::<Vec<u8>>();
-            let parsed = api::parse(&raw);
-            let is_estop = parsed.as_ref().is_ok_and(|r| r.command == Command::EStop);
-            let msg = Msg::Command {
-                raw,
-                parsed,
-                reply: rtx,
-            };
-            let queued = if is_estop {
-                // Never behind other commands; if even that queue is full, the ordinary one.
-                match estop_tx.try_send(msg) {
-                    Ok(()) => true,
-                    Err(
-                        mpsc::error::TrySendError::Full(m) | mpsc::error::TrySendError::Closed(m),
-                    ) => t.try_send(m).is_ok(),
-                }
-            } else {
-                t.try_send(msg).is_ok()
-            };
-            let key = qkey.clone();
-            // Refused here when the actor's queue is full, with the status last published.
-            let busy = match (queued, status_for_busy.lock()) {
-                (false, Ok(st)) => Some(busy_reply(st.clone())),
-                _ => None,
-            };
-            handle.spawn(async move {
-                let bytes = match busy {
-                    Some(b) => b,
-                    None => match tokio::time::timeout(Duration::from_secs(5), rrx).await {
-                        Ok(Ok(b)) => b,
-                        _ => return,
-                    },
-                };
-                if let Err(e) = q.reply(key, bytes).await {
-                    tracing::warn!("bws-supervisor: reply failed: {e}");
-                }
-            });
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+    let actor: SharedActor = Arc::new(Mutex::new(Actor::<Reply>::new(
+        scfg.clone(),
+        &unit,
+        cfg.patient.mass_kg,
+        epoch,
+    )));
     let publisher = |key: String, control: bool| {
         let s = session.clone();
         async move {
@@ -297,16 +252,72 @@ async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog
             p.await.map_err(|e| anyhow!("{e}"))
         }
     };
+    let setpoint = Arc::new(publisher(keys::setpoint(&unit), true).await?);
+    // Every setpoint is published the moment the actor computes it, from whichever thread
+    // holds the actor (a command's callback, or the task's tick): in sequence order.
+    let sp = setpoint.clone();
+    lock(&actor).publish_setpoints(Box::new(move |m| {
+        use zenoh::Wait;
+        // `Drop` congestion: this never waits.
+        if let Err(e) = sp.put(encode(m)).wait() {
+            tracing::warn!("bws-supervisor: setpoint publish failed: {e}");
+        }
+    }));
+    let clock = Instant::now();
+    let now = move || clock.elapsed().as_secs_f64();
+    // The service's task performs what a command left (reply, audit, status) when woken.
+    let wake = Arc::new(tokio::sync::Notify::new());
+    // A command is executed in Zenoh's callback, under the actor's lock, and the setpoint it
+    // causes is published from there at once: no task hop between the command and what the
+    // patient feels. The reply and the rest follow from the service's task, in order.
+    let (a, w) = (actor.clone(), wake.clone());
+    let _queryable = session
+        .declare_queryable(keys::command(&unit))
+        .callback(move |q| {
+            let raw = q
+                .payload()
+                .map(|p| p.to_bytes().to_vec())
+                .unwrap_or_default();
+            let (rtx, rrx) = oneshot::channel::<Vec<u8>>();
+            let parsed = api::parse(&raw);
+            let is_estop = parsed.as_ref().is_ok_and(|r| r.command == Command::EStop);
+            let busy = {
+                let mut actor = lock(&a);
+                if !is_estop && actor.outputs.len() >= MAX_PENDING_OUTPUTS {
+                    // Refused, not executed: the backlog is full.
+                    Some(busy_reply(actor.supervisor().status()))
+                } else {
+                    actor.handle_command(&raw, parsed, rtx, now());
+                    None
+                }
+            };
+            w.notify_one();
+            let key = qkey.clone();
+            handle.spawn(async move {
+                let bytes = match busy {
+                    Some(b) => b,
+                    None => match tokio::time::timeout(Duration::from_secs(5), rrx).await {
+                        Ok(Ok(b)) => b,
+                        _ => return,
+                    },
+                };
+                // Not batched; priority and congestion are the query's (the client's: control).
+                if let Err(e) = q.reply(key, bytes).express(true).await {
+                    tracing::warn!("bws-supervisor: reply failed: {e}");
+                }
+            });
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
     let mut wires = Wires {
         session: session.clone(),
         unit: unit.clone(),
-        setpoint: publisher(keys::setpoint(&unit), true).await?,
+        setpoint,
         heartbeat: publisher(keys::heartbeat(&unit), true).await?,
         status: publisher(keys::status(&unit), false).await?,
         events: publisher(keys::events(&unit), false).await?,
         audit,
         tx: tx.clone(),
-        last_status,
     };
 
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / scfg.tick_hz));
@@ -314,8 +325,6 @@ async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog
     let mut estop_repeat = tokio::time::interval(Duration::from_secs_f64(ESTOP_REPEAT_S));
     estop_repeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut signals = bws_service::Signals::install()?;
-    let clock = Instant::now();
-    let now = || clock.elapsed().as_secs_f64();
 
     bws_service::announce(&bws_messages::ServiceLine::new(
         bws_messages::Lifecycle::Ready,
@@ -325,38 +334,40 @@ async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog
     ));
 
     loop {
-        let estop_pending = actor.estop_pending();
+        let estop_pending = lock(&actor).estop_pending();
         tokio::select! {
             biased;
             sig = signals.recv() => {
                 tracing::info!("bws-supervisor: {sig}");
                 break;
             }
-            Some(Msg::Command { raw, parsed, reply }) = estop_rx.recv() => {
-                actor.handle_command(&raw, parsed, reply, now());
-            }
-            Some(m) = tel_rx.recv() => actor.handle_telemetry(m, now()),
-            _ = estop_repeat.tick(), if estop_pending => actor.estop_repeat(now()),
-            _ = tick.tick() => actor.tick(now()),
+            // What commands left, e-stops first among them (they were executed already).
+            _ = wake.notified() => {}
+            Some(m) = tel_rx.recv() => lock(&actor).handle_telemetry(m, now()),
+            _ = estop_repeat.tick(), if estop_pending => lock(&actor).estop_repeat(now()),
+            _ = tick.tick() => lock(&actor).tick(now()),
             m = rx.recv() => match m {
                 None => break,
-                Some(Msg::Command { raw, parsed, reply }) => {
-                    actor.handle_command(&raw, parsed, reply, now());
-                }
                 Some(Msg::ControllerDone { raw, client, answer, reply }) => {
-                    actor.controller_done(raw, client, answer, reply, now());
+                    lock(&actor).controller_done(raw, client, answer, reply, now());
                 }
             },
         }
         // Whatever the turn served, the heartbeat goes out when it is due.
-        actor.heartbeat(now());
-        let outputs = std::mem::take(&mut actor.outputs);
+        let outputs = {
+            let mut a = lock(&actor);
+            a.heartbeat(now());
+            std::mem::take(&mut a.outputs)
+        };
         wires.perform(outputs).await;
     }
-    actor.shutdown(now());
-    let outputs = std::mem::take(&mut actor.outputs);
+    let outputs = {
+        let mut a = lock(&actor);
+        a.shutdown(now());
+        std::mem::take(&mut a.outputs)
+    };
     wires.perform(outputs).await;
-    let held = actor.supervisor().setpoint_n();
+    let held = lock(&actor).supervisor().setpoint_n();
     tracing::info!(
         "bws-supervisor: stopping; the control loop holds the last setpoint ({held:.1} N)"
     );

@@ -148,6 +148,10 @@ impl Client {
             .session
             .get(keys::command(&self.unit))
             .payload(body)
+            // A therapist command is control traffic: never batched, never behind telemetry.
+            .priority(bws_bus::CONTROL_PRIORITY)
+            .express(true)
+            .congestion_control(bws_bus::COMMAND_CONGESTION)
             .timeout(wait)
             .await
             .map_err(|e| ClientError::Bus(format!("sending the command: {e}")))?;

@@ -286,6 +286,9 @@ pub struct SampleBatch {
     pub dropped_total: u64,
     /// The samples, in sequence order.
     pub samples: Vec<Sample>,
+    /// Setpoints the loop took since the last batch: when each arrived and was first used.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub setpoints: Vec<SetpointReceipt>,
 }
 
 /// What the operating system granted the real-time thread.
@@ -364,6 +367,139 @@ pub struct LoopStats {
     /// The I/O node link (with `hardware.kind = "io_node"`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub io: Option<IoLinkStats>,
+    /// Late periods and what the loop attributes them to.
+    #[serde(default)]
+    pub late: LateStats,
+    /// Setpoints from their arrival in the loop process to the period that used them.
+    #[serde(default)]
+    pub setpoint_path: SetpointPathStats,
+}
+
+/// Why a period started a whole period or more after its deadline, as the real-time thread
+/// attributes it from its own clock and `getrusage(RUSAGE_THREAD)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LateCause {
+    /// The step before was still running at this deadline, without faults, preemption or
+    /// blocking: its own work took too long (the software).
+    LongStep,
+    /// The step before ran past this deadline and took page faults (memory neither locked nor
+    /// pre-faulted: the software).
+    PageFaults,
+    /// The step before ran past this deadline and was preempted (a task of higher priority or
+    /// the kernel ran on its CPU).
+    Preempted,
+    /// The step before ran past this deadline and blocked in the kernel (a syscall that
+    /// slept: the software).
+    Blocked,
+    /// The thread slept past its deadline with nothing of its own to explain it: the machine
+    /// (timer interrupt, a non-preemptible kernel section, the hypervisor not running the CPU).
+    LateWakeup,
+}
+
+impl LateCause {
+    /// Every cause, in the order of [`LateStats::by_cause`].
+    pub const ALL: [LateCause; 5] = [
+        LateCause::LongStep,
+        LateCause::PageFaults,
+        LateCause::Preempted,
+        LateCause::Blocked,
+        LateCause::LateWakeup,
+    ];
+
+    /// The cause's name, as serialized.
+    pub fn name(self) -> &'static str {
+        match self {
+            LateCause::LongStep => "long_step",
+            LateCause::PageFaults => "page_faults",
+            LateCause::Preempted => "preempted",
+            LateCause::Blocked => "blocked",
+            LateCause::LateWakeup => "late_wakeup",
+        }
+    }
+}
+
+/// One late period.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LateEvent {
+    /// Loop time of the deadline that was missed, s.
+    pub t_s: f64,
+    /// Wake-up after the deadline, µs.
+    pub lateness_us: f64,
+    /// What the loop attributes it to.
+    pub cause: LateCause,
+    /// Wall time of the step before it, µs.
+    pub prev_step_us: f64,
+    /// The thread's minor page faults in the period before it.
+    pub minor_faults: u64,
+    /// Its major page faults (from disk) in the period before it.
+    pub major_faults: u64,
+    /// Its involuntary context switches (preempted) in the period before it.
+    pub involuntary_switches: u64,
+    /// Its voluntary context switches in the period before it (1: the sleep itself).
+    pub voluntary_switches: u64,
+    /// The loop process's publisher was sending samples or statistics at the wake-up.
+    pub publishing: bool,
+}
+
+/// Late periods of the loop, attributed ([`LateCause`]), and the thread's faults and
+/// preemptions over the run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct LateStats {
+    /// Periods that started a whole period or more late.
+    pub events: u64,
+    /// Of those, by cause, in [`LateCause::ALL`]'s order.
+    pub by_cause: [u64; 5],
+    /// The real-time thread's minor page faults since the epoch.
+    pub minor_faults: u64,
+    /// Its major page faults since the epoch.
+    pub major_faults: u64,
+    /// Its involuntary context switches since the epoch.
+    pub involuntary_switches: u64,
+    /// The latest late periods, oldest first (at most [`LateStats::RECENT`]).
+    pub recent: Vec<LateEvent>,
+}
+
+impl LateStats {
+    /// Late periods kept in [`LateStats::recent`].
+    pub const RECENT: usize = 16;
+
+    /// The count of one cause.
+    pub fn count(&self, cause: LateCause) -> u64 {
+        LateCause::ALL
+            .iter()
+            .position(|&c| c == cause)
+            .map_or(0, |i| self.by_cause[i])
+    }
+}
+
+/// A setpoint's arrival and use in the loop process (CLOCK_MONOTONIC, ns: comparable with
+/// another process's clock on the same host only), published in [`SampleBatch::setpoints`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SetpointReceipt {
+    /// The setpoint's epoch.
+    pub epoch: u64,
+    /// Its sequence number.
+    pub seq: u64,
+    /// When the loop process's subscriber queued it for the real-time thread.
+    pub queued_ns: u64,
+    /// When the real-time thread had computed the first sample that uses it.
+    pub used_ns: u64,
+    /// That sample's sequence number.
+    pub sample_seq: u64,
+}
+
+/// Accepted setpoints from the queue to their first sample, µs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct SetpointPathStats {
+    /// Setpoints measured.
+    pub count: u64,
+    /// Median time from queued to the first sample that used it, µs.
+    pub queue_to_use_p50_us: f64,
+    /// 99th percentile, µs.
+    pub queue_to_use_p99_us: f64,
+    /// Largest, µs.
+    pub queue_to_use_max_us: f64,
 }
 
 /// Statistics of the loop's I/O node link (`bws_messages::io`).
