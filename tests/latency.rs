@@ -14,11 +14,11 @@
 //!   (`SetpointReceipt::used_ns`: at most one period after the queue);
 //! - `reply`: the command's reply arrived here (two hops: command in, reply out).
 //!
-//! First, the floor in the same run, with the services running: two bare Zenoh sessions of this process, connected over
-//! loopback TCP with the services' settings, measure one `put` hop (half a ping-pong of
-//! express `RealTime` messages, answered in the callback) and one `get` hop (to the
-//! queryable's callback), 1000 times each. A command crosses one of each before the loop has
-//! it, plus the supervisor's own work.
+//! First, the floor in the same run, with the services running: this process and a child
+//! process of its own (`--echo`), bare Zenoh sessions over loopback TCP with the services'
+//! settings, time one `put` hop (express, `RealTime`) and one `get` hop (to the queryable's
+//! callback) one way, 1000 times each, from the child's receive stamps. A command crosses one
+//! of each before the loop has it, plus the supervisor's own work.
 
 use bws_messages::command::Command;
 use bws_messages::{decode, keys, SampleBatch, Setpoint, SetpointReceipt};
@@ -45,53 +45,94 @@ fn quantile(sorted: &[f64], p: f64) -> f64 {
     sorted[((p * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1]
 }
 
-/// The two hops a command takes, bare: one `put` (half a round trip) and one `get`, µs each.
+/// The echo side of the floor measurement, run as a child process of this bench
+/// (`latency --echo ENDPOINT`): answers each `ping` with a `pong` and each query with a reply,
+/// both carrying the CLOCK_MONOTONIC instant it received them.
+fn echo(endpoint: &str) {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    rt.block_on(async {
+        let s = bws_bus::open(&bws_bus::ZenohConfig {
+            mode: "peer".into(),
+            listen: vec![],
+            connect: vec![endpoint.to_string()],
+            multicast_scouting: false,
+            identity: None,
+        })
+        .await
+        .expect("echo session");
+        let pong = s
+            .declare_publisher("bws/floor/pong")
+            .priority(bws_bus::CONTROL_PRIORITY)
+            .express(true)
+            .await
+            .expect("pong");
+        let _ping = s
+            .declare_subscriber("bws/floor/ping")
+            .callback(move |_| {
+                use zenoh::Wait;
+                let _ = pong.put(monotonic_ns().to_le_bytes().to_vec()).wait();
+            })
+            .await
+            .expect("ping");
+        let _q = s
+            .declare_queryable("bws/floor/cmd")
+            .callback(move |q| {
+                use zenoh::Wait;
+                let at = monotonic_ns().to_le_bytes().to_vec();
+                let _ = q.reply("bws/floor/cmd", at).express(true).wait();
+            })
+            .await
+            .expect("queryable");
+        println!("ready");
+        // Until the bench closes our stdin.
+        let _ = tokio::task::spawn_blocking(|| {
+            let mut line = String::new();
+            let _ = std::io::stdin().read_line(&mut line);
+        })
+        .await;
+    });
+}
+
+/// One-way times of the two hops a command takes, bare, between this process and a child
+/// process (the echo): `put` hops and `get` hops (to the queryable's callback), µs, from the
+/// child's receive stamps on the shared monotonic clock.
 async fn zenoh_floor() -> (Vec<f64>, Vec<f64>) {
-    use std::time::Instant;
+    use std::io::BufRead;
     let port = bws_system_tests::free_port();
-    let cfg = |listen: Vec<String>, connect: Vec<String>| bws_bus::ZenohConfig {
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let a = bws_bus::open(&bws_bus::ZenohConfig {
         mode: "peer".into(),
-        listen,
-        connect,
+        listen: vec![ep.clone()],
+        connect: vec![],
         multicast_scouting: false,
         identity: None,
-    };
-    let ep = format!("tcp/127.0.0.1:{port}");
-    let a = bws_bus::open(&cfg(vec![ep.clone()], vec![]))
-        .await
-        .expect("a");
-    let b = bws_bus::open(&cfg(vec![], vec![ep])).await.expect("b");
-    let pong = b
-        .declare_publisher("bws/floor/pong")
-        .priority(bws_bus::CONTROL_PRIORITY)
-        .express(true)
-        .await
-        .expect("pong");
-    let _echo = b
-        .declare_subscriber("bws/floor/ping")
-        .callback(move |s| {
-            use zenoh::Wait;
-            let _ = pong.put(s.payload().clone()).wait();
-        })
-        .await
-        .expect("echo");
-    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
-    let t2 = tx.clone();
+    })
+    .await
+    .expect("session");
+    let mut child = std::process::Command::new(std::env::current_exe().expect("exe"))
+        .args(["--echo", &ep])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("echo process");
+    let mut out = std::io::BufReader::new(child.stdout.take().expect("stdout"));
+    let mut line = String::new();
+    out.read_line(&mut line).expect("echo ready");
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<u64>();
     let _back = a
         .declare_subscriber("bws/floor/pong")
-        .callback(move |_| {
-            let _ = t2.send(Instant::now());
+        .callback(move |s| {
+            let b = s.payload().to_bytes();
+            if let Ok(at) = <[u8; 8]>::try_from(b.as_ref()) {
+                let _ = tx.send(u64::from_le_bytes(at));
+            }
         })
         .await
-        .expect("back");
-    let _q = b
-        .declare_queryable("bws/floor/cmd")
-        .callback(move |q| {
-            let _ = tx.send(Instant::now());
-            drop(q);
-        })
-        .await
-        .expect("queryable");
+        .expect("pong sub");
     let ping = a
         .declare_publisher("bws/floor/ping")
         .priority(bws_bus::CONTROL_PRIORITY)
@@ -108,29 +149,38 @@ async fn zenoh_floor() -> (Vec<f64>, Vec<f64>) {
             break;
         }
     }
+    while rx.try_recv().is_ok() {}
     let (mut put_hop, mut get_hop) = (vec![], vec![]);
     for _ in 0..1000 {
-        let t = Instant::now();
+        let t = monotonic_ns();
         ping.put(vec![0u8; 64]).await.expect("put");
-        let at = rx.recv().await.expect("pong");
-        put_hop.push(at.duration_since(t).as_secs_f64() * 1e6 / 2.0);
+        if let Ok(Some(at)) = tokio::time::timeout(Duration::from_secs(1), rx.recv()).await {
+            put_hop.push(at.saturating_sub(t) as f64 / 1000.0);
+        }
         tokio::time::sleep(Duration::from_millis(1)).await;
     }
     for _ in 0..1000 {
-        let t = Instant::now();
+        let t = monotonic_ns();
         let replies = a
             .get("bws/floor/cmd")
             .payload(vec![0u8; 64])
             .priority(bws_bus::CONTROL_PRIORITY)
             .express(true)
-            .timeout(Duration::from_millis(50))
+            .congestion_control(bws_bus::COMMAND_CONGESTION)
+            .timeout(Duration::from_secs(1))
             .await
             .expect("get");
-        let at = rx.recv().await.expect("query");
-        get_hop.push(at.duration_since(t).as_secs_f64() * 1e6);
-        let _ = replies.recv_async().await;
+        if let Ok(r) = replies.recv_async().await {
+            if let Ok(s) = r.result() {
+                if let Ok(at) = <[u8; 8]>::try_from(s.payload().to_bytes().as_ref()) {
+                    get_hop.push(u64::from_le_bytes(at).saturating_sub(t) as f64 / 1000.0);
+                }
+            }
+        }
         tokio::time::sleep(Duration::from_millis(1)).await;
     }
+    drop(child.stdin.take());
+    let _ = child.wait();
     (put_hop, get_hop)
 }
 
@@ -142,6 +192,10 @@ fn summary(name: &str, mut v: Vec<f64>) -> serde_json::Value {
 }
 
 fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(i) = args.iter().position(|a| a == "--echo") {
+        return echo(&args[i + 1]);
+    }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -152,10 +206,10 @@ fn main() {
         sys.support(100.0).await;
         // The floor with the services running (the same load on the machine's two cores).
         let (put_hop, get_hop) = zenoh_floor().await;
-        println!("the floor, this run (two bare Zenoh sessions over loopback TCP):");
+        println!("the floor, this run (bare Zenoh, this process and a child, loopback TCP):");
         let floor = serde_json::json!({
-            "put_hop": summary("one put hop", put_hop),
-            "get_hop": summary("one get hop (to the queryable)", get_hop),
+            "put_hop": summary("one put hop, to another process", put_hop),
+            "get_hop": summary("one get hop, to another's queryable", get_hop),
         });
         // The newest setpoint seen here: (arrival ns, seq, force).
         let last: Arc<Mutex<Option<(u64, u64, f64)>>> = Arc::new(Mutex::new(None));
