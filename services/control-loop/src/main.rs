@@ -768,6 +768,12 @@ fn bench(
     let (tx, rx) = tokio::sync::oneshot::channel();
     let seconds = b.seconds;
     let listen = zcfg.listen.clone();
+    // The subscriber's threads, like the service's, off a pinned loop's CPU.
+    if let Some(c) = cfg.loop_.cpu_affinity {
+        if let Err(e) = rt::avoid_cpu(c) {
+            tracing::warn!("bws-control-loop bench: {e}");
+        }
+    }
     let service = std::thread::spawn(move || serve(cfg, zcfg, Some(seconds), Some(tx)));
     // A subscriber in its own session, connected over loopback TCP like a viewer would be.
     // Zenoh needs the multi-thread scheduler; one worker is enough for the subscriber.

@@ -482,6 +482,11 @@ mod tests {
     }
 
     fn engine(dt: f64) -> LoopEngine<Constant> {
+        engine_on(Constant, dt)
+    }
+
+    /// A P controller on `hw` at period `dt`.
+    fn engine_on<H: Hardware>(hw: H, dt: f64) -> LoopEngine<H> {
         let ctl = PidParams::parallel(0.01, 0.0, 0.0, 100.0)
             .expect("pid")
             .controller()
@@ -493,19 +498,24 @@ mod tests {
         let mut cfg = EngineConfig::from_config(&bws_config::default_config().expect("defaults"))
             .expect("engine config");
         cfg.dt_s = dt;
-        LoopEngine::new(Constant, ctl, ControllerKind::Pid, cfg)
+        LoopEngine::new(hw, ctl, ControllerKind::Pid, cfg)
     }
 
-    #[test]
-    fn a_full_queue_drops_and_counts_without_blocking() {
-        let shared = Arc::new(Shared::new(64));
-        let req = RtRequest {
+    /// No real-time requests (tests run unprivileged and in parallel).
+    fn no_rt() -> RtRequest {
+        RtRequest {
             fifo_priority: 0,
             cpu: None,
             memory_locked: None,
             cpu_dma_latency_us: None,
             refused: vec![],
-        };
+        }
+    }
+
+    #[test]
+    fn a_full_queue_drops_and_counts_without_blocking() {
+        let shared = Arc::new(Shared::new(64));
+        let req = no_rt();
         let wall = std::time::Instant::now();
         let h = spawn(engine(1e-3), shared.clone(), 1000.0, req).expect("spawn");
         // Nobody drains: after ~200 ms, 64 samples are queued and the rest dropped.
@@ -578,13 +588,7 @@ mod tests {
     #[test]
     fn setpoints_cross_to_the_loop_and_stop_is_final() {
         let shared = Arc::new(Shared::new(4096));
-        let req = RtRequest {
-            fifo_priority: 0,
-            cpu: None,
-            memory_locked: None,
-            cpu_dma_latency_us: None,
-            refused: vec![],
-        };
+        let req = no_rt();
         let h = spawn(engine(1e-3), shared.clone(), 1000.0, req).expect("spawn");
         // A setpoint before the loop's first reading is not taken: wait for a period.
         while shared.periods.load(Acquire) < 1 {
@@ -664,16 +668,6 @@ mod tests {
 
     #[test]
     fn a_step_that_runs_over_is_attributed_to_what_it_did() {
-        let pid = PidParams::parallel(0.01, 0.0, 0.0, 100.0)
-            .expect("pid")
-            .controller()
-            .expect("c")
-            .discretize(1e-3, Discretization::TUSTIN)
-            .expect("d")
-            .realize(-10.0, 10.0)
-            .expect("rt");
-        let cfg = EngineConfig::from_config(&bws_config::default_config().expect("defaults"))
-            .expect("engine config");
         for (how, want) in [
             ("sleep", LateCause::Blocked),
             ("faults", LateCause::PageFaults),
@@ -683,27 +677,20 @@ mod tests {
                 at: 50,
                 how,
             };
-            let engine = LoopEngine::new(hw, pid, ControllerKind::Pid, cfg);
             let shared = Arc::new(Shared::new(4096));
-            let req = RtRequest {
-                fifo_priority: 0,
-                cpu: None,
-                memory_locked: None,
-                cpu_dma_latency_us: None,
-                refused: vec![],
-            };
-            let h = spawn(engine, shared.clone(), 1000.0, req).expect("spawn");
+            let h = spawn(engine_on(hw, 1e-3), shared.clone(), 1000.0, no_rt()).expect("spawn");
             while shared.periods.load(Acquire) < 100 {
                 std::thread::sleep(std::time::Duration::from_millis(5));
             }
             shared.stop.store(true, Release);
             h.join().expect("join");
             let events: Vec<LateEvent> = std::iter::from_fn(|| shared.late_events.pop()).collect();
-            // The misbehaving step is reported for what it did (a loaded machine may add late
-            // wake-ups of its own, reported as such).
+            // The misbehaving step (the longest: a loaded machine may add late wake-ups and
+            // preempted steps of its own, reported as such) is reported for what it did.
             let e = events
                 .iter()
-                .find(|e| e.cause != LateCause::LateWakeup)
+                .filter(|e| e.cause != LateCause::LateWakeup)
+                .max_by(|a, b| a.prev_step_us.total_cmp(&b.prev_step_us))
                 .unwrap_or_else(|| panic!("{how}: no step overrun among {events:?}"));
             assert_eq!(e.cause, want, "{how}: {e:?}");
             assert!(e.prev_step_us >= 1000.0, "{how}: {e:?}");
