@@ -18,6 +18,9 @@ pub enum ControlError {
         /// What the value must satisfy.
         reason: &'static str,
     },
+    /// A record given to the identification is unusable (the message says what and where).
+    #[error("identification data: {0}")]
+    InvalidData(String),
     /// A polynomial or transfer function is unusable (zero, non-finite, wrong degree).
     #[error("invalid {what}: {reason}")]
     InvalidModel {

@@ -18,12 +18,14 @@
 //! | [`analysis`] | closed-loop poles, margins, peak sensitivity |
 //! | [`signals`], [`noise`], [`sim`], [`metrics`] | simulation of the loop and its figures |
 //! | [`tune`] | choosing `rho` for step-response targets |
+//! | [`ident`] | the motor model `G(s)` from a closed-loop excitation run (instrumental variables) |
 //!
 //! Units: force in N, command in V, time in s, frequency in rad/s unless a name says `_hz`.
 
 pub mod analysis;
 pub mod controller;
 pub mod error;
+pub mod ident;
 pub mod metrics;
 pub mod motor;
 pub mod noise;
