@@ -363,3 +363,91 @@ fn help_for_every_subcommand() {
         assert!(r.stdout.contains("--json"), "{sub} --help lacks --json");
     }
 }
+
+#[test]
+fn identify_recovers_a_non_default_motor_and_writes_a_configuration_design_takes() {
+    // A unit whose motor is not the paper's (gain, damping, natural frequency), a recorded
+    // closed-loop chirp with sensor noise (`bws simulate --csv`), identified from the record.
+    let dir = TempDir::new("ident");
+    let unit = dir.0.join("unit.toml");
+    std::fs::write(
+        &unit,
+        bws_config_default()
+            .replace("motor_num = [69788.0]", "motor_num = [52000.0]")
+            .replace(
+                "motor_den = [1.0, 39.2, 840.0]",
+                "motor_den = [1.0, 55.0, 1300.0]",
+            ),
+    )
+    .expect("unit config");
+    let (unit_s, csv, out) = (
+        unit.to_str().expect("p").to_string(),
+        dir.0.join("run.csv"),
+        dir.0.join("identified.toml"),
+    );
+    let r = bws(&[
+        "--config",
+        &unit_s,
+        "simulate",
+        "--scenario",
+        "chirp",
+        "--offset",
+        "100",
+        "--amplitude",
+        "15",
+        "--f0",
+        "0.2",
+        "--f1",
+        "15",
+        "--sweep",
+        "20",
+        "--duration",
+        "20",
+        "--sigma-n",
+        "0.1",
+        "--csv",
+        csv.to_str().expect("p"),
+    ]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let r = bws(&[
+        "--config",
+        &unit_s,
+        "identify",
+        "--csv",
+        csv.to_str().expect("p"),
+        "--json",
+        "--write-config",
+        out.to_str().expect("p"),
+    ]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let j = r.json();
+    let rel = |a: f64, b: f64| ((a - b) / b).abs();
+    let gain = j["dc_gain"].as_f64().expect("gain");
+    assert!(rel(gain, 40.0) < 0.03, "DC gain {gain} vs 40");
+    // both poles at |p| = sqrt(1300)
+    for p in j["poles"].as_array().expect("poles") {
+        let m = p["magnitude"].as_f64().expect("m");
+        assert!(rel(m, 1300f64.sqrt()) < 0.03, "pole magnitude {m}");
+    }
+    assert!(j["fit_percent"].as_f64().expect("fit") > 90.0, "{j}");
+    // The written configuration loads, and the design for it has the true model's margins.
+    let margins = |cfg: &str| {
+        let d = bws(&["--config", cfg, "design", "--json"]);
+        assert_eq!(d.code, Some(0), "{}", d.stderr);
+        d.json()["discrete"]["margins"].clone()
+    };
+    let (truth, found) = (margins(&unit_s), margins(out.to_str().expect("p")));
+    for key in ["gain_margin_db", "phase_margin_deg", "peak_sensitivity"] {
+        let (a, b) = (
+            found[key].as_f64().expect("found"),
+            truth[key].as_f64().expect("truth"),
+        );
+        assert!(rel(a, b) < 0.10, "{key}: {a} vs {b} for the true model");
+    }
+    // Bad records are refused with what is wrong.
+    let bad = dir.0.join("bad.csv");
+    std::fs::write(&bad, "t_s,r_n,y_n\n0,1,2\n").expect("bad");
+    let r = bws(&["identify", "--csv", bad.to_str().expect("p")]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(r.stderr.contains("no column \"u_v\""), "{}", r.stderr);
+}

@@ -25,6 +25,8 @@ pub enum Command {
     Reproduce(ReproduceArgs),
     /// Find the largest rho whose step response meets the given targets.
     Tune(TuneArgs),
+    /// Identify the motor model G(s) from a recorded closed-loop excitation run (CSV).
+    Identify(IdentifyArgs),
     /// Start the control loop, supervisor and viewer (simulated SEA) and run until Ctrl-C.
     Up(crate::launch::UpArgs),
     /// `up`, then a scripted therapist session, a summary table, and a clean stop.
@@ -33,6 +35,24 @@ pub enum Command {
     Ctl(crate::ctl::CtlArgs),
     /// A Zenoh router for client mode (multi-host), enforcing [zenoh.security].
     Router(crate::router::RouterArgs),
+}
+
+/// `bws identify`.
+#[derive(Debug, Clone, Args)]
+pub struct IdentifyArgs {
+    /// The run's samples: a CSV with the columns t_s,r_n,y_n,u_v (as `bws simulate --csv`
+    /// writes), recorded with the configuration given by --config.
+    #[arg(long, value_name = "FILE")]
+    pub csv: PathBuf,
+    /// Order of G(s).
+    #[arg(long, default_value_t = 2)]
+    pub order: usize,
+    /// Write a [plant] section with the identified motor to FILE.
+    #[arg(long, value_name = "FILE")]
+    pub write_config: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Discretization for `design`.

@@ -6,7 +6,8 @@
 //!
 //! Subcommands: `design` (the five-step 2-DOF design and its analysis), `simulate` (one
 //! closed-loop run with figures, CSV and plot), `reproduce` (the paper's simulations against
-//! its printed tables), `tune` (choose rho for step-response targets), `up` (start the three
+//! its printed tables), `tune` (choose rho for step-response targets), `identify` (the motor
+//! model from a recorded excitation run), `up` (start the three
 //! services), `demo` (`up` plus a scripted session and its summary), `ctl` (the therapist
 //! client) and `router` (a Zenoh router for client mode, where security is enforced).
 //!
@@ -19,6 +20,7 @@ use bws_client as client;
 mod ctl;
 mod demo;
 mod design;
+mod identify;
 mod launch;
 mod plot;
 mod report;
@@ -51,6 +53,7 @@ fn run(cli: args::Cli) -> Result<i32> {
         args::Command::Simulate(a) => simulate::run(&config, &a).map(|()| 0),
         args::Command::Reproduce(a) => reproduce::run(&config, &a).map(|()| 0),
         args::Command::Tune(a) => tune::run(&config, &a).map(|()| 0),
+        args::Command::Identify(a) => identify::run(&config, file.as_deref(), &a).map(|()| 0),
         args::Command::Up(a) => async_rt()?.block_on(launch::up(config, file, &a)),
         args::Command::Demo(a) => async_rt()?.block_on(demo::run(config, file, &a)),
         args::Command::Ctl(a) => async_rt()?.block_on(ctl::run(config, &a)),
