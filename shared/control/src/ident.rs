@@ -470,6 +470,20 @@ fn solve(z: &DMatrix<f64>, phi: &DMatrix<f64>, t: &DVector<f64>) -> Result<DVect
         })
 }
 
+/// The sampled model's increment at `k`, `Δy[k] = -sum a_j Δy[k-j] + sum b_j u[k-j]`, the
+/// record before sample 0 taken at rest.
+fn increment(th: &[f64], n: usize, dy: &[f64], u: &[f64], k: usize) -> f64 {
+    let (a, b) = (&th[..n], &th[n..]);
+    let mut d = 0.0;
+    for j in 1..=n.min(k) {
+        d -= a[j - 1] * dy[k - j];
+    }
+    for j in 1..=(n + 1).min(k) {
+        d += b[j - 1] * u[k - j];
+    }
+    d
+}
+
 /// The loop of `controller` and the sampled model `th` run from the reference `r`, started
 /// at rest at `y0`: its noise-free force increments and commands; `None` if it diverges.
 fn simulate_loop(
@@ -479,21 +493,13 @@ fn simulate_loop(
     r: &[f64],
     y0: f64,
 ) -> Option<(Vec<f64>, Vec<f64>)> {
-    let (a, b) = (&th[..n], &th[n..]);
     let mut st = controller.equilibrium(r[0], y0);
     let (mut dy, mut u) = (vec![0.0; r.len()], vec![0.0; r.len()]);
     let mut y = y0;
     for k in 0..r.len() {
         if k > 0 {
-            let mut d = 0.0;
-            for j in 1..=n.min(k) {
-                d -= a[j - 1] * dy[k - j];
-            }
-            for j in 1..=(n + 1).min(k) {
-                d += b[j - 1] * u[k - j];
-            }
-            dy[k] = d;
-            y += d;
+            dy[k] = increment(th, n, &dy, &u, k);
+            y += dy[k];
         }
         u[k] = controller.step(&mut st, r[k], y).u;
         if !y.is_finite() || y.abs() > 1e9 {
@@ -568,19 +574,11 @@ fn to_continuous(th: &[f64], n: usize, dt_s: f64, k: f64) -> Result<Continuous> 
 /// removing the mean error over the held-out part (the integrator's offset, which no input
 /// determines).
 fn validation_fit(th: &[f64], n: usize, y: &[f64], u: &[f64], from: usize) -> f64 {
-    let (a, b) = (&th[..n], &th[n..]);
     let mut dys = vec![0.0; y.len()];
     let mut yhat = vec![y[0]; y.len()];
     for i in 1..y.len() {
-        let mut d = 0.0;
-        for j in 1..=n.min(i) {
-            d -= a[j - 1] * dys[i - j];
-        }
-        for j in 1..=(n + 1).min(i) {
-            d += b[j - 1] * u[i - j];
-        }
-        dys[i] = d;
-        yhat[i] = yhat[i - 1] + d;
+        dys[i] = increment(th, n, &dys, u, i);
+        yhat[i] = yhat[i - 1] + dys[i];
     }
     let m = (y.len() - from) as f64;
     let e_mean = (from..y.len()).map(|i| y[i] - yhat[i]).sum::<f64>() / m;
