@@ -409,6 +409,7 @@ fn identify_recovers_a_non_default_motor_and_writes_a_configuration_design_takes
         csv.to_str().expect("p"),
     ]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let png = dir.0.join("identified.png");
     let r = bws(&[
         "--config",
         &unit_s,
@@ -418,6 +419,8 @@ fn identify_recovers_a_non_default_motor_and_writes_a_configuration_design_takes
         "--json",
         "--write-config",
         out.to_str().expect("p"),
+        "--plot",
+        png.to_str().expect("p"),
     ]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
     let j = r.json();
@@ -430,6 +433,13 @@ fn identify_recovers_a_non_default_motor_and_writes_a_configuration_design_takes
         assert!(rel(m, 1300f64.sqrt()) < 0.03, "pole magnitude {m}");
     }
     assert!(j["fit_percent"].as_f64().expect("fit") > 90.0, "{j}");
+    let bytes = std::fs::read(&png).expect("png");
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(
+        bytes.len() > 20_000,
+        "plot too small: {} bytes",
+        bytes.len()
+    );
     // The written configuration loads, and the design for it has the true model's margins.
     let margins = |cfg: &str| {
         let d = bws(&["--config", cfg, "design", "--json"]);

@@ -47,9 +47,13 @@ pub struct IdentifyArgs {
     /// Order of G(s).
     #[arg(long, default_value_t = 2)]
     pub order: usize,
-    /// Write a [plant] section with the identified motor to FILE.
+    /// Write the configuration with the identified [plant] to FILE.
     #[arg(long, value_name = "FILE")]
     pub write_config: Option<PathBuf>,
+    /// Draw the measured and model force on the held-out part and the Bode magnitude of
+    /// the identified G(s).
+    #[arg(long, value_name = "FILE.png")]
+    pub plot: Option<PathBuf>,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,

@@ -185,6 +185,21 @@ pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
             .map_err(|e| anyhow!("the configuration to write does not load: {e}"))?;
         std::fs::write(path, text).with_context(|| format!("writing {path:?}"))?;
     }
+    if let Some(path) = &a.plot {
+        let from = rec.t.len() - id.held_out_model_n.len();
+        crate::plot::identification_png(
+            path,
+            &cfg.font_path,
+            &format!(
+                "identified G(s), order {}: fit {:.1} % held out",
+                a.order, id.fit_percent
+            ),
+            &rec.t[from..],
+            &rec.y[from..],
+            &id.held_out_model_n,
+            &motor,
+        )?;
+    }
     let poles: Vec<serde_json::Value> = id
         .poles
         .iter()

@@ -89,6 +89,9 @@ pub struct Identification {
     pub dc_gain_std: f64,
     /// NRMSE fit of the simulated force on the held-out part, %.
     pub fit_percent: f64,
+    /// The model's simulated force over the held-out part (its mean error removed), N: what
+    /// the fit compares with `y[y.len() - held_out..]`.
+    pub held_out_model_n: Vec<f64>,
     /// Samples used for the estimate, and held out.
     pub samples: (usize, usize),
     /// The sampled model: `A` (1, a_1..a_n) and `B` (b_1..b_(n+1)) of the increments.
@@ -205,7 +208,7 @@ pub fn identify(
     let motor_num_std = vec![sd(n)];
     let dc_gain_std = sd(n + 1);
     let pole_magnitude_std = (0..n).map(|i| sd(n + 2 + i)).collect();
-    let fit_percent = validation_fit(&th, n, y, u, n_est);
+    let (fit_percent, held_out_model_n) = validation_fit(&th, n, y, u, n_est);
     Ok(Identification {
         dt_s,
         motor_num: vec![cont.b0],
@@ -219,6 +222,7 @@ pub fn identify(
         dc_gain: cont.dc_gain,
         dc_gain_std,
         fit_percent,
+        held_out_model_n,
         samples: (rows, n_val),
         discrete: (
             std::iter::once(1.0)
@@ -573,7 +577,7 @@ fn to_continuous(th: &[f64], n: usize, dt_s: f64, k: f64) -> Result<Continuous> 
 /// start from noisy increments, which the model's slow poles and integrator amplify), after
 /// removing the mean error over the held-out part (the integrator's offset, which no input
 /// determines).
-fn validation_fit(th: &[f64], n: usize, y: &[f64], u: &[f64], from: usize) -> f64 {
+fn validation_fit(th: &[f64], n: usize, y: &[f64], u: &[f64], from: usize) -> (f64, Vec<f64>) {
     let mut dys = vec![0.0; y.len()];
     let mut yhat = vec![y[0]; y.len()];
     for i in 1..y.len() {
@@ -582,16 +586,20 @@ fn validation_fit(th: &[f64], n: usize, y: &[f64], u: &[f64], from: usize) -> f6
     }
     let m = (y.len() - from) as f64;
     let e_mean = (from..y.len()).map(|i| y[i] - yhat[i]).sum::<f64>() / m;
+    let model: Vec<f64> = yhat[from..].iter().map(|v| v + e_mean).collect();
     let y_mean = y[from..].iter().sum::<f64>() / m;
-    let err: f64 = (from..y.len())
-        .map(|i| (y[i] - yhat[i] - e_mean).powi(2))
+    let err: f64 = y[from..]
+        .iter()
+        .zip(&model)
+        .map(|(a, b)| (a - b).powi(2))
         .sum();
     let var: f64 = y[from..].iter().map(|v| (v - y_mean).powi(2)).sum();
-    if var > 0.0 {
+    let fit = if var > 0.0 {
         100.0 * (1.0 - (err / var).sqrt())
     } else {
         0.0
-    }
+    };
+    (fit, model)
 }
 
 #[cfg(test)]
