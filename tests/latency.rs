@@ -23,7 +23,7 @@
 use bws_messages::command::Command;
 use bws_messages::{decode, keys, SampleBatch, Setpoint, SetpointReceipt};
 use bws_system_tests::system::system;
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -225,7 +225,7 @@ fn main() {
             })
             .await
             .expect("sub");
-        let receipts: Arc<Mutex<HashMap<u64, SetpointReceipt>>> = Arc::default();
+        let receipts: Arc<Mutex<BTreeMap<u64, SetpointReceipt>>> = Arc::default();
         let r2 = receipts.clone();
         let _samples = sys
             .session
@@ -242,6 +242,7 @@ fn main() {
             .expect("samples sub");
         let (mut wire, mut queue, mut used, mut reply, mut in_loop) =
             (vec![], vec![], vec![], vec![], vec![]);
+        let mut superseded = 0usize;
         let mut target = 100.0;
         for k in 0..1000 {
             // Wait until the setpoint is steady at the current target.
@@ -271,10 +272,13 @@ fn main() {
                 }
                 tokio::time::sleep(Duration::from_micros(200)).await;
             };
-            // Its receipt comes back with the next sample batch.
+            // Its receipt comes back with the next sample batch. A setpoint overwritten by a
+            // newer one (a tick's) within the same loop period gets none: the newer one's
+            // receipt stands for it (later, so the figures err on the slow side), counted.
             let wait_from = std::time::Instant::now();
             let receipt = loop {
-                if let Some(r) = receipts.lock().expect("r").get(&seq).copied() {
+                if let Some((&s, &r)) = receipts.lock().expect("r").range(seq..).next() {
+                    superseded += usize::from(s != seq);
                     break Some(r);
                 }
                 if wait_from.elapsed() > Duration::from_secs(2) {
@@ -292,10 +296,14 @@ fn main() {
             }
         }
         let n = wire.len();
-        println!("therapist command -> setpoint, {n} commands (from the instant before sending):");
+        println!(
+            "therapist command -> setpoint, {n} commands (from the instant before sending; \
+             {superseded} overwritten within their loop period, timed by the setpoint after them):"
+        );
         let j = serde_json::json!({
             "floor": floor,
             "commands": n,
+            "superseded_within_a_period": superseded,
             "on_the_wire": summary("on the wire (this process)", wire),
             "in_the_loop_queue": summary("in the loop process's queue", queue),
             "first_sample": summary("first sample that uses it", used),

@@ -92,7 +92,8 @@ pub struct Identification {
     /// The model's simulated force over the held-out part (its mean error removed), N: what
     /// the fit compares with `y[y.len() - held_out..]`.
     pub held_out_model_n: Vec<f64>,
-    /// Samples used for the estimate, and held out.
+    /// Rows of the final estimate (after the prefilter's start has died out), and samples
+    /// held out.
     pub samples: (usize, usize),
     /// The sampled model: `A` (1, a_1..a_n) and `B` (b_1..b_(n+1)) of the increments.
     pub discrete: (Vec<f64>, Vec<f64>),
@@ -174,12 +175,12 @@ pub fn identify(
     for (name, col) in [("r_n", r), ("u_v", u), ("y_n", y)] {
         if !(spread(&col[..n_est]) > 1e-9) {
             return Err(bad(format!(
-                "no excitation: {name} is constant over the estimation part; run an \
-                 excitation (bws ctl identify) and record it"
+                "no excitation: {name} is constant over the estimation part; record a run \
+                 while the reference is excited (a chirp or steps around the support)"
             )));
         }
     }
-    let (theta, cov) = refined_iv(dt_s, y, u, r, n, n_est, controller, opts)?;
+    let (theta, cov, rows_used) = refined_iv(dt_s, y, u, r, n, n_est, controller, opts)?;
     let th: Vec<f64> = theta.iter().copied().collect();
     let cont = to_continuous(&th, n, dt_s, k)?;
     // Delta method through a numerical Jacobian of the map to continuous time.
@@ -223,7 +224,7 @@ pub fn identify(
         dc_gain_std,
         fit_percent,
         held_out_model_n,
-        samples: (rows, n_val),
+        samples: (rows_used, n_val),
         discrete: (
             std::iter::once(1.0)
                 .chain(th[..n].iter().copied())
@@ -296,7 +297,7 @@ fn refined_iv(
     n_est: usize,
     controller: &DiscreteController,
     opts: &IdentOptions,
-) -> Result<(DVector<f64>, DMatrix<f64>)> {
+) -> Result<(DVector<f64>, DMatrix<f64>, usize)> {
     let p = 2 * n + 1;
     let mut th = start_model(y, u, n, n_est, dt_s, opts)?;
     let to_lags = difference_to_lags(n);
@@ -393,7 +394,7 @@ fn refined_iv(
     let cov_dp = cov_d.view((0, 0), (p, p)).into_owned();
     let theta = &to_lags * theta_d.rows(0, p);
     let cov = &to_lags * cov_dp * to_lags.transpose();
-    Ok((theta, cov))
+    Ok((theta, cov, rows))
 }
 
 /// `L(q) x`: `m` first-order sections `(1 - p)/(1 - p q^-1)` in cascade (unit DC gain).

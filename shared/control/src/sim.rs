@@ -173,10 +173,14 @@ pub fn simulate_into(
                     )))
                 }
             };
-            let at = |i: usize, j: usize| ad[(i, j)] * spec.dt_s;
-            let bt = |i: usize| bd[(i, 0)] * spec.dt_s;
-            let c = |i: usize| pss.c[(0, i)];
-            run(&loop_, np, &at, &bt, &c, &mut rng, trace);
+            run(
+                &loop_,
+                &(ad * spec.dt_s),
+                &(bd * spec.dt_s),
+                &pss.c,
+                &mut rng,
+                trace,
+            );
         }
         SimMode::Continuous => {
             if spec.u_max_v.is_some() {
@@ -241,34 +245,33 @@ struct SampledLoop<'a> {
 
 impl SampledLoop<'_> {
     /// Runs the sampled loop over `trace` (its columns sized, `t_s` and `r_n` filled), the
-    /// plant given by its delta-form entries `T A_δ` (`at`), `T B_δ` (`bt`) and `C` (`c`) and
-    /// compiled for order `N >= np` (the states beyond `np` are zero and stay zero, so the
+    /// plant given by its delta-form matrices `T A_δ` (`at`), `T B_δ` (`bt`) and `C` (`c`),
+    /// of order `np`, and compiled for order `N >= np` (the states beyond `np` are zero and stay zero, so the
     /// padding changes no result). This loop is the hot path of every simulation: fixed-size
     /// arrays, and the next output computed straight from the current state and command,
     /// `y[k+1] = (C + C T A_δ) x[k] + C T B_δ w[k]`, so the chain from one controller step to
     /// the next is one multiply-add; the state update runs beside it.
-    #[allow(clippy::too_many_arguments)]
     fn run<const N: usize>(
         &self,
-        np: usize,
-        at: &dyn Fn(usize, usize) -> f64,
-        bt: &dyn Fn(usize) -> f64,
-        c: &dyn Fn(usize) -> f64,
+        at: &DMatrix<f64>,
+        bt: &DMatrix<f64>,
+        c: &DMatrix<f64>,
         rng: &mut Rng,
         trace: &mut SimTrace,
     ) {
+        let np = at.nrows();
         let (mut a, mut b, mut cy) = ([[0.0; N]; N], [0.0; N], [0.0; N]);
-        let mut cb = 0.0;
         for (i, row) in a.iter_mut().enumerate().take(np) {
-            b[i] = bt(i);
-            cb += c(i) * b[i];
-            cy[i] = c(i);
+            b[i] = bt[(i, 0)];
             for (j, aij) in row.iter_mut().enumerate().take(np) {
-                *aij = at(i, j);
+                *aij = at[(i, j)];
             }
         }
+        let cb = (c * bt)[(0, 0)];
+        // C + C T A_δ
+        let c_next = c + c * at;
         for (j, cyj) in cy.iter_mut().enumerate().take(np) {
-            *cyj += (0..np).map(|i| c(i) * a[i][j]).sum::<f64>();
+            *cyj = c_next[(0, j)];
         }
         let mut x = [0.0; N];
         let mut st = ControllerState::default();
