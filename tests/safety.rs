@@ -716,6 +716,9 @@ async fn a_loop_killed_under_200_n_leaves_the_io_node_holding_and_a_new_loop_ado
         sys.loop_.ready
     );
     wait_state(&sys, SessionState::Fault).await;
+    // The supervisor can be in fault (it saw the loop's first samples) before this test's own
+    // subscriber has any: the force before the reset is judged on the test's samples.
+    sys.wait_samples(0, 100).await;
     let at = sys.sample_count();
     reset(&sys).await;
     wait_state(&sys, SessionState::Supporting).await;
