@@ -1,6 +1,7 @@
 //! `bws ctl`: the therapist's command-line client. Each action sends one command to the
 //! supervisor and prints its reply; a rejection exits 1 with the reason, an unreachable
-//! supervisor exits 3 after the timeout (never hangs). `watch` prints force and state live.
+//! supervisor exits 3 after the timeout (never hangs). `watch` prints force and state live;
+//! `identify` runs an identification experiment and records its samples for `bws identify`.
 
 use crate::client::{self, Client, ClientError};
 use anyhow::{anyhow, Result};
@@ -87,7 +88,28 @@ pub enum Action {
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
     },
-    /// Stop a running sine or chirp (the setpoint glides back to the target).
+    /// Identification experiment: a multisine on the setpoint (while supporting, around the
+    /// target; or idle, around the pretension the loop holds after a session), the closed
+    /// loop and its monitors running; its samples are written to `--out` (t_s,r_n,y_n,u_v) for
+    /// `bws identify`. Ctrl-C stops it (stop_profile) and keeps what was recorded.
+    Identify {
+        /// Peak of the excitation, `3N` (at most supervisor.max_excitation_n).
+        #[arg(long, default_value = "3N")]
+        amplitude: String,
+        /// Lowest line and line spacing, Hz (the multisine repeats every 1/from_hz s).
+        #[arg(long, default_value_t = 0.1)]
+        from_hz: f64,
+        /// Highest line, Hz (above the motor's poles: the paper's are at 4.6 Hz).
+        #[arg(long, default_value_t = 8.0)]
+        to_hz: f64,
+        /// Duration, s (at least one period, 1/from_hz; 1 s fade in and out).
+        #[arg(long, default_value_t = 40.0)]
+        seconds: f64,
+        /// The CSV file to write.
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
+    /// Stop a running sine, chirp or identification excitation (the setpoint glides back).
     StopProfile,
     /// After a fall: lower the caught patient to the floor at `--rate` (m/s, `5cm/s` or 0.05).
     Lower {
@@ -155,6 +177,21 @@ pub fn command_of(action: &Action) -> Result<Option<Command>, String> {
             f0_hz: Some(*from_hz),
             f1_hz: Some(*to_hz),
         },
+        Action::Identify {
+            amplitude,
+            from_hz,
+            to_hz,
+            seconds,
+            ..
+        } => Command::StartProfile {
+            shape: ProfileShape::Multisine,
+            amplitude_n: client::parse_force(amplitude)?,
+            duration_s: *seconds,
+            taper_s: None,
+            frequency_hz: None,
+            f0_hz: Some(*from_hz),
+            f1_hz: Some(*to_hz),
+        },
         Action::Watch { .. } => return Ok(None),
     }))
 }
@@ -190,8 +227,11 @@ pub async fn run(mut cfg: bws_config::Config, a: &CtlArgs) -> Result<i32> {
     let cmd = command_of(&a.action).map_err(|e| anyhow!(e))?;
     let timeout = Duration::from_secs_f64(a.timeout_s);
     let client = Client::connect(&z, &cfg.loop_.unit, &a.client, timeout).await?;
-    let code = match cmd {
-        Some(cmd) => match client.send(cmd).await {
+    let code = match (cmd, &a.action) {
+        (Some(cmd), Action::Identify { out, seconds, .. }) => {
+            crate::experiment::run(&client, cmd, out, *seconds, a.json).await?
+        }
+        (Some(cmd), _) => match client.send(cmd).await {
             Ok(r) => print_reply(&r, a.json),
             Err(e @ ClientError::Unreachable { .. }) => {
                 eprintln!("error: {e}");
@@ -199,10 +239,8 @@ pub async fn run(mut cfg: bws_config::Config, a: &CtlArgs) -> Result<i32> {
             }
             Err(e) => return Err(e.into()),
         },
-        None => match &a.action {
-            Action::Watch { seconds, hz } => watch(&client, *seconds, *hz, timeout).await?,
-            _ => 0,
-        },
+        (None, Action::Watch { seconds, hz }) => watch(&client, *seconds, *hz, timeout).await?,
+        (None, _) => 0,
     };
     let _ = client.session().close().await;
     Ok(code)

@@ -20,6 +20,7 @@ use bws_client as client;
 mod ctl;
 mod demo;
 mod design;
+mod experiment;
 mod identify;
 mod launch;
 mod plot;

@@ -168,6 +168,13 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
                         f1_hz: required("f1_hz", f1_hz)?,
                     }
                 }
+                ProfileShape::Multisine => {
+                    not_for("multisine", &[("frequency_hz", frequency_hz)])?;
+                    Shape::Multisine {
+                        f0_hz: required("f0_hz", f0_hz)?,
+                        f1_hz: required("f1_hz", f1_hz)?,
+                    }
+                }
             };
             let taper = taper_s.unwrap_or((duration_s / 4.0).min(1.0));
             let p = Profile::new(shape, amplitude_n, duration_s, taper)
@@ -234,6 +241,28 @@ mod tests {
             Ok(Some("ctl-1-9f".into()))
         );
         assert!(parse(br#"{"version":1,"command":"start","request_id":7}"#).is_err());
+        assert_eq!(
+            p(
+                r#"{"version":1,"command":"start_profile","shape":"multisine","amplitude_n":3,"f0_hz":0.1,"f1_hz":8,"duration_s":40}"#
+            ),
+            Ok(Command::StartProfile(
+                Profile::new(
+                    Shape::Multisine {
+                        f0_hz: 0.1,
+                        f1_hz: 8.0
+                    },
+                    3.0,
+                    40.0,
+                    1.0
+                )
+                .expect("ok")
+            ))
+        );
+        let e = p(
+            r#"{"version":1,"command":"start_profile","shape":"multisine","amplitude_n":3,"f0_hz":0.1,"f1_hz":8,"frequency_hz":1,"duration_s":40}"#,
+        )
+        .expect_err("no frequency_hz for a multisine");
+        assert!(e.message.contains("frequency_hz"), "{e:?}");
         assert_eq!(
             p(
                 r#"{"version":1,"command":"start_profile","shape":"chirp","amplitude_n":2,"f0_hz":0,"f1_hz":2,"duration_s":10}"#

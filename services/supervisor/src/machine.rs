@@ -2,7 +2,7 @@
 //!
 //! | state \ command | set_support | set_ramp | set_patient | start | stop | estop | reset | set_controller | start_profile | stop_profile | lower | resume | status |
 //! |---|---|---|---|---|---|---|---|---|---|---|---|---|---|
-//! | Idle | store target | yes | yes | → Pretensioning | refused | → EmergencyStop | refused | forwarded to loop | refused | refused | refused | refused | yes |
+//! | Idle | store target | yes | yes | → Pretensioning (refused while an excitation runs) | refused | → EmergencyStop | refused | forwarded to loop | excitation only, at the held pretension (stays) | stays | refused | refused | yes |
 //! | Pretensioning | store target | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | refused | refused | refused | refused | yes |
 //! | Ramping | retarget | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | refused | refused | refused | refused | yes |
 //! | Supporting | → Ramping (refused while a profile runs) | yes | refused | refused | → Unloading | → EmergencyStop | refused | refused | yes (stays) | → Ramping if one runs | refused | refused | yes |
@@ -14,7 +14,13 @@
 //! A profile (sine or chirp, [`crate::profile`]) runs on the setpoint around the target while
 //! Supporting; it ends by itself (an event says so), by stop_profile (the setpoint glides back
 //! to the target), or by leaving Supporting (stop unloads from where the setpoint is; a fault
-//! or emergency stop freezes it there).
+//! or emergency stop freezes it there). An identification excitation (multisine) runs the same
+//! way around the support target while Supporting, or in Idle around the pretension the loop
+//! holds after a session (the cable taut: its trough stays above `min_pretension_n`); it is
+//! held to `max_excitation_n` and `max_rate_n_per_s` instead of the acceleration limit, and it
+//! hands the shaper no rate when it ends (the setpoint glides back from rest, within the
+//! excitation's amplitude of the operating point). While one runs in Idle the tracking monitor
+//! is on as it is while supporting, and start is refused until it ends.
 //!
 //! Automatic transitions: Pretensioning → Ramping (or Supporting when the target is the
 //! pretension) when the shaped setpoint reaches the pretension; Ramping → Supporting at the
@@ -111,8 +117,8 @@ pub struct Supervisor {
     overruns: std::collections::VecDeque<(f64, u64)>,
     controller: Option<bws_messages::ControllerKind>,
     transitions: Vec<Transition>,
-    /// Running profile and its elapsed time, s.
-    profile: Option<(Profile, f64)>,
+    /// Running profile.
+    profile: Option<Running>,
     /// This supervisor's session epoch (stamped on everything it sends the loop).
     epoch: u64,
     /// Consecutive loop statistics that named another epoch.
@@ -124,6 +130,16 @@ pub struct Supervisor {
     awaiting_adopted: bool,
     /// The loop's harness estimate in its last sample, m.
     harness_est_m: Option<f64>,
+}
+
+/// A profile that runs.
+#[derive(Debug, Clone, Copy)]
+struct Running {
+    p: Profile,
+    /// Elapsed time, s.
+    t: f64,
+    /// The operating point it runs around, N.
+    centre_n: f64,
 }
 
 /// How long after a reset the loop's samples may still carry the faults it cleared (they were
@@ -197,12 +213,15 @@ impl Supervisor {
         std::mem::take(&mut self.transitions)
     }
 
-    /// Ends a running profile, handing its current value and rate to the shaper.
-    fn end_profile(&mut self) {
-        if let Some((p, t)) = self.profile.take() {
-            self.shaper.reset_to(self.target_n + p.value(t));
-            self.shaper.rate_n_per_s = p.rate(t);
-        }
+    /// Ends a running profile, handing its current value and rate to the shaper (an
+    /// excitation hands no rate: [`Profile::handoff_rate`]); the shaper's target is the
+    /// profile's operating point. Returns that operating point.
+    fn end_profile(&mut self) -> Option<f64> {
+        let r = self.profile.take()?;
+        self.shaper.reset_to(r.centre_n + r.p.value(r.t));
+        self.shaper.rate_n_per_s = r.p.handoff_rate(r.t);
+        self.shaper.target_n = r.centre_n;
+        Some(r.centre_n)
     }
 
     fn go(&mut self, to: SessionState, why: impl Into<String>, fault: bool) {
@@ -260,7 +279,7 @@ impl Supervisor {
             fault: self.fault.clone(),
             controller: self.controller,
             loop_flags: self.loop_flags,
-            profile: self.profile.as_ref().map(|(p, _)| p.describe()),
+            profile: self.profile.as_ref().map(|r| r.p.describe()),
         }
     }
 
@@ -350,12 +369,29 @@ impl Supervisor {
                 Err(self.invalid(cmd, "a profile is running: stop_profile first"))
             }
             Command::StartProfile(p) => {
-                if s != Supporting || self.profile.is_some() {
-                    Err(self.invalid(cmd, "profiles run while supporting, one at a time"))
+                let idle_excitation = s == Idle && p.is_excitation();
+                if self.profile.is_some() {
+                    Err(self.invalid(cmd, "a profile is running: one at a time"))
+                } else if s != Supporting && !idle_excitation {
+                    Err(self.invalid(
+                        cmd,
+                        "profiles run while supporting (an identification excitation also in \
+                         idle, at the pretension)",
+                    ))
                 } else {
-                    self.check_profile(p).map(|()| {
-                        self.profile = Some((*p, 0.0));
-                        format!("{} around {:.1} N", p.describe(), self.target_n)
+                    // Supporting: around the target; idle: around what the loop holds.
+                    let centre = if s == Supporting {
+                        self.target_n
+                    } else {
+                        self.shaper.value_n
+                    };
+                    self.check_profile(p, centre).map(|()| {
+                        self.profile = Some(Running {
+                            p: *p,
+                            t: 0.0,
+                            centre_n: centre,
+                        });
+                        format!("{} around {centre:.1} N", p.describe())
                     })
                 }
             }
@@ -364,11 +400,16 @@ impl Supervisor {
                     Err(self.invalid(cmd, "no profile is running"))
                 } else {
                     self.end_profile();
-                    self.shaper.target_n = self.target_n;
-                    self.go(Ramping, "profile stopped: back to the target", false);
+                    if s == Supporting {
+                        self.go(Ramping, "profile stopped: back to the target", false);
+                    }
                     Ok("profile stopped".into())
                 }
             }
+            Command::Start if self.profile.is_some() => Err(self.invalid(
+                cmd,
+                "an identification excitation is running: stop_profile first",
+            )),
             Command::SetSupportN(_) | Command::SetSupportPct(_) => {
                 if !matches!(s, Idle | Pretensioning | Ramping | Supporting) {
                     Err(self.invalid(cmd, "set the support while idle or supporting"))
@@ -468,6 +509,10 @@ impl Supervisor {
             }
             Command::Stop => match s {
                 Pretensioning | Ramping | Supporting => {
+                    // A running profile ends first (its value handed to the shaper), then the
+                    // target is the pretension: ended after, it set the shaper's target back
+                    // to the support and the session went Idle at the support force.
+                    self.end_profile();
                     self.shaper.target_n = self.cfg.pretension_n;
                     self.go(Unloading, "stop: unloading to the pretension", false);
                     Ok("unloading".into())
@@ -587,16 +632,39 @@ impl Supervisor {
     }
 
     /// A profile must keep the setpoint inside the support limits and the shaper's rate and
-    /// acceleration limits.
-    fn check_profile(&self, p: &Profile) -> Result<(), Rejection> {
-        let hi = self.target_n + p.amplitude_n;
-        let lo = self.target_n - p.amplitude_n;
+    /// acceleration limits; an excitation inside `max_excitation_n`, `max_rate_n_per_s` and a
+    /// taut cable (`min_pretension_n`) instead.
+    fn check_profile(&self, p: &Profile, centre: f64) -> Result<(), Rejection> {
+        let hi = centre + p.amplitude_n;
+        let lo = centre - p.amplitude_n;
+        let limit = |m: String| reject(bws_messages::Reason::LimitExceeded, m);
+        if p.is_excitation() {
+            if p.amplitude_n > self.cfg.max_excitation_n {
+                return Err(limit(format!(
+                    "excitation amplitude {} N exceeds max_excitation_n = {} N",
+                    p.amplitude_n, self.cfg.max_excitation_n
+                )));
+            }
+            if lo < self.cfg.min_pretension_n {
+                return Err(limit(format!(
+                    "excitation trough {lo:.1} N is below min_pretension_n = {} N: the cable \
+                     must stay taut (the loop holds {centre:.1} N; start a session to \
+                     pretension it, or identify while supporting)",
+                    self.cfg.min_pretension_n
+                )));
+            }
+        }
         self.check_support(hi).map_err(|e| {
             reject(
                 e.reason,
                 format!("profile peak {hi:.1} N breaks a limit: {}", e.message),
             )
         })?;
+        if p.is_excitation() {
+            return p
+                .check_excitation_rate(self.cfg.max_rate_n_per_s)
+                .map_err(limit);
+        }
         if lo < self.cfg.pretension_n {
             return Err(reject(
                 bws_messages::Reason::LimitExceeded,
@@ -660,13 +728,12 @@ impl Supervisor {
                 ));
             }
         }
-        if let Some((p, t)) = &mut self.profile {
-            *t += dt_s;
-            if *t >= p.duration_s {
-                let done = p.describe();
+        if let Some(r) = &mut self.profile {
+            r.t += dt_s;
+            if r.t >= r.p.duration_s {
+                let done = r.p.describe();
                 // Handed to the shaper with its value and rate: it glides to the target.
                 self.end_profile();
-                self.shaper.target_n = self.target_n;
                 self.transitions.push(Transition {
                     from: self.state,
                     to: self.state,
@@ -674,14 +741,20 @@ impl Supervisor {
                     fault: false,
                 });
             } else {
-                let v = self.target_n + p.value(*t);
-                let r = p.rate(*t);
+                let v = r.centre_n + r.p.value(r.t);
+                let rate = r.p.rate(r.t);
                 self.shaper.reset_to(v);
-                self.shaper.rate_n_per_s = r;
+                self.shaper.rate_n_per_s = rate;
             }
             return self.shaper.value_n;
         }
-        if matches!(self.state, Pretensioning | Ramping | Unloading | Supporting) {
+        // Idle too: after an excitation there, the setpoint glides back to the pretension
+        // (everywhere else in Idle the shaper is at rest on its target, and stepping it is
+        // nothing).
+        if matches!(
+            self.state,
+            Idle | Pretensioning | Ramping | Unloading | Supporting
+        ) {
             self.shaper.step(&self.ramp, dt_s);
             if self.shaper.arrived() {
                 match self.state {
@@ -809,7 +882,8 @@ impl Supervisor {
             ));
             return;
         }
-        let tracking = matches!(self.state, Pretensioning | Ramping | Supporting | Unloading);
+        let tracking = matches!(self.state, Pretensioning | Ramping | Supporting | Unloading)
+            || self.profile.is_some();
         let err = (s.reference_n - s.force_n).abs();
         if tracking && err > self.cfg.max_tracking_error_n {
             let since = *self.error_since_s.get_or_insert(s.t_s);
@@ -1441,6 +1515,148 @@ mod tests {
         assert!(m.s.status().profile.is_none());
         m.run(0.5);
         assert_eq!(m.s.setpoint_n(), held);
+    }
+
+    #[test]
+    fn stop_during_a_profile_unloads_to_the_pretension() {
+        // Stop while a sine runs: the session unloads from where the setpoint is down to the
+        // pretension and only then is Idle (it once ended at once, at the support force).
+        let mut m = reach(Supporting); // 100 N
+        let sine = Profile::new(Shape::Sine { hz: 0.5 }, 10.0, 8.0, 1.0).expect("profile");
+        m.cmd(Command::StartProfile(sine)).expect("sine");
+        m.run(2.0);
+        m.cmd(Command::Stop).expect("stop");
+        assert_eq!(m.s.state(), Unloading);
+        m.until(Idle);
+        assert_eq!(m.s.setpoint_n(), 20.0, "unloaded to the pretension");
+    }
+
+    fn excitation(amplitude: f64, seconds: f64) -> Profile {
+        Profile::new(
+            Shape::Multisine {
+                f0_hz: 0.5,
+                f1_hz: 8.0,
+            },
+            amplitude,
+            seconds,
+            0.5,
+        )
+        .expect("multisine")
+    }
+
+    #[test]
+    fn an_excitation_runs_at_the_pretension_in_idle_or_around_the_support() {
+        // Before any session the cable is not pretensioned: refused, naming the limit.
+        let mut m = Sim::new();
+        let e = m
+            .cmd(Command::StartProfile(excitation(4.0, 4.0)))
+            .expect_err("slack cable");
+        assert!(e.message.contains("min_pretension_n"), "{e:?}");
+        // A sine is still for supporting only.
+        let sine = Profile::new(Shape::Sine { hz: 0.5 }, 2.0, 4.0, 1.0).expect("sine");
+        assert_eq!(
+            m.cmd(Command::StartProfile(sine)).expect_err("idle").reason,
+            bws_messages::Reason::InvalidState
+        );
+        // After a session the loop holds the pretension: it runs there, Idle stays Idle.
+        let mut m = reach(Supporting);
+        m.cmd(Command::Stop).expect("stop");
+        m.until(Idle);
+        let p = excitation(4.0, 4.0);
+        m.cmd(Command::StartProfile(p)).expect("at the pretension");
+        let e = m.cmd(Command::Start).expect_err("running");
+        assert!(e.message.contains("stop_profile"), "{e:?}");
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let dt = 0.002;
+        for _ in 0..2500 {
+            m.t += dt;
+            let sp = m.s.tick(m.t, dt);
+            m.s.on_sample(&sample(m.t, sp, sp, 0), m.t);
+            (lo, hi) = (lo.min(sp), hi.max(sp));
+        }
+        assert_eq!(m.s.state(), Idle);
+        assert!(m.s.status().profile.is_none());
+        assert_eq!(m.s.setpoint_n(), 20.0);
+        assert!(lo >= 16.0 - 1e-9 && hi <= 24.0 + 1e-9, "{lo}..{hi}");
+        assert!(hi - lo > 6.0, "it did excite: {lo}..{hi}");
+        // The tracking monitor is on while it runs in Idle.
+        m.cmd(Command::StartProfile(p)).expect("again");
+        for _ in 0..400 {
+            m.t += dt;
+            let sp = m.s.tick(m.t, dt);
+            m.s.on_sample(&sample(m.t, sp, sp - 30.0, 0), m.t);
+        }
+        assert_eq!(m.s.state(), Fault, "tracking error while exciting in idle");
+        // Limits: amplitude, rate; both named.
+        let mut m = reach(Supporting);
+        let e = m
+            .cmd(Command::StartProfile(excitation(6.0, 4.0)))
+            .expect_err("above max_excitation_n");
+        assert!(e.message.contains("max_excitation_n = 5"), "{e:?}");
+        let fast = Profile::new(
+            Shape::Multisine {
+                f0_hz: 0.5,
+                f1_hz: 20.0,
+            },
+            5.0,
+            4.0,
+            0.5,
+        )
+        .expect("p");
+        let e = m.cmd(Command::StartProfile(fast)).expect_err("too fast");
+        assert!(e.message.contains("max_rate_n_per_s = 200"), "{e:?}");
+    }
+
+    #[test]
+    fn a_stopped_excitation_glides_back_from_rest_within_its_amplitude() {
+        // Stopped where it moves fastest, an excitation hands the shaper no rate: the setpoint
+        // returns to the target without leaving the excitation's band. Handed its rate (up to
+        // 200 N/s), the shaper would overshoot by up to v^2 / (2 * accel) = 50 N.
+        let p = excitation(4.0, 6.0);
+        let t_fast = (0..3000)
+            .map(|i| 1.0 + i as f64 * 0.001)
+            .max_by(|a, b| p.rate(*a).abs().total_cmp(&p.rate(*b).abs()))
+            .expect("t");
+        assert!(p.rate(t_fast).abs() > 50.0, "{}", p.rate(t_fast));
+        for stop in [Command::StopProfile, Command::Stop] {
+            let mut m = reach(Supporting); // 100 N
+            m.cmd(Command::StartProfile(p)).expect("excitation");
+            let dt = 0.001;
+            let mut t = 0.0;
+            while t + dt <= t_fast + 1e-9 {
+                m.t += dt;
+                t += dt;
+                let sp = m.s.tick(m.t, dt);
+                m.s.on_sample(&sample(m.t, sp, sp, 0), m.t);
+            }
+            m.cmd(stop.clone()).expect("stop");
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for _ in 0..2000 {
+                m.t += dt;
+                let sp = m.s.tick(m.t, dt);
+                m.s.on_sample(&sample(m.t, sp, sp, 0), m.t);
+                (lo, hi) = (lo.min(sp), hi.max(sp));
+            }
+            if stop == Command::StopProfile {
+                assert!(lo >= 96.0 - 1e-9 && hi <= 104.0 + 1e-9, "{lo}..{hi}");
+                assert_eq!(m.s.setpoint_n(), 100.0);
+                assert_eq!(m.s.state(), Supporting);
+            } else {
+                // stop: unloading from there, never above where it was.
+                assert!(hi <= 104.0 + 1e-9, "{hi}");
+                m.until(Idle);
+                assert_eq!(m.s.setpoint_n(), 20.0);
+            }
+        }
+        // An emergency stop or a fault freezes it where it is.
+        let mut m = reach(Supporting);
+        m.cmd(Command::StartProfile(p)).expect("excitation");
+        m.run(2.0);
+        m.cmd(Command::EStop).expect("estop");
+        let held = m.s.setpoint_n();
+        m.run(0.5);
+        assert_eq!(m.s.setpoint_n(), held);
+        assert!((held - 100.0).abs() <= 4.0 + 1e-9);
     }
 
     #[test]

@@ -1,12 +1,23 @@
 //! Test profiles on the support setpoint: the paper's 0.5 Hz sine and 0-2 Hz chirp, run by the
-//! supervisor around the support target while the patient is supported.
+//! supervisor around the support target while the patient is supported, and the multisine
+//! excitation of an identification experiment (`bws ctl identify`).
 //!
 //! `p(t) = A · w(t) · sin φ(t)` for `0 <= t <= D`, zero outside, where `φ = 2π f t` (sine) or
 //! `φ = 2π (f0 t + (f1 - f0) t² / (2 D))` (linear chirp, instantaneous frequency f0 → f1), and
 //! `w` is a raised-cosine taper over `taper_s` at both ends, so the setpoint leaves and rejoins
 //! the target with zero rate. A profile is accepted only if its peak rate and acceleration
 //! (scanned on a fine grid) stay inside the supervisor's `rate` and `accel_n_per_s2` limits:
-//! the limits are honoured by construction, nothing is clipped on the way. Pure.
+//! the limits are honoured by construction, nothing is clipped on the way.
+//!
+//! The multisine is `p(t) = a · w(t) · Σ_{k=1..K} cos(2π k f0 t + φ_k)` with `K = ⌊f1/f0⌋`
+//! lines, Schroeder's phases `φ_k = -π k (k-1) / K` (a low crest factor: the peak is about
+//! 1.5-2 times the RMS instead of √(2K) times with equal phases) and `a` chosen so that the
+//! peak of the sum is the amplitude asked for. It is periodic with period `1/f0`, has equal
+//! power at every multiple of `f0` up to `f1` and none elsewhere (persistently exciting of
+//! order `2K`), and no mean, so the operating point stays where it was. It is an excitation:
+//! small and fast, so its rate is held to the supervisor's largest rate
+//! (`supervisor.max_rate_n_per_s`) and its amplitude to `supervisor.max_excitation_n`, while
+//! the acceleration limit of therapist setpoints (`accel_n_per_s2`) does not apply to it. Pure.
 
 use std::f64::consts::PI;
 
@@ -25,6 +36,13 @@ pub enum Shape {
         /// End frequency, Hz.
         f1_hz: f64,
     },
+    /// Identification excitation: equal lines at every multiple of `f0_hz` up to `f1_hz`.
+    Multisine {
+        /// Lowest line and line spacing, Hz (the period is `1/f0_hz`).
+        f0_hz: f64,
+        /// Highest line, Hz.
+        f1_hz: f64,
+    },
 }
 
 /// A setpoint profile around the support target.
@@ -38,6 +56,10 @@ pub struct Profile {
     pub duration_s: f64,
     /// Fade-in and fade-out time, s (0 = none).
     pub taper_s: f64,
+    /// Multisine only: amplitude of each line, N (`amplitude_n` is the peak of their sum).
+    line_n: f64,
+    /// Multisine only: peak rate of the untapered sum, N/s.
+    line_rate_peak: f64,
 }
 
 /// Largest profile frequency accepted, Hz (well below any loop's Nyquist rate; the paper's
@@ -45,6 +67,50 @@ pub struct Profile {
 pub const MAX_PROFILE_HZ: f64 = 20.0;
 /// Longest profile, s.
 pub const MAX_PROFILE_S: f64 = 600.0;
+/// Most lines of a multisine (`⌊f1/f0⌋`): 200 lines keep its peak search (one period, 64
+/// points per cycle of the highest line) within a few milliseconds.
+pub const MAX_MULTISINE_LINES: usize = 200;
+
+/// Number of lines of a multisine from `f0_hz` to `f1_hz`.
+fn lines(f0_hz: f64, f1_hz: f64) -> usize {
+    (f1_hz / f0_hz + 1e-9).floor() as usize
+}
+
+/// Schroeder's phase of line `k` of `n`.
+fn schroeder(k: usize, n: usize) -> f64 {
+    -PI * (k * (k - 1)) as f64 / n as f64
+}
+
+/// Peak |value| and peak |rate| (1/s) of `Σ_{k=1..n} cos(2π k f0 t + φ_k)` over one period,
+/// on 64 points per cycle of the highest line (phasors rotated point to point).
+fn multisine_peaks(f0_hz: f64, n: usize) -> (f64, f64) {
+    let m = 64 * n.max(32);
+    let h = 1.0 / (f0_hz * m as f64);
+    let mut z: Vec<(f64, f64)> = (1..=n)
+        .map(|k| {
+            let p = schroeder(k, n);
+            (p.cos(), p.sin())
+        })
+        .collect();
+    let rot: Vec<(f64, f64, f64)> = (1..=n)
+        .map(|k| {
+            let w = 2.0 * PI * k as f64 * f0_hz;
+            ((w * h).cos(), (w * h).sin(), w)
+        })
+        .collect();
+    let (mut peak, mut rate) = (0.0f64, 0.0f64);
+    for _ in 0..m {
+        let (mut v, mut d) = (0.0, 0.0);
+        for (zk, &(c, s, w)) in z.iter_mut().zip(&rot) {
+            v += zk.0;
+            d -= w * zk.1;
+            *zk = (zk.0 * c - zk.1 * s, zk.0 * s + zk.1 * c);
+        }
+        peak = peak.max(v.abs());
+        rate = rate.max(d.abs());
+    }
+    (peak, rate)
+}
 
 impl Profile {
     /// Checks the numbers themselves (limits that depend on the session are checked by
@@ -75,6 +141,35 @@ impl Profile {
                 freq_ok("f0_hz", f0_hz)?;
                 freq_ok("f1_hz", f1_hz)?;
             }
+            Shape::Multisine { f0_hz, f1_hz } => {
+                freq_ok("f0_hz", f0_hz)?;
+                freq_ok("f1_hz", f1_hz)?;
+                if !(f0_hz > 0.0 && f1_hz >= f0_hz) {
+                    return Err(format!(
+                        "f0_hz = {f0_hz} Hz must be > 0 and at most f1_hz = {f1_hz} Hz"
+                    ));
+                }
+                let n = lines(f0_hz, f1_hz);
+                if n > MAX_MULTISINE_LINES {
+                    return Err(format!(
+                        "f1_hz / f0_hz = {n} lines: at most {MAX_MULTISINE_LINES} (raise f0_hz \
+                         or lower f1_hz)"
+                    ));
+                }
+                if duration_s < 1.0 / f0_hz {
+                    return Err(format!(
+                        "duration_s = {duration_s} s must cover at least one period 1/f0_hz = \
+                         {} s",
+                        1.0 / f0_hz
+                    ));
+                }
+                if !(taper_s > 0.0) {
+                    return Err(format!(
+                        "taper_s = {taper_s} s must be > 0 for a multisine (it does not start \
+                         at zero)"
+                    ));
+                }
+            }
         }
         if !(amplitude_n > 0.0) {
             return Err(format!("amplitude_n = {amplitude_n} N must be > 0"));
@@ -89,19 +184,60 @@ impl Profile {
                 "taper_s = {taper_s} s must be >= 0 and at most half of duration_s = {duration_s} s"
             ));
         }
+        let (line_n, line_rate_peak) = match shape {
+            Shape::Multisine { f0_hz, f1_hz } => {
+                let (peak, rate) = multisine_peaks(f0_hz, lines(f0_hz, f1_hz));
+                let a = amplitude_n / peak;
+                (a, a * rate)
+            }
+            _ => (0.0, 0.0),
+        };
         Ok(Profile {
             shape,
             amplitude_n,
             duration_s,
             taper_s,
+            line_n,
+            line_rate_peak,
         })
     }
 
-    fn phase(&self, t: f64) -> f64 {
+    /// True for an identification excitation (a multisine): limits apply to it differently.
+    pub fn is_excitation(&self) -> bool {
+        matches!(self.shape, Shape::Multisine { .. })
+    }
+
+    /// The rate handed to the setpoint shaper when the profile ends at `t`, N/s. A sine or
+    /// chirp hands its own, so the setpoint glides on; an excitation hands none: its rate (up
+    /// to `max_rate_n_per_s`) would carry the shaper tens of newtons past the target before
+    /// `accel_n_per_s2` stops it, while from rest the shaper is back at the target within the
+    /// excitation's amplitude.
+    pub fn handoff_rate(&self, t: f64) -> f64 {
+        if self.is_excitation() {
+            0.0
+        } else {
+            self.rate(t)
+        }
+    }
+
+    /// The untapered waveform at `t`, N.
+    fn wave(&self, t: f64) -> f64 {
         match self.shape {
-            Shape::Sine { hz } => 2.0 * PI * hz * t,
+            Shape::Sine { hz } => self.amplitude_n * (2.0 * PI * hz * t).sin(),
             Shape::Chirp { f0_hz, f1_hz } => {
-                2.0 * PI * (f0_hz * t + (f1_hz - f0_hz) * t * t / (2.0 * self.duration_s))
+                self.amplitude_n
+                    * (2.0 * PI * (f0_hz * t + (f1_hz - f0_hz) * t * t / (2.0 * self.duration_s)))
+                        .sin()
+            }
+            Shape::Multisine { f0_hz, f1_hz } => {
+                let n = lines(f0_hz, f1_hz);
+                // The phase of each line is reduced modulo a period first, so that a long
+                // experiment keeps full precision.
+                let tp = t.rem_euclid(1.0 / f0_hz);
+                (1..=n)
+                    .map(|k| (2.0 * PI * k as f64 * f0_hz * tp + schroeder(k, n)).cos())
+                    .sum::<f64>()
+                    * self.line_n
             }
         }
     }
@@ -124,7 +260,7 @@ impl Profile {
         if !(0.0..=self.duration_s).contains(&t) {
             return 0.0;
         }
-        self.amplitude_n * self.taper(t) * self.phase(t).sin()
+        self.taper(t) * self.wave(t)
     }
 
     /// Peak |rate| (N/s) and |acceleration| (N/s²) by central differences on a grid of
@@ -147,10 +283,30 @@ impl Profile {
     fn grid(&self) -> usize {
         let f_max = match self.shape {
             Shape::Sine { hz } => hz,
-            Shape::Chirp { f0_hz, f1_hz } => f0_hz.max(f1_hz),
+            Shape::Chirp { f0_hz, f1_hz } | Shape::Multisine { f0_hz, f1_hz } => f0_hz.max(f1_hz),
         };
         let per_cycle = (self.duration_s * f_max.max(0.1) * 200.0).ceil() as usize;
         per_cycle.clamp(2_000, 200_000)
+    }
+
+    /// Peak rate of an excitation, N/s: the untapered peak plus what the taper adds at most
+    /// (`|w' p| <= π/(2 taper_s) · amplitude_n`), a bound instead of a scan of the whole run.
+    pub fn excitation_rate_bound(&self) -> f64 {
+        self.line_rate_peak + PI / (2.0 * self.taper_s) * self.amplitude_n
+    }
+
+    /// Rejects an excitation faster than `max_rate`, N/s; the message names the limit and the
+    /// amplitude that would fit.
+    pub fn check_excitation_rate(&self, max_rate: f64) -> Result<(), String> {
+        let rate = self.excitation_rate_bound();
+        if rate > max_rate {
+            return Err(format!(
+                "excitation peak rate {rate:.1} N/s exceeds max_rate_n_per_s = {max_rate} N/s; \
+                 amplitude_n <= {:.2} N fits (or lower f1_hz)",
+                (100.0 * self.amplitude_n * max_rate / rate).floor() / 100.0
+            ));
+        }
+        Ok(())
     }
 
     /// Rejects a profile whose rate or acceleration would exceed the session's limits; the
@@ -199,6 +355,12 @@ impl Profile {
             Shape::Chirp { f0_hz, f1_hz } => format!(
                 "chirp {f0_hz}-{f1_hz} Hz, ±{:.2} N, {} s",
                 self.amplitude_n, self.duration_s
+            ),
+            Shape::Multisine { f0_hz, f1_hz } => format!(
+                "multisine {f0_hz}-{f1_hz} Hz ({} lines), ±{:.2} N peak, {} s",
+                lines(f0_hz, f1_hz),
+                self.amplitude_n,
+                self.duration_s
             ),
         }
     }
@@ -327,6 +489,121 @@ mod tests {
                 Profile::new(Shape::Sine { hz: 1.0 }, f64::NAN, 1.0, 0.0),
                 "amplitude_n",
             ),
+        ] {
+            let e = r.expect_err(field);
+            assert!(e.contains(field), "{e}");
+        }
+    }
+
+    fn multisine(amplitude: f64, f0: f64, f1: f64, duration: f64) -> Profile {
+        Profile::new(
+            Shape::Multisine {
+                f0_hz: f0,
+                f1_hz: f1,
+            },
+            amplitude,
+            duration,
+            1.0,
+        )
+        .expect("valid multisine")
+    }
+
+    #[test]
+    fn a_multisine_has_equal_lines_at_the_multiples_of_f0_and_nothing_else() {
+        // 0.5-10 Hz: 20 lines. One whole period (2 s) inside the untapered middle, sampled at
+        // 1 kHz: the DFT bin of every line is the line's amplitude, every other bin is zero.
+        let p = multisine(4.0, 0.5, 10.0, 8.0);
+        let (n, t0) = (2000usize, 3.0);
+        let x: Vec<f64> = (0..n).map(|i| p.value(t0 + i as f64 / 1000.0)).collect();
+        let bin = |k: usize| {
+            let (mut re, mut im) = (0.0, 0.0);
+            for (i, v) in x.iter().enumerate() {
+                let a = 2.0 * PI * (k * i) as f64 / n as f64;
+                re += v * a.cos();
+                im -= v * a.sin();
+            }
+            2.0 * (re * re + im * im).sqrt() / n as f64
+        };
+        let line = p.line_n;
+        assert!(bin(0).abs() < 1e-9, "no mean");
+        for k in 1..=20 {
+            assert!(
+                (bin(k) - line).abs() < 1e-9 * line.max(1.0),
+                "line {k}: {}",
+                bin(k)
+            );
+        }
+        for k in [21, 22, 40, 100] {
+            assert!(bin(k) < 1e-9, "bin {k}: {}", bin(k));
+        }
+        // Its peak is the amplitude asked for (scanned finer than the constructor did), and
+        // Schroeder's phases keep the crest factor low: equal phases would peak at
+        // sqrt(2 * 20) = 6.3 times the RMS.
+        let peak = (0..200_000)
+            .map(|i| p.value(t0 + i as f64 * 1e-5).abs())
+            .fold(0.0, f64::max);
+        assert!((peak - 4.0).abs() < 0.01 * 4.0, "peak {peak}");
+        let rms = line * (20.0f64 / 2.0).sqrt();
+        assert!(peak / rms < 2.2, "crest factor {}", peak / rms);
+    }
+
+    #[test]
+    fn the_excitation_rate_bound_covers_the_scanned_rate_and_is_not_loose() {
+        for (f0, f1, d) in [(0.5, 10.0, 6.0), (0.1, 8.0, 20.0), (1.0, 1.0, 3.0)] {
+            let p = multisine(3.0, f0, f1, d);
+            let (rate, _) = p.peaks(2_000_000);
+            let bound = p.excitation_rate_bound();
+            assert!(
+                bound >= rate,
+                "{f0}-{f1} Hz: bound {bound} < scanned {rate}"
+            );
+            assert!(
+                bound <= 1.3 * rate,
+                "{f0}-{f1} Hz: bound {bound} vs scanned {rate}"
+            );
+            // It starts and ends on the operating point, at rest.
+            assert!(p.value(0.0).abs() < 1e-12 && p.value(d).abs() < 1e-12);
+            assert!(p.check_limits(1e9, 1e12).is_ok());
+        }
+        let p = multisine(3.0, 0.1, 8.0, 20.0);
+        let e = p.check_excitation_rate(50.0).expect_err("too fast");
+        assert!(e.contains("max_rate_n_per_s = 50"), "{e}");
+        // The amplitude it names fits.
+        let fit: f64 = e
+            .split("amplitude_n <= ")
+            .nth(1)
+            .and_then(|r| r.split(' ').next())
+            .and_then(|v| v.parse().ok())
+            .expect("amplitude in the message");
+        assert!(multisine(fit, 0.1, 8.0, 20.0)
+            .check_excitation_rate(50.0)
+            .is_ok());
+        // An excitation hands no rate to the shaper when it ends; a sine hands its own.
+        assert_eq!(p.handoff_rate(5.03), 0.0);
+        let sine = Profile::new(Shape::Sine { hz: 0.5 }, 20.0, 10.0, 1.0).expect("sine");
+        assert!(sine.handoff_rate(5.0).abs() > 10.0);
+    }
+
+    #[test]
+    fn bad_multisines_name_the_field() {
+        let m = |f0: f64, f1: f64, d: f64, taper: f64| {
+            Profile::new(
+                Shape::Multisine {
+                    f0_hz: f0,
+                    f1_hz: f1,
+                },
+                2.0,
+                d,
+                taper,
+            )
+        };
+        for (r, field) in [
+            (m(0.0, 5.0, 10.0, 1.0), "f0_hz"),
+            (m(2.0, 1.0, 10.0, 1.0), "f0_hz"),
+            (m(0.1, 25.0, 10.0, 1.0), "f1_hz"),
+            (m(0.01, 10.0, 200.0, 1.0), "lines"),
+            (m(0.1, 10.0, 5.0, 1.0), "one period"),
+            (m(0.5, 10.0, 10.0, 0.0), "taper_s"),
         ] {
             let e = r.expect_err(field);
             assert!(e.contains(field), "{e}");

@@ -818,6 +818,7 @@ pub struct RawSupervisor {
     pub audit_path: String,
     pub max_lower_rate_m_per_s: f64,
     pub resume_height_m: f64,
+    pub max_excitation_n: f64,
 }
 
 /// Validated `[supervisor]`.
@@ -849,6 +850,8 @@ pub struct SupervisorConfig {
     /// `resume` after a fall needs the loop's harness estimate within this of where the
     /// session started (the patient stands again), m.
     pub resume_height_m: f64,
+    /// Largest peak of an identification excitation around the operating point, N.
+    pub max_excitation_n: f64,
 }
 
 pub(crate) fn validate_supervisor(
@@ -937,6 +940,17 @@ pub(crate) fn validate_supervisor(
             s.max_lower_rate_m_per_s,
         )?,
         resume_height_m: pos("supervisor.resume_height_m", s.resume_height_m)?,
+        max_excitation_n: {
+            let v = pos("supervisor.max_excitation_n", s.max_excitation_n)?;
+            require(
+                v < s.max_tracking_error_n,
+                "supervisor.max_excitation_n",
+                v,
+                "must be below supervisor.max_tracking_error_n (the excitation alone would \
+                 trip the tracking monitor)",
+            )?;
+            v
+        },
         max_overruns_per_s: pos("supervisor.max_overruns_per_s", s.max_overruns_per_s)?,
         heartbeat_hz: hz("supervisor.heartbeat_hz", s.heartbeat_hz)?,
         tick_hz: if s.heartbeat_hz > s.tick_hz {

@@ -30,6 +30,9 @@ pub enum ProfileShape {
     Sine,
     /// A linear chirp (`f0_hz` to `f1_hz`).
     Chirp,
+    /// An identification excitation: equal lines at every multiple of `f0_hz` up to `f1_hz`
+    /// (Schroeder phases, `amplitude_n` its peak); also in idle, at the pretension.
+    Multisine,
 }
 
 /// A therapist command, tagged by `"command"`. Commands without fields are written `Start {}`
@@ -74,7 +77,8 @@ pub enum Command {
     Reset {},
     /// The supervisor's status.
     Status {},
-    /// A sine or chirp on the setpoint around the target (while supporting).
+    /// A sine or chirp on the setpoint around the target (while supporting), or a multisine
+    /// identification excitation (while supporting, or idle at the pretension).
     StartProfile {
         /// Sine or chirp.
         shape: ProfileShape,
