@@ -276,3 +276,165 @@ fn up_names_the_service_that_cannot_start_and_stops_the_rest() {
         .expect("port");
     assert!(std::net::TcpListener::bind(("127.0.0.1", loop_port)).is_ok());
 }
+
+/// Status of `cfg`'s supervisor (through `bws ctl status --json`).
+fn status(cfg: &TestConfig) -> serde_json::Value {
+    let r = ctl(cfg, &["status", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(r.stdout.trim())
+        .unwrap_or_else(|e| panic!("status json: {e}: {}{}", r.stdout, r.stderr));
+    v["status"].clone()
+}
+
+fn wait_for(cfg: &TestConfig, what: &str, ok: impl Fn(&serde_json::Value) -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let st = status(cfg);
+        if ok(&st) {
+            return;
+        }
+        assert!(Instant::now() < deadline, "never {what}: {st}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
+    // Issue 14's whole path on the simulated SEA (dynamic patient, 0.05 N sensor noise) with a
+    // motor that is not the paper's: excite the running unit (`bws ctl identify`), identify
+    // G(s) from the record, design for it, and compare with the true motor's design.
+    let _turn = DEMOS.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = TempDir::new("commission");
+    let cfg = TestConfig::write(&dir.0, &unique_unit("commission"));
+    cfg.edit("motor_num = [69788.0]", "motor_num = [52000.0]");
+    cfg.edit(
+        "motor_den = [1.0, 39.2, 840.0]",
+        "motor_den = [1.0, 55.0, 1300.0]",
+    );
+    let mut up = up(&cfg);
+    let csv = dir.0.join("run.csv");
+    let csv_s = csv.display().to_string();
+    // Before any session the cable is slack: refused, nothing written.
+    wait_for(&cfg, "reporting a force", |st| st["force_n"].is_number());
+    let r = ctl(
+        &cfg,
+        &[
+            "identify",
+            "--amplitude",
+            "4N",
+            "--seconds",
+            "30",
+            "--out",
+            &csv_s,
+        ],
+    );
+    assert_eq!(r.code, Some(1), "{}{}", r.stdout, r.stderr);
+    assert!(r.stderr.contains("min_pretension_n"), "{}", r.stderr);
+    assert!(!csv.exists(), "no record of a run that did not happen");
+    for r in [ctl(&cfg, &["set", "100N"]), ctl(&cfg, &["start"])] {
+        assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
+    }
+    wait_for(&cfg, "supporting", |st| st["state"] == "supporting");
+    let r = bws_in(
+        &std::env::temp_dir(),
+        &[
+            "--config",
+            &cfg.path.display().to_string(),
+            "ctl",
+            "identify",
+            "--amplitude",
+            "4N",
+            "--seconds",
+            "30",
+            "--out",
+            &csv_s,
+        ],
+        Duration::from_secs(90),
+    );
+    assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("multisine 0.1-8 Hz"), "{}", r.stdout);
+    let ident = dir.0.join("identified.toml");
+    let conf = cfg.path.display().to_string();
+    let id = bws_in(
+        &std::env::temp_dir(),
+        &[
+            "--config",
+            &conf,
+            "identify",
+            "--csv",
+            &csv_s,
+            "--json",
+            "--write-config",
+            &ident.display().to_string(),
+        ],
+        Duration::from_secs(120),
+    );
+    assert_eq!(id.code, Some(0), "{}", id.stderr);
+    let j = id.json();
+    eprintln!("identified: {j}");
+    let rel = |a: f64, b: f64| ((a - b) / b).abs();
+    let gain = j["dc_gain"].as_f64().expect("gain");
+    assert!(rel(gain, 40.0) < 0.03, "DC gain {gain} vs 40: {j}");
+    for p in j["poles"].as_array().expect("poles") {
+        let m = p["magnitude"].as_f64().expect("m");
+        assert!(rel(m, 1300f64.sqrt()) < 0.03, "pole magnitude {m}: {j}");
+    }
+    let margins = |c: &str| {
+        let d = bws_in(
+            &std::env::temp_dir(),
+            &["--config", c, "design", "--json"],
+            Duration::from_secs(60),
+        );
+        assert_eq!(d.code, Some(0), "{}", d.stderr);
+        d.json()["discrete"]["margins"].clone()
+    };
+    let (truth, designed) = (margins(&conf), margins(&ident.display().to_string()));
+    for key in ["gain_margin_db", "phase_margin_deg", "peak_sensitivity"] {
+        let (a, b) = (
+            designed[key].as_f64().expect("margin"),
+            truth[key].as_f64().expect("margin"),
+        );
+        assert!(rel(a, b) < 0.10, "{key}: {a} designed vs {b} true");
+    }
+    // Stoppable at any time: stop-profile ends it, what was recorded is written, exit 1.
+    let cfg2 = cfg.path.clone();
+    let early = dir.0.join("early.csv");
+    let early_s = early.display().to_string();
+    let run = std::thread::spawn(move || {
+        bws_in(
+            &std::env::temp_dir(),
+            &[
+                "--config",
+                &cfg2.display().to_string(),
+                "ctl",
+                "identify",
+                "--seconds",
+                "30",
+                "--out",
+                &early_s,
+            ],
+            Duration::from_secs(90),
+        )
+    });
+    wait_for(&cfg, "exciting", |st| st["profile"].is_string());
+    std::thread::sleep(Duration::from_millis(1500));
+    let r = ctl(&cfg, &["stop-profile"]);
+    assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
+    let r = run.join().expect("identify thread");
+    assert_eq!(r.code, Some(1), "{}{}", r.stdout, r.stderr);
+    assert!(r.stderr.contains("ended early"), "{}", r.stderr);
+    let rows = std::fs::read_to_string(&early)
+        .expect("partial record")
+        .lines()
+        .count();
+    assert!(rows > 1000, "{rows} rows kept");
+    wait_for(&cfg, "back at the target", |st| {
+        st["state"] == "supporting" && st["setpoint_n"] == 100.0
+    });
+    up.signal(libc::SIGINT);
+    assert_eq!(
+        up.wait_exit(Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        up.stderr_text()
+    );
+}

@@ -5,12 +5,13 @@
 use crate::args::IdentifyArgs;
 use anyhow::{anyhow, bail, Context, Result};
 use bws_config::Config;
-use bws_control::ident::{identify, IdentOptions, Identification};
+use bws_control::ident::{identify_record, IdentOptions, Identification};
 use bws_control::{Poly, TransferFunction};
 use serde_json::json;
 use std::path::Path;
 
 /// The record's columns.
+#[derive(Debug)]
 pub struct Record {
     /// Time, s.
     pub t: Vec<f64>,
@@ -68,27 +69,88 @@ pub fn read_csv(path: &Path) -> Result<Record> {
     Ok(Record { t, r, y, u })
 }
 
-/// The record's sample time from `t_s`, which must be uniform (within 1 %).
-pub fn sample_time(t: &[f64]) -> Result<f64> {
+/// Longest run of missing periods [`regularize`] fills.
+pub const MAX_FILL: usize = 250;
+/// Largest share of filled samples in a record, %.
+pub const MAX_FILLED_PCT: f64 = 5.0;
+
+/// The record on a uniform time grid, and which samples were filled in.
+///
+/// A control loop that wakes up a whole period late skips that period's deadline: its samples
+/// are a period apart except there (`t_s` is each period's deadline). The command of the sample
+/// before a skipped one stayed on the servo through it, so the filled sample holds it (and the
+/// reference); the force, not measured, is interpolated linearly (its change in one period is
+/// far below the sensor noise; the estimator leaves out the equations that see longer runs).
+/// The sample time is the median step; every step must be a whole number of it (within 5 %),
+/// a gap at most [`MAX_FILL`] periods, and at most [`MAX_FILLED_PCT`] % of the samples filled.
+pub fn regularize(rec: &Record) -> Result<(f64, Record, Vec<bool>)> {
+    let t = &rec.t;
     if t.len() < 2 {
         bail!("too short: {} samples", t.len());
     }
-    let dt = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
-    if !(dt > 0.0 && dt.is_finite()) {
+    let mut steps: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    if let Some(i) = steps.iter().position(|d| !(*d > 0.0)) {
         bail!(
-            "t_s does not increase (from {} to {})",
-            t[0],
-            t[t.len() - 1]
+            "t_s does not increase at sample {}: {} then {}",
+            i + 1,
+            t[i],
+            t[i + 1]
         );
     }
-    if let Some(i) = (1..t.len()).find(|&i| ((t[i] - t[i - 1]) - dt).abs() > 0.01 * dt) {
+    steps.sort_by(f64::total_cmp);
+    let dt = steps[steps.len() / 2];
+    let mut out = Record {
+        t: Vec::with_capacity(t.len()),
+        r: Vec::with_capacity(t.len()),
+        y: Vec::with_capacity(t.len()),
+        u: Vec::with_capacity(t.len()),
+    };
+    let mut mask = Vec::with_capacity(t.len());
+    for i in 0..t.len() {
+        if i > 0 {
+            let step = t[i] - t[i - 1];
+            let k = (step / dt).round();
+            if k < 1.0 || (step - k * dt).abs() > 0.05 * dt {
+                bail!(
+                    "t_s is not uniformly sampled: step {step} s at sample {i}, not a whole \
+                     number of the record's period {dt} s"
+                );
+            }
+            let k = k as usize;
+            if k > MAX_FILL + 1 {
+                bail!(
+                    "the record has a gap of {step:.4} s ({} samples missing) at t_s = {}: \
+                     samples lost on the way; record again",
+                    k - 1,
+                    t[i - 1]
+                );
+            }
+            for j in 1..k {
+                let a = j as f64 / k as f64;
+                out.t.push(t[i - 1] + j as f64 * dt);
+                out.r.push(rec.r[i - 1]);
+                out.u.push(rec.u[i - 1]);
+                out.y.push(rec.y[i - 1] + a * (rec.y[i] - rec.y[i - 1]));
+                mask.push(true);
+            }
+        }
+        out.t.push(t[i]);
+        out.r.push(rec.r[i]);
+        out.y.push(rec.y[i]);
+        out.u.push(rec.u[i]);
+        mask.push(false);
+    }
+    let filled = mask.iter().filter(|f| **f).count();
+    let pct = 100.0 * filled as f64 / out.t.len() as f64;
+    if pct > MAX_FILLED_PCT {
         bail!(
-            "t_s is not uniformly sampled: step {} s at sample {i}, {dt} s on average (samples \
-             lost? record again)",
-            t[i] - t[i - 1]
+            "{filled} of {} samples ({pct:.1} %) are periods the loop skipped (it woke up late): \
+             more than {MAX_FILLED_PCT} %; record again with the loop's real-time settings \
+             (release build, SCHED_FIFO, an isolated CPU)",
+            out.t.len()
         );
     }
-    Ok(dt)
+    Ok((dt, out, mask))
 }
 
 /// The discrete controller that ran on the unit: built from the configuration exactly as the
@@ -150,8 +212,8 @@ pub fn replace_plant(config: &str, section: &str) -> Result<String> {
 /// Runs the subcommand; `file` is the configuration file given (else the built-in one), the
 /// base of `--write-config`.
 pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
-    let rec = read_csv(&a.csv)?;
-    let dt = sample_time(&rec.t)?;
+    let (dt, rec, mask) = regularize(&read_csv(&a.csv)?)?;
+    let filled = mask.iter().filter(|f| **f).count();
     if (dt - cfg.loop_.dt_s()).abs() > 0.01 * cfg.loop_.dt_s() {
         bail!(
             "the record is sampled every {dt} s, the configured loop every {} s: identify with \
@@ -166,7 +228,7 @@ pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
         order: a.order,
         ..IdentOptions::default()
     };
-    let id = identify(dt, &rec.r, &rec.y, &rec.u, k, &ctl, &opts)?;
+    let id = identify_record(dt, &rec.r, &rec.y, &rec.u, &mask, k, &ctl, &opts)?;
     let motor = id.motor_tf()?;
     let plant =
         TransferFunction::continuous(&motor.num * &Poly::constant(k), &motor.den * &Poly::s())?;
@@ -208,7 +270,8 @@ pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
         .collect();
     if a.json {
         let j = json!({
-            "samples": {"estimate": id.samples.0, "held_out": id.samples.1, "dt_s": dt},
+            "samples": {"estimate": id.samples.0, "held_out": id.samples.1, "dt_s": dt,
+                "filled": filled},
             "order": a.order,
             "motor_num": id.motor_num, "motor_num_std": id.motor_num_std,
             "motor_den": id.motor_den, "motor_den_std": id.motor_den_std,
@@ -229,8 +292,15 @@ pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
             .join(", ")
     };
     println!(
-        "identified G(s) (order {}) from {} samples ({} held out), every {dt} s:",
-        a.order, id.samples.0, id.samples.1
+        "identified G(s) (order {}) from {} samples ({} held out), every {dt} s{}:",
+        a.order,
+        id.samples.0,
+        id.samples.1,
+        if filled > 0 {
+            format!(" ({filled} skipped loop periods filled: command held, force interpolated)")
+        } else {
+            String::new()
+        }
     );
     println!("  motor_num = [{}]", pm(&id.motor_num, &id.motor_num_std));
     println!("  motor_den = [{}]", pm(&id.motor_den, &id.motor_den_std));
@@ -263,4 +333,72 @@ pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(t: &[f64]) -> Record {
+        Record {
+            t: t.to_vec(),
+            r: t.iter().map(|x| 100.0 + x).collect(),
+            y: t.iter().map(|x| 100.0 + 10.0 * x).collect(),
+            u: t.iter().map(|x| 1000.0 * x).collect(),
+        }
+    }
+
+    #[test]
+    fn a_skipped_loop_period_is_filled_with_the_held_command() {
+        // 1 ms period; the loop skipped the deadlines at 3 ms and at 7 and 8 ms.
+        let t: Vec<f64> = [0, 1, 2, 4, 5, 6, 9, 10]
+            .iter()
+            .map(|&k| k as f64 * 1e-3)
+            .chain((11..300).map(|k| k as f64 * 1e-3))
+            .collect();
+        let (dt, out, mask) = regularize(&record(&t)).expect("regular");
+        assert!((dt - 1e-3).abs() < 1e-15);
+        assert_eq!(
+            mask.iter()
+                .enumerate()
+                .filter(|(_, f)| **f)
+                .map(|(i, _)| i)
+                .collect::<Vec<_>>(),
+            vec![3, 7, 8]
+        );
+        assert_eq!(out.t.len(), 300);
+        for (i, x) in out.t.iter().enumerate() {
+            assert!((x - i as f64 * 1e-3).abs() < 1e-12, "t[{i}] = {x}");
+        }
+        // At 3 ms: the command and reference of 2 ms held, the force half-way.
+        assert_eq!(out.u[3], 2.0);
+        assert_eq!(out.r[3], 100.002);
+        assert!((out.y[3] - 100.03).abs() < 1e-12);
+        // At 7 and 8 ms: 6 ms held twice; the force at thirds.
+        assert_eq!((out.u[7], out.u[8]), (6.0, 6.0));
+        assert!((out.y[8] - 100.08).abs() < 1e-12);
+        assert!((out.u[9] - 9.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn records_that_cannot_be_made_regular_are_named() {
+        let ms = |ks: &[f64]| ks.iter().map(|k| k * 1e-3).collect::<Vec<_>>();
+        let mut base: Vec<f64> = (0..200).map(|k| k as f64).collect();
+        base[100] = 100.5;
+        let e = regularize(&record(&ms(&base))).expect_err("half step");
+        assert!(e.to_string().contains("not uniformly sampled"), "{e}");
+        let gap: Vec<f64> = (0..100).chain(400..9000).map(|k| k as f64).collect();
+        let e = regularize(&record(&ms(&gap))).expect_err("gap");
+        assert!(e.to_string().contains("300 samples missing"), "{e}");
+        // Every 10th period skipped: 10 % filled.
+        let sparse: Vec<f64> = (0..2000)
+            .filter(|k| k % 10 != 0)
+            .map(|k| k as f64)
+            .collect();
+        let e = regularize(&record(&ms(&sparse))).expect_err("too many");
+        assert!(e.to_string().contains("skipped"), "{e}");
+        let e = regularize(&record(&ms(&[0.0, 1.0, 1.0, 2.0]))).expect_err("repeat");
+        assert!(e.to_string().contains("does not increase"), "{e}");
+        assert!(regularize(&record(&[0.0])).is_err());
+    }
 }

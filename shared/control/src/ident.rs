@@ -32,6 +32,12 @@
 //! **Fit** is the NRMSE fit (100 % = exact) of the model's simulation from the measured `u` on
 //! the held-out end of the record (`validation_fraction`), simulated from the record's start,
 //! the mean error over the held-out part (the integrator's offset) removed.
+//!
+//! **Gaps.** A record may carry samples that were not measured (a loop period skipped: the
+//! command held, the force interpolated; see [`identify_record`]). Runs of more than
+//! [`TRUSTED_FILL`] such samples are kept in the signals (the filters run through them) but
+//! the equations that see them, up to where the prefilters have forgotten them, are left out
+//! of the estimate.
 
 use crate::controller::DiscreteController;
 use crate::error::{ControlError, Result};
@@ -62,6 +68,11 @@ impl Default for IdentOptions {
         }
     }
 }
+
+/// Filled runs of at most this many samples are used like measured ones: over 3 periods the
+/// interpolated force is off by about `A ω² (3T)² / 8` (3 mN for 4 N at 4 Hz, 1 kHz), far
+/// below the sensor noise.
+pub const TRUSTED_FILL: usize = 3;
 
 /// Largest order [`identify`] takes.
 pub const MAX_IDENT_ORDER: usize = 8;
@@ -125,6 +136,23 @@ pub fn identify(
     controller: &DiscreteController,
     opts: &IdentOptions,
 ) -> Result<Identification> {
+    identify_record(dt_s, r, y, u, &[], k, controller, opts)
+}
+
+/// [`identify`] for a record in which `filled[i]` marks the samples that were not measured
+/// but filled in (empty: all measured): equations that depend on runs of more than
+/// [`TRUSTED_FILL`] of them are left out.
+#[allow(clippy::too_many_arguments)]
+pub fn identify_record(
+    dt_s: f64,
+    r: &[f64],
+    y: &[f64],
+    u: &[f64],
+    filled: &[bool],
+    k: f64,
+    controller: &DiscreteController,
+    opts: &IdentOptions,
+) -> Result<Identification> {
     crate::error::positive("dt_s", dt_s)?;
     crate::error::positive("force per motor radian", k)?;
     let n = opts.order;
@@ -137,6 +165,13 @@ pub fn identify(
         return Err(bad(format!(
             "validation fraction {}: it must be in (0, 0.9)",
             opts.validation_fraction
+        )));
+    }
+    if !filled.is_empty() && filled.len() != y.len() {
+        return Err(bad(format!(
+            "{} fill marks for {} samples",
+            filled.len(),
+            y.len()
         )));
     }
     if r.len() != y.len() || y.len() != u.len() {
@@ -180,7 +215,9 @@ pub fn identify(
             )));
         }
     }
-    let (theta, cov, rows_used) = refined_iv(dt_s, y, u, r, n, n_est, controller, opts)?;
+    let untrusted = untrusted_runs(filled);
+    let (theta, cov, rows_used) =
+        refined_iv(dt_s, y, u, r, &untrusted, n, n_est, controller, opts)?;
     let th: Vec<f64> = theta.iter().copied().collect();
     let cont = to_continuous(&th, n, dt_s, k)?;
     // Delta method through a numerical Jacobian of the map to continuous time.
@@ -239,6 +276,7 @@ pub fn identify(
 fn start_model(
     y: &[f64],
     u: &[f64],
+    untrusted: &[(usize, usize)],
     n: usize,
     n_est: usize,
     dt_s: f64,
@@ -250,11 +288,14 @@ fn start_model(
     let pole = (-opts.prefilter_rad_s * dt_s).exp();
     let (dyf, uf) = (prefilter(&dy, pole, n + 1), prefilter(u, pole, n + 1));
     let first = n + 2 + 200;
-    let rows = n_est - first;
+    // The low-pass (n + 1 sections) has forgotten a gap to 1e-3 after this many samples.
+    let tail = ((6.9 + 3.0 * n as f64) / -pole.ln()).ceil() as usize;
+    let keep = kept_rows(first, n_est, untrusted, tail);
+    let rows = keep.len();
     let p = 2 * n + 1;
     let mut phi = DMatrix::<f64>::zeros(rows, p);
     let mut t = DVector::<f64>::zeros(rows);
-    for (row, i) in (first..n_est).enumerate() {
+    for (row, &i) in keep.iter().enumerate() {
         t[row] = dyf[i];
         for d in 0..n {
             phi[(row, d)] = -backward_difference(&dyf, i - 1, d);
@@ -265,6 +306,35 @@ fn start_model(
     }
     let th = difference_to_lags(n) * solve(&phi, &phi, &t)?;
     Ok(th.iter().copied().collect())
+}
+
+/// Runs `(start, end)` (end exclusive) of more than [`TRUSTED_FILL`] filled samples.
+fn untrusted_runs(filled: &[bool]) -> Vec<(usize, usize)> {
+    let mut runs = Vec::new();
+    let mut i = 0;
+    while i < filled.len() {
+        if filled[i] {
+            let s = i;
+            while i < filled.len() && filled[i] {
+                i += 1;
+            }
+            if i - s > TRUSTED_FILL {
+                runs.push((s, i));
+            }
+        } else {
+            i += 1;
+        }
+    }
+    runs
+}
+
+/// Rows `first..end` except those within `[start - n_lag, end + tail)` of an untrusted run
+/// (the regressors reach a few samples back; the filters remember `tail` samples).
+fn kept_rows(first: usize, end: usize, untrusted: &[(usize, usize)], tail: usize) -> Vec<usize> {
+    const LAG: usize = MAX_IDENT_ORDER + 2;
+    (first..end)
+        .filter(|&i| !untrusted.iter().any(|&(s, e)| i + LAG >= s && i < e + tail))
+        .collect()
 }
 
 /// `x / A(q)`: the all-pole filter of the monic `a = [1, a_1, ..., a_n]`, from rest.
@@ -293,13 +363,14 @@ fn refined_iv(
     y: &[f64],
     u: &[f64],
     r: &[f64],
+    untrusted: &[(usize, usize)],
     n: usize,
     n_est: usize,
     controller: &DiscreteController,
     opts: &IdentOptions,
 ) -> Result<(DVector<f64>, DMatrix<f64>, usize)> {
     let p = 2 * n + 1;
-    let mut th = start_model(y, u, n, n_est, dt_s, opts)?;
+    let mut th = start_model(y, u, untrusted, n, n_est, dt_s, opts)?;
     let to_lags = difference_to_lags(n);
     let cumsum = |x: &[f64]| -> Vec<f64> {
         let mut s = 0.0;
@@ -330,7 +401,17 @@ fn refined_iv(
         // Rows from where the prefilter's start has died out (to 1e-12).
         let settle = ((-27.6 / rho.max(1e-3).ln()).ceil() as usize).min(n_est / 4);
         let first = settle.max(n + 2);
-        let rows = n_est - first;
+        // A gap is forgotten (to 1e-3) by the prefilter 1/Â after this many samples.
+        let tail = ((-6.9 / rho.max(1e-3).ln()).ceil() as usize).min(n_est / 4);
+        let keep = kept_rows(first, n_est, untrusted, tail);
+        let rows = keep.len();
+        if rows < 500 * p {
+            return Err(bad(format!(
+                "the record's gaps leave {rows} rows for the estimate (at least {} needed): \
+                 record again",
+                500 * p
+            )));
+        }
         let Some((dy_hat, u_hat)) = simulate_loop(&th, n, controller, r, y[0]) else {
             return Err(bad(
                 "the model estimated so far is unstable in closed loop with the controller \
@@ -347,7 +428,7 @@ fn refined_iv(
         let ones = all_pole(&vec![1.0; y.len()], &a);
         let build = |yy: &[f64], ww: &[f64]| -> DMatrix<f64> {
             let mut m = DMatrix::<f64>::zeros(rows, p + 1);
-            for (row, i) in (first..n_est).enumerate() {
+            for (row, &i) in keep.iter().enumerate() {
                 for d in 0..n {
                     m[(row, d)] = -backward_difference(yy, i - 1, d);
                 }
@@ -360,7 +441,7 @@ fn refined_iv(
         };
         let phi = build(&yf, &wf);
         let zeta = build(&yhf, &whf);
-        let target = DVector::from_iterator(rows, (first..n_est).map(|i| yf[i]));
+        let target = DVector::from_iterator(rows, keep.iter().map(|&i| yf[i]));
         let theta_d = solve(&zeta, &phi, &target)?;
         let lags = &to_lags * theta_d.rows(0, p);
         th = lags.iter().copied().collect();
@@ -700,6 +781,56 @@ mod tests {
         assert!(rel(id.motor_num[0], 52000.0) < 1e-5, "{:?}", id.motor_num);
         assert!(rel(id.dc_gain, 40.0) < 1e-5, "{}", id.dc_gain);
         assert!(id.fit_percent > 99.9, "fit {}", id.fit_percent);
+    }
+
+    #[test]
+    fn equations_that_see_a_long_filled_gap_are_left_out() {
+        // A noise-free record in which three stretches (40, 120 and 25 samples) were not
+        // measured: the force there is a straight line between the ends (what a filled skipped
+        // period gets), far from the true 15 N chirp. Marked, the motor is still recovered
+        // exactly; unmarked, the wrong forces bias it.
+        let sea = unit();
+        let mut rec = run(&sea, 0.0, 1, 20.0);
+        let mut filled = vec![false; rec.y.len()];
+        for (s, len) in [(3000usize, 40usize), (7000, 120), (11000, 25), (5000, 2)] {
+            let (a, b) = (rec.y[s - 1], rec.y[s + len]);
+            for j in 0..len {
+                rec.y[s + j] = a + (b - a) * (j + 1) as f64 / (len + 1) as f64;
+                filled[s + j] = true;
+            }
+        }
+        let o = IdentOptions::default();
+        let rel = |a: f64, b: f64| ((a - b) / b).abs();
+        let id = identify_record(1e-3, &rec.r, &rec.y, &rec.u, &filled, rec.k, &rec.ctl, &o)
+            .expect("identify");
+        // The 2-sample run is trusted (TRUSTED_FILL): its interpolation error is what costs
+        // the last digits here.
+        assert!(rel(id.motor_den[2], 1300.0) < 1e-4, "{:?}", id.motor_den);
+        assert!(rel(id.dc_gain, 40.0) < 1e-4, "{}", id.dc_gain);
+        assert!(
+            id.samples.0 < 14_000,
+            "rows were left out: {:?}",
+            id.samples
+        );
+        let blind = rec.identify(&o).expect("identify");
+        assert!(
+            rel(blind.motor_den[2], 1300.0) > 10.0 * rel(id.motor_den[2], 1300.0),
+            "unmarked {:?} vs marked {:?}",
+            blind.motor_den,
+            id.motor_den
+        );
+        let e = identify_record(
+            1e-3,
+            &rec.r,
+            &rec.y,
+            &rec.u,
+            &filled[1..],
+            rec.k,
+            &rec.ctl,
+            &o,
+        )
+        .expect_err("lengths");
+        assert!(e.to_string().contains("fill marks"), "{e}");
     }
 
     /// Mean and standard deviation across runs, and the mean reported standard deviation.
