@@ -347,11 +347,21 @@ fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
             "30",
             "--out",
             &csv_s,
+            "--json",
         ],
         Duration::from_secs(90),
     );
     assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
-    assert!(r.stdout.contains("multisine 0.1-8 Hz"), "{}", r.stdout);
+    let run = r.json();
+    assert_eq!(run["finished"], true, "{run}");
+    assert_eq!(run["missing"], 0, "{run}");
+    let window: Vec<f64> = run["loop_time_s"]
+        .as_array()
+        .expect("loop time window")
+        .iter()
+        .map(|v| v.as_f64().expect("s"))
+        .collect();
+    assert!(window[1] - window[0] >= 30.0, "{run}");
     let ident = dir.0.join("identified.toml");
     let conf = cfg.path.display().to_string();
     let id = bws_in(
@@ -437,4 +447,29 @@ fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
         "{}",
         up.stderr_text()
     );
+    // The recording holds the same run: identified from it (the experiment's loop-time
+    // window), the estimate is the CSV's.
+    let rec = up.ready["recording"]
+        .as_str()
+        .expect("recording")
+        .to_string();
+    let (from, to) = (format!("{}", window[0]), format!("{}", window[1]));
+    let again = bws_in(
+        &std::env::temp_dir(),
+        &[
+            "--config", &conf, "identify", "--rrd", &rec, "--from-s", &from, "--to-s", &to,
+            "--json",
+        ],
+        Duration::from_secs(120),
+    );
+    assert_eq!(again.code, Some(0), "{}", again.stderr);
+    let k = again.json();
+    for key in ["dc_gain", "fit_percent"] {
+        let (a, b) = (k[key].as_f64().expect("rrd"), j[key].as_f64().expect("csv"));
+        assert!(
+            rel(a, b) < 1e-9,
+            "{key}: {a} from the recording, {b} from the CSV"
+        );
+    }
+    assert_eq!(k["samples"], j["samples"], "{k}");
 }

@@ -40,10 +40,25 @@ pub enum Command {
 /// `bws identify`.
 #[derive(Debug, Clone, Args)]
 pub struct IdentifyArgs {
-    /// The run's samples: a CSV with the columns t_s,r_n,y_n,u_v (as `bws simulate --csv`
-    /// writes), recorded with the configuration given by --config.
-    #[arg(long, value_name = "FILE")]
-    pub csv: PathBuf,
+    /// The run's samples: a CSV with the columns t_s,r_n,y_n,u_v (as `bws ctl identify` and
+    /// `bws simulate --csv` write), recorded with the configuration given by --config.
+    #[arg(
+        long,
+        value_name = "FILE",
+        required_unless_present = "rrd",
+        conflicts_with = "rrd"
+    )]
+    pub csv: Option<PathBuf>,
+    /// Or a bws-viewer recording: the loop samples in it (with --from-s/--to-s, a window of
+    /// loop time; `bws ctl identify` prints the experiment's).
+    #[arg(long, value_name = "FILE.rrd")]
+    pub rrd: Option<PathBuf>,
+    /// Start of the window in the recording, loop time, s.
+    #[arg(long, requires = "rrd")]
+    pub from_s: Option<f64>,
+    /// End of the window in the recording, loop time, s.
+    #[arg(long, requires = "rrd")]
+    pub to_s: Option<f64>,
     /// Order of G(s).
     #[arg(long, default_value_t = 2)]
     pub order: usize,

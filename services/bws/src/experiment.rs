@@ -203,6 +203,10 @@ pub async fn run(
     };
     write_csv(out, &rows)?;
     let c = check(&rows, dropped);
+    let window = (
+        rows.first().map_or(0.0, |r| r.t_s),
+        rows.last().map_or(0.0, |r| r.t_s),
+    );
     let finished = c.span_s >= seconds - 0.05
         && matches!(last_state, SessionState::Idle | SessionState::Supporting)
         && !interrupted
@@ -239,14 +243,18 @@ pub async fn run(
                 "missing": c.missing,
                 "dropped": c.dropped,
                 "state": last_state,
+                "loop_time_s": [window.0, window.1],
                 "problems": problems,
             })
         );
     } else {
         println!(
-            "wrote {} samples ({:.2} s) to {}",
+            "wrote {} samples ({:.2} s, loop time {:.3}-{:.3} s: `bws identify --rrd` takes \
+             the same from the recording with --from-s/--to-s) to {}",
             rows.len(),
             c.span_s,
+            window.0,
+            window.1,
             out.display()
         );
     }

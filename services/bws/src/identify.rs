@@ -212,7 +212,15 @@ pub fn replace_plant(config: &str, section: &str) -> Result<String> {
 /// Runs the subcommand; `file` is the configuration file given (else the built-in one), the
 /// base of `--write-config`.
 pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
-    let (dt, rec, mask) = regularize(&read_csv(&a.csv)?)?;
+    let (raw, source) = match (&a.csv, &a.rrd) {
+        (Some(csv), _) => (read_csv(csv)?, csv.display().to_string()),
+        (None, Some(rrd)) => (
+            crate::rrd::read_rrd(rrd, a.from_s, a.to_s)?,
+            rrd.display().to_string(),
+        ),
+        (None, None) => bail!("give the run's samples: --csv FILE or --rrd FILE.rrd"),
+    };
+    let (dt, rec, mask) = regularize(&raw)?;
     let filled = mask.iter().filter(|f| **f).count();
     if (dt - cfg.loop_.dt_s()).abs() > 0.01 * cfg.loop_.dt_s() {
         bail!(
@@ -238,10 +246,7 @@ pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
             Some(f) => std::fs::read_to_string(f).with_context(|| format!("reading {f:?}"))?,
             None => bws_config::DEFAULT_TOML.to_string(),
         };
-        let text = replace_plant(
-            &base,
-            &plant_section(cfg, &id, &a.csv.display().to_string()),
-        )?;
+        let text = replace_plant(&base, &plant_section(cfg, &id, &source))?;
         // What is written must load: checked before it replaces anything.
         bws_config::parse(&text, &path.display().to_string())
             .map_err(|e| anyhow!("the configuration to write does not load: {e}"))?;

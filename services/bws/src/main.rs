@@ -27,6 +27,7 @@ mod plot;
 mod report;
 mod reproduce;
 mod router;
+mod rrd;
 mod simulate;
 mod tune;
 

@@ -495,7 +495,7 @@ impl Hardware for SimulatedSea {
                 force_n: self.true_force_n,
                 harness_m: self.body.z,
             }),
-            since_last_s: (periods > 1).then(|| periods as f64 * self.dt_s),
+            since_last_s: (periods > 1).then_some(periods as f64 * self.dt_s),
             late: false,
         }
     }

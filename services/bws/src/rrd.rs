@@ -1,0 +1,135 @@
+//! Reads the control loop's samples back from a `bws-viewer` recording (`.rrd`): the
+//! `force/reference`, `force/measured` and `command/u` series on the `loop_seq` and
+//! `loop_time` timelines, joined on the loop's sequence number, optionally within a window of
+//! loop time: the input of `bws identify --rrd`, the same samples `bws ctl identify` writes to
+//! CSV.
+
+use crate::identify::Record;
+use anyhow::{anyhow, bail, Context, Result};
+use rerun::external::re_log_encoding::DecoderApp;
+use rerun::log::{Chunk, LogMsg};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The series a record needs: (entity path, what it is).
+const SERIES: [(&str, &str); 3] = [
+    ("force/reference", "r_n"),
+    ("force/measured", "y_n"),
+    ("command/u", "u_v"),
+];
+
+/// One sample's values, as far as found: loop time, reference, force, command.
+type Row = (Option<f64>, [Option<f64>; 3]);
+
+/// Reads the loop samples of `path` with loop time in `[from_s, to_s]` (each unbounded when
+/// `None`), in sequence order, `t_s` from 0 at the first.
+pub fn read_rrd(path: &Path, from_s: Option<f64>, to_s: Option<f64>) -> Result<Record> {
+    let file = std::fs::File::open(path).with_context(|| format!("reading {path:?}"))?;
+    let mut rows: BTreeMap<i64, Row> = BTreeMap::new();
+    let scalars = rerun::archetypes::Scalars::descriptor_scalars().component;
+    let (seq_tl, time_tl) = (
+        rerun::TimelineName::from_static_str("loop_seq"),
+        rerun::TimelineName::from_static_str("loop_time"),
+    );
+    let mut recordings = 0usize;
+    for msg in DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
+        let msg = msg.map_err(|e| anyhow!("{path:?} is not a readable Rerun recording: {e}"))?;
+        let LogMsg::ArrowMsg(store, arrow) = msg else {
+            continue;
+        };
+        if store.kind() != rerun::StoreKind::Recording {
+            continue;
+        }
+        recordings += 1;
+        let chunk = Chunk::from_arrow_msg(&arrow)
+            .map_err(|e| anyhow!("{path:?}: a chunk that does not decode: {e}"))?;
+        let entity = chunk.entity_path().to_string();
+        let Some(col) = SERIES
+            .iter()
+            .position(|(p, _)| entity.trim_start_matches('/') == *p)
+        else {
+            continue;
+        };
+        let (Some(seqs), Some(times)) = (
+            chunk.timelines().get(&seq_tl),
+            chunk.timelines().get(&time_tl),
+        ) else {
+            bail!("{path:?}: {entity} has no loop_seq / loop_time timeline: not a bws-viewer recording");
+        };
+        let values: Vec<f64> = chunk
+            .iter_slices::<f64>(scalars)
+            .map(|s| s.first().copied().unwrap_or(f64::NAN))
+            .collect();
+        if values.len() != seqs.times_raw().len() {
+            bail!(
+                "{path:?}: {entity}: {} values for {} rows",
+                values.len(),
+                seqs.times_raw().len()
+            );
+        }
+        for ((seq, t_ns), v) in seqs.times_raw().iter().zip(times.times_raw()).zip(values) {
+            let t = *t_ns as f64 * 1e-9;
+            let row = rows.entry(*seq).or_insert((Some(t), [None; 3]));
+            if row.0.is_some_and(|t0| (t0 - t).abs() > 1e-6) {
+                bail!(
+                    "{path:?}: sample {seq} appears at loop times {:.3} s and {t:.3} s: the \
+                     recording holds more than one control-loop run; record the experiment on \
+                     its own or use the CSV of `bws ctl identify`",
+                    row.0.unwrap_or(t)
+                );
+            }
+            row.1[col] = Some(v);
+        }
+    }
+    if recordings == 0 || rows.is_empty() {
+        bail!(
+            "{path:?} holds no control-loop samples (force/reference, force/measured, command/u)"
+        );
+    }
+    // The recording keeps loop time in whole nanoseconds: the window's ends are taken within
+    // a microsecond, so a window printed from the loop's own times selects the same samples.
+    let inside =
+        |t: f64| from_s.is_none_or(|a| t >= a - 1e-6) && to_s.is_none_or(|b| t <= b + 1e-6);
+    let mut rec = Record {
+        t: Vec::new(),
+        r: Vec::new(),
+        y: Vec::new(),
+        u: Vec::new(),
+    };
+    let mut incomplete = 0usize;
+    for (t, v) in rows.values() {
+        let Some(t) = *t else { continue };
+        if !inside(t) {
+            continue;
+        }
+        match v {
+            [Some(r), Some(y), Some(u)] => {
+                rec.t.push(t);
+                rec.r.push(*r);
+                rec.y.push(*y);
+                rec.u.push(*u);
+            }
+            _ => incomplete += 1,
+        }
+    }
+    if incomplete > 0 {
+        let missing: Vec<&str> = SERIES.iter().map(|(_, n)| *n).collect();
+        bail!(
+            "{path:?}: {incomplete} samples in the window lack one of {} (the viewer dropped \
+             part of a batch?): record again",
+            missing.join(", ")
+        );
+    }
+    if rec.t.is_empty() {
+        bail!(
+            "{path:?}: no samples with loop time in [{}, {}] s",
+            from_s.map_or("-inf".into(), |v| v.to_string()),
+            to_s.map_or("inf".into(), |v| v.to_string())
+        );
+    }
+    let t0 = rec.t[0];
+    for t in &mut rec.t {
+        *t -= t0;
+    }
+    Ok(rec)
+}
