@@ -133,3 +133,77 @@ pub fn read_rrd(path: &Path, from_s: Option<f64>, to_s: Option<f64>) -> Result<R
     }
     Ok(rec)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Writes a recording the way `bws-viewer` logs loop samples: one run per `(first seq,
+    /// first loop time, samples)`, each series in columns on `loop_time` and `loop_seq`.
+    fn write(path: &Path, runs: &[(i64, f64, usize)], series: &[&str]) {
+        let rec = rerun::RecordingStreamBuilder::new("bws-test")
+            .save(path)
+            .expect("recording");
+        for &(seq0, t0, n) in runs {
+            let t = |i: usize| t0 + i as f64 * 1e-3;
+            let times = rerun::TimeColumn::new_duration_secs("loop_time", (0..n).map(t));
+            let seqs = rerun::TimeColumn::new_sequence("loop_seq", (0..n).map(|i| seq0 + i as i64));
+            for (k, p) in series.iter().enumerate() {
+                let values: Vec<f64> = (0..n).map(|i| 100.0 * k as f64 + t(i)).collect();
+                let cols = rerun::Scalars::new(values)
+                    .columns_of_unit_batches()
+                    .expect("columns");
+                rec.send_columns(*p, [times.clone(), seqs.clone()], cols)
+                    .expect("send");
+            }
+        }
+        rec.flush_blocking().expect("flush");
+    }
+
+    const ALL: [&str; 4] = [
+        "force/reference",
+        "force/measured",
+        "command/u",
+        "error/force",
+    ];
+
+    #[test]
+    fn the_loop_series_are_read_back_joined_on_the_sequence() {
+        let dir = std::env::temp_dir().join(format!("bws-rrd-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("one.rrd");
+        write(&path, &[(500, 12.0, 3000)], &ALL);
+        let r = read_rrd(&path, None, None).expect("read");
+        assert_eq!(r.t.len(), 3000);
+        assert_eq!(r.t[0], 0.0);
+        assert!((r.t[2999] - 2.999).abs() < 1e-9);
+        // reference, force, command in their columns (values 0, 100, 200 + loop time).
+        assert!((r.r[10] - 12.01).abs() < 1e-9);
+        assert!((r.y[10] - 112.01).abs() < 1e-9);
+        assert!((r.u[10] - 212.01).abs() < 1e-9);
+        // A window of loop time, its ends included (the recording keeps whole nanoseconds).
+        let w = read_rrd(&path, Some(12.5), Some(13.0)).expect("window");
+        assert_eq!(w.t.len(), 501);
+        assert!((w.r[0] - 12.5).abs() < 1e-9);
+        let e = read_rrd(&path, Some(20.0), None).expect_err("empty window");
+        assert!(e.to_string().contains("no samples with loop time"), "{e}");
+        // Two loop runs in one recording: the sequence numbers repeat.
+        let two = dir.join("two.rrd");
+        write(&two, &[(0, 1.0, 100), (0, 50.0, 100)], &ALL);
+        let e = read_rrd(&two, None, None).expect_err("two runs");
+        assert!(
+            e.to_string().contains("more than one control-loop run"),
+            "{e}"
+        );
+        // A series missing: named.
+        let part = dir.join("part.rrd");
+        write(&part, &[(0, 1.0, 100)], &ALL[..2]);
+        let e = read_rrd(&part, None, None).expect_err("no command");
+        assert!(e.to_string().contains("u_v"), "{e}");
+        // Not a recording at all.
+        let text = dir.join("not.rrd");
+        std::fs::write(&text, "t_s,r_n,y_n,u_v\n").expect("write");
+        assert!(read_rrd(&text, None, None).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
