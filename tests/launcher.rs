@@ -169,10 +169,15 @@ fn up(cfg: &TestConfig) -> Service {
 }
 
 fn ctl(cfg: &TestConfig, args: &[&str]) -> bws_system_tests::Run {
-    let conf = cfg.path.display().to_string();
+    ctl_within(&cfg.path, args, Duration::from_secs(30))
+}
+
+/// `bws --config <config> ctl <args>`, killed after `timeout`.
+fn ctl_within(config: &std::path::Path, args: &[&str], timeout: Duration) -> bws_system_tests::Run {
+    let conf = config.display().to_string();
     let mut all = vec!["--config", conf.as_str(), "ctl"];
     all.extend_from_slice(args);
-    bws_in(&std::env::temp_dir(), &all, Duration::from_secs(30))
+    bws_in(&std::env::temp_dir(), &all, timeout)
 }
 
 #[test]
@@ -334,12 +339,9 @@ fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
         assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
     }
     wait_for(&cfg, "supporting", |st| st["state"] == "supporting");
-    let r = bws_in(
-        &std::env::temp_dir(),
+    let r = ctl_within(
+        &cfg.path,
         &[
-            "--config",
-            &cfg.path.display().to_string(),
-            "ctl",
             "identify",
             "--amplitude",
             "4N",
@@ -410,18 +412,9 @@ fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
     let early = dir.0.join("early.csv");
     let early_s = early.display().to_string();
     let run = std::thread::spawn(move || {
-        bws_in(
-            &std::env::temp_dir(),
-            &[
-                "--config",
-                &cfg2.display().to_string(),
-                "ctl",
-                "identify",
-                "--seconds",
-                "30",
-                "--out",
-                &early_s,
-            ],
+        ctl_within(
+            &cfg2,
+            &["identify", "--seconds", "30", "--out", &early_s],
             Duration::from_secs(90),
         )
     });

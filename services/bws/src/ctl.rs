@@ -168,32 +168,41 @@ pub fn command_of(action: &Action) -> Result<Option<Command>, String> {
             from_hz,
             to_hz,
             seconds,
-        } => Command::StartProfile {
-            shape: ProfileShape::Chirp,
-            amplitude_n: client::parse_force(amplitude)?,
-            duration_s: *seconds,
-            taper_s: None,
-            frequency_hz: None,
-            f0_hz: Some(*from_hz),
-            f1_hz: Some(*to_hz),
-        },
+        } => band(ProfileShape::Chirp, amplitude, *from_hz, *to_hz, *seconds)?,
         Action::Identify {
             amplitude,
             from_hz,
             to_hz,
             seconds,
             ..
-        } => Command::StartProfile {
-            shape: ProfileShape::Multisine,
-            amplitude_n: client::parse_force(amplitude)?,
-            duration_s: *seconds,
-            taper_s: None,
-            frequency_hz: None,
-            f0_hz: Some(*from_hz),
-            f1_hz: Some(*to_hz),
-        },
+        } => band(
+            ProfileShape::Multisine,
+            amplitude,
+            *from_hz,
+            *to_hz,
+            *seconds,
+        )?,
         Action::Watch { .. } => return Ok(None),
     }))
+}
+
+/// A profile over a band of frequencies (a chirp or a multisine), with the default taper.
+fn band(
+    shape: ProfileShape,
+    amplitude: &str,
+    from_hz: f64,
+    to_hz: f64,
+    seconds: f64,
+) -> Result<Command, String> {
+    Ok(Command::StartProfile {
+        shape,
+        amplitude_n: client::parse_force(amplitude)?,
+        duration_s: seconds,
+        taper_s: None,
+        frequency_hz: None,
+        f0_hz: Some(from_hz),
+        f1_hz: Some(to_hz),
+    })
 }
 
 /// Prints a reply; returns the exit code (0 accepted, 1 rejected).
@@ -401,6 +410,19 @@ mod tests {
             }),
             Ok(Some(json!({"command": "start_profile", "shape": "chirp",
                 "amplitude_n": 2.0, "f0_hz": 0.0, "f1_hz": 2.0, "duration_s": 10.0})))
+        );
+        assert_eq!(
+            wire(&Action::Identify {
+                amplitude: "3N".into(),
+                from_hz: 0.1,
+                to_hz: 8.0,
+                seconds: 40.0,
+                out: "run.csv".into(),
+            }),
+            Ok(Some(
+                json!({"command": "start_profile", "shape": "multisine",
+                "amplitude_n": 3.0, "f0_hz": 0.1, "f1_hz": 8.0, "duration_s": 40.0})
+            ))
         );
         assert_eq!(
             wire(&Action::Watch {
