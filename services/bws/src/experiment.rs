@@ -304,7 +304,7 @@ mod tests {
         assert_eq!(r.t.len(), 100);
         assert_eq!(r.t[0], 0.0, "time from the first sample");
         assert_eq!((r.r[3], r.y[3], r.u[3]), (20.0, 20.1, -0.25));
-        let (dt, _, filled) = crate::identify::regularize(&r).expect("uniform");
+        let (dt, _, filled) = crate::identify::regularize(&r, 0.005).expect("uniform");
         assert!((dt - 0.001).abs() < 1e-12);
         assert!(filled.iter().all(|f| !f));
         let _ = std::fs::remove_dir_all(&dir);

@@ -78,12 +78,13 @@ pub const MAX_FILLED_PCT: f64 = 5.0;
 ///
 /// A control loop that wakes up a whole period late skips that period's deadline: its samples
 /// are a period apart except there (`t_s` is each period's deadline). The command of the sample
-/// before a skipped one stayed on the servo through it, so the filled sample holds it (and the
-/// reference); the force, not measured, is interpolated linearly (its change in one period is
+/// before a skipped one stayed on the servo through it for at most `hold_s` (the drive's
+/// `io.command_hold_ms`, then 0 V), so the filled samples hold it that long and are 0 V after
+/// (the reference is held); the force, not measured, is interpolated linearly (its change in one period is
 /// far below the sensor noise; the estimator leaves out the equations that see longer runs).
 /// The sample time is the median step; every step must be a whole number of it (within 5 %),
 /// a gap at most [`MAX_FILL`] periods, and at most [`MAX_FILLED_PCT`] % of the samples filled.
-pub fn regularize(rec: &Record) -> Result<(f64, Record, Vec<bool>)> {
+pub fn regularize(rec: &Record, hold_s: f64) -> Result<(f64, Record, Vec<bool>)> {
     let t = &rec.t;
     if t.len() < 2 {
         bail!("too short: {} samples", t.len());
@@ -129,7 +130,8 @@ pub fn regularize(rec: &Record) -> Result<(f64, Record, Vec<bool>)> {
                 let a = j as f64 / k as f64;
                 out.t.push(t[i - 1] + j as f64 * dt);
                 out.r.push(rec.r[i - 1]);
-                out.u.push(rec.u[i - 1]);
+                let held = j as f64 * dt <= hold_s + 1e-9 * dt;
+                out.u.push(if held { rec.u[i - 1] } else { 0.0 });
                 out.y.push(rec.y[i - 1] + a * (rec.y[i] - rec.y[i - 1]));
                 mask.push(true);
             }
@@ -220,7 +222,7 @@ pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
         ),
         (None, None) => bail!("give the run's samples: --csv FILE or --rrd FILE.rrd"),
     };
-    let (dt, rec, mask) = regularize(&raw)?;
+    let (dt, rec, mask) = regularize(&raw, cfg.io.command_hold_ms / 1000.0)?;
     let filled = mask.iter().filter(|f| **f).count();
     if (dt - cfg.loop_.dt_s()).abs() > 0.01 * cfg.loop_.dt_s() {
         bail!(
@@ -344,6 +346,10 @@ pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
 mod tests {
     use super::*;
 
+    fn regularize_inf(r: &Record) -> Result<(f64, Record, Vec<bool>)> {
+        regularize(r, f64::INFINITY)
+    }
+
     fn record(t: &[f64]) -> Record {
         Record {
             t: t.to_vec(),
@@ -361,7 +367,7 @@ mod tests {
             .map(|&k| k as f64 * 1e-3)
             .chain((11..300).map(|k| k as f64 * 1e-3))
             .collect();
-        let (dt, out, mask) = regularize(&record(&t)).expect("regular");
+        let (dt, out, mask) = regularize(&record(&t), f64::INFINITY).expect("regular");
         assert!((dt - 1e-3).abs() < 1e-15);
         assert_eq!(
             mask.iter()
@@ -383,6 +389,9 @@ mod tests {
         assert_eq!((out.u[7], out.u[8]), (6.0, 6.0));
         assert!((out.y[8] - 100.08).abs() < 1e-12);
         assert!((out.u[9] - 9.0).abs() < 1e-12);
+        // A drive that holds a command one period: the second filled sample is 0 V.
+        let (_, held, _) = regularize(&record(&t), 1e-3).expect("regular");
+        assert_eq!((held.u[3], held.u[7], held.u[8]), (2.0, 6.0, 0.0));
     }
 
     #[test]
@@ -390,20 +399,20 @@ mod tests {
         let ms = |ks: &[f64]| ks.iter().map(|k| k * 1e-3).collect::<Vec<_>>();
         let mut base: Vec<f64> = (0..200).map(|k| k as f64).collect();
         base[100] = 100.5;
-        let e = regularize(&record(&ms(&base))).expect_err("half step");
+        let e = regularize_inf(&record(&ms(&base))).expect_err("half step");
         assert!(e.to_string().contains("not uniformly sampled"), "{e}");
         let gap: Vec<f64> = (0..100).chain(400..9000).map(|k| k as f64).collect();
-        let e = regularize(&record(&ms(&gap))).expect_err("gap");
+        let e = regularize_inf(&record(&ms(&gap))).expect_err("gap");
         assert!(e.to_string().contains("300 samples missing"), "{e}");
         // Every 10th period skipped: 10 % filled.
         let sparse: Vec<f64> = (0..2000)
             .filter(|k| k % 10 != 0)
             .map(|k| k as f64)
             .collect();
-        let e = regularize(&record(&ms(&sparse))).expect_err("too many");
+        let e = regularize_inf(&record(&ms(&sparse))).expect_err("too many");
         assert!(e.to_string().contains("skipped"), "{e}");
-        let e = regularize(&record(&ms(&[0.0, 1.0, 1.0, 2.0]))).expect_err("repeat");
+        let e = regularize_inf(&record(&ms(&[0.0, 1.0, 1.0, 2.0]))).expect_err("repeat");
         assert!(e.to_string().contains("does not increase"), "{e}");
-        assert!(regularize(&record(&[0.0])).is_err());
+        assert!(regularize_inf(&record(&[0.0])).is_err());
     }
 }

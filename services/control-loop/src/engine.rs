@@ -240,22 +240,6 @@ pub struct LoopEngine<H: Hardware> {
     arrest: Option<Arrest>,
 }
 
-/// Most periods the loop's motor model catches up in one tick (as the simulated SEA does).
-pub const MAX_MODEL_CATCH_UP: usize = 5000;
-
-/// Loop periods in `since_last_s` (one when the hardware does not say), at least one and at
-/// most [`MAX_MODEL_CATCH_UP`].
-fn model_periods(since_last_s: Option<f64>, dt_s: f64) -> usize {
-    since_last_s.map_or(1, |s| {
-        let n = (s / dt_s).round();
-        if n.is_finite() {
-            (n.max(1.0) as usize).min(MAX_MODEL_CATCH_UP)
-        } else {
-            1
-        }
-    })
-}
-
 impl<H: Hardware> LoopEngine<H> {
     /// An engine running `ctl` on `hw`; it holds (0 V) until its first accepted setpoint.
     pub fn new(hw: H, ctl: DiscreteController, kind: ControllerKind, cfg: EngineConfig) -> Self {
@@ -696,11 +680,8 @@ impl<H: Hardware> LoopEngine<H> {
     /// One period at loop time `t_s`; `stopping` commands 0 V and marks the sample final.
     pub fn tick(&mut self, t_s: f64, stopping: bool) -> Sample {
         let reading = self.hw.read(t_s);
-        // The model follows the command that was held over the time just ended: one period,
-        // or as many as the hardware says passed since its last reading (periods skipped).
-        for _ in 0..model_periods(reading.since_last_s, self.cfg.dt_s) {
-            self.motor.step(self.last_command_v);
-        }
+        // The model follows the command that was held over the period just ended.
+        self.motor.step(self.last_command_v);
         self.take_channels(&reading);
         let mut fl = std::mem::take(&mut self.pending);
         let active = !self.awaiting && self.latched == 0 && !stopping;
@@ -885,34 +866,6 @@ mod tests {
             seq,
             force_n,
         }
-    }
-
-    #[test]
-    fn the_motor_model_catches_up_on_skipped_periods() {
-        assert_eq!(model_periods(None, DT), 1);
-        assert_eq!(model_periods(Some(0.0004), DT), 1);
-        assert_eq!(model_periods(Some(0.0501), DT), 50);
-        assert_eq!(model_periods(Some(1e9), DT), MAX_MODEL_CATCH_UP);
-        assert_eq!(model_periods(Some(f64::NAN), DT), 1);
-        // Tracking from 50 N toward 100 N (the command is not zero); then a reading that says
-        // 50 periods passed: the model moved as the motor did over 50 periods of that command.
-        let mut e = engine(vec![50.0; 400]);
-        let mut t = 0.0;
-        assert!(e.offer_setpoint(sp(1, 100.0)));
-        let before = run(&mut e, &mut t, 5);
-        let u = e.last_command_v;
-        assert_eq!(before[4].state, LoopState::Tracking, "{:?}", before[4]);
-        assert!(u.abs() > 0.01, "command {u}");
-        let mut expect = e.motor;
-        for _ in 0..50 {
-            expect.step(u);
-        }
-        e.hw.since = vec![None; e.hw.k];
-        e.hw.since.push(Some(50.0 * DT));
-        t += 50.0 * DT;
-        e.offer_heartbeat(EPOCH, t);
-        e.tick(t, false);
-        assert!((e.motor.cable_m() - expect.cable_m()).abs() < 1e-12);
     }
 
     /// `n` periods with a fresh heartbeat each.

@@ -3,10 +3,7 @@
 //! Motor command (V) → servo input limit (±10 V) → identified motor dynamics `G(s)` → motor
 //! angle → winch and gear (`r / K_g` m of cable per rad) → spring (`K_s` N/m) → cable force,
 //! with the same parameters as the control core's plant `P(s)` (the exact-ZOH
-//! [`MotorModel`], stepped once per loop period). Time is the loop's: a read at loop time
-//! `t_s` advances the physics to `t_s`, so periods the loop skipped (it woke up a whole period
-//! late) pass with the command held, as they would on the machine (at most
-//! [`MAX_CATCH_UP_PERIODS`] at once). The cable pulls but never pushes: when the
+//! [`MotorModel`], stepped once per loop period). The cable pulls but never pushes: when the
 //! harness point rises above the cable end the cable goes slack and the force is zero. The
 //! spring stretches up to its travel (`limits.sensor_range_m`, the draw-wire sensor's range);
 //! beyond it a mechanical end stop (`sea.end_stop_*`: cable and harness) carries the load
@@ -236,8 +233,6 @@ pub struct SimulatedSea {
     pub harness_m: f64,
     /// True cable force of the last step (without sensor errors), N.
     pub true_force_n: f64,
-    /// Loop time of the last read, s.
-    last_read_s: Option<f64>,
 }
 
 /// The cable between winch and harness: the spring up to its travel, then the end stop.
@@ -274,10 +269,6 @@ fn stretch_for(force_n: f64, spring_n_per_m: f64, travel_m: f64, stop_n_per_m: f
     }
 }
 
-/// Most periods one read advances the physics (5 s at 1 kHz): a loop that stood still longer
-/// (a debugger) resumes there instead of computing for seconds on its real-time thread.
-pub const MAX_CATCH_UP_PERIODS: usize = 5000;
-
 /// The hard input range of the servo drive, V.
 pub const SERVO_LIMIT_V: f64 = bws_config::service::SERVO_INPUT_LIMIT_V;
 
@@ -300,7 +291,6 @@ impl SimulatedSea {
         );
         motor.set_cable_at_rest(stretch);
         Ok(SimulatedSea {
-            last_read_s: None,
             prev_cable_m: motor.cable_m(),
             motor,
             dt_s,
@@ -441,16 +431,7 @@ impl Hardware for SimulatedSea {
         }
         // Slip is permanent once it happened: keep the largest seen.
         self.slipped_m = self.slipped_m.max(slip);
-        let periods = match self.last_read_s {
-            Some(last) => {
-                (((t_s - last) / self.dt_s).round().max(1.0) as usize).min(MAX_CATCH_UP_PERIODS)
-            }
-            None => 1,
-        };
-        self.last_read_s = Some(t_s);
-        for j in (0..periods).rev() {
-            self.advance(t_s - j as f64 * self.dt_s, drive_fault, broken);
-        }
+        self.advance(t_s, drive_fault, broken);
         let stretch = if broken {
             0.0
         } else {
@@ -495,7 +476,7 @@ impl Hardware for SimulatedSea {
                 force_n: self.true_force_n,
                 harness_m: self.body.z,
             }),
-            since_last_s: (periods > 1).then_some(periods as f64 * self.dt_s),
+            since_last_s: None,
             late: false,
         }
     }
@@ -564,33 +545,6 @@ mod tests {
             delay_s: 0.0,
             duration_s,
         }
-    }
-
-    #[test]
-    fn periods_the_loop_skipped_pass_with_the_command_held() {
-        // Two SEAs under the same 1 V: one read every period for 100 ms, the other read at 0
-        // and 1 ms and then at 100 ms (the loop overslept): the same cable force there.
-        let sim = || sea_model(1e-3, 50.0, PatientModel::Dynamic);
-        let (mut a, mut b) = (sim(), sim());
-        for s in [&mut a, &mut b] {
-            s.read(0.0);
-            s.write(1.0);
-            s.read(1e-3);
-        }
-        let mut ra = a.read(2e-3);
-        for k in 3..=100 {
-            ra = a.read(k as f64 * 1e-3);
-        }
-        let rb = b.read(0.1);
-        assert!(
-            (ra.force_n - rb.force_n).abs() < 1e-6,
-            "{} vs {}",
-            ra.force_n,
-            rb.force_n
-        );
-        assert!(rb.force_n > 60.0, "the cable moved: {}", rb.force_n);
-        assert_eq!(ra.since_last_s, None);
-        assert!((rb.since_last_s.expect("says so") - 0.099).abs() < 1e-12);
     }
 
     #[test]
