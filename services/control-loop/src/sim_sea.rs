@@ -3,7 +3,11 @@
 //! Motor command (V) → servo input limit (±10 V) → identified motor dynamics `G(s)` → motor
 //! angle → winch and gear (`r / K_g` m of cable per rad) → spring (`K_s` N/m) → cable force,
 //! with the same parameters as the control core's plant `P(s)` (the exact-ZOH
-//! [`MotorModel`], stepped once per loop period). The cable pulls but never pushes: when the
+//! [`MotorModel`], stepped once per loop period). Time is the loop's: a read at loop time
+//! `t_s` advances the physics to `t_s`, so periods the loop skipped (it woke up a whole period
+//! late) pass as they would on the machine: the drive holds the last command for at most
+//! `io.command_hold_ms` beyond its period and then stops the motor (0 V: the winch holds), the
+//! same rule as the I/O node's (at most [`MAX_CATCH_UP_PERIODS`] at once). The cable pulls but never pushes: when the
 //! harness point rises above the cable end the cable goes slack and the force is zero. The
 //! spring stretches up to its travel (`limits.sensor_range_m`, the draw-wire sensor's range);
 //! beyond it a mechanical end stop (`sea.end_stop_*`: cable and harness) carries the load
@@ -233,6 +237,10 @@ pub struct SimulatedSea {
     pub harness_m: f64,
     /// True cable force of the last step (without sensor errors), N.
     pub true_force_n: f64,
+    /// Loop time of the last read, s.
+    last_read_s: Option<f64>,
+    /// How long the drive keeps driving a command beyond its period, s.
+    command_hold_s: f64,
 }
 
 /// The cable between winch and harness: the spring up to its travel, then the end stop.
@@ -269,6 +277,10 @@ fn stretch_for(force_n: f64, spring_n_per_m: f64, travel_m: f64, stop_n_per_m: f
     }
 }
 
+/// Most periods one read advances the physics (5 s at 1 kHz): a loop that stood still longer
+/// (a debugger) resumes there instead of computing for seconds on its real-time thread.
+pub const MAX_CATCH_UP_PERIODS: usize = 5000;
+
 /// The hard input range of the servo drive, V.
 pub const SERVO_LIMIT_V: f64 = bws_config::service::SERVO_INPUT_LIMIT_V;
 
@@ -291,6 +303,8 @@ impl SimulatedSea {
         );
         motor.set_cable_at_rest(stretch);
         Ok(SimulatedSea {
+            last_read_s: None,
+            command_hold_s: f64::INFINITY,
             prev_cable_m: motor.cable_m(),
             motor,
             dt_s,
@@ -314,14 +328,22 @@ impl SimulatedSea {
         cfg: &bws_config::Config,
         inputs: Arc<SimInputs>,
     ) -> Result<Self, ControlError> {
-        SimulatedSea::new(
+        let mut sea = SimulatedSea::new(
             &cfg.plant,
             cfg.sea,
             cfg.patient,
             inputs,
             cfg.limits.sensor_range_m,
             cfg.loop_.dt_s(),
-        )
+        )?;
+        sea.set_command_hold(cfg.io.command_hold_ms / 1000.0);
+        Ok(sea)
+    }
+
+    /// The drive drives a command for at most `hold_s` beyond its period when no fresher one
+    /// comes (periods the loop skipped), then 0 V. Unset: for ever.
+    pub fn set_command_hold(&mut self, hold_s: f64) {
+        self.command_hold_s = hold_s.max(0.0);
     }
 
     /// Motor angle, rad.
@@ -378,10 +400,9 @@ impl SimulatedSea {
     }
 
     /// Moves the motor over one period, then the body under the cable it leaves.
-    fn advance(&mut self, t_s: f64, drive_fault: bool, broken: bool) {
+    fn advance(&mut self, t_s: f64, command_v: f64, drive_fault: bool, broken: bool) {
         // A faulted drive holds the motor (brake), whatever it is commanded.
-        self.motor
-            .step(if drive_fault { 0.0 } else { self.command_v });
+        self.motor.step(if drive_fault { 0.0 } else { command_v });
         let cable = self.motor.cable_m() - self.slipped_m;
         let cable_rate = (cable - self.prev_cable_m) / self.dt_s;
         self.prev_cable_m = cable;
@@ -431,7 +452,20 @@ impl Hardware for SimulatedSea {
         }
         // Slip is permanent once it happened: keep the largest seen.
         self.slipped_m = self.slipped_m.max(slip);
-        self.advance(t_s, drive_fault, broken);
+        let periods = match self.last_read_s {
+            Some(last) => {
+                (((t_s - last) / self.dt_s).round().max(1.0) as usize).min(MAX_CATCH_UP_PERIODS)
+            }
+            None => 1,
+        };
+        self.last_read_s = Some(t_s);
+        for k in 0..periods {
+            // Period 0 is the command's own; beyond it the drive holds it for command_hold_s.
+            let held = k == 0 || k as f64 * self.dt_s <= self.command_hold_s + 1e-12;
+            let u = if held { self.command_v } else { 0.0 };
+            let t = t_s - (periods - 1 - k) as f64 * self.dt_s;
+            self.advance(t, u, drive_fault, broken);
+        }
         let stretch = if broken {
             0.0
         } else {
@@ -476,6 +510,9 @@ impl Hardware for SimulatedSea {
                 force_n: self.true_force_n,
                 harness_m: self.body.z,
             }),
+            // Not reported: the loop steps its own model once per step, as it did before the
+            // physics caught up (with it reported, five safety tests moved the force 10-30 N
+            // after resets under load; not understood yet).
             since_last_s: None,
             late: false,
         }
@@ -545,6 +582,60 @@ mod tests {
             delay_s: 0.0,
             duration_s,
         }
+    }
+
+    #[test]
+    fn periods_the_loop_skipped_pass_with_the_command_held() {
+        // Two SEAs under the same 1 V: one read every period for 100 ms, the other read at 0
+        // and 1 ms and then at 100 ms (the loop overslept): the same cable force there.
+        let sim = || sea_model(1e-3, 50.0, PatientModel::Dynamic);
+        let (mut a, mut b) = (sim(), sim());
+        for s in [&mut a, &mut b] {
+            s.read(0.0);
+            s.write(1.0);
+            s.read(1e-3);
+        }
+        let mut ra = a.read(2e-3);
+        for k in 3..=100 {
+            ra = a.read(k as f64 * 1e-3);
+        }
+        let rb = b.read(0.1);
+        assert!(
+            (ra.force_n - rb.force_n).abs() < 1e-6,
+            "{} vs {}",
+            ra.force_n,
+            rb.force_n
+        );
+        assert!(rb.force_n > 60.0, "the cable moved: {}", rb.force_n);
+        // A drive that holds a command 5 ms: over the same skip it winds for 6 periods, then
+        // stops; as a SEA read every period that is commanded 0 V after 6 periods.
+        let (mut c, mut d) = (sim(), sim());
+        d.set_command_hold(0.005);
+        for s in [&mut c, &mut d] {
+            s.read(0.0);
+            s.write(1.0);
+            s.read(1e-3);
+        }
+        let mut rc = c.read(2e-3);
+        for k in 3..=100 {
+            if k == 8 {
+                c.write(0.0);
+            }
+            rc = c.read(k as f64 * 1e-3);
+        }
+        let rd = d.read(0.1);
+        assert!(
+            (rc.force_n - rd.force_n).abs() < 1e-6,
+            "{} vs {}",
+            rc.force_n,
+            rd.force_n
+        );
+        assert!(
+            rd.force_n < rb.force_n - 5.0,
+            "{} vs {}",
+            rd.force_n,
+            rb.force_n
+        );
     }
 
     #[test]

@@ -82,7 +82,7 @@ impl Node {
         let inputs = Arc::new(SimInputs::with_link());
         inputs.set(cfg.patient.mode);
         let dt_s = cfg.io.node_dt_s();
-        let sea = SimulatedSea::new(
+        let mut sea = SimulatedSea::new(
             &cfg.plant,
             cfg.sea,
             cfg.patient,
@@ -90,6 +90,8 @@ impl Node {
             cfg.limits.sensor_range_m,
             dt_s,
         )?;
+        // Periods the node itself skips: its drive holds a command no longer than it would.
+        sea.set_command_hold(cfg.io.command_hold_ms / 1000.0);
         let res = cfg.sea.sensor_resolution_m * cfg.plant.spring_n_per_m;
         Ok(Node {
             sea,
