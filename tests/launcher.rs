@@ -311,6 +311,11 @@ fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
     let dir = TempDir::new("commission");
     let cfg = TestConfig::write(&dir.0, &unique_unit("commission"));
     cfg.edit("motor_num = [69788.0]", "motor_num = [52000.0]");
+    // Skipped loop periods pass in the simulated physics, as they do on a unit.
+    cfg.edit(
+        "skipped_periods_pass = false",
+        "skipped_periods_pass = true",
+    );
     cfg.edit(
         "motor_den = [1.0, 39.2, 840.0]",
         "motor_den = [1.0, 55.0, 1300.0]",

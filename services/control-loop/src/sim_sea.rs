@@ -5,7 +5,9 @@
 //! with the same parameters as the control core's plant `P(s)` (the exact-ZOH
 //! [`MotorModel`], stepped once per loop period). Time is the loop's: a read at loop time
 //! `t_s` advances the physics to `t_s`, so periods the loop skipped (it woke up a whole period
-//! late) pass as they would on the machine: the drive holds the last command for at most
+//! late) pass as they would on the machine when `sea.skipped_periods_pass` is on (off by
+//! default: one period per loop step, which the fault and fall tests were tuned on): the drive
+//! holds the last command for at most
 //! `io.command_hold_ms` beyond its period and then stops the motor (0 V: the winch holds), the
 //! same rule as the I/O node's (at most [`MAX_CATCH_UP_PERIODS`] at once). The cable pulls but never pushes: when the
 //! harness point rises above the cable end the cable goes slack and the force is zero. The
@@ -452,7 +454,7 @@ impl Hardware for SimulatedSea {
         }
         // Slip is permanent once it happened: keep the largest seen.
         self.slipped_m = self.slipped_m.max(slip);
-        let periods = match self.last_read_s {
+        let periods = match self.last_read_s.filter(|_| self.sea.skipped_periods_pass) {
             Some(last) => {
                 (((t_s - last) / self.dt_s).round().max(1.0) as usize).min(MAX_CATCH_UP_PERIODS)
             }
@@ -588,7 +590,11 @@ mod tests {
     fn periods_the_loop_skipped_pass_with_the_command_held() {
         // Two SEAs under the same 1 V: one read every period for 100 ms, the other read at 0
         // and 1 ms and then at 100 ms (the loop overslept): the same cable force there.
-        let sim = || sea_model(1e-3, 50.0, PatientModel::Dynamic);
+        let sim = || {
+            let mut s = sea_model(1e-3, 50.0, PatientModel::Dynamic);
+            s.sea.skipped_periods_pass = true;
+            s
+        };
         let (mut a, mut b) = (sim(), sim());
         for s in [&mut a, &mut b] {
             s.read(0.0);

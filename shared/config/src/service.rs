@@ -284,6 +284,10 @@ pub struct SeaSimConfig {
     pub drive_force_noise_n: f64,
     /// Motor encoder resolution, counts per motor revolution (0 = no encoder channel).
     pub encoder_counts_per_rev: u32,
+    /// Periods the loop skips pass in the physics (the drive holding the last command for
+    /// `io.command_hold_ms`, then 0 V), as on the machine; off: one period per loop step.
+    #[serde(default)]
+    pub skipped_periods_pass: bool,
 }
 
 /// How the simulated patient's harness point moves.
