@@ -72,7 +72,7 @@ pub fn read_csv(path: &Path) -> Result<Record> {
 /// Longest run of missing periods [`regularize`] fills.
 pub const MAX_FILL: usize = 250;
 /// Largest share of filled samples in a record, %.
-pub const MAX_FILLED_PCT: f64 = 5.0;
+pub const MAX_FILLED_PCT: f64 = 15.0;
 
 /// The record on a uniform time grid, and which samples were filled in.
 ///
