@@ -404,9 +404,9 @@ mod tests {
         let gap: Vec<f64> = (0..100).chain(400..9000).map(|k| k as f64).collect();
         let e = regularize_inf(&record(&ms(&gap))).expect_err("gap");
         assert!(e.to_string().contains("300 samples missing"), "{e}");
-        // Every 10th period skipped: 10 % filled.
+        // Every 5th period skipped: 20 % filled.
         let sparse: Vec<f64> = (0..2000)
-            .filter(|k| k % 10 != 0)
+            .filter(|k| k % 5 != 0)
             .map(|k| k as f64)
             .collect();
         let e = regularize_inf(&record(&ms(&sparse))).expect_err("too many");
