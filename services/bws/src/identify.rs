@@ -405,10 +405,7 @@ mod tests {
         let e = regularize_inf(&record(&ms(&gap))).expect_err("gap");
         assert!(e.to_string().contains("300 samples missing"), "{e}");
         // Every 5th period skipped: 20 % filled.
-        let sparse: Vec<f64> = (0..2000)
-            .filter(|k| k % 5 != 0)
-            .map(|k| k as f64)
-            .collect();
+        let sparse: Vec<f64> = (0..2000).filter(|k| k % 5 != 0).map(|k| k as f64).collect();
         let e = regularize_inf(&record(&ms(&sparse))).expect_err("too many");
         assert!(e.to_string().contains("skipped"), "{e}");
         let e = regularize_inf(&record(&ms(&[0.0, 1.0, 1.0, 2.0]))).expect_err("repeat");
