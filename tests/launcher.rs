@@ -325,18 +325,18 @@ fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
     let csv_s = csv.display().to_string();
     // Before any session the cable is slack: refused, nothing written.
     wait_for(&cfg, "reporting a force", |st| st["force_n"].is_number());
-    let r = ctl(
-        &cfg,
-        &[
-            "identify",
-            "--amplitude",
-            "4N",
-            "--seconds",
-            "30",
-            "--out",
-            &csv_s,
-        ],
-    );
+    let experiment = [
+        "identify",
+        "--amplitude",
+        "4N",
+        "--seconds",
+        "30",
+        "--out",
+        &csv_s,
+        "--json",
+    ];
+    // (as text: a rejection's reason goes to stderr)
+    let r = ctl(&cfg, &experiment[..experiment.len() - 1]);
     assert_eq!(r.code, Some(1), "{}{}", r.stdout, r.stderr);
     assert!(r.stderr.contains("min_pretension_n"), "{}", r.stderr);
     assert!(!csv.exists(), "no record of a run that did not happen");
@@ -344,20 +344,7 @@ fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
         assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
     }
     wait_for(&cfg, "supporting", |st| st["state"] == "supporting");
-    let r = ctl_within(
-        &cfg.path,
-        &[
-            "identify",
-            "--amplitude",
-            "4N",
-            "--seconds",
-            "30",
-            "--out",
-            &csv_s,
-            "--json",
-        ],
-        Duration::from_secs(90),
-    );
+    let r = ctl_within(&cfg.path, &experiment, Duration::from_secs(90));
     assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
     let run = r.json();
     assert_eq!(run["finished"], true, "{run}");

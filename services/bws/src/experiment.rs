@@ -13,7 +13,6 @@ use anyhow::{anyhow, Context, Result};
 use bws_messages::command::Command;
 use bws_messages::{keys, SampleBatch, SessionState, Status};
 use serde_json::json;
-use std::io::Write;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -57,8 +56,15 @@ struct Check {
     missing: u64,
     /// Samples the loop's publisher dropped while recording.
     dropped: u64,
+    /// Loop time of the first and the last sample, s.
+    window: (f64, f64),
+}
+
+impl Check {
     /// Loop time covered, s.
-    span_s: f64,
+    fn span_s(&self) -> f64 {
+        self.window.1 - self.window.0
+    }
 }
 
 fn check(rows: &[Row], dropped: Option<(u64, u64)>) -> Check {
@@ -69,9 +75,9 @@ fn check(rows: &[Row], dropped: Option<(u64, u64)>) -> Check {
     Check {
         missing,
         dropped: dropped.map_or(0, |(a, b)| b.saturating_sub(a)),
-        span_s: match (rows.first(), rows.last()) {
-            (Some(a), Some(b)) => b.t_s - a.t_s,
-            _ => 0.0,
+        window: match (rows.first(), rows.last()) {
+            (Some(a), Some(b)) => (a.t_s, b.t_s),
+            _ => (0.0, 0.0),
         },
     }
 }
@@ -80,17 +86,17 @@ fn lock(r: &Mutex<Rec>) -> Result<std::sync::MutexGuard<'_, Rec>> {
     r.lock().map_err(|_| anyhow!("recording state poisoned"))
 }
 
+/// Writes the rows as `t_s,r_n,y_n,u_v` CSV, `t_s` from 0 at the first.
 fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
-    let mut f = std::io::BufWriter::new(
-        std::fs::File::create(path).with_context(|| format!("writing {path:?}"))?,
-    );
-    writeln!(f, "t_s,r_n,y_n,u_v")?;
     let t0 = rows.first().map_or(0.0, |r| r.t_s);
-    for r in rows {
-        writeln!(f, "{},{},{},{}", r.t_s - t0, r.r_n, r.y_n, r.u_v)?;
-    }
-    f.flush()?;
-    Ok(())
+    let col = |f: &dyn Fn(&Row) -> f64| rows.iter().map(f).collect::<Vec<f64>>();
+    crate::identify::write_csv(
+        path,
+        &col(&|r| r.t_s - t0),
+        &col(&|r| r.r_n),
+        &col(&|r| r.y_n),
+        &col(&|r| r.u_v),
+    )
 }
 
 /// Runs the experiment `cmd` (a multisine `start_profile`) and records it to `out`; returns
@@ -182,14 +188,13 @@ pub async fn run(
         }
         let ended = {
             let g = lock(&rec)?;
-            if g.full {
-                true
-            } else {
-                g.status.as_ref().is_some_and(|(at, st)| {
-                    last_state = st.state;
-                    *at >= accepted + STALE_STATUS && st.profile.is_none()
-                })
+            if let Some((_, st)) = &g.status {
+                last_state = st.state;
             }
+            g.full
+                || g.status
+                    .as_ref()
+                    .is_some_and(|(at, st)| *at >= accepted + STALE_STATUS && st.profile.is_none())
         };
         if ended || Instant::now() >= deadline {
             break;
@@ -203,11 +208,7 @@ pub async fn run(
     };
     write_csv(out, &rows)?;
     let c = check(&rows, dropped);
-    let window = (
-        rows.first().map_or(0.0, |r| r.t_s),
-        rows.last().map_or(0.0, |r| r.t_s),
-    );
-    let finished = c.span_s >= seconds - 0.05
+    let finished = c.span_s() >= seconds - 0.05
         && matches!(last_state, SessionState::Idle | SessionState::Supporting)
         && !interrupted
         && !full;
@@ -221,7 +222,8 @@ pub async fn run(
         } else {
             format!(
                 "the experiment ended early: {:.1} s of {seconds} s recorded, supervisor {:?}",
-                c.span_s, last_state
+                c.span_s(),
+                last_state
             )
         });
     }
@@ -238,12 +240,12 @@ pub async fn run(
             json!({
                 "out": out.display().to_string(),
                 "samples": rows.len(),
-                "span_s": c.span_s,
+                "span_s": c.span_s(),
                 "finished": finished,
                 "missing": c.missing,
                 "dropped": c.dropped,
                 "state": last_state,
-                "loop_time_s": [window.0, window.1],
+                "loop_time_s": [c.window.0, c.window.1],
                 "problems": problems,
             })
         );
@@ -252,9 +254,9 @@ pub async fn run(
             "wrote {} samples ({:.2} s, loop time {:.3}-{:.3} s: `bws identify --rrd` takes \
              the same from the recording with --from-s/--to-s) to {}",
             rows.len(),
-            c.span_s,
-            window.0,
-            window.1,
+            c.span_s(),
+            c.window.0,
+            c.window.1,
             out.display()
         );
     }
@@ -287,10 +289,10 @@ mod tests {
         let rows: Vec<Row> = [5, 6, 7, 10, 11].into_iter().map(row).collect();
         let c = check(&rows, Some((3, 5)));
         assert_eq!((c.missing, c.dropped), (2, 2));
-        assert!((c.span_s - 0.006).abs() < 1e-12);
+        assert!((c.span_s() - 0.006).abs() < 1e-12);
         let whole: Vec<Row> = (0..100).map(row).collect();
         assert_eq!(check(&whole, Some((0, 0))).missing, 0);
-        assert_eq!(check(&[], None).span_s, 0.0);
+        assert_eq!(check(&[], None).span_s(), 0.0);
     }
 
     #[test]

@@ -23,6 +23,40 @@ pub struct Record {
     pub u: Vec<f64>,
 }
 
+impl Record {
+    /// An empty record with room for `n` samples.
+    pub fn with_capacity(n: usize) -> Self {
+        Record {
+            t: Vec::with_capacity(n),
+            r: Vec::with_capacity(n),
+            y: Vec::with_capacity(n),
+            u: Vec::with_capacity(n),
+        }
+    }
+
+    /// Appends one sample.
+    pub fn push(&mut self, t: f64, r: f64, y: f64, u: f64) {
+        self.t.push(t);
+        self.r.push(r);
+        self.y.push(y);
+        self.u.push(u);
+    }
+}
+
+/// Writes `t_s,r_n,y_n,u_v` rows (what [`read_csv`] reads).
+pub fn write_csv(path: &Path, t: &[f64], r: &[f64], y: &[f64], u: &[f64]) -> Result<()> {
+    use std::io::Write;
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("writing {path:?}"))?,
+    );
+    writeln!(f, "t_s,r_n,y_n,u_v")?;
+    for i in 0..t.len() {
+        writeln!(f, "{},{},{},{}", t[i], r[i], y[i], u[i])?;
+    }
+    f.flush()?;
+    Ok(())
+}
+
 /// Reads a `t_s,r_n,y_n,u_v` CSV (columns found by name, any order, others ignored).
 pub fn read_csv(path: &Path) -> Result<Record> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {path:?}"))?;
@@ -80,8 +114,9 @@ pub const MAX_FILLED_PCT: f64 = 15.0;
 /// are a period apart except there (`t_s` is each period's deadline). The command of the sample
 /// before a skipped one stayed on the servo through it for at most `hold_s` (the drive's
 /// `io.command_hold_ms`, then 0 V), so the filled samples hold it that long and are 0 V after
-/// (the reference is held); the force, not measured, is interpolated linearly (its change in one period is
-/// far below the sensor noise; the estimator leaves out the equations that see longer runs).
+/// (the reference is held); the force, not measured, is interpolated linearly (its change in
+/// one period is far below the sensor noise; the estimator leaves out the equations that see
+/// longer runs).
 /// The sample time is the median step; every step must be a whole number of it (within 5 %),
 /// a gap at most [`MAX_FILL`] periods, and at most [`MAX_FILLED_PCT`] % of the samples filled.
 pub fn regularize(rec: &Record, hold_s: f64) -> Result<(f64, Record, Vec<bool>)> {
@@ -100,12 +135,7 @@ pub fn regularize(rec: &Record, hold_s: f64) -> Result<(f64, Record, Vec<bool>)>
     }
     steps.sort_by(f64::total_cmp);
     let dt = steps[steps.len() / 2];
-    let mut out = Record {
-        t: Vec::with_capacity(t.len()),
-        r: Vec::with_capacity(t.len()),
-        y: Vec::with_capacity(t.len()),
-        u: Vec::with_capacity(t.len()),
-    };
+    let mut out = Record::with_capacity(t.len());
     let mut mask = Vec::with_capacity(t.len());
     for i in 0..t.len() {
         if i > 0 {
@@ -128,18 +158,17 @@ pub fn regularize(rec: &Record, hold_s: f64) -> Result<(f64, Record, Vec<bool>)>
             }
             for j in 1..k {
                 let a = j as f64 / k as f64;
-                out.t.push(t[i - 1] + j as f64 * dt);
-                out.r.push(rec.r[i - 1]);
                 let held = j as f64 * dt <= hold_s + 1e-9 * dt;
-                out.u.push(if held { rec.u[i - 1] } else { 0.0 });
-                out.y.push(rec.y[i - 1] + a * (rec.y[i] - rec.y[i - 1]));
+                out.push(
+                    t[i - 1] + j as f64 * dt,
+                    rec.r[i - 1],
+                    rec.y[i - 1] + a * (rec.y[i] - rec.y[i - 1]),
+                    if held { rec.u[i - 1] } else { 0.0 },
+                );
                 mask.push(true);
             }
         }
-        out.t.push(t[i]);
-        out.r.push(rec.r[i]);
-        out.y.push(rec.y[i]);
-        out.u.push(rec.u[i]);
+        out.push(t[i], rec.r[i], rec.y[i], rec.u[i]);
         mask.push(false);
     }
     let filled = mask.iter().filter(|f| **f).count();
@@ -304,7 +333,10 @@ pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
         id.samples.0,
         id.samples.1,
         if filled > 0 {
-            format!(" ({filled} skipped loop periods filled: command held, force interpolated)")
+            format!(
+                " ({filled} skipped loop periods filled: command held for io.command_hold_ms, \
+                 force interpolated)"
+            )
         } else {
             String::new()
         }

@@ -18,8 +18,8 @@ const SERIES: [(&str, &str); 3] = [
     ("command/u", "u_v"),
 ];
 
-/// One sample's values, as far as found: loop time, reference, force, command.
-type Row = (Option<f64>, [Option<f64>; 3]);
+/// One sample: its loop time, and its reference, force and command as far as found.
+type Row = (f64, [Option<f64>; 3]);
 
 /// Reads the loop samples of `path` with loop time in `[from_s, to_s]` (each unbounded when
 /// `None`), in sequence order, `t_s` from 0 at the first.
@@ -31,7 +31,6 @@ pub fn read_rrd(path: &Path, from_s: Option<f64>, to_s: Option<f64>) -> Result<R
         rerun::TimelineName::from_static_str("loop_seq"),
         rerun::TimelineName::from_static_str("loop_time"),
     );
-    let mut recordings = 0usize;
     for msg in DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
         let msg = msg.map_err(|e| anyhow!("{path:?} is not a readable Rerun recording: {e}"))?;
         let LogMsg::ArrowMsg(store, arrow) = msg else {
@@ -40,7 +39,6 @@ pub fn read_rrd(path: &Path, from_s: Option<f64>, to_s: Option<f64>) -> Result<R
         if store.kind() != rerun::StoreKind::Recording {
             continue;
         }
-        recordings += 1;
         let chunk = Chunk::from_arrow_msg(&arrow)
             .map_err(|e| anyhow!("{path:?}: a chunk that does not decode: {e}"))?;
         let entity = chunk.entity_path().to_string();
@@ -69,19 +67,19 @@ pub fn read_rrd(path: &Path, from_s: Option<f64>, to_s: Option<f64>) -> Result<R
         }
         for ((seq, t_ns), v) in seqs.times_raw().iter().zip(times.times_raw()).zip(values) {
             let t = *t_ns as f64 * 1e-9;
-            let row = rows.entry(*seq).or_insert((Some(t), [None; 3]));
-            if row.0.is_some_and(|t0| (t0 - t).abs() > 1e-6) {
+            let row = rows.entry(*seq).or_insert((t, [None; 3]));
+            if (row.0 - t).abs() > 1e-6 {
                 bail!(
                     "{path:?}: sample {seq} appears at loop times {:.3} s and {t:.3} s: the \
                      recording holds more than one control-loop run; record the experiment on \
                      its own or use the CSV of `bws ctl identify`",
-                    row.0.unwrap_or(t)
+                    row.0
                 );
             }
             row.1[col] = Some(v);
         }
     }
-    if recordings == 0 || rows.is_empty() {
+    if rows.is_empty() {
         bail!(
             "{path:?} holds no control-loop samples (force/reference, force/measured, command/u)"
         );
@@ -90,25 +88,11 @@ pub fn read_rrd(path: &Path, from_s: Option<f64>, to_s: Option<f64>) -> Result<R
     // a microsecond, so a window printed from the loop's own times selects the same samples.
     let inside =
         |t: f64| from_s.is_none_or(|a| t >= a - 1e-6) && to_s.is_none_or(|b| t <= b + 1e-6);
-    let mut rec = Record {
-        t: Vec::new(),
-        r: Vec::new(),
-        y: Vec::new(),
-        u: Vec::new(),
-    };
+    let mut rec = Record::with_capacity(rows.len());
     let mut incomplete = 0usize;
-    for (t, v) in rows.values() {
-        let Some(t) = *t else { continue };
-        if !inside(t) {
-            continue;
-        }
+    for &(t, v) in rows.values().filter(|(t, _)| inside(*t)) {
         match v {
-            [Some(r), Some(y), Some(u)] => {
-                rec.t.push(t);
-                rec.r.push(*r);
-                rec.y.push(*y);
-                rec.u.push(*u);
-            }
+            [Some(r), Some(y), Some(u)] => rec.push(t, r, y, u),
             _ => incomplete += 1,
         }
     }

@@ -10,7 +10,6 @@ use bws_control::{
     TransferFunction,
 };
 use serde_json::json;
-use std::io::Write;
 
 /// One finished run.
 pub struct Run {
@@ -167,11 +166,5 @@ pub fn run(cfg: &Config, a: &SimulateArgs) -> Result<()> {
 
 /// Writes `t_s,r_n,y_n,u_v` rows.
 pub fn write_csv(path: &std::path::Path, t: &SimTrace) -> Result<()> {
-    let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(f, "t_s,r_n,y_n,u_v")?;
-    for i in 0..t.t_s.len() {
-        writeln!(f, "{},{},{},{}", t.t_s[i], t.r_n[i], t.y_n[i], t.u_v[i])?;
-    }
-    f.flush()?;
-    Ok(())
+    crate::identify::write_csv(path, &t.t_s, &t.r_n, &t.y_n, &t.u_v)
 }

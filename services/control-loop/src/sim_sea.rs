@@ -3,14 +3,13 @@
 //! Motor command (V) → servo input limit (±10 V) → identified motor dynamics `G(s)` → motor
 //! angle → winch and gear (`r / K_g` m of cable per rad) → spring (`K_s` N/m) → cable force,
 //! with the same parameters as the control core's plant `P(s)` (the exact-ZOH
-//! [`MotorModel`], stepped once per loop period). Time is the loop's: a read at loop time
-//! `t_s` advances the physics to `t_s`, so periods the loop skipped (it woke up a whole period
-//! late) pass as they would on the machine when `sea.skipped_periods_pass` is on (off by
-//! default: one period per loop step, which the fault and fall tests were tuned on): the drive
-//! holds the last command for at most
-//! `io.command_hold_ms` beyond its period and then stops the motor (0 V: the winch holds), the
-//! same rule as the I/O node's (at most [`MAX_CATCH_UP_PERIODS`] at once). The cable pulls but never pushes: when the
-//! harness point rises above the cable end the cable goes slack and the force is zero. The
+//! [`MotorModel`], stepped once per loop period). With `sea.skipped_periods_pass` on, a read
+//! at loop time `t_s` advances the physics to `t_s`, so periods the loop skipped (it woke up a
+//! whole period late) pass as they would on the machine: the drive holds the last command for
+//! at most `io.command_hold_ms` beyond its period and then stops the motor (0 V: the winch
+//! holds), the I/O node's rule (at most [`MAX_CATCH_UP_PERIODS`] at once). Off (the default,
+//! which the fault, fall and demo tests are tuned on): one period per read, whatever the time.
+//! The cable pulls but never pushes: when the harness point rises above the cable end the cable goes slack and the force is zero. The
 //! spring stretches up to its travel (`limits.sensor_range_m`, the draw-wire sensor's range);
 //! beyond it a mechanical end stop (`sea.end_stop_*`: cable and harness) carries the load
 //! while the sensor reads its maximum. The displacement sensor adds Gaussian noise and
@@ -512,9 +511,10 @@ impl Hardware for SimulatedSea {
                 force_n: self.true_force_n,
                 harness_m: self.body.z,
             }),
-            // Not reported: the loop steps its own model once per step, as it did before the
-            // physics caught up (with it reported, five safety tests moved the force 10-30 N
-            // after resets under load; not understood yet).
+            // Not reported, also when periods were skipped: the loop steps its own model once
+            // per step. (Reported, with the model catching up, five safety tests failed under
+            // the loaded suite, three of them only then: 10.6 and 18.8 N after resets, and sitting
+            // down; not understood.)
             since_last_s: None,
             late: false,
         }
@@ -595,16 +595,26 @@ mod tests {
             s.sea.skipped_periods_pass = true;
             s
         };
-        let (mut a, mut b) = (sim(), sim());
-        for s in [&mut a, &mut b] {
+        // 1 V from 0 ms; then read every period to 100 ms, 0 V from `off` (ms) on.
+        let start = |s: &mut SimulatedSea| {
             s.read(0.0);
             s.write(1.0);
             s.read(1e-3);
-        }
-        let mut ra = a.read(2e-3);
-        for k in 3..=100 {
-            ra = a.read(k as f64 * 1e-3);
-        }
+        };
+        let every_period = |s: &mut SimulatedSea, off: usize| {
+            let mut r = s.read(2e-3);
+            for k in 3..=100 {
+                if k == off {
+                    s.write(0.0);
+                }
+                r = s.read(k as f64 * 1e-3);
+            }
+            r
+        };
+        let (mut a, mut b) = (sim(), sim());
+        start(&mut a);
+        start(&mut b);
+        let ra = every_period(&mut a, usize::MAX);
         let rb = b.read(0.1);
         assert!(
             (ra.force_n - rb.force_n).abs() < 1e-6,
@@ -617,18 +627,9 @@ mod tests {
         // stops; as a SEA read every period that is commanded 0 V after 6 periods.
         let (mut c, mut d) = (sim(), sim());
         d.set_command_hold(0.005);
-        for s in [&mut c, &mut d] {
-            s.read(0.0);
-            s.write(1.0);
-            s.read(1e-3);
-        }
-        let mut rc = c.read(2e-3);
-        for k in 3..=100 {
-            if k == 8 {
-                c.write(0.0);
-            }
-            rc = c.read(k as f64 * 1e-3);
-        }
+        start(&mut c);
+        start(&mut d);
+        let rc = every_period(&mut c, 8);
         let rd = d.read(0.1);
         assert!(
             (rc.force_n - rd.force_n).abs() < 1e-6,

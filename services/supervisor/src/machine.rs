@@ -215,13 +215,13 @@ impl Supervisor {
 
     /// Ends a running profile, handing its current value and rate to the shaper (an
     /// excitation hands no rate: [`Profile::handoff_rate`]); the shaper's target is the
-    /// profile's operating point. Returns that operating point.
-    fn end_profile(&mut self) -> Option<f64> {
-        let r = self.profile.take()?;
-        self.shaper.reset_to(r.centre_n + r.p.value(r.t));
-        self.shaper.rate_n_per_s = r.p.handoff_rate(r.t);
-        self.shaper.target_n = r.centre_n;
-        Some(r.centre_n)
+    /// profile's operating point.
+    fn end_profile(&mut self) {
+        if let Some(r) = self.profile.take() {
+            self.shaper.reset_to(r.centre_n + r.p.value(r.t));
+            self.shaper.rate_n_per_s = r.p.handoff_rate(r.t);
+            self.shaper.target_n = r.centre_n;
+        }
     }
 
     fn go(&mut self, to: SessionState, why: impl Into<String>, fault: bool) {
@@ -406,7 +406,8 @@ impl Supervisor {
                     Ok("profile stopped".into())
                 }
             }
-            Command::Start if self.profile.is_some() => Err(self.invalid(
+            // In idle a running profile is always an excitation.
+            Command::Start if s == Idle && self.profile.is_some() => Err(self.invalid(
                 cmd,
                 "an identification excitation is running: stop_profile first",
             )),

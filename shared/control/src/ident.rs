@@ -74,6 +74,10 @@ impl Default for IdentOptions {
 /// below the sensor noise.
 pub const TRUSTED_FILL: usize = 3;
 
+/// Rows of the regression needed per parameter: the record must leave this many, before and
+/// after the equations near long gaps are left out.
+const ROWS_PER_PARAMETER: usize = 500;
+
 /// Largest order [`identify`] takes.
 pub const MAX_IDENT_ORDER: usize = 8;
 
@@ -196,7 +200,7 @@ pub fn identify_record(
     let n_val = (total as f64 * opts.validation_fraction).round() as usize;
     let n_est = total.saturating_sub(n_val);
     let rows = n_est.saturating_sub(first);
-    let need = 500 * p;
+    let need = ROWS_PER_PARAMETER * p;
     if rows < need || n_val < 10 * (n + 2) {
         return Err(bad(format!(
             "too short: {total} samples leave {rows} rows for the estimate (at least {need} \
@@ -405,11 +409,11 @@ fn refined_iv(
         let tail = ((-6.9 / rho.max(1e-3).ln()).ceil() as usize).min(n_est / 4);
         let keep = kept_rows(first, n_est, untrusted, tail);
         let rows = keep.len();
-        if rows < 500 * p {
+        if rows < ROWS_PER_PARAMETER * p {
             return Err(bad(format!(
                 "the record's gaps leave {rows} rows for the estimate (at least {} needed): \
                  record again",
-                500 * p
+                ROWS_PER_PARAMETER * p
             )));
         }
         let Some((dy_hat, u_hat)) = simulate_loop(&th, n, controller, r, y[0]) else {
