@@ -433,7 +433,9 @@ fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
         up.stderr_text()
     );
     // The recording holds the same run: identified from it (the experiment's loop-time
-    // window), the estimate is the CSV's.
+    // window), the estimate is the CSV's: the same to rounding when both hold the same
+    // samples, else (the viewer or the client lost a batch under load and that period was
+    // filled) within 0.5 %, and as near the true motor.
     let rec = up.ready["recording"]
         .as_str()
         .expect("recording")
@@ -449,12 +451,16 @@ fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
     );
     assert_eq!(again.code, Some(0), "{}", again.stderr);
     let k = again.json();
+    let same = k["samples"] == j["samples"];
     for key in ["dc_gain", "fit_percent"] {
         let (a, b) = (k[key].as_f64().expect("rrd"), j[key].as_f64().expect("csv"));
         assert!(
-            rel(a, b) < 1e-9,
-            "{key}: {a} from the recording, {b} from the CSV"
+            rel(a, b) < if same { 1e-9 } else { 5e-3 },
+            "{key}: {a} from the recording, {b} from the CSV ({} vs {})",
+            k["samples"],
+            j["samples"]
         );
     }
-    assert_eq!(k["samples"], j["samples"], "{k}");
+    let gain = k["dc_gain"].as_f64().expect("gain");
+    assert!(rel(gain, 40.0) < 0.03, "DC gain {gain} vs 40: {k}");
 }

@@ -45,6 +45,11 @@ export BWS_PYTHON="$VENV/bin/python"
 
 echo "== build (target: $CARGO_TARGET_DIR)"
 cargo build --workspace --bins --locked
+# The multi-process tests run the release binaries, the ones `bws demo` runs (README): debug
+# builds of Zenoh and of the loop cost several times the CPU, and on this two-core machine,
+# whose host at times takes half of it back (steal), the debug-built services overran their
+# periods (p99 7 ms, a pretension that never settled) where the release ones keep time.
+cargo build --release --workspace --bins --locked
 echo "== format check"
 cargo fmt --all -- --check
 echo "== lints"
@@ -60,9 +65,16 @@ echo "== tests"
 log="$(mktemp)"
 trap 'rm -f "$log"' EXIT
 set +e
-# Every test binary runs even after a failure, so the summary counts all of them.
-cargo test --workspace --locked --no-fail-fast 2>&1 | tee "$log"
-status=${PIPESTATUS[0]}
+status=0
+# Every test binary runs even after a failure, so the summary counts all of them. Unit and
+# doc tests in the debug build (debug assertions on), the multi-process tests of tests/ in
+# release, one at a time: each starts three to five services, and two at once on two cores
+# delayed readings and heartbeats by tens of ms.
+for run in "--lib --bins" "--doc" "--release --test * -- --test-threads=1"; do
+  # shellcheck disable=SC2086
+  set -f; cargo test --workspace --locked --no-fail-fast ${run} 2>&1 | tee -a "$log"; r=${PIPESTATUS[0]}; set +f
+  [ "$r" = 0 ] || status=$r
+done
 set -e
 passed=$(awk '/^test result:/ { for (i = 1; i <= NF; i++) if ($(i+1) ~ /^passed/) s += $i } END { print s + 0 }' "$log")
 failed=$(awk '/^test result:/ { for (i = 1; i <= NF; i++) if ($(i+1) ~ /^failed/) s += $i } END { print s + 0 }' "$log")

@@ -21,8 +21,8 @@ pub fn binary(name: &str) -> PathBuf {
     let path = dir.join(name);
     assert!(
         path.exists(),
-        "{} not found: build the binaries first (cargo build --workspace --bins), as \
-         tests/run.sh does",
+        "{} not found: build the binaries of this test's profile first (cargo build \
+         [--release] --workspace --bins), as tests/run.sh does",
         path.display()
     );
     path

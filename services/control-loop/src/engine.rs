@@ -670,7 +670,11 @@ impl<H: Hardware> LoopEngine<H> {
             | flags::SENSOR_STUCK
             | flags::MODEL_RESIDUAL
             | flags::CABLE_SLACK;
-        let watching = self.cfg.fall.enabled && !stopping && self.latched & distrust == 0;
+        // Nor from a slack cable: its end moves without the harness (a cable paid out under
+        // a standing patient reads as a harness going down), so a fall is read only from a
+        // cable that carries at least `limits.slack_force_n`.
+        let taut = y >= self.cfg.limits.slack_force_n;
+        let watching = self.cfg.fall.enabled && !stopping && taut && self.latched & distrust == 0;
         if watching && fell {
             self.latched |= flags::FALL;
             self.arrest = None;
@@ -1339,6 +1343,53 @@ mod tests {
         assert_eq!(e.lower(EPOCH, 0.5), Err("rate_out_of_range"));
         assert_eq!(e.lower(EPOCH, 0.0), Err("rate_out_of_range"));
         assert_eq!(e.lower(EPOCH, f64::NAN), Err("rate_out_of_range"));
+    }
+
+    #[test]
+    fn a_cable_paid_out_while_slack_is_not_a_fall_while_taut_it_is() {
+        // The encoder says the cable end drops as in free fall from 50 ms on. Under a taut
+        // cable (20 N) the harness goes with it: a fall. Under a slack one (0.5 N, the
+        // patient stands and the cable hangs loose) the end moves without the harness: no
+        // fall, whatever the encoder says (the I/O node's and Python node's false arrests at
+        // pretension, SAFETY row 39).
+        struct PayingOut {
+            force_n: f64,
+            metres_per_rad: f64,
+            k: usize,
+        }
+        impl Hardware for PayingOut {
+            fn read(&mut self, _t: f64) -> Reading {
+                let t = self.k.saturating_sub(50) as f64 * DT;
+                self.k += 1;
+                Reading {
+                    force_n: self.force_n,
+                    motor_angle_rad: Some(-0.5 * 9.81 * t * t / self.metres_per_rad),
+                    ..Reading::default()
+                }
+            }
+            fn write(&mut self, _u: f64) {}
+            fn name(&self) -> &'static str {
+                "paying-out"
+            }
+        }
+        let fell = |force_n: f64| {
+            let cfg = config(limits());
+            let hw = PayingOut {
+                force_n,
+                metres_per_rad: cfg.motor.metres_per_rad(),
+                k: 0,
+            };
+            let mut e = LoopEngine::new(hw, controller(), ControllerKind::TwoDof, cfg);
+            e.offer_heartbeat(EPOCH, 0.0);
+            e.tick(0.0, false);
+            e.offer_setpoint(sp(1, 20.0));
+            let mut t = 0.0;
+            let s = ticks(&mut e, &mut t, 150);
+            s.iter().position(|x| x.flags & flags::FALL != 0)
+        };
+        let k = fell(20.0).expect("a taut cable's drop is a fall");
+        assert!((50..120).contains(&k), "{k}");
+        assert_eq!(fell(0.5), None, "a slack cable's drop is no fall");
     }
 
     #[test]
