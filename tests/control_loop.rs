@@ -165,17 +165,14 @@ async fn samples_arrive_at_rate_consecutively_and_force_tracks_the_setpoint() {
     // too late for is skipped, not stretched). How many it skips is the machine's (the
     // benchmarks measure it; here it is printed): on a host taking back 20 % of the CPU a
     // release loop skipped 16 %.
-    let last_t = |r: &Rig| {
-        r.samples
-            .lock()
-            .expect("lock")
-            .last()
-            .map_or(0.0, |x| x.t_s)
+    let count_and_time = |r: &Rig| {
+        let s = r.samples.lock().expect("lock");
+        (s.len(), s.last().map_or(0.0, |x| x.t_s))
     };
     let wall = Instant::now();
-    let (n0, l0) = (r.samples.lock().expect("lock").len(), last_t(&r));
+    let (n0, l0) = count_and_time(&r);
     tokio::time::sleep(Duration::from_secs(2)).await;
-    let (n1, l1) = (r.samples.lock().expect("lock").len(), last_t(&r));
+    let (n1, l1) = count_and_time(&r);
     let wall_s = wall.elapsed().as_secs_f64();
     eprintln!(
         "{:.0} samples/s received, loop time {:.3} s in {wall_s:.3} s of wall time",

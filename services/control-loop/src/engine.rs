@@ -1362,7 +1362,8 @@ mod tests {
                 let t = self.k.saturating_sub(50) as f64 * DT;
                 self.k += 1;
                 Reading {
-                    force_n: self.force_n,
+                    // (a live sensor: an unchanging one under a moving cable is stuck)
+                    force_n: self.force_n + 0.01 * (self.k % 3) as f64,
                     motor_angle_rad: Some(-0.5 * 9.81 * t * t / self.metres_per_rad),
                     ..Reading::default()
                 }
