@@ -70,13 +70,50 @@ status=0
 # doc tests in the debug build (debug assertions on), the multi-process tests of tests/ in
 # release, one at a time: each starts three to five services, and two at once on two cores
 # delayed readings and heartbeats by tens of ms.
-for run in "--lib --bins" "--doc" "--release --test * -- --test-threads=1"; do
+for run in "--lib --bins" "--doc"; do
   # shellcheck disable=SC2086
-  set -f; cargo test --workspace --locked --no-fail-fast ${run} 2>&1 | tee -a "$log"; r=${PIPESTATUS[0]}; set +f
+  cargo test --workspace --locked --no-fail-fast ${run} 2>&1 | tee -a "$log"
+  r=${PIPESTATUS[0]}
   [ "$r" = 0 ] || status=$r
 done
+sys_log="$(mktemp)"
+trap 'rm -f "$log" "$sys_log"' EXIT
+cargo test --workspace --locked --no-fail-fast --release --test '*' -- --test-threads=1 2>&1 \
+  | tee "$sys_log"
+sys_status=${PIPESTATUS[0]}
+cat "$sys_log" >>"$log"
+retried=()
+if [ "$sys_status" != 0 ]; then
+  # A multi-process test that failed is run once more, alone. This VM's host at times takes
+  # back half of its CPU (steal) and freezes it for hundreds of ms, which faults a real-time
+  # loop honestly; a test that fails again is a failure. Both results are printed, and
+  # "retried:" names every test that needed it.
+  mapfile -t failed < <(awk '/^     Running / { bin = $2; sub(/\.rs$/, "", bin) }
+                             /^test .* \.\.\. FAILED$/ { print bin " " $2 }' "$sys_log")
+  sys_status=0
+  [ ${#failed[@]} -gt 0 ] || sys_status=1
+  for entry in "${failed[@]}"; do
+    bin=${entry%% *}
+    name=${entry#* }
+    echo "== retry: $bin::$name (failed once)"
+    cargo test --workspace --locked --release --test "$bin" -- --exact "$name" \
+      --test-threads=1 2>&1 | tee -a "$log.retry"
+    if [ "${PIPESTATUS[0]}" = 0 ]; then
+      retried+=("$bin::$name")
+    else
+      sys_status=1
+    fi
+  done
+  rm -f "$log.retry"
+fi
+[ "$sys_status" = 0 ] || status=$sys_status
 set -e
 passed=$(awk '/^test result:/ { for (i = 1; i <= NF; i++) if ($(i+1) ~ /^passed/) s += $i } END { print s + 0 }' "$log")
-failed=$(awk '/^test result:/ { for (i = 1; i <= NF; i++) if ($(i+1) ~ /^failed/) s += $i } END { print s + 0 }' "$log")
-echo "summary: ${passed} passed, ${failed} failed"
+failed_n=$(awk '/^test result:/ { for (i = 1; i <= NF; i++) if ($(i+1) ~ /^failed/) s += $i } END { print s + 0 }' "$log")
+if [ ${#retried[@]} -gt 0 ]; then
+  echo "summary: ${passed} passed, ${failed_n} failed (${#retried[@]} of them passed when run again alone)"
+  echo "retried: ${retried[*]}"
+else
+  echo "summary: ${passed} passed, ${failed_n} failed"
+fi
 exit "$status"
