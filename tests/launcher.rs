@@ -343,38 +343,54 @@ fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
     for r in [ctl(&cfg, &["set", "100N"]), ctl(&cfg, &["start"])] {
         assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
     }
-    wait_for(&cfg, "supporting", |st| st["state"] == "supporting");
-    let r = ctl_within(&cfg.path, &experiment, Duration::from_secs(90));
-    assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
-    let run = r.json();
-    assert_eq!(run["finished"], true, "{run}");
-    assert_eq!(run["missing"], 0, "{run}");
-    let window: Vec<f64> = run["loop_time_s"]
-        .as_array()
-        .expect("loop time window")
-        .iter()
-        .map(|v| v.as_f64().expect("s"))
-        .collect();
-    assert!(window[1] - window[0] >= 30.0, "{run}");
     let ident = dir.0.join("identified.toml");
     let conf = cfg.path.display().to_string();
-    let id = bws_in(
-        &std::env::temp_dir(),
-        &[
-            "--config",
-            &conf,
-            "identify",
-            "--csv",
-            &csv_s,
-            "--json",
-            "--write-config",
-            &ident.display().to_string(),
-        ],
-        Duration::from_secs(120),
-    );
-    assert_eq!(id.code, Some(0), "{}", id.stderr);
-    let j = id.json();
-    eprintln!("identified: {j}");
+    // A record in which too many periods were skipped is refused with "record again" (this
+    // VM's host at times takes back half its CPU; one run in five was refused on 2026-12-17):
+    // the test does what the commissioning engineer would, up to three runs.
+    let mut attempt = 0;
+    let (window, j) = loop {
+        attempt += 1;
+        wait_for(&cfg, "supporting, no profile", |st| {
+            st["state"] == "supporting" && st["profile"].is_null()
+        });
+        let r = ctl_within(&cfg.path, &experiment, Duration::from_secs(90));
+        assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
+        let run = r.json();
+        assert_eq!(run["finished"], true, "{run}");
+        assert_eq!(run["missing"], 0, "{run}");
+        let window: Vec<f64> = run["loop_time_s"]
+            .as_array()
+            .expect("loop time window")
+            .iter()
+            .map(|v| v.as_f64().expect("s"))
+            .collect();
+        assert!(window[1] - window[0] >= 30.0, "{run}");
+        let id = bws_in(
+            &std::env::temp_dir(),
+            &[
+                "--config",
+                &conf,
+                "identify",
+                "--csv",
+                &csv_s,
+                "--json",
+                "--write-config",
+                &ident.display().to_string(),
+            ],
+            Duration::from_secs(120),
+        );
+        if attempt < 3 && id.code == Some(2) && id.stderr.contains("periods the loop skipped") {
+            eprintln!(
+                "run {attempt} refused, recording again: {}",
+                id.stderr.trim()
+            );
+            continue;
+        }
+        assert_eq!(id.code, Some(0), "{}", id.stderr);
+        break (window, id.json());
+    };
+    eprintln!("identified (run {attempt}): {j}");
     let rel = |a: f64, b: f64| ((a - b) / b).abs();
     let gain = j["dc_gain"].as_f64().expect("gain");
     assert!(rel(gain, 40.0) < 0.03, "DC gain {gain} vs 40: {j}");
