@@ -346,7 +346,8 @@ fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
     let ident = dir.0.join("identified.toml");
     let conf = cfg.path.display().to_string();
     // A record in which too many periods were skipped is refused with "record again" (this
-    // VM's host at times takes back half its CPU; one run in five was refused on 2026-12-17):
+    // VM's host at times takes back half its CPU; three of nine records were refused on
+    // 2026-12-17):
     // the test does what the commissioning engineer would, up to three runs.
     let mut attempt = 0;
     let (window, j) = loop {

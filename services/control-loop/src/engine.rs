@@ -473,6 +473,12 @@ impl<H: Hardware> LoopEngine<H> {
         self.cfg.spring_n_per_m * self.cable_m - y
     }
 
+    /// Whether reading `y` is of a taut cable (at least `limits.slack_force_n`): only then do
+    /// force and cable position say where the harness is.
+    fn taut(&self, y: f64) -> bool {
+        y >= self.cfg.limits.slack_force_n
+    }
+
     /// Runs the detectors on reading `y` (finite) and returns the flags they raise.
     /// `dt` is the time since the previous reading (0: the same reading again: nothing that
     /// differentiates learns from it).
@@ -491,13 +497,13 @@ impl<H: Hardware> LoopEngine<H> {
             _ if !fresh => {}
             Some(p) if (y - p).abs() > lim.max_force_rate_n_per_s * dt => {
                 // Faster than the spring can move: a glitch, or a cable that broke.
-                f |= if y < lim.slack_force_n {
+                f |= if !self.taut(y) {
                     flags::CABLE_SLACK
                 } else {
                     flags::SENSOR_RATE
                 };
             }
-            Some(p) if p == y && y >= lim.slack_force_n => {
+            Some(p) if p == y && self.taut(y) => {
                 let moved_n = self.cfg.spring_n_per_m * (self.cable_m - self.stuck_anchor_m).abs();
                 if active && moved_n > lim.stuck_force_n {
                     f |= flags::SENSOR_STUCK;
@@ -522,7 +528,7 @@ impl<H: Hardware> LoopEngine<H> {
         }
         if active {
             let dt = self.cfg.dt_s;
-            let slack = y < lim.slack_force_n
+            let slack = !self.taut(y)
                 && self.reference_n > 2.0 * lim.slack_force_n
                 && self.last_command_v > 0.0;
             self.slack_s = if slack { self.slack_s + dt } else { 0.0 };
@@ -544,7 +550,7 @@ impl<H: Hardware> LoopEngine<H> {
         // The model relates force and cable only while the cable is taut; below the slack
         // threshold the slack detector watches and the residual's baseline follows.
         let res = self.residual_n(y);
-        if active && y >= lim.slack_force_n {
+        if active && self.taut(y) {
             self.residual_base_n += (res - self.residual_base_n) * (dt / lim.residual_window_s);
             if (res - self.residual_base_n).abs() > lim.max_residual_n {
                 f |= flags::MODEL_RESIDUAL;
@@ -673,8 +679,8 @@ impl<H: Hardware> LoopEngine<H> {
         // Nor from a slack cable: its end moves without the harness (a cable paid out under
         // a standing patient reads as a harness going down), so a fall is read only from a
         // cable that carries at least `limits.slack_force_n`.
-        let taut = y >= self.cfg.limits.slack_force_n;
-        let watching = self.cfg.fall.enabled && !stopping && taut && self.latched & distrust == 0;
+        let watching =
+            self.cfg.fall.enabled && !stopping && self.taut(y) && self.latched & distrust == 0;
         if watching && fell {
             self.latched |= flags::FALL;
             self.arrest = None;

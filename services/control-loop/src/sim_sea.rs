@@ -614,14 +614,17 @@ mod tests {
         let (mut a, mut b) = (sim(), sim());
         start(&mut a);
         start(&mut b);
+        let same = |x: &Reading, y: &Reading| {
+            assert!(
+                (x.force_n - y.force_n).abs() < 1e-6,
+                "{} vs {}",
+                x.force_n,
+                y.force_n
+            )
+        };
         let ra = every_period(&mut a, usize::MAX);
         let rb = b.read(0.1);
-        assert!(
-            (ra.force_n - rb.force_n).abs() < 1e-6,
-            "{} vs {}",
-            ra.force_n,
-            rb.force_n
-        );
+        same(&ra, &rb);
         assert!(rb.force_n > 60.0, "the cable moved: {}", rb.force_n);
         // A drive that holds a command 5 ms: over the same skip it winds for 6 periods, then
         // stops; as a SEA read every period that is commanded 0 V after 6 periods.
@@ -631,12 +634,7 @@ mod tests {
         start(&mut d);
         let rc = every_period(&mut c, 8);
         let rd = d.read(0.1);
-        assert!(
-            (rc.force_n - rd.force_n).abs() < 1e-6,
-            "{} vs {}",
-            rc.force_n,
-            rd.force_n
-        );
+        same(&rc, &rd);
         assert!(
             rd.force_n < rb.force_n - 5.0,
             "{} vs {}",
