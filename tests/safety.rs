@@ -326,6 +326,44 @@ async fn sitting_down_and_standing_up_is_neither_a_fault_nor_a_fall() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn host_stalls_while_sitting_down_are_no_fall() {
+    // The hypervisor stalls the whole machine now and then (this suite saw 250 ms); on waking,
+    // the loop skips the periods it slept through. The simulated world is in the loop's process
+    // and stalls with it: it must come back as it was left. It did not: the patient's posture
+    // path ran on the loop's clock while the body moved one period per read, so each stall
+    // moved the sit target ahead under a body standing still, which then dropped onto it like a
+    // fall and was arrested (SAFETY row 40). Here both services stop together for 150 ms (below
+    // the 250 ms telemetry timeout: a longer stall is a fault, rightly), four times in the sit.
+    let sys = system().await;
+    sys.support(100.0).await;
+    let from = sys.sample_count();
+    sys.patient("sit").await;
+    for _ in 0..4 {
+        // A stall every 0.4 s of loop samples (the 2.5 s sit crosses its fastest part).
+        sys.wait_samples(sys.sample_count(), 400).await;
+        sys.loop_.signal(libc::SIGSTOP);
+        sys.sup.signal(libc::SIGSTOP);
+        // The stall itself: a length of time is what is simulated here.
+        tokio::time::sleep(Duration::from_millis(150)).await;
+        sys.loop_.signal(libc::SIGCONT);
+        sys.sup.signal(libc::SIGCONT);
+    }
+    sys.wait_samples(sys.sample_count(), 2000).await;
+    let s = sys.samples_since(from);
+    let lowest = s
+        .iter()
+        .filter_map(|x| x.harness_m)
+        .fold(f64::INFINITY, f64::min);
+    let flagged = s.iter().fold(0, |a, x| a | (x.flags & flags::LATCHED));
+    assert_eq!(flagged, 0, "{:?}", flags::names(flagged));
+    assert_eq!(sys.state(), Some(SessionState::Supporting));
+    assert!(lowest < -0.4, "the patient sat down ({lowest} m)");
+    let skipped = s.windows(2).filter(|w| w[1].t_s - w[0].t_s > 0.1).count();
+    assert!(skipped >= 4, "the loop slept through the stalls ({skipped} gaps > 0.1 s)");
+    eprintln!("SAFETY sitting down through 4 host stalls of 150 ms at 100 N: no fault, no fall");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_controller_swap_is_bumpless() {
     // The loop swaps controllers only unloaded (below 5 N): start with 4 N on the cable.
     let sys = system_with(&[("initial_force_n = 0.0", "initial_force_n = 4.0")]).await;

@@ -9,6 +9,10 @@
 //! at most `io.command_hold_ms` beyond its period and then stops the motor (0 V: the winch
 //! holds), the I/O node's rule (at most [`MAX_CATCH_UP_PERIODS`] at once). Off (the default,
 //! which the fault, fall and demo tests are tuned on): one period per read, whatever the time.
+//! Either way the simulated world keeps its own clock, the periods it has passed: the
+//! patient's movements and the faults happen in that time, never in the loop's, so a loop
+//! that skipped periods with the physics not passing them finds the world as it left it
+//! (not a patient whose posture path leapt ahead while the body stood still).
 //! The cable pulls but never pushes: when the harness point rises above the cable end the cable goes slack and the force is zero. The
 //! spring stretches up to its travel (`limits.sensor_range_m`, the draw-wire sensor's range);
 //! beyond it a mechanical end stop (`sea.end_stop_*`: cable and harness) carries the load
@@ -240,6 +244,9 @@ pub struct SimulatedSea {
     pub true_force_n: f64,
     /// Loop time of the last read, s.
     last_read_s: Option<f64>,
+    /// The world's clock: the loop time of the first read and the periods passed since (the
+    /// time of period `n` is `first + n·dt`, counted, not summed).
+    clock: Option<(f64, u64)>,
     /// How long the drive keeps driving a command beyond its period, s.
     command_hold_s: f64,
 }
@@ -305,6 +312,7 @@ impl SimulatedSea {
         motor.set_cable_at_rest(stretch);
         Ok(SimulatedSea {
             last_read_s: None,
+            clock: None,
             command_hold_s: f64::INFINITY,
             prev_cable_m: motor.cable_m(),
             motor,
@@ -428,7 +436,19 @@ impl SimulatedSea {
 }
 
 impl Hardware for SimulatedSea {
-    fn read(&mut self, t_s: f64) -> Reading {
+    fn read(&mut self, loop_t_s: f64) -> Reading {
+        let periods = match self.last_read_s.filter(|_| self.sea.skipped_periods_pass) {
+            Some(last) => (((loop_t_s - last) / self.dt_s).round().max(1.0) as usize)
+                .min(MAX_CATCH_UP_PERIODS),
+            None => 1,
+        };
+        self.last_read_s = Some(loop_t_s);
+        // The world's time of this read's last period (the loop's own time only while no
+        // period was skipped, or while skipped periods pass).
+        let (first_s, passed) = *self.clock.get_or_insert((loop_t_s, 0));
+        let dt = self.dt_s;
+        let at = move |n: u64| first_s + n as f64 * dt;
+        let t_s = at(passed + periods as u64 - 1);
         self.update_faults(t_s);
         let drive_fault = self.started(FaultKind::DriveFault, t_s);
         let broken = self.started(FaultKind::CableBreak, t_s);
@@ -453,20 +473,13 @@ impl Hardware for SimulatedSea {
         }
         // Slip is permanent once it happened: keep the largest seen.
         self.slipped_m = self.slipped_m.max(slip);
-        let periods = match self.last_read_s.filter(|_| self.sea.skipped_periods_pass) {
-            Some(last) => {
-                (((t_s - last) / self.dt_s).round().max(1.0) as usize).min(MAX_CATCH_UP_PERIODS)
-            }
-            None => 1,
-        };
-        self.last_read_s = Some(t_s);
         for k in 0..periods {
             // Period 0 is the command's own; beyond it the drive holds it for command_hold_s.
             let held = k == 0 || k as f64 * self.dt_s <= self.command_hold_s + 1e-12;
             let u = if held { self.command_v } else { 0.0 };
-            let t = t_s - (periods - 1 - k) as f64 * self.dt_s;
-            self.advance(t, u, drive_fault, broken);
+            self.advance(at(passed + k as u64), u, drive_fault, broken);
         }
+        self.clock = Some((first_s, passed + periods as u64));
         let stretch = if broken {
             0.0
         } else {
@@ -514,7 +527,8 @@ impl Hardware for SimulatedSea {
             // Not reported, also when periods were skipped: the loop steps its own model once
             // per step. (Reported, with the model catching up, five safety tests failed under
             // the loaded suite, three of them only then: 10.6 and 18.8 N after resets, and sitting
-            // down; not understood.)
+            // down; not understood. Sitting down also failed without it, from the world's clock:
+            // SAFETY row 40, fixed; the resets are not re-examined since.)
             since_last_s: None,
             late: false,
         }
@@ -641,6 +655,44 @@ mod tests {
             rd.force_n,
             rb.force_n
         );
+    }
+
+    #[test]
+    fn the_world_keeps_its_own_time_when_skipped_periods_do_not_pass() {
+        // Two SEAs (dynamic patient) given the same commands, the same sit-down and the same
+        // drifting sensor, read as often: one at every period's loop time, the other with four
+        // 150 ms jumps of loop time between reads (a loop that overslept with
+        // `skipped_periods_pass` off). The world passes one period per read in both, so both
+        // read the same, bit for bit. With the patient's path on the loop's clock, each jump
+        // moved the sit target 150 ms ahead under a body that stood still (it dropped onto it
+        // like a fall: SAFETY row 40), and the drift ran on through the jumps.
+        let (mut a, mut b) = (
+            sea_model(1e-3, 100.0, PatientModel::Dynamic),
+            sea_model(1e-3, 100.0, PatientModel::Dynamic),
+        );
+        let mut lag = 0.0;
+        let mut worst: f64 = 0.0;
+        for k in 0..3000 {
+            if k == 100 {
+                for s in [&a, &b] {
+                    s.inputs.event(PatientEvent::Sit(2.5)).expect("queue");
+                    s.inputs.inject(fault(FaultKind::Drift, 5.0, 0.2)).expect("queue");
+                }
+            }
+            if [400, 900, 1400, 1900].contains(&k) {
+                lag += 0.15;
+            }
+            let t = k as f64 * 1e-3;
+            let (ra, rb) = (a.read(t), b.read(t + lag));
+            assert_eq!(ra.force_n.to_bits(), rb.force_n.to_bits(), "read {k}");
+            assert_eq!(a.harness_m.to_bits(), b.harness_m.to_bits(), "read {k}");
+            // A force-following command, the same for both.
+            let u = -0.05 * (ra.force_n - 100.0);
+            a.write(u);
+            b.write(u);
+            worst = worst.min(a.harness_m);
+        }
+        assert!(worst < -0.3, "the patient sat down ({worst} m)");
     }
 
     #[test]
