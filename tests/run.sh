@@ -78,6 +78,21 @@ for run in "--lib --bins" "--doc"; do
 done
 sys_log="$(mktemp)"
 trap 'rm -f "$log" "$sys_log"' EXIT
+# Services of this build left running by a test binary that was itself killed (orphans, parent
+# pid 1) would load the machine under every later test: named and killed, before and after.
+reap() {
+  local pid exe
+  for pid in $(ps -e -o pid=,ppid= | awk '$2 == 1 { print $1 }'); do
+    exe=$(readlink "/proc/$pid/exe" 2>/dev/null) || continue
+    case "$exe" in
+      "$CARGO_TARGET_DIR"/*)
+        echo "warning: killing a leftover process of this build: $pid $exe" >&2
+        kill -KILL "$pid" 2>/dev/null || true
+        ;;
+    esac
+  done
+}
+reap
 cargo test --workspace --locked --no-fail-fast --release --test '*' -- --test-threads=1 2>&1 \
   | tee "$sys_log"
 sys_status=${PIPESTATUS[0]}
@@ -107,6 +122,7 @@ if [ "$sys_status" != 0 ]; then
   rm -f "$log.retry"
 fi
 [ "$sys_status" = 0 ] || status=$sys_status
+reap
 set -e
 passed=$(awk '/^test result:/ { for (i = 1; i <= NF; i++) if ($(i+1) ~ /^passed/) s += $i } END { print s + 0 }' "$log")
 failed_n=$(awk '/^test result:/ { for (i = 1; i <= NF; i++) if ($(i+1) ~ /^failed/) s += $i } END { print s + 0 }' "$log")
