@@ -329,3 +329,55 @@ fn check_spacing(s: &[Sample], dt: f64) {
         s.len()
     );
 }
+
+#[test]
+fn bench_interleaves_bare_loop_and_service_rounds() {
+    // Two rounds of 1 s: each a bare loop, then the service with a subscriber attached. The
+    // figures are the benchmark's (not judged here); the report's structure and its pooling
+    // are: every round's bare loop and service are in it, and the pooled counts are their sums.
+    let port = free_port();
+    let out = std::process::Command::new(bws_system_tests::binary("bws-control-loop"))
+        .args([
+            "bench",
+            "--no-rt",
+            "--unit",
+            &unique_unit("bench"),
+            "--listen",
+        ])
+        .arg(format!("tcp/127.0.0.1:{port}"))
+        .args(["--seconds", "2", "--rounds", "2", "--json"])
+        .output()
+        .expect("run bench");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    assert_eq!(v["rounds"], 2);
+    let rounds = v["per_round"].as_array().expect("per_round");
+    assert_eq!(rounds.len(), 2);
+    let count = |w: &serde_json::Value| w["count"].as_u64().expect("count");
+    let bare: u64 = rounds.iter().map(|r| count(&r["bare_loop"])).sum();
+    let service: u64 = rounds.iter().map(|r| count(&r["service"]["wakeups"])).sum();
+    assert_eq!(count(&v["bare_loop"]), bare);
+    assert_eq!(count(&v["wakeups_all_rounds"]), service);
+    // A bare loop round is exactly its 1000 periods; the service skips the periods it overslept.
+    assert_eq!(bare, 2000);
+    assert!(service > 1000, "{service} service periods in 2 s");
+    for k in ["p50", "p99", "p999", "max", "late_per_s"] {
+        assert!(v["vs_bare_loop"][k].is_number(), "vs_bare_loop.{k}");
+        assert!(
+            v["vs_bare_loop_median_of_rounds"][k].is_number(),
+            "median {k}"
+        );
+    }
+    assert!(v["goal_met"]["pooled"].is_boolean());
+    // Bad rounds are a clear error naming the option.
+    let bad = std::process::Command::new(bws_system_tests::binary("bws-control-loop"))
+        .args(["bench", "--no-rt", "--seconds", "2", "--rounds", "0"])
+        .output()
+        .expect("run bench");
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--rounds 0"));
+}

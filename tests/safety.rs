@@ -359,7 +359,10 @@ async fn host_stalls_while_sitting_down_are_no_fall() {
     assert_eq!(sys.state(), Some(SessionState::Supporting));
     assert!(lowest < -0.4, "the patient sat down ({lowest} m)");
     let skipped = s.windows(2).filter(|w| w[1].t_s - w[0].t_s > 0.1).count();
-    assert!(skipped >= 4, "the loop slept through the stalls ({skipped} gaps > 0.1 s)");
+    assert!(
+        skipped >= 4,
+        "the loop slept through the stalls ({skipped} gaps > 0.1 s)"
+    );
     eprintln!("SAFETY sitting down through 4 host stalls of 150 ms at 100 N: no fault, no fall");
 }
 

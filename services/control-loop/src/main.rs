@@ -96,6 +96,10 @@ struct BenchArgs {
     /// Length of the measurement, s.
     #[arg(long, default_value_t = 60.0)]
     seconds: f64,
+    /// Rounds the measurement is split into, each a bare loop then the service (the host's
+    /// noise comes and goes: interleaved, both see the same host).
+    #[arg(long, default_value_t = 4)]
+    rounds: u32,
     /// Hardware (default: `[hardware] kind`); `io-node` starts `bws-sea-node` (beside this
     /// binary) on `zenoh.io_node_listen`.
     #[arg(long, value_enum)]
@@ -390,6 +394,9 @@ fn serve(
     probe: Option<tokio::sync::oneshot::Sender<Arc<Shared>>>,
 ) -> Result<()> {
     let cfg = Arc::new(cfg);
+    // Under `bench` the report is the output (`--json`: JSON alone on stdout); the service's
+    // lifecycle lines are for the processes that start it.
+    let announce = probe.is_none();
     // mlockall is process-wide: ask before threads and buffers exist.
     let memory_locked = if cfg.loop_.lock_memory {
         Some(rt::lock_memory())
@@ -471,8 +478,10 @@ fn serve(
         // Signal handlers before the ready line: a SIGTERM right after it still holds the
         // cable and publishes the final sample.
         let mut signals = bws_service::Signals::install()?;
-        bws_service::announce(&ready);
-        let _ = std::io::stdout().flush();
+        if announce {
+            bws_service::announce(&ready);
+            let _ = std::io::stdout().flush();
+        }
         if let Some(p) = probe {
             let _ = p.send(shared.clone());
         }
@@ -497,17 +506,19 @@ fn serve(
         let _ = done_tx.send(());
         server.await??;
         session.close().await.map_err(|e| anyhow!("{e}"))?;
-        bws_service::announce(&bws_messages::ServiceLine::new(
-            bws_messages::Lifecycle::Stopped,
-            "control-loop",
-            Some(&cfg.loop_.unit),
-            serde_json::json!({
-                "periods": shared.periods.load(Acquire),
-                "dropped": shared.dropped.load(Acquire),
-                "overruns": shared.timing.overruns.load(Acquire),
-                "state": runner::state_from_u8(shared.state.load(Acquire)),
-            }),
-        ));
+        if announce {
+            bws_service::announce(&bws_messages::ServiceLine::new(
+                bws_messages::Lifecycle::Stopped,
+                "control-loop",
+                Some(&cfg.loop_.unit),
+                serde_json::json!({
+                    "periods": shared.periods.load(Acquire),
+                    "dropped": shared.dropped.load(Acquire),
+                    "overruns": shared.timing.overruns.load(Acquire),
+                    "state": runner::state_from_u8(shared.state.load(Acquire)),
+                }),
+            ));
+        }
         Ok::<_, anyhow::Error>(())
     })
 }
@@ -555,8 +566,9 @@ fn start_node(config: Option<&std::path::Path>, unit: &str, listen: &str) -> Res
 
 /// The machine's own floor, measured in the same run: a bare loop on the same clock (absolute
 /// `CLOCK_MONOTONIC` sleeps), at the same SCHED_FIFO priority, on the same CPU, under the same PM
-/// QoS request, with nothing else in the period (cyclictest's measurement, without rt-tests).
-fn bare_loop(cfg: &Config, seconds: f64) -> Result<bws_control_loop::timing::Wakeups> {
+/// QoS request, with nothing else in the period (cyclictest's measurement, without rt-tests),
+/// for `seconds`; its wake-up lateness.
+fn bare_loop(cfg: &Config, seconds: f64) -> Result<bws_control_loop::timing::Histogram> {
     let rate = cfg.loop_.rate_hz;
     let (prio, cpu) = (cfg.loop_.sched_fifo_priority, cfg.loop_.cpu_affinity);
     let dma = cfg
@@ -581,13 +593,54 @@ fn bare_loop(cfg: &Config, seconds: f64) -> Result<bws_control_loop::timing::Wak
                     deadline = wake + period_ns;
                 }
             }
-            h.wakeups(seconds, period_ns / 1000)
+            h
         })?;
-    let w = t.join().map_err(|_| anyhow!("the bare loop panicked"))?;
+    let h = t.join().map_err(|_| anyhow!("the bare loop panicked"))?;
     drop(dma);
-    Ok(w)
+    Ok(h)
 }
 
+/// Hypervisor steal since `from` (`rt::steal_ns_per_cpu`), ms per CPU.
+fn steal_since(from: &[u64]) -> Vec<f64> {
+    rt::steal_ns_per_cpu()
+        .iter()
+        .zip(from)
+        .map(|(a, b)| a.saturating_sub(*b) as f64 * 1e-6)
+        .collect()
+}
+
+/// Service figures over the bare loop's: p50, p99, p99.9, max and late periods/s.
+fn ratios(
+    w: &bws_control_loop::timing::Wakeups,
+    base: &bws_control_loop::timing::Wakeups,
+) -> serde_json::Value {
+    let ratio = |x: f64, base: f64| if base > 0.0 { x / base } else { f64::NAN };
+    serde_json::json!({
+        "p50": ratio(w.p50_us, base.p50_us),
+        "p99": ratio(w.p99_us, base.p99_us),
+        "p999": ratio(w.p999_us, base.p999_us),
+        "max": ratio(w.max_us, base.max_us),
+        "late_per_s": ratio(w.late_per_s, base.late_per_s),
+    })
+}
+
+/// The median of `v` (NaN-free values; NaN if empty).
+fn median(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| !x.is_nan());
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
+/// `bench`: `--rounds` rounds, each a bare loop then the service on each hardware kind, for
+/// `--seconds / --rounds` each. The host's noise (steal, other tenants) comes and goes over
+/// seconds; interleaved, the bare loop and the service see the same host, where one long bare
+/// run followed by one long service run compared two different minutes (ratios of 0.7× and 13×
+/// in two runs of one build, with 60 and 730 ms of steal). Reported: the pooled figures of all
+/// rounds and their ratios, and the median over rounds of each round's ratios.
 fn bench_all(
     cfg: Config,
     zcfg: bws_bus::ZenohConfig,
@@ -595,13 +648,101 @@ fn bench_all(
     config: Option<&std::path::Path>,
 ) -> Result<()> {
     use bws_config::HardwareKind;
-    let baseline = bare_loop(&cfg, b.seconds)?;
+    use bws_control_loop::timing::Histogram;
+    if !(b.rounds >= 1 && b.seconds / b.rounds as f64 >= 1.0) {
+        bail!(
+            "--rounds {}: must be at least 1, with rounds of at least 1 s (--seconds {})",
+            b.rounds,
+            b.seconds
+        );
+    }
+    let block = b.seconds / b.rounds as f64;
+    let period_us = (1e6 / cfg.loop_.rate_hz).round() as u64;
+    let kinds = match b.hardware {
+        Some(BenchHardware::Simulated) => vec![HardwareKind::Simulated],
+        Some(BenchHardware::IoNode) => vec![HardwareKind::IoNode],
+        Some(BenchHardware::Both) => vec![HardwareKind::Simulated, HardwareKind::IoNode],
+        None => vec![cfg.hardware.kind],
+    };
+    let bare = Histogram::default();
+    let pooled: Vec<Histogram> = kinds.iter().map(|_| Histogram::default()).collect();
+    // Per kind: the last round's report, and every round's figures.
+    let mut last: Vec<serde_json::Value> = vec![serde_json::Value::Null; kinds.len()];
+    let mut rounds: Vec<serde_json::Value> = Vec::new();
+    let mut round_ratios: Vec<Vec<serde_json::Value>> = vec![Vec::new(); kinds.len()];
+    for r in 0..b.rounds {
+        let steal0 = rt::steal_ns_per_cpu();
+        let h = bare_loop(&cfg, block)?;
+        let bare_steal = steal_since(&steal0);
+        let bw = h.wakeups(block, period_us);
+        bare.add(&h);
+        if !b.json {
+            println!(
+                "round {}/{}: bare loop (the machine's floor, same clock, priority, CPU and PM \
+                 QoS, {block} s): wake-up late p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max \
+                 {:.0} µs, {:.2} late periods/s; steal {} ms per CPU",
+                r + 1,
+                b.rounds,
+                bw.p50_us,
+                bw.p99_us,
+                bw.p999_us,
+                bw.max_us,
+                bw.late_per_s,
+                bare_steal
+                    .iter()
+                    .map(|m| format!("{m:.0}"))
+                    .collect::<Vec<_>>()
+                    .join(" / ")
+            );
+        }
+        let mut round = serde_json::json!({"bare_loop": bw, "bare_steal_ms_per_cpu": bare_steal});
+        for (i, &kind) in kinds.iter().enumerate() {
+            let mut c = cfg.clone();
+            let mut z = zcfg.clone();
+            c.hardware.kind = kind;
+            let _node = match kind {
+                HardwareKind::IoNode => {
+                    let ep = c.zenoh.io_node_listen.clone();
+                    if !z.connect.contains(&ep) {
+                        z.connect.push(ep.clone());
+                    }
+                    Some(start_node(config, &c.loop_.unit, &ep)?)
+                }
+                HardwareKind::Simulated => None,
+            };
+            let (v, w, h) = bench(c, z, b, block)?;
+            pooled[i].add(&h);
+            let rr = ratios(&w, &bw);
+            if !b.json {
+                println!(
+                    "round {}/{}: {} vs this round's bare loop: p50 {:.2}×, p99 {:.2}×, late \
+                     periods/s {:.2} vs {:.2}",
+                    r + 1,
+                    b.rounds,
+                    kind.name(),
+                    rr["p50"].as_f64().unwrap_or(f64::NAN),
+                    rr["p99"].as_f64().unwrap_or(f64::NAN),
+                    w.late_per_s,
+                    bw.late_per_s
+                );
+            }
+            round[kind.name()] = serde_json::json!({
+                "wakeups": w,
+                "vs_bare_loop": rr,
+                "steal_ms_per_cpu": v["hypervisor_steal_ms_per_cpu"],
+            });
+            round_ratios[i].push(rr);
+            last[i] = v;
+        }
+        rounds.push(round);
+    }
+    let seconds = block * b.rounds as f64;
+    let baseline = bare.wakeups(seconds, period_us);
     if !b.json {
         println!(
-            "bare loop (the machine's floor, same clock, priority, CPU and PM QoS, {} s): \
-             wake-up late p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs, {:.2} late \
-             periods/s",
-            b.seconds,
+            "\nall {} rounds ({seconds} s of each): bare loop wake-up late p50 {:.0} µs, p99 {:.0} µs, \
+             p99.9 {:.0} µs, max {:.0} µs, {:.2} late periods/s",
+            b.rounds,
             baseline.p50_us,
             baseline.p99_us,
             baseline.p999_us,
@@ -609,58 +750,69 @@ fn bench_all(
             baseline.late_per_s
         );
     }
-    let kinds = match b.hardware {
-        Some(BenchHardware::Simulated) => vec![HardwareKind::Simulated],
-        Some(BenchHardware::IoNode) => vec![HardwareKind::IoNode],
-        Some(BenchHardware::Both) => vec![HardwareKind::Simulated, HardwareKind::IoNode],
-        None => vec![cfg.hardware.kind],
-    };
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     let mut results = Vec::new();
-    for kind in kinds {
-        let mut c = cfg.clone();
-        let mut z = zcfg.clone();
-        c.hardware.kind = kind;
-        let _node = match kind {
-            HardwareKind::IoNode => {
-                let ep = c.zenoh.io_node_listen.clone();
-                if !z.connect.contains(&ep) {
-                    z.connect.push(ep.clone());
-                }
-                Some(start_node(config, &c.loop_.unit, &ep)?)
-            }
-            HardwareKind::Simulated => None,
+    for (i, &kind) in kinds.iter().enumerate() {
+        let w = pooled[i].wakeups(seconds, period_us);
+        let r = ratios(&w, &baseline);
+        let med: serde_json::Map<String, serde_json::Value> =
+            ["p50", "p99", "p999", "max", "late_per_s"]
+                .iter()
+                .map(|k| {
+                    let m = median(round_ratios[i].iter().map(|rr| f(rr, k)).collect());
+                    (k.to_string(), serde_json::json!(m))
+                })
+                .collect();
+        // The issue's goal on this machine: ≤ 1.2× at p50 and p99, ≤ 1.5× late periods/s.
+        let goal = |m: &serde_json::Value| {
+            f(m, "p50") <= 1.2 && f(m, "p99") <= 1.2 && f(m, "late_per_s") <= 1.5
         };
-        results.push((kind, bench(c, z, b)?));
-    }
-    // Each service run against the baseline: ratios of p50, p99, p99.9, max, late periods/s.
-    let ratio = |x: f64, base: f64| if base > 0.0 { x / base } else { f64::NAN };
-    for (kind, (v, w)) in &mut results {
-        let r = serde_json::json!({
-            "p50": ratio(w.p50_us, baseline.p50_us),
-            "p99": ratio(w.p99_us, baseline.p99_us),
-            "p999": ratio(w.p999_us, baseline.p999_us),
-            "max": ratio(w.max_us, baseline.max_us),
-            "late_per_s": ratio(w.late_per_s, baseline.late_per_s),
-        });
+        let (goal_pooled, goal_median) = (goal(&r), goal(&serde_json::Value::Object(med.clone())));
         if !b.json {
             println!(
-                "{} vs the bare loop: p50 {:.2}×, p99 {:.2}×, p99.9 {:.2}×, max {:.2}×, late \
-                 periods/s {:.2} vs {:.2}",
+                "{}: wake-up late p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs, {:.2} \
+                 late periods/s\n  vs the bare loop, pooled: p50 {:.2}×, p99 {:.2}×, p99.9 {:.2}×, \
+                 max {:.2}×, late periods/s {:.2}×\n  median of the rounds' ratios: p50 {:.2}×, \
+                 p99 {:.2}×, late periods/s {:.2}×\n  goal (≤ 1.2× p50 and p99, ≤ 1.5× late \
+                 periods/s): pooled {}, median {}",
                 kind.name(),
-                r["p50"].as_f64().unwrap_or(f64::NAN),
-                r["p99"].as_f64().unwrap_or(f64::NAN),
-                r["p999"].as_f64().unwrap_or(f64::NAN),
-                r["max"].as_f64().unwrap_or(f64::NAN),
+                w.p50_us,
+                w.p99_us,
+                w.p999_us,
+                w.max_us,
                 w.late_per_s,
-                baseline.late_per_s
+                f(&r, "p50"),
+                f(&r, "p99"),
+                f(&r, "p999"),
+                f(&r, "max"),
+                f(&r, "late_per_s"),
+                med["p50"].as_f64().unwrap_or(f64::NAN),
+                med["p99"].as_f64().unwrap_or(f64::NAN),
+                med["late_per_s"].as_f64().unwrap_or(f64::NAN),
+                if goal_pooled { "met" } else { "not met" },
+                if goal_median { "met" } else { "not met" },
             );
         }
+        let mut v = std::mem::take(&mut last[i]);
+        v["rounds"] = serde_json::json!(b.rounds);
+        v["round_seconds"] = serde_json::json!(block);
+        v["wakeups_all_rounds"] = serde_json::to_value(w)?;
         v["vs_bare_loop"] = r;
+        v["vs_bare_loop_median_of_rounds"] = serde_json::Value::Object(med);
+        v["goal_met"] = serde_json::json!({"pooled": goal_pooled, "median_of_rounds": goal_median});
         v["bare_loop"] = serde_json::to_value(baseline)?;
+        v["per_round"] = serde_json::json!(rounds
+            .iter()
+            .map(|rd| serde_json::json!({
+                "bare_loop": rd["bare_loop"],
+                "bare_steal_ms_per_cpu": rd["bare_steal_ms_per_cpu"],
+                "service": rd[kind.name()],
+            }))
+            .collect::<Vec<_>>());
+        results.push(v);
     }
     if results.len() == 2 {
-        let (a, n) = (&results[0].1 .0, &results[1].1 .0);
-        let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        let (a, n) = (&results[0], &results[1]);
         if b.json {
             println!(
                 "{}",
@@ -669,7 +821,7 @@ fn bench_all(
                 }))?
             );
         } else {
-            println!("\nside by side ({} s each)", b.seconds);
+            println!("\nside by side (the last round, {block} s each)");
             println!(
                 "{:<28}{:>14}{:>14}{:>10}",
                 "", "in-process", "io node", "ratio"
@@ -704,7 +856,7 @@ fn bench_all(
                 io["missed"]
             );
         }
-    } else if let Some((_, (v, _))) = results.first() {
+    } else if let Some(v) = results.first() {
         if b.json {
             println!("{}", serde_json::to_string_pretty(v)?);
         }
@@ -761,12 +913,16 @@ fn bench(
     cfg: Config,
     zcfg: bws_bus::ZenohConfig,
     b: &BenchArgs,
-) -> Result<(serde_json::Value, bws_control_loop::timing::Wakeups)> {
+    seconds: f64,
+) -> Result<(
+    serde_json::Value,
+    bws_control_loop::timing::Wakeups,
+    bws_control_loop::timing::Histogram,
+)> {
     let hardware = cfg.hardware.kind;
     let unit = cfg.loop_.unit.clone();
     let rate = cfg.loop_.rate_hz;
     let (tx, rx) = tokio::sync::oneshot::channel();
-    let seconds = b.seconds;
     let listen = zcfg.listen.clone();
     // The subscriber's threads, like the service's, off a pinned loop's CPU.
     if let Some(c) = cfg.loop_.cpu_affinity {
@@ -831,10 +987,12 @@ fn bench(
     let wakeups = shared
         .timing
         .lateness
-        .wakeups(b.seconds, (1e6 / rate).round() as u64);
+        .wakeups(seconds, (1e6 / rate).round() as u64);
+    let lateness = bws_control_loop::timing::Histogram::default();
+    lateness.add(&shared.timing.lateness);
     let out = serde_json::json!({
         "rate_hz": rate,
-        "seconds": b.seconds,
+        "seconds": seconds,
         "periods": st.periods,
         "period_error_p50_us": st.period_error_p50_us,
         "period_error_p99_us": st.period_error_p99_us,
@@ -860,7 +1018,7 @@ fn bench(
         println!(
             "{} periods at {rate} Hz in {} s ({})",
             st.periods,
-            b.seconds,
+            seconds,
             hardware.name()
         );
         println!(
@@ -889,5 +1047,5 @@ fn bench(
             println!("io link: {}", serde_json::to_string(io)?);
         }
     }
-    Ok((out, wakeups))
+    Ok((out, wakeups, lateness))
 }

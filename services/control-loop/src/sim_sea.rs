@@ -676,7 +676,9 @@ mod tests {
             if k == 100 {
                 for s in [&a, &b] {
                     s.inputs.event(PatientEvent::Sit(2.5)).expect("queue");
-                    s.inputs.inject(fault(FaultKind::Drift, 5.0, 0.2)).expect("queue");
+                    s.inputs
+                        .inject(fault(FaultKind::Drift, 5.0, 0.2))
+                        .expect("queue");
                 }
             }
             if [400, 900, 1400, 1900].contains(&k) {

@@ -85,6 +85,16 @@ impl Histogram {
             .sum()
     }
 
+    /// Adds every value recorded in `other` (pooling runs: the bench's interleaved rounds).
+    pub fn add(&self, other: &Histogram) {
+        for (a, b) in self.bins.iter().zip(other.bins.iter()) {
+            a.fetch_add(b.load(Relaxed), Relaxed);
+        }
+        self.count.fetch_add(other.count(), Relaxed);
+        self.sum_ns.fetch_add(other.sum_ns.load(Relaxed), Relaxed);
+        self.max_ns.fetch_max(other.max_ns(), Relaxed);
+    }
+
     /// The wake-up figures of this histogram (of lateness, ns) over `seconds`, a wake-up
     /// later than `period_us` counted as late.
     pub fn wakeups(&self, seconds: f64, period_us: u64) -> Wakeups {
@@ -190,6 +200,27 @@ mod tests {
         assert!((h.mean_ns() - 50_000.0).abs() < 1e-9);
         h.record(u64::MAX / 4);
         assert_eq!(h.quantile_us(1.0), BINS as f64);
+    }
+
+    #[test]
+    fn pooled_histograms_are_the_histogram_of_all_values() {
+        let (a, b, all) = (
+            Histogram::default(),
+            Histogram::default(),
+            Histogram::default(),
+        );
+        for (k, us) in [5u64, 7, 7, 40, 1200, 3, 9, 2500].into_iter().enumerate() {
+            let h = if k % 3 == 0 { &a } else { &b };
+            h.record(us * 1000 + 17);
+            all.record(us * 1000 + 17);
+        }
+        let pooled = Histogram::default();
+        pooled.add(&a);
+        pooled.add(&b);
+        assert_eq!(pooled.wakeups(2.0, 1000), all.wakeups(2.0, 1000));
+        assert_eq!(pooled.mean_ns(), all.mean_ns());
+        assert_eq!(pooled.max_ns(), 2_500_017);
+        assert_eq!(pooled.count(), 8);
     }
 
     #[test]
