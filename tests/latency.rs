@@ -211,9 +211,15 @@ fn main() {
             "put_hop": summary("one put hop, to another process", put_hop),
             "get_hop": summary("one get hop, to another's queryable", get_hop),
         });
-        // The newest setpoint seen here: (arrival ns, seq, force).
+        // The newest setpoint seen here: (arrival ns, seq, force); and the first one that
+        // differs from the force of the armed command (sent at, old force), taken in the
+        // callback itself. Polled from here after the reply, the newest was often the next
+        // tick's setpoint instead (the supervisor ticks every 2 ms, the poll waits on tokio's
+        // 1 ms timer): until 2026-12-18 the figures timed that one, about 0.4 ms late at p50.
         let last: Arc<Mutex<Option<(u64, u64, f64)>>> = Arc::new(Mutex::new(None));
-        let l2 = last.clone();
+        type Armed = Option<((u64, f64), Option<(u64, u64)>)>;
+        let armed: Arc<Mutex<Armed>> = Arc::new(Mutex::new(None));
+        let (l2, a2) = (last.clone(), armed.clone());
         let _sub = sys
             .session
             .declare_subscriber(keys::setpoint(&sys.unit))
@@ -221,6 +227,11 @@ fn main() {
                 let at = monotonic_ns();
                 if let Ok(sp) = decode::<Setpoint>(&s.payload().to_bytes()) {
                     *l2.lock().expect("l") = Some((at, sp.seq, sp.force_n));
+                    if let Some(((sent, old), first @ None)) = &mut *a2.lock().expect("a") {
+                        if at > *sent && sp.force_n != *old {
+                            *first = Some((at, sp.seq));
+                        }
+                    }
                 }
             })
             .await
@@ -256,6 +267,7 @@ fn main() {
             let old = target;
             target = if k % 2 == 0 { 100.1 } else { 100.0 };
             let sent = monotonic_ns();
+            *armed.lock().expect("a") = Some(((sent, old), None));
             let r = sys
                 .cmd(Command::SetSupport {
                     force_n: Some(target),
@@ -265,10 +277,8 @@ fn main() {
             let replied = monotonic_ns();
             assert!(r.accepted, "{r:?}");
             let (arrived, seq) = loop {
-                if let Some((at, seq, v)) = *last.lock().expect("l") {
-                    if at > sent && v != old {
-                        break (at, seq);
-                    }
+                if let Some((_, Some(first))) = *armed.lock().expect("a") {
+                    break first;
                 }
                 tokio::time::sleep(Duration::from_micros(200)).await;
             };

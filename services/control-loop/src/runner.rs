@@ -27,6 +27,8 @@ pub enum Inbound {
 /// Capacity of the setpoint queue: a full one drops (and counts) what arrives.
 pub const INBOX_CAPACITY: usize = 256;
 
+/// Setpoints of one period given a receipt, at most (the newest).
+pub const RECEIPTS_PER_PERIOD: usize = 4;
 /// Capacity of the queues of late-period events and setpoint receipts to the async side (a
 /// full one drops the oldest).
 pub const REPORT_CAPACITY: usize = 256;
@@ -357,13 +359,17 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
         if let Some(e) = other {
             engine.offer_heartbeat(e, t_loop);
         }
-        // The newest setpoint applied this period, with when it was queued.
-        let mut taken: Option<(Setpoint, u64)> = None;
+        // The setpoints applied this period, with when each was queued: the newest
+        // [`RECEIPTS_PER_PERIOD`] (a setpoint superseded within the period is used by the same
+        // sample as the one after it; beyond that many, the older ones get no receipt).
+        let mut taken: [Option<(Setpoint, u64)>; RECEIPTS_PER_PERIOD] = [None; RECEIPTS_PER_PERIOD];
+        let mut n_taken = 0usize;
         while let Some(m) = shared.commands.pop().or_else(|| shared.inbox.pop()) {
             match m {
                 Inbound::Setpoint(sp, queued_ns) => {
                     if engine.offer_setpoint(sp) {
-                        taken = Some((sp, queued_ns));
+                        taken[n_taken % RECEIPTS_PER_PERIOD] = Some((sp, queued_ns));
+                        n_taken += 1;
                     }
                 }
                 Inbound::Reset(epoch) => {
@@ -382,17 +388,23 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
         }
         let stopping = shared.stop.load(Acquire);
         let sample = engine.tick(t_loop, stopping);
-        if let Some((sp, queued_ns)) = taken {
+        if n_taken > 0 {
             let used_ns = rt::monotonic_ns();
-            t.setpoint_queue_to_use
-                .record(used_ns.saturating_sub(queued_ns));
-            shared.receipts.force_push(SetpointReceipt {
-                epoch: sp.epoch,
-                seq: sp.seq,
-                queued_ns,
-                used_ns,
-                sample_seq: sample.seq,
-            });
+            // Oldest first, so the receipts leave in sequence order.
+            let first = n_taken.saturating_sub(RECEIPTS_PER_PERIOD);
+            for k in first..n_taken {
+                if let Some((sp, queued_ns)) = taken[k % RECEIPTS_PER_PERIOD] {
+                    t.setpoint_queue_to_use
+                        .record(used_ns.saturating_sub(queued_ns));
+                    shared.receipts.force_push(SetpointReceipt {
+                        epoch: sp.epoch,
+                        seq: sp.seq,
+                        queued_ns,
+                        used_ns,
+                        sample_seq: sample.seq,
+                    });
+                }
+            }
         }
         if shared.samples.push(sample).is_err() {
             shared.dropped.fetch_add(1, Relaxed);
@@ -583,6 +595,47 @@ mod tests {
         assert!(matches!(shared.commands.pop(), Some(Inbound::Reset(5))));
         assert!(matches!(shared.commands.pop(), Some(Inbound::Lower(5, _))));
         assert_eq!(shared.setpoints_overflow.load(Acquire), 101);
+    }
+
+    #[test]
+    fn every_setpoint_applied_in_a_period_gets_a_receipt_in_order() {
+        // Six setpoints delivered back to back, most of them into one period: each applied one
+        // gets a receipt (the command-latency bench times each by its own), oldest first, at
+        // most RECEIPTS_PER_PERIOD of one period (the newest).
+        let shared = Arc::new(Shared::new(4096));
+        let h = spawn(engine(1e-3), shared.clone(), 1000.0, no_rt()).expect("spawn");
+        while shared.periods.load(Acquire) < 1 {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        shared.heartbeat(5);
+        for seq in 1..=6 {
+            shared.deliver(Inbound::Setpoint(
+                Setpoint {
+                    version: 1,
+                    epoch: 5,
+                    seq,
+                    force_n: 10.0 + seq as f64,
+                },
+                rt::monotonic_ns(),
+            ));
+        }
+        while shared.setpoints_accepted.load(Acquire) < 6 {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        shared.stop.store(true, Release);
+        h.join().expect("join");
+        let r: Vec<SetpointReceipt> = std::iter::from_fn(|| shared.receipts.pop()).collect();
+        let seqs: Vec<u64> = r.iter().map(|x| x.seq).collect();
+        assert!(seqs.windows(2).all(|w| w[0] < w[1]), "{seqs:?}");
+        assert_eq!(seqs.last(), Some(&6));
+        let mut per_sample = std::collections::BTreeMap::new();
+        for x in &r {
+            *per_sample.entry(x.sample_seq).or_insert(0usize) += 1;
+            assert!(x.used_ns >= x.queued_ns);
+        }
+        assert!(per_sample.values().all(|&n| n <= RECEIPTS_PER_PERIOD));
+        // All six but those beyond RECEIPTS_PER_PERIOD of one period (one per period: 1 or 2).
+        assert!(r.len() >= RECEIPTS_PER_PERIOD, "{seqs:?}");
     }
 
     #[test]
