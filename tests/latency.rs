@@ -18,7 +18,9 @@
 //! process of its own (`--echo`), bare Zenoh sessions over loopback TCP with the services'
 //! settings, time one `put` hop (express, `RealTime`) and one `get` hop (to the queryable's
 //! callback) one way, 1000 times each, from the child's receive stamps. A command crosses one
-//! of each before the loop has it, plus the supervisor's own work.
+//! of each before the loop has it, plus the supervisor's own work. Then the same with Zenoh's
+//! low-latency unicast transport (`transport/unicast/lowlatency`, which needs QoS off), for
+//! comparison: the services do not use it (no priorities without QoS).
 
 use bws_messages::command::Command;
 use bws_messages::{decode, keys, SampleBatch, Setpoint, SetpointReceipt};
@@ -40,6 +42,30 @@ fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// A bare session for the floor; `lowlatency`: Zenoh's low-latency unicast transport (QoS off,
+/// which it requires: no priorities, one queue), both ends alike, for comparison.
+async fn floor_session(
+    listen: Vec<String>,
+    connect: Vec<String>,
+    lowlatency: bool,
+) -> zenoh::Session {
+    let mut c = bws_bus::zenoh_config(&bws_bus::ZenohConfig {
+        mode: "peer".into(),
+        listen,
+        connect,
+        multicast_scouting: false,
+        identity: None,
+    })
+    .expect("config");
+    if lowlatency {
+        c.insert_json5("transport/unicast/lowlatency", "true")
+            .expect("lowlatency");
+        c.insert_json5("transport/unicast/qos/enabled", "false")
+            .expect("qos");
+    }
+    zenoh::open(c).await.expect("session")
+}
+
 /// The `p` quantile of sorted values.
 fn quantile(sorted: &[f64], p: f64) -> f64 {
     sorted[((p * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1]
@@ -48,22 +74,14 @@ fn quantile(sorted: &[f64], p: f64) -> f64 {
 /// The echo side of the floor measurement, run as a child process of this bench
 /// (`latency --echo ENDPOINT`): answers each `ping` with a `pong` and each query with a reply,
 /// both carrying the CLOCK_MONOTONIC instant it received them.
-fn echo(endpoint: &str) {
+fn echo(endpoint: &str, lowlatency: bool) {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
         .build()
         .expect("runtime");
     rt.block_on(async {
-        let s = bws_bus::open(&bws_bus::ZenohConfig {
-            mode: "peer".into(),
-            listen: vec![],
-            connect: vec![endpoint.to_string()],
-            multicast_scouting: false,
-            identity: None,
-        })
-        .await
-        .expect("echo session");
+        let s = floor_session(vec![], vec![endpoint.to_string()], lowlatency).await;
         let pong = s
             .declare_publisher("bws/floor/pong")
             .priority(bws_bus::CONTROL_PRIORITY)
@@ -100,21 +118,14 @@ fn echo(endpoint: &str) {
 /// One-way times of the two hops a command takes, bare, between this process and a child
 /// process (the echo): `put` hops and `get` hops (to the queryable's callback), µs, from the
 /// child's receive stamps on the shared monotonic clock.
-async fn zenoh_floor() -> (Vec<f64>, Vec<f64>) {
+async fn zenoh_floor(lowlatency: bool) -> (Vec<f64>, Vec<f64>) {
     use std::io::BufRead;
     let port = bws_system_tests::free_port();
     let ep = format!("tcp/127.0.0.1:{port}");
-    let a = bws_bus::open(&bws_bus::ZenohConfig {
-        mode: "peer".into(),
-        listen: vec![ep.clone()],
-        connect: vec![],
-        multicast_scouting: false,
-        identity: None,
-    })
-    .await
-    .expect("session");
+    let a = floor_session(vec![ep.clone()], vec![], lowlatency).await;
     let mut child = std::process::Command::new(std::env::current_exe().expect("exe"))
         .args(["--echo", &ep])
+        .args(lowlatency.then_some("--lowlatency"))
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())
         .spawn()
@@ -194,7 +205,7 @@ fn summary(name: &str, mut v: Vec<f64>) -> serde_json::Value {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == "--echo") {
-        return echo(&args[i + 1]);
+        return echo(&args[i + 1], args.iter().any(|a| a == "--lowlatency"));
     }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -205,12 +216,17 @@ fn main() {
         let sys = system().await;
         sys.support(100.0).await;
         // The floor with the services running (the same load on the machine's two cores).
-        let (put_hop, get_hop) = zenoh_floor().await;
+        let (put_hop, get_hop) = zenoh_floor(false).await;
         println!("the floor, this run (bare Zenoh, this process and a child, loopback TCP):");
-        let floor = serde_json::json!({
+        let mut floor = serde_json::json!({
             "put_hop": summary("one put hop, to another process", put_hop),
             "get_hop": summary("one get hop, to another's queryable", get_hop),
         });
+        // What Zenoh's low-latency transport would change (the services keep QoS: e-stops
+        // and setpoints go at RealTime priority, ahead of telemetry on a shared link).
+        let (put_ll, get_ll) = zenoh_floor(true).await;
+        floor["lowlatency_put_hop"] = summary("  low-latency transport, QoS off: put", put_ll);
+        floor["lowlatency_get_hop"] = summary("  low-latency transport, QoS off: get", get_ll);
         // The newest setpoint seen here: (arrival ns, seq, force); and the first one that
         // differs from the force of the armed command (sent at, old force), taken in the
         // callback itself. Polled from here after the reply, the newest was often the next
