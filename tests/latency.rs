@@ -66,6 +66,14 @@ async fn floor_session(
     zenoh::open(c).await.expect("session")
 }
 
+/// The command in flight: sent at `sent_ns` with the setpoint at `old_n`; `first` is the
+/// first setpoint after it that moves the force (arrival ns, seq).
+struct Armed {
+    sent_ns: u64,
+    old_n: f64,
+    first: Option<(u64, u64)>,
+}
+
 /// The `p` quantile of sorted values.
 fn quantile(sorted: &[f64], p: f64) -> f64 {
     sorted[((p * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1]
@@ -227,14 +235,14 @@ fn main() {
         let (put_ll, get_ll) = zenoh_floor(true).await;
         floor["lowlatency_put_hop"] = summary("  low-latency transport, QoS off: put", put_ll);
         floor["lowlatency_get_hop"] = summary("  low-latency transport, QoS off: get", get_ll);
-        // The newest setpoint seen here: (arrival ns, seq, force); and the first one that
-        // differs from the force of the armed command (sent at, old force), taken in the
-        // callback itself. Polled from here after the reply, the newest was often the next
-        // tick's setpoint instead (the supervisor ticks every 2 ms, the poll waits on tokio's
-        // 1 ms timer): until 2026-12-18 the figures timed that one, about 0.4 ms late at p50.
+        // The newest setpoint seen here: (arrival ns, seq, force); and, for the command in
+        // flight, the first setpoint after it that moves the force, taken in the callback
+        // itself. Polled from here after the reply, the newest was often the next tick's
+        // setpoint instead (the supervisor ticks every 2 ms): until 2026-12-18 the figures
+        // timed that one (on the wire p50 806-810 µs in two runs that day, 543-595 µs in three
+        // runs after the change, each with its own floor).
         let last: Arc<Mutex<Option<(u64, u64, f64)>>> = Arc::new(Mutex::new(None));
-        type Armed = Option<((u64, f64), Option<(u64, u64)>)>;
-        let armed: Arc<Mutex<Armed>> = Arc::new(Mutex::new(None));
+        let armed: Arc<Mutex<Option<Armed>>> = Arc::new(Mutex::new(None));
         let (l2, a2) = (last.clone(), armed.clone());
         let _sub = sys
             .session
@@ -243,9 +251,9 @@ fn main() {
                 let at = monotonic_ns();
                 if let Ok(sp) = decode::<Setpoint>(&s.payload().to_bytes()) {
                     *l2.lock().expect("l") = Some((at, sp.seq, sp.force_n));
-                    if let Some(((sent, old), first @ None)) = &mut *a2.lock().expect("a") {
-                        if at > *sent && sp.force_n != *old {
-                            *first = Some((at, sp.seq));
+                    if let Some(a) = &mut *a2.lock().expect("a") {
+                        if a.first.is_none() && at > a.sent_ns && sp.force_n != a.old_n {
+                            a.first = Some((at, sp.seq));
                         }
                     }
                 }
@@ -283,7 +291,11 @@ fn main() {
             let old = target;
             target = if k % 2 == 0 { 100.1 } else { 100.0 };
             let sent = monotonic_ns();
-            *armed.lock().expect("a") = Some(((sent, old), None));
+            *armed.lock().expect("a") = Some(Armed {
+                sent_ns: sent,
+                old_n: old,
+                first: None,
+            });
             let r = sys
                 .cmd(Command::SetSupport {
                     force_n: Some(target),
@@ -293,7 +305,7 @@ fn main() {
             let replied = monotonic_ns();
             assert!(r.accepted, "{r:?}");
             let (arrived, seq) = loop {
-                if let Some((_, Some(first))) = *armed.lock().expect("a") {
+                if let Some(first) = armed.lock().expect("a").as_ref().and_then(|a| a.first) {
                     break first;
                 }
                 tokio::time::sleep(Duration::from_micros(200)).await;

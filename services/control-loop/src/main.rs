@@ -609,30 +609,70 @@ fn steal_since(from: &[u64]) -> Vec<f64> {
         .collect()
 }
 
-/// Service figures over the bare loop's: p50, p99, p99.9, max and late periods/s.
-fn ratios(
-    w: &bws_control_loop::timing::Wakeups,
-    base: &bws_control_loop::timing::Wakeups,
-) -> serde_json::Value {
-    let ratio = |x: f64, base: f64| if base > 0.0 { x / base } else { f64::NAN };
-    serde_json::json!({
-        "p50": ratio(w.p50_us, base.p50_us),
-        "p99": ratio(w.p99_us, base.p99_us),
-        "p999": ratio(w.p999_us, base.p999_us),
-        "max": ratio(w.max_us, base.max_us),
-        "late_per_s": ratio(w.late_per_s, base.late_per_s),
-    })
+/// Service figures over the bare loop's (NaN where the bare loop's is 0).
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+struct Ratios {
+    p50: f64,
+    p99: f64,
+    p999: f64,
+    max: f64,
+    late_per_s: f64,
 }
 
-/// The median of `v` (NaN-free values; NaN if empty).
-fn median(mut v: Vec<f64>) -> f64 {
-    v.retain(|x| !x.is_nan());
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+impl Ratios {
+    fn of(w: &bws_control_loop::timing::Wakeups, base: &bws_control_loop::timing::Wakeups) -> Self {
+        let ratio = |x: f64, base: f64| if base > 0.0 { x / base } else { f64::NAN };
+        Ratios {
+            p50: ratio(w.p50_us, base.p50_us),
+            p99: ratio(w.p99_us, base.p99_us),
+            p999: ratio(w.p999_us, base.p999_us),
+            max: ratio(w.max_us, base.max_us),
+            late_per_s: ratio(w.late_per_s, base.late_per_s),
+        }
     }
+
+    /// Each figure's median over `rounds` (NaNs left out; NaN if none is left).
+    fn median(rounds: &[Ratios]) -> Self {
+        let m = |f: fn(&Ratios) -> f64| {
+            let mut v: Vec<f64> = rounds.iter().map(f).filter(|x| !x.is_nan()).collect();
+            v.sort_by(f64::total_cmp);
+            match v.len() {
+                0 => f64::NAN,
+                n if n % 2 == 1 => v[n / 2],
+                n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+            }
+        };
+        Ratios {
+            p50: m(|r| r.p50),
+            p99: m(|r| r.p99),
+            p999: m(|r| r.p999),
+            max: m(|r| r.max),
+            late_per_s: m(|r| r.late_per_s),
+        }
+    }
+
+    /// Issue 15's goal on this machine: ≤ 1.2× at p50 and p99, ≤ 1.5× late periods/s.
+    fn meets_goal(&self) -> bool {
+        self.p50 <= 1.2 && self.p99 <= 1.2 && self.late_per_s <= 1.5
+    }
+}
+
+/// Steal per CPU as "a / b" ms.
+fn per_cpu_ms(ms: &[f64]) -> String {
+    ms.iter()
+        .map(|m| format!("{m:.0}"))
+        .collect::<Vec<_>>()
+        .join(" / ")
+}
+
+/// One hardware kind's runs in `bench`: its pooled lateness, each round's figures, the last
+/// round's report.
+struct KindRuns {
+    kind: bws_config::HardwareKind,
+    pooled: bws_control_loop::timing::Histogram,
+    rounds: Vec<serde_json::Value>,
+    ratios: Vec<Ratios>,
+    last: serde_json::Value,
 }
 
 /// `bench`: `--rounds` rounds, each a bare loop then the service on each hardware kind, for
@@ -665,11 +705,16 @@ fn bench_all(
         None => vec![cfg.hardware.kind],
     };
     let bare = Histogram::default();
-    let pooled: Vec<Histogram> = kinds.iter().map(|_| Histogram::default()).collect();
-    // Per kind: the last round's report, and every round's figures.
-    let mut last: Vec<serde_json::Value> = vec![serde_json::Value::Null; kinds.len()];
-    let mut rounds: Vec<serde_json::Value> = Vec::new();
-    let mut round_ratios: Vec<Vec<serde_json::Value>> = vec![Vec::new(); kinds.len()];
+    let mut runs: Vec<KindRuns> = kinds
+        .iter()
+        .map(|&kind| KindRuns {
+            kind,
+            pooled: Histogram::default(),
+            rounds: Vec::new(),
+            ratios: Vec::new(),
+            last: serde_json::Value::Null,
+        })
+        .collect();
     for r in 0..b.rounds {
         let steal0 = rt::steal_ns_per_cpu();
         let h = bare_loop(&cfg, block)?;
@@ -688,19 +733,14 @@ fn bench_all(
                 bw.p999_us,
                 bw.max_us,
                 bw.late_per_s,
-                bare_steal
-                    .iter()
-                    .map(|m| format!("{m:.0}"))
-                    .collect::<Vec<_>>()
-                    .join(" / ")
+                per_cpu_ms(&bare_steal)
             );
         }
-        let mut round = serde_json::json!({"bare_loop": bw, "bare_steal_ms_per_cpu": bare_steal});
-        for (i, &kind) in kinds.iter().enumerate() {
+        for k in runs.iter_mut() {
             let mut c = cfg.clone();
             let mut z = zcfg.clone();
-            c.hardware.kind = kind;
-            let _node = match kind {
+            c.hardware.kind = k.kind;
+            let _node = match k.kind {
                 HardwareKind::IoNode => {
                     let ep = c.zenoh.io_node_listen.clone();
                     if !z.connect.contains(&ep) {
@@ -710,31 +750,35 @@ fn bench_all(
                 }
                 HardwareKind::Simulated => None,
             };
-            let (v, w, h) = bench(c, z, b, block)?;
-            pooled[i].add(&h);
-            let rr = ratios(&w, &bw);
+            let (v, h) = bench(c, z, b, block)?;
+            k.pooled.add(&h);
+            let w = h.wakeups(block, period_us);
+            let rr = Ratios::of(&w, &bw);
             if !b.json {
                 println!(
                     "round {}/{}: {} vs this round's bare loop: p50 {:.2}×, p99 {:.2}×, late \
                      periods/s {:.2} vs {:.2}",
                     r + 1,
                     b.rounds,
-                    kind.name(),
-                    rr["p50"].as_f64().unwrap_or(f64::NAN),
-                    rr["p99"].as_f64().unwrap_or(f64::NAN),
+                    k.kind.name(),
+                    rr.p50,
+                    rr.p99,
                     w.late_per_s,
                     bw.late_per_s
                 );
             }
-            round[kind.name()] = serde_json::json!({
-                "wakeups": w,
-                "vs_bare_loop": rr,
-                "steal_ms_per_cpu": v["hypervisor_steal_ms_per_cpu"],
-            });
-            round_ratios[i].push(rr);
-            last[i] = v;
+            k.rounds.push(serde_json::json!({
+                "bare_loop": bw,
+                "bare_steal_ms_per_cpu": bare_steal,
+                "service": {
+                    "wakeups": w,
+                    "vs_bare_loop": rr,
+                    "steal_ms_per_cpu": v["hypervisor_steal_ms_per_cpu"],
+                },
+            }));
+            k.ratios.push(rr);
+            k.last = v;
         }
-        rounds.push(round);
     }
     let seconds = block * b.rounds as f64;
     let baseline = bare.wakeups(seconds, period_us);
@@ -750,24 +794,12 @@ fn bench_all(
             baseline.late_per_s
         );
     }
-    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    let met = |yes: bool| if yes { "met" } else { "not met" };
     let mut results = Vec::new();
-    for (i, &kind) in kinds.iter().enumerate() {
-        let w = pooled[i].wakeups(seconds, period_us);
-        let r = ratios(&w, &baseline);
-        let med: serde_json::Map<String, serde_json::Value> =
-            ["p50", "p99", "p999", "max", "late_per_s"]
-                .iter()
-                .map(|k| {
-                    let m = median(round_ratios[i].iter().map(|rr| f(rr, k)).collect());
-                    (k.to_string(), serde_json::json!(m))
-                })
-                .collect();
-        // The issue's goal on this machine: ≤ 1.2× at p50 and p99, ≤ 1.5× late periods/s.
-        let goal = |m: &serde_json::Value| {
-            f(m, "p50") <= 1.2 && f(m, "p99") <= 1.2 && f(m, "late_per_s") <= 1.5
-        };
-        let (goal_pooled, goal_median) = (goal(&r), goal(&serde_json::Value::Object(med.clone())));
+    for k in runs {
+        let w = k.pooled.wakeups(seconds, period_us);
+        let r = Ratios::of(&w, &baseline);
+        let med = Ratios::median(&k.ratios);
         if !b.json {
             println!(
                 "{}: wake-up late p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs, {:.2} \
@@ -775,42 +807,37 @@ fn bench_all(
                  max {:.2}×, late periods/s {:.2}×\n  median of the rounds' ratios: p50 {:.2}×, \
                  p99 {:.2}×, late periods/s {:.2}×\n  goal (≤ 1.2× p50 and p99, ≤ 1.5× late \
                  periods/s): pooled {}, median {}",
-                kind.name(),
+                k.kind.name(),
                 w.p50_us,
                 w.p99_us,
                 w.p999_us,
                 w.max_us,
                 w.late_per_s,
-                f(&r, "p50"),
-                f(&r, "p99"),
-                f(&r, "p999"),
-                f(&r, "max"),
-                f(&r, "late_per_s"),
-                med["p50"].as_f64().unwrap_or(f64::NAN),
-                med["p99"].as_f64().unwrap_or(f64::NAN),
-                med["late_per_s"].as_f64().unwrap_or(f64::NAN),
-                if goal_pooled { "met" } else { "not met" },
-                if goal_median { "met" } else { "not met" },
+                r.p50,
+                r.p99,
+                r.p999,
+                r.max,
+                r.late_per_s,
+                med.p50,
+                med.p99,
+                med.late_per_s,
+                met(r.meets_goal()),
+                met(med.meets_goal()),
             );
         }
-        let mut v = std::mem::take(&mut last[i]);
+        let mut v = k.last;
         v["rounds"] = serde_json::json!(b.rounds);
         v["round_seconds"] = serde_json::json!(block);
         v["wakeups_all_rounds"] = serde_json::to_value(w)?;
-        v["vs_bare_loop"] = r;
-        v["vs_bare_loop_median_of_rounds"] = serde_json::Value::Object(med);
-        v["goal_met"] = serde_json::json!({"pooled": goal_pooled, "median_of_rounds": goal_median});
+        v["vs_bare_loop"] = serde_json::to_value(r)?;
+        v["vs_bare_loop_median_of_rounds"] = serde_json::to_value(med)?;
+        v["goal_met"] =
+            serde_json::json!({"pooled": r.meets_goal(), "median_of_rounds": med.meets_goal()});
         v["bare_loop"] = serde_json::to_value(baseline)?;
-        v["per_round"] = serde_json::json!(rounds
-            .iter()
-            .map(|rd| serde_json::json!({
-                "bare_loop": rd["bare_loop"],
-                "bare_steal_ms_per_cpu": rd["bare_steal_ms_per_cpu"],
-                "service": rd[kind.name()],
-            }))
-            .collect::<Vec<_>>());
+        v["per_round"] = serde_json::Value::Array(k.rounds);
         results.push(v);
     }
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     if results.len() == 2 {
         let (a, n) = (&results[0], &results[1]);
         if b.json {
@@ -900,10 +927,9 @@ fn print_late(late: &bws_messages::LateStats, steal_ms: &[f64]) {
         );
     }
     if !steal_ms.is_empty() {
-        let per: Vec<String> = steal_ms.iter().map(|m| format!("{m:.0}")).collect();
         println!(
             "hypervisor steal during the run: {} ms per CPU (time the machine's CPUs did not run)",
-            per.join(" / ")
+            per_cpu_ms(steal_ms)
         );
     }
 }
@@ -914,11 +940,7 @@ fn bench(
     zcfg: bws_bus::ZenohConfig,
     b: &BenchArgs,
     seconds: f64,
-) -> Result<(
-    serde_json::Value,
-    bws_control_loop::timing::Wakeups,
-    bws_control_loop::timing::Histogram,
-)> {
+) -> Result<(serde_json::Value, bws_control_loop::timing::Histogram)> {
     let hardware = cfg.hardware.kind;
     let unit = cfg.loop_.unit.clone();
     let rate = cfg.loop_.rate_hz;
@@ -969,11 +991,7 @@ fn bench(
             tokio::time::sleep(Duration::from_millis(200)).await;
         }
         let cpu = (rt::process_cpu_ns() - cpu0) as f64 / t0.elapsed().as_nanos() as f64;
-        let steal: Vec<f64> = rt::steal_ns_per_cpu()
-            .iter()
-            .zip(&steal0)
-            .map(|(a, b)| a.saturating_sub(*b) as f64 * 1e-6)
-            .collect();
+        let steal = steal_since(&steal0);
         tokio::time::sleep(Duration::from_millis(300)).await;
         Ok::<_, anyhow::Error>(((count.load(Relaxed), cpu, rss_max, steal), shared))
     })?;
@@ -1047,5 +1065,5 @@ fn bench(
             println!("io link: {}", serde_json::to_string(io)?);
         }
     }
-    Ok((out, wakeups, lateness))
+    Ok((out, lateness))
 }
