@@ -3,7 +3,7 @@
 //! loop holds the patient, and the README's Python example with the `eclipse-zenoh` package.
 
 use bws_messages::{flags, SessionState};
-use bws_system_tests::system::{system, System};
+use bws_system_tests::rig::{system, System};
 use bws_system_tests::{bws_in, unique_unit, Run, TempDir, TestConfig};
 use std::time::{Duration, Instant};
 
@@ -202,16 +202,11 @@ async fn a_supervisor_restart_keeps_the_patient_held_and_resumes_bumplessly() {
     let t_kill = sys.last_t();
     sys.sup.signal(libc::SIGKILL);
     let _ = sys.sup.wait_exit(Duration::from_secs(5));
-    sys.wait(
+    sys.wait_last_flag(
         "the loop flags the lost supervisor",
+        flags::SUPERVISOR_LOST,
+        true,
         Duration::from_secs(5),
-        |s| {
-            s.samples
-                .lock()
-                .expect("l")
-                .last()
-                .is_some_and(|x| x.flags & flags::SUPERVISOR_LOST != 0)
-        },
     )
     .await;
     sys.restart_supervisor().await;
@@ -230,16 +225,11 @@ async fn a_supervisor_restart_keeps_the_patient_held_and_resumes_bumplessly() {
     )
     .await;
     // The heartbeat is back: the loop tracks again, and it never let go of the patient.
-    sys.wait(
+    sys.wait_last_flag(
         "the loop tracks the new supervisor",
+        flags::SUPERVISOR_LOST,
+        false,
         Duration::from_secs(5),
-        |s| {
-            s.samples
-                .lock()
-                .expect("l")
-                .last()
-                .is_some_and(|x| x.flags & flags::SUPERVISOR_LOST == 0)
-        },
     )
     .await;
     let worst = sys

@@ -39,7 +39,7 @@ async fn rig_with(extra: &[&str], no_rt: bool) -> Rig {
     })
     .await
     .expect("start");
-    let session = bws_system_tests::system::client_session(vec![ep]).await;
+    let session = bws_system_tests::rig::client_session(vec![ep]).await;
     let samples = Arc::new(Mutex::new(Vec::new()));
     let dropped = Arc::new(Mutex::new(0));
     let (s2, d2) = (samples.clone(), dropped.clone());

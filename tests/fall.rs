@@ -6,8 +6,8 @@
 //! `harness_m`).
 
 use bws_messages::command::Command;
-use bws_messages::{flags, LoopState, Sample, SessionState};
-use bws_system_tests::system::{system, System};
+use bws_messages::{flags, LoopState, SessionState};
+use bws_system_tests::rig::{system, System};
 use bws_system_tests::{free_port, read_back, Service, TempDir};
 use std::time::Duration;
 
@@ -27,24 +27,6 @@ async fn wait_state(sys: &System, st: SessionState, secs: u64) {
     .await;
 }
 
-/// Waits for a sample after `from` that satisfies `pred`; returns its index (from `from`).
-async fn wait_sample(
-    sys: &System,
-    from: usize,
-    what: &str,
-    secs: u64,
-    pred: fn(&Sample) -> bool,
-) -> usize {
-    sys.wait(what, Duration::from_secs(secs), |s| {
-        s.samples_since(from).iter().any(pred)
-    })
-    .await;
-    sys.samples_since(from)
-        .iter()
-        .position(pred)
-        .expect("found")
-}
-
 /// Supports the patient at 30 % and lets them stand for a second; returns the sample index
 /// and the true harness height there.
 async fn supported(sys: &System) -> (usize, f64) {
@@ -61,7 +43,11 @@ async fn supported(sys: &System) -> (usize, f64) {
 /// Makes the patient fall and waits for the loop's arrest and the supervisor's state.
 async fn fall(sys: &System, from: usize, z0: f64) -> usize {
     sys.patient("fall").await;
-    let k = wait_sample(sys, from, "FALL flag", 20, |x| x.flags & flags::FALL != 0).await;
+    let k = sys
+        .wait_sample("FALL flag", from, Duration::from_secs(20), |x| {
+            x.flags & flags::FALL != 0
+        })
+        .await;
     wait_state(sys, SessionState::FallArrested, 20).await;
     // Let the catch settle, then read the figures off the true height and force.
     let t = sys.sample_count();
@@ -118,11 +104,16 @@ async fn lower(sys: &System, secs: u64) -> (usize, usize, usize) {
     let r = sys.ctl("fall-test", &["lower", "--rate", "10cm/s"]).await;
     assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
     assert!(r.stdout.contains("lowering at 0.1 m/s"), "{}", r.stdout);
-    let k = wait_sample(sys, at, "lowering", 10, |x| x.state == LoopState::Lowering).await;
-    let done = wait_sample(sys, at + k, "lowered", secs, |x| {
-        x.state == LoopState::Arrested
-    })
-    .await;
+    let k = sys
+        .wait_sample("lowering", at, Duration::from_secs(10), |x| {
+            x.state == LoopState::Lowering
+        })
+        .await;
+    let done = sys
+        .wait_sample("lowered", at + k, Duration::from_secs(secs), |x| {
+            x.state == LoopState::Arrested
+        })
+        .await;
     (at, k, done)
 }
 
@@ -188,7 +179,7 @@ async fn a_fall_is_caught_held_lowered_to_the_floor_and_recorded() {
     let r = cmd(&sys, Command::Stop {}).await;
     assert!(r.accepted, "{r:?}");
     assert_eq!(r.status.state, SessionState::Idle);
-    wait_sample(&sys, at, "force control again", 10, |x| {
+    sys.wait_sample("force control again", at, Duration::from_secs(10), |x| {
         x.flags & flags::FALL == 0 && x.state == LoopState::Tracking
     })
     .await;
@@ -234,10 +225,11 @@ async fn a_patient_who_stands_again_is_unloaded_and_resumed() {
     assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
     assert!(r.stdout.contains("state ramping"), "{}", r.stdout);
     // The loop takes over at the force it measures (bumpless) and the session ramps back.
-    let k = wait_sample(&sys, at, "force control again", 10, |x| {
-        x.flags & flags::FALL == 0 && x.state == LoopState::Tracking
-    })
-    .await;
+    let k = sys
+        .wait_sample("force control again", at, Duration::from_secs(10), |x| {
+            x.flags & flags::FALL == 0 && x.state == LoopState::Tracking
+        })
+        .await;
     let first = sys.samples_since(at)[k];
     assert!(
         (first.reference_n - first.force_n).abs() < 2.0,

@@ -4,7 +4,7 @@
 
 use bws_messages::command::Command;
 use bws_messages::SessionState;
-use bws_system_tests::system::{system_on, Node};
+use bws_system_tests::rig::{system_on, Node};
 use std::time::Duration;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

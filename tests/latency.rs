@@ -24,7 +24,7 @@
 
 use bws_messages::command::Command;
 use bws_messages::{decode, keys, SampleBatch, Setpoint, SetpointReceipt};
-use bws_system_tests::system::system;
+use bws_system_tests::rig::system;
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;

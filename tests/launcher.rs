@@ -112,7 +112,7 @@ fn demo_runs_against_the_simulated_sea_as_its_own_io_node_process() {
     let _turn = DEMOS.lock().unwrap_or_else(|e| e.into_inner());
     let dir = TempDir::new("demo-io");
     let cfg = TestConfig::write(&dir.0, &unique_unit("demoio"));
-    for (from, to) in bws_system_tests::system::IO_NODE_EDITS {
+    for (from, to) in bws_system_tests::rig::IO_NODE_EDITS {
         cfg.edit(from, to);
     }
     // With fall detection and every detector on: readings that reach the loop late and then

@@ -7,7 +7,7 @@
 
 use bws_messages::command::{Command, Request};
 use bws_messages::{encode, flags, keys, Sample, SessionState, Setpoint, SimFault};
-use bws_system_tests::system::{system, system_with, System};
+use bws_system_tests::rig::{system, system_with, System};
 use std::time::{Duration, Instant};
 
 /// Largest |force - F0| in the 2 s (2 000 samples) from sample index `at`, F0 being the mean
@@ -120,12 +120,10 @@ async fn restart_loop_under(sys: &mut System, force_n: f64) -> (Vec<Sample>, f64
 }
 
 async fn held_on_detection(sys: &System, from: usize, flag: u32, what: &str) -> usize {
-    sys.wait(what, Duration::from_secs(20), |s| {
-        s.samples_since(from).iter().any(|x| x.flags & flag != 0)
-    })
-    .await;
+    let k = sys
+        .wait_flag_since(what, from, flag, Duration::from_secs(20))
+        .await;
     let s = sys.samples_since(from);
-    let k = s.iter().position(|x| x.flags & flag != 0).expect("flagged");
     assert_eq!(
         s[k].command_v, 0.0,
         "{what}: detected but still driving the motor"
@@ -462,7 +460,7 @@ async fn an_estop_under_a_command_flood_is_confirmed_by_the_loop() {
     sys.support(150.0).await;
     settle(&sys).await;
     // 1 000 status queries in flight from a second session while the e-stop goes out.
-    let flood_session = bws_system_tests::system::client_session(sys.endpoints.clone()).await;
+    let flood_session = bws_system_tests::rig::client_session(sys.endpoints.clone()).await;
     let key = keys::command(&sys.unit);
     let mut flood = Vec::new();
     for k in 0..1000 {
@@ -523,14 +521,8 @@ async fn a_reused_request_id_never_hides_an_estop_or_another_command() {
     let r = sys.request(with_id(Command::Estop {})).await;
     assert!(r.accepted, "{r:?}");
     assert_eq!(r.status.state, SessionState::EmergencyStop);
-    sys.wait("loop e-stopped", Duration::from_secs(5), |s| {
-        s.samples
-            .lock()
-            .expect("l")
-            .last()
-            .is_some_and(|x| x.flags & flags::ESTOP != 0)
-    })
-    .await;
+    sys.wait_last_flag("loop e-stopped", flags::ESTOP, true, Duration::from_secs(5))
+        .await;
     // And once more: a reused id with another command is refused, nothing done.
     let r = sys.request(with_id(Command::Reset {})).await;
     assert!(!r.accepted);
@@ -743,7 +735,7 @@ fn io_stats(sys: &System) -> bws_messages::IoLinkStats {
 async fn a_loop_killed_under_200_n_leaves_the_io_node_holding_and_a_new_loop_adopts_the_force() {
     let _turn = IO_RIGS.lock().await;
     use bws_messages::io::faults;
-    use bws_system_tests::system::{system_on, Node};
+    use bws_system_tests::rig::{system_on, Node};
     // The patient hangs at 200 N in the I/O node's own process (bws-sea-node): killing the
     // loop does not restart the patient, as on a real unit.
     let mut sys = system_on(
@@ -842,7 +834,7 @@ async fn a_loop_killed_under_200_n_leaves_the_io_node_holding_and_a_new_loop_ado
 async fn the_io_node_watchdog_stale_readings_and_sequence_gaps_each_hold_the_cable() {
     let _turn = IO_RIGS.lock().await;
     use bws_messages::io::faults;
-    use bws_system_tests::system::{system_on, Node};
+    use bws_system_tests::rig::{system_on, Node};
     let sys = system_on(&[], Some(Node::Sea)).await;
     sys.support(100.0).await;
     // A stalled link: no readings for 2 s (io.max_reading_age_ms is 1 s in the rig).

@@ -3,7 +3,7 @@
 
 use bws_messages::command::Command;
 use bws_messages::{flags, SessionState};
-use bws_system_tests::system::system;
+use bws_system_tests::rig::system;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -85,13 +85,12 @@ async fn killing_the_supervisor_leaves_the_patient_held_and_flagged() {
     let t_kill = sys.last_t();
     sys.sup.signal(9);
     let _ = tokio::task::block_in_place(|| sys.sup.wait_exit(Duration::from_secs(5)));
-    sys.wait("supervisor-lost flag", Duration::from_secs(5), |s| {
-        s.samples
-            .lock()
-            .expect("l")
-            .last()
-            .is_some_and(|x| x.flags & flags::SUPERVISOR_LOST != 0)
-    })
+    sys.wait_last_flag(
+        "supervisor-lost flag",
+        flags::SUPERVISOR_LOST,
+        true,
+        Duration::from_secs(5),
+    )
     .await;
     let t_flag = {
         let s = sys.samples.lock().expect("l");

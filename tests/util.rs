@@ -4,11 +4,59 @@
 //! from the test executable's own path, as ripgrep's tests do. `tests/run.sh` builds them
 //! before running the tests.
 
-pub mod system;
+pub mod rig;
 
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+/// What a test collects from one key: everything received so far, and the subscription that
+/// keeps collecting as long as it lives.
+pub type Collected<T> = (Arc<Mutex<Vec<T>>>, zenoh::pubsub::Subscriber<()>);
+
+/// Collects what arrives on `key`: `take` turns each payload into entries of the shared list
+/// (nothing for a payload it cannot read). The one subscribe-decode-collect of the tests.
+pub async fn collect<T: Send + 'static>(
+    session: &zenoh::Session,
+    key: String,
+    take: impl Fn(&[u8], &mut Vec<T>) + Send + Sync + 'static,
+) -> Collected<T> {
+    let list = Arc::new(Mutex::new(Vec::new()));
+    let l2 = list.clone();
+    let sub = session
+        .declare_subscriber(key.clone())
+        .callback(move |s| take(&s.payload().to_bytes(), &mut l2.lock().expect("lock")))
+        .await
+        .unwrap_or_else(|e| panic!("subscribing to {key}: {e}"));
+    (list, sub)
+}
+
+/// Every loop sample of `unit`, in arrival order (the batches flattened).
+pub async fn collect_samples(
+    session: &zenoh::Session,
+    unit: &str,
+) -> Collected<bws_messages::Sample> {
+    collect(session, bws_messages::keys::samples(unit), |b, v| {
+        if let Ok(batch) = bws_messages::decode::<bws_messages::SampleBatch>(b) {
+            v.extend(batch.samples);
+        }
+    })
+    .await
+}
+
+/// Every versioned message of type `T` on `key`, with its arrival time.
+pub async fn collect_stamped<T>(session: &zenoh::Session, key: String) -> Collected<(Instant, T)>
+where
+    T: serde::de::DeserializeOwned + bws_messages::Versioned + Send + 'static,
+{
+    collect(session, key, |b, v| {
+        if let Ok(m) = bws_messages::decode::<T>(b) {
+            v.push((Instant::now(), m));
+        }
+    })
+    .await
+}
 
 /// Path of a workspace binary built by the same cargo invocation.
 pub fn binary(name: &str) -> PathBuf {

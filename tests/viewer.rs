@@ -2,7 +2,7 @@
 //! back with Rerun's own Python SDK of the same release (`tests/read_rrd.py`, installed into
 //! `~/.cache/bws/venv` by `tests/run.sh`; `BWS_PYTHON` overrides the interpreter).
 
-use bws_messages::{decode, keys, Sample, SampleBatch};
+use bws_messages::Sample;
 use bws_system_tests::{free_port, python, read_back, unique_unit, Service, TempDir};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -36,18 +36,8 @@ async fn rig(rate_hz: &str) -> Rig {
     })
     .await
     .expect("loop");
-    let session = bws_system_tests::system::client_session(vec![el.clone()]).await;
-    let received = Arc::new(Mutex::new(Vec::new()));
-    let r2 = received.clone();
-    let sub = session
-        .declare_subscriber(keys::samples(&unit))
-        .callback(move |s| {
-            if let Ok(b) = decode::<SampleBatch>(&s.payload().to_bytes()) {
-                r2.lock().expect("l").extend(b.samples);
-            }
-        })
-        .await
-        .expect("sub");
+    let session = bws_system_tests::rig::client_session(vec![el.clone()]).await;
+    let (received, sub) = bws_system_tests::collect_samples(&session, &unit).await;
     let va = vec![
         "--unit".into(),
         unit.clone(),

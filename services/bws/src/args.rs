@@ -11,12 +11,12 @@ pub struct Cli {
     #[arg(long, global = true, value_name = "FILE")]
     pub config: Option<PathBuf>,
     #[command(subcommand)]
-    pub command: Command,
+    pub command: Subcmd,
 }
 
 /// The subcommands.
 #[derive(Debug, Subcommand)]
-pub enum Command {
+pub enum Subcmd {
     /// Run the five-step 2-DOF design and print polynomials, controllers, poles and margins.
     Design(DesignArgs),
     /// Simulate the closed loop for one scenario and print its figures.

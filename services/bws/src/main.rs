@@ -20,10 +20,10 @@ use bws_client as client;
 mod ctl;
 mod demo;
 mod design;
-mod experiment;
 mod identify;
 mod launch;
 mod plot;
+mod record;
 mod report;
 mod reproduce;
 mod router;
@@ -51,15 +51,15 @@ fn run(cli: args::Cli) -> Result<i32> {
     // The services get the same configuration file: the flag, else $BWS_CONFIG (inherited).
     let file = cli.config.clone();
     match cli.command {
-        args::Command::Design(a) => design::run(&config, &a).map(|()| 0),
-        args::Command::Simulate(a) => simulate::run(&config, &a).map(|()| 0),
-        args::Command::Reproduce(a) => reproduce::run(&config, &a).map(|()| 0),
-        args::Command::Tune(a) => tune::run(&config, &a).map(|()| 0),
-        args::Command::Identify(a) => identify::run(&config, file.as_deref(), &a).map(|()| 0),
-        args::Command::Up(a) => async_rt()?.block_on(launch::up(config, file, &a)),
-        args::Command::Demo(a) => async_rt()?.block_on(demo::run(config, file, &a)),
-        args::Command::Ctl(a) => async_rt()?.block_on(ctl::run(config, &a)),
-        args::Command::Router(a) => async_rt()?.block_on(router::run(config, &a)),
+        args::Subcmd::Design(a) => design::run(&config, &a).map(|()| 0),
+        args::Subcmd::Simulate(a) => simulate::run(&config, &a).map(|()| 0),
+        args::Subcmd::Reproduce(a) => reproduce::run(&config, &a).map(|()| 0),
+        args::Subcmd::Tune(a) => tune::run(&config, &a).map(|()| 0),
+        args::Subcmd::Identify(a) => identify::run(&config, file.as_deref(), &a).map(|()| 0),
+        args::Subcmd::Up(a) => async_rt()?.block_on(launch::up(config, file, &a)),
+        args::Subcmd::Demo(a) => async_rt()?.block_on(demo::run(config, file, &a)),
+        args::Subcmd::Ctl(a) => async_rt()?.block_on(ctl::run(config, &a)),
+        args::Subcmd::Router(a) => async_rt()?.block_on(router::run(config, &a)),
     }
 }
 

@@ -4,7 +4,7 @@
 //! loop time: the input of `bws identify --rrd`, the same samples `bws ctl identify` writes to
 //! CSV.
 
-use crate::identify::Record;
+use crate::record::Record;
 use anyhow::{anyhow, bail, Context, Result};
 use rerun::external::re_log_encoding::DecoderApp;
 use rerun::log::{Chunk, LogMsg};

@@ -166,5 +166,5 @@ pub fn run(cfg: &Config, a: &SimulateArgs) -> Result<()> {
 
 /// Writes `t_s,r_n,y_n,u_v` rows.
 pub fn write_csv(path: &std::path::Path, t: &SimTrace) -> Result<()> {
-    crate::identify::write_csv(path, &t.t_s, &t.r_n, &t.y_n, &t.u_v)
+    crate::record::write_csv(path, &t.t_s, &t.r_n, &t.y_n, &t.u_v)
 }

@@ -6,14 +6,12 @@
 //! are counted as ignored and logged, never applied.
 
 use crate::engine::{ControllerKind, SwapRefusal};
-use crate::patient::PatientEvent;
 use crate::runner::{state_from_u8, Inbound, Shared, Swap};
-use crate::sim_sea::{FaultSpec, SimInputs};
 use anyhow::{anyhow, Result};
 use bws_config::Config;
 use bws_messages::{
     decode, encode, keys, ControllerReply, ControllerRequest, Heartbeat, LoopCommand, LoopStats,
-    LowerCommand, PatientCommand, SampleBatch, Setpoint, SimFault, PROTOCOL_VERSION,
+    LowerCommand, SampleBatch, Setpoint, PROTOCOL_VERSION,
 };
 use std::sync::atomic::Ordering::*;
 use std::sync::Arc;
@@ -46,7 +44,7 @@ fn controller_from_request(
         p.tracking_time_s,
     )
     .map_err(|e| anyhow!("{e}"))?;
-    Ok((crate::build::controller(cfg, kind, &twodof, &pid)?, kind))
+    Ok((crate::assemble::controller(cfg, kind, &twodof, &pid)?, kind))
 }
 
 fn reply(accepted: bool, reason: Option<&str>, message: String) -> Vec<u8> {
@@ -136,59 +134,12 @@ fn late_stats(shared: &Shared) -> bws_messages::LateStats {
     }
 }
 
-/// Patient events and fault injection for a simulated SEA (`bws/<unit>/sim/patient` and
-/// `.../sim/fault`), queued into `sim`: the loop's in-process simulation and `bws-sea-node`
-/// take them the same way. `who` names the service in logs.
-pub async fn subscribe_sim(
-    session: &zenoh::Session,
-    unit: &str,
-    patient_cfg: bws_config::PatientConfig,
-    sim: Arc<SimInputs>,
-    who: &'static str,
-) -> Result<[zenoh::pubsub::Subscriber<()>; 2]> {
-    let patient = sim.clone();
-    let patient_sub = bws_bus::subscribe(
-        session,
-        keys::patient(unit),
-        move |m: Result<PatientCommand, _>| match m
-            .and_then(|p| PatientEvent::from_message(&p, &patient_cfg))
-        {
-            Ok(e) => match patient.event(e) {
-                Ok(()) => tracing::info!("{who}: simulated patient: {e:?}"),
-                Err(_) => tracing::warn!("{who}: patient event dropped: 16 already queued"),
-            },
-            Err(e) => tracing::warn!("{who}: ignored patient command: {e}"),
-        },
-    )
-    .await?;
-    let fault_sub = bws_bus::subscribe(
-        session,
-        keys::sim_fault(unit),
-        move |m: Result<SimFault, _>| match m.and_then(|f| FaultSpec::from_message(&f)) {
-            Ok(f) => match sim.inject(f) {
-                Ok(()) => tracing::info!(
-                    "{who}: simulated fault injected: {:?} magnitude {} after {} s for {} s",
-                    f.kind,
-                    f.magnitude,
-                    f.delay_s,
-                    f.duration_s
-                ),
-                Err(e) => tracing::warn!("{who}: simulated fault {:?} not injected: {e}", f.kind),
-            },
-            Err(e) => tracing::warn!("{who}: ignored simulated fault: {e}"),
-        },
-    )
-    .await?;
-    Ok([patient_sub, fault_sub])
-}
-
 /// Declares everything and runs until `shared.stop` is set and the loop thread has finished
 /// (`loop_done` resolves), then publishes the remaining samples and final statistics.
 pub async fn serve(
     session: zenoh::Session,
     cfg: Arc<Config>,
     shared: Arc<Shared>,
-    sim: Option<Arc<SimInputs>>,
     mut loop_done: tokio::sync::oneshot::Receiver<()>,
     ready: tokio::sync::oneshot::Sender<()>,
 ) -> Result<()> {
@@ -208,7 +159,7 @@ pub async fn serve(
         &session,
         keys::setpoint(&unit),
         move |m: Result<Setpoint, _>| match m {
-            Ok(sp) => sh.deliver(Inbound::Setpoint(sp, crate::rt::monotonic_ns())),
+            Ok(sp) => sh.deliver(Inbound::Setpoint(sp, bws_hardware::rt::monotonic_ns())),
             Err(e) => {
                 sh.setpoints_overflow.fetch_add(1, Relaxed);
                 tracing::warn!("control-loop: ignored setpoint: {e}");
@@ -227,10 +178,6 @@ pub async fn serve(
         },
     )
     .await?;
-    let _sim_subs = match sim {
-        Some(sim) => Some(subscribe_sim(&session, &unit, cfg.patient, sim, "control-loop").await?),
-        None => None,
-    };
     let sh = shared.clone();
     let _lower_sub = bws_bus::subscribe(
         &session,

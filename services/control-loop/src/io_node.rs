@@ -19,10 +19,10 @@
 //! ([`run_sender`]) and wakes it (`unpark`: an atomic and at most one futex wake, never a
 //! wait), which publishes the newest command on Zenoh.
 
-use crate::hardware::{Hardware, Reading};
-use crate::rt;
 use crate::timing::Histogram;
-use bws_messages::io::{self, channels, faults, Command, LinkFault, LinkMonitor, NO_LATENCY};
+use bws_hardware::rt;
+use bws_hardware::{Hardware, Reading};
+use bws_messages::io::{self, channels, faults, DriveCommand, LinkFault, LinkMonitor, NO_LATENCY};
 use bws_messages::IoLinkStats;
 use crossbeam_queue::ArrayQueue;
 use std::sync::atomic::{AtomicBool, AtomicU16, AtomicU64, AtomicU8, Ordering::*};
@@ -36,7 +36,7 @@ pub struct IoLink {
     /// Decoded readings with their arrival time (CLOCK_MONOTONIC ns), in arrival order.
     pub readings: ArrayQueue<(io::Reading, u64)>,
     /// Commands for the sender (a full queue drops its oldest).
-    pub commands: ArrayQueue<Command>,
+    pub commands: ArrayQueue<DriveCommand>,
     /// The sender thread, woken after each command.
     pub sender: OnceLock<std::thread::Thread>,
     /// The sender stops when this is set.
@@ -287,7 +287,7 @@ impl Hardware for IoNodeHardware {
 
     fn write(&mut self, command_v: f64) {
         self.seq = self.seq.wrapping_add(1).max(1);
-        let c = Command {
+        let c = DriveCommand {
             flags: if command_v == 0.0 {
                 io::command_flags::HOLD
             } else {
@@ -422,18 +422,6 @@ impl IoSide {
             t.thread().unpark();
             let _ = t.join();
         }
-    }
-}
-
-impl Hardware for Box<dyn Hardware> {
-    fn read(&mut self, t_s: f64) -> Reading {
-        (**self).read(t_s)
-    }
-    fn write(&mut self, command_v: f64) {
-        (**self).write(command_v)
-    }
-    fn name(&self) -> &'static str {
-        (**self).name()
     }
 }
 
@@ -578,7 +566,7 @@ mod tests {
         t.thread().unpark();
         t.join().expect("sender");
         let sent = sent.lock().expect("sink");
-        let c = Command::decode(&sent[0]).expect("a command frame");
+        let c = DriveCommand::decode(&sent[0]).expect("a command frame");
         assert_eq!((c.session, c.seq, c.answers, c.command_v), (77, 2, 41, 0.0));
         assert_eq!(c.flags, io::command_flags::HOLD);
         assert_eq!(link.stats().commands_superseded, 1);

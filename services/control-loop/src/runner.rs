@@ -7,10 +7,10 @@
 //! counted and the loop resynchronizes to the next future deadline instead of bursting.
 
 use crate::engine::{ControllerKind, LoopEngine, SwapRefusal};
-use crate::hardware::Hardware;
-use crate::rt;
 use crate::timing::Timing;
 use bws_control::DiscreteController;
+use bws_hardware::rt;
+use bws_hardware::Hardware;
 use bws_messages::{LateCause, LateEvent, LoopState, RtGrant, Sample, Setpoint, SetpointReceipt};
 
 /// A message from the supervisor for the real-time thread, in arrival order.
@@ -419,10 +419,11 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
             },
             Relaxed,
         );
-        shared.setpoints_accepted.store(engine.accepted, Relaxed);
-        shared.setpoints_ignored.store(engine.ignored, Relaxed);
+        let (accepted, ignored, foreign) = engine.counts();
+        shared.setpoints_accepted.store(accepted, Relaxed);
+        shared.setpoints_ignored.store(ignored, Relaxed);
         shared.epoch.store(engine.epoch().unwrap_or(0), Relaxed);
-        shared.foreign.store(engine.foreign, Relaxed);
+        shared.foreign.store(foreign, Relaxed);
         shared.periods.fetch_add(1, Relaxed);
         shared.running.store(true, Release);
         t.step_cpu.record(rt::thread_cpu_ns().saturating_sub(cpu0));
@@ -476,8 +477,8 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
 mod tests {
     use super::*;
     use crate::engine::EngineConfig;
-    use crate::hardware::Reading;
     use bws_control::{Discretization, PidParams};
+    use bws_hardware::Reading;
 
     struct Constant;
     impl Hardware for Constant {

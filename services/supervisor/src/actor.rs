@@ -14,8 +14,8 @@
 //! never from the reply cache; a cached reply is returned only for the same command under the
 //! same `(client, request_id)`, and another command under a used id is refused.
 
-use crate::api::{self, Command, Rejection, Request};
-use crate::machine::{Effect, Supervisor};
+use crate::api::{self, Rejection, Request, SessionCommand};
+use crate::session::{Effect, Session};
 use bws_config::SupervisorConfig;
 use bws_messages::{
     encode, flags, AuditEvent, CommandReply, ControllerReply, ControllerRequest, Heartbeat,
@@ -86,7 +86,7 @@ enum Cached {
 /// lost a reply can ask again without the command running twice.
 #[derive(Default)]
 struct ReplyCache {
-    entries: VecDeque<(String, Command, Vec<u8>)>,
+    entries: VecDeque<(String, SessionCommand, Vec<u8>)>,
 }
 
 impl ReplyCache {
@@ -98,7 +98,7 @@ impl ReplyCache {
         Some(format!("{}\u{0}{id}", req.client.as_deref().unwrap_or("")))
     }
 
-    fn get(&self, key: &str, cmd: &Command) -> Cached {
+    fn get(&self, key: &str, cmd: &SessionCommand) -> Cached {
         match self.entries.iter().find(|(k, _, _)| k == key) {
             None => Cached::Miss,
             Some((_, c, reply)) if c == cmd => Cached::Hit(reply.clone()),
@@ -106,7 +106,7 @@ impl ReplyCache {
         }
     }
 
-    fn put(&mut self, key: String, cmd: Command, reply: Vec<u8>) {
+    fn put(&mut self, key: String, cmd: SessionCommand, reply: Vec<u8>) {
         if self.entries.len() == Self::CAPACITY {
             self.entries.pop_front();
         }
@@ -125,7 +125,7 @@ struct PendingEstop<R> {
 
 /// The supervisor service's state and logic.
 pub struct Actor<R> {
-    sup: Supervisor,
+    sup: Session,
     epoch: u64,
     sp_seq: u64,
     hb_seq: u64,
@@ -154,7 +154,7 @@ impl<R> Actor<R> {
     pub fn new(cfg: SupervisorConfig, unit: &str, patient_mass_kg: f64, epoch: u64) -> Self {
         let heartbeat_period_s = 1.0 / cfg.heartbeat_hz;
         let estop_confirm_s = cfg.estop_confirm_s;
-        let mut sup = Supervisor::new(cfg, unit, patient_mass_kg);
+        let mut sup = Session::new(cfg, unit, patient_mass_kg);
         sup.set_epoch(epoch);
         Self {
             sup,
@@ -185,7 +185,7 @@ impl<R> Actor<R> {
     }
 
     /// The state machine (read-only).
-    pub fn supervisor(&self) -> &Supervisor {
+    pub fn supervisor(&self) -> &Session {
         &self.sup
     }
 
@@ -262,7 +262,7 @@ impl<R> Actor<R> {
         let mut conflict = None;
         if let (Some(k), Ok(req)) = (&retry_key, &parsed) {
             // An emergency stop always runs: never an old answer for it.
-            if req.command != Command::EStop {
+            if req.command != SessionCommand::EStop {
                 match self.replies.get(k, &req.command) {
                     Cached::Hit(cached) => {
                         self.outputs.push(Output::Reply(reply, cached));

@@ -1,4 +1,4 @@
-//! Parsing therapist commands: JSON in, a typed [`Command`] out, or a [`Rejection`] that says
+//! Parsing therapist commands: JSON in, a typed [`SessionCommand`] out, or a [`Rejection`] that says
 //! exactly what is wrong. Every field is checked; unknown fields, wrong types, missing fields
 //! and out-of-range numbers are rejected, never clamped.
 //!
@@ -20,7 +20,7 @@ use bws_messages::{ControllerRequest, Reason, PROTOCOL_VERSION};
 
 /// A validated-in-form command (limits are checked by the state machine, which knows them).
 #[derive(Debug, Clone, PartialEq)]
-pub enum Command {
+pub enum SessionCommand {
     /// Support target as force, N.
     SetSupportN(f64),
     /// Support target as % of the patient's body weight.
@@ -51,23 +51,23 @@ pub enum Command {
     Resume,
 }
 
-impl Command {
+impl SessionCommand {
     /// The command's wire name.
     pub fn name(&self) -> &'static str {
         match self {
-            Command::SetSupportN(_) | Command::SetSupportPct(_) => "set_support",
-            Command::SetRamp(_) => "set_ramp",
-            Command::SetPatient(_) => "set_patient",
-            Command::Start => "start",
-            Command::Stop => "stop",
-            Command::EStop => "estop",
-            Command::Reset => "reset",
-            Command::SetController(_) => "set_controller",
-            Command::Status => "status",
-            Command::StartProfile(_) => "start_profile",
-            Command::StopProfile => "stop_profile",
-            Command::Lower(_) => "lower",
-            Command::Resume => "resume",
+            SessionCommand::SetSupportN(_) | SessionCommand::SetSupportPct(_) => "set_support",
+            SessionCommand::SetRamp(_) => "set_ramp",
+            SessionCommand::SetPatient(_) => "set_patient",
+            SessionCommand::Start => "start",
+            SessionCommand::Stop => "stop",
+            SessionCommand::EStop => "estop",
+            SessionCommand::Reset => "reset",
+            SessionCommand::SetController(_) => "set_controller",
+            SessionCommand::Status => "status",
+            SessionCommand::StartProfile(_) => "start_profile",
+            SessionCommand::StopProfile => "stop_profile",
+            SessionCommand::Lower(_) => "lower",
+            SessionCommand::Resume => "resume",
         }
     }
 }
@@ -88,7 +88,7 @@ pub fn reject(reason: Reason, message: impl Into<String>) -> Rejection {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Request {
     /// The command.
-    pub command: Command,
+    pub command: SessionCommand,
     /// `client` field, if given.
     pub client: Option<String>,
     /// `request_id` field, if given: a retransmission with the same client and id is answered
@@ -126,8 +126,8 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
             force_n,
             percent_bw,
         } => match (force_n, percent_bw) {
-            (Some(f), None) => Command::SetSupportN(f),
-            (None, Some(p)) => Command::SetSupportPct(p),
+            (Some(f), None) => SessionCommand::SetSupportN(f),
+            (None, Some(p)) => SessionCommand::SetSupportPct(p),
             _ => {
                 return Err(reject(
                     Reason::Malformed,
@@ -135,16 +135,16 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
                 ))
             }
         },
-        Wire::SetRamp { rate_n_per_s } => Command::SetRamp(rate_n_per_s),
-        Wire::SetPatient { mass_kg } => Command::SetPatient(mass_kg),
-        Wire::Start {} => Command::Start,
-        Wire::Stop {} => Command::Stop,
-        Wire::Estop {} => Command::EStop,
-        Wire::Reset {} => Command::Reset,
-        Wire::Status {} => Command::Status,
-        Wire::StopProfile {} => Command::StopProfile,
-        Wire::Resume {} => Command::Resume,
-        Wire::Lower { rate_m_per_s } => Command::Lower(rate_m_per_s),
+        Wire::SetRamp { rate_n_per_s } => SessionCommand::SetRamp(rate_n_per_s),
+        Wire::SetPatient { mass_kg } => SessionCommand::SetPatient(mass_kg),
+        Wire::Start {} => SessionCommand::Start,
+        Wire::Stop {} => SessionCommand::Stop,
+        Wire::Estop {} => SessionCommand::EStop,
+        Wire::Reset {} => SessionCommand::Reset,
+        Wire::Status {} => SessionCommand::Status,
+        Wire::StopProfile {} => SessionCommand::StopProfile,
+        Wire::Resume {} => SessionCommand::Resume,
+        Wire::Lower { rate_m_per_s } => SessionCommand::Lower(rate_m_per_s),
         Wire::StartProfile {
             shape,
             amplitude_n,
@@ -179,7 +179,7 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
             let taper = taper_s.unwrap_or((duration_s / 4.0).min(1.0));
             let p = Profile::new(shape, amplitude_n, duration_s, taper)
                 .map_err(|m| reject(Reason::Malformed, m))?;
-            Command::StartProfile(p)
+            SessionCommand::StartProfile(p)
         }
         Wire::SetController {
             kind,
@@ -190,7 +190,7 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
             ki,
             kd,
             n_rad_s,
-        } => Command::SetController(ControllerRequest {
+        } => SessionCommand::SetController(ControllerRequest {
             version: PROTOCOL_VERSION,
             kind,
             rho,
@@ -213,7 +213,7 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
 mod tests {
     use super::*;
 
-    fn p(s: &str) -> Result<Command, Rejection> {
+    fn p(s: &str) -> Result<SessionCommand, Rejection> {
         parse(s.as_bytes()).map(|r| r.command)
     }
 
@@ -221,15 +221,15 @@ mod tests {
     fn good_commands() {
         assert_eq!(
             p(r#"{"version":1,"command":"set_support","force_n":250}"#),
-            Ok(Command::SetSupportN(250.0))
+            Ok(SessionCommand::SetSupportN(250.0))
         );
         assert_eq!(
             p(r#"{"version":1,"command":"set_support","percent_bw":30.5}"#),
-            Ok(Command::SetSupportPct(30.5))
+            Ok(SessionCommand::SetSupportPct(30.5))
         );
         assert_eq!(
             p(r#"{"version":1,"command":"start","client":"ui"}"#),
-            Ok(Command::Start)
+            Ok(SessionCommand::Start)
         );
         assert_eq!(
             parse(br#"{"version":1,"command":"status","client":"ui-7"}"#).map(|r| r.client),
@@ -245,7 +245,7 @@ mod tests {
             p(
                 r#"{"version":1,"command":"start_profile","shape":"multisine","amplitude_n":3,"f0_hz":0.1,"f1_hz":8,"duration_s":40}"#
             ),
-            Ok(Command::StartProfile(
+            Ok(SessionCommand::StartProfile(
                 Profile::new(
                     Shape::Multisine {
                         f0_hz: 0.1,
@@ -267,7 +267,7 @@ mod tests {
             p(
                 r#"{"version":1,"command":"start_profile","shape":"chirp","amplitude_n":2,"f0_hz":0,"f1_hz":2,"duration_s":10}"#
             ),
-            Ok(Command::StartProfile(
+            Ok(SessionCommand::StartProfile(
                 Profile::new(
                     Shape::Chirp {
                         f0_hz: 0.0,
@@ -282,11 +282,11 @@ mod tests {
         );
         assert_eq!(
             p(r#"{"version":1,"command":"stop_profile"}"#),
-            Ok(Command::StopProfile)
+            Ok(SessionCommand::StopProfile)
         );
         assert!(matches!(
             p(r#"{"version":1,"command":"set_controller","kind":"pid","kp":0.1}"#),
-            Ok(Command::SetController(_))
+            Ok(SessionCommand::SetController(_))
         ));
     }
 

@@ -79,6 +79,24 @@ fn nonneg(key: &str, v: f64) -> Result<f64, ConfigError> {
     }
 }
 
+/// `v` if it lies within `range` (NaN never does), else the error naming `key`: "must be within
+/// lo..=hi". The one range check of the configuration.
+fn within<T: PartialOrd + std::fmt::Display + Copy>(
+    key: &str,
+    v: T,
+    range: std::ops::RangeInclusive<T>,
+) -> Result<T, ConfigError> {
+    if range.contains(&v) {
+        Ok(v)
+    } else {
+        Err(invalid(
+            key,
+            v,
+            format!("must be within {}..={}", range.start(), range.end()),
+        ))
+    }
+}
+
 fn fin(key: &str, v: f64) -> Result<f64, ConfigError> {
     if v.is_finite() {
         Ok(v)

@@ -1,6 +1,6 @@
 //! Service sections: `[loop]`, `[limits]`, `[sea]`, `[patient]`, `[zenoh]`.
 
-use crate::{invalid, nonneg, pos, ConfigError};
+use crate::{invalid, nonneg, pos, within, ConfigError};
 use serde::Deserialize;
 
 /// `[loop]` as written.
@@ -149,12 +149,7 @@ impl IoConfig {
 
 /// Checks `[io]`; the error names the key.
 pub fn validate_io(io: &IoConfig) -> Result<(), ConfigError> {
-    require(
-        (100.0..=20_000.0).contains(&io.node_rate_hz),
-        "io.node_rate_hz",
-        io.node_rate_hz,
-        "must be within 100..=20000",
-    )?;
+    within("io.node_rate_hz", io.node_rate_hz, 100.0..=20_000.0)?;
     pos("io.watchdog_ms", io.watchdog_ms)?;
     pos("io.output_range_v", io.output_range_v)?;
     pos("io.max_reading_age_ms", io.max_reading_age_ms)?;
@@ -504,31 +499,14 @@ pub(crate) fn validate_loop(l: &RawLoop) -> Result<LoopConfig, ConfigError> {
             "must be non-empty ASCII letters, digits, '-' or '_' (it is a Zenoh key chunk)",
         ));
     }
-    let rate = pos("loop.rate_hz", l.rate_hz)?;
-    if !(100.0..=20_000.0).contains(&rate) {
-        return Err(invalid("loop.rate_hz", rate, "must be within 100..=20000"));
-    }
-    if !(1..=1000).contains(&l.batch_max_samples) {
-        return Err(invalid(
-            "loop.batch_max_samples",
-            l.batch_max_samples,
-            "must be within 1..=1000",
-        ));
-    }
-    if !(1..=1000).contains(&l.drain_period_ms) {
-        return Err(invalid(
-            "loop.drain_period_ms",
-            l.drain_period_ms,
-            "must be within 1..=1000",
-        ));
-    }
-    if !(64..=1 << 22).contains(&l.queue_capacity) {
-        return Err(invalid(
-            "loop.queue_capacity",
-            l.queue_capacity,
-            "must be within 64..=4194304",
-        ));
-    }
+    let rate = within(
+        "loop.rate_hz",
+        pos("loop.rate_hz", l.rate_hz)?,
+        100.0..=20_000.0,
+    )?;
+    within("loop.batch_max_samples", l.batch_max_samples, 1..=1000)?;
+    within("loop.drain_period_ms", l.drain_period_ms, 1..=1000)?;
+    within("loop.queue_capacity", l.queue_capacity, 64..=1 << 22)?;
     if !(0..=99).contains(&l.sched_fifo_priority) {
         return Err(invalid(
             "loop.sched_fifo_priority",

@@ -8,7 +8,7 @@
 //! - [`Reading`] on [`reading_key`] (`bws/<unit>/io/reading`), node → loop, once every node
 //!   period: sequence, node time, raw and scaled force, encoder count, velocity and the drive's
 //!   force estimate when the drive reports them, fault bits, and what the node drives now.
-//! - [`Command`] on [`command_key`] (`bws/<unit>/io/command`), loop → node, once every loop
+//! - [`DriveCommand`] on [`command_key`] (`bws/<unit>/io/command`), loop → node, once every loop
 //!   period: the loop's session, sequence, the reading it answers, the command in V, flags.
 //!
 //! The node's own safety is [`CommandGate`]: a command is driven for at most
@@ -25,7 +25,7 @@
 pub const VERSION: u8 = 1;
 /// Bytes of an encoded [`Reading`].
 pub const READING_LEN: usize = 52;
-/// Bytes of an encoded [`Command`].
+/// Bytes of an encoded [`DriveCommand`].
 pub const COMMAND_LEN: usize = 20;
 
 /// Readings, node → loop.
@@ -79,7 +79,7 @@ pub mod faults {
     }
 }
 
-/// Bits of [`Command::flags`].
+/// Bits of [`DriveCommand::flags`].
 pub mod command_flags {
     /// The loop holds (its command is 0 V on purpose: a fault, awaiting a setpoint).
     pub const HOLD: u8 = 1 << 0;
@@ -258,7 +258,7 @@ impl Reading {
 /// };
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Command {
+pub struct DriveCommand {
     /// [`command_flags`] bits.
     pub flags: u8,
     /// The loop instance (random at start, never 0).
@@ -271,7 +271,7 @@ pub struct Command {
     pub command_v: f32,
 }
 
-impl Command {
+impl DriveCommand {
     /// The frame's bytes.
     pub fn encode(&self) -> [u8; COMMAND_LEN] {
         let mut b = [0u8; COMMAND_LEN];
@@ -285,9 +285,9 @@ impl Command {
     }
 
     /// Decodes a frame; a non-finite command is an error (the node must not drive it).
-    pub fn decode(b: &[u8]) -> Result<Command, FrameError> {
+    pub fn decode(b: &[u8]) -> Result<DriveCommand, FrameError> {
         check(b, COMMAND_LEN)?;
-        let c = Command {
+        let c = DriveCommand {
             flags: b[1],
             session: u32_at(b, 4),
             seq: u32_at(b, 8),
@@ -365,7 +365,12 @@ impl CommandGate {
 
     /// Offers a decoded command at node time `now_us`, when the newest reading sent has
     /// sequence `reading_seq`. Applied: the output is the command within the servo's range.
-    pub fn offer(&mut self, c: &Command, now_us: u64, reading_seq: u32) -> Result<(), Refusal> {
+    pub fn offer(
+        &mut self,
+        c: &DriveCommand,
+        now_us: u64,
+        reading_seq: u32,
+    ) -> Result<(), Refusal> {
         let r = self.check(c, reading_seq);
         if r.is_err() {
             self.refused += 1;
@@ -381,7 +386,7 @@ impl CommandGate {
         Ok(())
     }
 
-    fn check(&self, c: &Command, reading_seq: u32) -> Result<(), Refusal> {
+    fn check(&self, c: &DriveCommand, reading_seq: u32) -> Result<(), Refusal> {
         if c.session == 0 {
             return Err(Refusal::NoSession);
         }
@@ -585,7 +590,7 @@ mod tests {
         assert_eq!(&b[20..24], &200.25f32.to_le_bytes(), "force at offset 20");
         assert_eq!(&b[48..52], &640u32.to_le_bytes(), "latency at offset 48");
         assert_eq!(Reading::decode(&b), Ok(r));
-        let c = Command {
+        let c = DriveCommand {
             flags: command_flags::HOLD,
             session: 0xdead_beef,
             seq: 5,
@@ -596,7 +601,7 @@ mod tests {
         assert_eq!(b.len(), COMMAND_LEN);
         assert_eq!(&b[4..8], &0xdead_beefu32.to_le_bytes());
         assert_eq!(&b[16..20], &1.5f32.to_le_bytes());
-        assert_eq!(Command::decode(&b), Ok(c));
+        assert_eq!(DriveCommand::decode(&b), Ok(c));
     }
 
     #[test]
@@ -605,16 +610,19 @@ mod tests {
         assert_eq!(Reading::decode(&b[..51]), Err(FrameError::Length(51, 52)));
         b[0] = 2;
         assert_eq!(Reading::decode(&b), Err(FrameError::Version(2)));
-        let mut c = Command {
+        let mut c = DriveCommand {
             session: 1,
             seq: 1,
             command_v: f32::NAN,
             ..Default::default()
         }
         .encode();
-        assert_eq!(Command::decode(&c), Err(FrameError::NonFinite("command_v")));
+        assert_eq!(
+            DriveCommand::decode(&c),
+            Err(FrameError::NonFinite("command_v"))
+        );
         c[0] = 0;
-        assert_eq!(Command::decode(&c), Err(FrameError::Version(0)));
+        assert_eq!(DriveCommand::decode(&c), Err(FrameError::Version(0)));
         // A NaN force is the node's "no reading", kept for the loop to judge.
         let nan = Reading {
             force_n: f32::NAN,
@@ -635,8 +643,8 @@ mod tests {
         assert!(!seq_after(u32::MAX, 0));
     }
 
-    fn cmd(session: u32, seq: u32, answers: u32, v: f32) -> Command {
-        Command {
+    fn cmd(session: u32, seq: u32, answers: u32, v: f32) -> DriveCommand {
+        DriveCommand {
             flags: 0,
             session,
             seq,

@@ -33,7 +33,7 @@ use tracing_subscriber::EnvFilter;
 
 /// The filter when neither `--log-level` nor `RUST_LOG` says otherwise: bws at `info`, the
 /// libraries at `warn`.
-pub const DEFAULT_FILTER: &str = "warn,bws=info,bws_bus=info,bws_config=info,bws_control_loop=info,bws_supervisor=info,bws_viewer=info,bws_service=info";
+pub const DEFAULT_FILTER: &str = "warn,bws=info,bws_bus=info,bws_config=info,bws_control_loop=info,bws_sim=info,bws_supervisor=info,bws_viewer=info,bws_service=info";
 
 /// How log lines look.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
@@ -43,6 +43,18 @@ pub enum LogFormat {
     Text,
     /// One JSON object per line (timestamp, level, target, fields), for log shippers.
     Json,
+}
+
+/// The flags every service takes: its configuration file and logging. Flattened into each
+/// service's command line, beside its own flags.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ServiceArgs {
+    /// Configuration file (default: $BWS_CONFIG, else the built-in config/default.toml).
+    #[arg(long, global = true, value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
+    /// Logging.
+    #[command(flatten)]
+    pub log: LogArgs,
 }
 
 /// The logging flags every service takes.

@@ -10,10 +10,10 @@
 //! detectors do); a stumble; sitting down and standing up; long walks at given gaits, where
 //! any `FALL` is a false arrest.
 
-use crate::patient::PatientEvent;
 use anyhow::Result;
 use bws_config::Config;
 use bws_messages::{flags, LoopState};
+use bws_sim::PatientEvent;
 
 /// Time of the ramp to the support, s.
 pub const RAMP_S: f64 = 3.0;
@@ -69,13 +69,13 @@ pub struct Scenario {
     /// Lower the patient this long after a detected fall, s, at this rate, m/s.
     pub lower: Option<(f64, f64)>,
     /// (time after start, fault) injected into the simulated SEA.
-    pub faults: Vec<(f64, crate::sim_sea::FaultSpec)>,
+    pub faults: Vec<(f64, bws_sim::sea::FaultSpec)>,
 }
 
 /// Runs a scenario on `cfg` (its `[fall]` decides whether the arrest is on).
 pub fn run(cfg: &Config, sc: &Scenario) -> Result<FallFigures> {
     let dt = cfg.loop_.dt_s();
-    let (mut e, inputs) = crate::build::simulated(cfg, cfg.controller.kind)?;
+    let (mut e, inputs) = crate::assemble::simulated(cfg, cfg.controller.kind)?;
     let weight = cfg.patient.weight_n();
     let target = sc.support_fraction * weight;
     let t0 = RAMP_S + SETTLE_S;
@@ -92,7 +92,7 @@ pub fn run(cfg: &Config, sc: &Scenario) -> Result<FallFigures> {
     let mut lower_sent: Option<f64> = None;
     for i in 0..n {
         let t = i as f64 * dt;
-        crate::build::offline_supervisor(&mut e, i, dt, target, RAMP_S);
+        crate::assemble::offline_supervisor(&mut e, i, dt, target, RAMP_S);
         while next < events.len() && t >= t0 + events[next].0 - dt / 2.0 {
             let _ = inputs.event(events[next].1);
             next += 1;
@@ -103,7 +103,7 @@ pub fn run(cfg: &Config, sc: &Scenario) -> Result<FallFigures> {
             }
         }
         if let (Some((after, rate)), Some(d), None) = (sc.lower, fig.detected_s, lower_sent) {
-            if t >= t0 + d + after && e.lower(crate::build::OFFLINE_EPOCH, rate).is_ok() {
+            if t >= t0 + d + after && e.lower(crate::assemble::OFFLINE_EPOCH, rate).is_ok() {
                 lower_sent = Some(t);
             }
         }
@@ -341,8 +341,8 @@ mod tests {
         // glitch detector holds the cable, and the fall detector reads nothing from a reading
         // the loop distrusts.
         let c = cfg();
-        let jump = crate::sim_sea::FaultSpec {
-            kind: crate::sim_sea::FaultKind::Jump,
+        let jump = bws_sim::sea::FaultSpec {
+            kind: bws_sim::sea::FaultKind::Jump,
             magnitude: 15.0,
             delay_s: 0.0,
             duration_s: 0.0,
@@ -356,8 +356,8 @@ mod tests {
                 (0.5, jump),
                 (
                     1.0,
-                    crate::sim_sea::FaultSpec {
-                        kind: crate::sim_sea::FaultKind::Clear,
+                    bws_sim::sea::FaultSpec {
+                        kind: bws_sim::sea::FaultKind::Clear,
                         ..jump
                     },
                 ),

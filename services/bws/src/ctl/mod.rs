@@ -3,6 +3,8 @@
 //! supervisor exits 3 after the timeout (never hangs). `watch` prints force and state live;
 //! `identify` runs an identification experiment and records its samples for `bws identify`.
 
+pub mod identify;
+
 use crate::client::{self, Client, ClientError};
 use anyhow::{anyhow, Result};
 use bws_messages::command::{Command, ProfileShape};
@@ -238,7 +240,7 @@ pub async fn run(mut cfg: bws_config::Config, a: &CtlArgs) -> Result<i32> {
     let client = Client::connect(&z, &cfg.loop_.unit, &a.client, timeout).await?;
     let code = match (cmd, &a.action) {
         (Some(cmd), Action::Identify { out, seconds, .. }) => {
-            crate::experiment::run(&client, cmd, out, *seconds, a.json).await?
+            identify::run(&client, cmd, out, *seconds, a.json).await?
         }
         (Some(cmd), _) => match client.send(cmd).await {
             Ok(r) => print_reply(&r, a.json),

@@ -1,13 +1,16 @@
-//! One place that builds the loop from a configuration: the discrete controller (designed,
-//! discretized at the loop's rate, checked for sampled-loop stability, realized within the
-//! command limit) and the engine on the configured hardware (the simulated SEA or an I/O node). The service, its controller swaps and
-//! the offline reports (walking, falls) all build theirs here.
+//! One place that assembles the loop from a configuration: the discrete controller
+//! (designed, discretized at the loop's rate, checked for sampled-loop stability, realized
+//! within the command limit) and the engine on the configured hardware: the simulated world
+//! (`bws-sim`, behind this crate's default `sim` feature) or the I/O node link. The service,
+//! its controller swaps and the offline reports (walking, falls) all build theirs here. A
+//! real driver is one more arm of [`hardware`], a sibling of the simulator.
 
 use crate::engine::{EngineConfig, LoopEngine};
-use crate::hardware::Hardware;
-use crate::sim_sea::{SimInputs, SimulatedSea};
 use anyhow::{anyhow, Result};
 use bws_config::Config;
+use bws_hardware::Hardware;
+#[cfg(feature = "sim")]
+use bws_sim::{SimInputs, SimulatedSea};
 use std::sync::Arc;
 
 /// Builds the real-time controller the configuration asks for, at the loop's rate.
@@ -40,6 +43,7 @@ pub fn controller(
 
 /// The engine running the configured controller (`kind`) on the simulated SEA of `cfg`, and
 /// the inputs (patient events, faults) the simulation takes.
+#[cfg(feature = "sim")]
 pub fn simulated(
     cfg: &Config,
     kind: bws_config::ControllerKind,
@@ -64,31 +68,86 @@ pub fn engine<H: Hardware>(
     ))
 }
 
-/// Opened hardware: the boxed hardware, the simulation's inputs (in-process simulated SEA) and
+/// The simulated world's inputs when the loop runs it in-process (`None` without the `sim`
+/// feature: there is no world to feed).
+#[cfg(feature = "sim")]
+pub type World = Arc<SimInputs>;
+/// The simulated world's inputs when the loop runs it in-process: none without the `sim`
+/// feature.
+#[cfg(not(feature = "sim"))]
+pub type World = std::convert::Infallible;
+
+/// The opened hardware: what the loop drives, the in-process world's inputs (simulated SEA),
 /// the I/O node link (io_node).
-pub type Opened = (
-    Box<dyn Hardware>,
-    Option<Arc<SimInputs>>,
-    Option<Arc<crate::io_node::IoLink>>,
-);
+pub struct Opened {
+    /// The hardware the real-time thread reads and writes.
+    pub hw: Box<dyn Hardware>,
+    /// The simulated world's inputs, fed over Zenoh ([`subscribe_world`]).
+    pub world: Option<World>,
+    /// The I/O node link the Zenoh side feeds.
+    pub link: Option<Arc<crate::io_node::IoLink>>,
+}
 
 /// The hardware `[hardware] kind` names, boxed: the in-process simulated SEA (with the inputs
 /// its patient events and faults go to) or the I/O node link (with the link the Zenoh side
 /// feeds).
 pub fn hardware(cfg: &Config) -> Result<Opened> {
     Ok(match cfg.hardware.kind {
+        #[cfg(feature = "sim")]
         bws_config::HardwareKind::Simulated => {
             let inputs = Arc::new(SimInputs::default());
             inputs.set(cfg.patient.mode);
             let sea = SimulatedSea::from_config(cfg, inputs.clone())?;
-            (Box::new(sea), Some(inputs), None)
+            Opened {
+                hw: Box::new(sea),
+                world: Some(inputs),
+                link: None,
+            }
+        }
+        #[cfg(not(feature = "sim"))]
+        bws_config::HardwareKind::Simulated => {
+            return Err(anyhow!(
+                "hardware.kind = \"simulated\": this bws-control-loop was built without the \
+                 simulated world (cargo feature `sim`); use \"io_node\" or rebuild with it"
+            ))
         }
         bws_config::HardwareKind::IoNode => {
             let link = Arc::new(crate::io_node::IoLink::new(crate::io_node::new_session()));
             let hw = crate::io_node::IoNodeHardware::new(link.clone(), &cfg.io);
-            (Box::new(hw), None, Some(link))
+            Opened {
+                hw: Box::new(hw),
+                world: None,
+                link: Some(link),
+            }
         }
     })
+}
+
+/// Subscribes the in-process world's inputs (patient events, injected faults) on the unit's
+/// keys; nothing without a world. The subscriptions live as long as the returned value.
+pub async fn subscribe_world(
+    session: &zenoh::Session,
+    cfg: &Config,
+    world: Option<World>,
+) -> Result<Vec<zenoh::pubsub::Subscriber<()>>> {
+    match world {
+        #[cfg(feature = "sim")]
+        Some(inputs) => Ok(bws_sim::subscribe::subscribe(
+            session,
+            &cfg.loop_.unit,
+            cfg.patient,
+            inputs,
+            "control-loop",
+        )
+        .await?
+        .into()),
+        #[cfg(not(feature = "sim"))]
+        Some(never) => match never {},
+        None => {
+            let _ = (session, cfg);
+            Ok(vec![])
+        }
+    }
 }
 
 /// The session epoch of the offline supervisor.

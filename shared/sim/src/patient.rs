@@ -19,8 +19,6 @@
 
 use bws_config::{PatientConfig, PatientMode, PatientModel};
 
-/// Standard gravity, m/s².
-pub const G: f64 = 9.806_65;
 /// Longest integration step, s (the stiffest contact, 50 kN/m on 75 kg, needs < 77 ms·2/ω).
 pub const MAX_SUBSTEP_S: f64 = 1e-3;
 /// Stiffness and damping of the seat and the floor, N/m and N·s/m.
@@ -336,6 +334,7 @@ impl Body {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use bws_config::G;
 
     fn cfg(model: PatientModel) -> PatientConfig {
         let mut c = bws_config::default_config().expect("defaults").patient;

@@ -33,7 +33,7 @@ pub fn run(
     walk_s: f64,
 ) -> Result<WalkingFigures> {
     let dt = cfg.loop_.dt_s();
-    let (mut e, switch) = crate::build::simulated(cfg, kind)?;
+    let (mut e, switch) = crate::assemble::simulated(cfg, kind)?;
     let target = support_fraction * cfg.patient.weight_n();
     let ramp_s = 3.0;
     let (t_stand, t_walk, t_end) = (ramp_s, ramp_s + 2.0, ramp_s + 2.0 + walk_s);
@@ -47,7 +47,7 @@ pub fn run(
     let mut sat = 0usize;
     for i in 0..n {
         let t = i as f64 * dt;
-        let sp = crate::build::offline_supervisor(&mut e, i, dt, target, ramp_s);
+        let sp = crate::assemble::offline_supervisor(&mut e, i, dt, target, ramp_s);
         if (t - t_walk).abs() < dt / 2.0 {
             switch.set(PatientMode::Walking);
         }

@@ -1,9 +1,17 @@
-//! The hardware interface the loop runs against.
+//! # bws-hardware: what the control loop runs against
+//!
+//! The [`Hardware`] trait and its [`Reading`], shared by the control loop (which drives it)
+//! and every device behind it: the simulated SEA (`bws-sim`), the I/O node link, a real
+//! driver. [`rt`] holds the Linux real-time calls (SCHED_FIFO, affinity, mlockall,
+//! absolute-deadline sleep) that the loop's thread and a simulated device's physics thread
+//! both use.
 //!
 //! The loop knows nothing of the hardware behind this trait: a real DAQ and servo driver
 //! implements the same three calls, and nothing else in the service changes. Implementations
 //! are called from the real-time thread once per period, in this order: [`Hardware::read`],
 //! then [`Hardware::write`]; neither may block, allocate or lock.
+
+pub mod rt;
 
 /// One reading of the sensors.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -49,4 +57,17 @@ pub trait Hardware: Send {
     fn write(&mut self, command_v: f64);
     /// A short name for logs ("simulated-sea").
     fn name(&self) -> &'static str;
+}
+
+/// Boxed hardware, as the service opens it (the kind chosen by configuration).
+impl Hardware for Box<dyn Hardware> {
+    fn read(&mut self, t_s: f64) -> Reading {
+        (**self).read(t_s)
+    }
+    fn write(&mut self, command_v: f64) {
+        (**self).write(command_v)
+    }
+    fn name(&self) -> &'static str {
+        (**self).name()
+    }
 }

@@ -3,7 +3,7 @@
 
 use crate::{free_port, unique_unit, Service, TempDir};
 use bws_messages::command::{Command, Request};
-use bws_messages::{decode, keys, CommandReply, SampleBatch, SessionState, Status};
+use bws_messages::{decode, keys, CommandReply, SessionState, Status};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -209,50 +209,20 @@ pub async fn system_on(edits: &[(&str, &str)], node: Option<Node>) -> System {
             .collect(),
     )
     .await;
-    let samples = Arc::new(Mutex::new(Vec::new()));
-    let status = Arc::new(Mutex::new(Vec::new()));
-    let s2 = samples.clone();
-    let a = session
-        .declare_subscriber(keys::samples(&unit))
-        .callback(move |s| {
-            if let Ok(b) = decode::<SampleBatch>(&s.payload().to_bytes()) {
-                s2.lock().expect("lock").extend(b.samples);
-            }
-        })
-        .await
-        .expect("sub");
-    let st2 = status.clone();
-    let b = session
-        .declare_subscriber(keys::status(&unit))
-        .callback(move |s| {
-            if let Ok(st) = decode::<Status>(&s.payload().to_bytes()) {
-                st2.lock().expect("lock").push((Instant::now(), st));
-            }
-        })
-        .await
-        .expect("sub");
-    let readings = Arc::new(Mutex::new(Vec::new()));
-    let r2 = readings.clone();
-    let c = session
-        .declare_subscriber(bws_messages::io::reading_key(&unit))
-        .callback(move |s| {
-            if let Ok(r) = bws_messages::io::Reading::decode(&s.payload().to_bytes()) {
-                r2.lock().expect("lock").push((Instant::now(), r));
-            }
-        })
-        .await
-        .expect("sub");
-    let stats = Arc::new(Mutex::new(Vec::new()));
-    let st3 = stats.clone();
-    let d = session
-        .declare_subscriber(keys::stats(&unit))
-        .callback(move |s| {
-            if let Ok(st) = decode::<bws_messages::LoopStats>(&s.payload().to_bytes()) {
-                st3.lock().expect("lock").push(st);
-            }
-        })
-        .await
-        .expect("sub");
+    let (samples, a) = crate::collect_samples(&session, &unit).await;
+    let (status, b) = crate::collect_stamped::<Status>(&session, keys::status(&unit)).await;
+    let (readings, c) = crate::collect(&session, bws_messages::io::reading_key(&unit), |b, v| {
+        if let Ok(r) = bws_messages::io::Reading::decode(b) {
+            v.push((Instant::now(), r));
+        }
+    })
+    .await;
+    let (stats, d) = crate::collect(&session, keys::stats(&unit), |b, v| {
+        if let Ok(st) = decode::<bws_messages::LoopStats>(b) {
+            v.push(st);
+        }
+    })
+    .await;
     let sys = System {
         loop_,
         sup,
@@ -379,6 +349,47 @@ impl System {
             }
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
+    }
+
+    /// Waits until the newest sample has `flag` set (`set`) or clear (`!set`).
+    pub async fn wait_last_flag(&self, what: &str, flag: u32, set: bool, timeout: Duration) {
+        self.wait(what, timeout, |s| {
+            s.samples
+                .lock()
+                .expect("l")
+                .last()
+                .is_some_and(|x| (x.flags & flag != 0) == set)
+        })
+        .await;
+    }
+
+    /// Waits for a sample since index `from` that satisfies `pred`; returns the first one's
+    /// index (counted from `from`).
+    pub async fn wait_sample(
+        &self,
+        what: &str,
+        from: usize,
+        timeout: Duration,
+        pred: impl Fn(&bws_messages::Sample) -> bool,
+    ) -> usize {
+        self.wait(what, timeout, |s| s.samples_since(from).iter().any(&pred))
+            .await;
+        self.samples_since(from)
+            .iter()
+            .position(pred)
+            .expect("found")
+    }
+
+    /// Waits for a sample since index `from` with `flag` set; returns its index from `from`.
+    pub async fn wait_flag_since(
+        &self,
+        what: &str,
+        from: usize,
+        flag: u32,
+        timeout: Duration,
+    ) -> usize {
+        self.wait_sample(what, from, timeout, |x| x.flags & flag != 0)
+            .await
     }
 
     /// See the tests.

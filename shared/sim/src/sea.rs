@@ -28,11 +28,11 @@
 //! stuck, drifting, jumping, noisy or missing readings, a cable that slips or breaks, a drive
 //! fault; a patient who walks, falls, stumbles, sits down and stands up.
 
-use crate::hardware::{Hardware, Reading, Truth};
 use crate::patient::{Body, PatientEvent};
 use bws_config::{PatientConfig, PatientMode, SeaSimConfig};
 use bws_control::noise::Rng;
 use bws_control::{ControlError, MotorModel, SeaParams};
+use bws_hardware::{Hardware, Reading, Truth};
 use crossbeam_queue::ArrayQueue;
 use std::sync::Arc;
 
@@ -874,7 +874,7 @@ mod tests {
             low = low.min(s.harness_m);
             peak = peak.max(s.true_force_n);
         }
-        let w = 75.0 * crate::patient::G;
+        let w = 75.0 * bws_config::G;
         // At rest: spring at its travel plus (W - 230 N) on the end stop.
         let rest = -(RANGE_M - 220.0 / 460.0) - (w - 230.0) / 15_000.0;
         assert!(

@@ -7,8 +7,8 @@
 //! run ended early (a fault, an emergency stop, `stop-profile`, Ctrl-C) or lost samples: the
 //! exit code and the message say so.
 
+use super::{print_reply, EXIT_REJECTED, EXIT_UNREACHABLE};
 use crate::client::{Client, ClientError};
-use crate::ctl::{print_reply, EXIT_REJECTED, EXIT_UNREACHABLE};
 use anyhow::{anyhow, Context, Result};
 use bws_messages::command::Command;
 use bws_messages::{keys, SampleBatch, SessionState, Status};
@@ -90,7 +90,7 @@ fn lock(r: &Mutex<Rec>) -> Result<std::sync::MutexGuard<'_, Rec>> {
 fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
     let t0 = rows.first().map_or(0.0, |r| r.t_s);
     let col = |f: &dyn Fn(&Row) -> f64| rows.iter().map(f).collect::<Vec<f64>>();
-    crate::identify::write_csv(
+    crate::record::write_csv(
         path,
         &col(&|r| r.t_s - t0),
         &col(&|r| r.r_n),
@@ -302,11 +302,11 @@ mod tests {
         let path = dir.join("run.csv");
         let rows: Vec<Row> = (1000..1100).map(row).collect();
         write_csv(&path, &rows).expect("write");
-        let r = crate::identify::read_csv(&path).expect("read");
+        let r = crate::record::read_csv(&path).expect("read");
         assert_eq!(r.t.len(), 100);
         assert_eq!(r.t[0], 0.0, "time from the first sample");
         assert_eq!((r.r[3], r.y[3], r.u[3]), (20.0, 20.1, -0.25));
-        let (dt, _, filled) = crate::identify::regularize(&r, 0.005).expect("uniform");
+        let (dt, _, filled) = crate::record::regularize(&r, 0.005).expect("uniform");
         assert!((dt - 0.001).abs() < 1e-12);
         assert!(filled.iter().all(|f| !f));
         let _ = std::fs::remove_dir_all(&dir);

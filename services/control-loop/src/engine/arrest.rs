@@ -1,0 +1,324 @@
+//! Fall detection and arrest: the harness estimate, the fall test, the catch, the hold on the
+//! encoder, and lowering.
+//!
+//! With a motor encoder the harness height is the cable wound in minus the spring's stretch.
+//! A harness that descends fast, is well below its slow baseline and still accelerates
+//! downward is a fall ([`FallDetector`], `[fall]`): the engine latches `FALL` and the winch
+//! first catches (the cable force regulated toward `fall.catch_force_pct_bw` of body weight
+//! until the body's momentum is spent), then holds the cable where it stopped (a position hold
+//! on the encoder, paying out only while the drive's force estimate is above
+//! `fall.peak_force_pct_bw` of body weight), state `arrested`, until the supervisor lowers
+//! the patient ([`FallArrest::lower`], state `lowering` down to `fall.lowered_force_n`) or
+//! resets. No fall is read from a reading the loop distrusts or from a slack cable. SAFETY.md's
+//! fall rows are implemented here.
+
+use super::detection::{taut, Channels};
+use super::{limited, EngineConfig};
+use bws_config::FallConfig;
+use bws_messages::{flags, LoopState};
+
+/// Most loop-period steps the fall estimator takes for one late reading.
+pub const MAX_FALL_SUBSTEPS: f64 = 1000.0;
+/// The catch's admittance: cable speed per newton of force error, m/s/N. On the end stop
+/// (15 kN/m) that closes the force loop at about 15 rad/s, inside the motor's 29 rad/s.
+pub const CATCH_ADMITTANCE_M_PER_S_PER_N: f64 = 1e-3;
+/// Longest catch before the winch holds, s (a fall at 30 % is caught in about 0.15 s).
+pub const CATCH_MAX_S: f64 = 0.5;
+/// Most cable the catch winds in before the winch holds, m.
+pub const CATCH_MAX_WIND_M: f64 = 0.05;
+/// Pay-out gain of the arrest above its force limit, V per N of excess (100 N: 1 V).
+pub const ARREST_FORCE_GAIN_V_PER_N: f64 = 0.01;
+/// Damping ratio of the harness-motion estimator.
+pub const ESTIMATOR_DAMPING: f64 = 0.8;
+
+/// The latched flags under which no fall is read: a reading the loop no longer trusts (a
+/// glitch, a stuck or drifting sensor, a slack cable) moves the estimate without the harness.
+/// The end of the sensor's range and the force limit are what a real fall looks like; they
+/// are not here.
+pub const DISTRUST: u32 = flags::FALL
+    | flags::ESTOP
+    | flags::HARDWARE_FAULT
+    | flags::SENSOR_FAULT
+    | flags::SENSOR_RATE
+    | flags::SENSOR_STUCK
+    | flags::MODEL_RESIDUAL
+    | flags::CABLE_SLACK;
+
+/// The harness-motion estimator and fall test: a second-order state-variable filter on the
+/// harness height (bandwidth `fall.filter_hz`) gives height, velocity and acceleration; a
+/// first-order low-pass (`fall.baseline_s`) gives the baseline the drop is measured from.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FallDetector {
+    /// Filtered height, m.
+    pub z_m: f64,
+    /// Velocity, m/s (up).
+    pub v_m_per_s: f64,
+    /// Acceleration, m/s² (up), low-passed at the same bandwidth.
+    pub a_m_per_s2: f64,
+    /// Slow baseline, m.
+    pub baseline_m: f64,
+}
+
+impl FallDetector {
+    /// At rest at height `z`.
+    pub fn at(z: f64) -> Self {
+        FallDetector {
+            z_m: z,
+            v_m_per_s: 0.0,
+            a_m_per_s2: 0.0,
+            baseline_m: z,
+        }
+    }
+
+    /// Takes the height `z` of one period `dt`; returns whether it looks like a fall.
+    pub fn update(&mut self, z: f64, dt: f64, c: &FallConfig) -> bool {
+        let w = std::f64::consts::TAU * c.filter_hz;
+        let a = w * w * (z - self.z_m) - 2.0 * ESTIMATOR_DAMPING * w * self.v_m_per_s;
+        self.v_m_per_s += a * dt;
+        self.z_m += self.v_m_per_s * dt;
+        self.a_m_per_s2 += (a - self.a_m_per_s2) * (w * dt).min(1.0);
+        self.baseline_m += (self.z_m - self.baseline_m) * (dt / c.baseline_s).min(1.0);
+        -self.v_m_per_s > c.speed_m_per_s
+            && self.baseline_m - self.z_m > c.drop_m
+            && -self.a_m_per_s2 > c.accel_m_per_s2
+    }
+}
+
+/// A caught fall: where the winch holds the cable, and the lowering under way.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Arrest {
+    hold_cable_m: f64,
+    /// Lowering speed, m/s (0: holding).
+    lower_m_per_s: f64,
+    /// Catching: the body's velocity from its momentum (cable force minus weight, the legs
+    /// gone), m/s; `None` once it has stopped and the winch holds.
+    catching_v_m_per_s: Option<f64>,
+    /// How long the catch has lasted, s.
+    catch_s: f64,
+}
+
+/// The raw harness height (cable minus stretch), m.
+pub fn harness_raw_m(cfg: &EngineConfig, cable_m: f64, y: f64) -> f64 {
+    cable_m - y.min(cfg.sensor_max_n()) / cfg.spring_n_per_m
+}
+
+/// The harness estimate, the fall test and the arrest under way.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FallArrest {
+    /// The harness height where the loop took over, m (the estimate is relative to it).
+    harness_origin_m: f64,
+    harness_est_m: Option<f64>,
+    fall: FallDetector,
+    arrest: Option<Arrest>,
+}
+
+impl FallArrest {
+    /// The fall detector's state.
+    pub fn detector(&self) -> &FallDetector {
+        &self.fall
+    }
+
+    /// The harness height relative to the takeover, m, when the loop estimates it.
+    pub fn harness_est_m(&self) -> Option<f64> {
+        self.harness_est_m
+    }
+
+    /// Starts afresh at a takeover with the harness at `origin_m` (raw height).
+    pub fn take_over(&mut self, origin_m: f64) {
+        self.harness_origin_m = origin_m;
+        self.fall = FallDetector::at(0.0);
+        self.arrest = None;
+    }
+
+    /// Updates the harness estimate from reading `y` and, while the loop carries the patient
+    /// (`carrying`: an encoder, taken over), the fall test over `dt`; returns whether a fall
+    /// is to be latched (the test fired on a taut cable, nothing in `latched` distrusted,
+    /// detection on, not `stopping`).
+    pub fn watch(
+        &mut self,
+        cfg: &EngineConfig,
+        ch: &Channels,
+        y: f64,
+        dt: f64,
+        latched: u32,
+        stopping: bool,
+        carrying: bool,
+    ) -> bool {
+        if !carrying {
+            self.harness_est_m = None;
+            return false;
+        }
+        let z = harness_raw_m(cfg, ch.cable_m, y) - self.harness_origin_m;
+        self.harness_est_m = Some(z);
+        if dt <= 0.0 {
+            // The same reading again: the harness estimate has nothing new.
+            return false;
+        }
+        // A reading that spans several periods (late over a network) is taken in loop-period
+        // steps: the estimator's explicit update is stable only for short steps.
+        let steps = (dt / cfg.dt_s).round().clamp(1.0, MAX_FALL_SUBSTEPS);
+        let mut fell = false;
+        for _ in 0..steps as usize {
+            fell = self.fall.update(z, dt / steps, &cfg.fall);
+        }
+        // Nor from a slack cable: its end moves without the harness (a cable paid out under
+        // a standing patient reads as a harness going down), so a fall is read only from a
+        // cable that carries at least `limits.slack_force_n`.
+        let watching = cfg.fall.enabled && !stopping && taut(cfg, y) && latched & DISTRUST == 0;
+        if watching && fell {
+            self.arrest = None;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// Lowers a caught patient at `rate_m_per_s` if the loop holds a fall (`holding`); `Err`
+    /// says why not.
+    pub fn lower(
+        &mut self,
+        cfg: &FallConfig,
+        rate_m_per_s: f64,
+        holding: bool,
+    ) -> Result<(), &'static str> {
+        if !(rate_m_per_s > 0.0 && rate_m_per_s <= cfg.max_lower_rate_m_per_s) {
+            return Err("rate_out_of_range");
+        }
+        match self.arrest.as_mut() {
+            Some(a) if holding => {
+                a.lower_m_per_s = rate_m_per_s;
+                Ok(())
+            }
+            _ => Err("no_fall_arrested"),
+        }
+    }
+
+    /// The arrest's command at measured force `force`: catch, then hold (or lower) the cable
+    /// on the encoder, pay out above the force limit; the state it is in.
+    pub fn command(&mut self, cfg: &EngineConfig, ch: &Channels, force: f64) -> (f64, LoopState) {
+        let fc = &cfg.fall;
+        let dt = cfg.dt_s;
+        let cable = ch.cable_m;
+        let v0 = self.fall.v_m_per_s.min(0.0);
+        let a = self.arrest.get_or_insert(Arrest {
+            hold_cable_m: cable,
+            lower_m_per_s: 0.0,
+            catching_v_m_per_s: Some(v0),
+            catch_s: 0.0,
+        });
+        let w = cfg.weight_n;
+        let load = ch.drive_n.unwrap_or(force);
+        let max = cfg.limits.max_command_v;
+        if let Some(v) = a.catching_v_m_per_s.as_mut() {
+            // Catch: the winch regulates the cable force to fall.catch_force_pct_bw (an
+            // admittance: cable speed proportional to the force error) until the body's
+            // momentum is spent, then holds where it stopped.
+            *v += (load - w) / (w / bws_config::G) * dt;
+            a.catch_s += dt;
+            // Legs that came back (a stumble) carry weight the observer does not see: the
+            // catch also ends after CATCH_MAX_S or CATCH_MAX_WIND_M of cable wound in, so it
+            // never lifts a patient who stands again.
+            let wound = cable - a.hold_cable_m;
+            if *v >= 0.0 || a.catch_s >= CATCH_MAX_S || wound >= CATCH_MAX_WIND_M {
+                a.catching_v_m_per_s = None;
+                a.hold_cable_m = cable;
+            } else {
+                // Paying out at the body's own speed would keep the stretch (and the force)
+                // where it is: `fall.catch_payout_share` of it softens the catch, the rest
+                // stretches the cable; the admittance term brings the force to the target.
+                let target = fc.catch_force_pct_bw / 100.0 * w;
+                let speed =
+                    fc.catch_payout_share * *v + CATCH_ADMITTANCE_M_PER_S_PER_N * (target - load);
+                let u = speed / cfg.cable_speed_m_per_s_per_v;
+                return (limited(u, max), LoopState::Arrested);
+            }
+        }
+        let mut ff = 0.0;
+        if a.lower_m_per_s > 0.0 {
+            if force < fc.lowered_force_n {
+                // On the floor: hold here.
+                a.lower_m_per_s = 0.0;
+                a.hold_cable_m = cable;
+            } else {
+                a.hold_cable_m -= a.lower_m_per_s * dt;
+                ff = -a.lower_m_per_s / cfg.cable_speed_m_per_s_per_v;
+            }
+        }
+        let state = if a.lower_m_per_s > 0.0 {
+            LoopState::Lowering
+        } else {
+            LoopState::Arrested
+        };
+        let mut u = ff + fc.hold_gain_v_per_m * (a.hold_cable_m - cable);
+        let limit = fc.peak_force_pct_bw / 100.0 * w;
+        if load > limit {
+            u -= ARREST_FORCE_GAIN_V_PER_N * (load - limit);
+            // Paid out: that is where the cable is held now.
+            a.hold_cable_m = a.hold_cable_m.min(cable);
+        }
+        (limited(u, max), state)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::engine::testkit::*;
+    use crate::engine::*;
+    #[test]
+    fn lowering_is_refused_unless_the_followed_supervisor_holds_a_fall() {
+        let (mut e, _, _) = sea_at_100_n(|s| s);
+        assert_eq!(e.lower(EPOCH, 0.05), Err("no_fall_arrested"));
+        assert_eq!(e.lower(EPOCH + 1, 0.05), Err("foreign_epoch"));
+        assert_eq!(e.lower(EPOCH, 0.5), Err("rate_out_of_range"));
+        assert_eq!(e.lower(EPOCH, 0.0), Err("rate_out_of_range"));
+        assert_eq!(e.lower(EPOCH, f64::NAN), Err("rate_out_of_range"));
+    }
+
+    #[test]
+    fn a_cable_paid_out_while_slack_is_not_a_fall_while_taut_it_is() {
+        // The encoder says the cable end drops as in free fall from 50 ms on. Under a taut
+        // cable (20 N) the harness goes with it: a fall. Under a slack one (0.5 N, the
+        // patient stands and the cable hangs loose) the end moves without the harness: no
+        // fall, whatever the encoder says (the I/O node's and Python node's false arrests at
+        // pretension, SAFETY row 39).
+        struct PayingOut {
+            force_n: f64,
+            metres_per_rad: f64,
+            k: usize,
+        }
+        impl Hardware for PayingOut {
+            fn read(&mut self, _t: f64) -> Reading {
+                let t = self.k.saturating_sub(50) as f64 * DT;
+                self.k += 1;
+                Reading {
+                    // (a live sensor: an unchanging one under a moving cable is stuck)
+                    force_n: self.force_n + 0.01 * (self.k % 3) as f64,
+                    motor_angle_rad: Some(-0.5 * 9.81 * t * t / self.metres_per_rad),
+                    ..Reading::default()
+                }
+            }
+            fn write(&mut self, _u: f64) {}
+            fn name(&self) -> &'static str {
+                "paying-out"
+            }
+        }
+        let fell = |force_n: f64| {
+            let cfg = config(limits());
+            let hw = PayingOut {
+                force_n,
+                metres_per_rad: cfg.motor.metres_per_rad(),
+                k: 0,
+            };
+            let mut e = LoopEngine::new(hw, controller(), ControllerKind::TwoDof, cfg);
+            e.offer_heartbeat(EPOCH, 0.0);
+            e.tick(0.0, false);
+            e.offer_setpoint(sp(1, 20.0));
+            let mut t = 0.0;
+            let s = ticks(&mut e, &mut t, 150);
+            s.iter().position(|x| x.flags & flags::FALL != 0)
+        };
+        let k = fell(20.0).expect("a taut cable's drop is a fall");
+        assert!((50..120).contains(&k), "{k}");
+        assert_eq!(fell(0.5), None, "a slack cable's drop is no fall");
+    }
+}

@@ -1,0 +1,413 @@
+//! `bws-sea-node`: the simulated SEA and patient as their own process, an I/O node speaking the
+//! I/O node protocol (`bws_messages::io`) over Zenoh, as a unit's microcontroller or DAQ host
+//! would.
+//!
+//! A dedicated thread owns the physics clock: every node period (`io.node_rate_hz`) it takes the
+//! commands that arrived, runs the command gate (watchdog `io.watchdog_ms`, clamp to
+//! `±io.output_range_v`, the fresh-command rule), drives the simulated motor with the gate's
+//! output for one period, and publishes the reading on `bws/<unit>/io/reading`. Patient events
+//! and faults arrive as for the in-process simulation (`bws/<unit>/sim/patient`,
+//! `.../sim/fault`), plus the link's own faults: `io_stall` (no readings for `duration_s`) and
+//! `io_gap` (`magnitude` sequence numbers skipped once). Because the patient lives here, a
+//! control loop that dies or restarts leaves the patient hanging in the harness, held by the
+//! node's watchdog, as on a real unit.
+//!
+//! Prints `{"event":"ready",...}` when it is up and publishing, and a `stopped` report (readings
+//! sent, commands applied and refused, watchdog trips) on SIGINT/SIGTERM.
+
+use anyhow::{anyhow, Context, Result};
+use bws_hardware::rt;
+use bws_hardware::Hardware;
+use bws_messages::io::{self, channels, faults, CommandGate, NO_LATENCY};
+use bws_sim::sea::{FaultKind, SimInputs, SimulatedSea};
+use crossbeam_queue::ArrayQueue;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::*};
+use std::sync::Arc;
+
+/// The service's command line: the common service flags and its own.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// `--config` and logging.
+    #[command(flatten)]
+    pub service: bws_service::ServiceArgs,
+    /// The Zenoh flags (`--unit`, `--listen`, `--connect`, ...).
+    #[command(flatten)]
+    pub common: bws_bus::CommonArgs,
+    /// Ask for no real-time scheduling for the physics thread.
+    #[arg(long)]
+    pub no_rt: bool,
+}
+
+/// Counters the physics thread keeps for the report.
+#[derive(Default)]
+struct Counters {
+    sent: AtomicU64,
+    stalled: AtomicU64,
+    applied: AtomicU64,
+    refused: AtomicU64,
+    malformed: AtomicU64,
+    trips: AtomicU64,
+}
+
+/// Readings remembered for the round trip (the node time each was sent).
+const SENT_RING: usize = 256;
+
+/// The node's state between periods, on the physics thread.
+struct Node {
+    sea: SimulatedSea,
+    inputs: Arc<SimInputs>,
+    gate: CommandGate,
+    seq: u32,
+    sent_us: [(u32, u64); SENT_RING],
+    latency_us: u32,
+    stall_until_us: u64,
+    counts_per_rev: u32,
+    raw_n_per_count: f64,
+    dt_s: f64,
+}
+
+impl Node {
+    fn new(cfg: &bws_config::Config) -> Result<Self> {
+        let inputs = Arc::new(SimInputs::with_link());
+        inputs.set(cfg.patient.mode);
+        let dt_s = cfg.io.node_dt_s();
+        let mut sea = SimulatedSea::new(
+            &cfg.plant,
+            cfg.sea,
+            cfg.patient,
+            inputs.clone(),
+            cfg.limits.sensor_range_m,
+            dt_s,
+        )?;
+        // Periods the node itself skips: its drive holds a command no longer than it would.
+        sea.set_command_hold(cfg.io.command_hold_ms / 1000.0);
+        let res = cfg.sea.sensor_resolution_m * cfg.plant.spring_n_per_m;
+        Ok(Node {
+            sea,
+            inputs,
+            gate: CommandGate::new(
+                (cfg.io.watchdog_ms * 1000.0) as u64,
+                (cfg.io.command_hold_ms * 1000.0) as u64,
+                cfg.io.output_range_v as f32,
+                cfg.io.max_answer_lag,
+            ),
+            seq: 0,
+            sent_us: [(0, 0); SENT_RING],
+            latency_us: NO_LATENCY,
+            stall_until_us: 0,
+            counts_per_rev: cfg.io.encoder_counts_per_rev,
+            raw_n_per_count: if res > 0.0 { res } else { 1e-3 },
+            dt_s,
+        })
+    }
+
+    /// A command that arrived at node time `at_us`.
+    fn command(&mut self, c: &io::DriveCommand, at_us: u64, n: &Counters) {
+        match self.gate.offer(c, at_us, self.seq) {
+            Ok(()) => {
+                n.applied.fetch_add(1, Relaxed);
+                let (s, t) = self.sent_us[c.answers as usize % SENT_RING];
+                if s == c.answers && t > 0 {
+                    self.latency_us = at_us.saturating_sub(t).min(u64::from(u32::MAX - 1)) as u32;
+                }
+            }
+            Err(r) => {
+                let k = n.refused.fetch_add(1, Relaxed);
+                if k < 5 {
+                    tracing::warn!("bws-sea-node: command refused: {r:?} ({c:?})");
+                }
+            }
+        }
+    }
+
+    /// One node period at node time `now_us`: the reading to publish (None while stalled).
+    fn period(&mut self, k: u64, now_us: u64) -> Option<io::Reading> {
+        while let Some(f) = self.inputs.take_link_fault() {
+            let start = now_us + (f.delay_s * 1e6) as u64;
+            match f.kind {
+                FaultKind::IoStall => {
+                    self.stall_until_us = start + (f.duration_s * 1e6) as u64;
+                    tracing::info!("bws-sea-node: readings stall for {} s", f.duration_s);
+                }
+                FaultKind::IoGap => {
+                    self.seq = self.seq.wrapping_add(f.magnitude.round() as u32);
+                    tracing::info!("bws-sea-node: {} readings skipped", f.magnitude.round());
+                }
+                _ => {}
+            }
+        }
+        self.seq = self.seq.wrapping_add(1);
+        let v = self.gate.tick(now_us, self.seq);
+        self.sea.write(f64::from(v));
+        let r = self.sea.read(k as f64 * self.dt_s);
+        let mut fault_bits = self.gate.faults();
+        if r.fault {
+            fault_bits |= faults::DRIVE;
+        }
+        if !r.force_n.is_finite() {
+            fault_bits |= faults::SENSOR;
+        }
+        let mut ch = 0;
+        let encoder_count = match r.motor_angle_rad {
+            Some(a) if self.counts_per_rev > 0 => {
+                ch |= channels::ENCODER;
+                // The count wraps as an i32 register does.
+                (a * f64::from(self.counts_per_rev) / std::f64::consts::TAU).round() as i64 as i32
+            }
+            _ => 0,
+        };
+        if r.drive_force_n.is_some() {
+            ch |= channels::DRIVE_FORCE;
+        }
+        let (command_session, command_seq) = self.gate.last_applied().unwrap_or((0, 0));
+        let reading = io::Reading {
+            channels: ch,
+            faults: fault_bits,
+            seq: self.seq,
+            node_time_us: now_us,
+            raw: if r.force_n.is_finite() {
+                (r.force_n / self.raw_n_per_count).round() as i32
+            } else {
+                i32::MIN
+            },
+            force_n: r.force_n as f32,
+            encoder_count,
+            velocity_rad_s: 0.0,
+            drive_force_n: r.drive_force_n.unwrap_or(0.0) as f32,
+            output_v: v,
+            command_session,
+            command_seq,
+            latency_us: self.latency_us,
+        };
+        if now_us < self.stall_until_us {
+            return None;
+        }
+        self.sent_us[self.seq as usize % SENT_RING] = (self.seq, now_us.max(1));
+        Some(reading)
+    }
+}
+
+/// Runs the service until a signal: the ready line once it is up, the stopped line at the end.
+pub fn run(cli: Args) -> Result<()> {
+    let (mut cfg, z) = bws_service::configure(
+        cli.service.config.as_deref(),
+        &cli.common,
+        bws_config::Service::IoNode,
+    )?;
+    if cli.no_rt {
+        cfg.loop_.sched_fifo_priority = 0;
+    }
+    let cfg = Arc::new(cfg);
+    let unit = cfg.loop_.unit.clone();
+    let mut node = Node::new(&cfg).context("building the simulated SEA")?;
+    let inputs = node.inputs.clone();
+    let counters = Arc::new(Counters::default());
+    let stop = Arc::new(AtomicBool::new(false));
+    let commands: Arc<ArrayQueue<(io::DriveCommand, u64)>> = Arc::new(ArrayQueue::new(64));
+    let t0 = rt::monotonic_ns();
+    let now_us = move || (rt::monotonic_ns() - t0) / 1000;
+
+    bws_service::runtime(1)?.block_on(async move {
+        let session = bws_bus::open(&z).await?;
+        let (q, n) = (commands.clone(), counters.clone());
+        let command_key = io::command_key(&unit);
+        let _commands_sub = session
+            .declare_subscriber(&command_key)
+            .callback(
+                move |s| match io::DriveCommand::decode(&s.payload().to_bytes()) {
+                    Ok(c) => {
+                        let _ = q.force_push((c, now_us()));
+                    }
+                    Err(e) => {
+                        if n.malformed.fetch_add(1, Relaxed) < 3 {
+                            tracing::warn!("bws-sea-node: ignored command frame: {e}");
+                        }
+                    }
+                },
+            )
+            .await
+            .map_err(|e| anyhow!("subscribing to {command_key}: {e}"))?;
+        let _sim_subs =
+            bws_sim::subscribe::subscribe(&session, &unit, cfg.patient, inputs, "bws-sea-node")
+                .await?;
+        let publisher = session
+            .declare_publisher(io::reading_key(&unit))
+            .priority(bws_bus::CONTROL_PRIORITY)
+            .express(true)
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .await
+            .map_err(|e| anyhow!("declaring {}: {e}", io::reading_key(&unit)))?;
+        let (st, n, q) = (stop.clone(), counters.clone(), commands.clone());
+        let rate = cfg.io.node_rate_hz;
+        let prio = cfg.loop_.sched_fifo_priority;
+        let physics = std::thread::Builder::new()
+            .name("bws-sea-physics".into())
+            .spawn(move || {
+                let grant = rt::apply_to_current_thread(prio, None, None);
+                for r in &grant.refused {
+                    tracing::warn!("bws-sea-node: real-time request refused: {r}");
+                }
+                let period_ns = (1e9 / rate).round() as u64;
+                let mut deadline = rt::monotonic_ns() + period_ns;
+                let mut k = 0u64;
+                while !st.load(Acquire) {
+                    rt::sleep_until(deadline);
+                    let now = now_us();
+                    while let Some((c, at)) = q.pop() {
+                        node.command(&c, at, &n);
+                    }
+                    k += 1;
+                    match node.period(k, now) {
+                        Some(r) => {
+                            use zenoh::Wait;
+                            if publisher.put(r.encode().to_vec()).wait().is_ok() {
+                                n.sent.fetch_add(1, Relaxed);
+                            }
+                        }
+                        None => {
+                            n.stalled.fetch_add(1, Relaxed);
+                        }
+                    }
+                    n.trips.store(node.gate.trips, Relaxed);
+                    deadline += period_ns;
+                    let now = rt::monotonic_ns();
+                    if deadline < now {
+                        // Behind (the machine was busy): resynchronize, never burst.
+                        deadline = now + period_ns;
+                    }
+                }
+            })?;
+        let mut signals = bws_service::Signals::install()?;
+        // Ready once the first readings are out.
+        while counters.sent.load(Acquire) == 0 {
+            tokio::time::sleep(std::time::Duration::from_millis(1)).await;
+        }
+        bws_service::announce(&bws_messages::ServiceLine::new(
+            bws_messages::Lifecycle::Ready,
+            "sea-node",
+            Some(&unit),
+            serde_json::json!({
+                "node_rate_hz": rate, "listen": z.listen,
+                "reading_key": io::reading_key(&unit), "command_key": io::command_key(&unit),
+                "watchdog_ms": cfg.io.watchdog_ms, "initial_force_n": cfg.sea.initial_force_n,
+            }),
+        ));
+        let sig = signals.recv().await;
+        tracing::info!("bws-sea-node: {sig}, stopping");
+        stop.store(true, Release);
+        let _ = tokio::task::spawn_blocking(move || physics.join()).await;
+        session.close().await.map_err(|e| anyhow!("{e}"))?;
+        let c = &counters;
+        bws_service::announce(&bws_messages::ServiceLine::new(
+            bws_messages::Lifecycle::Stopped,
+            "sea-node",
+            Some(&unit),
+            serde_json::json!({
+                "readings_sent": c.sent.load(Acquire),
+                "readings_stalled": c.stalled.load(Acquire),
+                "commands_applied": c.applied.load(Acquire),
+                "commands_refused": c.refused.load(Acquire),
+                "commands_malformed": c.malformed.load(Acquire),
+                "watchdog_trips": c.trips.load(Acquire),
+            }),
+        ));
+        Ok(())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn node_at(force: f64) -> Node {
+        let mut cfg = bws_config::default_config().expect("defaults");
+        cfg.sea.initial_force_n = force;
+        cfg.sea.sensor_noise_n = 0.0;
+        Node::new(&cfg).expect("node")
+    }
+
+    fn cmd(seq: u32, answers: u32, v: f32) -> io::DriveCommand {
+        io::DriveCommand {
+            flags: 0,
+            session: 3,
+            seq,
+            answers,
+            command_v: v,
+        }
+    }
+
+    #[test]
+    fn without_commands_the_node_holds_the_hanging_patient() {
+        let mut node = node_at(200.0);
+        let n = Counters::default();
+        let mut last = None;
+        for k in 1..=2000u64 {
+            if k == 10 {
+                node.command(&cmd(1, node.seq, 0.0), k * 1000, &n);
+            }
+            last = node.period(k, k * 1000);
+        }
+        let r = last.expect("a reading");
+        assert!((f64::from(r.force_n) - 200.0).abs() < 10.0, "{r:?}");
+        assert_eq!(
+            r.faults & faults::WATCHDOG,
+            faults::WATCHDOG,
+            "watchdog after 50 ms"
+        );
+        assert_eq!(r.output_v, 0.0);
+        assert_eq!(node.gate.trips, 1);
+        assert_eq!((r.command_session, r.command_seq), (3, 1));
+    }
+
+    #[test]
+    fn commands_drive_the_motor_are_clamped_and_the_round_trip_is_measured() {
+        let mut node = node_at(50.0);
+        let n = Counters::default();
+        let r1 = node.period(1, 1000).expect("reading");
+        node.command(&cmd(1, r1.seq, 25.0), 1600, &n);
+        let r2 = node.period(2, 2000).expect("reading");
+        assert_eq!(r2.output_v, 10.0, "clamped to io.output_range_v");
+        assert_eq!(r2.faults & faults::CLAMPED, faults::CLAMPED);
+        assert_eq!(
+            r2.latency_us, 600,
+            "reading 1 sent at 1000 µs, answered at 1600 µs"
+        );
+        for k in 3..300 {
+            node.period(k, k * 1000);
+            node.command(&cmd(k as u32, node.seq, 2.0), k * 1000 + 500, &n);
+        }
+        let r = node.period(300, 300_000).expect("reading");
+        assert!(
+            f64::from(r.force_n) > 60.0,
+            "winding in raises the force: {r:?}"
+        );
+        assert!(r.channels & channels::ENCODER != 0 && r.channels & channels::DRIVE_FORCE != 0);
+    }
+
+    #[test]
+    fn link_faults_stall_and_skip_readings() {
+        let mut node = node_at(0.0);
+        let spec = |kind, magnitude, duration_s| bws_sim::sea::FaultSpec {
+            kind,
+            magnitude,
+            delay_s: 0.0,
+            duration_s,
+        };
+        node.inputs
+            .inject(spec(FaultKind::IoGap, 7.0, 0.0))
+            .expect("gap");
+        let a = node.period(1, 1000).expect("reading");
+        assert_eq!(a.seq, 8, "seven skipped");
+        node.inputs
+            .inject(spec(FaultKind::IoStall, 0.0, 0.01))
+            .expect("stall");
+        assert!(node.period(2, 2000).is_none());
+        assert!(node.period(3, 11_999).is_none());
+        assert!(node.period(4, 12_000).is_some(), "10 ms later it resumes");
+        // The in-process simulation has no link: a clear error, not a silent no-op.
+        let e = SimInputs::default()
+            .inject(spec(FaultKind::IoStall, 0.0, 1.0))
+            .expect_err("no link");
+        assert!(e.contains("io_node"), "{e}");
+    }
+}

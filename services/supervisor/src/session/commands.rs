@@ -1,0 +1,538 @@
+//! One function per therapist command: what it does in each state, its refusals with the
+//! limit or state named, and the effect the service performs (a message to the loop). The
+//! state table of [`super`] is this file's summary.
+
+use super::{Effect, Reply, Running, Session, Transition, MASS_RANGE_KG};
+use crate::api::{reject, SessionCommand};
+use crate::profile::Profile;
+use bws_config::G;
+use bws_messages::{ControllerRequest, SessionState};
+
+impl Session {
+    /// `status`: the reply carries the status; nothing changes.
+    pub(super) fn report_status(&mut self) -> Reply {
+        let r = Ok("status".to_string());
+        (r, Effect::None)
+    }
+
+    /// `estop`: from any state, the setpoint frozen and the loop told to stop the motor (the
+    /// winch holds).
+    pub(super) fn estop(&mut self) -> Reply {
+        self.end_profile();
+        self.shaper.freeze();
+        self.go(
+            SessionState::EmergencyStop,
+            "emergency stop by the therapist",
+            false,
+        );
+        (
+            Ok("emergency stop: motor stopped, the winch holds the cable; reset to resume".into()),
+            Effect::EStop,
+        )
+    }
+
+    /// `set_ramp`: the setpoint rate, within `max_rate_n_per_s`.
+    pub(super) fn set_ramp(&mut self, r: &f64) -> Reply {
+        let r = {
+            if !(*r > 0.0) {
+                Err(reject(
+                    bws_messages::Reason::LimitExceeded,
+                    format!("rate {r} N/s must be > 0"),
+                ))
+            } else if *r > self.cfg.max_rate_n_per_s {
+                Err(reject(
+                    bws_messages::Reason::LimitExceeded,
+                    format!(
+                        "rate {r} N/s exceeds max_rate_n_per_s = {} N/s",
+                        self.cfg.max_rate_n_per_s
+                    ),
+                ))
+            } else {
+                self.ramp.max_rate = *r;
+                Ok(format!("setpoint rate {r} N/s"))
+            }
+        };
+        (r, Effect::None)
+    }
+
+    /// `start_profile`: a sine, chirp or identification excitation around the operating
+    /// point, inside the limits.
+    pub(super) fn start_profile(&mut self, cmd: &SessionCommand, p: &Profile) -> Reply {
+        use SessionState::*;
+        let s = self.state;
+        let r = {
+            let idle_excitation = s == Idle && p.is_excitation();
+            if self.profile.is_some() {
+                Err(self.invalid(cmd, "a profile is running: one at a time"))
+            } else if s != Supporting && !idle_excitation {
+                Err(self.invalid(
+                    cmd,
+                    "profiles run while supporting (an identification excitation also in \
+                     idle, at the pretension)",
+                ))
+            } else {
+                // Supporting: around the target; idle: around what the loop holds.
+                let centre = if s == Supporting {
+                    self.target_n
+                } else {
+                    self.shaper.value_n
+                };
+                self.check_profile(p, centre).map(|()| {
+                    self.profile = Some(Running {
+                        p: *p,
+                        t: 0.0,
+                        centre_n: centre,
+                    });
+                    format!("{} around {centre:.1} N", p.describe())
+                })
+            }
+        };
+        (r, Effect::None)
+    }
+
+    /// `stop_profile`: the setpoint glides back to the target.
+    pub(super) fn stop_profile(&mut self, cmd: &SessionCommand) -> Reply {
+        use SessionState::*;
+        let s = self.state;
+        let r = {
+            if self.profile.is_none() {
+                Err(self.invalid(cmd, "no profile is running"))
+            } else {
+                self.end_profile();
+                if s == Supporting {
+                    self.go(Ramping, "profile stopped: back to the target", false);
+                }
+                Ok("profile stopped".into())
+            }
+        };
+        (r, Effect::None)
+    }
+
+    /// `set_support` (N or % of body weight): the target, within the support limits; while
+    /// supporting the session ramps to it.
+    pub(super) fn set_support(&mut self, cmd: &SessionCommand) -> Reply {
+        use SessionState::*;
+        let s = self.state;
+        if self.profile.is_some() {
+            let why = "a profile is running: stop_profile first";
+            return (Err(self.invalid(cmd, why)), Effect::None);
+        }
+        let r = {
+            if !matches!(s, Idle | Pretensioning | Ramping | Supporting) {
+                Err(self.invalid(cmd, "set the support while idle or supporting"))
+            } else {
+                let f = match cmd {
+                    SessionCommand::SetSupportPct(p) => {
+                        if !(*p > 0.0) {
+                            Err(reject(
+                                bws_messages::Reason::LimitExceeded,
+                                format!("support {p} % must be > 0"),
+                            ))
+                        } else if *p > self.cfg.max_support_pct_bw {
+                            Err(reject(
+                                bws_messages::Reason::LimitExceeded,
+                                format!(
+                                    "support {p} % of body weight exceeds \
+                                 max_support_pct_bw = {} %",
+                                    self.cfg.max_support_pct_bw
+                                ),
+                            ))
+                        } else {
+                            Ok(p / 100.0 * self.mass_kg * G)
+                        }
+                    }
+                    SessionCommand::SetSupportN(f) => Ok(*f),
+                    _ => Ok(0.0),
+                };
+                match f.and_then(|f| self.check_support(f)) {
+                    Err(e) => Err(e),
+                    Ok(f) => {
+                        self.target_n = f;
+                        match s {
+                            Supporting => {
+                                self.shaper.target_n = f;
+                                self.go(Ramping, format!("new support target {f:.1} N"), false);
+                            }
+                            Ramping => self.shaper.target_n = f,
+                            _ => {}
+                        }
+                        Ok(format!(
+                            "support target {f:.1} N ({:.1} % of body weight)",
+                            100.0 * f / (self.mass_kg * G)
+                        ))
+                    }
+                }
+            }
+        };
+        (r, Effect::None)
+    }
+
+    /// `set_patient`: the patient's mass, between sessions, if the current target stays
+    /// within the limits.
+    pub(super) fn set_patient(&mut self, cmd: &SessionCommand, m: &f64) -> Reply {
+        use SessionState::*;
+        let s = self.state;
+        let r = {
+            if s != Idle {
+                Err(self.invalid(cmd, "the patient is set between sessions"))
+            } else if !(*m >= MASS_RANGE_KG.0 && *m <= MASS_RANGE_KG.1) {
+                Err(reject(
+                    bws_messages::Reason::LimitExceeded,
+                    format!(
+                        "mass_kg = {m} is outside {}..={} kg",
+                        MASS_RANGE_KG.0, MASS_RANGE_KG.1
+                    ),
+                ))
+            } else {
+                let old = self.mass_kg;
+                self.mass_kg = *m;
+                match self.check_support(self.target_n) {
+                    Ok(_) => Ok(format!("patient mass {m} kg")),
+                    Err(e) => {
+                        self.mass_kg = old;
+                        Err(reject(
+                            e.reason,
+                            format!(
+                                "with mass {m} kg the current target would break a limit: {}",
+                                e.message
+                            ),
+                        ))
+                    }
+                }
+            }
+        };
+        (r, Effect::None)
+    }
+
+    /// `start`: pretension, then ramp to the target; needs fresh telemetry.
+    pub(super) fn start(&mut self, cmd: &SessionCommand, now_s: f64) -> Reply {
+        use SessionState::*;
+        let s = self.state;
+        if s == Idle && self.profile.is_some() {
+            // In idle a running profile is always an excitation.
+            let why = "an identification excitation is running: stop_profile first";
+            return (Err(self.invalid(cmd, why)), Effect::None);
+        }
+        let r = {
+            if s != Idle {
+                Err(self.invalid(cmd, "a session is already running or needs a reset"))
+            } else if !self.telemetry_fresh(now_s) {
+                Err(reject(
+                    bws_messages::Reason::LoopUnavailable,
+                    "no telemetry from the control loop: it is not running or not reachable",
+                ))
+            } else {
+                self.shaper.target_n = self.cfg.pretension_n;
+                self.go(
+                    Pretensioning,
+                    format!(
+                        "start: pretension {} N, then {:.1} N",
+                        self.cfg.pretension_n, self.target_n
+                    ),
+                    false,
+                );
+                Ok("session started".into())
+            }
+        };
+        (r, Effect::None)
+    }
+
+    /// `stop`: unload to the pretension; after a fall, end the session once the patient is
+    /// lowered.
+    pub(super) fn stop(&mut self, cmd: &SessionCommand, now_s: f64) -> Reply {
+        use SessionState::*;
+        let s = self.state;
+        let r = match s {
+            Pretensioning | Ramping | Supporting => {
+                // A running profile ends first (its value handed to the shaper), then the
+                // target is the pretension: ended after, it set the shaper's target back
+                // to the support and the session went Idle at the support force.
+                self.end_profile();
+                self.shaper.target_n = self.cfg.pretension_n;
+                self.go(Unloading, "stop: unloading to the pretension", false);
+                Ok("unloading".into())
+            }
+            Unloading => Ok("already unloading".into()),
+            FallArrested => {
+                // The session ends once the patient is on the floor (or out of the
+                // harness): the loop back to force control at what the cable carries.
+                let f = self.force_n.unwrap_or(f64::INFINITY);
+                if f > self.cfg.pretension_n + 1.0 {
+                    Err(reject(
+                        bws_messages::Reason::PatientNotLowered,
+                        format!(
+                            "the cable carries {f:.1} N, above the pretension ({} N): lower \
+                             the patient first",
+                            self.cfg.pretension_n
+                        ),
+                    ))
+                } else {
+                    self.shaper.reset_to(f.max(0.0));
+                    self.fault = None;
+                    self.error_since_s = None;
+                    self.reset_sent_s = Some(now_s);
+                    self.go(
+                        Idle,
+                        format!("session ended after the fall at {f:.1} N"),
+                        false,
+                    );
+                    return (Ok("session ended".into()), Effect::Reset);
+                }
+            }
+            _ => Err(self.invalid(cmd, "no session is running")),
+        };
+        (r, Effect::None)
+    }
+
+    /// `reset`: after a fault or emergency stop, resume from the measured force.
+    pub(super) fn reset(&mut self, cmd: &SessionCommand, now_s: f64) -> Reply {
+        use SessionState::*;
+        let s = self.state;
+        let r = match s {
+            Fault | EmergencyStop => {
+                // The loop re-seeds its setpoint at the measured force and restarts its
+                // controller at equilibrium there; the supervisor resumes from the same
+                // force, so nothing jumps, and later commands ramp from it.
+                let f = self.force_n.unwrap_or(self.shaper.value_n).max(0.0);
+                self.shaper.reset_to(f);
+                self.fault = None;
+                self.error_since_s = None;
+                self.reset_sent_s = Some(now_s);
+                let v = self.shaper.value_n;
+                if v > self.cfg.pretension_n + 1.0 {
+                    self.target_n = v;
+                    self.go(Supporting, format!("reset: holding {v:.1} N"), false);
+                } else {
+                    self.go(Idle, "reset", false);
+                }
+                return (Ok("reset".into()), Effect::Reset);
+            }
+            _ => Err(self.invalid(cmd, "there is no fault to reset")),
+        };
+        (r, Effect::None)
+    }
+
+    /// `lower`: after a fall, the loop lowers the caught patient.
+    pub(super) fn lower(&mut self, cmd: &SessionCommand, rate: &f64) -> Reply {
+        use SessionState::*;
+        let s = self.state;
+        let r = {
+            if s != FallArrested {
+                Err(self.invalid(cmd, "lowering is for a patient the loop caught in a fall"))
+            } else if !(*rate > 0.0 && *rate <= self.cfg.max_lower_rate_m_per_s) {
+                Err(reject(
+                    bws_messages::Reason::LimitExceeded,
+                    format!(
+                        "rate_m_per_s = {rate} must be > 0 and at most \
+                         max_lower_rate_m_per_s = {} m/s",
+                        self.cfg.max_lower_rate_m_per_s
+                    ),
+                ))
+            } else {
+                self.transitions.push(Transition {
+                    from: s,
+                    to: s,
+                    why: format!("lowering the patient at {rate} m/s"),
+                    fault: false,
+                });
+                return (
+                    Ok(format!(
+                        "lowering at {rate} m/s until the patient is on the floor"
+                    )),
+                    Effect::Lower(*rate),
+                );
+            }
+        };
+        (r, Effect::None)
+    }
+
+    /// `resume`: after a fall, the patient standing again: back to force control, ramping to
+    /// the target.
+    pub(super) fn resume(&mut self, cmd: &SessionCommand, now_s: f64) -> Reply {
+        use SessionState::*;
+        let s = self.state;
+        let r = {
+            if s != FallArrested {
+                Err(self.invalid(cmd, "resume follows a fall"))
+            } else if let Err(why) = self.standing() {
+                Err(reject(bws_messages::Reason::PatientNotStanding, why))
+            } else {
+                let f = self.force_n.unwrap_or(self.shaper.value_n).max(0.0);
+                self.shaper.reset_to(f);
+                self.shaper.target_n = self.target_n;
+                self.fault = None;
+                self.error_since_s = None;
+                self.reset_sent_s = Some(now_s);
+                self.go(
+                    Ramping,
+                    format!(
+                        "resume after the fall: from {f:.1} N to {:.1} N",
+                        self.target_n
+                    ),
+                    false,
+                );
+                return (Ok("resumed".into()), Effect::Reset);
+            }
+        };
+        (r, Effect::None)
+    }
+
+    /// `set_controller`: forwarded to the loop while idle.
+    pub(super) fn set_controller(
+        &mut self,
+        cmd: &SessionCommand,
+        req: &ControllerRequest,
+    ) -> Reply {
+        use SessionState::*;
+        let s = self.state;
+        let r = {
+            if s != Idle {
+                Err(self.invalid(cmd, "controllers change only while idle"))
+            } else {
+                return (
+                    Ok("forwarded to the control loop".into()),
+                    Effect::Controller(req.clone()),
+                );
+            }
+        };
+        (r, Effect::None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::session::testkit::*;
+    #[test]
+    fn transition_table_every_command_in_every_state() {
+        // (command, states where accepted, state after when it changes)
+        let ctl = ControllerRequest::to(bws_messages::ControllerKind::Pid);
+        let table: Vec<(SessionCommand, Vec<SessionState>)> = vec![
+            (
+                SessionCommand::SetSupportN(150.0),
+                vec![Idle, Pretensioning, Ramping, Supporting],
+            ),
+            (
+                SessionCommand::SetSupportPct(20.0),
+                vec![Idle, Pretensioning, Ramping, Supporting],
+            ),
+            (SessionCommand::SetRamp(30.0), ALL.to_vec()),
+            (SessionCommand::SetPatient(80.0), vec![Idle]),
+            (SessionCommand::Start, vec![Idle]),
+            (
+                SessionCommand::Stop,
+                vec![Pretensioning, Ramping, Supporting, Unloading],
+            ),
+            (SessionCommand::EStop, ALL.to_vec()),
+            (SessionCommand::Reset, vec![Fault, EmergencyStop]),
+            (SessionCommand::SetController(ctl), vec![Idle]),
+            (SessionCommand::Status, ALL.to_vec()),
+            (
+                SessionCommand::StartProfile(
+                    Profile::new(Shape::Sine { hz: 0.5 }, 5.0, 4.0, 1.0).expect("profile"),
+                ),
+                vec![Supporting],
+            ),
+            (SessionCommand::StopProfile, vec![]),
+            (SessionCommand::Lower(0.05), vec![FallArrested]),
+            // Refused in FallArrested too while the patient hangs (see the fall test).
+            (SessionCommand::Resume, vec![]),
+        ];
+        for (cmd, ok_in) in &table {
+            for st in ALL {
+                let mut m = reach(st);
+                let r = m.cmd(cmd.clone());
+                assert_eq!(
+                    r.is_ok(),
+                    ok_in.contains(&st),
+                    "{} in {st:?}: {r:?}",
+                    cmd.name()
+                );
+                if let Err(e) = &r {
+                    if matches!((cmd, st), (SessionCommand::Resume, FallArrested)) {
+                        assert_eq!(e.reason, bws_messages::Reason::PatientNotStanding, "{e:?}");
+                    } else if matches!((cmd, st), (SessionCommand::Stop, FallArrested)) {
+                        assert_eq!(e.reason, bws_messages::Reason::PatientNotLowered, "{e:?}");
+                    } else {
+                        assert_eq!(
+                            e.reason,
+                            bws_messages::Reason::InvalidState,
+                            "{} in {st:?}",
+                            cmd.name()
+                        );
+                        assert!(e.message.contains(&format!("{st:?}")), "{e:?}");
+                    }
+                }
+                let after = m.s.state();
+                let want = match (cmd, st, r.is_ok()) {
+                    (_, s, false) => s,
+                    (SessionCommand::Start, Idle, true) => Pretensioning,
+                    (SessionCommand::Stop, _, true) => Unloading,
+                    (SessionCommand::EStop, _, true) => EmergencyStop,
+                    (SessionCommand::Reset, _, true) => Supporting, // held 100 N > pretension
+                    (
+                        SessionCommand::SetSupportN(_) | SessionCommand::SetSupportPct(_),
+                        Supporting,
+                        true,
+                    ) => Ramping,
+                    (_, s, true) => s,
+                };
+                assert_eq!(after, want, "{} in {st:?}", cmd.name());
+            }
+        }
+    }
+
+    #[test]
+    fn after_a_fall_the_session_ends_only_once_the_patient_is_lowered() {
+        let mut m = reach(FallArrested);
+        let e = m.cmd(SessionCommand::Stop).expect_err("hanging");
+        assert_eq!(e.reason, bws_messages::Reason::PatientNotLowered);
+        // Lowered: the cable carries 12 N, the patient lies on the floor.
+        m.s.on_sample(&arrested(m.t, 12.0, -0.9), m.t);
+        let (r, e) = m.s.command(&SessionCommand::Stop, m.t);
+        assert!(r.is_ok(), "{r:?}");
+        assert_eq!(e, Effect::Reset);
+        assert_eq!(m.s.state(), Idle);
+        assert_eq!(m.s.setpoint_n(), 12.0, "from what the cable carries");
+        assert!(m.s.status().fault.is_none());
+    }
+
+    #[test]
+    fn start_needs_telemetry() {
+        let mut s = Session::new(cfg(), "u", 75.0);
+        let (r, _) = s.command(&SessionCommand::Start, 0.0);
+        assert_eq!(
+            r.expect_err("no loop").reason,
+            bws_messages::Reason::LoopUnavailable
+        );
+    }
+
+    #[test]
+    fn stop_during_a_profile_unloads_to_the_pretension() {
+        // Stop while a sine runs: the session unloads from where the setpoint is down to the
+        // pretension and only then is Idle (it once ended at once, at the support force).
+        let mut m = reach(Supporting); // 100 N
+        let sine = Profile::new(Shape::Sine { hz: 0.5 }, 10.0, 8.0, 1.0).expect("profile");
+        m.cmd(SessionCommand::StartProfile(sine)).expect("sine");
+        m.run(2.0);
+        m.cmd(SessionCommand::Stop).expect("stop");
+        assert_eq!(m.s.state(), Unloading);
+        m.until(Idle);
+        assert_eq!(m.s.setpoint_n(), 20.0, "unloaded to the pretension");
+    }
+
+    #[test]
+    fn reset_after_estop_resumes_from_the_measured_force() {
+        let mut m = reach(EmergencyStop);
+        m.s.on_sample(&sample(m.t, 100.0, 93.0, flags::ESTOP), m.t);
+        assert_eq!(
+            m.s.state(),
+            EmergencyStop,
+            "the loop's estop flag is expected here"
+        );
+        let (r, e) = m.s.command(&SessionCommand::Reset, m.t);
+        r.expect("reset");
+        assert_eq!(e, Effect::Reset);
+        assert_eq!(m.s.state(), Supporting);
+        assert_eq!(m.s.setpoint_n(), 93.0);
+    }
+}
