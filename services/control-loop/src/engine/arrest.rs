@@ -102,6 +102,17 @@ pub fn harness_raw_m(cfg: &EngineConfig, cable_m: f64, y: f64) -> f64 {
     cable_m - y.min(cfg.sensor_max_n()) / cfg.spring_n_per_m
 }
 
+/// Where the loop stands when it watches for a fall.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Watching {
+    /// The flags latched so far (a distrusted reading reads no fall).
+    pub latched: u32,
+    /// The loop is stopping (no fall is latched then).
+    pub stopping: bool,
+    /// The loop carries the patient: it has an encoder and has taken over.
+    pub carrying: bool,
+}
+
 /// The harness estimate, the fall test and the arrest under way.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct FallArrest {
@@ -131,20 +142,17 @@ impl FallArrest {
     }
 
     /// Updates the harness estimate from reading `y` and, while the loop carries the patient
-    /// (`carrying`: an encoder, taken over), the fall test over `dt`; returns whether a fall
-    /// is to be latched (the test fired on a taut cable, nothing in `latched` distrusted,
-    /// detection on, not `stopping`).
+    /// ([`Watching::carrying`]), the fall test over `dt`; returns whether a fall is to be
+    /// latched (the test fired on a taut cable, nothing latched that is distrusted, detection
+    /// on, not stopping).
     pub fn watch(
         &mut self,
         cfg: &EngineConfig,
         ch: &Channels,
-        y: f64,
-        dt: f64,
-        latched: u32,
-        stopping: bool,
-        carrying: bool,
+        (y, dt): (f64, f64),
+        w: Watching,
     ) -> bool {
-        if !carrying {
+        if !w.carrying {
             self.harness_est_m = None;
             return false;
         }
@@ -164,7 +172,7 @@ impl FallArrest {
         // Nor from a slack cable: its end moves without the harness (a cable paid out under
         // a standing patient reads as a harness going down), so a fall is read only from a
         // cable that carries at least `limits.slack_force_n`.
-        let watching = cfg.fall.enabled && !stopping && taut(cfg, y) && latched & DISTRUST == 0;
+        let watching = cfg.fall.enabled && !w.stopping && taut(cfg, y) && w.latched & DISTRUST == 0;
         if watching && fell {
             self.arrest = None;
             true

@@ -313,10 +313,12 @@ impl<H: Hardware> LoopEngine<H> {
             self.latched |= self.detectors.detect(y, dt, &cx);
             self.detectors.remember(Some(y));
             self.last_force_n = y;
-            let carrying = self.ch.encoder && !self.follow.awaiting;
-            let fell =
-                self.arrest
-                    .watch(&self.cfg, &self.ch, y, dt, self.latched, stopping, carrying);
+            let watching = arrest::Watching {
+                latched: self.latched,
+                stopping,
+                carrying: self.ch.encoder && !self.follow.awaiting,
+            };
+            let fell = self.arrest.watch(&self.cfg, &self.ch, (y, dt), watching);
             if fell {
                 self.latched |= flags::FALL;
             }

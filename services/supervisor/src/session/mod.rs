@@ -149,8 +149,6 @@ struct Running {
     centre_n: f64,
 }
 
-/// How long after a reset the loop's samples may still carry the faults it cleared (they were
-
 impl Session {
     /// A supervisor in Idle with setpoint 0.
     pub fn new(cfg: SupervisorConfig, unit: &str, mass_kg: f64) -> Self {

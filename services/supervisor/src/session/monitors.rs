@@ -12,6 +12,7 @@ pub const OVERRUN_WINDOW_S: f64 = 5.0;
 /// Shortest span the rate is computed over, s.
 pub const OVERRUN_MIN_SPAN_S: f64 = 1.0;
 
+/// How long after a reset the loop's samples may still carry the faults it cleared (they were
 /// on their way), s. A fault still flagged after that is a fault again.
 pub const RESET_GRACE_S: f64 = 0.5;
 
