@@ -1,6 +1,6 @@
 //! The therapist client against the real services: `bws ctl` (every action, rejections with
 //! their reasons, a stopped supervisor, two clients at once), a supervisor restart while the
-//! loop holds the patient, and the README's Python example with the `eclipse-zenoh` package.
+//! loop holds the patient, and the Python example of docs/protocol.md with the `eclipse-zenoh` package.
 
 use bws_messages::{flags, SessionState};
 use bws_system_tests::rig::{system, System};
@@ -266,14 +266,15 @@ async fn a_supervisor_restart_keeps_the_patient_held_and_resumes_bumplessly() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_readme_python_example_runs_against_the_system() {
+async fn the_documented_python_example_runs_against_the_system() {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/therapist.py");
     let text = std::fs::read_to_string(script).expect("example");
-    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md"))
-        .expect("README");
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/protocol.md"))
+            .expect("docs/protocol.md");
     assert!(
         readme.contains(text.trim()),
-        "README.md must show tests/python/therapist.py verbatim"
+        "docs/protocol.md must show tests/python/therapist.py verbatim"
     );
     let sys = system().await;
     let python = bws_system_tests::python();

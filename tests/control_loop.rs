@@ -365,11 +365,21 @@ fn bench_interleaves_bare_loop_and_service_rounds() {
     // A bare loop round is exactly its 1000 periods; the service skips the periods it overslept.
     assert_eq!(bare, 2000);
     assert!(service > 1000, "{service} service periods in 2 s");
+    // A ratio is a number, except over a floor of 0 (a bare loop with no late period in a 1 s
+    // round is common): undefined, and written as null, never as a made-up figure.
+    let floor_zero = |w: &serde_json::Value, k: &str| w[k].as_f64() == Some(0.0);
+    let all_rounds_zero = |k: &str| rounds.iter().all(|r| floor_zero(&r["bare_loop"], k));
     for k in ["p50", "p99", "p999", "max", "late_per_s"] {
-        assert!(v["vs_bare_loop"][k].is_number(), "vs_bare_loop.{k}");
+        let pooled = &v["vs_bare_loop"][k];
         assert!(
-            v["vs_bare_loop_median_of_rounds"][k].is_number(),
-            "median {k}"
+            pooled.is_number() || (pooled.is_null() && floor_zero(&v["bare_loop"], k)),
+            "vs_bare_loop.{k} = {pooled} over a floor of {}",
+            v["bare_loop"][k]
+        );
+        let median = &v["vs_bare_loop_median_of_rounds"][k];
+        assert!(
+            median.is_number() || (median.is_null() && all_rounds_zero(k)),
+            "median {k} = {median}"
         );
     }
     assert!(v["goal_met"]["pooled"].is_boolean());

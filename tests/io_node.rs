@@ -1,4 +1,4 @@
-//! The I/O node protocol from outside the project: a node written in Python from README's
+//! The I/O node protocol from outside the project: a node written in Python from docs/deployment.md's
 //! description alone (`tests/python/io_node.py`, stock `eclipse-zenoh` and `struct`) drives the
 //! real control loop and supervisor through a short session.
 
@@ -8,17 +8,20 @@ use bws_system_tests::rig::{system_on, Node};
 use std::time::Duration;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_python_node_written_from_the_readme_drives_a_session() {
+async fn a_python_node_written_from_the_docs_drives_a_session() {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/io_node.py");
-    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md"))
-        .expect("README");
+    let readme = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../docs/deployment.md"
+    ))
+    .expect("docs/deployment.md");
     let text = std::fs::read_to_string(script).expect("script");
-    // The frame layouts the script uses are the ones README gives.
+    // The frame layouts the script uses are the ones docs/deployment.md gives.
     for layout in ["\"<BBHIQififffIII\"", "\"<BBHIIIf\""] {
         assert!(text.contains(layout), "io_node.py no longer uses {layout}");
         assert!(
             readme.contains(layout),
-            "README must give the struct layout {layout}"
+            "docs/deployment.md must give the struct layout {layout}"
         );
     }
     let python = std::path::PathBuf::from(bws_system_tests::python());

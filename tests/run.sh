@@ -27,7 +27,7 @@ if [ ${#need_apt[@]} -gt 0 ]; then
 fi
 
 # Python: Rerun's SDK of the same release as the Rust one, to read recordings back, and the
-# Zenoh Python client of the same release as the Rust one, for the README's client example.
+# Zenoh Python client of the same release as the Rust one, for the client example of docs/protocol.md.
 VENV="${BWS_VENV:-$HOME/.cache/bws/venv}"
 PY_PKGS=("rerun-sdk[datafusion]==0.36.3" "eclipse-zenoh==1.10.2")
 if ! "$VENV/bin/python" - >/dev/null 2>&1 <<'PY'

@@ -1,4 +1,4 @@
-"""A second, independent I/O node for bws, written from README's "I/O node protocol" alone.
+"""A second, independent I/O node for bws, written from docs/deployment.md's "I/O node protocol" alone.
 
 It stands in for a unit's firmware: a simulated motor (the paper's G(s) = 69788 /
 (s^2 + 39.2 s + 840), V to rad/s), winch and gear (0.02 m, 3.5), spring (460 N/m) and a
@@ -21,7 +21,7 @@ import time
 
 import zenoh
 
-# README: struct bws_io_reading (52 bytes) and struct bws_io_command (20 bytes), little-endian.
+# docs/deployment.md: struct bws_io_reading (52 bytes) and struct bws_io_command (20 bytes), little-endian.
 READING = struct.Struct("<BBHIQififffIII")
 COMMAND = struct.Struct("<BBHIIIf")
 VERSION = 1
@@ -38,7 +38,7 @@ def after(a, b):
 
 
 class Gate:
-    """The node's command watchdog and output stage (README, "The node's own safety")."""
+    """The node's command watchdog and output stage (docs/deployment.md, "The node's own safety")."""
 
     def __init__(self, watchdog_s, hold_s, max_v, max_lag):
         self.watchdog_s, self.hold_s = watchdog_s, min(hold_s, watchdog_s)

@@ -2,7 +2,7 @@
 //! and clients connect to it instead of to each other; with `[zenoh.security]` on it is also
 //! where security is enforced: mutual TLS with the deployment's CA, user/password logins per
 //! role, and the access-control rules of `zenoh.security.acl_file`. zenohd 1.10 with the same
-//! settings (README: "Deploying across machines") does the same job.
+//! settings (docs/deployment.md: "Deploying across machines") does the same job.
 
 use anyhow::{anyhow, bail, Result};
 use bws_bus::Topology;

@@ -7,7 +7,7 @@
 //! the status and the loop's telemetry decode their payloads. Also the parsing of the
 //! quantities people type (`250N`, `30%`, `50N/s`, `75kg`) and the one-line rendering of a
 //! status. `bws ctl`, `bws demo` and the launcher are built on it; any Zenoh client in any
-//! language can do the same (README: "Therapist commands").
+//! language can do the same (docs/protocol.md: "Therapist commands").
 //!
 //! ```no_run
 //! # async fn run() -> Result<(), bws_client::ClientError> {

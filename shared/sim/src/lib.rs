@@ -8,6 +8,7 @@
 //! real driver: in-process (the loop's default `sim` feature) or as its own process behind the
 //! I/O node protocol (`bws-sea-node`). It knows nothing of the loop.
 
+pub mod inputs;
 pub mod patient;
 pub mod sea;
 pub mod subscribe;

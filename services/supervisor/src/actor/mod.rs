@@ -2,7 +2,7 @@
 //! loop telemetry, the clock) and its outputs (setpoint, heartbeat, loop commands, status,
 //! events, replies), with no Zenoh in it and time passed in, so that it is tested as it runs.
 //!
-//! The binary's `serve()` is wiring only: the command callback calls [`Actor::handle_command`]
+//! The service ([`crate::service`]) is wiring only: the command callback calls [`Actor::handle_command`]
 //! (and publishes the setpoints it leaves at once), one task calls [`Actor::handle_telemetry`],
 //! [`Actor::estop_repeat`] and [`Actor::tick`], and performs the [`Output`]s left in
 //! [`Actor::outputs`] in order, handling each publishing error. The reply handle `R` is the transport's (a `oneshot` sender
@@ -22,7 +22,10 @@ use bws_messages::{
     LoopCommand, LoopStats, LowerCommand, SampleBatch, SessionState, Setpoint, Status,
     PROTOCOL_VERSION,
 };
-use std::collections::VecDeque;
+mod replies;
+
+use replies::{audit_event, split, Cached, ReplyCache};
+pub use replies::{busy_reply, now_unix};
 
 /// The repeat period of an unconfirmed emergency stop, s.
 pub const ESTOP_REPEAT_S: f64 = 0.005;
@@ -70,48 +73,6 @@ pub enum Output<R> {
     Event(Box<AuditEvent>),
     /// A fault or failure an operator should see in the service log.
     Warn(String),
-}
-
-/// What the reply cache says of a request.
-enum Cached {
-    /// Not seen: execute it.
-    Miss,
-    /// The same request again (a retransmission): the first answer, nothing executed twice.
-    Hit(Vec<u8>),
-    /// The id was used for a different command: rejected, nothing executed.
-    Conflict,
-}
-
-/// The last replies by (client, request_id) with the command they answered, so a client that
-/// lost a reply can ask again without the command running twice.
-#[derive(Default)]
-struct ReplyCache {
-    entries: VecDeque<(String, SessionCommand, Vec<u8>)>,
-}
-
-impl ReplyCache {
-    /// Requests remembered.
-    const CAPACITY: usize = 256;
-
-    fn key(req: &Request) -> Option<String> {
-        let id = req.request_id.as_ref()?;
-        Some(format!("{}\u{0}{id}", req.client.as_deref().unwrap_or("")))
-    }
-
-    fn get(&self, key: &str, cmd: &SessionCommand) -> Cached {
-        match self.entries.iter().find(|(k, _, _)| k == key) {
-            None => Cached::Miss,
-            Some((_, c, reply)) if c == cmd => Cached::Hit(reply.clone()),
-            Some(_) => Cached::Conflict,
-        }
-    }
-
-    fn put(&mut self, key: String, cmd: SessionCommand, reply: Vec<u8>) {
-        if self.entries.len() == Self::CAPACITY {
-            self.entries.pop_front();
-        }
-        self.entries.push_back((key, cmd, reply));
-    }
 }
 
 /// An emergency stop waiting for the loop to show it.
@@ -504,55 +465,6 @@ impl<R> Actor<R> {
             self.answer_estops(false, now_s);
         }
     }
-}
-
-fn split(r: &Result<String, Rejection>) -> (bool, Option<bws_messages::Reason>, String) {
-    match r {
-        Ok(m) => (true, None, m.clone()),
-        Err(e) => (false, Some(e.reason), e.message.clone()),
-    }
-}
-
-/// Wall-clock time for audit records, s since the Unix epoch.
-pub fn now_unix() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs_f64())
-        .unwrap_or(0.0)
-}
-
-fn audit_event(
-    r: &Result<String, Rejection>,
-    client: Option<String>,
-    raw: Option<String>,
-    from: SessionState,
-    to: SessionState,
-) -> AuditEvent {
-    let (accepted, reason, message) = split(r);
-    AuditEvent {
-        version: PROTOCOL_VERSION,
-        time_unix_s: now_unix(),
-        kind: "command".into(),
-        client,
-        command: raw,
-        accepted: Some(accepted),
-        reason,
-        message,
-        from,
-        to,
-    }
-}
-
-/// The reply when the actor's queue is full: rejected (`busy`), nothing applied, with the
-/// status last published.
-pub fn busy_reply(status: Status) -> Vec<u8> {
-    encode(&CommandReply {
-        version: PROTOCOL_VERSION,
-        accepted: false,
-        reason: Some(bws_messages::Reason::Busy),
-        message: "the supervisor is overloaded; the command was not applied, retry".into(),
-        status,
-    })
 }
 
 #[cfg(test)]
