@@ -64,6 +64,16 @@ async fn rig_with(extra: &[&str], no_rt: bool) -> Rig {
 
 impl Rig {
     /// Waits until `pred` holds for the received samples, or panics after `timeout`.
+    /// Loop time of the newest sample received (0 before any).
+    fn last_t(&self) -> f64 {
+        self.samples
+            .lock()
+            .expect("lock")
+            .last()
+            .map(|s| s.t_s)
+            .unwrap_or(0.0)
+    }
+
     async fn wait_for(&self, what: &str, timeout: Duration, pred: impl Fn(&[Sample]) -> bool) {
         let deadline = Instant::now() + timeout;
         loop {
@@ -150,13 +160,7 @@ async fn samples_arrive_at_rate_consecutively_and_force_tracks_the_setpoint() {
         s.last().is_some_and(|x| x.reference_n == 50.0)
     })
     .await;
-    let t0 = r
-        .samples
-        .lock()
-        .expect("lock")
-        .last()
-        .map(|s| s.t_s)
-        .unwrap_or(0.0);
+    let t0 = r.last_t();
     r.wait_for("3 s of tracking", Duration::from_secs(20), |s| {
         s.last().is_some_and(|x| x.t_s > t0 + 3.0)
     })
@@ -198,13 +202,7 @@ async fn samples_arrive_at_rate_consecutively_and_force_tracks_the_setpoint() {
     }
     hb.abort();
     // Supervisor lost: the loop holds the setpoint and flags it within the timeout (80 ms).
-    let lost_at = r
-        .samples
-        .lock()
-        .expect("lock")
-        .last()
-        .map(|s| s.t_s)
-        .unwrap_or(0.0);
+    let lost_at = r.last_t();
     r.wait_for("supervisor-lost flag", Duration::from_secs(5), |s| {
         s.last()
             .is_some_and(|x| x.flags & flags::SUPERVISOR_LOST != 0 && x.state == LoopState::Holding)

@@ -59,6 +59,8 @@ else
   # The toolchain ships clippy as a rustup component; it cannot be fetched here if missing.
   echo "warning: cargo clippy is not installed: lints not checked" >&2
 fi
+echo "== the control loop without the simulated world (real hardware only, feature \`sim\` off)"
+cargo check -p bws-control-loop --no-default-features --locked
 echo "== benchmarks compile"
 cargo bench --workspace --locked --no-run
 echo "== tests"

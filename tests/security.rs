@@ -3,9 +3,7 @@
 //! without credentials is refused; a process that is not the supervisor cannot move the
 //! setpoint or stop the motor; the viewer cannot publish or command; the whole demo works.
 
-use bws_messages::{
-    decode, encode, flags, keys, LoopCommand, SampleBatch, Setpoint, PROTOCOL_VERSION,
-};
+use bws_messages::{encode, flags, keys, LoopCommand, SampleBatch, Setpoint, PROTOCOL_VERSION};
 use bws_system_tests::{bws_in, demo, unique_unit, Service, TempDir, TestConfig};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -244,19 +242,20 @@ async fn only_the_right_roles_get_through() {
     // setpoints carry the supervisor's own epoch (the loop's statistics name it) and sequence
     // numbers spread so that one of them falls inside the loop's window: if the router let them
     // through, the loop would apply it.
-    let epoch = Arc::new(Mutex::new(0u64));
-    let e2 = epoch.clone();
-    let _stats = therapist
-        .declare_subscriber(keys::stats(&cfg.unit))
-        .callback(move |s| {
-            if let Ok(st) = decode::<bws_messages::LoopStats>(&s.payload().to_bytes()) {
-                *e2.lock().expect("l") = st.epoch;
-            }
-        })
-        .await
-        .expect("stats");
-    wait_for("the loop's epoch", 20, || *epoch.lock().expect("l") != 0).await;
-    let epoch = *epoch.lock().expect("l");
+    let (stats, _stats) = bws_system_tests::collect_stamped::<bws_messages::LoopStats>(
+        &therapist,
+        keys::stats(&cfg.unit),
+    )
+    .await;
+    let last_epoch = || {
+        stats
+            .lock()
+            .expect("l")
+            .last()
+            .map_or(0, |(_, st)| st.epoch)
+    };
+    wait_for("the loop's epoch", 20, || last_epoch() != 0).await;
+    let epoch = last_epoch();
     let t0 = seen.lock().expect("l").last().map(|s| s.t_s).unwrap_or(0.0);
     for k in 1..=200u64 {
         therapist

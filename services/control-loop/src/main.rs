@@ -13,6 +13,7 @@
 
 use anyhow::Result;
 use bws_control_loop::bench::{self, BenchArgs};
+#[cfg(feature = "sim")]
 use bws_control_loop::reports::print::{self, FallArgs, WalkingArgs};
 use bws_control_loop::service::{self, RunArgs};
 use clap::{Parser, Subcommand};
@@ -39,8 +40,10 @@ enum Cmd {
     /// Run the service with a telemetry subscriber attached and report timing, CPU and memory.
     Bench(BenchArgs),
     /// Walking-disturbance figures for the 2-DOF controller and the PID (offline).
+    #[cfg(feature = "sim")]
     WalkingReport(WalkingArgs),
     /// Fall-arrest figures of the dynamic patient (offline, simulated time).
+    #[cfg(feature = "sim")]
     FallReport(FallArgs),
 }
 
@@ -53,10 +56,12 @@ fn main() -> std::process::ExitCode {
 
 fn real_main(cli: Cli) -> Result<()> {
     match cli.command {
+        #[cfg(feature = "sim")]
         Some(Cmd::WalkingReport(w)) => print::walking_report(
             &service::load(cli.service.config.as_deref(), &RunArgs::default())?.0,
             &w,
         ),
+        #[cfg(feature = "sim")]
         Some(Cmd::FallReport(f)) => print::fall_report(
             &service::load(cli.service.config.as_deref(), &RunArgs::default())?.0,
             &f,

@@ -194,13 +194,7 @@ mod tests {
     #[test]
     fn no_takeover_before_the_first_reading() {
         let mut e = LoopEngine::new(
-            Script {
-                readings: vec![150.0],
-                k: 0,
-                commands: vec![],
-                fault_at: None,
-                since: vec![],
-            },
+            script(vec![150.0]),
             controller(),
             ControllerKind::TwoDof,
             config(limits()),

@@ -414,15 +414,7 @@ mod tests {
                 "late"
             }
         }
-        let mut e = LoopEngine::new(
-            Late(false),
-            controller(),
-            ControllerKind::TwoDof,
-            config(limits()),
-        );
-        e.offer_heartbeat(EPOCH, 0.0);
-        e.tick(0.0, false);
-        e.offer_setpoint(sp(1, 100.0));
+        let mut e = taken_over(Late(false), 100.0);
         let mut t = 0.0;
         for _ in 0..20 {
             t += DT;

@@ -71,15 +71,20 @@ pub(crate) fn config(limits: Limits) -> EngineConfig {
     }
 }
 
+/// Scripted hardware that returns `readings` (the last one for ever) and records commands.
+pub(crate) fn script(readings: Vec<f64>) -> Script {
+    Script {
+        readings,
+        k: 0,
+        commands: vec![],
+        fault_at: None,
+        since: vec![],
+    }
+}
+
 pub(crate) fn engine_with(readings: Vec<f64>, limits: Limits) -> LoopEngine<Script> {
     let mut e = LoopEngine::new(
-        Script {
-            readings,
-            k: 0,
-            commands: vec![],
-            fault_at: None,
-            since: vec![],
-        },
+        script(readings),
         controller(),
         ControllerKind::TwoDof,
         config(limits),
@@ -155,15 +160,7 @@ pub(crate) fn sea_at_100_n<H: Hardware>(
         DT,
     )
     .expect("sea");
-    let mut e = LoopEngine::new(
-        wrap(sea),
-        controller(),
-        ControllerKind::TwoDof,
-        config(limits()),
-    );
-    e.offer_heartbeat(EPOCH, 0.0);
-    e.tick(0.0, false);
-    e.offer_setpoint(sp(1, 100.0));
+    let mut e = taken_over(wrap(sea), 100.0);
     let mut t = 0.0;
     let calm = ticks(&mut e, &mut t, 1000);
     assert!(calm.iter().all(|x| x.flags & flags::DETECTED == 0));
@@ -206,4 +203,14 @@ pub(crate) fn residual_at(s: &[Sample]) -> usize {
     );
     assert_eq!(s[k].command_v, 0.0);
     k
+}
+
+/// An engine on `hw` with the default controller and limits, following the test supervisor,
+/// one period read, and taken over by a setpoint of `force_n`.
+pub(crate) fn taken_over<H: Hardware>(hw: H, force_n: f64) -> LoopEngine<H> {
+    let mut e = LoopEngine::new(hw, controller(), ControllerKind::TwoDof, config(limits()));
+    e.offer_heartbeat(EPOCH, 0.0);
+    e.tick(0.0, false);
+    e.offer_setpoint(sp(1, force_n));
+    e
 }
