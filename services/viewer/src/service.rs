@@ -249,8 +249,7 @@ async fn serve(
         keys::status(&unit),
         move |m: Result<Status, _>| {
             if let Ok(st) = m {
-                let t = c.lock().map(|c| c.last_t_s).unwrap_or(0.0);
-                r.set_duration_secs("loop_time", t);
+                at_last_sample(&r, &c);
                 let _ = r.log("force/target", &rerun::Scalars::new([st.target_n]));
                 let _ = r.log("supervisor/setpoint", &rerun::Scalars::new([st.setpoint_n]));
                 // The limits the supervisor and the loop enforce, beside the force they bound.
@@ -269,8 +268,7 @@ async fn serve(
         keys::events(&unit),
         move |m: Result<AuditEvent, _>| {
             if let Ok(ev) = m {
-                let t = c.lock().map(|c| c.last_t_s).unwrap_or(0.0);
-                r.set_duration_secs("loop_time", t);
+                at_last_sample(&r, &c);
                 let level = if ev.kind == "fault" {
                     rerun::TextLogLevel::ERROR
                 } else if ev.accepted == Some(false) {
@@ -335,6 +333,13 @@ async fn serve(
 }
 
 /// One number of a sample, for a series.
+/// Puts `rec`'s `loop_time` at the newest loop sample's time, so that a supervisor message is
+/// logged where it belongs on the loop's timeline.
+fn at_last_sample(rec: &rerun::RecordingStream, counters: &Mutex<Counters>) {
+    let t = counters.lock().map(|c| c.last_t_s).unwrap_or(0.0);
+    rec.set_duration_secs("loop_time", t);
+}
+
 type SampleField = fn(&bws_messages::Sample) -> f64;
 
 fn log_batch(rec: &rerun::RecordingStream, counters: &Mutex<Counters>, b: &SampleBatch) {
