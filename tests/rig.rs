@@ -217,11 +217,11 @@ pub async fn system_on(edits: &[(&str, &str)], node: Option<Node>) -> System {
         }
     })
     .await;
-    let (stats, d) = crate::collect(&session, keys::stats(&unit), |b, v| {
-        if let Ok(st) = decode::<bws_messages::LoopStats>(b) {
-            v.push(st);
-        }
-    })
+    let (stats, d) = crate::collect_messages(
+        &session,
+        keys::stats(&unit),
+        |st: bws_messages::LoopStats, v| v.push(st),
+    )
     .await;
     let sys = System {
         loop_,

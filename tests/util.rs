@@ -16,7 +16,8 @@ use std::time::{Duration, Instant};
 pub type Collected<T> = (Arc<Mutex<Vec<T>>>, zenoh::pubsub::Subscriber<()>);
 
 /// Collects what arrives on `key`: `take` turns each payload into entries of the shared list
-/// (nothing for a payload it cannot read). The one subscribe-decode-collect of the tests.
+/// (nothing for a payload it cannot read): for binary frames; versioned JSON messages go
+/// through [`collect_messages`].
 pub async fn collect<T: Send + 'static>(
     session: &zenoh::Session,
     key: String,
@@ -32,16 +33,39 @@ pub async fn collect<T: Send + 'static>(
     (list, sub)
 }
 
+/// Collects the versioned messages of type `T` on `key`, decoded by the services' own
+/// [`bws_bus::subscribe`] (what is not one is skipped): `take` turns each into entries.
+pub async fn collect_messages<T, E>(
+    session: &zenoh::Session,
+    key: String,
+    take: impl Fn(T, &mut Vec<E>) + Send + Sync + 'static,
+) -> Collected<E>
+where
+    T: serde::de::DeserializeOwned + bws_messages::Versioned,
+    E: Send + 'static,
+{
+    let list = Arc::new(Mutex::new(Vec::new()));
+    let l2 = list.clone();
+    let sub = bws_bus::subscribe(session, key.clone(), move |m: Result<T, String>| {
+        if let Ok(m) = m {
+            take(m, &mut l2.lock().expect("lock"));
+        }
+    })
+    .await
+    .unwrap_or_else(|e| panic!("subscribing to {key}: {e}"));
+    (list, sub)
+}
+
 /// Every loop sample of `unit`, in arrival order (the batches flattened).
 pub async fn collect_samples(
     session: &zenoh::Session,
     unit: &str,
 ) -> Collected<bws_messages::Sample> {
-    collect(session, bws_messages::keys::samples(unit), |b, v| {
-        if let Ok(batch) = bws_messages::decode::<bws_messages::SampleBatch>(b) {
-            v.extend(batch.samples);
-        }
-    })
+    collect_messages(
+        session,
+        bws_messages::keys::samples(unit),
+        |b: bws_messages::SampleBatch, v| v.extend(b.samples),
+    )
     .await
 }
 
@@ -50,12 +74,7 @@ pub async fn collect_stamped<T>(session: &zenoh::Session, key: String) -> Collec
 where
     T: serde::de::DeserializeOwned + bws_messages::Versioned + Send + 'static,
 {
-    collect(session, key, |b, v| {
-        if let Ok(m) = bws_messages::decode::<T>(b) {
-            v.push((Instant::now(), m));
-        }
-    })
-    .await
+    collect_messages(session, key, |m: T, v| v.push((Instant::now(), m))).await
 }
 
 /// Path of a workspace binary built by the same cargo invocation.

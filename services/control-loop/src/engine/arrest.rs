@@ -149,7 +149,8 @@ impl FallArrest {
         &mut self,
         cfg: &EngineConfig,
         ch: &Channels,
-        (y, dt): (f64, f64),
+        y: f64,
+        dt: f64,
         w: Watching,
     ) -> bool {
         if !w.carrying {

@@ -318,7 +318,7 @@ impl<H: Hardware> LoopEngine<H> {
                 stopping,
                 carrying: self.ch.encoder && !self.follow.awaiting,
             };
-            let fell = self.arrest.watch(&self.cfg, &self.ch, (y, dt), watching);
+            let fell = self.arrest.watch(&self.cfg, &self.ch, y, dt, watching);
             if fell {
                 self.latched |= flags::FALL;
             }

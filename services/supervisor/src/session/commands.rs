@@ -3,16 +3,15 @@
 //! state table of [`super`] is this file's summary.
 
 use super::{Effect, Reply, Running, Session, Transition, MASS_RANGE_KG};
-use crate::api::{reject, SessionCommand};
+use crate::api::{reject, Rejection, SessionCommand};
 use crate::profile::Profile;
 use bws_config::G;
 use bws_messages::{ControllerRequest, SessionState};
 
 impl Session {
     /// `status`: the reply carries the status; nothing changes.
-    pub(super) fn report_status(&mut self) -> Reply {
-        let r = Ok("status".to_string());
-        (r, Effect::None)
+    pub(super) fn report_status(&self) -> Result<String, Rejection> {
+        Ok("status".to_string())
     }
 
     /// `estop`: from any state, the setpoint frozen and the loop told to stop the motor (the
@@ -32,209 +31,199 @@ impl Session {
     }
 
     /// `set_ramp`: the setpoint rate, within `max_rate_n_per_s`.
-    pub(super) fn set_ramp(&mut self, r: &f64) -> Reply {
-        let r = {
-            if !(*r > 0.0) {
-                Err(reject(
-                    bws_messages::Reason::LimitExceeded,
-                    format!("rate {r} N/s must be > 0"),
-                ))
-            } else if *r > self.cfg.max_rate_n_per_s {
-                Err(reject(
-                    bws_messages::Reason::LimitExceeded,
-                    format!(
-                        "rate {r} N/s exceeds max_rate_n_per_s = {} N/s",
-                        self.cfg.max_rate_n_per_s
-                    ),
-                ))
-            } else {
-                self.ramp.max_rate = *r;
-                Ok(format!("setpoint rate {r} N/s"))
-            }
-        };
-        (r, Effect::None)
+    pub(super) fn set_ramp(&mut self, r: &f64) -> Result<String, Rejection> {
+        if !(*r > 0.0) {
+            Err(reject(
+                bws_messages::Reason::LimitExceeded,
+                format!("rate {r} N/s must be > 0"),
+            ))
+        } else if *r > self.cfg.max_rate_n_per_s {
+            Err(reject(
+                bws_messages::Reason::LimitExceeded,
+                format!(
+                    "rate {r} N/s exceeds max_rate_n_per_s = {} N/s",
+                    self.cfg.max_rate_n_per_s
+                ),
+            ))
+        } else {
+            self.ramp.max_rate = *r;
+            Ok(format!("setpoint rate {r} N/s"))
+        }
     }
 
     /// `start_profile`: a sine, chirp or identification excitation around the operating
     /// point, inside the limits.
-    pub(super) fn start_profile(&mut self, cmd: &SessionCommand, p: &Profile) -> Reply {
+    pub(super) fn start_profile(
+        &mut self,
+        cmd: &SessionCommand,
+        p: &Profile,
+    ) -> Result<String, Rejection> {
         use SessionState::*;
         let s = self.state;
-        let r = {
-            let idle_excitation = s == Idle && p.is_excitation();
-            if self.profile.is_some() {
-                Err(self.invalid(cmd, "a profile is running: one at a time"))
-            } else if s != Supporting && !idle_excitation {
-                Err(self.invalid(
-                    cmd,
-                    "profiles run while supporting (an identification excitation also in \
-                     idle, at the pretension)",
-                ))
+        let idle_excitation = s == Idle && p.is_excitation();
+        if self.profile.is_some() {
+            Err(self.invalid(cmd, "a profile is running: one at a time"))
+        } else if s != Supporting && !idle_excitation {
+            Err(self.invalid(
+                cmd,
+                "profiles run while supporting (an identification excitation also in \
+                 idle, at the pretension)",
+            ))
+        } else {
+            // Supporting: around the target; idle: around what the loop holds.
+            let centre = if s == Supporting {
+                self.target_n
             } else {
-                // Supporting: around the target; idle: around what the loop holds.
-                let centre = if s == Supporting {
-                    self.target_n
-                } else {
-                    self.shaper.value_n
-                };
-                self.check_profile(p, centre).map(|()| {
-                    self.profile = Some(Running {
-                        p: *p,
-                        t: 0.0,
-                        centre_n: centre,
-                    });
-                    format!("{} around {centre:.1} N", p.describe())
-                })
-            }
-        };
-        (r, Effect::None)
+                self.shaper.value_n
+            };
+            self.check_profile(p, centre).map(|()| {
+                self.profile = Some(Running {
+                    p: *p,
+                    t: 0.0,
+                    centre_n: centre,
+                });
+                format!("{} around {centre:.1} N", p.describe())
+            })
+        }
     }
 
     /// `stop_profile`: the setpoint glides back to the target.
-    pub(super) fn stop_profile(&mut self, cmd: &SessionCommand) -> Reply {
+    pub(super) fn stop_profile(&mut self, cmd: &SessionCommand) -> Result<String, Rejection> {
         use SessionState::*;
         let s = self.state;
-        let r = {
-            if self.profile.is_none() {
-                Err(self.invalid(cmd, "no profile is running"))
-            } else {
-                self.end_profile();
-                if s == Supporting {
-                    self.go(Ramping, "profile stopped: back to the target", false);
-                }
-                Ok("profile stopped".into())
+        if self.profile.is_none() {
+            Err(self.invalid(cmd, "no profile is running"))
+        } else {
+            self.end_profile();
+            if s == Supporting {
+                self.go(Ramping, "profile stopped: back to the target", false);
             }
-        };
-        (r, Effect::None)
+            Ok("profile stopped".into())
+        }
     }
 
     /// `set_support` (N or % of body weight): the target, within the support limits; while
     /// supporting the session ramps to it.
-    pub(super) fn set_support(&mut self, cmd: &SessionCommand) -> Reply {
+    pub(super) fn set_support(&mut self, cmd: &SessionCommand) -> Result<String, Rejection> {
         use SessionState::*;
         let s = self.state;
         if self.profile.is_some() {
             let why = "a profile is running: stop_profile first";
-            return (Err(self.invalid(cmd, why)), Effect::None);
+            return Err(self.invalid(cmd, why));
         }
-        let r = {
-            if !matches!(s, Idle | Pretensioning | Ramping | Supporting) {
-                Err(self.invalid(cmd, "set the support while idle or supporting"))
-            } else {
-                let f = match cmd {
-                    SessionCommand::SetSupportPct(p) => {
-                        if !(*p > 0.0) {
-                            Err(reject(
-                                bws_messages::Reason::LimitExceeded,
-                                format!("support {p} % must be > 0"),
-                            ))
-                        } else if *p > self.cfg.max_support_pct_bw {
-                            Err(reject(
-                                bws_messages::Reason::LimitExceeded,
-                                format!(
-                                    "support {p} % of body weight exceeds \
-                                 max_support_pct_bw = {} %",
-                                    self.cfg.max_support_pct_bw
-                                ),
-                            ))
-                        } else {
-                            Ok(p / 100.0 * self.mass_kg * G)
-                        }
-                    }
-                    SessionCommand::SetSupportN(f) => Ok(*f),
-                    _ => Ok(0.0),
-                };
-                match f.and_then(|f| self.check_support(f)) {
-                    Err(e) => Err(e),
-                    Ok(f) => {
-                        self.target_n = f;
-                        match s {
-                            Supporting => {
-                                self.shaper.target_n = f;
-                                self.go(Ramping, format!("new support target {f:.1} N"), false);
-                            }
-                            Ramping => self.shaper.target_n = f,
-                            _ => {}
-                        }
-                        Ok(format!(
-                            "support target {f:.1} N ({:.1} % of body weight)",
-                            100.0 * f / (self.mass_kg * G)
+        if !matches!(s, Idle | Pretensioning | Ramping | Supporting) {
+            Err(self.invalid(cmd, "set the support while idle or supporting"))
+        } else {
+            let f = match cmd {
+                SessionCommand::SetSupportPct(p) => {
+                    if !(*p > 0.0) {
+                        Err(reject(
+                            bws_messages::Reason::LimitExceeded,
+                            format!("support {p} % must be > 0"),
                         ))
+                    } else if *p > self.cfg.max_support_pct_bw {
+                        Err(reject(
+                            bws_messages::Reason::LimitExceeded,
+                            format!(
+                                "support {p} % of body weight exceeds \
+                             max_support_pct_bw = {} %",
+                                self.cfg.max_support_pct_bw
+                            ),
+                        ))
+                    } else {
+                        Ok(p / 100.0 * self.mass_kg * G)
                     }
                 }
+                SessionCommand::SetSupportN(f) => Ok(*f),
+                _ => Ok(0.0),
+            };
+            match f.and_then(|f| self.check_support(f)) {
+                Err(e) => Err(e),
+                Ok(f) => {
+                    self.target_n = f;
+                    match s {
+                        Supporting => {
+                            self.shaper.target_n = f;
+                            self.go(Ramping, format!("new support target {f:.1} N"), false);
+                        }
+                        Ramping => self.shaper.target_n = f,
+                        _ => {}
+                    }
+                    Ok(format!(
+                        "support target {f:.1} N ({:.1} % of body weight)",
+                        100.0 * f / (self.mass_kg * G)
+                    ))
+                }
             }
-        };
-        (r, Effect::None)
+        }
     }
 
     /// `set_patient`: the patient's mass, between sessions, if the current target stays
     /// within the limits.
-    pub(super) fn set_patient(&mut self, cmd: &SessionCommand, m: &f64) -> Reply {
+    pub(super) fn set_patient(
+        &mut self,
+        cmd: &SessionCommand,
+        m: &f64,
+    ) -> Result<String, Rejection> {
         use SessionState::*;
         let s = self.state;
-        let r = {
-            if s != Idle {
-                Err(self.invalid(cmd, "the patient is set between sessions"))
-            } else if !(*m >= MASS_RANGE_KG.0 && *m <= MASS_RANGE_KG.1) {
-                Err(reject(
-                    bws_messages::Reason::LimitExceeded,
-                    format!(
-                        "mass_kg = {m} is outside {}..={} kg",
-                        MASS_RANGE_KG.0, MASS_RANGE_KG.1
-                    ),
-                ))
-            } else {
-                let old = self.mass_kg;
-                self.mass_kg = *m;
-                match self.check_support(self.target_n) {
-                    Ok(_) => Ok(format!("patient mass {m} kg")),
-                    Err(e) => {
-                        self.mass_kg = old;
-                        Err(reject(
-                            e.reason,
-                            format!(
-                                "with mass {m} kg the current target would break a limit: {}",
-                                e.message
-                            ),
-                        ))
-                    }
+        if s != Idle {
+            Err(self.invalid(cmd, "the patient is set between sessions"))
+        } else if !(*m >= MASS_RANGE_KG.0 && *m <= MASS_RANGE_KG.1) {
+            Err(reject(
+                bws_messages::Reason::LimitExceeded,
+                format!(
+                    "mass_kg = {m} is outside {}..={} kg",
+                    MASS_RANGE_KG.0, MASS_RANGE_KG.1
+                ),
+            ))
+        } else {
+            let old = self.mass_kg;
+            self.mass_kg = *m;
+            match self.check_support(self.target_n) {
+                Ok(_) => Ok(format!("patient mass {m} kg")),
+                Err(e) => {
+                    self.mass_kg = old;
+                    Err(reject(
+                        e.reason,
+                        format!(
+                            "with mass {m} kg the current target would break a limit: {}",
+                            e.message
+                        ),
+                    ))
                 }
             }
-        };
-        (r, Effect::None)
+        }
     }
 
     /// `start`: pretension, then ramp to the target; needs fresh telemetry.
-    pub(super) fn start(&mut self, cmd: &SessionCommand, now_s: f64) -> Reply {
+    pub(super) fn start(&mut self, cmd: &SessionCommand, now_s: f64) -> Result<String, Rejection> {
         use SessionState::*;
         let s = self.state;
         if s == Idle && self.profile.is_some() {
             // In idle a running profile is always an excitation.
             let why = "an identification excitation is running: stop_profile first";
-            return (Err(self.invalid(cmd, why)), Effect::None);
+            return Err(self.invalid(cmd, why));
         }
-        let r = {
-            if s != Idle {
-                Err(self.invalid(cmd, "a session is already running or needs a reset"))
-            } else if !self.telemetry_fresh(now_s) {
-                Err(reject(
-                    bws_messages::Reason::LoopUnavailable,
-                    "no telemetry from the control loop: it is not running or not reachable",
-                ))
-            } else {
-                self.shaper.target_n = self.cfg.pretension_n;
-                self.go(
-                    Pretensioning,
-                    format!(
-                        "start: pretension {} N, then {:.1} N",
-                        self.cfg.pretension_n, self.target_n
-                    ),
-                    false,
-                );
-                Ok("session started".into())
-            }
-        };
-        (r, Effect::None)
+        if s != Idle {
+            Err(self.invalid(cmd, "a session is already running or needs a reset"))
+        } else if !self.telemetry_fresh(now_s) {
+            Err(reject(
+                bws_messages::Reason::LoopUnavailable,
+                "no telemetry from the control loop: it is not running or not reachable",
+            ))
+        } else {
+            self.shaper.target_n = self.cfg.pretension_n;
+            self.go(
+                Pretensioning,
+                format!(
+                    "start: pretension {} N, then {:.1} N",
+                    self.cfg.pretension_n, self.target_n
+                ),
+                false,
+            );
+            Ok("session started".into())
+        }
     }
 
     /// `stop`: unload to the pretension; after a fall, end the session once the patient is

@@ -233,16 +233,16 @@ impl Session {
     /// Handles one command at time `now_s`: the reply text or a rejection, and an effect.
     pub fn command(&mut self, cmd: &SessionCommand, now_s: f64) -> Reply {
         match cmd {
-            SessionCommand::Status => self.report_status(),
+            SessionCommand::Status => (self.report_status(), Effect::None),
             SessionCommand::EStop => self.estop(),
-            SessionCommand::SetRamp(r) => self.set_ramp(r),
-            SessionCommand::StartProfile(p) => self.start_profile(cmd, p),
-            SessionCommand::StopProfile => self.stop_profile(cmd),
+            SessionCommand::SetRamp(r) => (self.set_ramp(r), Effect::None),
+            SessionCommand::StartProfile(p) => (self.start_profile(cmd, p), Effect::None),
+            SessionCommand::StopProfile => (self.stop_profile(cmd), Effect::None),
             SessionCommand::SetSupportN(_) | SessionCommand::SetSupportPct(_) => {
-                self.set_support(cmd)
+                (self.set_support(cmd), Effect::None)
             }
-            SessionCommand::SetPatient(m) => self.set_patient(cmd, m),
-            SessionCommand::Start => self.start(cmd, now_s),
+            SessionCommand::SetPatient(m) => (self.set_patient(cmd, m), Effect::None),
+            SessionCommand::Start => (self.start(cmd, now_s), Effect::None),
             SessionCommand::Stop => self.stop(cmd, now_s),
             SessionCommand::Reset => self.reset(cmd, now_s),
             SessionCommand::Lower(rate) => self.lower(cmd, rate),
