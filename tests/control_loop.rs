@@ -101,6 +101,11 @@ impl Rig {
                         version: PROTOCOL_VERSION,
                         epoch: EPOCH,
                         seq,
+                        // The test is the supervisor: it says who the loop carries.
+                        patient: Some(bws_messages::PatientSettings {
+                            mass_kg: 75.0,
+                            fall_limit_m: 0.07,
+                        }),
                     }),
                 )
                 .await

@@ -409,6 +409,11 @@ async fn a_rogue_setpoint_neither_moves_the_force_nor_locks_the_supervisor_out()
                 version: 1,
                 epoch: 1,
                 seq: 1,
+                // Its patient is not taken either (the loop keeps the followed one's).
+                patient: Some(bws_messages::PatientSettings {
+                    mass_kg: 300.0,
+                    fall_limit_m: 0.3,
+                }),
             }),
         )
         .await

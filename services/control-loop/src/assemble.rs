@@ -153,15 +153,16 @@ pub async fn subscribe_world(
 /// The session epoch of the offline supervisor.
 pub const OFFLINE_EPOCH: u64 = 1;
 
-/// The offline supervisor of the reports, for period `i` (time `i · dt`): a heartbeat, and the
-/// setpoint `target` ramped up over `ramp_s` with a raised cosine, as the supervisor shapes it.
-/// Returns the setpoint sent.
+/// The offline supervisor of the reports, for period `i` (time `i · dt`): a heartbeat carrying
+/// `patient`, and the setpoint `target` ramped up over `ramp_s` with a raised cosine, as the
+/// supervisor shapes it. Returns the setpoint sent.
 pub fn offline_supervisor<H: Hardware>(
     e: &mut LoopEngine<H>,
     i: usize,
     dt: f64,
     target: f64,
     ramp_s: f64,
+    patient: bws_messages::PatientSettings,
 ) -> f64 {
     let t = i as f64 * dt;
     let sp = if t < ramp_s {
@@ -170,6 +171,11 @@ pub fn offline_supervisor<H: Hardware>(
         target
     };
     e.offer_heartbeat(OFFLINE_EPOCH, t);
+    if e.patient() != Some(patient) {
+        if let Err(why) = e.set_patient(patient) {
+            tracing::warn!("offline supervisor: the loop refused the patient {patient:?}: {why}");
+        }
+    }
     e.offer_setpoint(bws_messages::Setpoint {
         version: bws_messages::PROTOCOL_VERSION,
         epoch: OFFLINE_EPOCH,

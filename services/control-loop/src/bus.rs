@@ -59,6 +59,7 @@ fn reply(accepted: bool, reason: Option<&str>, message: String) -> Vec<u8> {
 /// Loop statistics now.
 pub fn stats(shared: &Shared, cfg: &Config) -> LoopStats {
     let t = &shared.timing;
+    let held = crate::runner::unpack_patient(shared.patient_held.load(Relaxed));
     LoopStats {
         version: PROTOCOL_VERSION,
         unit: cfg.loop_.unit.clone(),
@@ -90,6 +91,8 @@ pub fn stats(shared: &Shared, cfg: &Config) -> LoopStats {
         },
         epoch: shared.epoch.load(Relaxed),
         foreign_messages: shared.foreign.load(Relaxed),
+        patient_mass_kg: held.map(|p| p.mass_kg),
+        fall_limit_m: held.map(|p| p.fall_limit_m),
         io: shared.io.get().map(|l| l.stats()),
         late: late_stats(shared),
         setpoint_path: bws_messages::SetpointPathStats {
@@ -173,7 +176,7 @@ pub async fn serve(
         keys::heartbeat(&unit),
         move |m: Result<Heartbeat, _>| {
             if let Ok(hb) = m {
-                sh.heartbeat(hb.epoch);
+                sh.heartbeat(hb.epoch, hb.patient);
             }
         },
     )

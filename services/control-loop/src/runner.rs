@@ -11,7 +11,9 @@ use crate::timing::Timing;
 use bws_control::DiscreteController;
 use bws_hardware::rt;
 use bws_hardware::Hardware;
-use bws_messages::{LateCause, LateEvent, LoopState, RtGrant, Sample, Setpoint, SetpointReceipt};
+use bws_messages::{
+    LateCause, LateEvent, LoopState, PatientSettings, RtGrant, Sample, Setpoint, SetpointReceipt,
+};
 
 /// A message from the supervisor for the real-time thread, in arrival order.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -39,6 +41,28 @@ pub const COMMANDS_CAPACITY: usize = 16;
 use crossbeam_queue::ArrayQueue;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicU8, Ordering::*};
 use std::sync::{Arc, OnceLock};
+
+/// The patient in one word, so that the real-time thread reads mass and fall limit together:
+/// mass in grams (high 32 bits), fall limit in hundredths of a millimetre (low 32); 0 is none.
+/// Values outside what fits (or not finite) pack as 0: none.
+pub fn pack_patient(p: PatientSettings) -> u64 {
+    let g = (p.mass_kg * 1000.0).round();
+    let l = (p.fall_limit_m * 1e5).round();
+    let fits = |v: f64| v.is_finite() && v >= 1.0 && v <= u32::MAX as f64;
+    if fits(g) && fits(l) {
+        ((g as u64) << 32) | l as u64
+    } else {
+        0
+    }
+}
+
+/// The patient of [`pack_patient`]'s word (`None` for 0).
+pub fn unpack_patient(w: u64) -> Option<PatientSettings> {
+    (w != 0).then(|| PatientSettings {
+        mass_kg: (w >> 32) as f64 / 1000.0,
+        fall_limit_m: (w & 0xffff_ffff) as f64 / 1e5,
+    })
+}
 
 /// A controller change request passed to the real-time thread.
 #[derive(Debug, Clone, Copy)]
@@ -71,6 +95,10 @@ pub struct Shared {
     /// The latest heartbeat's epoch when it is not the followed one (0: none since the last
     /// period): a supervisor that may take over once the followed one is silent.
     pub beat_other: AtomicU64,
+    /// The followed supervisor's patient, packed ([`pack_patient`]; 0: none received).
+    pub patient_in: AtomicU64,
+    /// The patient the engine holds, packed (for the statistics).
+    pub patient_held: AtomicU64,
     /// Samples to publish.
     pub samples: ArrayQueue<Sample>,
     /// Samples dropped because `samples` was full.
@@ -130,6 +158,8 @@ impl Shared {
             commands: ArrayQueue::new(COMMANDS_CAPACITY),
             beats_followed: AtomicU64::new(0),
             beat_other: AtomicU64::new(0),
+            patient_in: AtomicU64::new(0),
+            patient_held: AtomicU64::new(0),
             samples: ArrayQueue::new(queue_capacity),
             dropped: AtomicU64::new(0),
             setpoints_overflow: AtomicU64::new(0),
@@ -178,8 +208,11 @@ impl Shared {
     /// A heartbeat of `epoch`: counted when it is the followed epoch's, else kept as the
     /// latest other epoch's. Never queued, so a flood of setpoints (or of another epoch's
     /// heartbeats) cannot make the followed supervisor look lost.
-    pub fn heartbeat(&self, epoch: u64) {
+    pub fn heartbeat(&self, epoch: u64, patient: Option<PatientSettings>) {
         if epoch != 0 && epoch == self.epoch.load(Acquire) {
+            if let Some(p) = patient {
+                self.patient_in.store(pack_patient(p), Release);
+            }
             self.beats_followed.fetch_add(1, AcqRel);
         } else {
             self.beat_other.store(epoch, Release);
@@ -312,6 +345,7 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
     let mut deadline = epoch + period_ns;
     let mut prev_wake: Option<u64> = None;
     let mut seen_beats = 0u64;
+    let mut seen_patient = 0u64;
     let mut usage_prev = rt::ThreadUsage::now();
     let mut prev = PrevStep::default();
     loop {
@@ -353,6 +387,18 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
             engine.estop();
         }
         let (followed, other) = shared.take_heartbeats(&mut seen_beats);
+        let patient = shared.patient_in.load(Acquire);
+        if patient != seen_patient {
+            seen_patient = patient;
+            if let Some(p) = unpack_patient(patient) {
+                // Refused (out of range): the engine keeps what it had; the statistics show
+                // what it holds.
+                let _ = engine.set_patient(p);
+                shared
+                    .patient_held
+                    .store(engine.patient().map_or(0, pack_patient), Release);
+            }
+        }
         if let (true, Some(e)) = (followed, engine.epoch()) {
             engine.offer_heartbeat(e, t_loop);
         }
@@ -561,6 +607,37 @@ mod tests {
     }
 
     #[test]
+    fn the_patient_packs_into_one_word_and_back() {
+        for (m, l) in [(75.0, 0.07), (10.0, 0.05), (300.0, 0.3), (82.345, 0.12345)] {
+            let p = PatientSettings {
+                mass_kg: m,
+                fall_limit_m: l,
+            };
+            let back = unpack_patient(pack_patient(p)).expect("some");
+            assert!((back.mass_kg - m).abs() <= 5e-4 && (back.fall_limit_m - l).abs() <= 5e-6);
+        }
+        assert_eq!(unpack_patient(0), None);
+        for (m, l) in [(f64::NAN, 0.07), (75.0, -1.0), (1e12, 0.07), (75.0, 0.0)] {
+            let p = PatientSettings {
+                mass_kg: m,
+                fall_limit_m: l,
+            };
+            assert_eq!(pack_patient(p), 0, "{p:?} packs as none");
+        }
+        // A foreign epoch's patient is not taken.
+        let shared = Shared::new(4);
+        shared.epoch.store(5, Release);
+        let p = PatientSettings {
+            mass_kg: 75.0,
+            fall_limit_m: 0.07,
+        };
+        shared.heartbeat(7, Some(p));
+        assert_eq!(shared.patient_in.load(Acquire), 0);
+        shared.heartbeat(5, Some(p));
+        assert_eq!(unpack_patient(shared.patient_in.load(Acquire)), Some(p));
+    }
+
+    #[test]
     fn a_setpoint_flood_crowds_out_no_heartbeat_and_no_reset() {
         let shared = Shared::new(64);
         // Nobody drains: the setpoint queue is full, as under a rogue peer's flood.
@@ -581,12 +658,12 @@ mod tests {
         assert_eq!(shared.setpoints_overflow.load(Acquire), 100);
         let mut seen = 0;
         // A supervisor's first heartbeat (no epoch followed yet) still arrives...
-        shared.heartbeat(5);
+        shared.heartbeat(5, None);
         assert_eq!(shared.take_heartbeats(&mut seen), (false, Some(5)));
         // ...and, once its epoch is followed, every one is counted, whatever else arrives.
         shared.epoch.store(5, Release);
-        shared.heartbeat(5);
-        shared.heartbeat(7); // another epoch's
+        shared.heartbeat(5, None);
+        shared.heartbeat(7, None); // another epoch's
         shared.deliver(foreign(1_000));
         assert_eq!(shared.take_heartbeats(&mut seen), (true, Some(7)));
         assert_eq!(shared.take_heartbeats(&mut seen), (false, None));
@@ -608,7 +685,7 @@ mod tests {
         while shared.periods.load(Acquire) < 1 {
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
-        shared.heartbeat(5);
+        shared.heartbeat(5, None);
         for seq in 1..=6 {
             shared.deliver(Inbound::Setpoint(
                 Setpoint {
@@ -648,7 +725,21 @@ mod tests {
         while shared.periods.load(Acquire) < 1 {
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
-        shared.heartbeat(5);
+        shared.heartbeat(5, None);
+        while shared.epoch.load(Acquire) != 5 {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        // The followed supervisor's heartbeat carries the patient: without it the loop would
+        // take no setpoint above the pretension (20 N).
+        let p = PatientSettings {
+            mass_kg: 82.5,
+            fall_limit_m: 0.09,
+        };
+        shared.heartbeat(5, Some(p));
+        while shared.patient_held.load(Acquire) == 0 {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        assert_eq!(unpack_patient(shared.patient_held.load(Acquire)), Some(p));
         shared.deliver(Inbound::Setpoint(
             Setpoint {
                 version: 1,

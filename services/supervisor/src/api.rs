@@ -29,6 +29,8 @@ pub enum SessionCommand {
     SetRamp(f64),
     /// Patient mass, kg.
     SetPatient(f64),
+    /// The fall limit, m below the standing height.
+    SetFallLimit(f64),
     /// Pretension, then ramp to the support target.
     Start,
     /// Ramp down to the pretension.
@@ -58,6 +60,7 @@ impl SessionCommand {
             SessionCommand::SetSupportN(_) | SessionCommand::SetSupportPct(_) => "set_support",
             SessionCommand::SetRamp(_) => "set_ramp",
             SessionCommand::SetPatient(_) => "set_patient",
+            SessionCommand::SetFallLimit(_) => "set_fall_limit",
             SessionCommand::Start => "start",
             SessionCommand::Stop => "stop",
             SessionCommand::EStop => "estop",
@@ -137,6 +140,7 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
         },
         Wire::SetRamp { rate_n_per_s } => SessionCommand::SetRamp(rate_n_per_s),
         Wire::SetPatient { mass_kg } => SessionCommand::SetPatient(mass_kg),
+        Wire::SetFallLimit { limit_m } => SessionCommand::SetFallLimit(limit_m),
         Wire::Start {} => SessionCommand::Start,
         Wire::Stop {} => SessionCommand::Stop,
         Wire::Estop {} => SessionCommand::EStop,

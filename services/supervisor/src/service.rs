@@ -226,7 +226,8 @@ async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog
     let actor: SharedActor = Arc::new(Mutex::new(Actor::<Reply>::new(
         scfg.clone(),
         &unit,
-        cfg.patient.mass_kg,
+        // No patient until a therapist enters one: `[patient]` is the simulated world's.
+        None,
         epoch,
     )));
     let publisher = |key: String, control: bool| {

@@ -347,11 +347,22 @@ pub fn status_line(st: &Status) -> String {
         .force_n
         .map(|f| format!("{f:.1} N"))
         .unwrap_or_else(|| "no telemetry".into());
+    let patient = st
+        .patient_mass_kg
+        .map(|m| format!("{m} kg"))
+        .unwrap_or_else(|| "not entered".into());
     let mut s = format!(
         "state {state} · target {:.1} N · setpoint {:.1} N · force {force} · rate {} N/s · \
-         patient {} kg",
-        st.target_n, st.setpoint_n, st.rate_n_per_s, st.patient_mass_kg
+         patient {patient} · fall limit {:.1} cm",
+        st.target_n,
+        st.setpoint_n,
+        st.rate_n_per_s,
+        st.fall_limit_m * 100.0
     );
+    if let Some(f) = st.fall_fraction {
+        s.push_str(&format!(" ({:.0} % of it)", f * 100.0));
+    }
+    s.push_str(&format!(" · falls arrested {}", st.falls_arrested));
     if let Some(c) = &st.controller {
         s.push_str(&format!(" · controller {c}"));
     }

@@ -132,12 +132,12 @@ impl RawConfig {
                 ),
             ));
         }
-        let supervisor = service::validate_supervisor(&self.supervisor, &limits)?;
+        service::validate_fall(&self.fall)?;
+        let fall = self.fall;
+        let supervisor = service::validate_supervisor(&self.supervisor, &limits, &fall)?;
         service::validate_sea(&self.sea)?;
         let sea = self.sea;
         check_physical_limits(&plant, &limits, &supervisor, &sea)?;
-        service::validate_fall(&self.fall)?;
-        let fall = self.fall;
         service::require(
             fall.lowered_force_n <= supervisor.pretension_n,
             "fall.lowered_force_n",

@@ -67,6 +67,12 @@ pub enum Command {
         /// kg.
         mass_kg: f64,
     },
+    /// The fall limit: how far below the standing height the harness may go before the
+    /// loop holds it, m (within `fall.min_limit_m..=fall.max_limit_m`).
+    SetFallLimit {
+        /// m.
+        limit_m: f64,
+    },
     /// Pretension, then ramp to the support target.
     Start {},
     /// Ramp down to the pretension (or, after a fall, end the session once lowered).
@@ -196,10 +202,11 @@ impl Command {
     }
 
     /// Every command's wire name.
-    pub const NAMES: [&'static str; 13] = [
+    pub const NAMES: [&'static str; 14] = [
         "set_support",
         "set_ramp",
         "set_patient",
+        "set_fall_limit",
         "start",
         "stop",
         "estop",
@@ -218,6 +225,7 @@ impl Command {
             Command::SetSupport { .. } => "set_support",
             Command::SetRamp { .. } => "set_ramp",
             Command::SetPatient { .. } => "set_patient",
+            Command::SetFallLimit { .. } => "set_fall_limit",
             Command::Start {} => "start",
             Command::Stop {} => "stop",
             Command::Estop {} => "estop",

@@ -18,7 +18,9 @@ pub struct Setpoint {
     pub force_n: f64,
 }
 
-/// The supervisor's heartbeat.
+/// The supervisor's heartbeat. It carries the session's patient: the loop takes the weight
+/// and the fall limit from the heartbeats of the epoch it follows, so a loop that restarts
+/// knows them again within one heartbeat period, and no single lost message leaves it without.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Heartbeat {
     /// [`PROTOCOL_VERSION`].
@@ -28,6 +30,22 @@ pub struct Heartbeat {
     pub epoch: u64,
     /// Increasing counter.
     pub seq: u64,
+    /// The patient the session carries; absent until a therapist entered one (the loop then
+    /// keeps what it was last given).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub patient: Option<PatientSettings>,
+}
+
+/// What the loop must know of the patient it carries (from the supervisor's `set_patient`
+/// and `set_fall_limit`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PatientSettings {
+    /// Body mass, kg: the arrest's catch force, momentum and peak limit are shares of its
+    /// weight.
+    pub mass_kg: f64,
+    /// How far below the standing height the harness may descend before the loop holds, m.
+    pub fall_limit_m: f64,
 }
 
 /// A request to change the active controller (accepted only while unloaded).

@@ -39,6 +39,10 @@ pub const CABLE_SLACK: u32 = 1 << 13;
 /// (it pays out only above `fall.peak_force_pct_bw` of body weight), latched until the
 /// supervisor lowers the patient or resets.
 pub const FALL: u32 = 1 << 14;
+/// The loop knows no patient weight (no supervisor has sent one since it started): it
+/// applies no setpoint above `supervisor.pretension_n` and arms no fall limit. A status, not
+/// a fault.
+pub const NO_PATIENT_WEIGHT: u32 = 1 << 15;
 /// Faults that latch and stop the motor until a reset.
 pub const LATCHED: u32 = SENSOR_FAULT
     | FORCE_LIMIT
@@ -70,6 +74,7 @@ pub fn names(bits: u32) -> Vec<&'static str> {
         (MODEL_RESIDUAL, "model_residual"),
         (CABLE_SLACK, "cable_slack"),
         (FALL, "fall"),
+        (NO_PATIENT_WEIGHT, "no_patient_weight"),
     ];
     all.iter()
         .filter(|(b, _)| bits & b != 0)

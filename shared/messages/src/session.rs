@@ -44,8 +44,18 @@ pub struct Status {
     pub force_n: Option<f64>,
     /// Setpoint rate, N/s.
     pub rate_n_per_s: f64,
-    /// Patient mass, kg.
-    pub patient_mass_kg: f64,
+    /// Patient mass, kg (null until a therapist enters it).
+    pub patient_mass_kg: Option<f64>,
+    /// The fall limit, m below the standing height.
+    #[serde(default)]
+    pub fall_limit_m: f64,
+    /// Falls the loop arrested in this session (since the last start).
+    #[serde(default)]
+    pub falls_arrested: u32,
+    /// How close the harness is to the fall limit: its depth below the standing height as a
+    /// share of the limit (0 standing, 1 at the limit; null when the loop does not estimate it).
+    #[serde(default)]
+    pub fall_fraction: Option<f64>,
     /// Active fault cause, if any.
     pub fault: Option<String>,
     /// Active controller as reported by the loop.
@@ -80,6 +90,8 @@ pub enum Reason {
     PatientNotStanding,
     /// `stop` after a fall before the patient is lowered.
     PatientNotLowered,
+    /// `start` (or support in % of body weight) before the patient's mass was entered.
+    NoPatient,
     /// A `request_id` this client already used for another command.
     RequestIdReused,
     /// The supervisor's queue is full: nothing was applied, retry.
@@ -102,6 +114,7 @@ impl Reason {
             Reason::LoopRefused => "loop_refused",
             Reason::PatientNotStanding => "patient_not_standing",
             Reason::PatientNotLowered => "patient_not_lowered",
+            Reason::NoPatient => "no_patient",
             Reason::RequestIdReused => "request_id_reused",
             Reason::Busy => "busy",
             Reason::Other => "other",

@@ -57,6 +57,10 @@ pub struct Sample {
     /// Simulated hardware only: the patient's true harness height, m (0 = standing).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub harness_m: Option<f64>,
+    /// How far the harness estimate is below the standing height, m (the fall limit applies
+    /// to it; negative above), while the loop carries the patient.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub below_standing_m: Option<f64>,
 }
 
 /// A batch of consecutive samples.
@@ -148,6 +152,12 @@ pub struct LoopStats {
     /// Setpoints, heartbeats and resets ignored because they came from another epoch.
     #[serde(default)]
     pub foreign_messages: u64,
+    /// The patient mass the loop holds, kg (null: none known).
+    #[serde(default)]
+    pub patient_mass_kg: Option<f64>,
+    /// The fall limit the loop holds, m (null: none known).
+    #[serde(default)]
+    pub fall_limit_m: Option<f64>,
     /// The I/O node link (with `hardware.kind = "io_node"`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub io: Option<IoLinkStats>,

@@ -65,6 +65,12 @@ pub enum Action {
         /// `75kg` or `75`.
         mass: String,
     },
+    /// Set the fall limit: how far below the standing height the harness may go before the
+    /// loop holds it (`7cm`, `0.07m` or `0.07`; with a support above the pretension).
+    FallLimit {
+        /// `7cm`, `0.07m` or `0.07` (m).
+        limit: String,
+    },
     /// Run a sine on the setpoint around the target (while supporting).
     Sine {
         /// Amplitude, `20N`.
@@ -151,6 +157,9 @@ pub fn command_of(action: &Action) -> Result<Option<Command>, String> {
         },
         Action::Patient { mass } => Command::SetPatient {
             mass_kg: client::parse_mass(mass)?,
+        },
+        Action::FallLimit { limit } => Command::SetFallLimit {
+            limit_m: parse_length(limit)?,
         },
         Action::Sine {
             amplitude,
@@ -339,6 +348,24 @@ pub fn parse_speed(s: &str) -> Result<f64, String> {
         Ok(v) if v.is_finite() && v > 0.0 => Ok(v * scale),
         _ => Err(format!(
             "rate {s:?}: expected a positive speed such as 5cm/s, 0.05m/s or 0.05"
+        )),
+    }
+}
+
+/// A length: `7cm`, `0.07m` or `0.07` (m), positive.
+pub fn parse_length(s: &str) -> Result<f64, String> {
+    let t = s.trim();
+    let (num, scale) = if let Some(n) = t.strip_suffix("cm") {
+        (n, 0.01)
+    } else if let Some(n) = t.strip_suffix('m') {
+        (n, 1.0)
+    } else {
+        (t, 1.0)
+    };
+    match num.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v * scale),
+        _ => Err(format!(
+            "length {s:?}: expected a positive length such as 7cm, 0.07m or 0.07"
         )),
     }
 }

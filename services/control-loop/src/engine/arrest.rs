@@ -28,6 +28,14 @@ pub const CATCH_MAX_S: f64 = 0.5;
 pub const CATCH_MAX_WIND_M: f64 = 0.05;
 /// Pay-out gain of the arrest above its force limit, V per N of excess (100 N: 1 V).
 pub const ARREST_FORCE_GAIN_V_PER_N: f64 = 0.01;
+/// Take-up of spring stretch while holding: the cable winds in at this rate per metre of the
+/// spring's travel left, 1/s (the stretch closes with a 0.1 s time constant, so the end stop
+/// is met at the body's own speed, not struck by the winch)...
+pub const TAKE_UP_PER_S: f64 = 5.0;
+/// ...at most this fast, m/s...
+pub const TAKE_UP_MAX_M_PER_S: f64 = 1.5;
+/// ...and at least this fast on the end stop (15 kN/m: 750 N/s), m/s.
+pub const TAKE_UP_MIN_M_PER_S: f64 = 0.05;
 /// Damping ratio of the harness-motion estimator.
 pub const ESTIMATOR_DAMPING: f64 = 0.8;
 
@@ -84,10 +92,14 @@ impl FallDetector {
     }
 }
 
-/// A caught fall: where the winch holds the cable, and the lowering under way.
+/// A caught fall: where the winch holds the cable and the harness, and the lowering under way.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Arrest {
     hold_cable_m: f64,
+    /// The raw harness height held: the winch takes up spring stretch to bring the harness
+    /// back to it while the cable carries less than the body weight (never above it, never
+    /// past the weight: it does not lift a patient who stands).
+    hold_harness_m: f64,
     /// Lowering speed, m/s (0: holding).
     lower_m_per_s: f64,
     /// Catching: the body's velocity from its momentum (cable force minus weight, the legs
@@ -103,7 +115,7 @@ pub fn harness_raw_m(cfg: &EngineConfig, cable_m: f64, y: f64) -> f64 {
 }
 
 /// Where the loop stands when it watches for a fall.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Watching {
     /// The flags latched so far (a distrusted reading reads no fall).
     pub latched: u32,
@@ -111,6 +123,18 @@ pub struct Watching {
     pub stopping: bool,
     /// The loop carries the patient: it has an encoder and has taken over.
     pub carrying: bool,
+    /// The fall limit armed, m below the standing height (`None`: not armed, at the
+    /// pretension or without a patient weight).
+    pub limit_m: Option<f64>,
+}
+
+/// What tripped the fall latch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Trip {
+    /// The speed, drop and acceleration test.
+    Motion,
+    /// The harness passed the fall limit.
+    Limit,
 }
 
 /// The harness estimate, the fall test and the arrest under way.
@@ -121,6 +145,11 @@ pub struct FallArrest {
     harness_est_m: Option<f64>,
     fall: FallDetector,
     arrest: Option<Arrest>,
+    /// The standing height relative to the origin, m: the harness height's slow mean
+    /// (`fall.standing_s`) while the loop carries the patient and holds no fall.
+    standing_m: f64,
+    /// The fall limit was armed in the last period.
+    armed: bool,
 }
 
 impl FallArrest {
@@ -134,16 +163,29 @@ impl FallArrest {
         self.harness_est_m
     }
 
+    /// How far the harness is below its standing height, m, when the loop estimates it.
+    pub fn below_standing_m(&self) -> Option<f64> {
+        self.harness_est_m.map(|_| self.standing_m - self.fall.z_m)
+    }
+
+    /// The standing height relative to the takeover, m.
+    pub fn standing_m(&self) -> f64 {
+        self.standing_m
+    }
+
     /// Starts afresh at a takeover with the harness at `origin_m` (raw height).
     pub fn take_over(&mut self, origin_m: f64) {
         self.harness_origin_m = origin_m;
         self.fall = FallDetector::at(0.0);
         self.arrest = None;
+        self.standing_m = 0.0;
+        self.armed = false;
     }
 
     /// Updates the harness estimate from reading `y` and, while the loop carries the patient
-    /// ([`Watching::carrying`]), the fall test over `dt`; returns whether a fall is to be
-    /// latched (the test fired on a taut cable, nothing latched that is distrusted, detection
+    /// ([`Watching::carrying`]), the fall test and the standing height over `dt`; returns
+    /// what is to latch a fall, if anything (the motion test fired, or the harness passed
+    /// the armed fall limit, on a taut cable, nothing latched that is distrusted, detection
     /// on, not stopping).
     pub fn watch(
         &mut self,
@@ -152,16 +194,17 @@ impl FallArrest {
         y: f64,
         dt: f64,
         w: Watching,
-    ) -> bool {
+    ) -> Option<Trip> {
         if !w.carrying {
             self.harness_est_m = None;
-            return false;
+            self.armed = false;
+            return None;
         }
         let z = harness_raw_m(cfg, ch.cable_m, y) - self.harness_origin_m;
         self.harness_est_m = Some(z);
         if dt <= 0.0 {
             // The same reading again: the harness estimate has nothing new.
-            return false;
+            return None;
         }
         // A reading that spans several periods (late over a network) is taken in loop-period
         // steps: the estimator's explicit update is stable only for short steps.
@@ -173,12 +216,32 @@ impl FallArrest {
         // Nor from a slack cable: its end moves without the harness (a cable paid out under
         // a standing patient reads as a harness going down), so a fall is read only from a
         // cable that carries at least `limits.slack_force_n`.
-        let watching = cfg.fall.enabled && !w.stopping && taut(cfg, y) && w.latched & DISTRUST == 0;
-        if watching && fell {
+        let trusted = w.latched & DISTRUST == 0;
+        // The standing height: the slow mean of the filtered height while nothing is held.
+        // Armed anew (the support rose above the pretension), it starts from the 1 s
+        // baseline, which a gait's oscillation hardly moves, not from wherever in a step the
+        // harness happens to be.
+        if w.limit_m.is_some() && !self.armed {
+            self.standing_m = self.fall.baseline_m;
+        } else if trusted && w.latched & flags::FALL == 0 {
+            self.standing_m +=
+                (self.fall.z_m - self.standing_m) * (dt / cfg.fall.standing_s).min(1.0);
+        }
+        self.armed = w.limit_m.is_some();
+        let below = w
+            .limit_m
+            .is_some_and(|limit| self.standing_m - self.fall.z_m > limit);
+        let watching = cfg.fall.enabled && !w.stopping && taut(cfg, y) && trusted;
+        if !watching {
+            None
+        } else if fell {
             self.arrest = None;
-            true
+            Some(Trip::Motion)
+        } else if below {
+            self.arrest = None;
+            Some(Trip::Limit)
         } else {
-            false
+            None
         }
     }
 
@@ -202,20 +265,34 @@ impl FallArrest {
         }
     }
 
-    /// The arrest's command at measured force `force`: catch, then hold (or lower) the cable
-    /// on the encoder, pay out above the force limit; the state it is in.
-    pub fn command(&mut self, cfg: &EngineConfig, ch: &Channels, force: f64) -> (f64, LoopState) {
+    /// The arrest's command at measured force `force` for a patient of weight `weight_n`:
+    /// catch a falling body, then hold (or lower) the cable on the encoder, taking up spring
+    /// stretch to keep the harness where it was held, paying out above the force limit; the
+    /// state it is in. Without a weight the winch only holds the cable where it is (no catch
+    /// force, no take-up and no force limit can be computed): never pays it out.
+    pub fn command(
+        &mut self,
+        cfg: &EngineConfig,
+        ch: &Channels,
+        force: f64,
+        weight_n: Option<f64>,
+    ) -> (f64, LoopState) {
         let fc = &cfg.fall;
         let dt = cfg.dt_s;
         let cable = ch.cable_m;
         let v0 = self.fall.v_m_per_s.min(0.0);
+        let harness = harness_raw_m(cfg, cable, force);
+        // A body that moves slowly (a sit, a slow collapse past the fall limit) has no
+        // momentum to catch: the winch holds at once.
+        let moving = -v0 > fc.speed_m_per_s && weight_n.is_some();
         let a = self.arrest.get_or_insert(Arrest {
             hold_cable_m: cable,
+            hold_harness_m: harness,
             lower_m_per_s: 0.0,
-            catching_v_m_per_s: Some(v0),
+            catching_v_m_per_s: moving.then_some(v0),
             catch_s: 0.0,
         });
-        let w = cfg.weight_n;
+        let w = weight_n.unwrap_or(f64::INFINITY);
         let load = ch.drive_n.unwrap_or(force);
         let max = cfg.limits.max_command_v;
         if let Some(v) = a.catching_v_m_per_s.as_mut() {
@@ -231,6 +308,7 @@ impl FallArrest {
             if *v >= 0.0 || a.catch_s >= CATCH_MAX_S || wound >= CATCH_MAX_WIND_M {
                 a.catching_v_m_per_s = None;
                 a.hold_cable_m = cable;
+                a.hold_harness_m = harness;
             } else {
                 // Paying out at the body's own speed would keep the stretch (and the force)
                 // where it is: `fall.catch_payout_share` of it softens the catch, the rest
@@ -250,8 +328,20 @@ impl FallArrest {
                 a.hold_cable_m = cable;
             } else {
                 a.hold_cable_m -= a.lower_m_per_s * dt;
+                a.hold_harness_m -= a.lower_m_per_s * dt;
                 ff = -a.lower_m_per_s / cfg.cable_speed_m_per_s_per_v;
             }
+        } else if load < fc.catch_force_pct_bw / 100.0 * w && harness < a.hold_harness_m {
+            // Take-up: a patient who sinks further into the harness (the soft spring
+            // stretches under a held cable: 22 cm per 100 N) is brought back to the held
+            // height by winding in, while the cable carries less than the catch force (the
+            // body weight and a margin to lift them back: never above the held height).
+            let want = cable + (a.hold_harness_m - harness);
+            let travel = (cfg.sensor_max_n() - force).max(0.0) / cfg.spring_n_per_m;
+            let speed = (TAKE_UP_PER_S * travel).clamp(TAKE_UP_MIN_M_PER_S, TAKE_UP_MAX_M_PER_S);
+            let next = want.min(a.hold_cable_m + speed * dt).max(a.hold_cable_m);
+            ff = (next - a.hold_cable_m) / dt / cfg.cable_speed_m_per_s_per_v;
+            a.hold_cable_m = next;
         }
         let state = if a.lower_m_per_s > 0.0 {
             LoopState::Lowering
@@ -262,8 +352,9 @@ impl FallArrest {
         let limit = fc.peak_force_pct_bw / 100.0 * w;
         if load > limit {
             u -= ARREST_FORCE_GAIN_V_PER_N * (load - limit);
-            // Paid out: that is where the cable is held now.
+            // Paid out: that is where the cable and the harness are held now.
             a.hold_cable_m = a.hold_cable_m.min(cable);
+            a.hold_harness_m = a.hold_harness_m.min(harness);
         }
         (limited(u, max), state)
     }
@@ -273,6 +364,7 @@ impl FallArrest {
 mod tests {
     use crate::engine::testkit::*;
     use crate::engine::*;
+    use bws_messages::PatientSettings;
     #[test]
     fn lowering_is_refused_unless_the_followed_supervisor_holds_a_fall() {
         let (mut e, _, _) = sea_at_100_n(|s| s);
@@ -320,6 +412,7 @@ mod tests {
             };
             let mut e = LoopEngine::new(hw, controller(), ControllerKind::TwoDof, cfg);
             e.offer_heartbeat(EPOCH, 0.0);
+            e.set_patient(PATIENT).expect("patient");
             e.tick(0.0, false);
             e.offer_setpoint(sp(1, 20.0));
             let mut t = 0.0;
@@ -329,5 +422,121 @@ mod tests {
         let k = fell(20.0).expect("a taut cable's drop is a fall");
         assert!((50..120).contains(&k), "{k}");
         assert_eq!(fell(0.5), None, "a slack cable's drop is no fall");
+    }
+
+    /// Hardware whose harness sinks at `speed` m/s from period 100 on, slower than any fall
+    /// (the cable held at 150 N: the encoder pays out as the harness goes down).
+    struct Sinking {
+        speed: f64,
+        metres_per_rad: f64,
+        k: usize,
+    }
+    impl Hardware for Sinking {
+        fn read(&mut self, _t: f64) -> Reading {
+            let t = self.k.saturating_sub(100) as f64 * DT;
+            self.k += 1;
+            Reading {
+                force_n: 150.0 + 0.01 * (self.k % 3) as f64,
+                motor_angle_rad: Some(-self.speed * t / self.metres_per_rad),
+                drive_force_n: Some(150.0),
+                ..Reading::default()
+            }
+        }
+        fn write(&mut self, _u: f64) {}
+        fn name(&self) -> &'static str {
+            "sinking"
+        }
+    }
+
+    /// Runs a sinking harness (`speed` m/s) for `n` periods with `patient` (or none) at
+    /// `support` N; the index of the first `FALL` and the depth below standing there.
+    fn sink(speed: f64, patient: Option<PatientSettings>, n: usize) -> Option<(usize, f64)> {
+        let cfg = config(limits());
+        let hw = Sinking {
+            speed,
+            metres_per_rad: cfg.motor.metres_per_rad(),
+            k: 0,
+        };
+        let mut e = LoopEngine::new(hw, controller(), ControllerKind::TwoDof, cfg);
+        e.offer_heartbeat(EPOCH, 0.0);
+        if let Some(p) = patient {
+            e.set_patient(p).expect("patient");
+        }
+        e.tick(0.0, false);
+        e.offer_setpoint(sp(1, 150.0));
+        let mut t = 0.0;
+        let s = ticks(&mut e, &mut t, n);
+        s.iter()
+            .position(|x| x.flags & flags::FALL != 0)
+            .map(|k| (k, s[k].below_standing_m.expect("estimated")))
+    }
+
+    #[test]
+    fn a_harness_past_the_fall_limit_is_held_however_slowly_it_went() {
+        // 5 cm/s is far below the motion test's 0.2 m/s: only the fall limit catches it
+        // (SAFETY row 41). The limit is the patient's own: 5 and 12 cm.
+        for limit in [0.05, 0.12] {
+            let p = PatientSettings {
+                mass_kg: 75.0,
+                fall_limit_m: limit,
+            };
+            let (k, depth) = sink(0.05, Some(p), 4000).expect("held at the limit");
+            assert!((depth - limit).abs() < 0.005, "{limit}: {depth} m at {k}");
+            // The standing height (a 10 s mean) follows the sink a little: the trip comes
+            // somewhat after the harness is `limit` below where it stood.
+            let when = 100 + (limit / 0.05 / DT) as usize;
+            assert!(
+                k >= when - 50 && k < when + when / 4,
+                "{limit}: {k} vs {when}"
+            );
+        }
+        // Without a weight the loop is at the pretension at most (it took no 150 N): the
+        // limit is not armed, and nothing is latched.
+        assert_eq!(sink(0.05, None, 4000), None);
+    }
+
+    #[test]
+    fn the_standing_height_follows_a_slow_change_of_posture_only() {
+        // 1 mm/s for 60 s (6 cm) with a 5 cm limit: the standing height (10 s mean) follows
+        // it, the harness is never 5 cm below it; a 5 cm/s sink is caught.
+        let p = PatientSettings {
+            mass_kg: 75.0,
+            fall_limit_m: 0.05,
+        };
+        assert_eq!(sink(0.001, Some(p), 60_000), None);
+    }
+
+    #[test]
+    fn a_slow_trip_holds_at_once_a_fast_one_catches_first() {
+        // The arrest's command of a slow trip is the hold (no catch to spend momentum):
+        // the first arrested command is the hold's, within the hold's gain of 0 V.
+        let cfg = config(limits());
+        let hw = Sinking {
+            speed: 0.05,
+            metres_per_rad: cfg.motor.metres_per_rad(),
+            k: 0,
+        };
+        let mut e = LoopEngine::new(hw, controller(), ControllerKind::TwoDof, cfg);
+        e.offer_heartbeat(EPOCH, 0.0);
+        e.set_patient(PATIENT).expect("patient");
+        e.tick(0.0, false);
+        e.offer_setpoint(sp(1, 150.0));
+        let mut t = 0.0;
+        let s = ticks(&mut e, &mut t, 3000);
+        let k = s
+            .iter()
+            .position(|x| x.flags & flags::FALL != 0)
+            .expect("held");
+        assert_eq!(s[k].state, LoopState::Arrested);
+        // The harness keeps sinking under a held cable here (the script's encoder pays
+        // out): the take-up winds in, never beyond TAKE_UP_MAX_M_PER_S.
+        let v_max = super::TAKE_UP_MAX_M_PER_S / cfg.cable_speed_m_per_s_per_v;
+        for x in &s[k..] {
+            assert!(x.command_v >= -1e-9, "never pays out: {x:?}");
+            assert!(
+                x.command_v <= v_max + cfg.fall.hold_gain_v_per_m * 0.01,
+                "{x:?}"
+            );
+        }
     }
 }

@@ -200,6 +200,7 @@ mod tests {
             config(limits()),
         );
         e.offer_heartbeat(EPOCH, 0.0);
+        e.set_patient(PATIENT).expect("patient");
         // Nothing measured yet: there is no force to take over at.
         assert!(!e.offer_setpoint(sp(1, 150.0)));
         let s = e.tick(0.0, false);

@@ -36,7 +36,10 @@ pub use following::{Following, Offer};
 use bws_config::{Config, FallConfig, Limits};
 use bws_control::{ControlError, ControllerState, DiscreteController, MotorModel};
 use bws_hardware::Hardware;
-use bws_messages::{flags, LoopState, Sample, Setpoint};
+use bws_messages::{flags, LoopState, PatientSettings, Sample, Setpoint};
+
+/// The patient masses the loop accepts, kg (the supervisor's `set_patient` range).
+pub const MASS_RANGE_KG: (f64, f64) = (10.0, 300.0);
 
 /// Fixed settings of the engine.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -55,8 +58,9 @@ pub struct EngineConfig {
     pub motor: MotorModel,
     /// Fall detection and arrest.
     pub fall: FallConfig,
-    /// The patient's body weight, N (the arrest's force limit is a share of it).
-    pub weight_n: f64,
+    /// The supervisor's idle pretension, N: without a patient weight the loop applies no
+    /// setpoint above it.
+    pub pretension_n: f64,
     /// Cable speed per volt at steady state, m/s/V (`r / K_g · G(0)`).
     pub cable_speed_m_per_s_per_v: f64,
 }
@@ -73,7 +77,7 @@ impl EngineConfig {
             spring_n_per_m: cfg.plant.spring_n_per_m,
             motor: MotorModel::new(&cfg.plant, dt_s)?,
             fall: cfg.fall,
-            weight_n: cfg.patient.weight_n(),
+            pretension_n: cfg.supervisor.pretension_n,
             cable_speed_m_per_s_per_v: cable_speed_per_volt(&cfg.plant)?,
         })
     }
@@ -125,6 +129,9 @@ pub struct LoopEngine<H: Hardware> {
     state: LoopState,
     motor: MotorModel,
     last_command_v: f64,
+    /// The patient the loop carries, as the followed supervisor last said (kept across
+    /// supervisor changes: the patient in the harness is the same).
+    patient: Option<PatientSettings>,
 }
 
 impl<H: Hardware> LoopEngine<H> {
@@ -146,7 +153,32 @@ impl<H: Hardware> LoopEngine<H> {
             state: LoopState::AwaitingSetpoint,
             motor: cfg.motor,
             last_command_v: 0.0,
+            patient: None,
         }
+    }
+
+    /// The patient the loop carries, if a supervisor has said.
+    pub fn patient(&self) -> Option<PatientSettings> {
+        self.patient
+    }
+
+    /// The patient's weight, N, if known.
+    pub fn weight_n(&self) -> Option<f64> {
+        self.patient.map(|p| p.mass_kg * bws_config::G)
+    }
+
+    /// Takes the patient of a followed supervisor's heartbeat: mass within
+    /// [`MASS_RANGE_KG`], fall limit within `fall.min_limit_m..=fall.max_limit_m`. `Err`
+    /// names what is wrong (the loop keeps what it had).
+    pub fn set_patient(&mut self, p: PatientSettings) -> Result<(), &'static str> {
+        if !(p.mass_kg >= MASS_RANGE_KG.0 && p.mass_kg <= MASS_RANGE_KG.1) {
+            return Err("mass_out_of_range");
+        }
+        if !self.cfg.fall.limit_allowed(p.fall_limit_m) {
+            return Err("fall_limit_out_of_range");
+        }
+        self.patient = Some(p);
+        Ok(())
     }
 
     /// The fall detector's state (for reports and tests).
@@ -208,10 +240,14 @@ impl<H: Hardware> LoopEngine<H> {
     /// Offers a setpoint ([`Following::offer_setpoint`]); returns whether it was applied.
     pub fn offer_setpoint(&mut self, sp: Setpoint) -> bool {
         let measured = self.detectors.measured();
-        match self
-            .follow
-            .offer_setpoint(sp, self.cfg.limits.max_setpoint_n, measured)
-        {
+        // Without the patient's weight the loop could not arrest a fall: it carries no more
+        // than the pretension (a setpoint above it is out of limits, and flagged).
+        let max = if self.patient.is_some() {
+            self.cfg.limits.max_setpoint_n
+        } else {
+            self.cfg.pretension_n.min(self.cfg.limits.max_setpoint_n)
+        };
+        match self.follow.offer_setpoint(sp, max, measured) {
             Offer::Ignored => false,
             Offer::Applied => true,
             Offer::TakeOver => {
@@ -229,6 +265,16 @@ impl<H: Hardware> LoopEngine<H> {
         }
         let holding = self.latched & flags::FALL != 0;
         self.arrest.lower(&self.cfg.fall, rate_m_per_s, holding)
+    }
+
+    /// The fall limit in force, m: the patient's, while the loop knows the weight and its
+    /// target is above the pretension (at the pretension nothing carries the patient: the
+    /// limit is not armed, as on commercial units at zero support).
+    pub fn armed_limit_m(&self) -> Option<f64> {
+        let supporting = self.follow.target_n > self.cfg.pretension_n;
+        self.patient
+            .filter(|_| supporting && !self.follow.awaiting)
+            .map(|p| p.fall_limit_m)
     }
 
     /// Bumpless takeover at the measured force: reference there, controller at equilibrium,
@@ -317,9 +363,13 @@ impl<H: Hardware> LoopEngine<H> {
                 latched: self.latched,
                 stopping,
                 carrying: self.ch.encoder && !self.follow.awaiting,
+                limit_m: self.armed_limit_m(),
             };
-            let fell = self.arrest.watch(&self.cfg, &self.ch, y, dt, watching);
-            if fell {
+            if self
+                .arrest
+                .watch(&self.cfg, &self.ch, y, dt, watching)
+                .is_some()
+            {
                 self.latched |= flags::FALL;
             }
         } else {
@@ -340,6 +390,9 @@ impl<H: Hardware> LoopEngine<H> {
             // Nothing to track yet: the reference shows what the cable carries.
             fl |= flags::AWAITING_SETPOINT;
         }
+        if self.patient.is_none() {
+            fl |= flags::NO_PATIENT_WEIGHT;
+        }
         let step = self.cfg.limits.max_setpoint_rate_n_per_s * self.cfg.dt_s;
         self.follow.advance(force, step);
         let reference = self.follow.reference_n;
@@ -349,7 +402,8 @@ impl<H: Hardware> LoopEngine<H> {
         } else if self.latched & flags::FALL != 0
             && self.latched & (flags::ESTOP | flags::HARDWARE_FAULT) == 0
         {
-            self.arrest.command(&self.cfg, &self.ch, force)
+            let w = self.weight_n();
+            self.arrest.command(&self.cfg, &self.ch, force, w)
         } else if self.latched != 0 {
             (0.0, LoopState::MotorStopped)
         } else if self.follow.awaiting {
@@ -389,6 +443,7 @@ impl<H: Hardware> LoopEngine<H> {
             harness_est_m: self.arrest.harness_est_m(),
             true_force_n: reading.truth.map(|t| t.force_n),
             harness_m: reading.truth.map(|t| t.harness_m),
+            below_standing_m: self.arrest.below_standing_m(),
         };
         self.seq += 1;
         s
@@ -442,6 +497,45 @@ mod tests {
         t += DT;
         let s = e.tick(t, false);
         assert_eq!((s.command_v, s.state), (0.0, LoopState::Arrested));
+    }
+
+    #[test]
+    fn without_a_patient_weight_the_loop_carries_no_more_than_the_pretension() {
+        // A loop that knows nobody's weight could not arrest a fall: it does not leave
+        // awaiting_setpoint for a setpoint above the pretension (SAFETY row 40), says why in
+        // every sample, and takes the setpoint once a followed supervisor names the patient.
+        let mut e = LoopEngine::new(
+            script(vec![20.0]),
+            controller(),
+            ControllerKind::TwoDof,
+            config(limits()),
+        );
+        e.offer_heartbeat(EPOCH, 0.0);
+        let s = e.tick(0.0, false);
+        assert_ne!(s.flags & flags::NO_PATIENT_WEIGHT, 0);
+        assert!(!e.offer_setpoint(sp(1, 150.0)), "150 N without a weight");
+        let s = e.tick(DT, false);
+        assert_eq!(s.state, LoopState::AwaitingSetpoint);
+        assert_ne!(s.flags & flags::SETPOINT_REJECTED, 0);
+        assert!(e.armed_limit_m().is_none());
+        // The pretension itself is taken (the cable stays taut between patients).
+        assert!(e.offer_setpoint(sp(2, 20.0)));
+        assert!(!e.offer_setpoint(sp(3, 21.0)));
+        // A patient out of range is refused by name and changes nothing.
+        let mut bad = PATIENT;
+        bad.mass_kg = 5.0;
+        assert_eq!(e.set_patient(bad), Err("mass_out_of_range"));
+        bad = PATIENT;
+        bad.fall_limit_m = 0.5;
+        assert_eq!(e.set_patient(bad), Err("fall_limit_out_of_range"));
+        assert_eq!(e.patient(), None);
+        e.set_patient(PATIENT).expect("patient");
+        assert!(e.offer_setpoint(sp(4, 150.0)));
+        let s = e.tick(2.0 * DT, false);
+        assert_eq!(s.flags & flags::NO_PATIENT_WEIGHT, 0);
+        assert_eq!(e.target_n(), 150.0);
+        assert_eq!(e.armed_limit_m(), Some(PATIENT.fall_limit_m));
+        assert!((e.weight_n().expect("w") - 75.0 * bws_config::G).abs() < 1e-9);
     }
 
     #[test]

@@ -8,6 +8,11 @@ pub(crate) use bws_messages::{MAX_SEQ_STEP, PROTOCOL_VERSION};
 pub(crate) use std::sync::Arc;
 
 pub(crate) const EPOCH: u64 = 77;
+/// The test supervisor's patient: 75 kg, the default fall limit.
+pub(crate) const PATIENT: PatientSettings = PatientSettings {
+    mass_kg: 75.0,
+    fall_limit_m: 0.07,
+};
 pub(crate) const DT: f64 = 1e-3;
 
 /// Hardware that returns scripted readings and records commands.
@@ -66,7 +71,7 @@ pub(crate) fn config(limits: Limits) -> EngineConfig {
         spring_n_per_m: 460.0,
         motor: MotorModel::new(&SeaParams::default(), DT).expect("motor"),
         fall: bws_config::default_config().expect("defaults").fall,
-        weight_n: 75.0 * 9.806_65,
+        pretension_n: 20.0,
         cable_speed_m_per_s_per_v: cable_speed_per_volt(&SeaParams::default()).expect("g"),
     }
 }
@@ -90,6 +95,7 @@ pub(crate) fn engine_with(readings: Vec<f64>, limits: Limits) -> LoopEngine<Scri
         config(limits),
     );
     assert!(e.offer_heartbeat(EPOCH, 0.0));
+    e.set_patient(PATIENT).expect("patient");
     // One period before any setpoint, as in service: the loop has read the force.
     let s = e.tick(0.0, false);
     assert_eq!(s.command_v, 0.0);
@@ -210,6 +216,7 @@ pub(crate) fn residual_at(s: &[Sample]) -> usize {
 pub(crate) fn taken_over<H: Hardware>(hw: H, force_n: f64) -> LoopEngine<H> {
     let mut e = LoopEngine::new(hw, controller(), ControllerKind::TwoDof, config(limits()));
     e.offer_heartbeat(EPOCH, 0.0);
+    e.set_patient(PATIENT).expect("patient");
     e.tick(0.0, false);
     e.offer_setpoint(sp(1, force_n));
     e

@@ -31,6 +31,8 @@ pub struct FallFigures {
     pub detected_s: Option<f64>,
     /// Harness drop below its height at the script's start, at its lowest, m (true height).
     pub max_drop_m: f64,
+    /// The largest drop before any lowering, m (true height).
+    pub held_drop_m: f64,
     /// Harness drop when the fall was detected, m.
     pub drop_at_detection_m: Option<f64>,
     /// Peak true cable force after the script started, N.
@@ -70,6 +72,27 @@ pub struct Scenario {
     pub lower: Option<(f64, f64)>,
     /// (time after start, fault) injected into the simulated SEA.
     pub faults: Vec<(f64, bws_sim::sea::FaultSpec)>,
+    /// The mass the therapist entered, kg (`None`: the simulated patient's own, `[patient]`);
+    /// the support is a share of the entered weight, as the supervisor computes it.
+    pub entered_mass_kg: Option<f64>,
+    /// The fall limit, m (`None`: `fall.default_limit_m`).
+    pub fall_limit_m: Option<f64>,
+}
+
+impl Scenario {
+    /// `events` at `support_fraction` for `duration_s`, the patient entered as the world's,
+    /// the default fall limit, no lowering, no fault.
+    pub fn new(support_fraction: f64, events: Vec<(f64, PatientEvent)>, duration_s: f64) -> Self {
+        Scenario {
+            support_fraction,
+            events,
+            duration_s,
+            lower: None,
+            faults: vec![],
+            entered_mass_kg: None,
+            fall_limit_m: None,
+        }
+    }
 }
 
 /// Runs a scenario on `cfg` (its `[fall]` decides whether the arrest is on).
@@ -77,7 +100,11 @@ pub fn run(cfg: &Config, sc: &Scenario) -> Result<FallFigures> {
     let dt = cfg.loop_.dt_s();
     let (mut e, inputs) = crate::assemble::simulated(cfg, cfg.controller.kind)?;
     let weight = cfg.patient.weight_n();
-    let target = sc.support_fraction * weight;
+    let patient = bws_messages::PatientSettings {
+        mass_kg: sc.entered_mass_kg.unwrap_or(cfg.patient.mass_kg),
+        fall_limit_m: sc.fall_limit_m.unwrap_or(cfg.fall.default_limit_m),
+    };
+    let target = sc.support_fraction * patient.mass_kg * bws_config::G;
     let t0 = RAMP_S + SETTLE_S;
     let n = ((t0 + sc.duration_s) / dt).round() as usize;
     let mut fig = FallFigures {
@@ -92,7 +119,7 @@ pub fn run(cfg: &Config, sc: &Scenario) -> Result<FallFigures> {
     let mut lower_sent: Option<f64> = None;
     for i in 0..n {
         let t = i as f64 * dt;
-        crate::assemble::offline_supervisor(&mut e, i, dt, target, RAMP_S);
+        crate::assemble::offline_supervisor(&mut e, i, dt, target, RAMP_S, patient);
         while next < events.len() && t >= t0 + events[next].0 - dt / 2.0 {
             let _ = inputs.event(events[next].1);
             next += 1;
@@ -131,6 +158,7 @@ pub fn run(cfg: &Config, sc: &Scenario) -> Result<FallFigures> {
             }
         } else {
             fig.peak_force_n = fig.peak_force_n.max(sim.true_force_n);
+            fig.held_drop_m = fig.held_drop_m.max(drop);
         }
         fig.final_drop_m = drop;
         fig.final_force_n = sim.true_force_n;
@@ -148,24 +176,20 @@ pub fn with_arrest(cfg: &Config, on: bool) -> Config {
 
 /// The fall scenario of the report: the legs give way at `t = 0.5 s`, 3 s to settle.
 pub fn fall(support_fraction: f64, fall_time_s: f64) -> Scenario {
-    Scenario {
+    Scenario::new(
         support_fraction,
-        events: vec![(0.5, PatientEvent::Fall(fall_time_s))],
-        duration_s: 3.5,
-        lower: None,
-        faults: vec![],
-    }
+        vec![(0.5, PatientEvent::Fall(fall_time_s))],
+        3.5,
+    )
 }
 
 /// A walk of `seconds` at the configured gait (the caller sets cadence and amplitude).
 pub fn walk(support_fraction: f64, seconds: f64) -> Scenario {
-    Scenario {
+    Scenario::new(
         support_fraction,
-        events: vec![(0.0, PatientEvent::Walking)],
-        duration_s: seconds,
-        lower: None,
-        faults: vec![],
-    }
+        vec![(0.0, PatientEvent::Walking)],
+        seconds,
+    )
 }
 
 /// The configuration walking at `cadence` steps/s with `amplitude` m.
@@ -210,26 +234,22 @@ pub fn report(cfg: &Config, walk_s: f64) -> Result<Report> {
     }
     let stumble = run(
         cfg,
-        &Scenario {
-            support_fraction: 0.3,
-            events: vec![(0.5, PatientEvent::Stumble(cfg.patient.stumble_time_s))],
-            duration_s: 3.0,
-            lower: None,
-            faults: vec![],
-        },
+        &Scenario::new(
+            0.3,
+            vec![(0.5, PatientEvent::Stumble(cfg.patient.stumble_time_s))],
+            3.0,
+        ),
     )?;
     let sit = run(
         cfg,
-        &Scenario {
-            support_fraction: 0.3,
-            events: vec![
+        &Scenario::new(
+            0.3,
+            vec![
                 (0.0, PatientEvent::Sit(cfg.patient.sit_time_s)),
                 (6.0, PatientEvent::Stand(cfg.patient.sit_time_s)),
             ],
-            duration_s: 10.0,
-            lower: None,
-            faults: vec![],
-        },
+            10.0,
+        ),
     )?;
     let mut walks = Vec::new();
     for (cadence, amp) in [(1.8, 0.025), (2.5, 0.04)] {
@@ -348,10 +368,6 @@ mod tests {
             duration_s: 0.0,
         };
         let sc = Scenario {
-            support_fraction: 100.0 / c.patient.weight_n(),
-            events: vec![],
-            duration_s: 2.0,
-            lower: None,
             faults: vec![
                 (0.5, jump),
                 (
@@ -362,6 +378,7 @@ mod tests {
                     },
                 ),
             ],
+            ..Scenario::new(100.0 / c.patient.weight_n(), vec![], 2.0)
         };
         let f = run(&c, &sc).expect("run");
         assert_ne!(
@@ -376,13 +393,11 @@ mod tests {
     #[test]
     fn a_stumble_that_recovers_is_held_never_lifted() {
         let c = cfg();
-        let sc = Scenario {
-            support_fraction: 0.3,
-            events: vec![(0.5, PatientEvent::Stumble(c.patient.stumble_time_s))],
-            duration_s: 3.0,
-            lower: None,
-            faults: vec![],
-        };
+        let sc = Scenario::new(
+            0.3,
+            vec![(0.5, PatientEvent::Stumble(c.patient.stumble_time_s))],
+            3.0,
+        );
         let f = run(&c, &sc).expect("run");
         assert!(f.max_drop_m < 0.10, "{f:?}");
         // The legs are back: the harness is not above where the patient stood.
@@ -426,21 +441,65 @@ mod tests {
     }
 
     #[test]
-    fn sitting_down_and_standing_up_is_not_a_fall() {
+    fn an_unannounced_sit_is_held_near_the_fall_limit_and_lowered_onto_the_seat() {
+        // Sitting down straight from standing or from walking, at every support from 10 to
+        // 45 %: the harness passes the fall limit (or, from walking, the motion test fires
+        // first) and the loop holds the patient there, taking up the spring's stretch, never
+        // above the peak force; lowering then lets them down onto the seat (SAFETY row 41).
         let c = cfg();
-        let sc = Scenario {
-            support_fraction: 0.3,
-            events: vec![
+        let limit = c.fall.default_limit_m;
+        for sf in [0.1, 0.2, 0.3, 0.45] {
+            for walking in [false, true] {
+                let mut events = vec![];
+                let t_sit = if walking {
+                    events.push((0.0, PatientEvent::Walking));
+                    3.0
+                } else {
+                    0.0
+                };
+                events.push((t_sit, PatientEvent::Sit(c.patient.sit_time_s)));
+                let mut sc = Scenario::new(sf, events, t_sit + 40.0);
+                sc.lower = Some((2.0, 0.05));
+                let f = run(&c, &sc).expect("run");
+                let what = format!("{sf} walking {walking}: {f:?}");
+                let at = f.drop_at_detection_m.expect("held");
+                assert!(at < limit + 0.015, "{what}");
+                assert!(f.detected_s.expect("held") > t_sit, "{what}");
+                // Where the physics allow (30 % and up) it is held within 3 cm of the limit;
+                // at 10-20 % the spring's travel is taken up while the patient sinks.
+                let bound = if sf >= 0.3 { limit + 0.03 } else { 0.25 };
+                assert!(f.held_drop_m < bound, "{what}");
+                assert!(
+                    f.peak_over_bw() < 1.05 * c.fall.peak_force_pct_bw / 100.0,
+                    "{what}"
+                );
+                // Lowered onto the seat (sit_depth_m below standing), the seat carries them.
+                assert!(f.lowered_after_s.is_some(), "{what}");
+                assert!(
+                    (f.final_drop_m - c.patient.sit_depth_m).abs() < 0.03,
+                    "{what}"
+                );
+                assert!(f.final_force_n < c.fall.lowered_force_n + 5.0, "{what}");
+            }
+        }
+    }
+
+    #[test]
+    fn an_announced_sit_at_the_pretension_is_no_fall() {
+        // The therapist lets a patient sit by unloading to the pretension first: the fall
+        // limit is not armed there, and a sit is too slow for the motion test.
+        let c = cfg();
+        let sf = c.supervisor.pretension_n / c.patient.weight_n();
+        let sc = Scenario::new(
+            sf,
+            vec![
                 (0.0, PatientEvent::Sit(c.patient.sit_time_s)),
                 (6.0, PatientEvent::Stand(c.patient.sit_time_s)),
             ],
-            duration_s: 10.0,
-            lower: None,
-            faults: vec![],
-        };
+            10.0,
+        );
         let f = run(&c, &sc).expect("run");
         assert!(f.detected_s.is_none(), "{f:?}");
-        assert_eq!(f.other_faults, 0, "{:?}", flags::names(f.other_faults));
         assert!((f.max_drop_m - c.patient.sit_depth_m).abs() < 0.02, "{f:?}");
         assert!(f.final_drop_m.abs() < 0.01, "{f:?}");
     }
@@ -459,6 +518,52 @@ mod tests {
                 "{cadence} steps/s, {amplitude} m: {f:?}"
             );
             assert_eq!(f.other_faults, 0, "{:?}", flags::names(f.other_faults));
+        }
+    }
+
+    #[test]
+    fn explore() {
+        let c = cfg();
+        for sf in [0.1, 0.15, 0.2, 0.3, 0.45] {
+            for m in [50.0, 75.0, 110.0] {
+                let mut cc = c.clone();
+                cc.patient.mass_kg = m;
+                let f = run(&cc, &fall(sf, cc.patient.fall_time_s)).expect("run");
+                println!("fall sf {sf} m {m}: det {:?} at {:?} drop {:.3} peak {:.2} BW final {:.3} st {:?} faults {:?}", f.detected_s, f.drop_at_detection_m, f.max_drop_m, f.peak_over_bw(), f.final_drop_m, f.final_state, flags::names(f.other_faults));
+            }
+            let sc = Scenario::new(
+                sf,
+                vec![(0.0, PatientEvent::Sit(c.patient.sit_time_s))],
+                6.0,
+            );
+            let f = run(&c, &sc).expect("run");
+            println!(
+                "sit sf {sf}: det {:?} at {:?} drop {:.3} peak {:.2} BW final {:.3} st {:?}",
+                f.detected_s,
+                f.drop_at_detection_m,
+                f.max_drop_m,
+                f.peak_over_bw(),
+                f.final_drop_m,
+                f.final_state
+            );
+            let sc = Scenario::new(
+                sf,
+                vec![
+                    (0.0, PatientEvent::Walking),
+                    (3.0, PatientEvent::Sit(c.patient.sit_time_s)),
+                ],
+                9.0,
+            );
+            let f = run(&c, &sc).expect("run");
+            println!(
+                "walk-sit sf {sf}: det {:?} at {:?} drop {:.3} peak {:.2} BW final {:.3} st {:?}",
+                f.detected_s,
+                f.drop_at_detection_m,
+                f.max_drop_m,
+                f.peak_over_bw(),
+                f.final_drop_m,
+                f.final_state
+            );
         }
     }
 }

@@ -35,6 +35,11 @@ pub fn run(
     let dt = cfg.loop_.dt_s();
     let (mut e, switch) = crate::assemble::simulated(cfg, kind)?;
     let target = support_fraction * cfg.patient.weight_n();
+    // The therapist entered the simulated patient's own mass.
+    let patient = bws_messages::PatientSettings {
+        mass_kg: cfg.patient.mass_kg,
+        fall_limit_m: cfg.fall.default_limit_m,
+    };
     let ramp_s = 3.0;
     let (t_stand, t_walk, t_end) = (ramp_s, ramp_s + 2.0, ramp_s + 2.0 + walk_s);
     let n = (t_end / dt).round() as usize;
@@ -47,7 +52,7 @@ pub fn run(
     let mut sat = 0usize;
     for i in 0..n {
         let t = i as f64 * dt;
-        let sp = crate::assemble::offline_supervisor(&mut e, i, dt, target, ramp_s);
+        let sp = crate::assemble::offline_supervisor(&mut e, i, dt, target, ramp_s, patient);
         if (t - t_walk).abs() < dt / 2.0 {
             switch.set(PatientMode::Walking);
         }

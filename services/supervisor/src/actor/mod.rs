@@ -112,7 +112,12 @@ pub type SetpointSink = Box<dyn FnMut(&Setpoint) + Send>;
 
 impl<R> Actor<R> {
     /// A supervisor of `unit` with session `epoch` (stamped on everything it sends the loop).
-    pub fn new(cfg: SupervisorConfig, unit: &str, patient_mass_kg: f64, epoch: u64) -> Self {
+    pub fn new(
+        cfg: SupervisorConfig,
+        unit: &str,
+        patient_mass_kg: Option<f64>,
+        epoch: u64,
+    ) -> Self {
         let heartbeat_period_s = 1.0 / cfg.heartbeat_hz;
         let estop_confirm_s = cfg.estop_confirm_s;
         let mut sup = Session::new(cfg, unit, patient_mass_kg);
@@ -392,6 +397,7 @@ impl<R> Actor<R> {
             version: PROTOCOL_VERSION,
             epoch: self.epoch,
             seq: self.hb_seq,
+            patient: self.sup.patient(),
         }));
     }
 
@@ -477,7 +483,7 @@ mod tests {
 
     fn actor() -> A {
         let cfg = bws_config::default_config().expect("config");
-        Actor::new(cfg.supervisor, "t", cfg.patient.mass_kg, 42)
+        Actor::new(cfg.supervisor, "t", Some(75.0), 42)
     }
 
     fn batch(t: f64, force: f64, fl: u32) -> Telemetry {
@@ -498,6 +504,7 @@ mod tests {
                 harness_est_m: None,
                 true_force_n: None,
                 harness_m: None,
+                below_standing_m: None,
             }],
             setpoints: vec![],
         })

@@ -8,6 +8,17 @@ use crate::profile::Profile;
 use bws_config::G;
 use bws_messages::{ControllerRequest, SessionState};
 
+/// The refusal of what needs the patient's mass before one was entered.
+fn no_patient(what: &str) -> Rejection {
+    reject(
+        bws_messages::Reason::NoPatient,
+        format!(
+            "{what} needs the patient's mass: set_patient first (the loop arrests a fall with \
+             the patient's weight)"
+        ),
+    )
+}
+
 impl Session {
     /// `status`: the reply carries the status; nothing changes.
     pub(super) fn report_status(&self) -> Result<String, Rejection> {
@@ -116,22 +127,26 @@ impl Session {
         } else {
             let f = match cmd {
                 SessionCommand::SetSupportPct(p) => {
-                    if !(*p > 0.0) {
+                    if let Some(m) = self.mass_kg.filter(|_| *p > 0.0) {
+                        if *p > self.cfg.max_support_pct_bw {
+                            Err(reject(
+                                bws_messages::Reason::LimitExceeded,
+                                format!(
+                                    "support {p} % of body weight exceeds \
+                                     max_support_pct_bw = {} %",
+                                    self.cfg.max_support_pct_bw
+                                ),
+                            ))
+                        } else {
+                            Ok(p / 100.0 * m * G)
+                        }
+                    } else if self.mass_kg.is_none() {
+                        Err(no_patient("support in % of body weight"))
+                    } else {
                         Err(reject(
                             bws_messages::Reason::LimitExceeded,
                             format!("support {p} % must be > 0"),
                         ))
-                    } else if *p > self.cfg.max_support_pct_bw {
-                        Err(reject(
-                            bws_messages::Reason::LimitExceeded,
-                            format!(
-                                "support {p} % of body weight exceeds \
-                             max_support_pct_bw = {} %",
-                                self.cfg.max_support_pct_bw
-                            ),
-                        ))
-                    } else {
-                        Ok(p / 100.0 * self.mass_kg * G)
                     }
                 }
                 SessionCommand::SetSupportN(f) => Ok(*f),
@@ -149,10 +164,13 @@ impl Session {
                         Ramping => self.shaper.target_n = f,
                         _ => {}
                     }
-                    Ok(format!(
-                        "support target {f:.1} N ({:.1} % of body weight)",
-                        100.0 * f / (self.mass_kg * G)
-                    ))
+                    Ok(match self.mass_kg {
+                        Some(m) => format!(
+                            "support target {f:.1} N ({:.1} % of body weight)",
+                            100.0 * f / (m * G)
+                        ),
+                        None => format!("support target {f:.1} N (no patient mass entered yet)"),
+                    })
                 }
             }
         }
@@ -179,9 +197,12 @@ impl Session {
             ))
         } else {
             let old = self.mass_kg;
-            self.mass_kg = *m;
+            self.mass_kg = Some(*m);
             match self.check_support(self.target_n) {
-                Ok(_) => Ok(format!("patient mass {m} kg")),
+                Ok(_) => Ok(format!(
+                    "patient mass {m} kg: the loop arrests a fall of {:.0} N",
+                    m * G
+                )),
                 Err(e) => {
                     self.mass_kg = old;
                     Err(reject(
@@ -196,7 +217,46 @@ impl Session {
         }
     }
 
-    /// `start`: pretension, then ramp to the target; needs fresh telemetry.
+    /// `set_fall_limit`: how far below the standing height the harness may go before the loop
+    /// holds it, within `fall.min_limit_m..=fall.max_limit_m`, while the session has a support
+    /// above the pretension to hold the patient with (not during a fall).
+    pub(super) fn set_fall_limit(
+        &mut self,
+        cmd: &SessionCommand,
+        l: &f64,
+    ) -> Result<String, Rejection> {
+        use SessionState::*;
+        let c = &self.cfg;
+        if !matches!(self.state, Idle | Pretensioning | Ramping | Supporting) {
+            Err(self.invalid(cmd, "set the fall limit while idle or supporting"))
+        } else if !(*l >= c.min_fall_limit_m && *l <= c.max_fall_limit_m) {
+            Err(reject(
+                bws_messages::Reason::LimitExceeded,
+                format!(
+                    "limit_m = {l} is outside fall.min_limit_m..=fall.max_limit_m = {}..={} m",
+                    c.min_fall_limit_m, c.max_fall_limit_m
+                ),
+            ))
+        } else if self.target_n <= c.pretension_n {
+            Err(reject(
+                bws_messages::Reason::LimitExceeded,
+                format!(
+                    "the support target {:.1} N is at the pretension ({} N): a fall limit is \
+                     armed only with support to hold the patient; set the support first",
+                    self.target_n, c.pretension_n
+                ),
+            ))
+        } else {
+            self.fall_limit_m = *l;
+            Ok(format!(
+                "fall limit {:.1} cm below the standing height",
+                l * 100.0
+            ))
+        }
+    }
+
+    /// `start`: pretension, then ramp to the target; needs fresh telemetry and the patient's
+    /// mass (the loop arrests a fall with it).
     pub(super) fn start(&mut self, cmd: &SessionCommand, now_s: f64) -> Result<String, Rejection> {
         use SessionState::*;
         let s = self.state;
@@ -207,6 +267,10 @@ impl Session {
         }
         if s != Idle {
             Err(self.invalid(cmd, "a session is already running or needs a reset"))
+        } else if self.mass_kg.is_none() {
+            Err(no_patient("a session"))
+        } else if let Err(e) = self.check_support(self.target_n) {
+            Err(e)
         } else if !self.telemetry_fresh(now_s) {
             Err(reject(
                 bws_messages::Reason::LoopUnavailable,
@@ -214,6 +278,7 @@ impl Session {
             ))
         } else {
             self.shaper.target_n = self.cfg.pretension_n;
+            self.falls_arrested = 0;
             self.go(
                 Pretensioning,
                 format!(
@@ -406,6 +471,11 @@ mod tests {
             ),
             (SessionCommand::SetRamp(30.0), ALL.to_vec()),
             (SessionCommand::SetPatient(80.0), vec![Idle]),
+            // Refused in Idle too, at the pretension target (see below).
+            (
+                SessionCommand::SetFallLimit(0.1),
+                vec![Pretensioning, Ramping, Supporting],
+            ),
             (SessionCommand::Start, vec![Idle]),
             (
                 SessionCommand::Stop,
@@ -439,6 +509,8 @@ mod tests {
                 if let Err(e) = &r {
                     if matches!((cmd, st), (SessionCommand::Resume, FallArrested)) {
                         assert_eq!(e.reason, bws_messages::Reason::PatientNotStanding, "{e:?}");
+                    } else if matches!((cmd, st), (SessionCommand::SetFallLimit(_), Idle)) {
+                        assert_eq!(e.reason, bws_messages::Reason::LimitExceeded, "{e:?}");
                     } else if matches!((cmd, st), (SessionCommand::Stop, FallArrested)) {
                         assert_eq!(e.reason, bws_messages::Reason::PatientNotLowered, "{e:?}");
                     } else {
@@ -486,8 +558,103 @@ mod tests {
     }
 
     #[test]
+    fn without_a_patient_mass_nothing_starts_and_the_loop_is_told_none() {
+        // A supervisor starts with no patient (the configuration's [patient] is the simulated
+        // world's, never the session's): start and support in % are refused by name, and the
+        // heartbeat carries no patient, so the loop applies nothing above the pretension.
+        let mut s = Session::new(cfg(), "u", None);
+        s.on_sample(&sample(0.0, 0.0, 0.0, 0), 0.0);
+        assert_eq!(s.patient(), None);
+        for c in [SessionCommand::Start, SessionCommand::SetSupportPct(30.0)] {
+            let e = s.command(&c, 0.0).0.expect_err("no patient");
+            assert_eq!(e.reason, bws_messages::Reason::NoPatient, "{e:?}");
+            assert!(e.message.contains("set_patient"), "{e:?}");
+        }
+        assert_eq!(s.status().patient_mass_kg, None);
+        s.command(&SessionCommand::SetPatient(95.0), 0.0)
+            .0
+            .expect("mass");
+        let p = s.patient().expect("a patient for the loop");
+        assert_eq!(
+            (p.mass_kg, p.fall_limit_m),
+            (95.0, cfg().default_fall_limit_m)
+        );
+        s.command(&SessionCommand::SetSupportPct(20.0), 0.0)
+            .0
+            .expect("20 % of 95 kg");
+        assert!((s.target_n() - 0.2 * 95.0 * G).abs() < 1e-9);
+        s.command(&SessionCommand::Start, 0.0).0.expect("start");
+    }
+
+    #[test]
+    fn the_fall_limit_is_set_within_its_range_with_support_to_hold_with() {
+        let c = cfg();
+        let mut m = reach(Idle);
+        let e = m
+            .cmd(SessionCommand::SetFallLimit(0.1))
+            .expect_err("at pretension");
+        assert!(e.message.contains("pretension"), "{e:?}");
+        m.cmd(SessionCommand::SetSupportN(100.0)).expect("support");
+        for bad in [
+            c.min_fall_limit_m - 0.001,
+            c.max_fall_limit_m + 0.001,
+            f64::NAN,
+            -0.07,
+        ] {
+            let e = m
+                .cmd(SessionCommand::SetFallLimit(bad))
+                .expect_err("out of range");
+            assert_eq!(e.reason, bws_messages::Reason::LimitExceeded);
+            assert!(e.message.contains("fall.min_limit_m"), "{e:?}");
+            assert_eq!(
+                m.s.status().fall_limit_m,
+                c.default_fall_limit_m,
+                "unchanged"
+            );
+        }
+        m.cmd(SessionCommand::SetFallLimit(c.min_fall_limit_m))
+            .expect("smallest");
+        assert_eq!(m.s.patient().expect("p").fall_limit_m, c.min_fall_limit_m);
+        assert_eq!(m.s.status().fall_limit_m, c.min_fall_limit_m);
+    }
+
+    #[test]
+    fn falls_are_counted_per_session_and_the_bar_follows_the_harness() {
+        let mut m = reach(Supporting);
+        let limit = m.s.status().fall_limit_m;
+        let mut s = sample(m.t, 100.0, 100.0, 0);
+        s.below_standing_m = Some(limit / 2.0);
+        m.s.on_sample(&s, m.t);
+        assert!((m.s.status().fall_fraction.expect("bar") - 0.5).abs() < 1e-12);
+        for n in 1..=2 {
+            m.s.on_sample(&arrested(m.t, 229.9, 0.0), m.t);
+            assert_eq!(m.s.status().falls_arrested, n);
+            assert!(m
+                .s
+                .status()
+                .fault
+                .expect("cause")
+                .contains(&format!("fall {n} of")));
+            // The patient stands again: resume.
+            let mut up = sample(m.t, 100.0, 100.0, 0);
+            up.harness_est_m = Some(0.0);
+            m.s.on_sample(&up, m.t);
+            m.cmd(SessionCommand::Resume).expect("resume");
+            m.run(5.0);
+        }
+        m.cmd(SessionCommand::Stop).expect("stop");
+        m.until(Idle);
+        m.cmd(SessionCommand::Start).expect("start");
+        assert_eq!(
+            m.s.status().falls_arrested,
+            0,
+            "a new session counts afresh"
+        );
+    }
+
+    #[test]
     fn start_needs_telemetry() {
-        let mut s = Session::new(cfg(), "u", 75.0);
+        let mut s = Session::new(cfg(), "u", Some(75.0));
         let (r, _) = s.command(&SessionCommand::Start, 0.0);
         assert_eq!(
             r.expect_err("no loop").reason,

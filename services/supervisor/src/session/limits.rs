@@ -33,14 +33,18 @@ impl Session {
                 ),
             ));
         }
-        let pct = 100.0 * f / (self.mass_kg * G);
+        let Some(mass_kg) = self.mass_kg else {
+            // Without a mass there is no share to check: `start` needs one, and checks again.
+            return Ok(f);
+        };
+        let pct = 100.0 * f / (mass_kg * G);
         if pct > c.max_support_pct_bw {
             return Err(reject(
                 bws_messages::Reason::LimitExceeded,
                 format!(
                     "support {f:.1} N is {pct:.1} % of the {} kg patient's weight, above \
                      max_support_pct_bw = {} %",
-                    self.mass_kg, c.max_support_pct_bw
+                    mass_kg, c.max_support_pct_bw
                 ),
             ));
         }

@@ -114,7 +114,14 @@ pub struct Session {
     shaper: Shaper,
     /// The shaper's limits (the rate changes with `set_ramp`).
     ramp: ShaperLimits,
-    mass_kg: f64,
+    /// The patient's mass, kg: none until a therapist enters it (`set_patient`).
+    mass_kg: Option<f64>,
+    /// The fall limit, m below the standing height.
+    fall_limit_m: f64,
+    /// Falls the loop arrested since the session started.
+    falls_arrested: u32,
+    /// The loop's harness depth below the standing height in its last sample, m.
+    below_standing_m: Option<f64>,
     fault: Option<String>,
     force_n: Option<f64>,
     last_telemetry_s: Option<f64>,
@@ -150,8 +157,9 @@ struct Running {
 }
 
 impl Session {
-    /// A supervisor in Idle with setpoint 0.
-    pub fn new(cfg: SupervisorConfig, unit: &str, mass_kg: f64) -> Self {
+    /// A supervisor in Idle with setpoint 0, with the patient's mass if known (a service starts
+    /// with none: `start` then waits for `set_patient`).
+    pub fn new(cfg: SupervisorConfig, unit: &str, mass_kg: Option<f64>) -> Self {
         let shaper = Shaper::new(0.0);
         let limits = ShaperLimits {
             max_rate: cfg.default_rate_n_per_s,
@@ -159,12 +167,15 @@ impl Session {
         };
         Session {
             target_n: cfg.pretension_n,
+            fall_limit_m: cfg.default_fall_limit_m,
             cfg,
             unit: unit.to_string(),
             state: SessionState::Idle,
             shaper,
             ramp: limits,
             mass_kg,
+            falls_arrested: 0,
+            below_standing_m: None,
             fault: None,
             force_n: None,
             last_telemetry_s: None,
@@ -207,6 +218,14 @@ impl Session {
         self.target_n
     }
 
+    /// The patient the loop must know (rides on every heartbeat), once a mass is entered.
+    pub fn patient(&self) -> Option<bws_messages::PatientSettings> {
+        self.mass_kg.map(|m| bws_messages::PatientSettings {
+            mass_kg: m,
+            fall_limit_m: self.fall_limit_m,
+        })
+    }
+
     /// Takes the transitions since the last call.
     pub fn drain_transitions(&mut self) -> Vec<Transition> {
         std::mem::take(&mut self.transitions)
@@ -223,6 +242,11 @@ impl Session {
             force_n: self.force_n,
             rate_n_per_s: self.ramp.max_rate,
             patient_mass_kg: self.mass_kg,
+            fall_limit_m: self.fall_limit_m,
+            falls_arrested: self.falls_arrested,
+            fall_fraction: self
+                .below_standing_m
+                .map(|d| (d / self.fall_limit_m).max(0.0)),
             fault: self.fault.clone(),
             controller: self.controller,
             loop_flags: self.loop_flags,
@@ -242,6 +266,7 @@ impl Session {
                 (self.set_support(cmd), Effect::None)
             }
             SessionCommand::SetPatient(m) => (self.set_patient(cmd, m), Effect::None),
+            SessionCommand::SetFallLimit(l) => (self.set_fall_limit(cmd, l), Effect::None),
             SessionCommand::Start => (self.start(cmd, now_s), Effect::None),
             SessionCommand::Stop => self.stop(cmd, now_s),
             SessionCommand::Reset => self.reset(cmd, now_s),

@@ -92,6 +92,7 @@ impl Session {
         self.last_telemetry_s = Some(now_s);
         self.force_n = Some(s.force_n);
         self.harness_est_m = s.harness_est_m;
+        self.below_standing_m = s.below_standing_m;
         self.loop_flags = s.flags;
         let fell = s.flags & flags::FALL != 0;
         let fresh = self.reset_sent_s.is_none_or(|t| now_s - t >= RESET_GRACE_S);
@@ -99,10 +100,11 @@ impl Session {
             if self.state != FallArrested {
                 self.end_profile();
                 self.shaper.freeze();
+                self.falls_arrested += 1;
                 let cause = format!(
-                    "fall: the control loop caught the patient at {:.1} N and holds them; lower \
-                     or, once they stand, resume",
-                    s.force_n
+                    "fall: the control loop caught the patient at {:.1} N and holds them (fall \
+                     {} of this session); lower or, once they stand, resume",
+                    s.force_n, self.falls_arrested
                 );
                 self.fault = Some(cause.clone());
                 self.go(FallArrested, cause, true);
@@ -362,7 +364,7 @@ mod tests {
     #[test]
     fn a_restarted_supervisor_adopts_the_held_force() {
         // First sample: the loop holds 150 N for a patient (the previous supervisor died).
-        let mut s = Session::new(cfg(), "u", 75.0);
+        let mut s = Session::new(cfg(), "u", Some(75.0));
         assert!(!s.has_telemetry());
         s.on_sample(&sample(0.0, 150.0, 149.8, flags::SUPERVISOR_LOST), 0.0);
         assert!(s.has_telemetry());
@@ -380,7 +382,7 @@ mod tests {
         assert_eq!(s.state(), Supporting);
         assert_eq!(s.tick(0.202, 0.002), 150.0);
         // A loop at rest is simply taken over: Idle, setpoint where the loop is.
-        let mut s = Session::new(cfg(), "u", 75.0);
+        let mut s = Session::new(cfg(), "u", Some(75.0));
         s.on_sample(&sample(0.0, 20.0, 20.1, 0), 0.0);
         assert_eq!(s.state(), Idle);
         assert_eq!(s.setpoint_n(), 20.0);

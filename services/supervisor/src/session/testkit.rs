@@ -25,6 +25,7 @@ pub(crate) fn sample(t: f64, reference: f64, force: f64, fl: u32) -> Sample {
         harness_est_m: None,
         true_force_n: None,
         harness_m: None,
+        below_standing_m: None,
     }
 }
 
@@ -58,6 +59,8 @@ pub(crate) fn stats(epoch: u64) -> LoopStats {
         step_cpu_mean_ns: 0.0,
         step_cpu_max_ns: 0.0,
         setpoints_accepted: 0,
+        patient_mass_kg: Some(75.0),
+        fall_limit_m: Some(0.07),
         setpoints_ignored: 0,
         rt: Default::default(),
         flags: 0,
@@ -79,7 +82,7 @@ pub(crate) struct Sim {
 
 impl Sim {
     pub(crate) fn new() -> Sim {
-        let mut s = Session::new(cfg(), "u", 75.0);
+        let mut s = Session::new(cfg(), "u", Some(75.0));
         s.on_sample(&sample(0.0, 0.0, 0.0, 0), 0.0);
         Sim { s, t: 0.0 }
     }

@@ -231,6 +231,23 @@ pub struct FallConfig {
     pub max_lower_rate_m_per_s: f64,
     /// Lowering ends (the winch holds) when the cable force is below this: on the floor, N.
     pub lowered_force_n: f64,
+    /// The fall limit a session starts with: how far below its standing height the harness
+    /// may go before the loop holds, m.
+    pub default_limit_m: f64,
+    /// The smallest and largest fall limit a therapist may set, m.
+    pub min_limit_m: f64,
+    #[allow(missing_docs)]
+    pub max_limit_m: f64,
+    /// Time constant of the standing height (the harness height's slow mean while the loop
+    /// carries the patient), s.
+    pub standing_s: f64,
+}
+
+impl FallConfig {
+    /// Whether `limit_m` is a fall limit a therapist may set.
+    pub fn limit_allowed(&self, limit_m: f64) -> bool {
+        limit_m >= self.min_limit_m && limit_m <= self.max_limit_m
+    }
 }
 
 pub(crate) fn validate_loop(l: &RawLoop) -> Result<LoopConfig, ConfigError> {
@@ -370,5 +387,25 @@ pub fn validate_fall(f: &FallConfig) -> Result<(), ConfigError> {
     pos("fall.hold_gain_v_per_m", f.hold_gain_v_per_m)?;
     pos("fall.max_lower_rate_m_per_s", f.max_lower_rate_m_per_s)?;
     pos("fall.lowered_force_n", f.lowered_force_n)?;
+    pos("fall.standing_s", f.standing_s)?;
+    let min = pos("fall.min_limit_m", f.min_limit_m)?;
+    require(
+        min < f.max_limit_m,
+        "fall.min_limit_m",
+        min,
+        "must be below fall.max_limit_m",
+    )?;
+    require(
+        f.max_limit_m <= 1.0,
+        "fall.max_limit_m",
+        f.max_limit_m,
+        "must be at most 1 m (a fall limit is centimetres below standing)",
+    )?;
+    require(
+        f.limit_allowed(f.default_limit_m),
+        "fall.default_limit_m",
+        f.default_limit_m,
+        "must be within fall.min_limit_m..=fall.max_limit_m",
+    )?;
     Ok(())
 }

@@ -62,11 +62,19 @@ pub struct SupervisorConfig {
     pub resume_height_m: f64,
     /// Largest peak of an identification excitation around the operating point, N.
     pub max_excitation_n: f64,
+    /// The fall limit a session starts with, and the range a therapist may set, m (from
+    /// `[fall]`: the loop arms it).
+    pub default_fall_limit_m: f64,
+    #[allow(missing_docs)]
+    pub min_fall_limit_m: f64,
+    #[allow(missing_docs)]
+    pub max_fall_limit_m: f64,
 }
 
 pub(crate) fn validate_supervisor(
     s: &RawSupervisor,
     limits: &Limits,
+    fall: &FallConfig,
 ) -> Result<SupervisorConfig, ConfigError> {
     let max_support = pos("supervisor.max_support_n", s.max_support_n)?;
     if max_support > limits.max_setpoint_n {
@@ -162,6 +170,9 @@ pub(crate) fn validate_supervisor(
             v
         },
         max_overruns_per_s: pos("supervisor.max_overruns_per_s", s.max_overruns_per_s)?,
+        default_fall_limit_m: fall.default_limit_m,
+        min_fall_limit_m: fall.min_limit_m,
+        max_fall_limit_m: fall.max_limit_m,
         heartbeat_hz: hz("supervisor.heartbeat_hz", s.heartbeat_hz)?,
         tick_hz: if s.heartbeat_hz > s.tick_hz {
             // The heartbeat goes out on a tick: it cannot be faster.
