@@ -309,6 +309,8 @@ async fn the_documented_python_example_runs_against_the_system() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_retransmitted_command_runs_once() {
     let sys = system().await;
+    let patient = br#"{"version":1,"client":"nurse","request_id":"r-0","command":"set_patient","mass_kg":75}"#;
+    assert!(sys.cmd_raw(patient.to_vec()).await.expect("reply").accepted);
     let start = br#"{"version":1,"client":"nurse","request_id":"r-1","command":"start"}"#;
     let first = sys.cmd_raw(start.to_vec()).await.expect("reply");
     assert!(first.accepted, "{first:?}");

@@ -7,7 +7,7 @@
 
 use bws_messages::command::Command;
 use bws_messages::{flags, LoopState, SessionState};
-use bws_system_tests::rig::{system, System};
+use bws_system_tests::rig::{system, system_on, Node, System};
 use bws_system_tests::{free_port, read_back, Service, TempDir};
 use std::time::Duration;
 
@@ -42,6 +42,11 @@ async fn supported(sys: &System) -> (usize, f64) {
 
 /// Makes the patient fall and waits for the loop's arrest and the supervisor's state.
 async fn fall(sys: &System, from: usize, z0: f64) -> usize {
+    fall_of(sys, from, z0, WEIGHT_N, 0.12).await
+}
+
+/// [`fall`] of a patient weighing `weight_n`, dropping less than `max_drop_m`.
+async fn fall_of(sys: &System, from: usize, z0: f64, weight_n: f64, max_drop_m: f64) -> usize {
     sys.patient("fall").await;
     let k = sys
         .wait_sample("FALL flag", from, Duration::from_secs(20), |x| {
@@ -60,20 +65,22 @@ async fn fall(sys: &System, from: usize, z0: f64) -> usize {
         .fold(0.0, f64::max);
     let peak = s.iter().filter_map(|x| x.true_force_n).fold(0.0, f64::max);
     eprintln!(
-        "SAFETY fall at {SUPPORT_N} N: FALL after {:.0} ms, max drop {:.1} cm, peak {:.0} N = \
-         {:.2} x body weight",
+        "SAFETY fall at {SUPPORT_N} N of {:.0} kg: FALL after {:.0} ms, max drop {:.1} cm, peak \
+         {:.0} N = {:.2} x body weight",
+        weight_n / 9.806_65,
         (s[k].t_s - s[0].t_s) * 1000.0,
         drop * 100.0,
         peak,
-        peak / WEIGHT_N
+        peak / weight_n
     );
-    // The offline figures (fall-report) are 9.8 cm and 1.76 x; the same code runs here.
-    assert!(drop < 0.12, "dropped {drop} m");
-    assert!(peak < 1.9 * WEIGHT_N, "peak {peak} N");
+    // The offline figures (fall-report) are 9.8 cm and 1.76 x at 75 kg, 10.9 cm and 1.70 x at
+    // 95 kg; the same code runs here.
+    assert!(drop < max_drop_m, "dropped {drop} m");
+    assert!(peak < 1.9 * weight_n, "peak {peak} N");
     let last = *s.last().expect("sample");
     assert_eq!(last.state, LoopState::Arrested);
     assert!(
-        (last.true_force_n.expect("true force") - WEIGHT_N).abs() < 0.05 * WEIGHT_N,
+        (last.true_force_n.expect("true force") - weight_n).abs() < 0.05 * weight_n,
         "held {last:?}"
     );
     let st = sys
@@ -245,4 +252,26 @@ async fn a_patient_who_stands_again_is_unloaded_and_resumed() {
     );
     let mean = s.iter().map(|x| x.force_n).sum::<f64>() / s.len() as f64;
     assert!((mean - SUPPORT_N).abs() < 2.0, "supporting {mean} N");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_95_kg_patient_on_an_io_node_is_caught_with_the_weight_the_therapist_entered() {
+    // The I/O node's world carries 95 kg; the loop's configuration still says 75 kg
+    // ([patient] describes only an in-process world). The therapist enters 95 kg: the loop
+    // catches with that weight (SAFETY row 40). With the configuration's 75 kg it dropped
+    // 21 cm offline (16 cm through the services, issue 24). The figures are the node's truth,
+    // carried in the loop's samples (bws/<unit>/sim/truth).
+    const WORLD: &[(&str, &str)] = &[("mass_kg = 75.0", "mass_kg = 95.0")];
+    let mut sys = system_on(&[], Some(Node::SeaWorld(WORLD))).await;
+    sys.entered_mass_kg = 95.0;
+    let (from, z0) = supported(&sys).await;
+    let stats = sys.stats.lock().expect("l").last().cloned().expect("stats");
+    assert_eq!(stats.patient_mass_kg, Some(95.0), "the loop reports the weight it holds");
+    let w = 95.0 * 9.806_65;
+    let k = fall_of(&sys, from, z0, w, 0.13).await;
+    let st = sys.status.lock().expect("l").last().expect("status").1.clone();
+    assert_eq!(st.falls_arrested, 1, "{st:?}");
+    let r = sys.ctl("fall-test", &["status"]).await;
+    assert!(r.stdout.contains("falls arrested 1"), "{}", r.stdout);
+    assert!(k > 0);
 }

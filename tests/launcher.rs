@@ -192,6 +192,7 @@ fn up_runs_until_ctrl_c_then_unloads_and_stops_everything() {
         .collect();
     for r in [
         ctl(&cfg, &["ramp", "100N/s"]),
+        ctl(&cfg, &["patient", "75kg"]),
         ctl(&cfg, &["set", "80N"]),
         ctl(&cfg, &["start"]),
     ] {
@@ -340,7 +341,11 @@ fn commissioning_identifies_a_non_default_motor_on_the_running_unit() {
     assert_eq!(r.code, Some(1), "{}{}", r.stdout, r.stderr);
     assert!(r.stderr.contains("min_pretension_n"), "{}", r.stderr);
     assert!(!csv.exists(), "no record of a run that did not happen");
-    for r in [ctl(&cfg, &["set", "100N"]), ctl(&cfg, &["start"])] {
+    for r in [
+        ctl(&cfg, &["patient", "75kg"]),
+        ctl(&cfg, &["set", "100N"]),
+        ctl(&cfg, &["start"]),
+    ] {
         assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
     }
     let ident = dir.0.join("identified.toml");

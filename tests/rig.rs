@@ -39,6 +39,9 @@ pub struct System {
     pub readings: Arc<Mutex<Vec<(Instant, bws_messages::io::Reading)>>>,
     /// Every loop statistics message received.
     pub stats: Arc<Mutex<Vec<bws_messages::LoopStats>>>,
+    /// The patient mass [`System::support`] enters (`set_patient`), kg: the simulated
+    /// patient's own (75 kg) unless a test enters another.
+    pub entered_mass_kg: f64,
     _dir: TempDir,
     _subs: Vec<zenoh::pubsub::Subscriber<()>>,
 }
@@ -96,6 +99,9 @@ pub async fn system_with(edits: &[(&str, &str)]) -> System {
 pub enum Node {
     /// `bws-sea-node`, the simulated SEA as its own process.
     Sea,
+    /// `bws-sea-node` whose world differs from the loop's configuration by these edits (a
+    /// patient the loop's `[patient]` does not describe).
+    SeaWorld(&'static [(&'static str, &'static str)]),
     /// Another program taking `--unit U --listen E` after its own arguments (the Python node).
     Program(std::path::PathBuf, Vec<String>),
 }
@@ -146,6 +152,17 @@ pub async fn system_on(edits: &[(&str, &str)], node: Option<Node>) -> System {
                     "bws-sea-node".to_string(),
                     vec!["--config".to_string(), conf.clone()],
                 ),
+                Node::SeaWorld(world) => {
+                    let own = dir.0.join("node");
+                    std::fs::create_dir_all(&own).expect("node dir");
+                    let e: Vec<(&str, &str)> = all_edits.iter().chain(world).copied().collect();
+                    let c = rig_config(&own, &e).display().to_string();
+                    (
+                        crate::binary("bws-sea-node"),
+                        "bws-sea-node".to_string(),
+                        vec!["--config".to_string(), c],
+                    )
+                }
                 Node::Program(p, a) => (p.clone(), p.display().to_string(), a),
             };
             args.extend(own);
@@ -239,6 +256,7 @@ pub async fn system_on(edits: &[(&str, &str)], node: Option<Node>) -> System {
         node_endpoint,
         readings,
         stats,
+        entered_mass_kg: 75.0,
         _dir: dir,
         _subs: vec![a, b, c, d],
     };
@@ -459,6 +477,9 @@ impl System {
         for c in [
             Command::SetRamp {
                 rate_n_per_s: 200.0,
+            },
+            Command::SetPatient {
+                mass_kg: self.entered_mass_kg,
             },
             Command::SetSupport {
                 force_n: Some(force_n),

@@ -112,7 +112,12 @@ async fn only_the_right_roles_get_through() {
     };
 
     // The therapist, with certificate and password, runs a session.
-    for a in [&["ramp", "200N/s"][..], &["set", "100N"], &["start"]] {
+    for a in [
+        &["ramp", "200N/s"][..],
+        &["patient", "75kg"],
+        &["set", "100N"],
+        &["start"],
+    ] {
         let r = ctl(a).await;
         assert_eq!(r.code, Some(0), "{a:?}: {}{}", r.stdout, r.stderr);
     }

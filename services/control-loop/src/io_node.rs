@@ -25,7 +25,7 @@ use bws_hardware::{Hardware, Reading};
 use bws_messages::io::{self, channels, faults, DriveCommand, LinkFault, LinkMonitor, NO_LATENCY};
 use bws_messages::IoLinkStats;
 use crossbeam_queue::ArrayQueue;
-use std::sync::atomic::{AtomicBool, AtomicU16, AtomicU64, AtomicU8, Ordering::*};
+use std::sync::atomic::{AtomicBool, AtomicU16, AtomicU32, AtomicU64, AtomicU8, Ordering::*};
 use std::sync::{Arc, OnceLock};
 
 /// Readings that may wait for the real-time thread (at 1 kHz, 64 ms of them).
@@ -62,6 +62,10 @@ pub struct IoLink {
     late_periods: AtomicU64,
     node_faults: AtomicU16,
     last_fault: AtomicU8,
+    /// The simulated world's latest truth (`bws/<unit>/sim/truth`): force and harness height
+    /// as two `f32`s in one word, and the reading it belongs to (written after the word).
+    truth: AtomicU64,
+    truth_seq: AtomicU32,
 }
 
 /// A link fault as an atomic's value: 0 none, else its place in [`LinkFault::ALL`] + 1.
@@ -113,6 +117,8 @@ impl IoLink {
             late_periods: AtomicU64::new(0),
             node_faults: AtomicU16::new(0),
             last_fault: AtomicU8::new(0),
+            truth: AtomicU64::new(0),
+            truth_seq: AtomicU32::new(0),
         }
     }
 
@@ -125,6 +131,32 @@ impl IoLink {
             self.overflow.fetch_add(1, Relaxed);
         }
         Ok(())
+    }
+
+    /// Takes a truth frame of the simulated world (`bws/<unit>/sim/truth`).
+    pub fn deliver_truth(&self, bytes: &[u8]) -> Result<(), String> {
+        let t = bws_messages::TruthFrame::decode(bytes)?;
+        let word = (u64::from(t.force_n.to_bits()) << 32) | u64::from(t.harness_m.to_bits());
+        self.truth.store(word, Release);
+        self.truth_seq.store(t.seq, Release);
+        Ok(())
+    }
+
+    /// The world's truth of reading `seq` (or of the one before it: the frame follows its
+    /// reading), if a simulated node publishes it.
+    pub fn truth_of(&self, seq: u32) -> Option<bws_hardware::Truth> {
+        let s1 = self.truth_seq.load(Acquire);
+        let word = self.truth.load(Acquire);
+        let s2 = self.truth_seq.load(Acquire);
+        if s1 != s2 || word == 0 || seq.wrapping_sub(s1) > 1 {
+            return None;
+        }
+        let force_n = f64::from(f32::from_bits((word >> 32) as u32));
+        let harness_m = f64::from(f32::from_bits(word as u32));
+        (force_n.is_finite() && harness_m.is_finite()).then_some(bws_hardware::Truth {
+            force_n,
+            harness_m,
+        })
     }
 
     /// The statistics now.
@@ -262,6 +294,7 @@ impl IoNodeHardware {
             l.round_trip.record(u64::from(r.latency_us) * 1000);
         }
         let sensor_ok = r.faults & faults::SENSOR == 0;
+        let truth = l.truth_of(r.seq);
         Reading {
             force_n: if sensor_ok {
                 f64::from(r.force_n)
@@ -273,7 +306,7 @@ impl IoNodeHardware {
                 .then(|| self.angle_rad(r.encoder_count)),
             drive_force_n: (r.channels & channels::DRIVE_FORCE != 0)
                 .then_some(f64::from(r.drive_force_n)),
-            truth: None,
+            truth,
             since_last_s,
             late: self.late,
         }
@@ -339,6 +372,7 @@ pub fn run_sender(link: &IoLink, mut put: impl FnMut(&[u8])) {
 pub struct IoSide {
     link: Arc<IoLink>,
     _readings: zenoh::pubsub::Subscriber<()>,
+    _truth: zenoh::pubsub::Subscriber<()>,
     sender: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -365,6 +399,18 @@ pub async fn connect(
         })
         .await
         .map_err(|e| anyhow!("subscribing to {reading_key}: {e}"))?;
+    // The simulated world's truth, when the node is bws-sea-node (a real node sends none).
+    let l = link.clone();
+    let truth_key = bws_messages::keys::sim_truth(unit);
+    let truth = session
+        .declare_subscriber(&truth_key)
+        .callback(move |s| {
+            if let Err(e) = l.deliver_truth(&s.payload().to_bytes()) {
+                tracing::debug!("control-loop: ignored truth frame: {e}");
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("subscribing to {truth_key}: {e}"))?;
     let publisher = session
         .declare_publisher(io::command_key(unit))
         .priority(bws_bus::CONTROL_PRIORITY)
@@ -394,6 +440,7 @@ pub async fn connect(
     let side = IoSide {
         link: link.clone(),
         _readings: readings,
+        _truth: truth,
         sender: Some(sender),
     };
     let t0 = std::time::Instant::now();
@@ -481,6 +528,31 @@ mod tests {
             (s.round_trip_p50_us - 700.0).abs() <= 1.0,
             "the node's round trip: {s:?}"
         );
+    }
+
+    #[test]
+    fn the_simulated_worlds_truth_joins_its_own_reading_only() {
+        let link = Arc::new(IoLink::new(5));
+        let mut hw = IoNodeHardware::new(link.clone(), &io_cfg());
+        let now = rt::monotonic_ns();
+        link.deliver(&frame(1, 100.0, 0, 5)).expect("frame");
+        assert_eq!(hw.read_at(now).truth, None, "a real node sends none");
+        let t = |seq, force_n| bws_messages::TruthFrame {
+            seq,
+            force_n,
+            harness_m: -0.07,
+        };
+        link.deliver_truth(&t(2, 101.5).encode()).expect("truth");
+        link.deliver(&frame(2, 100.0, 0, 5)).expect("frame");
+        let got = hw.read_at(now).truth.expect("the truth of reading 2");
+        assert_eq!(got.force_n, 101.5);
+        assert!((got.harness_m + 0.07).abs() < 1e-6);
+        // One period behind is still its reading's; older is not.
+        link.deliver(&frame(3, 100.0, 0, 5)).expect("frame");
+        assert!(hw.read_at(now).truth.is_some());
+        link.deliver(&frame(4, 100.0, 0, 5)).expect("frame");
+        assert_eq!(hw.read_at(now).truth, None);
+        assert!(link.deliver_truth(&[0; 5]).is_err());
     }
 
     #[test]

@@ -120,8 +120,9 @@ impl Node {
         }
     }
 
-    /// One node period at node time `now_us`: the reading to publish (None while stalled).
-    fn period(&mut self, k: u64, now_us: u64) -> Option<io::Reading> {
+    /// One node period at node time `now_us`: the reading to publish and the world's truth of
+    /// it (None while stalled).
+    fn period(&mut self, k: u64, now_us: u64) -> Option<(io::Reading, bws_messages::TruthFrame)> {
         while let Some(f) = self.inputs.take_link_fault() {
             let start = now_us + (f.delay_s * 1e6) as u64;
             match f.kind {
@@ -183,7 +184,12 @@ impl Node {
             return None;
         }
         self.sent_us[self.seq as usize % SENT_RING] = (self.seq, now_us.max(1));
-        Some(reading)
+        let truth = bws_messages::TruthFrame {
+            seq: self.seq,
+            force_n: r.truth.map_or(f32::NAN, |t| t.force_n as f32),
+            harness_m: r.truth.map_or(f32::NAN, |t| t.harness_m as f32),
+        };
+        Some((reading, truth))
     }
 }
 
@@ -237,6 +243,13 @@ pub fn run(cli: Args) -> Result<()> {
             .congestion_control(zenoh::qos::CongestionControl::Drop)
             .await
             .map_err(|e| anyhow!("declaring {}: {e}", io::reading_key(&unit)))?;
+        // The world's truth (simulation only): after the reading, never before it.
+        let truth_key = bws_messages::keys::sim_truth(&unit);
+        let truth_pub = session
+            .declare_publisher(truth_key.clone())
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .await
+            .map_err(|e| anyhow!("declaring {truth_key}: {e}"))?;
         let (st, n, q) = (stop.clone(), counters.clone(), commands.clone());
         let rate = cfg.io.node_rate_hz;
         let prio = cfg.loop_.sched_fifo_priority;
@@ -258,11 +271,12 @@ pub fn run(cli: Args) -> Result<()> {
                     }
                     k += 1;
                     match node.period(k, now) {
-                        Some(r) => {
+                        Some((r, truth)) => {
                             use zenoh::Wait;
                             if publisher.put(r.encode().to_vec()).wait().is_ok() {
                                 n.sent.fetch_add(1, Relaxed);
                             }
+                            let _ = truth_pub.put(truth.encode().to_vec()).wait();
                         }
                         None => {
                             n.stalled.fetch_add(1, Relaxed);
@@ -347,7 +361,11 @@ mod tests {
             }
             last = node.period(k, k * 1000);
         }
-        let r = last.expect("a reading");
+        let (r, truth) = last.expect("a reading");
+        // The world's truth of the same reading: the true force the sensor reads with noise.
+        assert_eq!(truth.seq, r.seq);
+        assert!((truth.force_n - r.force_n).abs() < 1.0, "{truth:?} {r:?}");
+        assert!(truth.harness_m.abs() < 0.05, "{truth:?}");
         assert!((f64::from(r.force_n) - 200.0).abs() < 10.0, "{r:?}");
         assert_eq!(
             r.faults & faults::WATCHDOG,
@@ -363,9 +381,9 @@ mod tests {
     fn commands_drive_the_motor_are_clamped_and_the_round_trip_is_measured() {
         let mut node = node_at(50.0);
         let n = Counters::default();
-        let r1 = node.period(1, 1000).expect("reading");
+        let (r1, _) = node.period(1, 1000).expect("reading");
         node.command(&cmd(1, r1.seq, 25.0), 1600, &n);
-        let r2 = node.period(2, 2000).expect("reading");
+        let (r2, _) = node.period(2, 2000).expect("reading");
         assert_eq!(r2.output_v, 10.0, "clamped to io.output_range_v");
         assert_eq!(r2.faults & faults::CLAMPED, faults::CLAMPED);
         assert_eq!(
@@ -376,7 +394,7 @@ mod tests {
             node.period(k, k * 1000);
             node.command(&cmd(k as u32, node.seq, 2.0), k * 1000 + 500, &n);
         }
-        let r = node.period(300, 300_000).expect("reading");
+        let (r, _) = node.period(300, 300_000).expect("reading");
         assert!(
             f64::from(r.force_n) > 60.0,
             "winding in raises the force: {r:?}"
@@ -396,7 +414,7 @@ mod tests {
         node.inputs
             .inject(spec(FaultKind::IoGap, 7.0, 0.0))
             .expect("gap");
-        let a = node.period(1, 1000).expect("reading");
+        let (a, _) = node.period(1, 1000).expect("reading");
         assert_eq!(a.seq, 8, "seven skipped");
         node.inputs
             .inject(spec(FaultKind::IoStall, 0.0, 0.01))

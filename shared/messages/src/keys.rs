@@ -28,6 +28,11 @@ pub fn patient(unit: &str) -> String {
 pub fn sim_fault(unit: &str) -> String {
     format!("bws/{unit}/sim/fault")
 }
+/// The simulated world's truth (true cable force, harness height) from `bws-sea-node`, once
+/// a node period (simulation only).
+pub fn sim_truth(unit: &str) -> String {
+    format!("bws/{unit}/sim/truth")
+}
 /// Clear the loop's latched faults.
 pub fn loop_reset(unit: &str) -> String {
     format!("bws/{unit}/loop/reset")

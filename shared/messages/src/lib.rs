@@ -199,6 +199,7 @@ mod tests {
             keys::controller(u),
             keys::patient(u),
             keys::sim_fault(u),
+            keys::sim_truth(u),
             keys::loop_reset(u),
             keys::loop_estop(u),
             keys::loop_lower(u),

@@ -60,3 +60,73 @@ pub struct SimFault {
     #[serde(default)]
     pub duration_s: f64,
 }
+
+/// The simulated world's truth of one node reading (`bws/<unit>/sim/truth`, simulation only):
+/// what a real unit cannot measure, published by `bws-sea-node` right after the reading of the
+/// same `seq`, so that the loop's samples (and through them tests and the viewer) judge a
+/// catch in the I/O-node setup as in-process. [`TRUTH_LEN`] bytes, little-endian:
+///
+/// ```c
+/// struct bws_sim_truth {    /* 12 bytes, little-endian, no padding */
+///     uint32_t seq;         /*  0: the reading's sequence number */
+///     float    force_n;     /*  4: the true cable force, N (no sensor error, no end of range) */
+///     float    harness_m;   /*  8: the harness height, m (0 = standing) */
+/// };
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruthFrame {
+    /// The reading's sequence number.
+    pub seq: u32,
+    /// True cable force, N.
+    pub force_n: f32,
+    /// Harness height, m.
+    pub harness_m: f32,
+}
+
+/// Length of a [`TruthFrame`], bytes.
+pub const TRUTH_LEN: usize = 12;
+
+impl TruthFrame {
+    /// The frame's bytes.
+    pub fn encode(&self) -> [u8; TRUTH_LEN] {
+        let mut b = [0u8; TRUTH_LEN];
+        b[0..4].copy_from_slice(&self.seq.to_le_bytes());
+        b[4..8].copy_from_slice(&self.force_n.to_le_bytes());
+        b[8..12].copy_from_slice(&self.harness_m.to_le_bytes());
+        b
+    }
+
+    /// Decodes a frame; `Err` names the length found.
+    pub fn decode(b: &[u8]) -> Result<TruthFrame, String> {
+        if b.len() != TRUTH_LEN {
+            return Err(format!(
+                "a truth frame is {TRUTH_LEN} bytes, this one {}",
+                b.len()
+            ));
+        }
+        let f = |i: usize| f32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+        Ok(TruthFrame {
+            seq: u32::from_le_bytes([b[0], b[1], b[2], b[3]]),
+            force_n: f(4),
+            harness_m: f(8),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn a_truth_frame_round_trips_with_the_documented_layout() {
+        let t = TruthFrame {
+            seq: 0x0102_0304,
+            force_n: 221.5,
+            harness_m: -0.07,
+        };
+        let b = t.encode();
+        assert_eq!(&b[0..4], &[4, 3, 2, 1]);
+        assert_eq!(&b[4..8], &221.5f32.to_le_bytes());
+        assert_eq!(TruthFrame::decode(&b), Ok(t));
+        assert!(TruthFrame::decode(&b[..11]).expect_err("short").contains("11"));
+    }
+}

@@ -522,6 +522,21 @@ mod tests {
     }
 
     #[test]
+    fn explore2() {
+        let c = cfg();
+        for world in [95.0, 75.0, 60.0] {
+            for entered in [world, world * 0.8, world * 1.2, 75.0] {
+                let mut cc = c.clone();
+                cc.patient.mass_kg = world;
+                let mut sc = fall(220.0 / (entered * bws_config::G), cc.patient.fall_time_s);
+                sc.entered_mass_kg = Some(entered);
+                let f = run(&cc, &sc).expect("run");
+                println!("world {world} entered {entered}: det {:?} drop {:.3} peak {:.2} BW final {:.3} force {:.0} st {:?}", f.detected_s, f.max_drop_m, f.peak_over_bw(), f.final_drop_m, f.final_force_n, f.final_state);
+            }
+        }
+    }
+
+    #[test]
     fn explore() {
         let c = cfg();
         for sf in [0.1, 0.15, 0.2, 0.3, 0.45] {
