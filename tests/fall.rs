@@ -258,7 +258,7 @@ async fn a_patient_who_stands_again_is_unloaded_and_resumed() {
 async fn a_95_kg_patient_on_an_io_node_is_caught_with_the_weight_the_therapist_entered() {
     // The I/O node's world carries 95 kg; the loop's configuration still says 75 kg
     // ([patient] describes only an in-process world). The therapist enters 95 kg: the loop
-    // catches with that weight (SAFETY row 40). With the configuration's 75 kg it dropped
+    // catches with that weight (SAFETY row 41). With the configuration's 75 kg it dropped
     // 21 cm offline (16 cm through the services, issue 24). The figures are the node's truth,
     // carried in the loop's samples (bws/<unit>/sim/truth).
     const WORLD: &[(&str, &str)] = &[("mass_kg = 75.0", "mass_kg = 95.0")];
@@ -266,10 +266,21 @@ async fn a_95_kg_patient_on_an_io_node_is_caught_with_the_weight_the_therapist_e
     sys.entered_mass_kg = 95.0;
     let (from, z0) = supported(&sys).await;
     let stats = sys.stats.lock().expect("l").last().cloned().expect("stats");
-    assert_eq!(stats.patient_mass_kg, Some(95.0), "the loop reports the weight it holds");
+    assert_eq!(
+        stats.patient_mass_kg,
+        Some(95.0),
+        "the loop reports the weight it holds"
+    );
     let w = 95.0 * 9.806_65;
     let k = fall_of(&sys, from, z0, w, 0.13).await;
-    let st = sys.status.lock().expect("l").last().expect("status").1.clone();
+    let st = sys
+        .status
+        .lock()
+        .expect("l")
+        .last()
+        .expect("status")
+        .1
+        .clone();
     assert_eq!(st.falls_arrested, 1, "{st:?}");
     let r = sys.ctl("fall-test", &["status"]).await;
     assert!(r.stdout.contains("falls arrested 1"), "{}", r.stdout);

@@ -300,6 +300,9 @@ async fn sitting_down_and_standing_up_is_neither_a_fault_nor_a_fall() {
     // sensor with the drive's force, which the motion moves alike).
     let sys = system().await;
     sys.support(100.0).await;
+    // The therapist lets the patient sit (else the fall limit holds them 7 cm down, issue 24).
+    let r = sys.cmd(Command::AllowSit {}).await;
+    assert!(r.accepted, "{r:?}");
     let from = sys.sample_count();
     for mode in ["sit", "stand"] {
         sys.patient(mode).await;
@@ -334,6 +337,8 @@ async fn host_stalls_while_sitting_down_are_no_fall() {
     // the 250 ms telemetry timeout: a longer stall is a fault, rightly), four times in the sit.
     let sys = system().await;
     sys.support(100.0).await;
+    let r = sys.cmd(Command::AllowSit {}).await;
+    assert!(r.accepted, "{r:?}");
     let from = sys.sample_count();
     sys.patient("sit").await;
     for _ in 0..4 {

@@ -69,7 +69,8 @@ async fn a_session_tracks_the_target_and_out_of_limit_commands_change_nothing() 
         .map(|l| serde_json::from_str(l).expect("json line"))
         .collect();
     let cmds: Vec<&serde_json::Value> = lines.iter().filter(|l| l["kind"] == "command").collect();
-    assert_eq!(cmds.len(), 5, "{audit}");
+    // ramp, patient, support, start, the refused 900 N, stop.
+    assert_eq!(cmds.len(), 6, "{audit}");
     assert!(cmds.iter().any(|c| c["accepted"] == false
         && c["reason"] == "limit_exceeded"
         && c["client"] == "test"));

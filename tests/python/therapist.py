@@ -36,6 +36,11 @@ with zenoh.open(config) as session:
         if time.monotonic() > deadline:
             raise SystemExit(f"no supervisor answered on {COMMAND_KEY} at {ENDPOINT}")
 
+    # The patient first: the supervisor starts nothing, and takes no support in %, without a
+    # mass (the loop arrests a fall with the patient's weight).
+    reply = command(session, {"command": "set_patient", "mass_kg": 75})
+    print("patient 75 kg:", "accepted" if reply["accepted"] else "rejected", "-", reply["message"])
+
     reply = command(session, {"command": "set_support", "percent_bw": 30})
     print("set 30 %:", "accepted" if reply["accepted"] else "rejected", "-", reply["message"])
 

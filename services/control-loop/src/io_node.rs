@@ -153,10 +153,8 @@ impl IoLink {
         }
         let force_n = f64::from(f32::from_bits((word >> 32) as u32));
         let harness_m = f64::from(f32::from_bits(word as u32));
-        (force_n.is_finite() && harness_m.is_finite()).then_some(bws_hardware::Truth {
-            force_n,
-            harness_m,
-        })
+        (force_n.is_finite() && harness_m.is_finite())
+            .then_some(bws_hardware::Truth { force_n, harness_m })
     }
 
     /// The statistics now.

@@ -48,8 +48,9 @@ use std::sync::{Arc, OnceLock};
 pub fn pack_patient(p: PatientSettings) -> u64 {
     let g = (p.mass_kg * 1000.0).round();
     let l = (p.fall_limit_m * 1e5).round();
-    let fits = |v: f64| v.is_finite() && v >= 1.0 && v <= u32::MAX as f64;
-    if fits(g) && fits(l) {
+    let fits = |v: f64, least: f64| v.is_finite() && v >= least && v <= u32::MAX as f64;
+    // (A limit of 0 is the therapist's "off": it packs as 0 in the low word.)
+    if fits(g, 1.0) && fits(l, 0.0) {
         ((g as u64) << 32) | l as u64
     } else {
         0
@@ -617,7 +618,13 @@ mod tests {
             assert!((back.mass_kg - m).abs() <= 5e-4 && (back.fall_limit_m - l).abs() <= 5e-6);
         }
         assert_eq!(unpack_patient(0), None);
-        for (m, l) in [(f64::NAN, 0.07), (75.0, -1.0), (1e12, 0.07), (75.0, 0.0)] {
+        // A limit of 0 is the therapist's "off" (allow_sit): it packs, and comes back as 0.
+        let off = PatientSettings {
+            mass_kg: 75.0,
+            fall_limit_m: 0.0,
+        };
+        assert_eq!(unpack_patient(pack_patient(off)), Some(off));
+        for (m, l) in [(f64::NAN, 0.07), (75.0, -1.0), (1e12, 0.07), (0.0, 0.07)] {
             let p = PatientSettings {
                 mass_kg: m,
                 fall_limit_m: l,

@@ -31,6 +31,8 @@ pub enum SessionCommand {
     SetPatient(f64),
     /// The fall limit, m below the standing height.
     SetFallLimit(f64),
+    /// Let the patient sit: the fall limit off until the next `set_fall_limit` or session.
+    AllowSit,
     /// Pretension, then ramp to the support target.
     Start,
     /// Ramp down to the pretension.
@@ -61,6 +63,7 @@ impl SessionCommand {
             SessionCommand::SetRamp(_) => "set_ramp",
             SessionCommand::SetPatient(_) => "set_patient",
             SessionCommand::SetFallLimit(_) => "set_fall_limit",
+            SessionCommand::AllowSit => "allow_sit",
             SessionCommand::Start => "start",
             SessionCommand::Stop => "stop",
             SessionCommand::EStop => "estop",
@@ -141,6 +144,7 @@ pub fn parse(bytes: &[u8]) -> Result<Request, Rejection> {
         Wire::SetRamp { rate_n_per_s } => SessionCommand::SetRamp(rate_n_per_s),
         Wire::SetPatient { mass_kg } => SessionCommand::SetPatient(mass_kg),
         Wire::SetFallLimit { limit_m } => SessionCommand::SetFallLimit(limit_m),
+        Wire::AllowSit {} => SessionCommand::AllowSit,
         Wire::Start {} => SessionCommand::Start,
         Wire::Stop {} => SessionCommand::Stop,
         Wire::Estop {} => SessionCommand::EStop,

@@ -359,7 +359,9 @@ pub fn status_line(st: &Status) -> String {
         st.rate_n_per_s,
         st.fall_limit_m * 100.0
     );
-    if let Some(f) = st.fall_fraction {
+    if !st.fall_limit_armed {
+        s.push_str(" (off: sit allowed)");
+    } else if let Some(f) = st.fall_fraction {
         s.push_str(&format!(" ({:.0} % of it)", f * 100.0));
     }
     s.push_str(&format!(" · falls arrested {}", st.falls_arrested));

@@ -73,6 +73,9 @@ pub enum Command {
         /// m.
         limit_m: f64,
     },
+    /// Let the patient sit down: the fall limit is off (the motion test stays on) until the
+    /// next `set_fall_limit` or session.
+    AllowSit {},
     /// Pretension, then ramp to the support target.
     Start {},
     /// Ramp down to the pretension (or, after a fall, end the session once lowered).
@@ -202,7 +205,8 @@ impl Command {
     }
 
     /// Every command's wire name.
-    pub const NAMES: [&'static str; 14] = [
+    pub const NAMES: [&'static str; 15] = [
+        "allow_sit",
         "set_support",
         "set_ramp",
         "set_patient",
@@ -226,6 +230,7 @@ impl Command {
             Command::SetRamp { .. } => "set_ramp",
             Command::SetPatient { .. } => "set_patient",
             Command::SetFallLimit { .. } => "set_fall_limit",
+            Command::AllowSit {} => "allow_sit",
             Command::Start {} => "start",
             Command::Stop {} => "stop",
             Command::Estop {} => "estop",

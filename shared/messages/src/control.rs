@@ -44,7 +44,8 @@ pub struct PatientSettings {
     /// Body mass, kg: the arrest's catch force, momentum and peak limit are shares of its
     /// weight.
     pub mass_kg: f64,
-    /// How far below the standing height the harness may descend before the loop holds, m.
+    /// How far below the standing height the harness may descend before the loop holds, m;
+    /// 0: off (the therapist let the patient sit, `allow_sit`).
     pub fall_limit_m: f64,
 }
 

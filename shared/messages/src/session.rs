@@ -49,6 +49,10 @@ pub struct Status {
     /// The fall limit, m below the standing height.
     #[serde(default)]
     pub fall_limit_m: f64,
+    /// Whether the fall limit is on (off after `allow_sit`, until `set_fall_limit` or the next
+    /// session).
+    #[serde(default = "on")]
+    pub fall_limit_armed: bool,
     /// Falls the loop arrested in this session (since the last start).
     #[serde(default)]
     pub falls_arrested: u32,
@@ -166,4 +170,8 @@ pub struct AuditEvent {
     pub from: SessionState,
     /// State after.
     pub to: SessionState,
+}
+
+fn on() -> bool {
+    true
 }

@@ -127,6 +127,8 @@ mod tests {
         assert_eq!(&b[0..4], &[4, 3, 2, 1]);
         assert_eq!(&b[4..8], &221.5f32.to_le_bytes());
         assert_eq!(TruthFrame::decode(&b), Ok(t));
-        assert!(TruthFrame::decode(&b[..11]).expect_err("short").contains("11"));
+        assert!(TruthFrame::decode(&b[..11])
+            .expect_err("short")
+            .contains("11"));
     }
 }

@@ -71,6 +71,9 @@ pub enum Action {
         /// `7cm`, `0.07m` or `0.07` (m).
         limit: String,
     },
+    /// Let the patient sit down: the fall limit off (falls are still caught) until
+    /// `fall-limit` or the next session.
+    AllowSit,
     /// Run a sine on the setpoint around the target (while supporting).
     Sine {
         /// Amplitude, `20N`.
@@ -148,6 +151,7 @@ pub fn command_of(action: &Action) -> Result<Option<Command>, String> {
         Action::Status => Command::Status {},
         Action::StopProfile => Command::StopProfile {},
         Action::Resume => Command::Resume {},
+        Action::AllowSit => Command::AllowSit {},
         Action::Lower { rate } => Command::Lower {
             rate_m_per_s: parse_speed(rate)?,
         },

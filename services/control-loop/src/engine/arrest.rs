@@ -36,6 +36,8 @@ pub const TAKE_UP_PER_S: f64 = 5.0;
 pub const TAKE_UP_MAX_M_PER_S: f64 = 1.5;
 /// ...and at least this fast on the end stop (15 kN/m: 750 N/s), m/s.
 pub const TAKE_UP_MIN_M_PER_S: f64 = 0.05;
+/// The take-up stops this close to the sensor's end of range, N.
+pub const TAKE_UP_END_N: f64 = 1.0;
 /// Damping ratio of the harness-motion estimator.
 pub const ESTIMATOR_DAMPING: f64 = 0.8;
 
@@ -107,6 +109,9 @@ struct Arrest {
     catching_v_m_per_s: Option<f64>,
     /// How long the catch has lasted, s.
     catch_s: f64,
+    /// The spring's travel left when the catch began, m: cable the take-up may wind in
+    /// without lifting anyone (the spring alone carries less than a body).
+    catch_travel_m: f64,
 }
 
 /// The raw harness height (cable minus stretch), m.
@@ -291,6 +296,11 @@ impl FallArrest {
             lower_m_per_s: 0.0,
             catching_v_m_per_s: moving.then_some(v0),
             catch_s: 0.0,
+            catch_travel_m: if fc.catch_take_up_per_s > 0.0 {
+                (cfg.sensor_max_n() - force).max(0.0) / cfg.spring_n_per_m
+            } else {
+                0.0
+            },
         });
         let w = weight_n.unwrap_or(f64::INFINITY);
         let load = ch.drive_n.unwrap_or(force);
@@ -302,9 +312,9 @@ impl FallArrest {
             *v += (load - w) / (w / bws_config::G) * dt;
             a.catch_s += dt;
             // Legs that came back (a stumble) carry weight the observer does not see: the
-            // catch also ends after CATCH_MAX_S or CATCH_MAX_WIND_M of cable wound in, so it
-            // never lifts a patient who stands again.
-            let wound = cable - a.hold_cable_m;
+            // catch also ends after CATCH_MAX_S or CATCH_MAX_WIND_M of cable wound in beyond
+            // the spring's travel, so it never lifts a patient who stands again.
+            let wound = cable - a.hold_cable_m - a.catch_travel_m;
             if *v >= 0.0 || a.catch_s >= CATCH_MAX_S || wound >= CATCH_MAX_WIND_M {
                 a.catching_v_m_per_s = None;
                 a.hold_cable_m = cable;
@@ -314,8 +324,19 @@ impl FallArrest {
                 // where it is: `fall.catch_payout_share` of it softens the catch, the rest
                 // stretches the cable; the admittance term brings the force to the target.
                 let target = fc.catch_force_pct_bw / 100.0 * w;
-                let speed =
+                let admittance =
                     fc.catch_payout_share * *v + CATCH_ADMITTANCE_M_PER_S_PER_N * (target - load);
+                // Take-up: the spring carries at most its end of range (230 N), less than a
+                // body: until the end stop takes the load the winch winds the spring's travel
+                // in, fast while much is left, slowing as it closes (a time constant of
+                // 1 / fall.catch_take_up_per_s), so that the end stop is met at the body's own
+                // speed instead of after it has fallen the whole travel.
+                let travel = (cfg.sensor_max_n() - force).max(0.0) / cfg.spring_n_per_m;
+                let speed = if fc.catch_take_up_per_s > 0.0 {
+                    admittance.max(fc.catch_take_up_per_s * travel)
+                } else {
+                    admittance
+                };
                 let u = speed / cfg.cable_speed_m_per_s_per_v;
                 return (limited(u, max), LoopState::Arrested);
             }
@@ -331,11 +352,15 @@ impl FallArrest {
                 a.hold_harness_m -= a.lower_m_per_s * dt;
                 ff = -a.lower_m_per_s / cfg.cable_speed_m_per_s_per_v;
             }
-        } else if load < fc.catch_force_pct_bw / 100.0 * w && harness < a.hold_harness_m {
+        } else if load < fc.catch_force_pct_bw / 100.0 * w
+            && harness < a.hold_harness_m
+            && force < cfg.sensor_max_n() - TAKE_UP_END_N
+        {
             // Take-up: a patient who sinks further into the harness (the soft spring
-            // stretches under a held cable: 22 cm per 100 N) is brought back to the held
-            // height by winding in, while the cable carries less than the catch force (the
-            // body weight and a margin to lift them back: never above the held height).
+            // stretches under a held cable: 22 cm per 100 N) is brought back toward the held
+            // height by winding the spring's stretch in, while the cable carries less than
+            // the catch force (never above the held height) and the spring has travel left
+            // (the end stop's sag is not wound in: that would only raise the force).
             let want = cable + (a.hold_harness_m - harness);
             let travel = (cfg.sensor_max_n() - force).max(0.0) / cfg.spring_n_per_m;
             let speed = (TAKE_UP_PER_S * travel).clamp(TAKE_UP_MIN_M_PER_S, TAKE_UP_MAX_M_PER_S);
@@ -474,7 +499,7 @@ mod tests {
     #[test]
     fn a_harness_past_the_fall_limit_is_held_however_slowly_it_went() {
         // 5 cm/s is far below the motion test's 0.2 m/s: only the fall limit catches it
-        // (SAFETY row 41). The limit is the patient's own: 5 and 12 cm.
+        // (SAFETY row 42). The limit is the patient's own: 5 and 12 cm.
         for limit in [0.05, 0.12] {
             let p = PatientSettings {
                 mass_kg: 75.0,

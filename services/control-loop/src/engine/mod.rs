@@ -168,13 +168,14 @@ impl<H: Hardware> LoopEngine<H> {
     }
 
     /// Takes the patient of a followed supervisor's heartbeat: mass within
-    /// [`MASS_RANGE_KG`], fall limit within `fall.min_limit_m..=fall.max_limit_m`. `Err`
-    /// names what is wrong (the loop keeps what it had).
+    /// [`MASS_RANGE_KG`], fall limit within `fall.min_limit_m..=fall.max_limit_m` or 0 (off:
+    /// the therapist let the patient sit). `Err` names what is wrong (the loop keeps what it
+    /// had).
     pub fn set_patient(&mut self, p: PatientSettings) -> Result<(), &'static str> {
         if !(p.mass_kg >= MASS_RANGE_KG.0 && p.mass_kg <= MASS_RANGE_KG.1) {
             return Err("mass_out_of_range");
         }
-        if !self.cfg.fall.limit_allowed(p.fall_limit_m) {
+        if p.fall_limit_m != 0.0 && !self.cfg.fall.limit_allowed(p.fall_limit_m) {
             return Err("fall_limit_out_of_range");
         }
         self.patient = Some(p);
@@ -273,7 +274,7 @@ impl<H: Hardware> LoopEngine<H> {
     pub fn armed_limit_m(&self) -> Option<f64> {
         let supporting = self.follow.target_n > self.cfg.pretension_n;
         self.patient
-            .filter(|_| supporting && !self.follow.awaiting)
+            .filter(|p| supporting && !self.follow.awaiting && p.fall_limit_m > 0.0)
             .map(|p| p.fall_limit_m)
     }
 
@@ -502,7 +503,7 @@ mod tests {
     #[test]
     fn without_a_patient_weight_the_loop_carries_no_more_than_the_pretension() {
         // A loop that knows nobody's weight could not arrest a fall: it does not leave
-        // awaiting_setpoint for a setpoint above the pretension (SAFETY row 40), says why in
+        // awaiting_setpoint for a setpoint above the pretension (SAFETY row 41), says why in
         // every sample, and takes the setpoint once a followed supervisor names the patient.
         let mut e = LoopEngine::new(
             script(vec![20.0]),
@@ -535,6 +536,12 @@ mod tests {
         assert_eq!(s.flags & flags::NO_PATIENT_WEIGHT, 0);
         assert_eq!(e.target_n(), 150.0);
         assert_eq!(e.armed_limit_m(), Some(PATIENT.fall_limit_m));
+        // The therapist let the patient sit: a limit of 0 is "off", the weight stays.
+        let mut sit = PATIENT;
+        sit.fall_limit_m = 0.0;
+        e.set_patient(sit).expect("off");
+        assert_eq!(e.armed_limit_m(), None);
+        assert!(e.weight_n().is_some());
         assert!((e.weight_n().expect("w") - 75.0 * bws_config::G).abs() < 1e-9);
     }
 

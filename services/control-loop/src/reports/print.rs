@@ -89,6 +89,7 @@ fn fall_json(f: &fall::FallFigures) -> serde_json::Value {
     serde_json::json!({
         "support_n": f.support_n, "weight_n": f.weight_n, "detected_s": f.detected_s,
         "drop_at_detection_m": f.drop_at_detection_m, "max_drop_m": f.max_drop_m,
+        "held_drop_m": f.held_drop_m, "speed_at_detection_m_per_s": f.speed_at_detection_m_per_s,
         "peak_force_n": f.peak_force_n, "peak_over_bw": f.peak_over_bw(),
         "final_drop_m": f.final_drop_m, "final_force_n": f.final_force_n,
         "other_faults": bws_messages::flags::names(f.other_faults),
@@ -136,7 +137,38 @@ pub fn fall_report(cfg: &Config, a: &FallArgs) -> Result<()> {
                 })
             })
             .collect();
+        let rows: Vec<_> = r
+            .support_rows
+            .iter()
+            .map(|x| {
+                serde_json::json!({
+                    "support_fraction": x.support_fraction, "mass_kg": x.mass_kg,
+                    "configured": x.configured.as_ref().map(fall_json),
+                    "take_up": x.take_up.as_ref().map(fall_json),
+                    "take_up_per_s": fall::TABLE_TAKE_UP_PER_S,
+                    "bound_m": x.bound_m,
+                })
+            })
+            .collect();
+        let sits: Vec<_> = r
+            .sits
+            .iter()
+            .map(|(sf, m, walking, f)| {
+                serde_json::json!({"support_fraction": sf, "mass_kg": m, "from_walking": walking,
+                    "figures": fall_json(f)})
+            })
+            .collect();
+        let entries: Vec<_> = r
+            .entries
+            .iter()
+            .map(|(w, e, f)| {
+                serde_json::json!({"world_kg": w, "entered_kg": e, "figures": fall_json(f)})
+            })
+            .collect();
         let j = serde_json::json!({
+            "low_support": rows,
+            "unannounced_sits": sits,
+            "entered_weight": entries,
             "falls": falls,
             "tradeoff": tradeoff,
             "stumble": fall_json(&r.stumble),
@@ -214,7 +246,9 @@ pub fn fall_report(cfg: &Config, a: &FallArgs) -> Result<()> {
         r.stumble.peak_force_n
     );
     println!(
-        "sit down {} m over {} s and stand up: {}; other faults {:?}",
+        "announced sit (support at the pretension, {} N): sit down {} m over {} s and stand up: \
+         {}; other faults {:?}",
+        cfg.supervisor.pretension_n,
         cfg.patient.sit_depth_m,
         cfg.patient.sit_time_s,
         if r.sit.detected_s.is_some() {
@@ -224,6 +258,68 @@ pub fn fall_report(cfg: &Config, a: &FallArgs) -> Result<()> {
         },
         bws_messages::flags::names(r.sit.other_faults)
     );
+    println!(
+        "unannounced sits (fall limit {:.0} cm), held, then lowered at 5 cm/s onto the seat:",
+        cfg.fall.default_limit_m * 100.0
+    );
+    println!(
+        "  {:<8}{:>7}{:<10}{:>14}{:>14}{:>12}{:>16}",
+        "support", "mass", " from", "held at", "held drop", "peak", "after lowering"
+    );
+    for (sf, m, walking, f) in &r.sits {
+        println!(
+            "  {:<8}{:>4} kg {:<9}{:>11.1} cm{:>11.1} cm{:>8.2} W{:>13.1} cm",
+            format!("{:.0} %", sf * 100.0),
+            m,
+            if *walking { "walking" } else { "standing" },
+            f.drop_at_detection_m.unwrap_or(f64::NAN) * 100.0,
+            f.held_drop_m * 100.0,
+            f.peak_over_bw(),
+            f.final_drop_m * 100.0
+        );
+    }
+    println!("a fall at 220 N of a 95 kg patient, by the weight the therapist entered:");
+    for (w, e, f) in &r.entries {
+        println!(
+            "  entered {e:>5.0} kg ({:+4.0} %): max drop {:.1} cm, peak {:.2} × body weight, \
+             final drop {:.1} cm",
+            (e / w - 1.0) * 100.0,
+            f.max_drop_m * 100.0,
+            f.peak_over_bw(),
+            f.final_drop_m * 100.0
+        );
+    }
+    println!(
+        "falls at low support (legs giving way over {} s): the configured arrest \
+         (fall.catch_take_up_per_s = {}), with the take-up at {} /s, and the least drop the \
+         physics allow (winch at {:.2} m/s from detection, force at most {} % of body weight, \
+         no impact)",
+        cfg.patient.fall_time_s,
+        cfg.fall.catch_take_up_per_s,
+        fall::TABLE_TAKE_UP_PER_S,
+        crate::engine::cable_speed_per_volt(&cfg.plant)? * cfg.limits.max_command_v,
+        cfg.fall.peak_force_pct_bw
+    );
+    println!(
+        "  {:<8}{:>7}{:>20}{:>20}{:>11}",
+        "support", "mass", "configured", "take-up", "bound"
+    );
+    for x in &r.support_rows {
+        let cell = |f: &Option<fall::FallFigures>| match f {
+            Some(f) => format!("{:.1} cm {:.2} W", f.max_drop_m * 100.0, f.peak_over_bw()),
+            None => "above max_support_n".into(),
+        };
+        println!(
+            "  {:<8}{:>4} kg{:>20}{:>20}{:>11}",
+            format!("{:.0} %", x.support_fraction * 100.0),
+            x.mass_kg,
+            cell(&x.configured),
+            cell(&x.take_up),
+            x.bound_m
+                .map(|b| format!("{:.1} cm", b * 100.0))
+                .unwrap_or_else(|| "-".into())
+        );
+    }
     for (c, amp, f) in &r.walks {
         println!(
             "walking {} min at {c} steps/s, {amp} m: {}; other faults {:?}",

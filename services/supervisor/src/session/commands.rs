@@ -248,10 +248,28 @@ impl Session {
             ))
         } else {
             self.fall_limit_m = *l;
+            self.fall_limit_armed = true;
             Ok(format!(
                 "fall limit {:.1} cm below the standing height",
                 l * 100.0
             ))
+        }
+    }
+
+    /// `allow_sit`: the therapist lets the patient sit down (with support, or between
+    /// sessions): the fall limit is off until `set_fall_limit` or the next session; the motion
+    /// test (a fall) stays on.
+    pub(super) fn allow_sit(&mut self, cmd: &SessionCommand) -> Result<String, Rejection> {
+        use SessionState::*;
+        if !matches!(self.state, Idle | Pretensioning | Ramping | Supporting) {
+            Err(self.invalid(cmd, "a patient is let sit while idle or supporting"))
+        } else {
+            self.fall_limit_armed = false;
+            Ok(
+                "the patient may sit: fall limit off (falls are still caught); set_fall_limit \
+                turns it on again once they stand"
+                    .into(),
+            )
         }
     }
 
@@ -279,6 +297,7 @@ impl Session {
         } else {
             self.shaper.target_n = self.cfg.pretension_n;
             self.falls_arrested = 0;
+            self.fall_limit_armed = true;
             self.go(
                 Pretensioning,
                 format!(
@@ -471,6 +490,10 @@ mod tests {
             ),
             (SessionCommand::SetRamp(30.0), ALL.to_vec()),
             (SessionCommand::SetPatient(80.0), vec![Idle]),
+            (
+                SessionCommand::AllowSit,
+                vec![Idle, Pretensioning, Ramping, Supporting],
+            ),
             // Refused in Idle too, at the pretension target (see below).
             (
                 SessionCommand::SetFallLimit(0.1),
@@ -616,6 +639,13 @@ mod tests {
             .expect("smallest");
         assert_eq!(m.s.patient().expect("p").fall_limit_m, c.min_fall_limit_m);
         assert_eq!(m.s.status().fall_limit_m, c.min_fall_limit_m);
+        // The therapist lets the patient sit: the loop is told "off" (0), until re-armed.
+        m.cmd(SessionCommand::AllowSit).expect("allow sit");
+        assert_eq!(m.s.patient().expect("p").fall_limit_m, 0.0);
+        assert!(!m.s.status().fall_limit_armed);
+        m.cmd(SessionCommand::SetFallLimit(0.1)).expect("re-armed");
+        assert_eq!(m.s.patient().expect("p").fall_limit_m, 0.1);
+        assert!(m.s.status().fall_limit_armed);
     }
 
     #[test]

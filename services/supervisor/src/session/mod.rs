@@ -118,6 +118,8 @@ pub struct Session {
     mass_kg: Option<f64>,
     /// The fall limit, m below the standing height.
     fall_limit_m: f64,
+    /// The fall limit is on (off after `allow_sit`).
+    fall_limit_armed: bool,
     /// Falls the loop arrested since the session started.
     falls_arrested: u32,
     /// The loop's harness depth below the standing height in its last sample, m.
@@ -168,6 +170,7 @@ impl Session {
         Session {
             target_n: cfg.pretension_n,
             fall_limit_m: cfg.default_fall_limit_m,
+            fall_limit_armed: true,
             cfg,
             unit: unit.to_string(),
             state: SessionState::Idle,
@@ -222,7 +225,11 @@ impl Session {
     pub fn patient(&self) -> Option<bws_messages::PatientSettings> {
         self.mass_kg.map(|m| bws_messages::PatientSettings {
             mass_kg: m,
-            fall_limit_m: self.fall_limit_m,
+            fall_limit_m: if self.fall_limit_armed {
+                self.fall_limit_m
+            } else {
+                0.0
+            },
         })
     }
 
@@ -243,6 +250,7 @@ impl Session {
             rate_n_per_s: self.ramp.max_rate,
             patient_mass_kg: self.mass_kg,
             fall_limit_m: self.fall_limit_m,
+            fall_limit_armed: self.fall_limit_armed,
             falls_arrested: self.falls_arrested,
             fall_fraction: self
                 .below_standing_m
@@ -267,6 +275,7 @@ impl Session {
             }
             SessionCommand::SetPatient(m) => (self.set_patient(cmd, m), Effect::None),
             SessionCommand::SetFallLimit(l) => (self.set_fall_limit(cmd, l), Effect::None),
+            SessionCommand::AllowSit => (self.allow_sit(cmd), Effect::None),
             SessionCommand::Start => (self.start(cmd, now_s), Effect::None),
             SessionCommand::Stop => self.stop(cmd, now_s),
             SessionCommand::Reset => self.reset(cmd, now_s),

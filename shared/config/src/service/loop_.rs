@@ -225,6 +225,9 @@ pub struct FallConfig {
     /// Share of the body's descent speed the catch pays out at (0: the winch holds and the
     /// cable takes the impact; 1: the stretch stays and only the force loop catches).
     pub catch_payout_share: f64,
+    /// While catching, the winch winds in the spring's travel left at this rate, 1/s (0: no
+    /// take-up, the catch of bws before issue 24).
+    pub catch_take_up_per_s: f64,
     /// Cable force the arrest pays out above (the drive's estimate), % of body weight.
     pub peak_force_pct_bw: f64,
     /// Fastest lowering the loop accepts, m/s.
@@ -388,6 +391,13 @@ pub fn validate_fall(f: &FallConfig) -> Result<(), ConfigError> {
     pos("fall.max_lower_rate_m_per_s", f.max_lower_rate_m_per_s)?;
     pos("fall.lowered_force_n", f.lowered_force_n)?;
     pos("fall.standing_s", f.standing_s)?;
+    let take_up = nonneg("fall.catch_take_up_per_s", f.catch_take_up_per_s)?;
+    require(
+        take_up <= 100.0,
+        "fall.catch_take_up_per_s",
+        take_up,
+        "must be at most 100 /s (the motor's own bandwidth is 29 rad/s)",
+    )?;
     let min = pos("fall.min_limit_m", f.min_limit_m)?;
     require(
         min < f.max_limit_m,
