@@ -286,3 +286,31 @@ async fn a_95_kg_patient_on_an_io_node_is_caught_with_the_weight_the_therapist_e
     assert!(r.stdout.contains("falls arrested 1"), "{}", r.stdout);
     assert!(k > 0);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_patient_entered_20_percent_light_is_still_held_and_drops_further() {
+    // What a wrong entry costs, through the services: the world's patient is 75 kg, the
+    // therapist entered 60 kg. The loop catches with 115 % of 60 kg and limits the force to
+    // 130 % of it: the patient drops further than the 9.7 cm of a right entry (17 cm offline,
+    // fall-report), and is still held (SAFETY row 41).
+    let mut sys = system().await;
+    sys.entered_mass_kg = 60.0;
+    let (from, z0) = supported(&sys).await;
+    let st = sys
+        .status
+        .lock()
+        .expect("l")
+        .last()
+        .expect("status")
+        .1
+        .clone();
+    assert_eq!(st.patient_mass_kg, Some(60.0), "{st:?}");
+    fall_of(&sys, from, z0, WEIGHT_N, 0.25).await;
+    let s = sys.samples_since(from);
+    let drop = s
+        .iter()
+        .filter_map(|x| x.harness_m)
+        .map(|z| z0 - z)
+        .fold(0.0, f64::max);
+    assert!(drop > 0.12, "a light entry drops further: {drop} m");
+}
