@@ -152,6 +152,38 @@ impl Session {
         }
     }
 
+    /// A supervisor that started while the loop carries someone (it adopted a loaded loop, so
+    /// it is not Idle) and knows no patient takes the one the loop holds, the previous
+    /// supervisor's entry: the patient in the harness is the same. Between sessions (Idle) the
+    /// next patient must be entered anew.
+    fn adopt_patient(&mut self, st: &LoopStats) {
+        let (None, Some(m)) = (self.mass_kg, st.patient_mass_kg) else {
+            return;
+        };
+        if self.state == SessionState::Idle || st.epoch != self.epoch {
+            return;
+        }
+        self.mass_kg = Some(m);
+        if let Some(l) = st.fall_limit_m {
+            self.fall_limit_armed = l > 0.0;
+            if l > 0.0 {
+                self.fall_limit_m = l;
+            }
+        }
+        self.transitions.push(Transition {
+            from: self.state,
+            to: self.state,
+            why: format!(
+                "patient {m} kg (fall limit {}) taken from the control loop, which carries them \
+                 since before this supervisor started",
+                st.fall_limit_m
+                    .filter(|l| *l > 0.0)
+                    .map_or("off".to_string(), |l| format!("{:.1} cm", l * 100.0))
+            ),
+            fault: false,
+        });
+    }
+
     /// Feeds loop statistics (arrival time `now_s`).
     pub fn on_stats(&mut self, st: &LoopStats, _now_s: f64) {
         self.controller = Some(st.controller);
@@ -183,6 +215,7 @@ impl Session {
             }
         } else {
             self.foreign_stats = 0;
+            self.adopt_patient(st);
         }
         // Keep the newest point at least a window old as the baseline, and everything after it.
         self.overruns.push_back((st.t_s, st.overruns));
@@ -381,6 +414,27 @@ mod tests {
         assert_eq!(e, Effect::Reset);
         assert_eq!(s.state(), Supporting);
         assert_eq!(s.tick(0.202, 0.002), 150.0);
+        // A restarted supervisor knows no patient: it takes the one the loaded loop holds
+        // (the same patient hangs in the harness), and says so.
+        let mut s = Session::new(cfg(), "u", None);
+        s.on_sample(&sample(0.0, 150.0, 149.8, flags::SUPERVISOR_LOST), 0.0);
+        s.drain_transitions();
+        let mut st = stats(s.epoch());
+        st.patient_mass_kg = Some(82.0);
+        st.fall_limit_m = Some(0.09);
+        s.on_stats(&st, 0.1);
+        assert_eq!(s.status().patient_mass_kg, Some(82.0));
+        assert_eq!(s.patient().expect("p").fall_limit_m, 0.09);
+        assert!(s.drain_transitions()[0].why.contains("82 kg"));
+        // Not another epoch's, and not between sessions.
+        let mut s = Session::new(cfg(), "u", None);
+        s.on_sample(&sample(0.0, 20.0, 20.1, 0), 0.0);
+        s.on_stats(&stats(s.epoch()), 0.1);
+        assert_eq!(
+            s.status().patient_mass_kg,
+            None,
+            "idle: enter the next patient"
+        );
         // A loop at rest is simply taken over: Idle, setpoint where the loop is.
         let mut s = Session::new(cfg(), "u", Some(75.0));
         s.on_sample(&sample(0.0, 20.0, 20.1, 0), 0.0);
