@@ -33,6 +33,9 @@ pub enum Subcmd {
     Demo(crate::demo::DemoArgs),
     /// The therapist client: start, set 250N / 30%, ramp 50N/s, stop, estop, reset, status, watch.
     Ctl(crate::ctl::CtlArgs),
+    /// The therapist's console: a web page for one unit (login, live status and force trace,
+    /// the session's commands, the emergency stop).
+    Console(crate::console::ConsoleArgs),
     /// A Zenoh router for client mode (multi-host), enforcing [zenoh.security].
     Router(crate::router::RouterArgs),
 }

@@ -17,6 +17,7 @@
 mod args;
 // The therapist client, shared with anyone who builds one (`bws-client`).
 use bws_client as client;
+mod console;
 mod ctl;
 mod demo;
 mod design;
@@ -60,6 +61,7 @@ fn run(cli: args::Cli) -> Result<i32> {
         args::Subcmd::Demo(a) => async_rt()?.block_on(demo::run(config, file, &a)),
         args::Subcmd::Ctl(a) => async_rt()?.block_on(ctl::run(config, &a)),
         args::Subcmd::Router(a) => async_rt()?.block_on(router::run(config, &a)),
+        args::Subcmd::Console(a) => async_rt()?.block_on(console::run(config, &a)),
     }
 }
 

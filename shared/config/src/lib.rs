@@ -229,6 +229,8 @@ pub struct Config {
     pub hardware: service::HardwareConfig,
     /// The I/O node link.
     pub io: service::IoConfig,
+    /// The therapist's browser console.
+    pub console: service::ConsoleConfig,
 }
 
 /// Parses a discretization name.

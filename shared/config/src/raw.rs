@@ -112,4 +112,6 @@ pub struct RawConfig {
     pub hardware: service::HardwareConfig,
     #[serde(default)]
     pub io: service::IoConfig,
+    #[serde(default)]
+    pub console: service::RawConsole,
 }

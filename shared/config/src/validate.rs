@@ -179,6 +179,7 @@ impl RawConfig {
                 service::validate_io(&self.io)?;
                 self.io
             },
+            console: service::validate_console(&self.console)?,
         })
     }
 }

@@ -1,14 +1,16 @@
 //! The service sections of the configuration, one file per section group: [`loop_`] (`[loop]`,
 //! `[limits]`, `[hardware]`, `[io]`, `[fall]`), [`world`] (`[sea]`, `[patient]`), [`zenoh`]
-//! (`[zenoh]`, `[zenoh.security]`), [`supervisor`] and [`viewer`]. Each has its form as
+//! (`[zenoh]`, `[zenoh.security]`), [`supervisor`], [`viewer`] and [`console`]. Each has its form as
 //! written (`Raw*`), its validated form and the validation naming the key.
 
+pub mod console;
 pub mod loop_;
 pub mod supervisor;
 pub mod viewer;
 pub mod world;
 pub mod zenoh;
 
+pub use console::*;
 pub use loop_::*;
 pub use supervisor::*;
 pub use viewer::*;
