@@ -176,7 +176,8 @@ impl Sessions {
     /// The user of session `token` at `now`, if it is open (its use extends it).
     pub fn user(&mut self, token: &str, now: Instant) -> Option<String> {
         let lifetime = self.lifetime;
-        self.open.retain(|_, (_, t)| now.duration_since(*t) < lifetime);
+        self.open
+            .retain(|_, (_, t)| now.duration_since(*t) < lifetime);
         self.open.get_mut(token).map(|(u, t)| {
             *t = now;
             u.clone()
@@ -236,10 +237,7 @@ mod tests {
         let tok = s.login(&u, ip, "t1", "correct horse", t0).expect("login");
         assert_eq!(s.user(&tok, t0).as_deref(), Some("t1"));
         for _ in 0..3 {
-            assert_eq!(
-                s.login(&u, ip, "t1", "wrong", t0),
-                Err(LoginRefused::Wrong)
-            );
+            assert_eq!(s.login(&u, ip, "t1", "wrong", t0), Err(LoginRefused::Wrong));
         }
         assert!(matches!(
             s.login(&u, ip, "t1", "correct horse", t0),
@@ -250,12 +248,20 @@ mod tests {
         assert!(s.login(&u, ip, "t1", "correct horse", later).is_ok());
         // An unknown user is refused like a wrong password.
         assert_eq!(
-            s.login(&u, "10.0.0.2".parse().expect("ip"), "nobody", "correct horse", later),
+            s.login(
+                &u,
+                "10.0.0.2".parse().expect("ip"),
+                "nobody",
+                "correct horse",
+                later
+            ),
             Err(LoginRefused::Wrong)
         );
         // Unused for the lifetime: closed.
         assert_eq!(s.user(&tok, later + Duration::from_secs(120)), None);
-        let tok = s.login(&u, ip, "t1", "correct horse", later).expect("again");
+        let tok = s
+            .login(&u, ip, "t1", "correct horse", later)
+            .expect("again");
         s.logout(&tok);
         assert_eq!(s.user(&tok, later), None);
     }
@@ -267,8 +273,13 @@ mod tests {
         let e = Users::parse("[[user]]\nname = \"t1\"\nhash = \"secret\"\n").expect_err("plain");
         assert!(format!("{e:#}").contains("hash-password"), "{e:#}");
         let h = hash_password("correct horse").expect("hash");
-        let two = format!("[[user]]\nname = \"a\"\nhash = \"{h}\"\n[[user]]\nname = \"a\"\nhash = \"{h}\"\n");
-        assert!(Users::parse(&two).expect_err("twice").to_string().contains("twice"));
+        let two = format!(
+            "[[user]]\nname = \"a\"\nhash = \"{h}\"\n[[user]]\nname = \"a\"\nhash = \"{h}\"\n"
+        );
+        assert!(Users::parse(&two)
+            .expect_err("twice")
+            .to_string()
+            .contains("twice"));
         assert!(hash_password("short").is_err());
     }
 
@@ -281,8 +292,16 @@ mod tests {
         assert_eq!(cookie_token(Some("a=1")), None);
         let c = set_cookie("abc", false);
         assert!(c.contains("HttpOnly") && c.contains("SameSite=Strict") && !c.contains("Secure"));
-        assert!(same_origin(Some("http://127.0.0.1:8480"), Some("127.0.0.1:8480"), false));
-        assert!(!same_origin(Some("http://evil.example"), Some("127.0.0.1:8480"), false));
+        assert!(same_origin(
+            Some("http://127.0.0.1:8480"),
+            Some("127.0.0.1:8480"),
+            false
+        ));
+        assert!(!same_origin(
+            Some("http://evil.example"),
+            Some("127.0.0.1:8480"),
+            false
+        ));
         assert!(!same_origin(None, Some("127.0.0.1:8480"), false));
     }
 }

@@ -46,9 +46,9 @@ pub struct ConsoleArgs {
     /// The Zenoh flags (`--unit`, `--connect`, ...), as for `bws ctl`.
     #[command(flatten)]
     pub common: bws_bus::CommonArgs,
-    /// Listen here instead of `console.listen`.
-    #[arg(long)]
-    pub listen: Option<SocketAddr>,
+    /// Serve HTTP here instead of `console.listen` (`--listen` is Zenoh's).
+    #[arg(long, value_name = "ADDR:PORT")]
+    pub http: Option<SocketAddr>,
     /// The users file instead of `console.users_file`.
     #[arg(long)]
     pub users: Option<std::path::PathBuf>,
@@ -77,7 +77,10 @@ pub async fn run(mut cfg: bws_config::Config, a: &ConsoleArgs) -> Result<i32> {
         std::io::stdin()
             .read_line(&mut line)
             .context("reading the password from stdin")?;
-        println!("{}", auth::hash_password(line.trim_end_matches(['\r', '\n']))?);
+        println!(
+            "{}",
+            auth::hash_password(line.trim_end_matches(['\r', '\n']))?
+        );
         return Ok(0);
     }
     let z = a.common.apply_client(&mut cfg)?;
@@ -89,18 +92,22 @@ pub async fn run(mut cfg: bws_config::Config, a: &ConsoleArgs) -> Result<i32> {
         )
     })?;
     let users = Users::load(&users_file)?;
-    let listen = a.listen.unwrap_or(c.listen);
+    let listen = a.http.unwrap_or(c.listen);
     let unit = cfg.loop_.unit.clone();
     let session = bws_bus::open(&z)
         .await
         .map_err(|e| anyhow!("opening the zenoh session: {e}"))?;
     let live = Arc::new(Mutex::new(Live::new(c.trace_hz)));
     let l = live.clone();
-    let _status = bws_bus::subscribe(&session, keys::status(&unit), move |m: Result<Status, _>| {
-        if let (Ok(st), Ok(mut g)) = (m, l.lock()) {
-            g.on_status(st, Instant::now());
-        }
-    })
+    let _status = bws_bus::subscribe(
+        &session,
+        keys::status(&unit),
+        move |m: Result<Status, _>| {
+            if let (Ok(st), Ok(mut g)) = (m, l.lock()) {
+                g.on_status(st, Instant::now());
+            }
+        },
+    )
     .await?;
     let l = live.clone();
     let _samples = bws_bus::subscribe(
@@ -164,7 +171,12 @@ fn routes(app: App) -> Router {
 
 /// A plain-text error response.
 fn refuse(code: StatusCode, why: impl Into<String>) -> Response {
-    (code, [(header::CONTENT_TYPE, "text/plain; charset=utf-8")], why.into()).into_response()
+    (
+        code,
+        [(header::CONTENT_TYPE, "text/plain; charset=utf-8")],
+        why.into(),
+    )
+        .into_response()
 }
 
 /// The logged-in therapist of a request, or the response that refuses it.
@@ -182,7 +194,11 @@ fn user(app: &App, headers: &HeaderMap) -> Result<String, Response> {
 
 /// Refuses a state-changing request from another origin (CSRF).
 fn check_origin(app: &App, headers: &HeaderMap) -> Result<(), Response> {
-    let get = |h| headers.get(h).and_then(|v: &header::HeaderValue| v.to_str().ok());
+    let get = |h| {
+        headers
+            .get(h)
+            .and_then(|v: &header::HeaderValue| v.to_str().ok())
+    };
     if auth::same_origin(get(header::ORIGIN), get(header::HOST), app.secure) {
         Ok(())
     } else {
@@ -332,27 +348,30 @@ async fn events(State(app): State<App>, Path(unit): Path<String>, headers: Heade
 fn async_stream(
     live: Arc<Mutex<Live>>,
 ) -> impl futures_util::Stream<Item = Result<Event, std::convert::Infallible>> {
-    futures_util::stream::unfold((live, 0u64, None::<Instant>), |(live, after, sent)| async move {
-        tokio::time::sleep(Duration::from_millis(50)).await;
-        let (status, trace, newest) = {
-            let g = live.lock().ok();
-            let st = g.as_ref().and_then(|g| g.status.clone());
-            let tr = g.as_ref().map(|g| g.trace_after(after)).unwrap_or_default();
-            let newest = tr.last().map_or(after, |p| p.n);
-            (st, tr, newest)
-        };
-        let status = status.filter(|(_, at)| sent.is_none_or(|s| *at > s));
-        let data = serde_json::json!({
-            "status": status.as_ref().map(|(st, _)| st),
-            "status_age_ms": status.as_ref().map(|(_, at)| at.elapsed().as_millis() as u64),
-            "trace": trace,
-        });
-        let next_sent = status.map(|(_, at)| at).or(sent);
-        Some((
-            Ok(Event::default().data(data.to_string())),
-            (live, newest, next_sent),
-        ))
-    })
+    futures_util::stream::unfold(
+        (live, 0u64, None::<Instant>),
+        |(live, after, sent)| async move {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            let (status, trace, newest) = {
+                let g = live.lock().ok();
+                let st = g.as_ref().and_then(|g| g.status.clone());
+                let tr = g.as_ref().map(|g| g.trace_after(after)).unwrap_or_default();
+                let newest = tr.last().map_or(after, |p| p.n);
+                (st, tr, newest)
+            };
+            let status = status.filter(|(_, at)| sent.is_none_or(|s| *at > s));
+            let data = serde_json::json!({
+                "status": status.as_ref().map(|(st, _)| st),
+                "status_age_ms": status.as_ref().map(|(_, at)| at.elapsed().as_millis() as u64),
+                "trace": trace,
+            });
+            let next_sent = status.map(|(_, at)| at).or(sent);
+            Some((
+                Ok(Event::default().data(data.to_string())),
+                (live, newest, next_sent),
+            ))
+        },
+    )
 }
 
 async fn command(
