@@ -45,11 +45,9 @@ fn header<'a>(head: &'a str, name: &str) -> Option<&'a str> {
     })
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_therapist_logs_in_sees_the_unit_and_commands_it_under_their_name() {
-    let sys = system().await;
-    let dir = TempDir::new(&sys.unit);
-    // The hash comes from the console itself (the password on stdin).
+/// The console of `sys` on a free port, with one therapist "t1" whose hash the console made
+/// itself (`--hash-password`, the password on stdin); its address.
+async fn console_of(sys: &bws_system_tests::rig::System, dir: &TempDir) -> (Service, String) {
     let hash = {
         use std::io::Write;
         let mut p = std::process::Command::new(bws_system_tests::binary("bws"))
@@ -61,7 +59,7 @@ async fn a_therapist_logs_in_sees_the_unit_and_commands_it_under_their_name() {
         p.stdin
             .take()
             .expect("stdin")
-            .write_all(b"correct horse battery\n")
+            .write_all(format!("{PASSWORD}\n").as_bytes())
             .expect("write");
         let out = p.wait_with_output().expect("hash");
         assert!(out.status.success());
@@ -96,6 +94,17 @@ async fn a_therapist_logs_in_sees_the_unit_and_commands_it_under_their_name() {
         console.ready["url"].as_str(),
         Some(format!("http://{addr}/unit/{}/", sys.unit).as_str())
     );
+    (console, addr)
+}
+
+/// The therapist's password in these tests.
+const PASSWORD: &str = "correct horse battery";
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_therapist_logs_in_sees_the_unit_and_commands_it_under_their_name() {
+    let sys = system().await;
+    let dir = TempDir::new(&sys.unit);
+    let (console, addr) = console_of(&sys, &dir).await;
     let origin = format!("http://{addr}");
     let form = "application/x-www-form-urlencoded";
     let quick = Duration::from_secs(5);
@@ -263,4 +272,124 @@ async fn a_therapist_logs_in_sees_the_unit_and_commands_it_under_their_name() {
     // (One failure above already counted.)
     assert_eq!(codes, vec![401, 401, 401, 401, 429, 429], "{codes:?}");
     drop(console);
+}
+
+/// `node tests/browser/console.mjs <step>` against the console at `addr`: its JSON lines, as
+/// they come, on a channel (the driver runs on a thread of its own).
+fn browser(
+    sys: &bws_system_tests::rig::System,
+    addr: &str,
+    step: &str,
+    shot: &std::path::Path,
+) -> std::sync::mpsc::Receiver<serde_json::Value> {
+    use std::io::BufRead;
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/browser/console.mjs");
+    let mut child = std::process::Command::new("node")
+        .arg(script)
+        .arg(step)
+        .env("BWS_URL", format!("http://{addr}"))
+        .env("BWS_UNIT", &sys.unit)
+        .env("BWS_USER", "t1")
+        .env("BWS_PASSWORD", PASSWORD)
+        .env("BWS_SHOT", shot)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("node (tests/run.sh installs it and the driver's playwright-core)");
+    let out = child.stdout.take().expect("stdout");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
+                if tx.send(v).is_err() {
+                    break;
+                }
+            }
+        }
+        let _ = child.wait();
+    });
+    rx
+}
+
+/// The driver's next line (it failing or going silent fails the test).
+fn next(rx: &std::sync::mpsc::Receiver<serde_json::Value>, want: &str) -> serde_json::Value {
+    let v = rx
+        .recv_timeout(Duration::from_secs(90))
+        .unwrap_or_else(|_| panic!("the browser driver said nothing of {want}"));
+    assert!(v["error"].is_null(), "browser: {v}");
+    assert_eq!(v["step"], want, "{v}");
+    v
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_runs_from_the_page_in_a_real_browser() {
+    let mut sys = system().await;
+    let dir = TempDir::new(&sys.unit);
+    let (_console, addr) = console_of(&sys, &dir).await;
+    let shot = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../target"))
+        .join("console.png");
+    // A wrong password is refused in the browser too.
+    let rx = browser(&sys, &addr, "wrong-password", &shot);
+    let v = tokio::task::block_in_place(|| next(&rx, "wrong-password"));
+    assert_eq!(v["refused"], true);
+    let audit_before = std::fs::read_to_string(&sys.audit).unwrap_or_default();
+    let rx = browser(&sys, &addr, "session", &shot);
+    tokio::task::block_in_place(|| next(&rx, "logged-in"));
+    // The page sent nothing by loading.
+    let audit = std::fs::read_to_string(&sys.audit).unwrap_or_default();
+    assert_eq!(
+        audit.lines().count(),
+        audit_before.lines().count(),
+        "{audit}"
+    );
+    let v = tokio::task::block_in_place(|| next(&rx, "supporting"));
+    let f: f64 = v["force"]
+        .as_str()
+        .expect("f")
+        .trim_end_matches(" N")
+        .parse()
+        .expect("n");
+    assert!((f - 147.1).abs() < 3.0, "{v}");
+    let v = tokio::task::block_in_place(|| next(&rx, "estop-clicked"));
+    let click_ms = v["unix_ms"].as_u64().expect("ms");
+    let at = sys.sample_count().saturating_sub(200);
+    sys.wait_sample("estop", at, Duration::from_secs(5), |x| {
+        x.flags & bws_messages::flags::ESTOP != 0
+    })
+    .await;
+    let seen_ms = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .expect("clock")
+        .as_millis() as u64;
+    eprintln!(
+        "CONSOLE e-stop: the loop's estop seen {} ms after the click",
+        seen_ms.saturating_sub(click_ms)
+    );
+    assert!(
+        seen_ms.saturating_sub(click_ms) < 100,
+        "{} ms",
+        seen_ms - click_ms
+    );
+    let v = tokio::task::block_in_place(|| next(&rx, "estop-shown"));
+    assert!(v["banner"].as_str().unwrap_or("").contains("Reset"), "{v}");
+    tokio::task::block_in_place(|| next(&rx, "ready-for-restart"));
+    let lines = std::fs::read_to_string(&sys.audit)
+        .unwrap_or_default()
+        .lines()
+        .count();
+    sys.sup.signal(9);
+    let _ = tokio::task::block_in_place(|| sys.sup.wait_exit(Duration::from_secs(5)));
+    let v = tokio::task::block_in_place(|| next(&rx, "lost"));
+    assert_eq!(v["estop_enabled"], true, "{v}");
+    sys.restart_supervisor().await;
+    let v = tokio::task::block_in_place(|| next(&rx, "back"));
+    eprintln!("CONSOLE after the supervisor's restart: {v}");
+    // Nothing was sent by the page while it was lost or when it came back.
+    let audit = std::fs::read_to_string(&sys.audit).unwrap_or_default();
+    let commands_after = audit
+        .lines()
+        .skip(lines)
+        .filter(|l| l.contains("\"kind\":\"command\""))
+        .count();
+    assert_eq!(commands_after, 0, "{audit}");
+    assert!(shot.exists(), "the screenshot");
 }

@@ -17,6 +17,10 @@ command -v openssl >/dev/null 2>&1 || need_apt+=(openssl)
 # Python with venv and pip, for the test tools below.
 command -v python3 >/dev/null 2>&1 || need_apt+=(python3)
 python3 -c "import venv, ensurepip" >/dev/null 2>&1 || need_apt+=(python3-venv)
+# The console's browser tests: Debian's Chromium (headless) and Node for its driver.
+command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
+command -v node >/dev/null 2>&1 || need_apt+=(nodejs)
+command -v npm >/dev/null 2>&1 || need_apt+=(npm)
 if [ ${#need_apt[@]} -gt 0 ]; then
   if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
     echo "installing: ${need_apt[*]}"
@@ -42,6 +46,13 @@ then
   "$VENV/bin/pip" install -q "${PY_PKGS[@]}"
 fi
 export BWS_PYTHON="$VENV/bin/python"
+
+# The browser driver's one package (playwright-core, pinned in tests/browser/package-lock.json;
+# it drives /usr/bin/chromium and downloads no browser).
+if ! grep -qs '"version": "1.57.0"' tests/browser/node_modules/playwright-core/package.json; then
+  echo "installing tests/browser's playwright-core"
+  (cd tests/browser && npm ci --no-audit --no-fund --loglevel=error)
+fi
 
 echo "== build (target: $CARGO_TARGET_DIR)"
 cargo build --workspace --bins --locked

@@ -63,7 +63,7 @@ pub(crate) fn validate_console(c: &RawConsole) -> Result<ConsoleConfig, ConfigEr
         ));
     }
     let attempts = c.login_attempts_per_minute;
-    if !(attempts >= 1.0 && attempts <= 100.0 && attempts.fract() == 0.0) {
+    if !((1.0..=100.0).contains(&attempts) && attempts.fract() == 0.0) {
         return Err(invalid(
             "console.login_attempts_per_minute",
             attempts,
@@ -71,7 +71,7 @@ pub(crate) fn validate_console(c: &RawConsole) -> Result<ConsoleConfig, ConfigEr
         ));
     }
     let hz = c.trace_hz;
-    if !(hz >= 10.0 && hz <= 500.0) {
+    if !(10.0..=500.0).contains(&hz) {
         return Err(invalid("console.trace_hz", hz, "must be within 10..=500"));
     }
     Ok(ConsoleConfig {
