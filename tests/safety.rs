@@ -439,9 +439,17 @@ async fn a_rogue_setpoint_neither_moves_the_force_nor_locks_the_supervisor_out()
     })
     .await;
     // An emergency stop, then a reset from another epoch: the loop stays stopped.
+    let before = sys.sample_count();
     let r = cmd(&sys, Command::Estop {}).await;
     assert!(r.accepted, "{r:?}");
-    let from = sys.sample_count();
+    // From the first sample that shows it (the supervisor confirmed on a sample this test's
+    // own subscription may not have had yet: counting from here once failed under load).
+    let k = sys
+        .wait_sample("the estop shown", before, Duration::from_secs(5), |x| {
+            x.flags & flags::ESTOP != 0
+        })
+        .await;
+    let from = before + k;
     sys.session
         .put(
             keys::loop_reset(&sys.unit),
