@@ -42,11 +42,18 @@ async fn supported(sys: &System) -> (usize, f64) {
 
 /// Makes the patient fall and waits for the loop's arrest and the supervisor's state.
 async fn fall(sys: &System, from: usize, z0: f64) -> usize {
-    fall_of(sys, from, z0, WEIGHT_N, 0.12).await
+    fall_of(sys, from, z0, WEIGHT_N, 0.12).await.0
 }
 
-/// [`fall`] of a patient weighing `weight_n`, dropping less than `max_drop_m`.
-async fn fall_of(sys: &System, from: usize, z0: f64, weight_n: f64, max_drop_m: f64) -> usize {
+/// [`fall`] of a patient weighing `weight_n`, dropping less than `max_drop_m`; the index of
+/// the `FALL` sample and the largest drop (true height), m.
+async fn fall_of(
+    sys: &System,
+    from: usize,
+    z0: f64,
+    weight_n: f64,
+    max_drop_m: f64,
+) -> (usize, f64) {
     sys.patient("fall").await;
     let k = sys
         .wait_sample("FALL flag", from, Duration::from_secs(20), |x| {
@@ -99,7 +106,7 @@ async fn fall_of(sys: &System, from: usize, z0: f64, weight_n: f64, max_drop_m: 
         "{}",
         r.stdout
     );
-    k
+    (k, drop)
 }
 
 /// Lowers the caught patient at 10 cm/s until the loop holds again (cable force below
@@ -272,7 +279,7 @@ async fn a_95_kg_patient_on_an_io_node_is_caught_with_the_weight_the_therapist_e
         "the loop reports the weight it holds"
     );
     let w = 95.0 * 9.806_65;
-    let k = fall_of(&sys, from, z0, w, 0.13).await;
+    let (k, _) = fall_of(&sys, from, z0, w, 0.13).await;
     let st = sys
         .status
         .lock()
@@ -305,12 +312,6 @@ async fn a_patient_entered_20_percent_light_is_still_held_and_drops_further() {
         .1
         .clone();
     assert_eq!(st.patient_mass_kg, Some(60.0), "{st:?}");
-    fall_of(&sys, from, z0, WEIGHT_N, 0.25).await;
-    let s = sys.samples_since(from);
-    let drop = s
-        .iter()
-        .filter_map(|x| x.harness_m)
-        .map(|z| z0 - z)
-        .fold(0.0, f64::max);
+    let (_, drop) = fall_of(&sys, from, z0, WEIGHT_N, 0.25).await;
     assert!(drop > 0.12, "a light entry drops further: {drop} m");
 }

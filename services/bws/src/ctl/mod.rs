@@ -338,40 +338,38 @@ async fn watch(client: &Client, seconds: Option<f64>, hz: f64, timeout: Duration
     Ok(if printed > 0 { 0 } else { EXIT_UNREACHABLE })
 }
 
-/// Parses a lowering speed: `5cm/s`, `0.05m/s` or a bare number of m/s.
-pub fn parse_speed(s: &str) -> Result<f64, String> {
+/// A positive number with one of `units` (suffix, scale to SI), the first matching; a bare
+/// number is SI. `Err` is `what` and the text, then `expected`.
+fn parse_scaled(s: &str, units: &[(&str, f64)], what: &str, expected: &str) -> Result<f64, String> {
     let t = s.trim();
-    let (num, scale) = if let Some(n) = t.strip_suffix("cm/s") {
-        (n, 0.01)
-    } else if let Some(n) = t.strip_suffix("m/s") {
-        (n, 1.0)
-    } else {
-        (t, 1.0)
-    };
+    let (num, scale) = units
+        .iter()
+        .find_map(|(u, k)| t.strip_suffix(u).map(|n| (n, *k)))
+        .unwrap_or((t, 1.0));
     match num.trim().parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 => Ok(v * scale),
-        _ => Err(format!(
-            "rate {s:?}: expected a positive speed such as 5cm/s, 0.05m/s or 0.05"
-        )),
+        _ => Err(format!("{what} {s:?}: {expected}")),
     }
+}
+
+/// Parses a lowering speed: `5cm/s`, `0.05m/s` or a bare number of m/s.
+pub fn parse_speed(s: &str) -> Result<f64, String> {
+    parse_scaled(
+        s,
+        &[("cm/s", 0.01), ("m/s", 1.0)],
+        "rate",
+        "expected a positive speed such as 5cm/s, 0.05m/s or 0.05",
+    )
 }
 
 /// A length: `7cm`, `0.07m` or `0.07` (m), positive.
 pub fn parse_length(s: &str) -> Result<f64, String> {
-    let t = s.trim();
-    let (num, scale) = if let Some(n) = t.strip_suffix("cm") {
-        (n, 0.01)
-    } else if let Some(n) = t.strip_suffix('m') {
-        (n, 1.0)
-    } else {
-        (t, 1.0)
-    };
-    match num.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v * scale),
-        _ => Err(format!(
-            "length {s:?}: expected a positive length such as 7cm, 0.07m or 0.07"
-        )),
-    }
+    parse_scaled(
+        s,
+        &[("cm", 0.01), ("m", 1.0)],
+        "length",
+        "expected a positive length such as 7cm, 0.07m or 0.07",
+    )
 }
 
 fn watch_line(g: &Latest) -> String {

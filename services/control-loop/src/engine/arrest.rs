@@ -114,6 +114,11 @@ struct Arrest {
     catch_travel_m: f64,
 }
 
+/// The spring's travel left at reading `force_n`, m (0 at the sensor's end of range).
+fn travel_left_m(cfg: &EngineConfig, force_n: f64) -> f64 {
+    (cfg.sensor_max_n() - force_n).max(0.0) / cfg.spring_n_per_m
+}
+
 /// The raw harness height (cable minus stretch), m.
 pub fn harness_raw_m(cfg: &EngineConfig, cable_m: f64, y: f64) -> f64 {
     cable_m - y.min(cfg.sensor_max_n()) / cfg.spring_n_per_m
@@ -131,15 +136,6 @@ pub struct Watching {
     /// The fall limit armed, m below the standing height (`None`: not armed, at the
     /// pretension or without a patient weight).
     pub limit_m: Option<f64>,
-}
-
-/// What tripped the fall latch.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Trip {
-    /// The speed, drop and acceleration test.
-    Motion,
-    /// The harness passed the fall limit.
-    Limit,
 }
 
 /// The harness estimate, the fall test and the arrest under way.
@@ -173,11 +169,6 @@ impl FallArrest {
         self.harness_est_m.map(|_| self.standing_m - self.fall.z_m)
     }
 
-    /// The standing height relative to the takeover, m.
-    pub fn standing_m(&self) -> f64 {
-        self.standing_m
-    }
-
     /// Starts afresh at a takeover with the harness at `origin_m` (raw height).
     pub fn take_over(&mut self, origin_m: f64) {
         self.harness_origin_m = origin_m;
@@ -189,7 +180,7 @@ impl FallArrest {
 
     /// Updates the harness estimate from reading `y` and, while the loop carries the patient
     /// ([`Watching::carrying`]), the fall test and the standing height over `dt`; returns
-    /// what is to latch a fall, if anything (the motion test fired, or the harness passed
+    /// whether a fall is to be latched (the motion test fired, or the harness passed
     /// the armed fall limit, on a taut cable, nothing latched that is distrusted, detection
     /// on, not stopping).
     pub fn watch(
@@ -199,17 +190,17 @@ impl FallArrest {
         y: f64,
         dt: f64,
         w: Watching,
-    ) -> Option<Trip> {
+    ) -> bool {
         if !w.carrying {
             self.harness_est_m = None;
             self.armed = false;
-            return None;
+            return false;
         }
         let z = harness_raw_m(cfg, ch.cable_m, y) - self.harness_origin_m;
         self.harness_est_m = Some(z);
         if dt <= 0.0 {
             // The same reading again: the harness estimate has nothing new.
-            return None;
+            return false;
         }
         // A reading that spans several periods (late over a network) is taken in loop-period
         // steps: the estimator's explicit update is stable only for short steps.
@@ -237,16 +228,11 @@ impl FallArrest {
             .limit_m
             .is_some_and(|limit| self.standing_m - self.fall.z_m > limit);
         let watching = cfg.fall.enabled && !w.stopping && taut(cfg, y) && trusted;
-        if !watching {
-            None
-        } else if fell {
+        if watching && (fell || below) {
             self.arrest = None;
-            Some(Trip::Motion)
-        } else if below {
-            self.arrest = None;
-            Some(Trip::Limit)
+            true
         } else {
-            None
+            false
         }
     }
 
@@ -297,7 +283,7 @@ impl FallArrest {
             catching_v_m_per_s: moving.then_some(v0),
             catch_s: 0.0,
             catch_travel_m: if fc.catch_take_up_per_s > 0.0 {
-                (cfg.sensor_max_n() - force).max(0.0) / cfg.spring_n_per_m
+                travel_left_m(cfg, force)
             } else {
                 0.0
             },
@@ -331,7 +317,7 @@ impl FallArrest {
                 // in, fast while much is left, slowing as it closes (a time constant of
                 // 1 / fall.catch_take_up_per_s), so that the end stop is met at the body's own
                 // speed instead of after it has fallen the whole travel.
-                let travel = (cfg.sensor_max_n() - force).max(0.0) / cfg.spring_n_per_m;
+                let travel = travel_left_m(cfg, force);
                 let speed = if fc.catch_take_up_per_s > 0.0 {
                     admittance.max(fc.catch_take_up_per_s * travel)
                 } else {
@@ -362,7 +348,7 @@ impl FallArrest {
             // the catch force (never above the held height) and the spring has travel left
             // (the end stop's sag is not wound in: that would only raise the force).
             let want = cable + (a.hold_harness_m - harness);
-            let travel = (cfg.sensor_max_n() - force).max(0.0) / cfg.spring_n_per_m;
+            let travel = travel_left_m(cfg, force);
             let speed = (TAKE_UP_PER_S * travel).clamp(TAKE_UP_MIN_M_PER_S, TAKE_UP_MAX_M_PER_S);
             let next = want.min(a.hold_cable_m + speed * dt).max(a.hold_cable_m);
             ff = (next - a.hold_cable_m) / dt / cfg.cable_speed_m_per_s_per_v;

@@ -366,11 +366,7 @@ impl<H: Hardware> LoopEngine<H> {
                 carrying: self.ch.encoder && !self.follow.awaiting,
                 limit_m: self.armed_limit_m(),
             };
-            if self
-                .arrest
-                .watch(&self.cfg, &self.ch, y, dt, watching)
-                .is_some()
-            {
+            if self.arrest.watch(&self.cfg, &self.ch, y, dt, watching) {
                 self.latched |= flags::FALL;
             }
         } else {
