@@ -362,6 +362,22 @@ fn help_for_every_subcommand() {
         assert_eq!(r.code, Some(0));
         assert!(r.stdout.contains("--json"), "{sub} --help lacks --json");
     }
+    // The console's help says how to start it: a hash, a users file, the URL.
+    let r = bws(&["console", "--help"]);
+    assert_eq!(r.code, Some(0));
+    for want in [
+        "--hash-password",
+        "--users",
+        "--http",
+        "[[user]]",
+        "http://127.0.0.1:8480/",
+    ] {
+        assert!(
+            r.stdout.contains(want),
+            "console --help lacks {want}:\n{}",
+            r.stdout
+        );
+    }
 }
 
 #[test]

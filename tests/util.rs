@@ -4,6 +4,7 @@
 //! from the test executable's own path, as ripgrep's tests do. `tests/run.sh` builds them
 //! before running the tests.
 
+pub mod console_rig;
 pub mod rig;
 
 use std::path::PathBuf;

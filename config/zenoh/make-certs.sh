@@ -7,9 +7,11 @@
 #   ca.pem, ca-key.pem                 a certificate authority for this deployment only
 #   <name>.pem, <name>-key.pem         a certificate per identity, signed by the CA, with
 #                                      CN = <name>: router, control-loop, supervisor, viewer,
-#                                      therapist. The router's also names localhost, 127.0.0.1
-#                                      and every HOST given (the router's address as the
-#                                      services will dial it).
+#                                      therapist, io-node, console. The router's and the
+#                                      console's also name localhost, 127.0.0.1 and every HOST
+#                                      given (the router's address as the services will dial
+#                                      it; the console's as the tablets' browsers will: its
+#                                      certificate serves `bws console`'s HTTPS, [console.tls]).
 #   <name>.password                    a random password per identity (not the router)
 #   credentials.txt                    the router's user:password dictionary
 #
@@ -50,10 +52,10 @@ for h in "${hosts[@]}"; do
 done
 issue router "$san"
 : > credentials.txt
-for name in control-loop supervisor viewer therapist io-node; do
-  issue "$name" "DNS:$name"
+for name in control-loop supervisor viewer therapist io-node console; do
+  if [ "$name" = console ]; then issue "$name" "DNS:console,$san"; else issue "$name" "DNS:$name"; fi
   openssl rand -hex 24 > "$name.password"
   printf '%s:%s\n' "$name" "$(cat "$name.password")" >> credentials.txt
 done
 rm -f ca.srl
-echo "certificates and passwords for router, control-loop, supervisor, viewer, therapist, io-node in $dir"
+echo "certificates and passwords for router, control-loop, supervisor, viewer, therapist, io-node, console in $dir"

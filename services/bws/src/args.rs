@@ -35,6 +35,13 @@ pub enum Subcmd {
     Ctl(crate::ctl::CtlArgs),
     /// The therapist's console: a web page for one unit (login, live status and force trace,
     /// the session's commands, the emergency stop).
+    #[command(after_help = "Start it:\n  \
+        echo 'a long passphrase' | bws console --hash-password   # a hash for the users file\n  \
+        printf '[[user]]\\nname = \"t1\"\\nhash = \"<the hash>\"\\n' > users.toml\n  \
+        bws console --users users.toml        # serves console.listen (127.0.0.1:8480)\n  \
+        then open http://127.0.0.1:8480/ and log in as t1.\n\n\
+        HTTPS with [console.tls] cert/key; with zenoh.security on the console logs in to Zenoh \
+        as console.zenoh_user. Details: docs/operating.md, \"The therapist's console\".")]
     Console(crate::console::ConsoleArgs),
     /// A Zenoh router for client mode (multi-host), enforcing [zenoh.security].
     Router(crate::router::RouterArgs),

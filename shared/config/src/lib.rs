@@ -657,4 +657,45 @@ mod tests {
         let e = parse("[plant]\n", "x").expect_err("missing");
         assert!(e.to_string().contains("missing field"), "{e}");
     }
+
+    #[test]
+    fn the_consoles_https_files_and_zenoh_user_are_checked_and_resolved() {
+        let c = default_config().expect("defaults");
+        assert_eq!(c.console.zenoh_user, "console");
+        assert!(
+            c.console.tls.is_none(),
+            "plain HTTP unless [console.tls] names files"
+        );
+        let tls = "zenoh_user = \"console\"\n[console.tls]\ncert = \"c.pem\"\nkey = \"/k.pem\"";
+        let dir = std::env::temp_dir().join(format!("bws-config-tls-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("unit.toml");
+        std::fs::write(
+            &path,
+            DEFAULT_TOML.replacen("zenoh_user = \"console\"", tls, 1),
+        )
+        .expect("write");
+        let loaded = load_file(&path).expect("load");
+        let _ = std::fs::remove_dir_all(&dir);
+        let t = loaded.console.tls.expect("tls");
+        assert_eq!(t.cert, dir.join("c.pem"), "relative to the file's folder");
+        assert_eq!(t.key, std::path::PathBuf::from("/k.pem"));
+        let half = "[console.tls]\ncert = \"c.pem\"";
+        let e = with("zenoh_user = \"console\"", half).expect_err("no key");
+        assert!(e.to_string().contains("key"), "{e}");
+        let empty = "[console.tls]\ncert = \"\"\nkey = \"k.pem\"";
+        let e = with("zenoh_user = \"console\"", empty).expect_err("empty cert");
+        assert!(e.to_string().starts_with("console.tls.cert"), "{e}");
+        for bad in ["", "../therapist", "a b"] {
+            let e = with(
+                "zenoh_user = \"console\"",
+                &format!("zenoh_user = \"{bad}\""),
+            )
+            .expect_err(bad);
+            assert!(
+                e.to_string().starts_with("console.zenoh_user"),
+                "{bad}: {e}"
+            );
+        }
+    }
 }

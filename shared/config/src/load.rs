@@ -56,7 +56,7 @@ pub const BUILT_IN_FOLDER: &str = "config";
 impl Config {
     /// Makes the relative paths of the configuration (`zenoh.security.certs_dir`,
     /// `zenoh.security.acl_file`, `supervisor.audit_path`, `viewer.recordings_dir`,
-    /// `plot.font_path`, `console.users_file`) relative to `folder` (absolute paths stay as they are).
+    /// `plot.font_path`, `console.users_file`, `console.tls`) relative to `folder` (absolute paths stay as they are).
     pub fn resolve_paths(&mut self, folder: &Path) {
         let at = |p: &Path| -> std::path::PathBuf {
             if p.is_absolute() {
@@ -73,6 +73,10 @@ impl Config {
         self.viewer.recordings_dir = text(&self.viewer.recordings_dir);
         self.font_path = text(&self.font_path);
         self.console.users_file = self.console.users_file.as_deref().map(at);
+        if let Some(t) = &mut self.console.tls {
+            t.cert = at(&t.cert);
+            t.key = at(&t.key);
+        }
     }
 }
 

@@ -15,11 +15,17 @@
 //!   HttpOnly, SameSite=Strict cookie that lasts `console.session_minutes` without use; every
 //!   POST must carry the console's own `Origin`; failed logins per address are limited to
 //!   `console.login_attempts_per_minute`.
+//! - **HTTPS** ([`tls`]) when `[console.tls]` names a certificate and key; the cookie is then
+//!   `Secure` and the Origin must be `https://`.
+//! - **Zenoh**: with security on, the console's own session logs in as `console.zenoh_user`
+//!   (certificate and password from `zenoh.security.certs_dir`), so the router's access rules
+//!   for that user decide what reaches the unit, whichever therapist is logged in to the page.
 //!
 //! The page ([`PAGE`]) sends no command by itself: not on load, not on reconnect.
 
 pub mod auth;
 pub mod live;
+pub mod tls;
 
 use anyhow::{anyhow, Context, Result};
 use auth::{LoginRefused, Sessions, Users};
@@ -28,7 +34,9 @@ use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{Html, IntoResponse, Redirect, Response};
 use axum::routing::{get, post};
+use axum::serve::ListenerExt;
 use axum::{Form, Router};
+use bws_bus::Topology;
 use bws_client::Client;
 use bws_messages::command::Command;
 use bws_messages::{keys, SampleBatch, Status};
@@ -60,6 +68,8 @@ pub struct ConsoleArgs {
 /// What every request handler shares.
 struct Shared {
     unit: String,
+    /// The page with this unit's name and limits filled in (the user's name per request).
+    page: String,
     users: Users,
     sessions: Mutex<Sessions>,
     live: Arc<Mutex<Live>>,
@@ -83,8 +93,11 @@ pub async fn run(mut cfg: bws_config::Config, a: &ConsoleArgs) -> Result<i32> {
         );
         return Ok(0);
     }
-    let z = a.common.apply_client(&mut cfg)?;
+    let mut z = a.common.apply_client(&mut cfg)?;
     let c = cfg.console.clone();
+    // Not the command-line tools' "therapist": the console's own login, its own ACL subject.
+    z.identity = cfg.zenoh.identity(&c.zenoh_user);
+    let acceptor = c.tls.as_ref().map(tls::acceptor).transpose()?;
     let users_file = a.users.clone().or(c.users_file.clone()).ok_or_else(|| {
         anyhow!(
             "console.users_file is empty: nobody could log in (write one with entries from \
@@ -122,8 +135,22 @@ pub async fn run(mut cfg: bws_config::Config, a: &ConsoleArgs) -> Result<i32> {
         },
     )
     .await?;
+    let sup = &cfg.supervisor;
+    let page = PAGE
+        .replace("{{UNIT}}", &html_escape(&unit))
+        .replace("{{MAX_N}}", &format!("{}", sup.max_support_n))
+        .replace("{{MAX_PCT}}", &format!("{}", sup.max_support_pct_bw))
+        .replace(
+            "{{LIMIT_MIN_CM}}",
+            &format!("{}", 100.0 * sup.min_fall_limit_m),
+        )
+        .replace(
+            "{{LIMIT_MAX_CM}}",
+            &format!("{}", 100.0 * sup.max_fall_limit_m),
+        );
     let app: App = Arc::new(Shared {
         unit: unit.clone(),
+        page,
         users,
         sessions: Mutex::new(Sessions::new(
             Duration::from_secs_f64(c.session_s),
@@ -132,30 +159,57 @@ pub async fn run(mut cfg: bws_config::Config, a: &ConsoleArgs) -> Result<i32> {
         live,
         session,
         clients: Mutex::new(Default::default()),
-        secure: false,
+        secure: acceptor.is_some(),
     });
     let router = routes(app);
     let listener = tokio::net::TcpListener::bind(listen)
         .await
         .with_context(|| format!("binding console.listen = {listen}"))?;
     let bound = listener.local_addr()?;
+    let scheme = if acceptor.is_some() { "https" } else { "http" };
+    let mut signals = bws_service::Signals::install()?;
+    let stop = async move {
+        let _ = signals.recv().await;
+    };
+    let app = router.into_make_service_with_connect_info::<SocketAddr>();
+    let served = match acceptor {
+        // (`tap_io`: the connect-info of any listener whose address is a SocketAddr.)
+        Some(acc) => {
+            let l = tls::TlsListener::new(listener, acc)?.tap_io(|_| {});
+            announce_ready(&unit, scheme, bound, c.zenoh_user.as_str(), &z);
+            axum::serve(l, app).with_graceful_shutdown(stop).await
+        }
+        None => {
+            // The event stream's small writes go out at once (no Nagle delay).
+            let l = listener.tap_io(|s| {
+                let _ = s.set_nodelay(true);
+            });
+            announce_ready(&unit, scheme, bound, c.zenoh_user.as_str(), &z);
+            axum::serve(l, app).with_graceful_shutdown(stop).await
+        }
+    };
+    served.context("serving the console")?;
+    Ok(0)
+}
+
+/// The ready line: where the page is and who the console is on the bus.
+fn announce_ready(
+    unit: &str,
+    scheme: &str,
+    bound: SocketAddr,
+    zenoh_user: &str,
+    z: &bws_bus::ZenohConfig,
+) {
     bws_service::announce(&bws_messages::ServiceLine::new(
         bws_messages::Lifecycle::Ready,
         "console",
-        Some(&unit),
-        serde_json::json!({ "url": format!("http://{bound}/unit/{unit}/"), "listen": bound }),
+        Some(unit),
+        serde_json::json!({
+            "url": format!("{scheme}://{bound}/unit/{unit}/"),
+            "listen": bound,
+            "zenoh_user": z.identity.as_ref().map(|_| zenoh_user),
+        }),
     ));
-    let mut signals = bws_service::Signals::install()?;
-    axum::serve(
-        listener,
-        router.into_make_service_with_connect_info::<SocketAddr>(),
-    )
-    .with_graceful_shutdown(async move {
-        let _ = signals.recv().await;
-    })
-    .await
-    .context("serving the console")?;
-    Ok(0)
 }
 
 fn routes(app: App) -> Router {
@@ -320,11 +374,7 @@ async fn page(State(app): State<App>, Path(unit): Path<String>, headers: HeaderM
         return r;
     }
     match user(&app, &headers) {
-        Ok(name) => Html(
-            PAGE.replace("{{UNIT}}", &html_escape(&unit))
-                .replace("{{USER}}", &html_escape(&name)),
-        )
-        .into_response(),
+        Ok(name) => Html(app.page.replace("{{USER}}", &html_escape(&name))).into_response(),
         Err(_) => Redirect::to("/login").into_response(),
     }
 }
