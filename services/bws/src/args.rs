@@ -51,7 +51,9 @@ pub enum Subcmd {
 #[derive(Debug, Clone, Args)]
 pub struct IdentifyArgs {
     /// The run's samples: a CSV with the columns t_s,r_n,y_n,u_v (as `bws ctl identify` and
-    /// `bws simulate --csv` write), recorded with the configuration given by --config.
+    /// `bws simulate --csv` write, or any record of the command and the measured force: steps,
+    /// a PRBS or a sweep on the command or the reference, under any controller). The winch,
+    /// gear and spring are taken from [plant] (--config), and its motor is the first start.
     #[arg(
         long,
         value_name = "FILE",
@@ -72,6 +74,11 @@ pub struct IdentifyArgs {
     /// Order of G(s).
     #[arg(long, default_value_t = 2)]
     pub order: usize,
+    /// The estimator: output error (any informative record, any controller) or refined
+    /// instrumental variables (bws's own experiment: needs the controller that ran, from the
+    /// configuration, and the loop's sample time).
+    #[arg(long, value_enum, default_value_t = IdentMethod::Oe)]
+    pub method: IdentMethod,
     /// Write the configuration with the identified [plant] to FILE.
     #[arg(long, value_name = "FILE")]
     pub write_config: Option<PathBuf>,
@@ -82,6 +89,15 @@ pub struct IdentifyArgs {
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `bws identify --method`.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum IdentMethod {
+    /// Output error (prediction error with the output-error model), Levenberg-Marquardt.
+    Oe,
+    /// Refined instrumental variables with closed-loop instruments.
+    Riv,
 }
 
 /// Discretization for `design`.

@@ -2,11 +2,14 @@
 //! (`t_s,r_n,y_n,u_v` CSV, as `bws simulate --csv` writes), with the estimator of
 //! [`bws_control::ident`], and optionally a `[plant]` section for the configuration.
 
+use crate::args::IdentMethod;
 use crate::args::IdentifyArgs;
 use crate::record::{read_csv, regularize};
 use anyhow::{anyhow, bail, Context, Result};
 use bws_config::Config;
-use bws_control::ident::{identify_record, IdentOptions, Identification};
+use bws_control::ident::{
+    identify_oe, identify_record, IdentOptions, Identification, OeOptions, OeStart,
+};
 use bws_control::{Poly, TransferFunction};
 use serde_json::json;
 use std::path::Path;
@@ -80,21 +83,61 @@ pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
     };
     let (dt, rec, mask) = regularize(&raw, cfg.io.command_hold_ms / 1000.0)?;
     let filled = mask.iter().filter(|f| **f).count();
-    if (dt - cfg.loop_.dt_s()).abs() > 0.01 * cfg.loop_.dt_s() {
-        bail!(
-            "the record is sampled every {dt} s, the configured loop every {} s: identify with \
-             the configuration the run was recorded with",
-            cfg.loop_.dt_s()
-        );
-    }
-    let ctl =
-        controller_that_ran(cfg).context("the controller that ran (from the configuration)")?;
     let k = cfg.plant.force_per_motor_rad();
-    let opts = IdentOptions {
-        order: a.order,
-        ..IdentOptions::default()
+    let same_rate = (dt - cfg.loop_.dt_s()).abs() <= 0.01 * cfg.loop_.dt_s();
+    // The refined IV of bws's own experiment: the controller that ran, at the loop's rate.
+    let riv = |order: usize| -> Result<Identification> {
+        if !same_rate {
+            bail!(
+                "the record is sampled every {dt} s, the configured loop every {} s: the refined \
+                 IV needs the configuration the run was recorded with (--method oe takes any)",
+                cfg.loop_.dt_s()
+            );
+        }
+        let ctl =
+            controller_that_ran(cfg).context("the controller that ran (from the configuration)")?;
+        let opts = IdentOptions {
+            order,
+            ..IdentOptions::default()
+        };
+        Ok(identify_record(
+            dt, &rec.r, &rec.y, &rec.u, &mask, k, &ctl, &opts,
+        )?)
     };
-    let id = identify_record(dt, &rec.r, &rec.y, &rec.u, &mask, k, &ctl, &opts)?;
+    let (id, method) = match a.method {
+        IdentMethod::Riv => (
+            riv(a.order)?,
+            json!({"name": "refined instrumental variables, closed-loop instruments"}),
+        ),
+        IdentMethod::Oe => {
+            // Starts: the unit's [plant] motor, and the refined IV's estimate where it works.
+            let mut starts = vec![OeStart {
+                label: "[plant] motor".into(),
+                b0: cfg.plant.motor_num.last().copied().unwrap_or(1.0),
+                den: cfg.plant.motor_den.clone(),
+            }];
+            match riv(a.order) {
+                Ok(r) => starts.push(OeStart {
+                    label: "refined IV".into(),
+                    b0: r.motor_num[0],
+                    den: r.motor_den.clone(),
+                }),
+                Err(e) => tracing::debug!("no refined-IV start: {e:#}"),
+            }
+            let opts = OeOptions {
+                order: a.order,
+                ..OeOptions::default()
+            };
+            let fit = identify_oe(dt, &rec.y, &rec.u, &mask, k, &starts, &opts)?;
+            let m = json!({
+                "name": "output error (Levenberg-Marquardt)",
+                "start": fit.start, "iterations": fit.iterations,
+                "delay_samples": fit.delay_samples, "rms_error_n": fit.rms_error_n,
+                "initial_force_n": fit.initial_force_n,
+            });
+            (fit.id, m)
+        }
+    };
     let motor = id.motor_tf()?;
     let plant =
         TransferFunction::continuous(&motor.num * &Poly::constant(k), &motor.den * &Poly::s())?;
@@ -142,7 +185,7 @@ pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
             "poles": poles,
             "dc_gain": id.dc_gain, "dc_gain_std": id.dc_gain_std,
             "fit_percent": id.fit_percent,
-            "method": "refined instrumental variables, closed-loop instruments",
+            "method": method,
         });
         println!("{}", serde_json::to_string_pretty(&j)?);
         return Ok(());
@@ -168,6 +211,17 @@ pub fn run(cfg: &Config, file: Option<&Path>, a: &IdentifyArgs) -> Result<()> {
             String::new()
         }
     );
+    match a.method {
+        IdentMethod::Oe => println!(
+            "  by output error from the {} start: {} iterations, the command {} sample(s) late, \
+             {:.4} N RMS output error",
+            method["start"].as_str().unwrap_or("?"),
+            method["iterations"],
+            method["delay_samples"],
+            method["rms_error_n"].as_f64().unwrap_or(f64::NAN)
+        ),
+        IdentMethod::Riv => println!("  by refined instrumental variables"),
+    }
     println!("  motor_num = [{}]", pm(&id.motor_num, &id.motor_num_std));
     println!("  motor_den = [{}]", pm(&id.motor_den, &id.motor_den_std));
     println!(

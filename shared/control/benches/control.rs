@@ -1,5 +1,7 @@
 //! Benchmarks of the control core: design (plant to discrete controller), one controller
-//! step, and a 10 s chirp simulation at 1 kHz. Run with `cargo bench -p bws-control`.
+//! step, a 10 s chirp simulation at 1 kHz, and identification of `G(s)` from a 30 s, 1 kHz
+//! closed-loop record by output error (goal: at most 1 s) against the refined IV on the same
+//! record (the baseline of the same run). Run with `cargo bench -p bws-control`.
 
 use bws_control::{design, simulate, Discretization, Reference, SeaParams, SimSpec, Weights};
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -147,5 +149,81 @@ fn parts(c: &mut Criterion) {
     });
 }
 
-criterion_group!(control, benches, parts);
+/// A 30 s, 1 kHz record of a unit whose motor is not the configured one (52000/(s²+55s+1300))
+/// under the 2-DOF controller designed for it: a 0.2-15 Hz chirp of ±15 N around 100 N, 0.05 N
+/// of sensor noise; both estimators start from the paper's motor.
+fn identification(c: &mut Criterion) {
+    use bws_control::ident::{identify, identify_oe, IdentOptions, OeOptions, OeStart};
+    let unit = SeaParams {
+        motor_num: vec![52000.0],
+        motor_den: vec![1.0, 55.0, 1300.0],
+        ..SeaParams::default()
+    };
+    let plant = unit.plant().expect("plant");
+    let ctl = design(&plant, Weights::new(3.0, 10.0, 2.0).expect("w"))
+        .expect("design")
+        .controller()
+        .expect("controller");
+    let rt = ctl
+        .discretize(1e-3, Discretization::TUSTIN)
+        .expect("discretize")
+        .realize(f64::NEG_INFINITY, f64::INFINITY)
+        .expect("realize");
+    let chirp = Reference::Chirp {
+        offset: 100.0,
+        amplitude: 15.0,
+        f0_hz: 0.2,
+        f1_hz: 15.0,
+        sweep_s: 30.0,
+    };
+    let spec = SimSpec {
+        duration_s: 30.0,
+        sigma_n_n: 0.05,
+        seed: 3,
+        ..SimSpec::default()
+    };
+    let tr = simulate(&plant, &ctl, &chirp, &spec).expect("sim");
+    let k = unit.force_per_motor_rad();
+    let start = [OeStart {
+        label: "the paper's motor".into(),
+        b0: 69788.0,
+        den: vec![1.0, 39.2, 840.0],
+    }];
+    let mut g = c.benchmark_group("identify G(s), 30 s at 1 kHz");
+    g.sample_size(10);
+    g.bench_function(
+        "output error (Levenberg-Marquardt, 3 delays x 3 starts)",
+        |b| {
+            b.iter(|| {
+                identify_oe(
+                    1e-3,
+                    black_box(&tr.y_n),
+                    black_box(&tr.u_v),
+                    &[],
+                    k,
+                    &start,
+                    &OeOptions::default(),
+                )
+                .expect("oe")
+            })
+        },
+    );
+    g.bench_function("refined IV (baseline)", |b| {
+        b.iter(|| {
+            identify(
+                1e-3,
+                black_box(&tr.r_n),
+                black_box(&tr.y_n),
+                black_box(&tr.u_v),
+                k,
+                &rt,
+                &IdentOptions::default(),
+            )
+            .expect("riv")
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(control, benches, parts, identification);
 criterion_main!(control);

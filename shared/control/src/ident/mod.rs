@@ -4,6 +4,11 @@
 //! winch, the gear and the spring, from `[plant]`), so only `G(s) = b0/(s^n + a_1 s^(n-1) +
 //! ... + a_n)` is estimated, from the command `u` (V) to the measured force `y` (N).
 //!
+//! Two estimators: [`identify_oe`] (module `oe`: output error, from any informative record,
+//! whatever controller ran; `bws identify`'s default) and [`identify`] / [`identify_record`]
+//! (below: refined instrumental variables, which need the controller that ran, for bws's own
+//! experiments).
+//!
 //! **Model.** Sampled with a zero-order hold at `T`, `P` is exactly
 //! `(1 - q^-1) y[k] = B(q^-1)/A(q^-1) u[k]`: the integrator is known, so the force's
 //! increments `Δy[k] = y[k] - y[k-1]` obey `A(q^-1) Δy[k] = B(q^-1) u[k] + e[k]` with `A` of
@@ -46,7 +51,10 @@ use crate::tf::TransferFunction;
 use nalgebra::{DMatrix, DVector};
 
 mod continuous;
+mod oe;
 mod riv;
+
+pub use oe::{identify_oe, OeFit, OeOptions, OeStart, MAX_RELATIVE_STD};
 
 use continuous::*;
 use riv::*;
