@@ -477,3 +477,38 @@ fn identify_recovers_a_non_default_motor_and_writes_a_configuration_design_takes
     assert_eq!(r.code, Some(2), "{}", r.stderr);
     assert!(r.stderr.contains("no column \"u_v\""), "{}", r.stderr);
 }
+
+#[test]
+fn the_shipped_fleets_access_rules_are_what_bws_fleet_acl_makes() {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let fleet = format!("{root}/config/fleet.toml");
+    let r = bws(&["fleet", "--fleet", &fleet, "acl"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let committed = std::fs::read_to_string(format!("{root}/config/zenoh/fleet-acl.json5"))
+        .expect("config/zenoh/fleet-acl.json5");
+    assert!(
+        r.stdout == committed,
+        "config/zenoh/fleet-acl.json5 is stale: run `bws fleet acl --out config/zenoh/fleet-acl.json5`"
+    );
+    // A description with a mistake is refused, naming the entry.
+    let dir = TempDir::new("fleetbad");
+    let bad = dir.0.join("fleet.toml");
+    let text = std::fs::read_to_string(&fleet)
+        .expect("fleet")
+        .replace(
+            "config = \"secure.toml\"",
+            &format!("config = \"{root}/config/secure.toml\""),
+        )
+        .replace(
+            "units = [\"bws-3\", \"bws-4\"]",
+            "units = [\"bws-3\", \"bws-9\"]",
+        );
+    std::fs::write(&bad, text).expect("write");
+    let r = bws(&["fleet", "--fleet", bad.to_str().expect("p"), "acl"]);
+    assert_ne!(r.code, Some(0));
+    assert!(
+        r.stderr.contains("therapist[1].units") && r.stderr.contains("bws-9"),
+        "{}",
+        r.stderr
+    );
+}

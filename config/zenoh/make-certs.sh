@@ -2,6 +2,11 @@
 # Test certificates and passwords for a local (or lab) bws deployment with security on.
 #
 #   bash config/zenoh/make-certs.sh DIR [HOST ...]
+#   bash config/zenoh/make-certs.sh --names FILE DIR [HOST ...]
+#
+# With --names, the identities are the names in FILE (one per line: a fleet's logins, as
+# `bws fleet acl --identities FILE` writes them, e.g. supervisor@bws-1, anna, front-desk)
+# instead of the roles below; "router" and names starting with "console" get the hosts too.
 #
 # Writes into DIR (created, mode 700):
 #   ca.pem, ca-key.pem                 a certificate authority for this deployment only
@@ -20,7 +25,14 @@
 # router's access-control rules by user name (config/zenoh/acl.json5). For production, issue
 # certificates from your own PKI and keep DIR readable by the service accounts only.
 set -euo pipefail
-[ $# -ge 1 ] || { echo "usage: $0 DIR [HOST ...]" >&2; exit 2; }
+names_file=""
+if [ "${1:-}" = "--names" ]; then
+  [ $# -ge 3 ] || { echo "usage: $0 --names FILE DIR [HOST ...]" >&2; exit 2; }
+  names_file="$(cd "$(dirname "$2")" && pwd)/$(basename "$2")"
+  [ -r "$names_file" ] || { echo "$0: cannot read $2" >&2; exit 1; }
+  shift 2
+fi
+[ $# -ge 1 ] || { echo "usage: $0 [--names FILE] DIR [HOST ...]" >&2; exit 2; }
 command -v openssl >/dev/null || { echo "$0: openssl is needed (apt-get install openssl)" >&2; exit 1; }
 dir="$1"; shift
 hosts=("$@")
@@ -52,10 +64,19 @@ for h in "${hosts[@]}"; do
 done
 issue router "$san"
 : > credentials.txt
-for name in control-loop supervisor viewer therapist io-node console; do
-  if [ "$name" = console ]; then issue "$name" "DNS:console,$san"; else issue "$name" "DNS:$name"; fi
+if [ -n "$names_file" ]; then
+  mapfile -t names < <(grep -v '^[[:space:]]*$' "$names_file" | grep -vx router)
+else
+  names=(control-loop supervisor viewer therapist io-node console)
+fi
+for name in "${names[@]}"; do
+  # A DNS name may not hold '@': the SAN is the name with '@' as '.', the CN the name itself.
+  case "$name" in
+    console*) issue "$name" "DNS:${name//@/.},$san" ;;
+    *) issue "$name" "DNS:${name//@/.}" ;;
+  esac
   openssl rand -hex 24 > "$name.password"
   printf '%s:%s\n' "$name" "$(cat "$name.password")" >> credentials.txt
 done
 rm -f ca.srl
-echo "certificates and passwords for router, control-loop, supervisor, viewer, therapist, io-node, console in $dir"
+echo "certificates and passwords for router and ${#names[@]} identities (${names[*]}) in $dir"

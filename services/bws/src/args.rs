@@ -43,6 +43,9 @@ pub enum Subcmd {
         HTTPS with [console.tls] cert/key; with zenoh.security on the console logs in to Zenoh \
         as console.zenoh_user. Details: docs/operating.md, \"The therapist's console\".")]
     Console(crate::console::ConsoleArgs),
+    /// A clinic's fleet (config/fleet.toml): generate the router's rules (acl), start every
+    /// unit behind one router (up), watch them all from a station (status).
+    Fleet(crate::fleet::FleetArgs),
     /// A Zenoh router for client mode (multi-host), enforcing [zenoh.security].
     Router(crate::router::RouterArgs),
 }

@@ -21,6 +21,7 @@ mod console;
 mod ctl;
 mod demo;
 mod design;
+mod fleet;
 mod identify;
 mod launch;
 mod plot;
@@ -62,6 +63,7 @@ fn run(cli: args::Cli) -> Result<i32> {
         args::Subcmd::Ctl(a) => async_rt()?.block_on(ctl::run(config, &a)),
         args::Subcmd::Router(a) => async_rt()?.block_on(router::run(config, &a)),
         args::Subcmd::Console(a) => async_rt()?.block_on(console::run(config, &a)),
+        args::Subcmd::Fleet(a) => async_rt()?.block_on(fleet::run(config, &a)),
     }
 }
 

@@ -90,7 +90,7 @@ impl Topology for ZenohSettings {
     }
 
     fn client(&self) -> ZenohConfig {
-        let mut z = session_as(self, Service::Viewer, "therapist");
+        let mut z = session_as(self, Service::Viewer, &self.security.client_user);
         if self.mode != "client" {
             z.listen.clear();
             z.connect.push(self.viewer_listen.clone());
@@ -225,7 +225,14 @@ impl CommonArgs {
         cfg: &mut bws_config::Config,
         me: bws_config::Service,
     ) -> Result<ZenohConfig, BusError> {
-        self.apply_with(cfg, |z| z.session(me))
+        let mut z = self.apply_with(cfg, |z| z.session(me))?;
+        // A fleet's per-unit logins: supervisor@bws-1, ...
+        if cfg.zenoh.security.unit_logins {
+            if let Some(id) = &mut z.identity {
+                id.name = bws_config::fleet::unit_user(me.name(), &cfg.loop_.unit);
+            }
+        }
+        Ok(z)
     }
 
     /// Applies the flags to `cfg` and returns a client's (tool's) session settings

@@ -294,6 +294,7 @@ pub fn validate_weights(
     })
 }
 
+pub mod fleet;
 mod load;
 pub mod paper;
 pub mod raw;

@@ -96,7 +96,13 @@ pub async fn run(mut cfg: bws_config::Config, a: &ConsoleArgs) -> Result<i32> {
     let mut z = a.common.apply_client(&mut cfg)?;
     let c = cfg.console.clone();
     // Not the command-line tools' "therapist": the console's own login, its own ACL subject.
-    z.identity = cfg.zenoh.identity(&c.zenoh_user);
+    // In a fleet (`zenoh.security.unit_logins`) it is the unit's: console@<unit>.
+    let user = if cfg.zenoh.security.unit_logins {
+        bws_config::fleet::unit_user(&c.zenoh_user, &cfg.loop_.unit)
+    } else {
+        c.zenoh_user.clone()
+    };
+    z.identity = cfg.zenoh.identity(&user);
     let acceptor = c.tls.as_ref().map(tls::acceptor).transpose()?;
     let users_file = a.users.clone().or(c.users_file.clone()).ok_or_else(|| {
         anyhow!(
@@ -176,7 +182,7 @@ pub async fn run(mut cfg: bws_config::Config, a: &ConsoleArgs) -> Result<i32> {
         // (`tap_io`: the connect-info of any listener whose address is a SocketAddr.)
         Some(acc) => {
             let l = tls::TlsListener::new(listener, acc)?.tap_io(|_| {});
-            announce_ready(&unit, scheme, bound, c.zenoh_user.as_str(), &z);
+            announce_ready(&unit, scheme, bound, &user, &z);
             axum::serve(l, app).with_graceful_shutdown(stop).await
         }
         None => {
@@ -184,7 +190,7 @@ pub async fn run(mut cfg: bws_config::Config, a: &ConsoleArgs) -> Result<i32> {
             let l = listener.tap_io(|s| {
                 let _ = s.set_nodelay(true);
             });
-            announce_ready(&unit, scheme, bound, c.zenoh_user.as_str(), &z);
+            announce_ready(&unit, scheme, bound, &user, &z);
             axum::serve(l, app).with_graceful_shutdown(stop).await
         }
     };

@@ -316,9 +316,15 @@ async fn watch(client: &Client, seconds: Option<f64>, hz: f64, timeout: Duration
         if seconds.is_some_and(|s| elapsed >= s) {
             break;
         }
+        // The first line waits (up to half a second) for both the status (10 Hz) and a
+        // sample, so that it is not a line without the session's state; after that whatever
+        // is there is printed (a supervisor that is down still leaves the loop's samples).
         let (line, seen) = {
             let g = latest.lock().map_err(|_| anyhow!("poisoned"))?;
-            (watch_line(&g), g.status.is_some() || g.sample.is_some())
+            let both = g.status.is_some() && g.sample.is_some();
+            let any = g.status.is_some() || g.sample.is_some();
+            let waited = start.elapsed() > Duration::from_millis(500);
+            (watch_line(&g), both || (any && (waited || printed > 0)))
         };
         if !seen {
             if start.elapsed() > timeout {

@@ -57,7 +57,8 @@ pub struct Stack {
     stopped: bool,
 }
 
-fn bin_dir(a: &UpArgs) -> Result<PathBuf> {
+/// Where the service binaries are: `--bin-dir`, `$BWS_BIN_DIR`, or beside this `bws`.
+pub fn bin_dir(a: &UpArgs) -> Result<PathBuf> {
     if let Some(d) = &a.bin_dir {
         return Ok(d.clone());
     }

@@ -28,7 +28,7 @@ pub struct Proc {
 }
 
 impl Proc {
-    pub(super) fn start(
+    pub fn start(
         name: &'static str,
         exe: &std::path::Path,
         args: &[String],
@@ -164,7 +164,7 @@ impl Proc {
     }
 
     /// SIGTERM, then SIGKILL after `grace`; returns how it ended.
-    pub(super) fn stop(&mut self, grace: Duration) -> String {
+    pub fn stop(&mut self, grace: Duration) -> String {
         if let Some(st) = self.exited {
             return format!("had exited ({})", describe(st));
         }

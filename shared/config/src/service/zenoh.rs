@@ -31,7 +31,7 @@ fn default_io_node_listen() -> String {
 }
 
 /// `[zenoh.security]` as written.
-#[derive(Debug, Clone, Deserialize, Default)]
+#[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 #[allow(missing_docs)]
 pub struct RawSecurity {
@@ -43,6 +43,27 @@ pub struct RawSecurity {
     pub certs_dir: String,
     #[serde(default)]
     pub acl_file: String,
+    #[serde(default)]
+    pub unit_logins: bool,
+    #[serde(default = "default_client_user")]
+    pub client_user: String,
+}
+
+fn default_client_user() -> String {
+    "therapist".into()
+}
+
+impl Default for RawSecurity {
+    fn default() -> Self {
+        RawSecurity {
+            tls: false,
+            auth: false,
+            certs_dir: String::new(),
+            acl_file: String::new(),
+            unit_logins: false,
+            client_user: default_client_user(),
+        }
+    }
 }
 
 /// Validated `[zenoh.security]`.
@@ -56,6 +77,12 @@ pub struct Security {
     pub certs_dir: std::path::PathBuf,
     /// The router's access-control rules (None = no access control).
     pub acl_file: Option<std::path::PathBuf>,
+    /// The services log in as `<role>@<loop.unit>` (a fleet's per-unit logins, `bws fleet
+    /// acl`), not as their role.
+    pub unit_logins: bool,
+    /// The login of the client tools (`bws ctl`, `bws demo`, `bws fleet status`): a
+    /// therapist's or a station's own name in a fleet.
+    pub client_user: String,
 }
 
 /// Validated `[zenoh]`: the deployment's topology.
@@ -177,6 +204,19 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
             }
         }
     }
+    let user = &sec.client_user;
+    if user.is_empty()
+        || !user
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '@')
+    {
+        return Err(invalid(
+            "zenoh.security.client_user",
+            user,
+            "must be a login name of letters, digits, '-', '_' or '@' (its files are \
+             <certs_dir>/<name>.pem, -key.pem and .password)",
+        ));
+    }
     Ok(ZenohSettings {
         mode: z.mode.clone(),
         multicast_scouting: z.multicast_scouting,
@@ -193,6 +233,8 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
             auth: sec.auth,
             certs_dir: std::path::PathBuf::from(&sec.certs_dir),
             acl_file: (!sec.acl_file.is_empty()).then(|| std::path::PathBuf::from(&sec.acl_file)),
+            unit_logins: sec.unit_logins,
+            client_user: sec.client_user.clone(),
         },
     })
 }

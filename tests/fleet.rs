@@ -1,0 +1,308 @@
+//! A clinic's fleet: `bws fleet up` with four units behind one router, security on, per-unit
+//! logins and the rules `bws fleet acl` generates. A therapist commands their unit and is not
+//! answered on another; a station sees all four and commands none; a unit's supervisor login
+//! cannot move another unit's setpoint; a unit that dies is seen lost by the station while the
+//! others keep supporting; a router restart keeps every patient held and the station and
+//! therapist come back.
+
+use bws_client::Client;
+use bws_messages::command::Command;
+use bws_messages::{keys, SampleBatch, SessionState, Status};
+use bws_system_tests::{bws_in, unique_unit, Service, TempDir, TestConfig};
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+type Seen = Arc<Mutex<BTreeMap<String, (Status, Instant)>>>;
+
+/// Every unit's newest status, as a station's subscription gets them.
+async fn watch(s: &zenoh::Session) -> (Seen, zenoh::pubsub::Subscriber<()>) {
+    let seen: Seen = Arc::default();
+    let s2 = seen.clone();
+    let sub = s
+        .declare_subscriber("bws/*/supervisor/status")
+        .callback(move |m| {
+            if let Ok(st) = bws_messages::decode::<Status>(&m.payload().to_bytes()) {
+                if let Ok(mut g) = s2.lock() {
+                    g.insert(st.unit.clone(), (st, Instant::now()));
+                }
+            }
+        })
+        .await
+        .expect("subscribe");
+    (seen, sub)
+}
+
+async fn until(what: &str, secs: u64, f: impl Fn() -> bool) {
+    let t0 = Instant::now();
+    while !f() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(secs),
+            "timed out: {what}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+fn live(seen: &Seen, unit: &str, within: Duration) -> Option<Status> {
+    seen.lock()
+        .ok()?
+        .get(unit)
+        .filter(|(_, at)| at.elapsed() < within)
+        .map(|(s, _)| s.clone())
+}
+
+fn kill(pid: &serde_json::Value) {
+    let pid = pid.as_u64().expect("pid").to_string();
+    let st = std::process::Command::new("kill")
+        .args(["-KILL", &pid])
+        .status()
+        .expect("kill");
+    assert!(st.success());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn four_units_behind_one_router_each_login_held_to_its_own() {
+    let dir = TempDir::new("fleet");
+    let base = TestConfig::write_secure(&dir.0, &unique_unit("fleet"));
+    let tag = unique_unit("f");
+    let units: Vec<String> = (1..=4).map(|i| format!("{tag}-u{i}")).collect();
+    let fleet = dir.0.join("fleet.toml");
+    let mut text = format!("[fleet]\nconfig = \"{}\"\n", base.path.display());
+    for u in &units {
+        text.push_str(&format!("[[unit]]\nname = \"{u}\"\n"));
+    }
+    text.push_str(&format!(
+        "[[therapist]]\nname = \"t1\"\nunits = [\"{}\"]\n[[therapist]]\nname = \"t2\"\nunits = [\"{}\", \"{}\", \"{}\"]\n[[station]]\nname = \"desk\"\n",
+        units[0], units[1], units[2], units[3]
+    ));
+    std::fs::write(&fleet, text).expect("fleet");
+    let fdir = dir.0.join("run");
+    let fleet_s = fleet.display().to_string();
+    // The logins' certificates, made as on a second host: from `bws fleet acl --identities`.
+    std::fs::create_dir_all(&fdir).expect("dir");
+    let ids = fdir.join("identities.txt");
+    let r = bws_system_tests::bws(&[
+        "fleet",
+        "--fleet",
+        &fleet_s,
+        "acl",
+        "--identities",
+        ids.to_str().expect("p"),
+    ]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let out = std::process::Command::new("bash")
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../config/zenoh/make-certs.sh"
+        ))
+        .arg("--names")
+        .arg(&ids)
+        .arg(fdir.join("certs"))
+        .output()
+        .expect("make-certs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let args: Vec<String> = vec![
+        "fleet".into(),
+        "--fleet".into(),
+        fleet_s.clone(),
+        "up".into(),
+        "--dir".into(),
+        fdir.display().to_string(),
+        "--quiet".into(),
+    ];
+    let up =
+        tokio::task::spawn_blocking(move || Service::start("bws", &args, Duration::from_secs(240)))
+            .await
+            .expect("fleet up");
+    let certs = fdir.join("certs");
+    let as_login = |name: &str| {
+        let c = base.clone_with_certs(&certs);
+        let name = name.to_string();
+        async move { c.session_as(&name, true, true).await.expect("session") }
+    };
+    let t1 = as_login("t1").await;
+    let t2 = as_login("t2").await;
+    let desk = as_login("desk").await;
+    let (seen, _sub) = watch(&desk).await;
+    // The station sees all four units.
+    until("the station sees four units", 20, || {
+        units
+            .iter()
+            .all(|u| live(&seen, u, Duration::from_secs(1)).is_some())
+    })
+    .await;
+    // t1 runs a session on unit 1; t2 on units 2 and 3.
+    let client = |s: &zenoh::Session, unit: &str, name: &str| {
+        Client::on_session(s.clone(), unit, name, Duration::from_secs(3))
+    };
+    for (s, unit, name) in [
+        (&t1, &units[0], "t1"),
+        (&t2, &units[1], "t2"),
+        (&t2, &units[2], "t2"),
+    ] {
+        let c = client(s, unit, name);
+        for cmd in [
+            Command::SetRamp {
+                rate_n_per_s: 200.0,
+            },
+            Command::SetPatient { mass_kg: 75.0 },
+            Command::SetSupport {
+                force_n: Some(100.0),
+                percent_bw: None,
+            },
+            Command::Start {},
+        ] {
+            let r = c.send(cmd).await.expect("reply");
+            assert!(r.accepted, "{unit}: {r:?}");
+        }
+    }
+    for u in &units[..3] {
+        until(&format!("{u} supporting"), 30, || {
+            live(&seen, u, Duration::from_secs(1))
+                .is_some_and(|s| s.state == SessionState::Supporting)
+        })
+        .await;
+    }
+    // t1 on unit 2, the station on unit 1: no answer, nothing changes.
+    let before = live(&seen, &units[1], Duration::from_secs(1)).expect("u2");
+    let r = client(&t1, &units[1], "t1").send(Command::Stop {}).await;
+    assert!(r.is_err(), "t1 must not reach unit 2: {r:?}");
+    let r = client(&desk, &units[0], "desk")
+        .send(Command::Estop {})
+        .await;
+    assert!(r.is_err(), "the station must not command: {r:?}");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let after = live(&seen, &units[1], Duration::from_secs(1)).expect("u2");
+    assert_eq!(
+        (before.state, after.state),
+        (SessionState::Supporting, SessionState::Supporting)
+    );
+    assert_eq!(
+        live(&seen, &units[0], Duration::from_secs(1))
+            .expect("u1")
+            .state,
+        SessionState::Supporting
+    );
+    // Unit 1's supervisor login cannot set unit 2's setpoint: unit 2's loop never sees 150 N.
+    let rogue = as_login(&format!("supervisor@{}", units[0])).await;
+    let refs: Arc<Mutex<Vec<f64>>> = Arc::default();
+    let r2 = refs.clone();
+    let _samples = desk
+        .declare_subscriber(keys::samples(&units[1]))
+        .callback(move |m| {
+            if let Ok(b) = bws_messages::decode::<SampleBatch>(&m.payload().to_bytes()) {
+                if let Ok(mut g) = r2.lock() {
+                    g.extend(b.samples.iter().map(|s| s.reference_n));
+                }
+            }
+        })
+        .await
+        .expect("samples");
+    let sp = bws_messages::Setpoint {
+        version: bws_messages::PROTOCOL_VERSION,
+        force_n: 150.0,
+        seq: 1_000_000,
+        epoch: 1,
+    };
+    for _ in 0..20 {
+        rogue
+            .put(keys::setpoint(&units[1]), bws_messages::encode(&sp))
+            .await
+            .expect("put");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    until("unit 2's samples", 10, || {
+        refs.lock().expect("l").len() > 500
+    })
+    .await;
+    let worst = refs
+        .lock()
+        .expect("l")
+        .iter()
+        .fold(0.0f64, |m, r| m.max((r - 100.0).abs()));
+    assert!(worst < 1.0, "unit 2's reference moved by {worst} N");
+    // Unit 3 dies: the station sees it lost within about a second; units 1 and 2 go on.
+    let pids = up.ready["pids"][&units[2]].clone();
+    for p in ["supervisor", "control-loop", "viewer"] {
+        kill(&pids[p]);
+    }
+    let t_kill = Instant::now();
+    until("unit 3 lost", 5, || {
+        live(&seen, &units[2], Duration::from_secs(1)).is_none()
+    })
+    .await;
+    eprintln!(
+        "FLEET unit 3 seen lost {} ms after its processes were killed",
+        t_kill.elapsed().as_millis()
+    );
+    for u in &units[..2] {
+        let s = live(&seen, u, Duration::from_secs(1)).expect("live");
+        let f = s.force_n.expect("force");
+        assert!(
+            s.state == SessionState::Supporting && (f - 100.0).abs() < 5.0,
+            "{u}: {s:?}"
+        );
+    }
+    // The station's own table says the same.
+    let desk_cfg = fdir.join("desk.toml").display().to_string();
+    let d = dir.0.clone();
+    let fs2 = fleet_s.clone();
+    let r = tokio::task::spawn_blocking(move || {
+        bws_in(
+            &d,
+            &[
+                "--config", &desk_cfg, "fleet", "--fleet", &fs2, "status", "--count", "2", "--json",
+            ],
+            Duration::from_secs(60),
+        )
+    })
+    .await
+    .expect("status");
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let last: serde_json::Value =
+        serde_json::from_str(r.stdout.lines().last().expect("a table")).expect("json");
+    let links: Vec<&str> = last["units"]
+        .as_array()
+        .expect("units")
+        .iter()
+        .map(|u| u["link"].as_str().unwrap_or(""))
+        .collect();
+    assert_eq!(links, vec!["live", "live", "not seen", "live"], "{last}");
+    // The router restarts: the patients stay held; the station and the therapist come back.
+    kill(&up.ready["router_pid"]);
+    let router_cfg = fdir.join("router.toml").display().to_string();
+    let args: Vec<String> = vec!["--config".into(), router_cfg, "router".into()];
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let _router =
+        tokio::task::spawn_blocking(move || Service::start("bws", &args, Duration::from_secs(60)))
+            .await
+            .expect("router");
+    until("the station sees units 1, 2 and 4 again", 60, || {
+        [0, 1, 3]
+            .iter()
+            .all(|&i| live(&seen, &units[i], Duration::from_secs(1)).is_some())
+    })
+    .await;
+    for u in &units[..2] {
+        let s = live(&seen, u, Duration::from_secs(1)).expect("live");
+        let f = s.force_n.expect("force");
+        assert!(
+            (f - 100.0).abs() < 5.0,
+            "{u} after the router's restart: {s:?}"
+        );
+    }
+    let r = client(&t1, &units[0], "t1")
+        .send(Command::Status {})
+        .await
+        .expect("t1 back");
+    eprintln!(
+        "FLEET after the router's restart, unit 1: {:?} at {:?} N",
+        r.status.state, r.status.force_n
+    );
+    drop(up);
+}
