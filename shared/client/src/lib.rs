@@ -40,7 +40,8 @@ pub enum ClientError {
     /// No supervisor answered within the timeout.
     #[error(
         "no supervisor answered on {key} within {:.1} s (looked at {}): is bws-supervisor \
-         running for this unit and reachable?",
+         running for this unit and reachable? (With access control on, the router also drops \
+         what this login may not send: may it command this unit?)",
         waited.as_secs_f64(),
         if endpoints.is_empty() { "no endpoints".to_string() } else { endpoints.join(", ") }
     )]
