@@ -80,16 +80,19 @@ pub(super) fn validation_fit(
         dys[i] = increment(th, n, &dys, u, i);
         yhat[i] = yhat[i - 1] + dys[i];
     }
-    let m = (y.len() - from) as f64;
-    let e_mean = (from..y.len()).map(|i| y[i] - yhat[i]).sum::<f64>() / m;
-    let model: Vec<f64> = yhat[from..].iter().map(|v| v + e_mean).collect();
-    let y_mean = y[from..].iter().sum::<f64>() / m;
-    let err: f64 = y[from..]
-        .iter()
-        .zip(&model)
-        .map(|(a, b)| (a - b).powi(2))
-        .sum();
-    let var: f64 = y[from..].iter().map(|v| (v - y_mean).powi(2)).sum();
+    held_out_fit(&y[from..], &yhat[from..])
+}
+
+/// NRMSE fit (%) of the simulated `yhat` on the measured `y` (the same held-out samples),
+/// after removing the mean error (the integrator's offset, which no input determines); and
+/// the model so shifted.
+pub(super) fn held_out_fit(y: &[f64], yhat: &[f64]) -> (f64, Vec<f64>) {
+    let m = y.len() as f64;
+    let e_mean = y.iter().zip(yhat).map(|(a, b)| a - b).sum::<f64>() / m;
+    let model: Vec<f64> = yhat.iter().map(|v| v + e_mean).collect();
+    let y_mean = y.iter().sum::<f64>() / m;
+    let err: f64 = y.iter().zip(&model).map(|(a, b)| (a - b).powi(2)).sum();
+    let var: f64 = y.iter().map(|v| (v - y_mean).powi(2)).sum();
     let fit = if var > 0.0 {
         100.0 * (1.0 - (err / var).sqrt())
     } else {

@@ -30,7 +30,8 @@
 //! lacks: **amplitude** (the force the command moves is not above the noise), **bandwidth**
 //! (little of the command's variation near the motor's poles) or **length**.
 
-use super::{bad, untrusted_runs, Identification, TRUSTED_FILL};
+use super::continuous::held_out_fit;
+use super::{bad, Identification};
 use crate::error::Result;
 use crate::poly::{Poly, C64};
 use nalgebra::{DMatrix, DVector};
@@ -166,6 +167,13 @@ fn increments_model(model: &Model, poles: &[C64], k: f64, dt_s: f64) -> (Vec<f64
         .map(|j| (0..=n.min(j)).map(|i| a[i] * dh(j - i)).sum())
         .collect();
     (a, b)
+}
+
+/// The roots of the descending `den`, by magnitude (conjugates by imaginary part).
+fn sorted_poles(den: &[f64]) -> Result<Vec<C64>> {
+    let mut poles = Poly::from_descending(den).roots()?;
+    poles.sort_by(|a, b| a.norm().total_cmp(&b.norm()).then(a.im.total_cmp(&b.im)));
+    Ok(poles)
 }
 
 /// `b0` and the `a_i` of a parameter vector are a stable model with a positive gain.
@@ -408,13 +416,9 @@ pub fn identify_oe(
         ));
     }
     // Filled samples are simulated through (the command held) but not compared.
-    let untrusted = untrusted_runs(filled);
     let rows: Vec<usize> = (1..n_est)
-        .filter(|&i| {
-            (filled.is_empty() || !filled[i]) && !untrusted.iter().any(|&(s, e)| i >= s && i < e)
-        })
+        .filter(|&i| filled.is_empty() || !filled[i])
         .collect();
-    let _ = TRUSTED_FILL;
     let mut candidates: Vec<(String, Vec<f64>)> = Vec::new();
     for s in starts {
         if let Some(g) = start_of_order(s, n) {
@@ -481,8 +485,7 @@ pub fn identify_oe(
         let den: Vec<f64> = std::iter::once(1.0)
             .chain(q[1..=n].iter().copied())
             .collect();
-        let mut poles = Poly::from_descending(&den).roots().ok()?;
-        poles.sort_by(|a, b| a.norm().total_cmp(&b.norm()).then(a.im.total_cmp(&b.im)));
+        let poles = sorted_poles(&den).ok()?;
         let mut v = vec![q[0] / q[n]];
         v.extend(poles.iter().map(|z| z.norm()));
         Some(v)
@@ -531,27 +534,12 @@ pub fn identify_oe(
             &pole_mags,
         )));
     }
-    let m = n_val as f64;
-    let e_mean = (n_est..total).map(|i| y[i] - yhat[i]).sum::<f64>() / m;
-    let held_out_model_n: Vec<f64> = yhat[n_est..].iter().map(|v| v + e_mean).collect();
-    let y_mean = y[n_est..].iter().sum::<f64>() / m;
-    let err: f64 = y[n_est..]
-        .iter()
-        .zip(&held_out_model_n)
-        .map(|(a, b)| (a - b).powi(2))
-        .sum();
-    let var: f64 = y[n_est..].iter().map(|v| (v - y_mean).powi(2)).sum();
-    let fit_percent = if var > 0.0 {
-        100.0 * (1.0 - (err / var).sqrt())
-    } else {
-        0.0
-    };
+    let (fit_percent, held_out_model_n) = held_out_fit(&y[n_est..], &yhat[n_est..]);
     let sd_p = |i: usize| cov[(i, i)].max(0.0).sqrt();
     let den: Vec<f64> = std::iter::once(1.0)
         .chain(p[1..=n].iter().copied())
         .collect();
-    let mut poles = Poly::from_descending(&den).roots()?;
-    poles.sort_by(|a, b| a.norm().total_cmp(&b.norm()).then(a.im.total_cmp(&b.im)));
+    let poles = sorted_poles(&den)?;
     let discrete = increments_model(&model, &poles, k, dt_s);
     Ok(OeFit {
         id: Identification {
@@ -672,7 +660,6 @@ mod tests {
         let mut rng = Rng::new(seed);
         // state: ω, ω', θ; the cable at 20 N at rest
         let mut x = [0.0f64, 0.0, 20.0 / K];
-        let f = |x: &[f64; 3], u: f64| [x[1], b0 * u - a1 * x[1] - a0 * x[0], x[0]];
         let (mut y, mut u) = (Vec::with_capacity(n), Vec::with_capacity(n));
         let mut pending = std::collections::VecDeque::from(vec![0.0; delay]);
         let mut dither = dither_v;
@@ -692,19 +679,7 @@ mod tests {
             u.push(cmd);
             pending.push_back(cmd);
             let applied = pending.pop_front().unwrap_or(0.0);
-            let h = dt / 10.0;
-            for _ in 0..10 {
-                let k1 = f(&x, applied);
-                let x2 = std::array::from_fn(|j| x[j] + 0.5 * h * k1[j]);
-                let k2 = f(&x2, applied);
-                let x3 = std::array::from_fn(|j| x[j] + 0.5 * h * k2[j]);
-                let k3 = f(&x3, applied);
-                let x4 = std::array::from_fn(|j| x[j] + h * k3[j]);
-                let k4 = f(&x4, applied);
-                for j in 0..3 {
-                    x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
-                }
-            }
+            motor_period(&mut x, applied, (b0, a1, a0));
         }
         (y, u)
     }
@@ -713,26 +688,29 @@ mod tests {
     fn open_loop(b0: f64, a1: f64, a0: f64, u: &[f64], sigma: f64, seed: u64) -> Vec<f64> {
         let mut rng = Rng::new(seed);
         let mut x = [0.0f64, 0.0, 20.0 / K];
-        let f = |x: &[f64; 3], u: f64| [x[1], b0 * u - a1 * x[1] - a0 * x[0], x[0]];
-        let h = 1e-4;
         u.iter()
             .map(|&v| {
                 let meas = K * x[2] + sigma * rng.gaussian();
-                for _ in 0..10 {
-                    let k1 = f(&x, v);
-                    let x2 = std::array::from_fn(|j| x[j] + 0.5 * h * k1[j]);
-                    let k2 = f(&x2, v);
-                    let x3 = std::array::from_fn(|j| x[j] + 0.5 * h * k2[j]);
-                    let k3 = f(&x3, v);
-                    let x4 = std::array::from_fn(|j| x[j] + h * k3[j]);
-                    let k4 = f(&x4, v);
-                    for j in 0..3 {
-                        x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
-                    }
-                }
+                motor_period(&mut x, v, (b0, a1, a0));
                 meas
             })
             .collect()
+    }
+
+    /// One 1 ms period of the motor `b0/(s² + a1 s + a0)` and the winch (state ω, ω', θ)
+    /// with the command `u` held: fourth-order Runge-Kutta, 10 steps.
+    fn motor_period(x: &mut [f64; 3], u: f64, (b0, a1, a0): (f64, f64, f64)) {
+        let f = |x: &[f64; 3]| [x[1], b0 * u - a1 * x[1] - a0 * x[0], x[0]];
+        let h = 1e-4;
+        for _ in 0..10 {
+            let k1 = f(x);
+            let k2 = f(&std::array::from_fn(|j| x[j] + 0.5 * h * k1[j]));
+            let k3 = f(&std::array::from_fn(|j| x[j] + 0.5 * h * k2[j]));
+            let k4 = f(&std::array::from_fn(|j| x[j] + h * k3[j]));
+            for j in 0..3 {
+                x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+            }
+        }
     }
 
     fn rel(a: f64, b: f64) -> f64 {
