@@ -49,6 +49,28 @@ pub async fn exchange(
     (code, head.to_string(), rest.to_string())
 }
 
+/// Logs `user` (t1 or t2, [`PASSWORD`]) in to the plain-HTTP console at `addr`: the cookie
+/// to send (`name=value`).
+pub async fn login(addr: &str, user: &str) -> String {
+    let (code, head, body) = http(
+        addr,
+        "POST",
+        "/login",
+        &[
+            ("Origin", &format!("http://{addr}")),
+            ("Content-Type", "application/x-www-form-urlencoded"),
+        ],
+        &format!("name={user}&password={}", PASSWORD.replace(' ', "+")),
+        Duration::from_secs(5),
+    )
+    .await;
+    assert_eq!(code, 303, "{head}\n{body}");
+    header(&head, "set-cookie")
+        .and_then(|c| c.split(';').next())
+        .expect("a cookie")
+        .to_string()
+}
+
 /// The value of header `name` in a response head.
 pub fn header<'a>(head: &'a str, name: &str) -> Option<&'a str> {
     head.lines().find_map(|l| {

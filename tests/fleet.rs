@@ -2,13 +2,14 @@
 //! logins and the rules `bws fleet acl` generates. A therapist commands their unit and is not
 //! answered on another; a station sees all four and commands none; a unit's supervisor login
 //! cannot move another unit's setpoint; a unit that dies is seen lost by the station while the
-//! others keep supporting; a router restart keeps every patient held and the station and
+//! others keep supporting, and a station started after it died gets its last status from the
+//! router's store; a router restart keeps every patient held and the station and
 //! therapist come back.
 
 use bws_client::Client;
 use bws_messages::command::Command;
 use bws_messages::{keys, SampleBatch, SessionState, Status};
-use bws_system_tests::{bws_in, unique_unit, Service, TempDir, TestConfig};
+use bws_system_tests::{bws_in, console_rig, fleet_rig, unique_unit, Service, TempDir};
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -64,66 +65,23 @@ fn kill(pid: &serde_json::Value) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn four_units_behind_one_router_each_login_held_to_its_own() {
     let dir = TempDir::new("fleet");
-    let base = TestConfig::write_secure(&dir.0, &unique_unit("fleet"));
     let tag = unique_unit("f");
     let units: Vec<String> = (1..=4).map(|i| format!("{tag}-u{i}")).collect();
-    let fleet = dir.0.join("fleet.toml");
-    let mut text = format!("[fleet]\nconfig = \"{}\"\n", base.path.display());
-    for u in &units {
-        text.push_str(&format!("[[unit]]\nname = \"{u}\"\n"));
-    }
-    text.push_str(&format!(
-        "[[therapist]]\nname = \"t1\"\nunits = [\"{}\"]\n[[therapist]]\nname = \"t2\"\nunits = [\"{}\", \"{}\", \"{}\"]\n[[station]]\nname = \"desk\"\n",
-        units[0], units[1], units[2], units[3]
-    ));
-    std::fs::write(&fleet, text).expect("fleet");
-    let fdir = dir.0.join("run");
-    let fleet_s = fleet.display().to_string();
-    // The logins' certificates, made as on a second host: from `bws fleet acl --identities`.
-    std::fs::create_dir_all(&fdir).expect("dir");
-    let ids = fdir.join("identities.txt");
-    let r = bws_system_tests::bws(&[
-        "fleet",
-        "--fleet",
-        &fleet_s,
-        "acl",
-        "--identities",
-        ids.to_str().expect("p"),
-    ]);
-    assert_eq!(r.code, Some(0), "{}", r.stderr);
-    let out = std::process::Command::new("bash")
-        .arg(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../config/zenoh/make-certs.sh"
-        ))
-        .arg("--names")
-        .arg(&ids)
-        .arg(fdir.join("certs"))
-        .output()
-        .expect("make-certs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let args: Vec<String> = vec![
-        "fleet".into(),
-        "--fleet".into(),
-        fleet_s.clone(),
-        "up".into(),
-        "--dir".into(),
-        fdir.display().to_string(),
-        "--quiet".into(),
-    ];
-    let up =
-        tokio::task::spawn_blocking(move || Service::start("bws", &args, Duration::from_secs(240)))
-            .await
-            .expect("fleet up");
-    let certs = fdir.join("certs");
+    let therapists = vec![("t1", vec![units[0].clone()]), ("t2", units[1..].to_vec())];
+    let d = dir.0.clone();
+    let us = units.clone();
+    let fleet = tokio::task::spawn_blocking(move || {
+        fleet_rig::start(&d, "fleet", us, &therapists, &["desk"], None, None)
+    })
+    .await
+    .expect("fleet up");
+    let fdir = fleet.dir.clone();
+    let fleet_s = fleet.file.display().to_string();
+    let up = &fleet.up;
     let as_login = |name: &str| {
-        let c = base.clone_with_certs(&certs);
         let name = name.to_string();
-        async move { c.session_as(&name, true, true).await.expect("session") }
+        let f = &fleet;
+        async move { f.session_as(&name).await }
     };
     let t1 = as_login("t1").await;
     let t2 = as_login("t2").await;
@@ -272,7 +230,87 @@ async fn four_units_behind_one_router_each_login_held_to_its_own() {
         .iter()
         .map(|u| u["link"].as_str().unwrap_or(""))
         .collect();
-    assert_eq!(links, vec!["live", "live", "not seen", "live"], "{last}");
+    // Unit 3 died before this station started: its last status comes from the router's
+    // store, aged by the router's timestamp, so it is lost with what it last said.
+    assert_eq!(links, vec!["live", "live", "lost", "live"], "{last}");
+    let u3 = &last["units"][2];
+    assert_eq!(u3["state"], "supporting", "{u3}");
+    assert!(
+        u3["last_seen_ms"].as_u64().expect("age") >= 1000,
+        "the stored status is aged from when it was published: {u3}"
+    );
+    assert!(
+        (u3["force_n"].as_f64().expect("force") - 100.0).abs() < 5.0,
+        "{u3}"
+    );
+    // Unit 1's console, started now, lists the fleet: unit 3 lost (the store's last status),
+    // the others live; its own unit links to its page, and it commands only that one.
+    let unit1_cfg = fdir.join(&units[0]).join("bws.toml").display().to_string();
+    let (_console, addr) = console_rig::console_with(
+        &dir,
+        &["--config".into(), unit1_cfg],
+        &["--fleet".into(), fleet_s.clone()],
+        "http",
+        &units[0],
+    )
+    .await;
+    let (code, head, _) =
+        console_rig::http(&addr, "GET", "/units", &[], "", Duration::from_secs(5)).await;
+    assert_eq!(
+        (code, console_rig::header(&head, "location")),
+        (303, Some("/login")),
+        "nobody logged in: {head}"
+    );
+    let cookie = console_rig::login(&addr, "t1").await;
+    let list = {
+        let t0 = Instant::now();
+        loop {
+            let (code, _, body) = console_rig::http(
+                &addr,
+                "GET",
+                "/units.json",
+                &[("Cookie", &cookie)],
+                "",
+                Duration::from_secs(5),
+            )
+            .await;
+            assert_eq!(code, 200, "{body}");
+            let v: serde_json::Value = serde_json::from_str(&body).expect("json");
+            let links: Vec<String> = v["units"]
+                .as_array()
+                .expect("units")
+                .iter()
+                .map(|u| u["link"].as_str().unwrap_or("").to_string())
+                .collect();
+            if links == ["live", "live", "lost", "live"] {
+                break v;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "the console's list: {v}"
+            );
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+    };
+    assert_eq!(list["units"][0]["page"], format!("/unit/{}/", units[0]));
+    assert_eq!(list["units"][2]["state"], "supporting", "{list}");
+    let (code, _, body) = console_rig::http(
+        &addr,
+        "POST",
+        &format!("/unit/{}/command", units[1]),
+        &[
+            ("Origin", &format!("http://{addr}")),
+            ("Cookie", &cookie),
+            ("Content-Type", "application/json"),
+        ],
+        r#"{"command":"stop"}"#,
+        Duration::from_secs(5),
+    )
+    .await;
+    assert_eq!(
+        code, 404,
+        "another unit's command through unit 1's console: {body}"
+    );
     // The router restarts: the patients stay held; the station and the therapist come back.
     kill(&up.ready["router_pid"]);
     let router_cfg = fdir.join("router.toml").display().to_string();
@@ -304,5 +342,5 @@ async fn four_units_behind_one_router_each_login_held_to_its_own() {
         "FLEET after the router's restart, unit 1: {:?} at {:?} N",
         r.status.state, r.status.force_n
     );
-    drop(up);
+    drop(fleet);
 }

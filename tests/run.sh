@@ -14,6 +14,8 @@ need_apt=()
 [ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || need_apt+=(fonts-dejavu-core)
 # openssl, for the test certificates of the security tests (config/zenoh/make-certs.sh).
 command -v openssl >/dev/null 2>&1 || need_apt+=(openssl)
+# iproute2, for the two-ward test's network namespaces (tests/router_mesh.rs).
+command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
 # Python with venv and pip, for the test tools below.
 command -v python3 >/dev/null 2>&1 || need_apt+=(python3)
 python3 -c "import venv, ensurepip" >/dev/null 2>&1 || need_apt+=(python3-venv)

@@ -17,7 +17,8 @@
 #                                      given (the router's address as the services will dial
 #                                      it; the console's as the tablets' browsers will: its
 #                                      certificate serves `bws console`'s HTTPS, [console.tls]).
-#   <name>.password                    a random password per identity (not the router)
+#   <name>.password                    a random password per identity (the router's for
+#                                      router-to-router links)
 #   credentials.txt                    the router's user:password dictionary
 #
 # Zenoh then uses them for mutual TLS on every link (only holders of a CA-signed certificate
@@ -64,6 +65,9 @@ for h in "${hosts[@]}"; do
 done
 issue router "$san"
 : > credentials.txt
+# The router's own login, for when it dials another router (zenoh.router_connect).
+openssl rand -hex 24 > router.password
+printf 'router:%s\n' "$(cat router.password)" >> credentials.txt
 if [ -n "$names_file" ]; then
   mapfile -t names < <(grep -v '^[[:space:]]*$' "$names_file" | grep -vx router)
 else

@@ -77,7 +77,7 @@ async function layout(page, size) {
   await page.setViewportSize(size);
   const r = await page.evaluate(() => {
     const small = [];
-    for (const el of document.querySelectorAll("button, input")) {
+    for (const el of document.querySelectorAll("button, input, a")) {
       const b = el.getBoundingClientRect();
       if (b.width < 48 || b.height < 48) small.push(`${el.id || el.textContent}: ${b.width}x${b.height}`);
     }

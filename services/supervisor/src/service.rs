@@ -136,7 +136,15 @@ impl Wires {
                     self.loop_command(keys::loop_lower(&self.unit), encode(&m))
                         .await,
                 ),
-                Output::Status(m) => ("status", self.status.put(encode(&*m)).await),
+                // Stamped with this session's clock: the router's store keeps the newest, and
+                // a station ages a stored status (and measures its own lag) from it.
+                Output::Status(m) => (
+                    "status",
+                    self.status
+                        .put(encode(&*m))
+                        .timestamp(self.session.new_timestamp())
+                        .await,
+                ),
                 Output::Event(ev) => {
                     self.audit.write(&ev);
                     ("event", self.events.put(encode(&*ev)).await)

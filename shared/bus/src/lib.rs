@@ -388,7 +388,8 @@ pub fn router_config(
     let mut c = zenoh::Config::default();
     set(&mut c, "mode", "\"router\"".into())?;
     set(&mut c, "listen/endpoints", json_list(listen))?;
-    set(&mut c, "connect/endpoints", "[]".into())?;
+    // Router-to-router: the routers it dials (each dialled router sees this one's login).
+    set(&mut c, "connect/endpoints", json_list(&z.router_connect))?;
     set(
         &mut c,
         "scouting/multicast/enabled",
@@ -397,6 +398,10 @@ pub fn router_config(
     let sec = &z.security;
     if let Some(id) = z.identity("router") {
         apply_identity(&mut c, &id, true)?;
+        if !z.router_connect.is_empty() {
+            // Its side of the mutual TLS and its login when it dials another router.
+            apply_identity(&mut c, &id, false)?;
+        }
         if sec.auth {
             let dict = sec.certs_dir.join("credentials.txt");
             set(
@@ -414,6 +419,18 @@ pub fn router_config(
             BusError::Security(format!("zenoh.security.acl_file {}: {e}", acl.display()))
         })?;
     }
+    // The last status of every unit, kept by the router's storage manager (`bws router` runs
+    // it as a static plugin): a station that joins late, or a unit that died, still has one.
+    // The storage needs timestamps; the router stamps what arrives without one.
+    set(&mut c, "timestamping/enabled", "true".into())?;
+    set(
+        &mut c,
+        "plugins/storage_manager",
+        format!(
+            "{{storages: {{unit_status: {{key_expr: \"{}\", volume: \"memory\"}}}}}}",
+            bws_messages::keys::status("*")
+        ),
+    )?;
     control_queue(&mut c)?;
     Ok(c)
 }

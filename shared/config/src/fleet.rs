@@ -7,7 +7,8 @@
 //! written out once per unit: a unit's services log in as `<role>@<unit>` (with
 //! `zenoh.security.unit_logins`) and get their role's rules on `bws/<unit>/...` only; a
 //! therapist gets the therapist's rules on the units listed for them; a station gets the
-//! read-only rules on every unit.
+//! read-only rules on every unit, and so does every unit's console (its list of the fleet's
+//! units), which commands its own unit only.
 
 use crate::ConfigError;
 use serde::Deserialize;
@@ -45,6 +46,8 @@ pub struct RawUnit {
     pub name: String,
     #[serde(default = "localhost")]
     pub host: String,
+    #[serde(default)]
+    pub console: Option<String>,
 }
 
 fn localhost() -> String {
@@ -75,6 +78,8 @@ pub struct FleetUnit {
     pub name: String,
     /// The host its loop, supervisor and viewer run on.
     pub host: String,
+    /// Where its console is (`http(s)://host:port`), for the consoles' unit list.
+    pub console: Option<String>,
 }
 
 /// A therapist and the units they may command.
@@ -174,9 +179,26 @@ pub fn parse_fleet(text: &str, origin: &str, folder: &Path) -> Result<Fleet, Con
         if u.host.is_empty() {
             return Err(err(format!("{what}.host"), "", "must name a host".into()));
         }
+        if let Some(c) = &u.console {
+            let rest = c
+                .strip_prefix("https://")
+                .or_else(|| c.strip_prefix("http://"))
+                .unwrap_or("");
+            if rest.is_empty() || rest.contains(|ch: char| ch.is_whitespace() || ch == '"') {
+                return Err(err(
+                    format!("{what}.console"),
+                    c,
+                    "must be the console's address, http://host:port or https://host:port".into(),
+                ));
+            }
+        }
         units.push(FleetUnit {
             name: u.name.clone(),
             host: u.host.clone(),
+            console: u
+                .console
+                .as_ref()
+                .map(|c| c.trim_end_matches('/').to_string()),
         });
     }
     let known: BTreeSet<&str> = units.iter().map(|u| u.name.as_str()).collect();
@@ -255,8 +277,9 @@ pub fn load_fleet(path: &Path) -> Result<Fleet, ConfigError> {
     parse_fleet(&text, &path.display().to_string(), folder)
 }
 
-/// The template's rules that only read (the station's).
-const READ_RULES: [&str; 2] = ["read", "read-data"];
+/// The template's rules that only read (the station's): subscribe to every unit's telemetry,
+/// status and events, and ask the router's store for each unit's last status.
+const READ_RULES: [&str; 4] = ["read", "read-data", "read-last", "read-last-replies"];
 
 impl Fleet {
     /// Every login of the fleet: the router, each unit's services (`<role>@<unit>`), the
@@ -294,7 +317,11 @@ impl Fleet {
             .map(|s| {
                 (
                     s["id"].as_str().unwrap_or_default().to_string(),
-                    s["usernames"][0].as_str().unwrap_or_default().to_string(),
+                    s["usernames"][0]
+                        .as_str()
+                        .or(s["cert_common_names"][0].as_str())
+                        .unwrap_or_default()
+                        .to_string(),
                 )
             })
             .collect();
@@ -317,9 +344,9 @@ impl Fleet {
             }
         }
         for role in by_role.keys() {
-            if role != "therapist" && !UNIT_ROLES.contains(&role.as_str()) {
+            if role != "therapist" && role != "router" && !UNIT_ROLES.contains(&role.as_str()) {
                 return Err(tmpl_err(format!(
-                    "subject {role} is not a unit role ({}) nor the therapist",
+                    "subject {role} is not a unit role ({}), the therapist nor the router",
                     UNIT_ROLES.join(", ")
                 )));
             }
@@ -369,7 +396,17 @@ impl Fleet {
             out_subjects.push(json!({"id": t.name, "usernames": [t.name]}));
             out_policies.push(json!({"rules": rs, "subjects": [t.name]}));
         }
-        if !self.stations.is_empty() {
+        // The stations' read rules: for the stations, and for every unit's console (its list
+        // of the fleet's units; it still commands only its own unit).
+        let consoles: Vec<String> = if by_role.contains_key("console") {
+            self.units
+                .iter()
+                .map(|u| unit_user("console", &u.name))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        if !self.stations.is_empty() || !consoles.is_empty() {
             for id in READ_RULES {
                 if !rules.contains_key(id) {
                     return Err(tmpl_err(format!("the stations' rule {id} is not defined")));
@@ -383,10 +420,19 @@ impl Fleet {
             for s in &self.stations {
                 out_subjects.push(json!({"id": s, "usernames": [s]}));
             }
+            let watchers: Vec<&String> = self.stations.iter().chain(&consoles).collect();
             out_policies.push(json!({
                 "rules": READ_RULES.iter().map(|id| format!("{id}@stations")).collect::<Vec<_>>(),
-                "subjects": self.stations,
+                "subjects": watchers,
             }));
+        }
+        // The routers' link (router-to-router) carries every unit: its rules as they are.
+        if let Some(ids) = by_role.get("router") {
+            for id in ids {
+                out_rules.insert(id.clone(), rules[id].clone());
+            }
+            out_subjects.push(json!({"id": "router", "cert_common_names": ["router"]}));
+            out_policies.push(json!({"rules": ids, "subjects": ["router"]}));
         }
         let acl = json!({
             "enabled": true,
@@ -509,6 +555,11 @@ name = "desk"
                 "u/2",
             ),
             (
+                TWO.replace("host = \"10.0.0.12\"", "console = \"10.0.0.12:8480\""),
+                "unit[1].console",
+                "10.0.0.12:8480",
+            ),
+            (
                 TWO.replace("name = \"desk\"", "name = \"supervisor\""),
                 "station[0].name",
                 "role",
@@ -580,14 +631,27 @@ name = "desk"
     fn each_login_is_granted_its_own_units_only() {
         let f = fleet(TWO).expect("fleet");
         let acl = f.acl(&template()).expect("acl");
-        // anna queries u1's commands only; ben u1 and u2.
+        // anna queries u1's commands (and u1's last status, from the router's store) only;
+        // ben u1's and u2's.
         let anna = keys(&granted(&acl, "anna"), "query", "ingress");
         assert_eq!(
             anna,
-            BTreeSet::from(["bws/u1/supervisor/command".to_string()])
+            BTreeSet::from([
+                "bws/u1/supervisor/command".to_string(),
+                "bws/u1/supervisor/status".to_string()
+            ])
         );
         let ben = keys(&granted(&acl, "ben"), "query", "ingress");
-        assert_eq!(ben.len(), 2, "{ben:?}");
+        assert_eq!(ben.len(), 4, "{ben:?}");
+        // The routers' link: by the router's certificate, every unit both ways.
+        let router = acl["subjects"]
+            .as_array()
+            .expect("s")
+            .iter()
+            .find(|s| s["id"] == "router")
+            .expect("the router subject");
+        assert_eq!(router["cert_common_names"], json!(["router"]));
+        assert!(keys(&granted(&acl, "router"), "put", "egress").contains("bws/**"));
         // u1's supervisor publishes u1's setpoint, never u2's, and answers only u1's commands.
         let sup = granted(&acl, "supervisor@u1");
         let puts = keys(&sup, "put", "ingress");
@@ -599,14 +663,28 @@ name = "desk"
         assert_eq!(q, BTreeSet::from(["bws/u1/supervisor/command".to_string()]));
         // The station reads every unit and sends nothing.
         let desk = granted(&acl, "desk");
-        assert!(
-            keys(&desk, "put", "ingress").is_empty() && keys(&desk, "query", "ingress").is_empty()
+        assert!(keys(&desk, "put", "ingress").is_empty());
+        // Its one query is for the units' last status (the router's store), never a command.
+        assert_eq!(
+            keys(&desk, "query", "ingress"),
+            BTreeSet::from(["bws/*/supervisor/status".to_string()])
         );
         assert!(keys(&desk, "declare_subscriber", "ingress").contains("bws/*/supervisor/status"));
+        // A unit's console lists every unit (the stations' read rules) but commands its own.
+        let con = granted(&acl, "console@u1");
+        assert!(keys(&con, "declare_subscriber", "ingress").contains("bws/*/supervisor/status"));
+        assert_eq!(
+            keys(&con, "query", "ingress"),
+            BTreeSet::from([
+                "bws/*/supervisor/status".to_string(),
+                "bws/u1/supervisor/status".to_string(),
+                "bws/u1/supervisor/command".to_string()
+            ])
+        );
         // Nothing of the template's wildcard is left for a unit login or a therapist.
         for r in acl["rules"].as_array().expect("r") {
             let id = r["id"].as_str().expect("id");
-            if !id.ends_with("@stations") {
+            if !id.ends_with("@stations") && id != "router-link" {
                 assert!(
                     r["key_exprs"]
                         .as_array()

@@ -21,11 +21,15 @@
 //!   (certificate and password from `zenoh.security.certs_dir`), so the router's access rules
 //!   for that user decide what reaches the unit, whichever therapist is logged in to the page.
 //!
+//! - **The units** ([`units`], `/units`): every unit the console's login may read, live, with
+//!   the router's stored last status of units gone; the fleet's units with `--fleet`.
+//!
 //! The page ([`PAGE`]) sends no command by itself: not on load, not on reconnect.
 
 pub mod auth;
 pub mod live;
 pub mod tls;
+pub mod units;
 
 use anyhow::{anyhow, Context, Result};
 use auth::{LoginRefused, Sessions, Users};
@@ -63,6 +67,10 @@ pub struct ConsoleArgs {
     /// Print a password hash for the users file (the password is read from stdin) and exit.
     #[arg(long)]
     pub hash_password: bool,
+    /// The fleet description (config/fleet.toml): the unit list (`/units`) shows its units in
+    /// its order, never seen ones too, with links to their consoles (`[[unit]] console`).
+    #[arg(long)]
+    pub fleet: Option<std::path::PathBuf>,
 }
 
 /// What every request handler shares.
@@ -76,6 +84,10 @@ struct Shared {
     session: zenoh::Session,
     clients: Mutex<std::collections::HashMap<String, Arc<Client>>>,
     secure: bool,
+    /// The list of units (`/units`).
+    units: units::UnitList,
+    /// The list's page with this unit's name filled in (the user's name per request).
+    units_page: String,
 }
 
 type App = Arc<Shared>;
@@ -111,6 +123,11 @@ pub async fn run(mut cfg: bws_config::Config, a: &ConsoleArgs) -> Result<i32> {
         )
     })?;
     let users = Users::load(&users_file)?;
+    let fleet = a
+        .fleet
+        .as_ref()
+        .map(|p| bws_config::fleet::load_fleet(p).map_err(|e| anyhow!("--fleet: {e}")))
+        .transpose()?;
     let listen = a.http.unwrap_or(c.listen);
     let unit = cfg.loop_.unit.clone();
     let session = bws_bus::open(&z)
@@ -141,6 +158,7 @@ pub async fn run(mut cfg: bws_config::Config, a: &ConsoleArgs) -> Result<i32> {
         },
     )
     .await?;
+    let unit_list = units::UnitList::start(&session, &unit, fleet.as_ref()).await?;
     let sup = &cfg.supervisor;
     let page = PAGE
         .replace("{{UNIT}}", &html_escape(&unit))
@@ -166,6 +184,8 @@ pub async fn run(mut cfg: bws_config::Config, a: &ConsoleArgs) -> Result<i32> {
         session,
         clients: Mutex::new(Default::default()),
         secure: acceptor.is_some(),
+        units: unit_list,
+        units_page: units::UNITS_PAGE.replace("{{UNIT}}", &html_escape(&unit)),
     });
     let router = routes(app);
     let listener = tokio::net::TcpListener::bind(listen)
@@ -223,6 +243,8 @@ fn routes(app: App) -> Router {
         .route("/", get(root))
         .route("/login", get(login_page).post(login))
         .route("/logout", post(logout))
+        .route("/units", get(units_page))
+        .route("/units.json", get(units_json))
         .route("/unit/{unit}/", get(page))
         .route("/unit/{unit}/events", get(events))
         .route("/unit/{unit}/command", post(command))
@@ -383,6 +405,20 @@ async fn page(State(app): State<App>, Path(unit): Path<String>, headers: HeaderM
         Ok(name) => Html(app.page.replace("{{USER}}", &html_escape(&name))).into_response(),
         Err(_) => Redirect::to("/login").into_response(),
     }
+}
+
+async fn units_page(State(app): State<App>, headers: HeaderMap) -> Response {
+    match user(&app, &headers) {
+        Ok(name) => Html(app.units_page.replace("{{USER}}", &html_escape(&name))).into_response(),
+        Err(_) => Redirect::to("/login").into_response(),
+    }
+}
+
+async fn units_json(State(app): State<App>, headers: HeaderMap) -> Response {
+    if let Err(r) = user(&app, &headers) {
+        return r;
+    }
+    axum::Json(app.units.json()).into_response()
 }
 
 async fn events(State(app): State<App>, Path(unit): Path<String>, headers: HeaderMap) -> Response {

@@ -3,7 +3,8 @@
 //! in the fleet's rules) and prints, once a second, a row per unit of the fleet description:
 //! state, support target, measured force, fault, falls, last seen. A unit silent for more
 //! than 1 s is shown as lost, with the last status it sent kept; a unit never heard of is
-//! "not seen".
+//! "not seen". At start it asks the router's store for every unit's last status, so a unit
+//! that died before the station started is shown lost with what it last said, not unseen.
 
 use anyhow::{anyhow, Result};
 use bws_bus::Topology;
@@ -112,6 +113,9 @@ pub async fn run(cfg: &bws_config::Config, fleet: &Path, a: &StatusArgs) -> Resu
         },
     )
     .await?;
+    // What the subscription cannot give: the last status of a unit that went silent before
+    // this station started, from the router's store (`bws router`), aged by its timestamp.
+    let _fill = fill_from_store(session.clone(), seen.clone(), units.clone());
     let mut tick = tokio::time::interval(Duration::from_secs(1));
     tick.tick().await;
     let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
@@ -138,6 +142,83 @@ pub async fn run(cfg: &bws_config::Config, fleet: &Path, a: &StatusArgs) -> Resu
     }
     let _ = session.close().await;
     Ok(0)
+}
+
+/// Asks the router's store for the last status of the units in `want` that `seen` has none
+/// of: at once, then every 2 s while one is missing (a query can race the session's start,
+/// and a unit may die later unseen). An empty `want` asks once for every unit. The task ends
+/// with the returned handle (dropped: aborted).
+pub fn fill_from_store(
+    session: zenoh::Session,
+    seen: Arc<Mutex<BTreeMap<String, Seen>>>,
+    want: Vec<String>,
+) -> AbortOnDrop {
+    let missing = {
+        let seen = seen.clone();
+        move || -> bool {
+            seen.lock().is_ok_and(|g| {
+                want.iter()
+                    .any(|u| g.get(u).is_none_or(|s| s.last.is_none()))
+            })
+        }
+    };
+    let task = tokio::spawn(async move {
+        let mut first = true;
+        loop {
+            if first || missing() {
+                match last_statuses(&session).await {
+                    Ok(last) => {
+                        if let Ok(mut g) = seen.lock() {
+                            for (st, at) in last {
+                                let e = g.entry(st.unit.clone()).or_default();
+                                if e.last.is_none() {
+                                    e.last = Some((st, at));
+                                }
+                            }
+                        }
+                    }
+                    Err(e) => tracing::debug!("no stored statuses: {e}"),
+                }
+            }
+            first = false;
+            tokio::time::sleep(Duration::from_secs(2)).await;
+        }
+    });
+    AbortOnDrop(task)
+}
+
+/// A task aborted when this is dropped.
+pub struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
+/// Every unit's last status in the router's store, each with the local instant it was
+/// published (from the router's timestamp; now, for a reply without one).
+pub async fn last_statuses(session: &zenoh::Session) -> Result<Vec<(Status, Instant)>> {
+    let replies = session
+        .get(bws_messages::keys::status("*"))
+        .timeout(Duration::from_secs(2))
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let mut out = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        let Ok(sample) = reply.result() else { continue };
+        let Ok(st) = bws_messages::decode::<Status>(&sample.payload().to_bytes()) else {
+            continue;
+        };
+        let now = Instant::now();
+        let at = sample
+            .timestamp()
+            .and_then(|t| t.get_time().to_system_time().elapsed().ok())
+            .and_then(|age| now.checked_sub(age))
+            .unwrap_or(now);
+        out.push((st, at));
+    }
+    Ok(out)
 }
 
 #[cfg(test)]

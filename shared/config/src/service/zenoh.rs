@@ -18,6 +18,8 @@ pub struct RawZenoh {
     #[serde(default)]
     pub router_listen: Vec<String>,
     #[serde(default)]
+    pub router_connect: Vec<String>,
+    #[serde(default)]
     pub launch_router: bool,
     /// Peer mode: where the I/O node listens (with `hardware.kind = "io_node"`).
     #[serde(default = "default_io_node_listen")]
@@ -102,6 +104,8 @@ pub struct ZenohSettings {
     pub routers: Vec<String>,
     /// Where `bws router` listens.
     pub router_listen: Vec<String>,
+    /// Other routers `bws router` connects to (router-to-router).
+    pub router_connect: Vec<String>,
     /// `bws up` starts a router first.
     pub launch_router: bool,
     /// The I/O node's listen endpoint in peer mode.
@@ -141,6 +145,9 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
     }
     for ep in &z.router_listen {
         check_endpoint("zenoh.router_listen", ep)?;
+    }
+    for ep in &z.router_connect {
+        check_endpoint("zenoh.router_connect", ep)?;
     }
     if z.mode == "client" && z.routers.is_empty() {
         return Err(invalid(
@@ -191,6 +198,7 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
         for (key, list) in [
             ("zenoh.routers", &z.routers),
             ("zenoh.router_listen", &z.router_listen),
+            ("zenoh.router_connect", &z.router_connect),
         ] {
             if let Some(ep) = list
                 .iter()
@@ -225,6 +233,7 @@ pub(crate) fn validate_zenoh(z: &RawZenoh) -> Result<ZenohSettings, ConfigError>
         viewer_listen: z.viewer_listen.clone(),
         routers: z.routers.clone(),
         router_listen: z.router_listen.clone(),
+        router_connect: z.router_connect.clone(),
         launch_router: z.launch_router,
         io_node_listen: z.io_node_listen.clone(),
         io_node: false,
