@@ -7,8 +7,10 @@
 //! SEA, supervisor and viewer; the router; security on: QUIC, mutual TLS, logins, the fleet's
 //! generated rules), a therapist starts a session at 100 N on every unit, and a station (its
 //! own login) watches. After 5 s of settling, over the window:
-//! - **the loops' lateness p99**: each loop's own figure (`bws/<unit>/loop/stats`, cumulative
-//!   since its start, read at the window's end), median and worst over the units;
+//! - **the loops' lateness p99**: each loop's own figure over each second
+//!   (`bws/<unit>/loop/stats`, `lateness_recent_p99_us`), the median over the window's
+//!   seconds per unit, then the median and the worst over the units; overruns are the
+//!   window's own (the counter's increase);
 //! - **the router's CPU** and the machine's (`/proc/<pid>/stat`, `/proc/stat`);
 //! - **the station's lag**: for every status it receives, its arrival time minus the
 //!   supervisor's Zenoh timestamp (same clock: one machine), p50 and p99;
@@ -16,7 +18,8 @@
 //!   still hold their patients.
 //!
 //! It stops at the first N whose median lateness p99 is at least twice N = 1's, measured in
-//! the same run (the baseline: this host's own floor).
+//! the same run (the baseline: this host's own floor); with `BWS_FLEET_ALL=1` it goes on
+//! through every size.
 
 use bws_client::Client;
 use bws_messages::command::Command;
@@ -29,6 +32,10 @@ use std::time::{Duration, Instant, SystemTime};
 #[derive(Default)]
 struct Watch {
     stats: BTreeMap<String, LoopStats>,
+    /// Per unit: the per-second lateness p50 and p99 within the window, µs.
+    recent: BTreeMap<String, (Vec<f64>, Vec<f64>)>,
+    /// Per unit: overruns at the window's start.
+    overruns0: BTreeMap<String, u64>,
     status: BTreeMap<String, Status>,
     lag_ms: Vec<f64>,
     err2: BTreeMap<String, (f64, u64)>,
@@ -104,6 +111,13 @@ async fn one(dir: &TempDir, n: usize, window: Duration, certs: Option<&std::path
         .callback(move |m| {
             if let Ok(s) = bws_messages::decode::<LoopStats>(&m.payload().to_bytes()) {
                 if let Ok(mut g) = w1.lock() {
+                    if g.measuring {
+                        let e = g.recent.entry(s.unit.clone()).or_default();
+                        e.0.push(s.lateness_recent_p50_us);
+                        e.1.push(s.lateness_recent_p99_us);
+                    } else if g.recent.is_empty() {
+                        g.overruns0.insert(s.unit.clone(), s.overruns);
+                    }
                     g.stats.insert(s.unit.clone(), s);
                 }
             }
@@ -190,14 +204,18 @@ async fn one(dir: &TempDir, n: usize, window: Duration, certs: Option<&std::path
     // The stats of the window's end (published once a second).
     tokio::time::sleep(Duration::from_millis(1100)).await;
     let g = w.lock().expect("w");
-    let p99: Vec<f64> = units
-        .iter()
-        .map(|u| g.stats.get(u).map_or(f64::NAN, |s| s.lateness_p99_us))
-        .collect();
-    let p50: Vec<f64> = units
-        .iter()
-        .map(|u| g.stats.get(u).map_or(f64::NAN, |s| s.lateness_p50_us))
-        .collect();
+    let per_unit = |pick: fn(&(Vec<f64>, Vec<f64>)) -> &Vec<f64>| -> Vec<f64> {
+        units
+            .iter()
+            .map(|u| {
+                g.recent
+                    .get(u)
+                    .map_or(f64::NAN, |r| percentile(pick(r), 0.5))
+            })
+            .collect()
+    };
+    let p99 = per_unit(|r| &r.1);
+    let p50 = per_unit(|r| &r.0);
     let row = Row {
         n,
         lateness_p99_median_us: percentile(&p99, 0.5),
@@ -205,8 +223,7 @@ async fn one(dir: &TempDir, n: usize, window: Duration, certs: Option<&std::path
         lateness_p50_median_us: percentile(&p50, 0.5),
         overruns: units
             .iter()
-            .filter_map(|u| g.stats.get(u))
-            .map(|s| s.overruns)
+            .filter_map(|u| Some(g.stats.get(u)?.overruns - g.overruns0.get(u)?))
             .sum(),
         router_cpu_pct: (r1 - r0) / secs * 100.0,
         machine_cpu_pct: if t1 > t0 {
@@ -294,6 +311,7 @@ async fn main() {
         "dropped"
     );
     let mut base_p99 = None;
+    let mut doubled = None;
     for n in sizes {
         let r = one(&dir, n, window, Some(&certs)).await;
         println!(
@@ -313,10 +331,15 @@ async fn main() {
         let b = *base_p99.get_or_insert(r.lateness_p99_median_us);
         let ratio = r.lateness_p99_median_us / b;
         println!("    lateness p99 / N=1's: {ratio:.2}");
-        if ratio >= 2.0 {
+        if ratio >= 2.0 && doubled.is_none() {
             println!("FLEET lateness p99 doubled at N = {n} (N = 1: {b:.0} µs)");
-            return;
+            doubled = Some(n);
+            if std::env::var_os("BWS_FLEET_ALL").is_none() {
+                return;
+            }
         }
     }
-    println!("FLEET lateness p99 did not double up to the largest N tried");
+    if doubled.is_none() {
+        println!("FLEET lateness p99 did not double up to the largest N tried");
+    }
 }

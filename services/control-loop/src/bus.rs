@@ -57,8 +57,9 @@ fn reply(accepted: bool, reason: Option<&str>, message: String) -> Vec<u8> {
 }
 
 /// Loop statistics now.
-pub fn stats(shared: &Shared, cfg: &Config) -> LoopStats {
+pub fn stats(shared: &Shared, cfg: &Config, recent: &mut crate::timing::WindowCursor) -> LoopStats {
     let t = &shared.timing;
+    let late_recent = t.lateness.quantiles_since_us(recent, &[0.5, 0.99]);
     let held = crate::runner::unpack_patient(shared.patient_held.load(Relaxed));
     LoopStats {
         version: PROTOCOL_VERSION,
@@ -74,6 +75,8 @@ pub fn stats(shared: &Shared, cfg: &Config) -> LoopStats {
         lateness_p50_us: t.lateness.quantile_us(0.5),
         lateness_p99_us: t.lateness.quantile_us(0.99),
         lateness_max_us: t.lateness.max_ns() as f64 / 1000.0,
+        lateness_recent_p50_us: late_recent[0],
+        lateness_recent_p99_us: late_recent[1],
         overruns: t.overruns.load(Relaxed),
         dropped_samples: shared.dropped.load(Relaxed),
         step_cpu_mean_ns: t.step_cpu.mean_ns(),
@@ -253,6 +256,7 @@ pub async fn serve(
     let drain = Duration::from_millis(cfg.loop_.drain_period_ms);
     let max = cfg.loop_.batch_max_samples;
     let mut last_stats = tokio::time::Instant::now();
+    let mut late_window = crate::timing::WindowCursor::default();
     let mut batch = Vec::with_capacity(max);
     let mut finished = false;
     loop {
@@ -274,7 +278,10 @@ pub async fn serve(
         }
         if finished || last_stats.elapsed() >= Duration::from_secs(1) {
             last_stats = tokio::time::Instant::now();
-            if let Err(e) = stats_pub.put(encode(&stats(&shared, &cfg))).await {
+            if let Err(e) = stats_pub
+                .put(encode(&stats(&shared, &cfg, &mut late_window)))
+                .await
+            {
                 tracing::warn!("control-loop: stats publish failed: {e}");
             }
         }

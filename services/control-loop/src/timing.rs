@@ -9,6 +9,13 @@ use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
 /// Histogram bins (1 µs each); the last bin collects everything at or above it.
 pub const BINS: usize = 20_000;
 
+/// Where a reader of a [`Histogram`] left off ([`Histogram::quantiles_since_us`]).
+#[derive(Debug, Default)]
+pub struct WindowCursor {
+    prev: Vec<u32>,
+    now: Vec<u32>,
+}
+
 /// A histogram of microsecond values.
 pub struct Histogram {
     bins: Box<[AtomicU32]>,
@@ -74,6 +81,37 @@ impl Histogram {
             }
         }
         BINS as f64
+    }
+
+    /// The `qs` quantiles (each 0..=1, µs, at the upper edge of its bin) of the values recorded
+    /// since the previous call with the same cursor (since the start the first time), and the
+    /// cursor moved on to now. For the reader only (two passes over its own copies, reused).
+    pub fn quantiles_since_us(&self, c: &mut WindowCursor, qs: &[f64]) -> Vec<f64> {
+        c.prev.resize(BINS, 0);
+        c.now.resize(BINS, 0);
+        let mut n = 0u64;
+        for ((now, prev), b) in c.now.iter_mut().zip(&c.prev).zip(self.bins.iter()) {
+            *now = b.load(Relaxed);
+            n += u64::from(now.wrapping_sub(*prev));
+        }
+        let mut out = vec![0.0; qs.len()];
+        if n > 0 {
+            let targets: Vec<u64> = qs
+                .iter()
+                .map(|q| ((q * n as f64).ceil() as u64).clamp(1, n))
+                .collect();
+            let mut acc = 0u64;
+            let mut k = 0;
+            for (i, (now, prev)) in c.now.iter().zip(&c.prev).enumerate() {
+                acc += u64::from(now.wrapping_sub(*prev));
+                while k < targets.len() && acc >= targets[k] {
+                    out[k] = (i + 1) as f64;
+                    k += 1;
+                }
+            }
+        }
+        std::mem::swap(&mut c.prev, &mut c.now);
+        out
     }
 
     /// Values of at least `us` µs (by bin: `us` itself counts).
@@ -168,6 +206,35 @@ impl Timing {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn quantiles_since_a_cursor_cover_only_the_new_values() {
+        let h = Histogram::default();
+        let mut c = WindowCursor::default();
+        for _ in 0..1000 {
+            h.record(5_500); // 5.5 µs: bin 5, upper edge 6 µs
+        }
+        assert_eq!(h.quantiles_since_us(&mut c, &[0.5, 0.99]), vec![6.0, 6.0]);
+        // Then 990 fast and 10 slow ones: the window's p99 is the slow edge, the
+        // cumulative p99 is not.
+        for _ in 0..980 {
+            h.record(1_200);
+        }
+        for _ in 0..20 {
+            h.record(700_100);
+        }
+        assert_eq!(h.quantiles_since_us(&mut c, &[0.5, 0.99]), vec![2.0, 701.0]);
+        assert_eq!(
+            h.quantile_us(0.99),
+            6.0,
+            "since the start the slow tail is hidden"
+        );
+        // Nothing new: zeros.
+        assert_eq!(h.quantiles_since_us(&mut c, &[0.99]), vec![0.0]);
+        h.record(3_000);
+        assert_eq!(h.quantiles_since_us(&mut c, &[0.0, 1.0]), vec![4.0, 4.0]);
+    }
+
     use super::*;
 
     #[test]

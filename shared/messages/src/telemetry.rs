@@ -126,6 +126,13 @@ pub struct LoopStats {
     pub lateness_p99_us: f64,
     /// Largest lateness, µs.
     pub lateness_max_us: f64,
+    /// Median lateness over the interval since the previous report (about 1 s), µs: unlike
+    /// the figures above (since the loop's start), it shows what the loop does now.
+    #[serde(default)]
+    pub lateness_recent_p50_us: f64,
+    /// 99th percentile lateness over the interval since the previous report, µs.
+    #[serde(default)]
+    pub lateness_recent_p99_us: f64,
     /// Periods whose deadline had already passed when the previous one finished.
     pub overruns: u64,
     /// Samples dropped because the publisher fell behind.

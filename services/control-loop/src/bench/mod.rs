@@ -374,7 +374,7 @@ fn bench(
         .map_err(|_| anyhow!("service thread panicked"))??;
     let (received, cpu_share, rss, steal_ms) = received;
     let cfg2 = bws_config::default_config()?;
-    let mut st = crate::bus::stats(&shared, &cfg2);
+    let mut st = crate::bus::stats(&shared, &cfg2, &mut Default::default());
     st.rate_hz = rate;
     let wakeups = shared
         .timing

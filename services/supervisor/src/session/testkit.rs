@@ -54,6 +54,8 @@ pub(crate) fn stats(epoch: u64) -> LoopStats {
         lateness_p50_us: 0.0,
         lateness_p99_us: 0.0,
         lateness_max_us: 0.0,
+        lateness_recent_p50_us: 0.0,
+        lateness_recent_p99_us: 0.0,
         overruns: 0,
         dropped_samples: 0,
         step_cpu_mean_ns: 0.0,
