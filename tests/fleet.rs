@@ -103,21 +103,7 @@ async fn four_units_behind_one_router_each_login_held_to_its_own() {
         (&t2, &units[1], "t2"),
         (&t2, &units[2], "t2"),
     ] {
-        let c = client(s, unit, name);
-        for cmd in [
-            Command::SetRamp {
-                rate_n_per_s: 200.0,
-            },
-            Command::SetPatient { mass_kg: 75.0 },
-            Command::SetSupport {
-                force_n: Some(100.0),
-                percent_bw: None,
-            },
-            Command::Start {},
-        ] {
-            let r = c.send(cmd).await.expect("reply");
-            assert!(r.accepted, "{unit}: {r:?}");
-        }
+        fleet_rig::start_session(&client(s, unit, name), unit, 100.0).await;
     }
     for u in &units[..3] {
         until(&format!("{u} supporting"), 30, || {

@@ -22,18 +22,20 @@
 //! through every size.
 
 use bws_client::Client;
-use bws_messages::command::Command;
 use bws_messages::{LoopStats, SampleBatch, SessionState, Status};
 use bws_system_tests::{fleet_rig, percentile, proc_usage, TempDir};
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
+/// Per-second lateness p50 and p99 of one unit, µs.
+type Series = (Vec<f64>, Vec<f64>);
+
 #[derive(Default)]
 struct Watch {
     stats: BTreeMap<String, LoopStats>,
     /// Per unit: the per-second lateness p50 and p99 within the window, µs.
-    recent: BTreeMap<String, (Vec<f64>, Vec<f64>)>,
+    recent: BTreeMap<String, Series>,
     /// Per unit: overruns at the window's start.
     overruns0: BTreeMap<String, u64>,
     status: BTreeMap<String, Status>,
@@ -165,20 +167,7 @@ async fn one(dir: &TempDir, n: usize, window: Duration, certs: Option<&std::path
         .expect("samples");
     for u in &units {
         let c = Client::on_session(t.clone(), u, "therapist-all", Duration::from_secs(5));
-        for cmd in [
-            Command::SetRamp {
-                rate_n_per_s: 200.0,
-            },
-            Command::SetPatient { mass_kg: 75.0 },
-            Command::SetSupport {
-                force_n: Some(100.0),
-                percent_bw: None,
-            },
-            Command::Start {},
-        ] {
-            let r = c.send(cmd).await.expect("reply");
-            assert!(r.accepted, "{u}: {r:?}");
-        }
+        fleet_rig::start_session(&c, u, 100.0).await;
     }
     until("every unit supporting", 60, || {
         let g = w.lock().expect("w");
@@ -203,51 +192,53 @@ async fn one(dir: &TempDir, n: usize, window: Duration, certs: Option<&std::path
     let (b1, t1) = machine_jiffies();
     // The stats of the window's end (published once a second).
     tokio::time::sleep(Duration::from_millis(1100)).await;
-    let g = w.lock().expect("w");
-    let per_unit = |pick: fn(&(Vec<f64>, Vec<f64>)) -> &Vec<f64>| -> Vec<f64> {
-        units
-            .iter()
-            .map(|u| {
-                g.recent
-                    .get(u)
-                    .map_or(f64::NAN, |r| percentile(pick(r), 0.5))
-            })
-            .collect()
+    let row = {
+        let g = w.lock().expect("w");
+        let per_unit = |pick: fn(&Series) -> &Vec<f64>| -> Vec<f64> {
+            units
+                .iter()
+                .map(|u| {
+                    g.recent
+                        .get(u)
+                        .map_or(f64::NAN, |r| percentile(pick(r), 0.5))
+                })
+                .collect()
+        };
+        let p99 = per_unit(|r| &r.1);
+        let p50 = per_unit(|r| &r.0);
+        let row = Row {
+            n,
+            lateness_p99_median_us: percentile(&p99, 0.5),
+            lateness_p99_worst_us: p99.iter().copied().fold(0.0, f64::max),
+            lateness_p50_median_us: percentile(&p50, 0.5),
+            overruns: units
+                .iter()
+                .filter_map(|u| Some(g.stats.get(u)?.overruns - g.overruns0.get(u)?))
+                .sum(),
+            router_cpu_pct: (r1 - r0) / secs * 100.0,
+            machine_cpu_pct: if t1 > t0 {
+                (b1 - b0) / (t1 - t0) * 100.0
+            } else {
+                f64::NAN
+            },
+            lag_p50_ms: percentile(&g.lag_ms, 0.5),
+            lag_p99_ms: percentile(&g.lag_ms, 0.99),
+            force_rms_worst_n: units
+                .iter()
+                .map(|u| {
+                    g.err2
+                        .get(u)
+                        .map_or(f64::NAN, |(s, k)| (s / (*k).max(1) as f64).sqrt())
+                })
+                .fold(0.0, f64::max),
+            dropped: units
+                .iter()
+                .filter_map(|u| g.stats.get(u))
+                .map(|s| s.dropped_samples)
+                .sum(),
+        };
+        row
     };
-    let p99 = per_unit(|r| &r.1);
-    let p50 = per_unit(|r| &r.0);
-    let row = Row {
-        n,
-        lateness_p99_median_us: percentile(&p99, 0.5),
-        lateness_p99_worst_us: p99.iter().copied().fold(0.0, f64::max),
-        lateness_p50_median_us: percentile(&p50, 0.5),
-        overruns: units
-            .iter()
-            .filter_map(|u| Some(g.stats.get(u)?.overruns - g.overruns0.get(u)?))
-            .sum(),
-        router_cpu_pct: (r1 - r0) / secs * 100.0,
-        machine_cpu_pct: if t1 > t0 {
-            (b1 - b0) / (t1 - t0) * 100.0
-        } else {
-            f64::NAN
-        },
-        lag_p50_ms: percentile(&g.lag_ms, 0.5),
-        lag_p99_ms: percentile(&g.lag_ms, 0.99),
-        force_rms_worst_n: units
-            .iter()
-            .map(|u| {
-                g.err2
-                    .get(u)
-                    .map_or(f64::NAN, |(s, k)| (s / (*k).max(1) as f64).sqrt())
-            })
-            .fold(0.0, f64::max),
-        dropped: units
-            .iter()
-            .filter_map(|u| g.stats.get(u))
-            .map(|s| s.dropped_samples)
-            .sum(),
-    };
-    drop(g);
     let _ = desk.close().await;
     let _ = t.close().await;
     drop(fleet);
@@ -295,7 +286,7 @@ async fn main() {
     )
     .expect("description");
     let certs = dir.0.join("all").join("certs");
-    fleet_rig::make_certs(&file, &certs);
+    fleet_rig::make_certs(&file, &certs, &[]);
     println!(
         "{:>3} {:>14} {:>14} {:>13} {:>9} {:>11} {:>12} {:>12} {:>12} {:>13} {:>8}",
         "N",

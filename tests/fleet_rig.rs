@@ -45,8 +45,9 @@ pub fn description(
     text
 }
 
-/// Makes the certificates and passwords of every login of `file` in `certs`.
-pub fn make_certs(file: &Path, certs: &Path) {
+/// Makes the certificates and passwords of every login of `file` in `certs`, the router's
+/// naming `hosts` too (the addresses it is dialled at).
+pub fn make_certs(file: &Path, certs: &Path, hosts: &[&str]) {
     let parent = certs.parent().expect("certs has a parent");
     std::fs::create_dir_all(parent).expect("dir");
     let ids = parent.join("identities.txt");
@@ -67,6 +68,7 @@ pub fn make_certs(file: &Path, certs: &Path) {
         .arg("--names")
         .arg(&ids)
         .arg(certs)
+        .args(hosts)
         .output()
         .expect("make-certs");
     assert!(
@@ -99,7 +101,7 @@ pub fn start(
     std::fs::create_dir_all(&run).expect("dir");
     match certs {
         Some(c) => std::os::unix::fs::symlink(c, run.join("certs")).expect("link certs"),
-        None => make_certs(&file, &run.join("certs")),
+        None => make_certs(&file, &run.join("certs"), &[]),
     }
     let args: Vec<String> = vec![
         "fleet".into(),
@@ -117,6 +119,26 @@ pub fn start(
         dir: run,
         units,
         up,
+    }
+}
+
+/// Starts a session on `unit` as `client` would: ramp 200 N/s, 75 kg, `force_n`, start; every
+/// reply must accept.
+pub async fn start_session(client: &bws_client::Client, unit: &str, force_n: f64) {
+    use bws_messages::command::Command;
+    for cmd in [
+        Command::SetRamp {
+            rate_n_per_s: 200.0,
+        },
+        Command::SetPatient { mass_kg: 75.0 },
+        Command::SetSupport {
+            force_n: Some(force_n),
+            percent_bw: None,
+        },
+        Command::Start {},
+    ] {
+        let r = client.send(cmd).await.expect("reply");
+        assert!(r.accepted, "{unit}: {r:?}");
     }
 }
 

@@ -8,7 +8,7 @@
 //!
 //! Needs root (network namespaces) and `ip`; `tests/run.sh` runs as root on this machine.
 
-use bws_system_tests::{binary, Service, TempDir, TestConfig};
+use bws_system_tests::{binary, fleet_rig, Service, TempDir, TestConfig};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -163,34 +163,7 @@ fn two_wards_two_routers_one_fleet() {
     std::fs::write(&fb, fleet(&cfg_b)).expect("fleet b");
     // One set of logins for both wards: the router's certificate names both addresses.
     let certs = dir.0.join("certs");
-    let ids = dir.0.join("identities.txt");
-    let r = bws_system_tests::bws(&[
-        "fleet",
-        "--fleet",
-        fa.to_str().expect("p"),
-        "acl",
-        "--identities",
-        ids.to_str().expect("p"),
-    ]);
-    assert_eq!(r.code, Some(0), "{}", r.stderr);
-    let out = Command::new("bash")
-        .arg(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../config/zenoh/make-certs.sh"
-        ))
-        .args([
-            "--names",
-            ids.to_str().expect("p"),
-            certs.to_str().expect("p"),
-        ])
-        .args([&w.ip_a, &w.ip_b])
-        .output()
-        .expect("make-certs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    fleet_rig::make_certs(&fa, &certs, &[&w.ip_a, &w.ip_b]);
     let (run_a, run_b) = (dir.0.join("run-a"), dir.0.join("run-b"));
     for r in [&run_a, &run_b] {
         std::fs::create_dir_all(r).expect("dir");
@@ -279,9 +252,8 @@ fn two_wards_two_routers_one_fleet() {
             Duration::from_secs(60),
         );
         assert_eq!(code, Some(0), "{err}");
-        let last: serde_json::Value =
-            serde_json::from_str(out.lines().last().expect("a table")).expect("json");
-        last
+        serde_json::from_str::<serde_json::Value>(out.lines().last().expect("a table"))
+            .expect("json")
     };
     let last = table(&w.b);
     let links: Vec<&str> = last["units"]

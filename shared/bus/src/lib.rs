@@ -227,10 +227,8 @@ impl CommonArgs {
     ) -> Result<ZenohConfig, BusError> {
         let mut z = self.apply_with(cfg, |z| z.session(me))?;
         // A fleet's per-unit logins: supervisor@bws-1, ...
-        if cfg.zenoh.security.unit_logins {
-            if let Some(id) = &mut z.identity {
-                id.name = bws_config::fleet::unit_user(me.name(), &cfg.loop_.unit);
-            }
+        if let Some(id) = &mut z.identity {
+            id.name = cfg.login_of(me.name());
         }
         Ok(z)
     }

@@ -54,6 +54,16 @@ fn lexical(p: &Path) -> std::path::PathBuf {
 pub const BUILT_IN_FOLDER: &str = "config";
 
 impl Config {
+    /// The Zenoh login of this unit's process of `role`: `<role>@<loop.unit>` in a fleet
+    /// (`zenoh.security.unit_logins`), else `role` itself.
+    pub fn login_of(&self, role: &str) -> String {
+        if self.zenoh.security.unit_logins {
+            crate::fleet::unit_user(role, &self.loop_.unit)
+        } else {
+            role.to_string()
+        }
+    }
+
     /// Makes the relative paths of the configuration (`zenoh.security.certs_dir`,
     /// `zenoh.security.acl_file`, `supervisor.audit_path`, `viewer.recordings_dir`,
     /// `plot.font_path`, `console.users_file`, `console.tls`) relative to `folder` (absolute paths stay as they are).

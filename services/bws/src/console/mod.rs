@@ -109,11 +109,7 @@ pub async fn run(mut cfg: bws_config::Config, a: &ConsoleArgs) -> Result<i32> {
     let c = cfg.console.clone();
     // Not the command-line tools' "therapist": the console's own login, its own ACL subject.
     // In a fleet (`zenoh.security.unit_logins`) it is the unit's: console@<unit>.
-    let user = if cfg.zenoh.security.unit_logins {
-        bws_config::fleet::unit_user(&c.zenoh_user, &cfg.loop_.unit)
-    } else {
-        c.zenoh_user.clone()
-    };
+    let user = cfg.login_of(&c.zenoh_user);
     z.identity = cfg.zenoh.identity(&user);
     let acceptor = c.tls.as_ref().map(tls::acceptor).transpose()?;
     let users_file = a.users.clone().or(c.users_file.clone()).ok_or_else(|| {
