@@ -34,17 +34,6 @@ async fn watch(s: &zenoh::Session) -> (Seen, zenoh::pubsub::Subscriber<()>) {
     (seen, sub)
 }
 
-async fn until(what: &str, secs: u64, f: impl Fn() -> bool) {
-    let t0 = Instant::now();
-    while !f() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(secs),
-            "timed out: {what}"
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-}
-
 fn live(seen: &Seen, unit: &str, within: Duration) -> Option<Status> {
     seen.lock()
         .ok()?
@@ -88,7 +77,7 @@ async fn four_units_behind_one_router_each_login_held_to_its_own() {
     let desk = as_login("desk").await;
     let (seen, _sub) = watch(&desk).await;
     // The station sees all four units.
-    until("the station sees four units", 20, || {
+    fleet_rig::until("the station sees four units", 20, || {
         units
             .iter()
             .all(|u| live(&seen, u, Duration::from_secs(1)).is_some())
@@ -106,7 +95,7 @@ async fn four_units_behind_one_router_each_login_held_to_its_own() {
         fleet_rig::start_session(&client(s, unit, name), unit, 100.0).await;
     }
     for u in &units[..3] {
-        until(&format!("{u} supporting"), 30, || {
+        fleet_rig::until(&format!("{u} supporting"), 30, || {
             live(&seen, u, Duration::from_secs(1))
                 .is_some_and(|s| s.state == SessionState::Supporting)
         })
@@ -160,7 +149,7 @@ async fn four_units_behind_one_router_each_login_held_to_its_own() {
             .expect("put");
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
-    until("unit 2's samples", 10, || {
+    fleet_rig::until("unit 2's samples", 10, || {
         refs.lock().expect("l").len() > 500
     })
     .await;
@@ -176,7 +165,7 @@ async fn four_units_behind_one_router_each_login_held_to_its_own() {
         kill(&pids[p]);
     }
     let t_kill = Instant::now();
-    until("unit 3 lost", 5, || {
+    fleet_rig::until("unit 3 lost", 5, || {
         live(&seen, &units[2], Duration::from_secs(1)).is_none()
     })
     .await;
@@ -306,7 +295,7 @@ async fn four_units_behind_one_router_each_login_held_to_its_own() {
         tokio::task::spawn_blocking(move || Service::start("bws", &args, Duration::from_secs(60)))
             .await
             .expect("router");
-    until("the station sees units 1, 2 and 4 again", 60, || {
+    fleet_rig::until("the station sees units 1, 2 and 4 again", 60, || {
         [0, 1, 3]
             .iter()
             .all(|&i| live(&seen, &units[i], Duration::from_secs(1)).is_some())

@@ -74,17 +74,6 @@ struct Row {
     dropped: u64,
 }
 
-async fn until(what: &str, secs: u64, f: impl Fn() -> bool) {
-    let t0 = Instant::now();
-    while !f() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(secs),
-            "timed out: {what}"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
-
 async fn one(dir: &TempDir, n: usize, window: Duration, certs: Option<&std::path::Path>) -> Row {
     let units: Vec<String> = (1..=n).map(|i| format!("bench-u{i}")).collect();
     let d = dir.0.clone();
@@ -169,7 +158,7 @@ async fn one(dir: &TempDir, n: usize, window: Duration, certs: Option<&std::path
         let c = Client::on_session(t.clone(), u, "therapist-all", Duration::from_secs(5));
         fleet_rig::start_session(&c, u, 100.0).await;
     }
-    until("every unit supporting", 60, || {
+    fleet_rig::until("every unit supporting", 60, || {
         let g = w.lock().expect("w");
         units.iter().all(|u| {
             g.status.get(u).is_some_and(|s| {

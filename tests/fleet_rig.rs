@@ -142,6 +142,18 @@ pub async fn start_session(client: &bws_client::Client, unit: &str, force_n: f64
     }
 }
 
+/// Waits (up to `secs`) until `f` holds; panics naming `what` if it never does.
+pub async fn until(what: &str, secs: u64, f: impl Fn() -> bool) {
+    let t0 = std::time::Instant::now();
+    while !f() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(secs),
+            "timed out: {what}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
 impl Fleet {
     /// A client session as the fleet's login `name` (TLS and password).
     pub async fn session_as(&self, name: &str) -> zenoh::Session {

@@ -31,6 +31,9 @@ pub enum Subcmd {
     Up(crate::launch::UpArgs),
     /// `up`, then a scripted therapist session, a summary table, and a clean stop.
     Demo(crate::demo::DemoArgs),
+    /// `up`, then a seeded random schedule of sessions, patient events, faults and process
+    /// kills, each outcome checked; memory, files and timing watched (an hour at the treadmill).
+    Soak(crate::soak::SoakArgs),
     /// The therapist client: start, set 250N / 30%, ramp 50N/s, stop, estop, reset, status, watch.
     Ctl(crate::ctl::CtlArgs),
     /// The therapist's console: a web page for one unit (login, live status and force trace,

@@ -31,6 +31,7 @@ mod reproduce;
 mod router;
 mod rrd;
 mod simulate;
+mod soak;
 mod tune;
 
 use anyhow::{Context, Result};
@@ -60,6 +61,7 @@ fn run(cli: args::Cli) -> Result<i32> {
         args::Subcmd::Identify(a) => identify::run(&config, file.as_deref(), &a).map(|()| 0),
         args::Subcmd::Up(a) => async_rt()?.block_on(launch::up(config, file, &a)),
         args::Subcmd::Demo(a) => async_rt()?.block_on(demo::run(config, file, &a)),
+        args::Subcmd::Soak(a) => async_rt()?.block_on(soak::run(config, file, &a)),
         args::Subcmd::Ctl(a) => async_rt()?.block_on(ctl::run(config, &a)),
         args::Subcmd::Router(a) => async_rt()?.block_on(router::run(config, &a)),
         args::Subcmd::Console(a) => async_rt()?.block_on(console::run(config, &a)),

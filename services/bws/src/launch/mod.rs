@@ -55,6 +55,10 @@ pub struct Stack {
     /// Unit name.
     pub unit: String,
     stopped: bool,
+    /// How each was started (name, executable, arguments), for [`Stack::respawn`].
+    specs: Vec<(&'static str, PathBuf, Vec<String>)>,
+    timeout: Duration,
+    quiet: bool,
 }
 
 /// Where the service binaries are: `--bin-dir`, `$BWS_BIN_DIR`, or beside this `bws`.
@@ -115,12 +119,15 @@ impl Stack {
         if with_router {
             plan.insert(0, ("router", "bws", router));
         }
+        let timeout = Duration::from_secs_f64(a.ready_timeout_s);
         let mut stack = Stack {
             procs: Vec::new(),
             unit: unit.to_string(),
             stopped: false,
+            specs: Vec::new(),
+            timeout,
+            quiet: a.quiet,
         };
-        let timeout = Duration::from_secs_f64(a.ready_timeout_s);
         for (name, bin, args) in plan {
             let exe = dir.join(bin);
             if !exe.exists() {
@@ -132,7 +139,10 @@ impl Stack {
                 );
             }
             match Proc::start(name, &exe, &args, timeout, a.quiet) {
-                Ok(p) => stack.procs.push(p),
+                Ok(p) => {
+                    stack.procs.push(p);
+                    stack.specs.push((name, exe, args));
+                }
                 Err(e) => {
                     let stops = stack.stop();
                     bail!("{name} failed to start: {e:#}\n(stopped the others: {stops})");
@@ -145,6 +155,30 @@ impl Stack {
     /// The first service that has exited, with its report.
     pub fn failed(&mut self) -> Option<String> {
         self.procs.iter_mut().find_map(Proc::failed)
+    }
+
+    /// Kills the service named `name` (SIGKILL: a crash, no goodbye) and reaps it.
+    pub fn kill(&mut self, name: &str) {
+        if let Some(p) = self.procs.iter_mut().find(|p| p.name == name) {
+            p.kill();
+        }
+    }
+
+    /// Starts the service named `name` again as it was first started (after [`Stack::kill`]
+    /// or its death), waiting for its ready line.
+    pub fn respawn(&mut self, name: &str) -> Result<()> {
+        let (n, exe, args) = self
+            .specs
+            .iter()
+            .find(|s| s.0 == name)
+            .cloned()
+            .ok_or_else(|| anyhow!("no service {name} in this stack"))?;
+        let p = Proc::start(n, &exe, &args, self.timeout, self.quiet)
+            .with_context(|| format!("restarting {name}"))?;
+        if let Some(old) = self.procs.iter_mut().find(|p| p.name == name) {
+            *old = p;
+        }
+        Ok(())
     }
 
     /// The service named `name`.

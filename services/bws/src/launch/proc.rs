@@ -158,9 +158,15 @@ impl Proc {
         send_signal(self.child.id(), sig);
     }
 
-    fn kill(&mut self) {
+    /// SIGKILL and reap.
+    pub fn kill(&mut self) {
         let _ = self.child.kill();
         self.exited = self.child.wait().ok();
+    }
+
+    /// Its process id while it runs.
+    pub fn pid(&self) -> Option<u32> {
+        self.exited.is_none().then(|| self.child.id())
     }
 
     /// SIGTERM, then SIGKILL after `grace`; returns how it ended.

@@ -1,0 +1,669 @@
+//! `bws soak`: the whole system (`bws up`: loop, supervisor, viewer; the I/O node with
+//! `hardware.kind = "io_node"`) run through a seeded random schedule ([`plan`]) of what a
+//! therapist and a patient do, with injected faults and process kills, each episode's outcome
+//! checked as it happens. Across the run it samples every process's memory and open files
+//! (every 10 s), the loop's lateness and overruns per minute, and the supervisor's reply time.
+//! A failed check stops the run with the seed, the episode and the last 30 s of samples saved.
+
+pub mod plan;
+
+use crate::client::Client;
+use crate::launch::{self, UpArgs};
+use anyhow::{anyhow, bail, Context, Result};
+use bws_messages::command::{Command, ProfileShape};
+use bws_messages::{
+    encode, keys, CommandReply, LoopState, LoopStats, PatientCommand, Sample, SampleBatch,
+    SessionState, SimFault, Status, PROTOCOL_VERSION,
+};
+use clap::Args;
+use plan::Episode;
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// `bws soak` options.
+#[derive(Debug, Clone, Args)]
+pub struct SoakArgs {
+    #[command(flatten)]
+    pub up: UpArgs,
+    /// Length of the schedule, minutes.
+    #[arg(long, default_value_t = 3.0)]
+    pub minutes: f64,
+    /// The schedule's seed (the same seed, the same schedule).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Where the report (and, on a failure, the last 30 s of samples) goes.
+    #[arg(long, default_value = "out/soak")]
+    pub out: PathBuf,
+    /// Print the schedule (one JSON line per episode) and exit.
+    #[arg(long)]
+    pub plan: bool,
+}
+
+/// Samples kept for a failure report (30 s at 1 kHz).
+const KEEP: usize = 30_000;
+
+#[derive(Default)]
+struct Seen {
+    status: Option<Status>,
+    last: VecDeque<Sample>,
+    samples: u64,
+    seq_gaps: u64,
+    next_seq: Option<u64>,
+    stats: Option<LoopStats>,
+}
+
+/// One minute's figures.
+#[derive(Debug, Default, Clone, serde::Serialize)]
+struct Minute {
+    minute: u64,
+    lateness_p99_max_us: f64,
+    overruns: u64,
+    reply_p99_ms: f64,
+    replies: usize,
+}
+
+struct Soak<'a> {
+    client: &'a Client,
+    stack: &'a mut launch::Stack,
+    seen: Arc<Mutex<Seen>>,
+    replies_ms: Vec<(f64, f64)>,
+    t0: Instant,
+    fall_limit_m: f64,
+}
+
+impl Soak<'_> {
+    fn status(&self) -> Option<Status> {
+        self.seen.lock().ok().and_then(|s| s.status.clone())
+    }
+
+    async fn send(&mut self, cmd: Command) -> Result<CommandReply> {
+        let t = Instant::now();
+        let name = cmd.name();
+        let r = self
+            .client
+            .send(cmd)
+            .await
+            .map_err(|e| anyhow!("{name}: {e}"))?;
+        self.replies_ms.push((
+            self.t0.elapsed().as_secs_f64(),
+            t.elapsed().as_secs_f64() * 1e3,
+        ));
+        Ok(r)
+    }
+
+    async fn accept(&mut self, cmd: Command) -> Result<CommandReply> {
+        let name = cmd.name();
+        let r = self.send(cmd).await?;
+        if !r.accepted {
+            bail!("{name} refused: {:?} {}", r.reason, r.message);
+        }
+        Ok(r)
+    }
+
+    async fn wait_state(&self, want: &[SessionState], secs: f64) -> Result<Status> {
+        let t = Instant::now();
+        loop {
+            if let Some(s) = self.status() {
+                if want.contains(&s.state) {
+                    return Ok(s);
+                }
+            }
+            if t.elapsed().as_secs_f64() > secs {
+                bail!(
+                    "not {want:?} within {secs:.0} s (status: {:?})",
+                    self.status()
+                );
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    /// The force the cable carries (the simulated truth where there is one: a faulty sensor
+    /// reads wrong, the patient still feels the true force) stays within 5 % of `f0` for
+    /// `secs`.
+    async fn holds(&self, f0: f64, secs: f64, what: &str) -> Result<()> {
+        let from = self.seen.lock().map(|s| s.samples).unwrap_or(0);
+        tokio::time::sleep(Duration::from_secs_f64(secs)).await;
+        let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
+        let n = (g.samples - from) as usize;
+        let worst = g
+            .last
+            .iter()
+            .rev()
+            .take(n.min(g.last.len()))
+            .map(|s| (s.true_force_n.unwrap_or(s.force_n) - f0).abs())
+            .fold(0.0, f64::max);
+        if worst > 0.05 * f0.abs().max(20.0) {
+            bail!("{what}: the force moved {worst:.1} N from {f0:.1} N (limit 5 %)");
+        }
+        Ok(())
+    }
+
+    async fn patient(&self, mode: &str) -> Result<()> {
+        let m = PatientCommand {
+            version: PROTOCOL_VERSION,
+            mode: mode.into(),
+            duration_s: 0.0,
+        };
+        self.client
+            .session()
+            .put(keys::patient(&self.stack.unit), encode(&m))
+            .await
+            .map_err(|e| anyhow!("patient {mode}: {e}"))
+    }
+
+    async fn fault(&self, kind: &str, magnitude: f64, duration_s: f64) -> Result<()> {
+        let m = SimFault {
+            version: PROTOCOL_VERSION,
+            kind: kind.into(),
+            magnitude,
+            delay_s: 0.0,
+            duration_s,
+        };
+        self.client
+            .session()
+            .put(keys::sim_fault(&self.stack.unit), encode(&m))
+            .await
+            .map_err(|e| anyhow!("fault {kind}: {e}"))
+    }
+
+    fn force(&self) -> f64 {
+        self.seen
+            .lock()
+            .ok()
+            .and_then(|s| s.last.back().map(|x| x.true_force_n.unwrap_or(x.force_n)))
+            .unwrap_or(0.0)
+    }
+
+    /// Reset, then supporting again: ramping back from the measured force, or (a reset that
+    /// leaves the supervisor idle) a new start with the same patient and support.
+    async fn reset_to_supporting(&mut self) -> Result<()> {
+        use SessionState::*;
+        self.accept(Command::Reset {}).await?;
+        let s = self
+            .wait_state(&[Supporting, Ramping, Pretensioning, Idle], 10.0)
+            .await?;
+        if s.state == Idle {
+            self.accept(Command::Start {}).await?;
+        }
+        self.wait_state(&[Supporting], 60.0).await?;
+        Ok(())
+    }
+
+    /// Lowers a held patient (`bws ctl lower --rate 10cm/s`) until the loop holds again: on
+    /// the floor, or standing on their own legs (loop state lowering, then arrested).
+    async fn lower_until_held(&mut self) -> Result<()> {
+        let from = self.seen.lock().map(|s| s.samples).unwrap_or(0);
+        self.accept(Command::Lower { rate_m_per_s: 0.1 }).await?;
+        let t = Instant::now();
+        let mut lowering = false;
+        loop {
+            {
+                let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
+                let n = (g.samples - from) as usize;
+                for s in g.last.iter().skip(g.last.len().saturating_sub(n)) {
+                    match s.state {
+                        LoopState::Lowering => lowering = true,
+                        LoopState::Arrested if lowering => return Ok(()),
+                        _ => {}
+                    }
+                }
+            }
+            if t.elapsed() > Duration::from_secs(60) {
+                bail!("lowering: not held again after 60 s (lowering seen: {lowering})");
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    async fn episode(&mut self, e: &Episode) -> Result<()> {
+        use SessionState::*;
+        match e {
+            Episode::Session {
+                mass_kg,
+                ramp_n_per_s,
+                support_pct,
+            } => {
+                self.accept(Command::SetPatient { mass_kg: *mass_kg })
+                    .await?;
+                self.accept(Command::SetRamp {
+                    rate_n_per_s: *ramp_n_per_s,
+                })
+                .await?;
+                self.accept(Command::SetSupport {
+                    force_n: None,
+                    percent_bw: Some(*support_pct),
+                })
+                .await?;
+                self.accept(Command::Start {}).await?;
+                let s = self
+                    .wait_state(&[Supporting], e.expected_s() + 20.0)
+                    .await?;
+                self.holds(s.target_n, 1.0, "supporting").await?;
+            }
+            Episode::ChangeSupport { support_pct } => {
+                let r = self
+                    .accept(Command::SetSupport {
+                        force_n: None,
+                        percent_bw: Some(*support_pct),
+                    })
+                    .await?;
+                let target = r.status.target_n;
+                let t = Instant::now();
+                while (self.force() - target).abs() > 0.05 * target {
+                    if t.elapsed() > Duration::from_secs(30) {
+                        bail!("the support never reached {target:.0} N");
+                    }
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                self.wait_state(&[Supporting], 20.0).await?;
+                self.holds(target, 1.0, "new support").await?;
+            }
+            Episode::Walk { seconds } => {
+                let target = self.status().map_or(0.0, |s| s.target_n);
+                self.patient("walking").await?;
+                self.holds(target, *seconds, "walking").await?;
+                self.patient("standing").await?;
+                self.wait_state(&[Supporting], 5.0).await?;
+            }
+            Episode::Sine {
+                amplitude_n,
+                frequency_hz,
+                seconds,
+            } => {
+                let target = self.status().map_or(0.0, |s| s.target_n);
+                self.accept(Command::StartProfile {
+                    shape: ProfileShape::Sine,
+                    amplitude_n: *amplitude_n,
+                    duration_s: *seconds,
+                    taper_s: None,
+                    frequency_hz: Some(*frequency_hz),
+                    f0_hz: None,
+                    f1_hz: None,
+                })
+                .await?;
+                tokio::time::sleep(Duration::from_secs_f64(seconds + 1.0)).await;
+                let s = self.wait_state(&[Supporting], 10.0).await?;
+                if s.profile.is_some() {
+                    bail!("the sine is still running after its {seconds} s");
+                }
+                self.holds(target, 1.0, "after the sine").await?;
+            }
+            Episode::SitAndStand => {
+                self.accept(Command::AllowSit {}).await?;
+                self.patient("sit").await?;
+                tokio::time::sleep(Duration::from_secs(5)).await;
+                self.wait_state(&[Supporting], 1.0).await?;
+                self.patient("stand").await?;
+                tokio::time::sleep(Duration::from_secs(5)).await;
+                self.accept(Command::SetFallLimit {
+                    limit_m: self.fall_limit_m,
+                })
+                .await?;
+                self.wait_state(&[Supporting], 5.0).await?;
+            }
+            Episode::Stumble => {
+                self.patient("stumble").await?;
+                tokio::time::sleep(Duration::from_secs(3)).await;
+                // A stumble deep enough is a fall: caught, then handled as one.
+                if self.status().is_some_and(|s| s.state == FallArrested) {
+                    self.recover_from_fall().await?;
+                }
+                self.wait_state(&[Supporting], 10.0).await?;
+            }
+            Episode::FallLowered => {
+                self.patient("fall").await?;
+                self.wait_state(&[FallArrested], 5.0).await?;
+                self.lower_until_held().await?;
+                // On the floor the cable may still settle for a moment above the pretension.
+                let mut refused = None;
+                for _ in 0..10 {
+                    let r = self.send(Command::Stop {}).await?;
+                    if r.accepted {
+                        refused = None;
+                        break;
+                    }
+                    refused = Some(format!("{:?}: {}", r.reason, r.message));
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                }
+                if let Some(why) = refused {
+                    bail!("stop refused for 5 s after the patient was lowered: {why}");
+                }
+                self.wait_state(&[Idle], 10.0).await?;
+                self.patient("stand").await?;
+                tokio::time::sleep(Duration::from_secs(4)).await;
+            }
+            Episode::FallResumed => {
+                self.patient("fall").await?;
+                self.wait_state(&[FallArrested], 5.0).await?;
+                self.recover_from_fall().await?;
+            }
+            Episode::SensorFault { kind } => {
+                let f0 = self.force();
+                // As the safety drills inject them (tests/safety.rs).
+                let (magnitude, duration_s) = match kind.as_str() {
+                    "jump" => (15.0, 0.0),
+                    "dropout" => (0.0, 0.2),
+                    _ => (0.0, 0.3),
+                };
+                self.fault(kind, magnitude, duration_s).await?;
+                self.wait_state(&[Fault], 3.0).await?;
+                self.holds(f0, 2.0, "a fault").await?;
+                self.fault("clear", 0.0, 0.0).await?;
+                tokio::time::sleep(Duration::from_millis(300)).await;
+                self.reset_to_supporting().await?;
+            }
+            Episode::Estop => {
+                let f0 = self.force();
+                self.accept(Command::Estop {}).await?;
+                self.wait_state(&[EmergencyStop], 2.0).await?;
+                self.holds(f0, 2.0, "the e-stop").await?;
+                self.reset_to_supporting().await?;
+            }
+            Episode::KillSupervisor => {
+                let f0 = self.force();
+                self.stack.kill("supervisor");
+                self.holds(f0, 2.0, "the supervisor dead").await?;
+                self.stack.respawn("supervisor")?;
+                let s = self.wait_state(&[Supporting, Fault, Ramping], 20.0).await?;
+                if s.state == Fault {
+                    self.reset_to_supporting().await?;
+                }
+                self.wait_state(&[Supporting], 30.0).await?;
+            }
+            Episode::KillViewer => {
+                self.stack.kill("viewer");
+                self.stack.respawn("viewer")?;
+            }
+            Episode::KillLoop => {
+                let f0 = self.force();
+                self.stack.kill("control-loop");
+                self.stack.respawn("control-loop")?;
+                let s = self.wait_state(&[Supporting, Fault, Ramping], 20.0).await?;
+                if s.state == Fault {
+                    self.reset_to_supporting().await?;
+                }
+                self.wait_state(&[Supporting], 30.0).await?;
+                let f1 = self.force();
+                if (f1 - f0).abs() > 0.05 * f0 {
+                    bail!("after the loop's restart the force is {f1:.1} N, was {f0:.1} N");
+                }
+            }
+            Episode::Stop => {
+                self.accept(Command::Stop {}).await?;
+                self.wait_state(&[Idle], 60.0).await?;
+            }
+            Episode::Rest { seconds } => {
+                tokio::time::sleep(Duration::from_secs_f64(*seconds)).await;
+            }
+        }
+        if let Some(f) = self.stack.failed() {
+            bail!("{f}");
+        }
+        Ok(())
+    }
+
+    /// The patient caught and held: they stand again, the harness is lowered until they carry
+    /// themselves, and the session resumes.
+    async fn recover_from_fall(&mut self) -> Result<()> {
+        self.patient("stand").await?;
+        tokio::time::sleep(Duration::from_secs(4)).await;
+        self.lower_until_held().await?;
+        let mut last = None;
+        for _ in 0..5 {
+            let r = self.send(Command::Resume {}).await?;
+            if r.accepted {
+                self.wait_state(&[SessionState::Supporting], 30.0).await?;
+                return Ok(());
+            }
+            last = Some(r);
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        }
+        bail!("resume refused five times: {last:?}")
+    }
+}
+
+/// RSS (bytes) and open file descriptors of `pid`.
+fn usage(pid: u32) -> Option<(u64, u64)> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let kb: u64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64;
+    Some((kb * 1024, fds))
+}
+
+/// Least-squares slope of `(t_s, y)`, per hour.
+fn per_hour(points: &[(f64, f64)]) -> f64 {
+    let n = points.len() as f64;
+    if n < 2.0 {
+        return 0.0;
+    }
+    let (mt, my) = points
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (t, y)| (a + t / n, b + y / n));
+    let (num, den) = points.iter().fold((0.0, 0.0), |(a, b), (t, y)| {
+        (a + (t - mt) * (y - my), b + (t - mt).powi(2))
+    });
+    if den > 0.0 {
+        num / den * 3600.0
+    } else {
+        0.0
+    }
+}
+
+fn p99(xs: &mut [f64]) -> f64 {
+    if xs.is_empty() {
+        return 0.0;
+    }
+    xs.sort_by(f64::total_cmp);
+    xs[((xs.len() as f64 * 0.99) as usize).min(xs.len() - 1)]
+}
+
+/// Runs `bws soak`; returns the exit code (1: a check failed).
+pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs) -> Result<i32> {
+    if !(a.minutes > 0.0 && a.minutes.is_finite()) {
+        bail!("--minutes {}: must be > 0", a.minutes);
+    }
+    let io_node = cfg.hardware.kind == bws_config::HardwareKind::IoNode;
+    let schedule = plan::plan(a.seed, a.minutes, io_node);
+    if a.plan {
+        for e in &schedule {
+            println!("{}", serde_json::to_string(e)?);
+        }
+        return Ok(0);
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let (mut stack, client) = launch::bring_up(&cfg, config, &a.up, "soak").await?;
+    let unit = stack.unit.clone();
+    let seen: Arc<Mutex<Seen>> = Arc::default();
+    let s1 = seen.clone();
+    let _status = bws_bus::subscribe(
+        client.session(),
+        keys::status(&unit),
+        move |m: Result<Status, _>| {
+            if let (Ok(st), Ok(mut g)) = (m, s1.lock()) {
+                g.status = Some(st);
+            }
+        },
+    )
+    .await?;
+    let s2 = seen.clone();
+    let _samples = bws_bus::subscribe(
+        client.session(),
+        keys::samples(&unit),
+        move |m: Result<SampleBatch, _>| {
+            if let (Ok(b), Ok(mut g)) = (m, s2.lock()) {
+                for s in b.samples {
+                    if let Some(n) = g.next_seq {
+                        if s.seq > n {
+                            g.seq_gaps += s.seq - n;
+                        }
+                    }
+                    g.next_seq = Some(s.seq + 1);
+                    g.samples += 1;
+                    if g.last.len() == KEEP {
+                        g.last.pop_front();
+                    }
+                    g.last.push_back(s);
+                }
+            }
+        },
+    )
+    .await?;
+    let s3 = seen.clone();
+    let _stats = bws_bus::subscribe(
+        client.session(),
+        keys::stats(&unit),
+        move |m: Result<LoopStats, _>| {
+            if let (Ok(st), Ok(mut g)) = (m, s3.lock()) {
+                g.stats = Some(st);
+            }
+        },
+    )
+    .await?;
+    let fall_limit_m = cfg.fall.default_limit_m;
+    let mut soak = Soak {
+        client: &client,
+        stack: &mut stack,
+        seen: seen.clone(),
+        replies_ms: Vec::new(),
+        t0: Instant::now(),
+        fall_limit_m,
+    };
+    let mut memory: Vec<(String, f64, u64, u64)> = Vec::new();
+    let mut minutes: Vec<Minute> = Vec::new();
+    let mut minute = Minute::default();
+    let mut overruns0 = None;
+    let mut next_sample = 0.0;
+    let mut failure = None;
+    let mut done = 0usize;
+    for (i, e) in schedule.iter().enumerate() {
+        eprintln!(
+            "[soak {}/{}] {}",
+            i + 1,
+            schedule.len(),
+            serde_json::to_string(e)?
+        );
+        let r = soak.episode(e).await;
+        let t = soak.t0.elapsed().as_secs_f64();
+        // Every 10 s: memory and files of every process; every minute: timing.
+        if t >= next_sample {
+            next_sample = t + 10.0;
+            for p in &soak.stack.procs {
+                if let Some(pid) = p.pid() {
+                    if let Some((rss, fds)) = usage(pid) {
+                        memory.push((p.name.to_string(), t, rss, fds));
+                    }
+                }
+            }
+        }
+        if let Some(st) = seen.lock().ok().and_then(|g| g.stats.clone()) {
+            minute.lateness_p99_max_us = minute.lateness_p99_max_us.max(st.lateness_recent_p99_us);
+            let o0 = *overruns0.get_or_insert(st.overruns);
+            minute.overruns = st.overruns.saturating_sub(o0);
+        }
+        if t >= 60.0 * (minute.minute + 1) as f64 {
+            let mut r: Vec<f64> = soak
+                .replies_ms
+                .iter()
+                .filter(|(at, _)| *at >= 60.0 * minute.minute as f64)
+                .map(|(_, ms)| *ms)
+                .collect();
+            minute.replies = r.len();
+            minute.reply_p99_ms = p99(&mut r);
+            minutes.push(minute.clone());
+            overruns0 = None;
+            minute = Minute {
+                minute: minute.minute + 1,
+                ..Default::default()
+            };
+        }
+        match r {
+            Ok(()) => done += 1,
+            Err(err) => {
+                failure = Some((i, e.clone(), format!("{err:#}")));
+                break;
+            }
+        }
+    }
+    let (samples, gaps) = seen
+        .lock()
+        .map(|g| (g.samples, g.seq_gaps))
+        .unwrap_or_default();
+    let mut growth = serde_json::Map::new();
+    for name in ["control-loop", "supervisor", "viewer", "sea-node"] {
+        let pts: Vec<(f64, f64)> = memory
+            .iter()
+            .filter(|(n, t, _, _)| n == name && *t >= 60.0)
+            .map(|(_, t, rss, _)| (*t, *rss as f64))
+            .collect();
+        let fds: Vec<(f64, f64)> = memory
+            .iter()
+            .filter(|(n, t, _, _)| n == name && *t >= 60.0)
+            .map(|(_, t, _, f)| (*t, *f as f64))
+            .collect();
+        if !pts.is_empty() {
+            growth.insert(
+                name.into(),
+                serde_json::json!({"rss_bytes_per_hour": per_hour(&pts),
+                    "fds_per_hour": per_hour(&fds), "points": pts.len()}),
+            );
+        }
+    }
+    let report = serde_json::json!({
+        "seed": a.seed,
+        "minutes": a.minutes,
+        "hardware": if io_node { "io_node" } else { "simulated" },
+        "episodes": schedule.len(),
+        "passed": done,
+        "failure": failure.as_ref().map(|(i, e, m)| serde_json::json!({"index": i, "episode": e, "error": m})),
+        "samples_received": samples,
+        "samples_missing": gaps,
+        "memory_growth_after_first_minute": growth,
+        "per_minute": minutes,
+    });
+    let path = a.out.join(format!("soak-{}.json", a.seed));
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
+    if let Some((i, e, m)) = &failure {
+        let csv = a.out.join(format!("soak-{}-last-30s.csv", a.seed));
+        let mut text =
+            String::from("seq,t_s,reference_n,force_n,true_force_n,command_v,state,flags\n");
+        if let Ok(g) = seen.lock() {
+            for s in &g.last {
+                text.push_str(&format!(
+                    "{},{},{},{},{},{},{:?},{}\n",
+                    s.seq,
+                    s.t_s,
+                    s.reference_n,
+                    s.force_n,
+                    s.true_force_n.map_or(String::new(), |v| v.to_string()),
+                    s.command_v,
+                    s.state,
+                    s.flags
+                ));
+            }
+        }
+        std::fs::write(&csv, text)?;
+        eprintln!(
+            "bws soak: FAILED at episode {} ({}): {m}\n  replay: bws soak --seed {} --minutes {}\n  report {}, last 30 s of samples {}",
+            i + 1,
+            e.name(),
+            a.seed,
+            a.minutes,
+            path.display(),
+            csv.display()
+        );
+    }
+    let stops = stack.stop();
+    eprintln!("bws soak: {done}/{} episodes passed; {samples} samples, {gaps} missing; report {}; stopped: {stops}", schedule.len(), path.display());
+    println!("{report}");
+    Ok(if failure.is_some() || gaps > 0 { 1 } else { 0 })
+}
