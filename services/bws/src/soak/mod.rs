@@ -71,6 +71,12 @@ struct Soak<'a> {
     replies_ms: Vec<(f64, f64)>,
     t0: Instant,
     fall_limit_m: f64,
+    /// The unit's limits the schedule may run into: `supervisor.max_support_n`,
+    /// `supervisor.max_support_pct_bw`.
+    max_support_n: f64,
+    max_support_pct_bw: f64,
+    /// The mass the therapist entered last, kg.
+    mass_kg: f64,
 }
 
 impl Soak<'_> {
@@ -123,18 +129,32 @@ impl Soak<'_> {
     /// The force the cable carries (the simulated truth where there is one: a faulty sensor
     /// reads wrong, the patient still feels the true force) stays within 5 % of `f0` for
     /// `secs`.
-    async fn holds(&self, f0: f64, secs: f64, what: &str) -> Result<()> {
-        let from = self.seen.lock().map(|s| s.samples).unwrap_or(0);
-        tokio::time::sleep(Duration::from_secs_f64(secs)).await;
+    /// The samples received since `cursor` (a count of samples received), oldest first, the
+    /// cursor moved past them: each sample is seen once, however often the caller polls.
+    fn each_since(&self, cursor: &mut u64, mut f: impl FnMut(&Sample)) -> Result<()> {
         let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
-        let n = (g.samples - from) as usize;
-        let worst = g
-            .last
-            .iter()
-            .rev()
-            .take(n.min(g.last.len()))
-            .map(|s| (s.true_force_n.unwrap_or(s.force_n) - f0).abs())
-            .fold(0.0, f64::max);
+        let n = (g.samples.saturating_sub(*cursor) as usize).min(g.last.len());
+        for s in g.last.iter().skip(g.last.len() - n) {
+            f(s);
+        }
+        *cursor = g.samples;
+        Ok(())
+    }
+
+    fn received(&self) -> u64 {
+        self.seen.lock().map(|s| s.samples).unwrap_or(0)
+    }
+
+    /// The force the cable carries (the simulated truth where there is one: a faulty sensor
+    /// reads wrong, the patient still feels the true force) stays within 5 % of `f0` for
+    /// `secs`.
+    async fn holds(&self, f0: f64, secs: f64, what: &str) -> Result<()> {
+        let mut cursor = self.received();
+        tokio::time::sleep(Duration::from_secs_f64(secs)).await;
+        let mut worst = 0.0f64;
+        self.each_since(&mut cursor, |s| {
+            worst = worst.max((s.true_force_n.unwrap_or(s.force_n) - f0).abs())
+        })?;
         if worst > 0.05 * f0.abs().max(20.0) {
             bail!("{what}: the force moved {worst:.1} N from {f0:.1} N (limit 5 %)");
         }
@@ -194,22 +214,66 @@ impl Soak<'_> {
 
     /// Lowers a held patient (`bws ctl lower --rate 10cm/s`) until the loop holds again: on
     /// the floor, or standing on their own legs (loop state lowering, then arrested).
+    /// Sets the support to `pct` % of the entered body weight. A therapist may ask for more
+    /// than the unit's limits allow (a heavy patient at a high share is more than the spring
+    /// carries): then the refusal must name the limit (`limit_exceeded`), nothing changes, and
+    /// the support is set to the most the unit allows. Returns the target, N.
+    async fn set_support(&mut self, pct: f64) -> Result<f64> {
+        let want = pct / 100.0 * self.mass_kg * bws_config::G;
+        let cmd = Command::SetSupport {
+            force_n: None,
+            percent_bw: Some(pct),
+        };
+        if want <= self.max_support_n && pct <= self.max_support_pct_bw {
+            return Ok(self.accept(cmd).await?.status.target_n);
+        }
+        let before = self.status().map(|s| s.target_n);
+        let r = self.send(cmd).await?;
+        if r.accepted || r.reason != Some(bws_messages::Reason::LimitExceeded) {
+            bail!(
+                "set_support {pct} % ({want:.0} N, over the unit's limits) was not refused \
+                 as limit_exceeded: {:?} {:?} {}",
+                r.accepted,
+                r.reason,
+                r.message
+            );
+        }
+        if before.is_some() && r.status.target_n.to_bits() != before.unwrap_or(0.0).to_bits() {
+            bail!(
+                "a refused set_support moved the target to {} N",
+                r.status.target_n
+            );
+        }
+        let most = (self.max_support_n)
+            .min(self.max_support_pct_bw / 100.0 * self.mass_kg * bws_config::G)
+            .floor();
+        Ok(self
+            .accept(Command::SetSupport {
+                force_n: Some(most),
+                percent_bw: None,
+            })
+            .await?
+            .status
+            .target_n)
+    }
+
+    /// Lowers the caught patient and waits until the loop holds them again on the floor
+    /// (lowering, then arrested: each sample looked at once, so the arrest before the
+    /// lowering is not taken for its end).
     async fn lower_until_held(&mut self) -> Result<()> {
-        let from = self.seen.lock().map(|s| s.samples).unwrap_or(0);
+        let mut cursor = self.received();
         self.accept(Command::Lower { rate_m_per_s: 0.1 }).await?;
         let t = Instant::now();
         let mut lowering = false;
+        let mut held = false;
         loop {
-            {
-                let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
-                let n = (g.samples - from) as usize;
-                for s in g.last.iter().skip(g.last.len().saturating_sub(n)) {
-                    match s.state {
-                        LoopState::Lowering => lowering = true,
-                        LoopState::Arrested if lowering => return Ok(()),
-                        _ => {}
-                    }
-                }
+            self.each_since(&mut cursor, |s| match s.state {
+                LoopState::Lowering => lowering = true,
+                LoopState::Arrested if lowering => held = true,
+                _ => {}
+            })?;
+            if held {
+                return Ok(());
             }
             if t.elapsed() > Duration::from_secs(60) {
                 bail!("lowering: not held again after 60 s (lowering seen: {lowering})");
@@ -228,15 +292,12 @@ impl Soak<'_> {
             } => {
                 self.accept(Command::SetPatient { mass_kg: *mass_kg })
                     .await?;
+                self.mass_kg = *mass_kg;
                 self.accept(Command::SetRamp {
                     rate_n_per_s: *ramp_n_per_s,
                 })
                 .await?;
-                self.accept(Command::SetSupport {
-                    force_n: None,
-                    percent_bw: Some(*support_pct),
-                })
-                .await?;
+                self.set_support(*support_pct).await?;
                 self.accept(Command::Start {}).await?;
                 let s = self
                     .wait_state(&[Supporting], e.expected_s() + 20.0)
@@ -244,13 +305,7 @@ impl Soak<'_> {
                 self.holds(s.target_n, 1.0, "supporting").await?;
             }
             Episode::ChangeSupport { support_pct } => {
-                let r = self
-                    .accept(Command::SetSupport {
-                        force_n: None,
-                        percent_bw: Some(*support_pct),
-                    })
-                    .await?;
-                let target = r.status.target_n;
+                let target = self.set_support(*support_pct).await?;
                 let t = Instant::now();
                 while (self.force() - target).abs() > 0.05 * target {
                     if t.elapsed() > Duration::from_secs(30) {
@@ -537,6 +592,9 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         replies_ms: Vec::new(),
         t0: Instant::now(),
         fall_limit_m,
+        max_support_n: cfg.supervisor.max_support_n,
+        max_support_pct_bw: cfg.supervisor.max_support_pct_bw,
+        mass_kg: cfg.patient.mass_kg,
     };
     let mut memory: Vec<(String, f64, u64, u64)> = Vec::new();
     let mut minutes: Vec<Minute> = Vec::new();
