@@ -8,7 +8,8 @@ use std::sync::OnceLock;
 
 static FONT: OnceLock<std::result::Result<(), String>> = OnceLock::new();
 
-fn register(font_path: &str) -> Result<()> {
+/// Registers the TrueType font at `font_path` as plotters' "sans-serif" (once per process).
+pub fn register(font_path: &str) -> Result<()> {
     FONT.get_or_init(|| {
         let bytes = std::fs::read(font_path).map_err(|e| {
             format!(

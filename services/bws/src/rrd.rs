@@ -118,6 +118,66 @@ pub fn read_rrd(path: &Path, from_s: Option<f64>, to_s: Option<f64>) -> Result<R
     Ok(rec)
 }
 
+/// The loop samples one recording file holds, for an audit of what was recorded.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FileSamples {
+    /// `force/measured` rows in the order they were written: (loop sequence number, loop time
+    /// in ns).
+    pub rows: Vec<(i64, i64)>,
+    /// Where reading stopped early: something that does not decode. Everything before it is
+    /// in `rows`. (A file that merely ends inside a message, its viewer killed while writing,
+    /// reads quietly up to the cut: its lost tail shows as a gap before the next file.)
+    pub error: Option<String>,
+}
+
+/// Reads the sequence numbers of every loop sample in `path` (the `force/measured` series,
+/// which every sample has), in the order written; a file cut short is read up to the cut.
+pub fn recorded_samples(path: &Path) -> Result<FileSamples> {
+    let file = std::fs::File::open(path).with_context(|| format!("reading {path:?}"))?;
+    let (seq_tl, time_tl) = (
+        rerun::TimelineName::from_static_str("loop_seq"),
+        rerun::TimelineName::from_static_str("loop_time"),
+    );
+    let mut out = FileSamples::default();
+    for msg in DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
+        let msg = match msg {
+            Ok(m) => m,
+            Err(e) => {
+                out.error = Some(format!("after {} samples: {e}", out.rows.len()));
+                break;
+            }
+        };
+        let LogMsg::ArrowMsg(store, arrow) = msg else {
+            continue;
+        };
+        if store.kind() != rerun::StoreKind::Recording {
+            continue;
+        }
+        let chunk = match Chunk::from_arrow_msg(&arrow) {
+            Ok(c) => c,
+            Err(e) => {
+                out.error = Some(format!("after {} samples: {e}", out.rows.len()));
+                break;
+            }
+        };
+        if chunk.entity_path().to_string().trim_start_matches('/') != "force/measured" {
+            continue;
+        }
+        if let (Some(seqs), Some(times)) = (
+            chunk.timelines().get(&seq_tl),
+            chunk.timelines().get(&time_tl),
+        ) {
+            out.rows.extend(
+                seqs.times_raw()
+                    .iter()
+                    .copied()
+                    .zip(times.times_raw().iter().copied()),
+            );
+        }
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -188,6 +248,31 @@ mod tests {
         let text = dir.join("not.rrd");
         std::fs::write(&text, "t_s,r_n,y_n,u_v\n").expect("write");
         assert!(read_rrd(&text, None, None).is_err());
+        // The sequence audit: every row in the order written, two runs included.
+        let f = recorded_samples(&two).expect("seqs");
+        assert_eq!(f.rows.len(), 200);
+        assert_eq!(f.rows[0], (0, 1_000_000_000));
+        assert_eq!(f.rows[100], (0, 50_000_000_000));
+        assert!(f.error.is_none());
+        // A file cut in the middle of a message (a viewer killed while writing): read up to
+        // the cut (Rerun's decoder ends quietly at a message cut short).
+        let three = dir.join("three.rrd");
+        write(
+            &three,
+            &[(0, 1.0, 1000), (1000, 2.0, 1000), (2000, 3.0, 1000)],
+            &ALL,
+        );
+        let bytes = std::fs::read(&three).expect("read");
+        let cut = dir.join("cut.rrd");
+        std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).expect("write");
+        let f = recorded_samples(&cut).expect("cut");
+        assert!(
+            !f.rows.is_empty() && f.rows.len() < 3000,
+            "{}",
+            f.rows.len()
+        );
+        assert_eq!(f.rows[0].0, 0);
+        assert!(f.rows.windows(2).all(|w| w[1].0 == w[0].0 + 1));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -63,6 +63,22 @@ fn lock(a: &SharedActor) -> std::sync::MutexGuard<'_, Actor<Reply>> {
     a.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// The audit record of the supervisor's start or stop (`kind` "start" or "stop").
+fn lifecycle_event(kind: &str, message: String) -> bws_messages::AuditEvent {
+    bws_messages::AuditEvent {
+        version: bws_messages::PROTOCOL_VERSION,
+        time_unix_s: crate::actor::now_unix(),
+        kind: kind.into(),
+        client: None,
+        command: None,
+        accepted: None,
+        reason: None,
+        message,
+        from: bws_messages::SessionState::Idle,
+        to: bws_messages::SessionState::Idle,
+    }
+}
+
 /// A session epoch: distinct for every supervisor start (clock and process id), never 0.
 fn draw_epoch() -> u64 {
     let nanos = SystemTime::now()
@@ -319,6 +335,15 @@ async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog
         audit,
         tx: tx.clone(),
     };
+    // The audit says when this supervisor began and ended: a session's record across a restart
+    // reads as two lives, not as a transition nobody made.
+    wires.audit.write(&lifecycle_event(
+        "start",
+        format!(
+            "supervisor started (epoch {epoch}, process {})",
+            std::process::id()
+        ),
+    ));
 
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / scfg.tick_hz));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -368,6 +393,15 @@ async fn serve(cfg: bws_config::Config, z: bws_bus::ZenohConfig, audit: AuditLog
     };
     wires.perform(outputs).await;
     let held = lock(&actor).supervisor().setpoint_n();
+    let state = lock(&actor).supervisor().state();
+    wires.audit.write(&bws_messages::AuditEvent {
+        from: state,
+        to: state,
+        ..lifecycle_event(
+            "stop",
+            format!("supervisor stopped; the control loop holds the last setpoint ({held:.1} N)"),
+        )
+    });
     tracing::info!(
         "bws-supervisor: stopping; the control loop holds the last setpoint ({held:.1} N)"
     );

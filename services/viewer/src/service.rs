@@ -1,17 +1,20 @@
 //! `bws-viewer`: streams bws telemetry from Zenoh to Rerun, as a headless `.rrd` recording
 //! (default), live to a running Rerun viewer over gRPC, or both.
 //!
-//! Loop samples are logged in columns (one `send_columns` per batch) on the `loop_time`
-//! timeline, the control loop's own sample time, so a recording replays the session as it
-//! happened, not as it arrived. Gaps in the loop's sequence numbers are counted and logged.
+//! Loop samples are logged in columns (one `send_columns` per series for up to 500 samples or
+//! 250 ms of them) on the `loop_time` timeline, the control loop's own sample time, so a
+//! recording replays the session as it happened, not as it arrived. Gaps in the loop's
+//! sequence numbers are counted and logged. A recording named by time continues in a new file
+//! every `viewer.rotate_minutes` (each file a whole recording with its index; the stopped line
+//! lists them all): Rerun keeps a file's chunk index in memory until the file closes.
 //! SIGINT/SIGTERM flush and close the recording; after SIGKILL the file holds everything up to
 //! the last flush (the file sink writes as chunks arrive) and still opens.
 
 use anyhow::{anyhow, bail, Context, Result};
 use bws_messages::{decode, keys, AuditEvent, LoopStats, SampleBatch, Status};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
-use std::time::{SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// The service's command line: the common service flags and its own.
 #[derive(Debug, clap::Args)]
@@ -111,6 +114,15 @@ fn utc_stamp(secs: u64) -> String {
 
 /// Sample batches the logging thread may lag behind by (at the default 10 ms batches, 40 s).
 const BATCH_QUEUE: usize = 4096;
+/// Samples logged as one chunk per series: at most this many...
+const COALESCE_SAMPLES: usize = 500;
+/// ...or as many as arrived within this time.
+const COALESCE: Duration = Duration::from_millis(250);
+
+/// The samples of [`log_samples`] (named like a batch's, for the series code).
+struct SamplesRef<'a> {
+    samples: &'a [bws_messages::Sample],
+}
 
 /// What the viewer has seen, for the closing report.
 #[derive(Default, Clone)]
@@ -151,33 +163,29 @@ pub fn run(cli: Args) -> Result<()> {
     let rec = rerun::RecordingStreamBuilder::new("bws")
         .recording_id(format!("{unit}-{}", std::process::id()))
         .buffered()?;
-    let mut sinks: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
-    let mut path_out = None;
-    if save {
-        let path = match &cli.save {
-            Some(p) => p.clone(),
-            None => {
-                let secs = SystemTime::now()
-                    .duration_since(UNIX_EPOCH)
-                    .map(|d| d.as_secs())
-                    .unwrap_or(0);
-                recordings_dir.join(format!("{unit}-{}.rrd", utc_stamp(secs)))
-            }
-        };
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
-        sinks.push(Box::new(
-            rerun::sink::FileSink::new(&path).map_err(|e| anyhow!("{e}"))?,
-        ));
-        path_out = Some(path);
+    let mut files = Files {
+        dir: (save && cli.save.is_none()).then(|| recordings_dir.clone()),
+        unit: unit.clone(),
+        live: live.clone(),
+        rotate: (cfg.viewer.rotate_minutes > 0.0)
+            .then(|| Duration::from_secs_f64(cfg.viewer.rotate_minutes * 60.0)),
+        opened: Instant::now(),
+        paths: Vec::new(),
+    };
+    let first = match (&cli.save, save) {
+        (Some(p), true) => Some(p.clone()),
+        (None, true) => Some(files.next_path()),
+        _ => None,
+    };
+    if let Some(dir) = first
+        .as_ref()
+        .and_then(|p| p.parent())
+        .filter(|d| !d.as_os_str().is_empty())
+    {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    if let Some(url) = &live {
-        sinks.push(Box::new(rerun::sink::GrpcSink::new(
-            url.parse().map_err(|e| anyhow!("--live {url}: {e}"))?,
-        )));
-    }
-    rec.set_sinks(sinks);
+    rec.set_sinks(files.sinks(first.as_deref())?);
+    let path_out = first;
     dashboard().send(
         &rec,
         rerun::blueprint::BlueprintActivation {
@@ -187,7 +195,79 @@ pub fn run(cli: Args) -> Result<()> {
     )?;
     let rt = bws_service::runtime(2)?;
     let limits = (cfg.supervisor.max_support_n, cfg.limits.max_force_n);
-    rt.block_on(serve(rec, z, unit, path_out, limits))
+    rt.block_on(serve(rec, z, unit, path_out, files, limits))
+}
+
+/// Where the recording goes: a file named by its start time in a folder (continued in a new
+/// file every `rotate`), or the one file of `--save`; and the live viewer, if any.
+struct Files {
+    /// The folder of files named by time (`None`: `--save`'s one file, or live only).
+    dir: Option<PathBuf>,
+    unit: String,
+    live: Option<String>,
+    rotate: Option<Duration>,
+    opened: Instant,
+    /// Every file written, in order.
+    paths: Vec<PathBuf>,
+}
+
+impl Files {
+    /// `<dir>/<unit>-<UTC now>.rrd`, or with `-2`, `-3`, ... if that exists: a recording is
+    /// never overwritten (a viewer restarted within the same second).
+    fn next_path(&self) -> PathBuf {
+        let dir = self.dir.clone().unwrap_or_default();
+        let secs = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let stem = format!("{}-{}", self.unit, utc_stamp(secs));
+        let mut p = dir.join(format!("{stem}.rrd"));
+        let mut n = 2;
+        while p.exists() {
+            p = dir.join(format!("{stem}-{n}.rrd"));
+            n += 1;
+        }
+        p
+    }
+
+    /// The sinks for a recording into `path` (and the live viewer).
+    fn sinks(&mut self, path: Option<&Path>) -> Result<Vec<Box<dyn rerun::sink::LogSink>>> {
+        let mut sinks: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
+        if let Some(p) = path {
+            sinks.push(Box::new(
+                rerun::sink::FileSink::new(p).map_err(|e| anyhow!("{}: {e}", p.display()))?,
+            ));
+            self.paths.push(p.to_path_buf());
+            self.opened = Instant::now();
+        }
+        if let Some(url) = &self.live {
+            sinks.push(Box::new(rerun::sink::GrpcSink::new(
+                url.parse().map_err(|e| anyhow!("--live {url}: {e}"))?,
+            )));
+        }
+        Ok(sinks)
+    }
+
+    /// Whether the file named by time has run for `rotate`.
+    fn due(&self) -> bool {
+        self.dir.is_some() && self.rotate.is_some_and(|r| self.opened.elapsed() >= r)
+    }
+
+    /// Continues the recording in a new file: the old one is flushed and closed with its index
+    /// (Rerun keeps a file's chunk index in memory until it closes), the new one gets the
+    /// recording's identity and the dashboard again.
+    fn rotate(&mut self, rec: &rerun::RecordingStream) -> Result<PathBuf> {
+        let path = self.next_path();
+        rec.set_sinks(self.sinks(Some(&path))?);
+        dashboard().send(
+            rec,
+            rerun::blueprint::BlueprintActivation {
+                make_active: true,
+                make_default: true,
+            },
+        )?;
+        Ok(path)
+    }
 }
 
 async fn serve(
@@ -195,6 +275,7 @@ async fn serve(
     z: bws_bus::ZenohConfig,
     unit: String,
     path: Option<PathBuf>,
+    mut files: Files,
     (max_support_n, max_force_n): (f64, f64),
 ) -> Result<()> {
     let session = bws_bus::open(&z).await?;
@@ -206,20 +287,61 @@ async fn serve(
     let overflow = Arc::new(std::sync::atomic::AtomicU64::new(0));
     let done = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let (r, c, d) = (rec.clone(), counters.clone(), done.clone());
+    let paths = Arc::new(Mutex::new(files.paths.clone()));
+    let p = paths.clone();
     let worker = std::thread::Builder::new()
         .name("bws-viewer-log".into())
-        .spawn(move || loop {
-            use std::sync::mpsc::RecvTimeoutError;
-            match batch_rx.recv_timeout(std::time::Duration::from_millis(50)) {
-                Ok(raw) => match decode::<SampleBatch>(&raw) {
-                    Ok(b) => log_batch(&r, &c, &b),
-                    Err(e) => tracing::warn!("bws-viewer: ignored batch: {e}"),
-                },
-                Err(RecvTimeoutError::Timeout) if d.load(std::sync::atomic::Ordering::Acquire) => {
-                    break
+        .spawn(move || {
+            // Samples are logged in chunks of up to COALESCE_SAMPLES or COALESCE (one Rerun
+            // chunk per series each): one chunk per 10 ms batch made the file's chunk index,
+            // which Rerun holds in memory until the file closes, grow by ~1 GB an hour.
+            let mut pending: Vec<bws_messages::Sample> = Vec::new();
+            let mut since: Option<Instant> = None;
+            loop {
+                use std::sync::mpsc::RecvTimeoutError;
+                let quit = match batch_rx.recv_timeout(Duration::from_millis(50)) {
+                    Ok(raw) => {
+                        match decode::<SampleBatch>(&raw) {
+                            Ok(b) => {
+                                count(&c, &b.samples);
+                                since.get_or_insert_with(Instant::now);
+                                pending.extend(b.samples);
+                            }
+                            Err(e) => tracing::warn!("bws-viewer: ignored batch: {e}"),
+                        }
+                        false
+                    }
+                    Err(RecvTimeoutError::Timeout) => d.load(std::sync::atomic::Ordering::Acquire),
+                    Err(RecvTimeoutError::Disconnected) => true,
+                };
+                if quit
+                    || pending.len() >= COALESCE_SAMPLES
+                    || since.is_some_and(|t| t.elapsed() >= COALESCE)
+                {
+                    log_samples(&r, &pending);
+                    pending.clear();
+                    since = None;
+                    if files.due() {
+                        match files.rotate(&r) {
+                            Ok(path) => {
+                                tracing::info!(
+                                    "bws-viewer: the recording continues in {}",
+                                    path.display()
+                                );
+                                if let Ok(mut g) = p.lock() {
+                                    g.push(path);
+                                }
+                            }
+                            Err(e) => tracing::warn!(
+                                "bws-viewer: could not start a new file ({e:#}); \
+                                 the recording continues in the current one"
+                            ),
+                        }
+                    }
                 }
-                Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => break,
+                if quit {
+                    break;
+                }
             }
         })?;
     let of = overflow.clone();
@@ -311,8 +433,9 @@ async fn serve(
          ({BATCH_QUEUE} batches) was full"
         );
     }
-    // A copy, so that no lock is held across the awaits below.
+    // Copies, so that no lock is held across the awaits below.
     let c = counters.lock().map_err(|_| anyhow!("poisoned"))?.clone();
+    let files_written = paths.lock().map_err(|_| anyhow!("poisoned"))?.clone();
     rec.flush_blocking()
         .map_err(|e| anyhow!("flushing the recording: {e}"))?;
     tracing::info!(
@@ -325,7 +448,8 @@ async fn serve(
         bws_messages::Lifecycle::Stopped,
         "viewer",
         Some(&unit),
-        serde_json::json!({"recording": path, "samples": c.samples, "batches": c.batches,
+        serde_json::json!({"recording": path, "recordings": files_written,
+            "samples": c.samples, "batches": c.batches,
             "missing": c.missing, "batches_overflowed": overflowed}),
     ));
     session.close().await.map_err(|e| anyhow!("{e}"))?;
@@ -342,12 +466,13 @@ fn at_last_sample(rec: &rerun::RecordingStream, counters: &Mutex<Counters>) {
 
 type SampleField = fn(&bws_messages::Sample) -> f64;
 
-fn log_batch(rec: &rerun::RecordingStream, counters: &Mutex<Counters>, b: &SampleBatch) {
-    if b.samples.is_empty() {
+/// Counts `samples` (and gaps in their sequence) for the closing report.
+fn count(counters: &Mutex<Counters>, samples: &[bws_messages::Sample]) {
+    let Some(last) = samples.last() else {
         return;
-    }
+    };
     if let Ok(mut c) = counters.lock() {
-        for s in &b.samples {
+        for s in samples {
             if let Some(l) = c.last_seq {
                 if s.seq > l + 1 {
                     c.missing += s.seq - l - 1;
@@ -355,10 +480,18 @@ fn log_batch(rec: &rerun::RecordingStream, counters: &Mutex<Counters>, b: &Sampl
             }
             c.last_seq = Some(s.seq);
         }
-        c.samples += b.samples.len() as u64;
+        c.samples += samples.len() as u64;
         c.batches += 1;
-        c.last_t_s = b.samples[b.samples.len() - 1].t_s;
+        c.last_t_s = last.t_s;
     }
+}
+
+/// Logs `samples`: one chunk per series, on the `loop_time` and `loop_seq` timelines.
+fn log_samples(rec: &rerun::RecordingStream, samples: &[bws_messages::Sample]) {
+    if samples.is_empty() {
+        return;
+    }
+    let b = SamplesRef { samples };
     let times = rerun::TimeColumn::new_duration_secs("loop_time", b.samples.iter().map(|s| s.t_s));
     let seqs = rerun::TimeColumn::new_sequence("loop_seq", b.samples.iter().map(|s| s.seq as i64));
     let series: [(&str, SampleField); 5] = [

@@ -591,6 +591,11 @@ mod tests {
                 "viewer.live_url",
             ),
             (
+                "rotate_minutes = 15.0",
+                "rotate_minutes = -1.0",
+                "viewer.rotate_minutes",
+            ),
+            (
                 "sched_fifo_priority = 80",
                 "sched_fifo_priority = 100",
                 "loop.sched_fifo_priority",

@@ -154,7 +154,8 @@ pub struct AuditEvent {
     pub version: u32,
     /// Wall-clock time, s since the Unix epoch.
     pub time_unix_s: f64,
-    /// "command", "transition" or "fault".
+    /// "command", "transition" or "fault"; "start" and "stop" of the supervisor itself (in the
+    /// audit file only).
     pub kind: String,
     /// Who sent the command: the client's own `client` field and the Zenoh source, if known.
     pub client: Option<String>,

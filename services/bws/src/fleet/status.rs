@@ -188,7 +188,7 @@ pub fn fill_from_store(
 }
 
 /// A task aborted when this is dropped.
-pub struct AbortOnDrop(tokio::task::JoinHandle<()>);
+pub struct AbortOnDrop(pub(crate) tokio::task::JoinHandle<()>);
 
 impl Drop for AbortOnDrop {
     fn drop(&mut self) {

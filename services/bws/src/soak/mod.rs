@@ -5,7 +5,10 @@
 //! (every 10 s), the loop's lateness and overruns per minute, and the supervisor's reply time.
 //! A failed check stops the run with the seed, the episode and the last 30 s of samples saved.
 
+pub mod checks;
 pub mod plan;
+pub mod report;
+pub mod watch;
 
 use crate::client::Client;
 use crate::launch::{self, UpArgs};
@@ -36,7 +39,9 @@ pub struct SoakArgs {
     /// Where the report (and, on a failure, the last 30 s of samples) goes.
     #[arg(long, default_value = "out/soak")]
     pub out: PathBuf,
-    /// Print the schedule (one JSON line per episode) and exit.
+    /// Print the schedule (one JSON line per episode: three times the minutes' worth by the
+    /// episodes' estimated durations; a run takes it from the start until the minutes have
+    /// passed, then ends the session) and exit.
     #[arg(long)]
     pub plan: bool,
 }
@@ -44,31 +49,34 @@ pub struct SoakArgs {
 /// Samples kept for a failure report (30 s at 1 kHz).
 const KEEP: usize = 30_000;
 
+/// What the soak's subscriptions saw.
 #[derive(Default)]
-struct Seen {
+pub struct Seen {
     status: Option<Status>,
+    /// The supervisor's states in the order seen (each change once).
+    states: Vec<SessionState>,
     last: VecDeque<Sample>,
     samples: u64,
     seq_gaps: u64,
     next_seq: Option<u64>,
     stats: Option<LoopStats>,
-}
-
-/// One minute's figures.
-#[derive(Debug, Default, Clone, serde::Serialize)]
-struct Minute {
-    minute: u64,
-    lateness_p99_max_us: f64,
-    overruns: u64,
-    reply_p99_ms: f64,
-    replies: usize,
+    /// The episode running (its name), and the force error of each kind of episode.
+    phase: &'static str,
+    errors: std::collections::BTreeMap<&'static str, report::ForceError>,
 }
 
 struct Soak<'a> {
     client: &'a Client,
     stack: &'a mut launch::Stack,
     seen: Arc<Mutex<Seen>>,
-    replies_ms: Vec<(f64, f64)>,
+    /// (soak time s, reply ms) of every command, shared with the watcher.
+    replies_ms: Arc<Mutex<Vec<(f64, f64)>>>,
+    /// Every command sent but status queries: (name, accepted), for the audit.
+    sent: Vec<(String, bool)>,
+    /// The stack's (service, pid), shared with the watcher.
+    pids: Arc<Mutex<Vec<(String, u32)>>>,
+    /// Each viewer life: its first recording file, and whether it was killed.
+    viewers: Vec<(Option<PathBuf>, bool)>,
     t0: Instant,
     fall_limit_m: f64,
     /// The unit's limits the schedule may run into: `supervisor.max_support_n`,
@@ -80,6 +88,19 @@ struct Soak<'a> {
 }
 
 impl Soak<'_> {
+    /// The running services' process ids, for the watcher.
+    fn note_pids(&self) {
+        let now: Vec<(String, u32)> = self
+            .stack
+            .procs
+            .iter()
+            .filter_map(|p| p.pid().map(|pid| (p.name.to_string(), pid)))
+            .collect();
+        if let Ok(mut g) = self.pids.lock() {
+            *g = now;
+        }
+    }
+
     fn status(&self) -> Option<Status> {
         self.seen.lock().ok().and_then(|s| s.status.clone())
     }
@@ -92,10 +113,15 @@ impl Soak<'_> {
             .send(cmd)
             .await
             .map_err(|e| anyhow!("{name}: {e}"))?;
-        self.replies_ms.push((
-            self.t0.elapsed().as_secs_f64(),
-            t.elapsed().as_secs_f64() * 1e3,
-        ));
+        if let Ok(mut g) = self.replies_ms.lock() {
+            g.push((
+                self.t0.elapsed().as_secs_f64(),
+                t.elapsed().as_secs_f64() * 1e3,
+            ));
+        }
+        if name != "status" {
+            self.sent.push((name.to_string(), r.accepted));
+        }
         Ok(r)
     }
 
@@ -422,6 +448,7 @@ impl Soak<'_> {
                 self.stack.kill("supervisor");
                 self.holds(f0, 2.0, "the supervisor dead").await?;
                 self.stack.respawn("supervisor")?;
+                self.note_pids();
                 let s = self.wait_state(&[Supporting, Fault, Ramping], 20.0).await?;
                 if s.state == Fault {
                     self.reset_to_supporting().await?;
@@ -430,12 +457,19 @@ impl Soak<'_> {
             }
             Episode::KillViewer => {
                 self.stack.kill("viewer");
+                if let Some(v) = self.viewers.last_mut() {
+                    v.1 = true;
+                }
                 self.stack.respawn("viewer")?;
+                self.viewers
+                    .push((self.stack.recording().map(PathBuf::from), false));
+                self.note_pids();
             }
             Episode::KillLoop => {
                 let f0 = self.force();
                 self.stack.kill("control-loop");
                 self.stack.respawn("control-loop")?;
+                self.note_pids();
                 let s = self.wait_state(&[Supporting, Fault, Ramping], 20.0).await?;
                 if s.state == Fault {
                     self.reset_to_supporting().await?;
@@ -480,55 +514,15 @@ impl Soak<'_> {
     }
 }
 
-/// RSS (bytes) and open file descriptors of `pid`.
-fn usage(pid: u32) -> Option<(u64, u64)> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let kb: u64 = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))?
-        .trim()
-        .trim_end_matches("kB")
-        .trim()
-        .parse()
-        .ok()?;
-    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64;
-    Some((kb * 1024, fds))
-}
-
-/// Least-squares slope of `(t_s, y)`, per hour.
-fn per_hour(points: &[(f64, f64)]) -> f64 {
-    let n = points.len() as f64;
-    if n < 2.0 {
-        return 0.0;
-    }
-    let (mt, my) = points
-        .iter()
-        .fold((0.0, 0.0), |(a, b), (t, y)| (a + t / n, b + y / n));
-    let (num, den) = points.iter().fold((0.0, 0.0), |(a, b), (t, y)| {
-        (a + (t - mt) * (y - my), b + (t - mt).powi(2))
-    });
-    if den > 0.0 {
-        num / den * 3600.0
-    } else {
-        0.0
-    }
-}
-
-fn p99(xs: &mut [f64]) -> f64 {
-    if xs.is_empty() {
-        return 0.0;
-    }
-    xs.sort_by(f64::total_cmp);
-    xs[((xs.len() as f64 * 0.99) as usize).min(xs.len() - 1)]
-}
-
 /// Runs `bws soak`; returns the exit code (1: a check failed).
 pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs) -> Result<i32> {
     if !(a.minutes > 0.0 && a.minutes.is_finite()) {
         bail!("--minutes {}: must be > 0", a.minutes);
     }
     let io_node = cfg.hardware.kind == bws_config::HardwareKind::IoNode;
-    let schedule = plan::plan(a.seed, a.minutes, io_node);
+    // The episodes' durations are estimates: the schedule holds three times the minutes'
+    // worth, and the run takes it from the start until the minutes have passed.
+    let schedule = plan::plan(a.seed, 3.0 * a.minutes, io_node);
     if a.plan {
         for e in &schedule {
             println!("{}", serde_json::to_string(e)?);
@@ -536,6 +530,13 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         return Ok(0);
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    // The audit file's length before the supervisor starts: the soak's records follow it.
+    let audit_path = cfg.supervisor.audit_path.clone().map(PathBuf::from);
+    let audit_from = audit_path
+        .as_ref()
+        .and_then(|p| std::fs::metadata(p).ok())
+        .map_or(0, |m| m.len());
+    let started = std::time::SystemTime::now();
     let (mut stack, client) = launch::bring_up(&cfg, config, &a.up, "soak").await?;
     let unit = stack.unit.clone();
     let seen: Arc<Mutex<Seen>> = Arc::default();
@@ -545,6 +546,9 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         keys::status(&unit),
         move |m: Result<Status, _>| {
             if let (Ok(st), Ok(mut g)) = (m, s1.lock()) {
+                if g.states.last() != Some(&st.state) {
+                    g.states.push(st.state);
+                }
                 g.status = Some(st);
             }
         },
@@ -567,6 +571,10 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
                     if g.last.len() == KEEP {
                         g.last.pop_front();
                     }
+                    if let (LoopState::Tracking, Some(f)) = (s.state, s.true_force_n) {
+                        let phase = g.phase;
+                        g.errors.entry(phase).or_default().add(f - s.reference_n);
+                    }
                     g.last.push_back(s);
                 }
             }
@@ -585,65 +593,62 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
     )
     .await?;
     let fall_limit_m = cfg.fall.default_limit_m;
+    let t0 = Instant::now();
+    let first_recording = stack.recording().map(PathBuf::from);
     let mut soak = Soak {
         client: &client,
         stack: &mut stack,
         seen: seen.clone(),
-        replies_ms: Vec::new(),
-        t0: Instant::now(),
+        replies_ms: Arc::default(),
+        sent: Vec::new(),
+        pids: Arc::default(),
+        viewers: vec![(first_recording.clone(), false)],
+        t0,
         fall_limit_m,
         max_support_n: cfg.supervisor.max_support_n,
         max_support_pct_bw: cfg.supervisor.max_support_pct_bw,
         mass_kg: cfg.patient.mass_kg,
     };
-    let mut memory: Vec<(String, f64, u64, u64)> = Vec::new();
-    let mut minutes: Vec<Minute> = Vec::new();
-    let mut minute = Minute::default();
-    let mut overruns0 = None;
-    let mut next_sample = 0.0;
+    soak.note_pids();
+    let watched: Arc<Mutex<watch::Watched>> = Arc::default();
+    let watcher = watch::spawn(
+        watch::Inputs {
+            seen: seen.clone(),
+            replies: soak.replies_ms.clone(),
+            pids: soak.pids.clone(),
+            t0,
+        },
+        watched.clone(),
+    );
     let mut failure = None;
     let mut done = 0usize;
+    let mut episodes: Vec<serde_json::Value> = Vec::new();
+    let mut supporting = false;
+    let end = Episode::Stop;
     for (i, e) in schedule.iter().enumerate() {
+        let e = if t0.elapsed().as_secs_f64() < 60.0 * a.minutes {
+            e
+        } else if supporting {
+            // Time is up: the session ends as a therapist ends it.
+            &end
+        } else {
+            break;
+        };
+        supporting = e.ends_supporting(supporting);
         eprintln!(
-            "[soak {}/{}] {}",
+            "[soak {} at {:.1} min] {}",
             i + 1,
-            schedule.len(),
+            t0.elapsed().as_secs_f64() / 60.0,
             serde_json::to_string(e)?
         );
+        if let Ok(mut g) = seen.lock() {
+            g.phase = e.name();
+        }
+        let at = t0.elapsed().as_secs_f64();
         let r = soak.episode(e).await;
-        let t = soak.t0.elapsed().as_secs_f64();
-        // Every 10 s: memory and files of every process; every minute: timing.
-        if t >= next_sample {
-            next_sample = t + 10.0;
-            for p in &soak.stack.procs {
-                if let Some(pid) = p.pid() {
-                    if let Some((rss, fds)) = usage(pid) {
-                        memory.push((p.name.to_string(), t, rss, fds));
-                    }
-                }
-            }
-        }
-        if let Some(st) = seen.lock().ok().and_then(|g| g.stats.clone()) {
-            minute.lateness_p99_max_us = minute.lateness_p99_max_us.max(st.lateness_recent_p99_us);
-            let o0 = *overruns0.get_or_insert(st.overruns);
-            minute.overruns = st.overruns.saturating_sub(o0);
-        }
-        if t >= 60.0 * (minute.minute + 1) as f64 {
-            let mut r: Vec<f64> = soak
-                .replies_ms
-                .iter()
-                .filter(|(at, _)| *at >= 60.0 * minute.minute as f64)
-                .map(|(_, ms)| *ms)
-                .collect();
-            minute.replies = r.len();
-            minute.reply_p99_ms = p99(&mut r);
-            minutes.push(minute.clone());
-            overruns0 = None;
-            minute = Minute {
-                minute: minute.minute + 1,
-                ..Default::default()
-            };
-        }
+        soak.note_pids();
+        episodes.push(serde_json::json!({"episode": e.name(), "start_s": at,
+            "seconds": t0.elapsed().as_secs_f64() - at, "passed": r.is_ok()}));
         match r {
             Ok(()) => done += 1,
             Err(err) => {
@@ -652,76 +657,212 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
             }
         }
     }
-    let (samples, gaps) = seen
-        .lock()
-        .map(|g| (g.samples, g.seq_gaps))
-        .unwrap_or_default();
-    let mut growth = serde_json::Map::new();
-    for name in ["control-loop", "supervisor", "viewer", "sea-node"] {
-        let pts: Vec<(f64, f64)> = memory
-            .iter()
-            .filter(|(n, t, _, _)| n == name && *t >= 60.0)
-            .map(|(_, t, rss, _)| (*t, *rss as f64))
-            .collect();
-        let fds: Vec<(f64, f64)> = memory
-            .iter()
-            .filter(|(n, t, _, _)| n == name && *t >= 60.0)
-            .map(|(_, t, _, f)| (*t, *f as f64))
-            .collect();
-        if !pts.is_empty() {
-            growth.insert(
-                name.into(),
-                serde_json::json!({"rss_bytes_per_hour": per_hour(&pts),
-                    "fds_per_hour": per_hour(&fds), "points": pts.len()}),
-            );
-        }
+    if let Ok(mut g) = seen.lock() {
+        g.phase = "end";
     }
+    drop(watcher);
+    let replies = soak
+        .replies_ms
+        .lock()
+        .map(|r| r.clone())
+        .unwrap_or_default();
+    let sent = std::mem::take(&mut soak.sent);
+    let viewers = std::mem::take(&mut soak.viewers);
+    let (samples, gaps, states, errors, last) = seen
+        .lock()
+        .map(|g| {
+            (
+                g.samples,
+                g.seq_gaps,
+                g.states.clone(),
+                g.errors.clone(),
+                g.last.clone(),
+            )
+        })
+        .map_err(|_| anyhow!("poisoned"))?;
+    let dropped: u64;
+    let (memory, minutes) = {
+        let mut w = watched.lock().map_err(|_| anyhow!("poisoned"))?;
+        w.finish(&replies);
+        dropped = w.minutes.iter().map(|m| m.dropped_samples).sum();
+        (w.memory.clone(), w.minutes.clone())
+    };
+    let csv = a.out.join(format!("soak-{}-last-30s.csv", a.seed));
+    if failure.is_some() {
+        write_csv(&csv, &last)?;
+    }
+    // The services stop (the viewer closes its file) before the files are read.
+    let stops = stack.stop();
+    let growth = watch::growth(&memory);
+    let audit = match &audit_path {
+        Some(p) => Some(checks::check_audit(
+            &checks::read_audit(p, audit_from)?,
+            "soak",
+            &sent,
+            &states,
+        )),
+        None => None,
+    };
+    let recordings = recordings_of(first_recording.as_deref(), started, &viewers)?;
+    let rec_report = checks::check_recordings(&recordings.0, &recordings.1, &recordings.2);
+    let mut problems: Vec<String> = Vec::new();
+    if gaps > 0 {
+        problems.push(format!(
+            "{gaps} samples missing from what the soak received"
+        ));
+    }
+    if dropped > 0 {
+        problems.push(format!("the loop's publisher dropped {dropped} samples"));
+    }
+    if let Some(au) = &audit {
+        problems.extend(au.problems.iter().map(|p| format!("audit: {p}")));
+    }
+    problems.extend(
+        rec_report
+            .problems
+            .iter()
+            .map(|p| format!("recordings: {p}")),
+    );
     let report = serde_json::json!({
         "seed": a.seed,
         "minutes": a.minutes,
+        "ran_minutes": t0.elapsed().as_secs_f64() / 60.0,
         "hardware": if io_node { "io_node" } else { "simulated" },
-        "episodes": schedule.len(),
+        "episodes": episodes.len(),
         "passed": done,
-        "failure": failure.as_ref().map(|(i, e, m)| serde_json::json!({"index": i, "episode": e, "error": m})),
+        "failure": failure.as_ref().map(|(i, e, m)| serde_json::json!({"index": i, "episode": e, "error": m, "last_30s": csv})),
+        "problems": problems,
         "samples_received": samples,
         "samples_missing": gaps,
+        "samples_dropped_by_loop": dropped,
+        "recordings": rec_report,
+        "audit": audit,
         "memory_growth_after_first_minute": growth,
+        "force_error_by_episode": errors,
         "per_minute": minutes,
+        "schedule": episodes,
     });
     let path = a.out.join(format!("soak-{}.json", a.seed));
     std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
+    let png = a.out.join(format!("soak-{}.png", a.seed));
+    let rrd = a.out.join(format!("soak-{}.rrd", a.seed));
+    let figures = report::Figures {
+        memory: &memory,
+        minutes: &minutes,
+        errors: &errors,
+    };
+    if let Err(e) = report::png(&png, &cfg.font_path, a.seed, &figures) {
+        problems.push(format!("the plot: {e:#}"));
+    }
+    if let Err(e) = report::rrd(&rrd, a.seed, &figures) {
+        problems.push(format!("the Rerun report: {e:#}"));
+    }
+    eprintln!("{}", report::table(&figures, &growth));
     if let Some((i, e, m)) = &failure {
-        let csv = a.out.join(format!("soak-{}-last-30s.csv", a.seed));
-        let mut text =
-            String::from("seq,t_s,reference_n,force_n,true_force_n,command_v,state,flags\n");
-        if let Ok(g) = seen.lock() {
-            for s in &g.last {
-                text.push_str(&format!(
-                    "{},{},{},{},{},{},{:?},{}\n",
-                    s.seq,
-                    s.t_s,
-                    s.reference_n,
-                    s.force_n,
-                    s.true_force_n.map_or(String::new(), |v| v.to_string()),
-                    s.command_v,
-                    s.state,
-                    s.flags
-                ));
-            }
-        }
-        std::fs::write(&csv, text)?;
         eprintln!(
-            "bws soak: FAILED at episode {} ({}): {m}\n  replay: bws soak --seed {} --minutes {}\n  report {}, last 30 s of samples {}",
+            "bws soak: FAILED at episode {} ({}): {m}\n  replay: bws soak --seed {} --minutes {}\n  last 30 s of samples {}",
             i + 1,
             e.name(),
             a.seed,
             a.minutes,
-            path.display(),
             csv.display()
         );
     }
-    let stops = stack.stop();
-    eprintln!("bws soak: {done}/{} episodes passed; {samples} samples, {gaps} missing; report {}; stopped: {stops}", schedule.len(), path.display());
+    for p in &problems {
+        eprintln!("bws soak: {p}");
+    }
+    eprintln!(
+        "bws soak: {done}/{} episodes passed; {samples} samples, {gaps} missing; {} recorded in {} files ({} not recorded during viewer restarts); report {}, plots {} and {}; stopped: {stops}",
+        episodes.len(),
+        rec_report.recorded,
+        rec_report.files.len(),
+        rec_report.not_recorded_during_restarts,
+        path.display(),
+        png.display(),
+        rrd.display()
+    );
     println!("{report}");
-    Ok(if failure.is_some() || gaps > 0 { 1 } else { 0 })
+    Ok(if failure.is_some() || !problems.is_empty() {
+        1
+    } else {
+        0
+    })
+}
+
+/// The recording files of this soak, oldest first (by when each was last written: a file
+/// ends before the next one's samples begin), read back; which start a viewer's life and
+/// which a killed viewer wrote last.
+#[allow(clippy::type_complexity)]
+fn recordings_of(
+    first: Option<&std::path::Path>,
+    started: std::time::SystemTime,
+    viewers: &[(Option<PathBuf>, bool)],
+) -> Result<(
+    Vec<(PathBuf, crate::rrd::FileSamples)>,
+    Vec<bool>,
+    Vec<bool>,
+)> {
+    let Some(first) = first else {
+        return Ok(Default::default());
+    };
+    let dir = first.parent().unwrap_or(std::path::Path::new("."));
+    let prefix = first
+        .file_name()
+        .and_then(|n| n.to_str())
+        .and_then(|n| n.split('-').next())
+        .unwrap_or("")
+        .to_string();
+    let mut files: Vec<(std::time::SystemTime, PathBuf)> = std::fs::read_dir(dir)
+        .with_context(|| format!("listing {}", dir.display()))?
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let p = e.path();
+            let name = p.file_name()?.to_str()?.to_string();
+            let m = e.metadata().ok()?.modified().ok()?;
+            (name.starts_with(&format!("{prefix}-")) && name.ends_with(".rrd") && m >= started)
+                .then_some((m, p))
+        })
+        .collect();
+    files.sort();
+    let firsts: Vec<&PathBuf> = viewers.iter().filter_map(|v| v.0.as_ref()).collect();
+    let starts: Vec<bool> = files.iter().map(|(_, p)| firsts.contains(&p)).collect();
+    // A killed viewer's last file is the one before the next viewer's first.
+    let mut killed = vec![false; files.len()];
+    for (k, v) in viewers.iter().enumerate() {
+        if !v.1 {
+            continue;
+        }
+        if let Some(next) = viewers.get(k + 1).and_then(|n| n.0.as_ref()) {
+            if let Some(j) = files.iter().position(|(_, p)| p == next) {
+                if j > 0 {
+                    killed[j - 1] = true;
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for (_, p) in files {
+        let f = crate::rrd::recorded_samples(&p)?;
+        out.push((p, f));
+    }
+    Ok((out, starts, killed))
+}
+
+/// The last samples as CSV.
+fn write_csv(path: &std::path::Path, last: &VecDeque<Sample>) -> Result<()> {
+    let mut text = String::from("seq,t_s,reference_n,force_n,true_force_n,command_v,state,flags\n");
+    for s in last {
+        text.push_str(&format!(
+            "{},{},{},{},{},{},{:?},{}\n",
+            s.seq,
+            s.t_s,
+            s.reference_n,
+            s.force_n,
+            s.true_force_n.map_or(String::new(), |v| v.to_string()),
+            s.command_v,
+            s.state,
+            s.flags
+        ));
+    }
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }

@@ -372,7 +372,23 @@ impl Session {
                 self.error_since_s = None;
                 self.reset_sent_s = Some(now_s);
                 let v = self.shaper.value_n;
-                if v > self.cfg.pretension_n + 1.0 {
+                // The held force is the new target, within the limits a command must keep:
+                // measured above them (noise or overshoot at a target on the limit), the
+                // target is the limit and the setpoint glides down to it at the rate, so no
+                // later command is refused for a target nobody set.
+                let most = self.support_limit_n();
+                if v > most && v > self.cfg.pretension_n + 1.0 {
+                    self.target_n = most;
+                    self.shaper.target_n = most;
+                    self.go(
+                        Ramping,
+                        format!(
+                            "reset: holding {v:.1} N, above the support limit: gliding to \
+                             {most:.1} N"
+                        ),
+                        false,
+                    );
+                } else if v > self.cfg.pretension_n + 1.0 {
                     self.target_n = v;
                     self.go(Supporting, format!("reset: holding {v:.1} N"), false);
                 } else {
@@ -704,6 +720,31 @@ mod tests {
         assert_eq!(m.s.state(), Unloading);
         m.until(Idle);
         assert_eq!(m.s.setpoint_n(), 20.0, "unloaded to the pretension");
+    }
+
+    #[test]
+    fn a_reset_above_the_support_limit_glides_to_the_limit_and_leaves_no_target_above_it() {
+        // A session at max_support_n (225 N) e-stopped while the cable reads 225.4 N (noise
+        // at the limit): the reset holds 225.4 N and then glides to 225 N at the rate. Before,
+        // 225.4 N became the target, a target no command may set, and the next session's
+        // set_patient was refused for it (the soak, seed 7).
+        let limit = cfg().max_support_n;
+        let mut m = Sim::new();
+        m.cmd(SessionCommand::SetSupportN(limit)).expect("target");
+        m.cmd(SessionCommand::Start).expect("start");
+        m.until(Supporting);
+        m.cmd(SessionCommand::EStop).expect("estop");
+        m.s.on_sample(&sample(m.t, limit, limit + 0.4, flags::ESTOP), m.t);
+        m.cmd(SessionCommand::Reset).expect("reset");
+        assert_eq!(m.s.setpoint_n(), limit + 0.4, "no step at the reset");
+        assert_eq!(m.s.state(), Ramping);
+        assert!(m.s.status().target_n <= limit, "{:?}", m.s.status());
+        m.until(Supporting);
+        assert!((m.s.setpoint_n() - limit).abs() < 1e-9);
+        m.cmd(SessionCommand::Stop).expect("stop");
+        m.until(Idle);
+        m.cmd(SessionCommand::SetPatient(95.0))
+            .expect("a new patient: no target above the limit left over");
     }
 
     #[test]

@@ -11,6 +11,15 @@ use bws_config::G;
 pub const MASS_RANGE_KG: (f64, f64) = (10.0, 300.0);
 
 impl Session {
+    /// The most support a command may set: `max_support_n`, and `max_support_pct_bw` of the
+    /// patient's weight when a mass is entered.
+    pub(super) fn support_limit_n(&self) -> f64 {
+        let c = &self.cfg;
+        self.mass_kg.map_or(c.max_support_n, |m| {
+            c.max_support_n.min(c.max_support_pct_bw / 100.0 * m * G)
+        })
+    }
+
     /// A support force within `max_support_n`, above the pretension and within
     /// `max_support_pct_bw` of the patient's weight.
     pub(super) fn check_support(&self, f: f64) -> Result<f64, Rejection> {

@@ -11,6 +11,12 @@ pub struct RawViewer {
     pub mode: String,
     pub recordings_dir: String,
     pub live_url: String,
+    #[serde(default = "default_rotate_minutes")]
+    pub rotate_minutes: f64,
+}
+
+fn default_rotate_minutes() -> f64 {
+    15.0
 }
 
 /// Validated `[viewer]`.
@@ -24,6 +30,8 @@ pub struct ViewerConfig {
     pub recordings_dir: String,
     /// gRPC proxy URL of the live viewer.
     pub live_url: String,
+    /// A recording named by time continues in a new file after this long, min (0: never).
+    pub rotate_minutes: f64,
 }
 
 pub(crate) fn validate_viewer(v: &RawViewer) -> Result<ViewerConfig, ConfigError> {
@@ -53,7 +61,15 @@ pub(crate) fn validate_viewer(v: &RawViewer) -> Result<ViewerConfig, ConfigError
             "must look like rerun+http://127.0.0.1:9876/proxy",
         ));
     }
+    if !(v.rotate_minutes.is_finite() && v.rotate_minutes >= 0.0) {
+        return Err(invalid(
+            "viewer.rotate_minutes",
+            v.rotate_minutes,
+            "must be >= 0 minutes (0: one file for the viewer's whole run)",
+        ));
+    }
     Ok(ViewerConfig {
+        rotate_minutes: v.rotate_minutes,
         save,
         live,
         recordings_dir: v.recordings_dir.clone(),

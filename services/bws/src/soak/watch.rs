@@ -1,0 +1,352 @@
+//! The soak's watcher: a task beside the schedule that every second reads the loop's
+//! statistics, every 10 s the memory and open files of every process of the stack, and closes
+//! each minute's timing figures (lateness, late periods, dropped samples, the supervisor's
+//! reply times). It runs on its own clock, so a long episode (a 40 s walk) does not hide what
+//! happened during it; a restarted process is a new life of its name.
+
+use super::Seen;
+use crate::fleet::status::AbortOnDrop;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Memory and files of one process at one time.
+#[derive(Debug, Clone, Serialize)]
+pub struct MemPoint {
+    /// Service name.
+    pub name: String,
+    /// Its process id (a restart: a new one).
+    pub pid: u32,
+    /// Soak time, s.
+    pub t_s: f64,
+    /// Resident set, bytes.
+    pub rss_bytes: u64,
+    /// Open file descriptors.
+    pub fds: u64,
+}
+
+/// One minute's figures.
+#[derive(Debug, Default, Clone, Serialize)]
+pub struct Minute {
+    /// Minute of the soak, from 0.
+    pub minute: u64,
+    /// Largest of the loop's per-second lateness p99 in this minute, µs.
+    pub lateness_p99_max_us: f64,
+    /// Median of the loop's per-second lateness p50, µs.
+    pub lateness_p50_us: f64,
+    /// Late periods (overruns) in this minute.
+    pub late_periods: u64,
+    /// Samples the loop's publisher dropped in this minute.
+    pub dropped_samples: u64,
+    /// Commands answered in this minute...
+    pub replies: usize,
+    /// ...their reply time's p99, ms...
+    pub reply_p99_ms: f64,
+    /// ...and the slowest, ms.
+    pub reply_max_ms: f64,
+}
+
+/// What the watcher saw.
+#[derive(Debug, Default)]
+pub struct Watched {
+    /// Every 10 s, every process.
+    pub memory: Vec<MemPoint>,
+    /// Closed minutes.
+    pub minutes: Vec<Minute>,
+    current: Minute,
+    p50s: Vec<f64>,
+    /// (loop periods, overruns, dropped) of the last report read.
+    last: Option<(u64, u64, u64)>,
+}
+
+/// What the watcher reads: the soak's subscriptions, its reply times (soak time, ms) and the
+/// stack's process ids (kept current by the runner).
+#[derive(Clone)]
+pub struct Inputs {
+    /// The subscriptions' state.
+    pub seen: Arc<Mutex<Seen>>,
+    /// (soak time s, reply ms) of every command.
+    pub replies: Arc<Mutex<Vec<(f64, f64)>>>,
+    /// (service, pid) of the running processes.
+    pub pids: Arc<Mutex<Vec<(String, u32)>>>,
+    /// The soak's start.
+    pub t0: Instant,
+}
+
+/// Starts the watcher; it stops when the handle is dropped.
+pub fn spawn(inputs: Inputs, out: Arc<Mutex<Watched>>) -> AbortOnDrop {
+    AbortOnDrop(tokio::spawn(async move {
+        let mut tick = tokio::time::interval(Duration::from_secs(1));
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let mut n: u64 = 0;
+        loop {
+            tick.tick().await;
+            let t = inputs.t0.elapsed().as_secs_f64();
+            let mem = if n % 10 == 0 {
+                memory(&inputs, t)
+            } else {
+                vec![]
+            };
+            n += 1;
+            let stats = inputs.seen.lock().ok().and_then(|g| g.stats.clone());
+            let Ok(mut w) = out.lock() else { return };
+            w.memory.extend(mem);
+            if let Some(st) = stats {
+                w.read_stats(
+                    st.periods,
+                    st.overruns,
+                    st.dropped_samples,
+                    st.lateness_recent_p50_us,
+                    st.lateness_recent_p99_us,
+                );
+            }
+            if t >= 60.0 * (w.current.minute + 1) as f64 {
+                let replies = inputs.replies.lock().map(|r| r.clone()).unwrap_or_default();
+                w.close_minute(&replies);
+            }
+        }
+    }))
+}
+
+fn memory(inputs: &Inputs, t: f64) -> Vec<MemPoint> {
+    let pids = inputs.pids.lock().map(|p| p.clone()).unwrap_or_default();
+    pids.into_iter()
+        .filter_map(|(name, pid)| {
+            usage(pid).map(|(rss_bytes, fds)| MemPoint {
+                name,
+                pid,
+                t_s: t,
+                rss_bytes,
+                fds,
+            })
+        })
+        .collect()
+}
+
+impl Watched {
+    /// Takes in one statistics report: counters since the loop's start (a restarted loop
+    /// starts them again: then all of its count is new), lateness over its last second.
+    fn read_stats(&mut self, periods: u64, overruns: u64, dropped: u64, p50: f64, p99: f64) {
+        let (o, d) = match self.last {
+            // The same report again (the loop is dead or has not reported): nothing new.
+            Some((p, _, _)) if p == periods => return,
+            Some((p, o0, d0)) if p < periods => {
+                (overruns.saturating_sub(o0), dropped.saturating_sub(d0))
+            }
+            // The first report, or a restarted loop (its periods started again).
+            _ => (overruns, dropped),
+        };
+        // The first report counts from the soak's start only if the loop started with it.
+        let first = self.last.is_none();
+        self.last = Some((periods, overruns, dropped));
+        if !first {
+            self.current.late_periods += o;
+            self.current.dropped_samples += d;
+        }
+        self.current.lateness_p99_max_us = self.current.lateness_p99_max_us.max(p99);
+        self.p50s.push(p50);
+    }
+
+    /// Closes the current minute with the replies answered in it.
+    fn close_minute(&mut self, replies: &[(f64, f64)]) {
+        let m = self.current.minute;
+        let mut r: Vec<f64> = replies
+            .iter()
+            .filter(|(at, _)| (60.0 * m as f64..60.0 * (m + 1) as f64).contains(at))
+            .map(|(_, ms)| *ms)
+            .collect();
+        self.current.replies = r.len();
+        self.current.reply_p99_ms = quantile(&mut r, 0.99);
+        self.current.reply_max_ms = r.last().copied().unwrap_or(0.0);
+        self.current.lateness_p50_us = quantile(&mut self.p50s, 0.5);
+        self.p50s.clear();
+        let next = Minute {
+            minute: m + 1,
+            ..Minute::default()
+        };
+        self.minutes
+            .push(std::mem::replace(&mut self.current, next));
+    }
+
+    /// Closes the minute in progress at the end of the run, if it has anything in it.
+    pub fn finish(&mut self, replies: &[(f64, f64)]) {
+        if !self.p50s.is_empty() {
+            self.close_minute(replies);
+        }
+    }
+}
+
+/// Memory and file growth of one service.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Growth {
+    /// RSS slope of its longest life, after that life's first minute, bytes per hour.
+    pub rss_bytes_per_hour: f64,
+    /// Open files' slope over the same points, per hour.
+    pub fds_per_hour: f64,
+    /// Points in that fit.
+    pub points: usize,
+    /// Minutes that fit spans.
+    pub minutes: f64,
+    /// Lives (starts) of the service during the soak.
+    pub lives: usize,
+    /// RSS at the start and the end of that fit, bytes.
+    pub rss_first_bytes: u64,
+    /// See `rss_first_bytes`.
+    pub rss_last_bytes: u64,
+}
+
+/// Each service's growth: of each life (one pid) the points after its first minute; of the
+/// longest such life, the least-squares slopes (at least 3 points, else no figure).
+pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
+    let mut lives: BTreeMap<(String, u32), Vec<&MemPoint>> = BTreeMap::new();
+    for p in memory {
+        lives.entry((p.name.clone(), p.pid)).or_default().push(p);
+    }
+    let mut out: BTreeMap<String, Growth> = BTreeMap::new();
+    let mut count: BTreeMap<String, usize> = BTreeMap::new();
+    for ((name, _), pts) in &lives {
+        *count.entry(name.clone()).or_default() += 1;
+        let start = pts[0].t_s;
+        let fit: Vec<&&MemPoint> = pts.iter().filter(|p| p.t_s >= start + 60.0).collect();
+        if fit.len() < 3 {
+            continue;
+        }
+        let span = fit[fit.len() - 1].t_s - fit[0].t_s;
+        let rss: Vec<(f64, f64)> = fit.iter().map(|p| (p.t_s, p.rss_bytes as f64)).collect();
+        let fds: Vec<(f64, f64)> = fit.iter().map(|p| (p.t_s, p.fds as f64)).collect();
+        let g = Growth {
+            rss_bytes_per_hour: per_hour(&rss),
+            fds_per_hour: per_hour(&fds),
+            points: fit.len(),
+            minutes: span / 60.0,
+            lives: 0,
+            rss_first_bytes: fit[0].rss_bytes,
+            rss_last_bytes: fit[fit.len() - 1].rss_bytes,
+        };
+        if out.get(name).is_none_or(|o| o.minutes < g.minutes) {
+            out.insert(name.clone(), g);
+        }
+    }
+    for (name, g) in out.iter_mut() {
+        g.lives = count.get(name).copied().unwrap_or(0);
+    }
+    out
+}
+
+/// RSS (bytes) and open file descriptors of `pid`.
+pub fn usage(pid: u32) -> Option<(u64, u64)> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let kb: u64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64;
+    Some((kb * 1024, fds))
+}
+
+/// Least-squares slope of `(t_s, y)`, per hour.
+pub fn per_hour(points: &[(f64, f64)]) -> f64 {
+    let n = points.len() as f64;
+    if n < 2.0 {
+        return 0.0;
+    }
+    let (mt, my) = points
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (t, y)| (a + t / n, b + y / n));
+    let (num, den) = points.iter().fold((0.0, 0.0), |(a, b), (t, y)| {
+        (a + (t - mt) * (y - my), b + (t - mt).powi(2))
+    });
+    if den > 0.0 {
+        num / den * 3600.0
+    } else {
+        0.0
+    }
+}
+
+/// The `q` quantile (nearest rank) of `xs`, sorting it; 0 when empty.
+pub fn quantile(xs: &mut [f64], q: f64) -> f64 {
+    if xs.is_empty() {
+        return 0.0;
+    }
+    xs.sort_by(f64::total_cmp);
+    xs[((xs.len() as f64 * q) as usize).min(xs.len() - 1)]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pt(name: &str, pid: u32, t_s: f64, mb: f64) -> MemPoint {
+        MemPoint {
+            name: name.into(),
+            pid,
+            t_s,
+            rss_bytes: (mb * 1e6) as u64,
+            fds: 20,
+        }
+    }
+
+    #[test]
+    fn the_slope_of_a_line_is_its_rate_per_hour() {
+        // 1 MB per 10 s is 360 MB per hour.
+        let pts: Vec<(f64, f64)> = (0..10).map(|i| (i as f64 * 10.0, i as f64 * 1e6)).collect();
+        assert!((per_hour(&pts) - 360e6).abs() < 1.0);
+        assert_eq!(per_hour(&[(0.0, 5.0)]), 0.0);
+        assert_eq!(per_hour(&[(1.0, 5.0), (1.0, 7.0)]), 0.0);
+    }
+
+    #[test]
+    fn growth_skips_each_lifes_first_minute_and_takes_the_longest_life() {
+        let mut m = Vec::new();
+        // The viewer's first life: 50 MB in its first minute (start-up), then flat at 60 MB
+        // for 5 minutes; its second life is 2 minutes long and grows 1 MB a minute.
+        for i in 0..=36 {
+            let t = i as f64 * 10.0;
+            m.push(pt("viewer", 10, t, if t < 60.0 { 10.0 + t } else { 60.0 }));
+        }
+        for i in 0..=18 {
+            let t = 400.0 + i as f64 * 10.0;
+            m.push(pt("viewer", 11, t, 60.0 + (t - 400.0) / 60.0));
+        }
+        let g = growth(&m);
+        let v = &g["viewer"];
+        assert_eq!(v.lives, 2);
+        assert_eq!(v.rss_bytes_per_hour, 0.0, "{v:?}");
+        assert_eq!(v.points, 31);
+        assert!((v.minutes - 5.0).abs() < 1e-9);
+        // A life shorter than a minute and 3 points has no figure.
+        let short = growth(&[pt("x", 1, 0.0, 1.0), pt("x", 1, 65.0, 2.0)]);
+        assert!(short.is_empty());
+    }
+
+    #[test]
+    fn minutes_count_what_is_new_across_a_loop_restart() {
+        let mut w = Watched::default();
+        w.read_stats(1000, 5, 0, 20.0, 60.0);
+        // 100 late periods in the next report, then the same report again (nothing new).
+        w.read_stats(2000, 105, 1, 21.0, 70.0);
+        w.read_stats(2000, 105, 1, 21.0, 70.0);
+        // The loop restarted: its counters start again, all of them new.
+        w.read_stats(500, 7, 0, 22.0, 900.0);
+        w.close_minute(&[(10.0, 2.0), (20.0, 4.0), (61.0, 100.0)]);
+        let m = &w.minutes[0];
+        assert_eq!((m.late_periods, m.dropped_samples), (107, 1));
+        assert_eq!(m.lateness_p99_max_us, 900.0);
+        assert_eq!(m.lateness_p50_us, 21.0);
+        assert_eq!((m.replies, m.reply_max_ms), (2, 4.0));
+        assert_eq!(w.current.minute, 1);
+    }
+
+    #[test]
+    fn quantiles_by_nearest_rank() {
+        let mut xs: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(quantile(&mut xs, 0.99), 100.0);
+        assert_eq!(quantile(&mut xs, 0.5), 51.0);
+        assert_eq!(quantile(&mut [], 0.5), 0.0);
+    }
+}
