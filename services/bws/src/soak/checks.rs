@@ -156,6 +156,45 @@ pub fn check_audit(
     r
 }
 
+/// The episodes whose fault records the soak caused: a fault injected, a fall or a stumble,
+/// a supervisor that starts while the loop holds a patient, a loop that restarts under one.
+pub const FAULTING: [&str; 6] = [
+    "sensor_fault",
+    "fall_lowered",
+    "fall_resumed",
+    "stumble",
+    "kill_supervisor",
+    "kill_loop",
+];
+
+/// The audit's fault records during an episode that causes none (`episodes`: name, start and
+/// end in Unix time, s): each named with its episode.
+pub fn unexpected_faults(
+    records: &[Result<AuditEvent, String>],
+    episodes: &[(String, f64, f64)],
+) -> (usize, Vec<String>) {
+    let mut n = 0;
+    let mut out = Vec::new();
+    for ev in records.iter().filter_map(|r| r.as_ref().ok()) {
+        if ev.kind != "fault" {
+            continue;
+        }
+        n += 1;
+        let during = episodes
+            .iter()
+            .find(|(_, a, b)| (*a..=*b).contains(&ev.time_unix_s))
+            .map(|(e, _, _)| e.as_str());
+        if !during.is_some_and(|e| FAULTING.contains(&e)) {
+            out.push(format!(
+                "a fault during {}: {}",
+                during.unwrap_or("no episode"),
+                ev.message
+            ));
+        }
+    }
+    (n, out)
+}
+
 /// One recording file's part of the audit.
 #[derive(Debug, Clone, Serialize)]
 pub struct FileReport {
@@ -358,6 +397,33 @@ mod tests {
         let r = check_audit(&other, "soak", &sent, &seen);
         assert_eq!(r.problems.len(), 1, "{:?}", r.problems);
         assert!(r.problems[0].contains("not an audit record"));
+    }
+
+    #[test]
+    fn a_fault_is_expected_only_in_an_episode_that_causes_one() {
+        use SessionState::*;
+        let at = |t: f64, msg: &str| {
+            Ok(AuditEvent {
+                time_unix_s: t,
+                message: msg.into(),
+                ..ev("fault", Supporting, Fault, None)
+            })
+        };
+        let episodes = vec![
+            ("walk".to_string(), 100.0, 140.0),
+            ("sensor_fault".to_string(), 140.0, 150.0),
+        ];
+        let records = vec![
+            at(145.0, "control loop reports sensor_rate"),
+            at(120.0, "control loop reports sensor_fault"),
+            at(500.0, "after the end"),
+            Ok(ev("transition", Fault, Supporting, None)),
+        ];
+        let (n, bad) = unexpected_faults(&records, &episodes);
+        assert_eq!(n, 3);
+        assert_eq!(bad.len(), 2, "{bad:?}");
+        assert!(bad[0].contains("during walk"), "{bad:?}");
+        assert!(bad[1].contains("no episode"), "{bad:?}");
     }
 
     fn rows(seqs: std::ops::Range<i64>) -> Vec<(i64, i64)> {

@@ -85,6 +85,8 @@ struct Soak<'a> {
     max_support_pct_bw: f64,
     /// The mass the therapist entered last, kg.
     mass_kg: f64,
+    /// `supervisor.pretension_n`.
+    pretension_n: f64,
 }
 
 impl Soak<'_> {
@@ -316,8 +318,21 @@ impl Soak<'_> {
                 ramp_n_per_s,
                 support_pct,
             } => {
-                self.accept(Command::SetPatient { mass_kg: *mass_kg })
+                let r = self.send(Command::SetPatient { mass_kg: *mass_kg }).await?;
+                if !r.accepted {
+                    // The last session's target may exceed this patient's share of weight: a
+                    // therapist lowers the target first (to the pretension), then enters them.
+                    if r.reason != Some(bws_messages::Reason::LimitExceeded) {
+                        bail!("set_patient refused: {:?} {}", r.reason, r.message);
+                    }
+                    self.accept(Command::SetSupport {
+                        force_n: Some(self.pretension_n),
+                        percent_bw: None,
+                    })
                     .await?;
+                    self.accept(Command::SetPatient { mass_kg: *mass_kg })
+                        .await?;
+                }
                 self.mass_kg = *mass_kg;
                 self.accept(Command::SetRamp {
                     rate_n_per_s: *ramp_n_per_s,
@@ -355,7 +370,7 @@ impl Soak<'_> {
                 seconds,
             } => {
                 let target = self.status().map_or(0.0, |s| s.target_n);
-                self.accept(Command::StartProfile {
+                let sine = Command::StartProfile {
                     shape: ProfileShape::Sine,
                     amplitude_n: *amplitude_n,
                     duration_s: *seconds,
@@ -363,8 +378,27 @@ impl Soak<'_> {
                     frequency_hz: Some(*frequency_hz),
                     f0_hz: None,
                     f1_hz: None,
-                })
-                .await?;
+                };
+                let most = self
+                    .max_support_n
+                    .min(self.max_support_pct_bw / 100.0 * self.mass_kg * bws_config::G);
+                if target + amplitude_n > most {
+                    // Its peak would pass the unit's limits: refused by name, nothing changes.
+                    let r = self.send(sine).await?;
+                    if r.accepted || r.reason != Some(bws_messages::Reason::LimitExceeded) {
+                        bail!(
+                            "a sine peaking at {:.1} N (limit {most:.1} N) was not refused as \
+                             limit_exceeded: {:?} {:?} {}",
+                            target + amplitude_n,
+                            r.accepted,
+                            r.reason,
+                            r.message
+                        );
+                    }
+                    self.holds(target, 1.0, "a refused sine").await?;
+                    return Ok(());
+                }
+                self.accept(sine).await?;
                 tokio::time::sleep(Duration::from_secs_f64(seconds + 1.0)).await;
                 let s = self.wait_state(&[Supporting], 10.0).await?;
                 if s.profile.is_some() {
@@ -447,6 +481,10 @@ impl Soak<'_> {
                 let f0 = self.force();
                 self.stack.kill("supervisor");
                 self.holds(f0, 2.0, "the supervisor dead").await?;
+                // The dead one's last status is not the new one's: wait for the new one's.
+                if let Ok(mut g) = self.seen.lock() {
+                    g.status = None;
+                }
                 self.stack.respawn("supervisor")?;
                 self.note_pids();
                 let s = self.wait_state(&[Supporting, Fault, Ramping], 20.0).await?;
@@ -594,6 +632,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
     .await?;
     let fall_limit_m = cfg.fall.default_limit_m;
     let t0 = Instant::now();
+    let t0_unix = std::time::SystemTime::now();
     let first_recording = stack.recording().map(PathBuf::from);
     let mut soak = Soak {
         client: &client,
@@ -608,6 +647,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         max_support_n: cfg.supervisor.max_support_n,
         max_support_pct_bw: cfg.supervisor.max_support_pct_bw,
         mass_kg: cfg.patient.mass_kg,
+        pretension_n: cfg.supervisor.pretension_n,
     };
     soak.note_pids();
     let watched: Arc<Mutex<watch::Watched>> = Arc::default();
@@ -694,15 +734,28 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
     // The services stop (the viewer closes its file) before the files are read.
     let stops = stack.stop();
     let growth = watch::growth(&memory);
-    let audit = match &audit_path {
-        Some(p) => Some(checks::check_audit(
-            &checks::read_audit(p, audit_from)?,
-            "soak",
-            &sent,
-            &states,
-        )),
+    let records = match &audit_path {
+        Some(p) => Some(checks::read_audit(p, audit_from)?),
         None => None,
     };
+    let audit = records
+        .as_ref()
+        .map(|r| checks::check_audit(r, "soak", &sent, &states));
+    let unix0 = t0_unix
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
+    let spans: Vec<(String, f64, f64)> = episodes
+        .iter()
+        .map(|e| {
+            let a = unix0 + e["start_s"].as_f64().unwrap_or(0.0);
+            let name = e["episode"].as_str().unwrap_or("").to_string();
+            (name, a, a + e["seconds"].as_f64().unwrap_or(0.0))
+        })
+        .collect();
+    let (faults, unexpected) = records
+        .as_ref()
+        .map(|r| checks::unexpected_faults(r, &spans))
+        .unwrap_or_default();
     let recordings = recordings_of(first_recording.as_deref(), started, &viewers)?;
     let rec_report = checks::check_recordings(&recordings.0, &recordings.1, &recordings.2);
     let mut problems: Vec<String> = Vec::new();
@@ -723,6 +776,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
             .iter()
             .map(|p| format!("recordings: {p}")),
     );
+    problems.extend(unexpected.iter().cloned());
     let report = serde_json::json!({
         "seed": a.seed,
         "minutes": a.minutes,
@@ -737,6 +791,8 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         "samples_dropped_by_loop": dropped,
         "recordings": rec_report,
         "audit": audit,
+        "faults": faults,
+        "unexpected_faults": unexpected,
         "memory_growth_after_first_minute": growth,
         "force_error_by_episode": errors,
         "per_minute": minutes,

@@ -218,7 +218,20 @@ impl FallArrest {
         // baseline, which a gait's oscillation hardly moves, not from wherever in a step the
         // harness happens to be.
         if w.limit_m.is_some() && !self.armed {
+            // Armed anew (a session's support, or a resume's, rose above the pretension):
+            // heights are measured from here, where the session starts. The origin of the
+            // last takeover may be anywhere: a reset on the floor after a lowered fall put it
+            // 0.9 m down, and the standing patient of the next session read "91 cm above
+            // where the session started", so a resume was refused (SAFETY row 53). Shifted
+            // with the estimator's state, so the fall test sees no jump.
+            // The shift is the filtered height (20 Hz: settled within a tenth of a second of
+            // the patient standing up), not the 1 s baseline, which may still be rising.
+            let shift = self.fall.z_m;
+            self.harness_origin_m += shift;
+            self.fall.z_m = 0.0;
+            self.fall.baseline_m -= shift;
             self.standing_m = self.fall.baseline_m;
+            self.harness_est_m = Some(z - shift);
         } else if trusted && w.latched & flags::FALL == 0 {
             self.standing_m +=
                 (self.fall.z_m - self.standing_m) * (dt / cfg.fall.standing_s).min(1.0);
@@ -376,6 +389,63 @@ mod tests {
     use crate::engine::testkit::*;
     use crate::engine::*;
     use bws_messages::PatientSettings;
+    #[test]
+    fn heights_are_measured_from_where_the_session_starts_not_from_the_last_takeover() {
+        // A reset with the patient lowered to the floor re-anchors the loop there (the
+        // takeover: origin 0.9 m below standing). The patient stands up at the pretension
+        // (limit not armed), then a session's support arms the limit: from then on the
+        // standing patient reads about 0 m, not +0.9 m (which refused every resume).
+        let cfg = config(limits());
+        let mut a = arrest::FallArrest::default();
+        let floor = -0.9;
+        a.take_over(floor);
+        let ch = |cable_m| detection::Channels {
+            cable_m,
+            encoder: true,
+            drive_n: None,
+        };
+        // Raw harness height = cable - force / k: standing (0 m) at 20 N, then at 150 N.
+        let at = |z: f64, f: f64| (z + f / cfg.spring_n_per_m, f);
+        let w = |limit_m| arrest::Watching {
+            latched: 0,
+            stopping: false,
+            carrying: true,
+            limit_m,
+        };
+        for _ in 0..10_000 {
+            let (cable, f) = at(0.0, 20.0);
+            assert!(!a.watch(&cfg, &ch(cable), f, DT, w(None)));
+        }
+        let before = a.harness_est_m().expect("estimate");
+        assert!((before - 0.9).abs() < 0.01, "{before}");
+        for _ in 0..3000 {
+            let (cable, f) = at(0.0, 150.0);
+            assert!(!a.watch(&cfg, &ch(cable), f, DT, w(Some(0.07))), "no fall");
+        }
+        let z = a.harness_est_m().expect("estimate");
+        assert!(z.abs() < 0.01, "{z}");
+        assert!(a.below_standing_m().expect("below").abs() < 0.01);
+        // Stood up only a moment before the session starts (the 1 s baseline still low):
+        // the origin is where the harness is, all the same.
+        let mut b = arrest::FallArrest::default();
+        b.take_over(floor);
+        for i in 0..3000 {
+            let raw = if i < 2500 {
+                -0.9 + 0.9 * i as f64 / 2500.0
+            } else {
+                0.0
+            };
+            let (cable, f) = at(raw, 20.0);
+            b.watch(&cfg, &ch(cable), f, DT, w(None));
+        }
+        for _ in 0..300 {
+            let (cable, f) = at(0.0, 150.0);
+            b.watch(&cfg, &ch(cable), f, DT, w(Some(0.07)));
+        }
+        let z = b.harness_est_m().expect("estimate");
+        assert!(z.abs() < 0.02, "{z}");
+    }
+
     #[test]
     fn lowering_is_refused_unless_the_followed_supervisor_holds_a_fall() {
         let (mut e, _, _) = sea_at_100_n(|s| s);
