@@ -189,6 +189,36 @@ impl Soak<'_> {
         Ok(())
     }
 
+    /// Waits until the patient is still: the true force's range over the last second within
+    /// 1 % of `target` (at least 1 N). After walking the simulated patient sways for a while;
+    /// a hold (an e-stop, a fault) under a swaying patient moves the force with the sway over
+    /// the spring (1.5 cm is 7 N), which is the patient's doing, not the unit's.
+    async fn settle(&self, target: f64, what: &str) -> Result<()> {
+        let t = Instant::now();
+        loop {
+            tokio::time::sleep(Duration::from_millis(250)).await;
+            let range = {
+                let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
+                let (lo, hi) = g
+                    .last
+                    .iter()
+                    .rev()
+                    .take(1000)
+                    .map(|s| s.true_force_n.unwrap_or(s.force_n))
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), f| {
+                        (a.min(f), b.max(f))
+                    });
+                hi - lo
+            };
+            if range <= (0.01 * target).max(1.0) {
+                return Ok(());
+            }
+            if t.elapsed() > Duration::from_secs(60) {
+                bail!("{what}: the patient did not come to rest in 60 s (force range {range:.1} N over 1 s)");
+            }
+        }
+    }
+
     async fn patient(&self, mode: &str) -> Result<()> {
         let m = PatientCommand {
             version: PROTOCOL_VERSION,
@@ -363,6 +393,7 @@ impl Soak<'_> {
                 self.holds(target, *seconds, "walking").await?;
                 self.patient("standing").await?;
                 self.wait_state(&[Supporting], 5.0).await?;
+                self.settle(target, "after walking").await?;
             }
             Episode::Sine {
                 amplitude_n,
@@ -417,7 +448,8 @@ impl Soak<'_> {
                     limit_m: self.fall_limit_m,
                 })
                 .await?;
-                self.wait_state(&[Supporting], 5.0).await?;
+                let st = self.wait_state(&[Supporting], 5.0).await?;
+                self.settle(st.target_n, "after standing up").await?;
             }
             Episode::Stumble => {
                 self.patient("stumble").await?;
@@ -426,7 +458,8 @@ impl Soak<'_> {
                 if self.status().is_some_and(|s| s.state == FallArrested) {
                     self.recover_from_fall().await?;
                 }
-                self.wait_state(&[Supporting], 10.0).await?;
+                let st = self.wait_state(&[Supporting], 10.0).await?;
+                self.settle(st.target_n, "after the stumble").await?;
             }
             Episode::FallLowered => {
                 self.patient("fall").await?;
@@ -542,7 +575,8 @@ impl Soak<'_> {
         for _ in 0..5 {
             let r = self.send(Command::Resume {}).await?;
             if r.accepted {
-                self.wait_state(&[SessionState::Supporting], 30.0).await?;
+                let st = self.wait_state(&[SessionState::Supporting], 30.0).await?;
+                self.settle(st.target_n, "after the resume").await?;
                 return Ok(());
             }
             last = Some(r);
