@@ -65,6 +65,35 @@ pub struct Seen {
     errors: std::collections::BTreeMap<&'static str, report::ForceError>,
 }
 
+/// The harness height's largest range over a second for a patient at rest, m.
+const STILL_HARNESS_M: f64 = 0.001;
+
+/// What is still moving in `last` (a second of samples, newest first), or `None` when the
+/// patient is at rest at `target`: the true cable force within 1 % of it (at least 1 N) and
+/// the true harness height (where the hardware reports it) within [`STILL_HARNESS_M`].
+fn unrest<'s>(last: impl Iterator<Item = &'s Sample>, target: f64) -> Option<String> {
+    let range = |(lo, hi): (f64, f64), x: f64| (lo.min(x), hi.max(x));
+    let empty = (f64::INFINITY, f64::NEG_INFINITY);
+    let (mut force, mut harness, mut n) = (empty, empty, 0usize);
+    for s in last {
+        force = range(force, s.true_force_n.unwrap_or(s.force_n));
+        if let Some(z) = s.harness_m {
+            harness = range(harness, z);
+        }
+        n += 1;
+    }
+    let (f, z) = (force.1 - force.0, harness.1 - harness.0);
+    if n == 0 {
+        Some("no samples".into())
+    } else if f > (0.01 * target).max(1.0) {
+        Some(format!("force range {f:.1} N over 1 s"))
+    } else if z > STILL_HARNESS_M {
+        Some(format!("harness range {:.1} mm over 1 s", z * 1e3))
+    } else {
+        None
+    }
+}
+
 struct Soak<'a> {
     client: &'a Client,
     stack: &'a mut launch::Stack,
@@ -193,28 +222,23 @@ impl Soak<'_> {
     /// 1 % of `target` (at least 1 N). After walking the simulated patient sways for a while;
     /// a hold (an e-stop, a fault) under a swaying patient moves the force with the sway over
     /// the spring (1.5 cm is 7 N), which is the patient's doing, not the unit's.
+    /// Waits until the patient is still: over the last second the true cable force varies
+    /// by at most 1 % of `target` and the harness height by at most [`STILL_HARNESS_M`].
+    /// The force alone does not tell: the force loop holds it within 1 % under a walking
+    /// patient, and a hold (0 V) under a patient still moving is the patient's doing.
     async fn settle(&self, target: f64, what: &str) -> Result<()> {
         let t = Instant::now();
         loop {
             tokio::time::sleep(Duration::from_millis(250)).await;
-            let range = {
+            let unrest = {
                 let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
-                let (lo, hi) = g
-                    .last
-                    .iter()
-                    .rev()
-                    .take(1000)
-                    .map(|s| s.true_force_n.unwrap_or(s.force_n))
-                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), f| {
-                        (a.min(f), b.max(f))
-                    });
-                hi - lo
+                unrest(g.last.iter().rev().take(1000), target)
             };
-            if range <= (0.01 * target).max(1.0) {
+            let Some(unrest) = unrest else {
                 return Ok(());
-            }
+            };
             if t.elapsed() > Duration::from_secs(60) {
-                bail!("{what}: the patient did not come to rest in 60 s (force range {range:.1} N over 1 s)");
+                bail!("{what}: the patient did not come to rest in 60 s ({unrest})");
             }
         }
     }
@@ -955,4 +979,52 @@ fn write_csv(path: &std::path::Path, last: &VecDeque<Sample>) -> Result<()> {
         ));
     }
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn second(force: impl Fn(f64) -> f64, harness: impl Fn(f64) -> Option<f64>) -> Vec<Sample> {
+        (0..1000)
+            .map(|i| {
+                let t = i as f64 * 1e-3;
+                Sample {
+                    seq: i,
+                    t_s: t,
+                    reference_n: 225.0,
+                    force_n: force(t),
+                    command_v: 0.0,
+                    error_n: 0.0,
+                    state: LoopState::Tracking,
+                    flags: 0,
+                    drive_force_n: None,
+                    harness_est_m: None,
+                    true_force_n: Some(force(t)),
+                    harness_m: harness(t),
+                    below_standing_m: None,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_walking_patient_under_force_control_is_not_at_rest() {
+        // The force loop holds 225 N within 0.5 N while the harness walks +-10 mm at 1.8 Hz
+        // (the soak's drive fault at 225.7 N: the cable held at the top of a step, the
+        // patient's standing height 10 mm lower met the spring's end stop, 330 N).
+        let walk = |t: f64| Some(0.01 * (std::f64::consts::TAU * 1.8 * t).sin());
+        let flat = |t: f64| 225.0 + 0.5 * (std::f64::consts::TAU * 1.8 * t).sin();
+        let got = unrest(second(flat, walk).iter().rev(), 225.0).unwrap();
+        assert!(got.starts_with("harness range 20.0 mm"), "{got}");
+        // Standing still: at rest, with or without the hardware's truth.
+        assert_eq!(unrest(second(flat, |_| Some(-0.002)).iter(), 225.0), None);
+        assert_eq!(unrest(second(flat, |_| None).iter(), 225.0), None);
+        // A force swinging more than 1 %, and nothing at all, are not.
+        let swing = |t: f64| 225.0 + 3.0 * (std::f64::consts::TAU * t).sin();
+        assert!(unrest(second(swing, |_| None).iter(), 225.0)
+            .unwrap()
+            .starts_with("force range 6.0 N"));
+        assert_eq!(unrest([].iter(), 225.0).as_deref(), Some("no samples"));
+    }
 }
