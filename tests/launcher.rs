@@ -96,6 +96,8 @@ fn demo_runs_a_whole_session_end_to_end() {
         .len();
     assert_eq!(measured as u64, rec["samples"].as_u64().expect("n"));
     assert!(measured as u64 >= summary["samples_received"].as_u64().expect("n") - dropped);
+    // The viewer, started after the loop, first recorded what the loop had published.
+    assert!(rec["backfilled"].as_u64().unwrap_or(0) > 0, "{rec}");
     // The audit log has the session, the refusal and who sent it.
     let audit = std::fs::read_to_string(&cfg.audit).expect("audit");
     let refused = audit

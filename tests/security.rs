@@ -53,6 +53,9 @@ fn the_demo_runs_with_security_on() {
         "secure demo: viewer recorded {samples} samples, {missing} missing from the sequence"
     );
     assert!(missing * 50 < samples, "{rec}");
+    // The router's rules let the viewer ask the loop for its history (loop.history_s): the
+    // samples the loop published before the viewer started are in the recording.
+    assert!(rec["backfilled"].as_u64().unwrap_or(0) > 0, "{rec}");
 }
 
 /// Every loop sample seen by a therapist session.

@@ -54,7 +54,7 @@ fn a_three_minute_seeded_soak_passes_every_check() {
         "{audit:#}"
     );
     assert_eq!(audit["starts"], 2, "{audit:#}");
-    // Recordings: a file a minute and one per viewer start, nothing lost while one ran.
+    // Recordings: a file a minute and one per viewer start, nothing lost.
     let rec = &r["recordings"];
     assert!(
         rec["files"].as_array().expect("files").len() >= 5,
@@ -63,8 +63,9 @@ fn a_three_minute_seeded_soak_passes_every_check() {
     assert_eq!(rec["lost_while_recording"], 0, "{rec:#}");
     let received = r["samples_received"].as_u64().expect("n");
     let recorded = rec["recorded"].as_u64().expect("n");
-    let restarts = rec["not_recorded_during_restarts"].as_u64().expect("n");
-    assert!(recorded + restarts >= received, "{rec:#}");
+    // Across the viewer kills too: each new viewer records the loop's history first.
+    assert_eq!(rec["not_recorded_during_restarts"], 0, "{rec:#}");
+    assert!(recorded >= received, "{rec:#}");
     // Each minute's figures, each process's memory, each kind of episode's force error.
     assert!(
         r["per_minute"].as_array().expect("minutes").len() >= 3,

@@ -11,6 +11,8 @@ struct Rig {
     loop_: Service,
     viewer: Service,
     rrd: std::path::PathBuf,
+    /// The viewer's arguments but `--save` (to start another).
+    viewer_args: Vec<String>,
     received: Arc<Mutex<Vec<Sample>>>,
     _session: zenoh::Session,
     _sub: zenoh::pubsub::Subscriber<()>,
@@ -38,30 +40,33 @@ async fn rig(rate_hz: &str) -> Rig {
     .expect("loop");
     let session = bws_system_tests::rig::client_session(vec![el.clone()]).await;
     let (received, sub) = bws_system_tests::collect_samples(&session, &unit).await;
-    let va = vec![
+    let viewer_args = vec![
         "--unit".into(),
         unit.clone(),
         "--listen".into(),
         ev,
         "--connect".into(),
         el,
-        "--save".into(),
-        rrd.display().to_string(),
     ];
-    let viewer = tokio::task::spawn_blocking(move || {
-        Service::start("bws-viewer", &va, Duration::from_secs(60))
-    })
-    .await
-    .expect("viewer");
+    let viewer = start_viewer(&viewer_args, &rrd).await;
     Rig {
         loop_,
         viewer,
         rrd,
+        viewer_args,
         received,
         _session: session,
         _sub: sub,
         _dir: dir,
     }
+}
+
+async fn start_viewer(args: &[String], rrd: &std::path::Path) -> Service {
+    let mut va = args.to_vec();
+    va.extend(["--save".into(), rrd.display().to_string()]);
+    tokio::task::spawn_blocking(move || Service::start("bws-viewer", &va, Duration::from_secs(60)))
+        .await
+        .expect("viewer")
 }
 
 /// Every sample the test received within the recording's span is in the recording, once,
@@ -91,6 +96,9 @@ fn check_complete(rec: &serde_json::Value, received: &[Sample]) -> (u64, u64) {
     );
     let by_seq: std::collections::HashMap<u64, &Sample> =
         received.iter().map(|s| (s.seq, s)).collect();
+    // The viewer starts with the loop's history (loop.history_s), which may reach back before
+    // the test subscribed: those samples it cannot compare.
+    let since = received.first().map_or(0, |s| s.seq);
     for (entity, get) in [
         (
             "/force/measured",
@@ -103,6 +111,9 @@ fn check_complete(rec: &serde_json::Value, received: &[Sample]) -> (u64, u64) {
         let rows = rec["series"][entity].as_array().expect("series");
         for r in rows {
             let seq = r[0].as_u64().expect("seq");
+            if seq < since {
+                continue;
+            }
             let s = by_seq
                 .get(&seq)
                 .unwrap_or_else(|| panic!("recorded seq {seq} was never published"));
@@ -194,6 +205,63 @@ async fn sigkill_leaves_a_readable_partial_recording() {
         "lost {:.2} s of data",
         at_kill - last_t
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_viewer_restarted_after_a_kill_records_what_no_viewer_saw() {
+    let mut r = rig("1000").await;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    r.viewer.signal(9);
+    let _ = tokio::task::block_in_place(|| r.viewer.wait_exit(Duration::from_secs(10)));
+    let killed_at = r.received.lock().expect("l").last().map_or(0, |s| s.seq);
+    // No viewer runs for a second and a half, then another starts (as `bws up` or systemd
+    // would restart it) into its own file.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let second = r.rrd.with_file_name("after.rrd");
+    let mut next = start_viewer(&r.viewer_args, &second).await;
+    let started_at = r.received.lock().expect("l").last().map_or(0, |s| s.seq);
+    assert!(started_at > killed_at + 1000, "{killed_at}..{started_at}");
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    next.signal(15);
+    let code = tokio::task::block_in_place(|| next.wait_exit(Duration::from_secs(60)));
+    assert_eq!(code, Some(0), "viewer stderr:\n{}", next.stderr_text());
+    let received = r.received.lock().expect("l").clone();
+    let (a, b) = (read_back(&r.rrd), read_back(&second));
+    check_complete(&a, &received);
+    let (first, last) = check_complete(&b, &received);
+    // The new file reaches back over the kill: nothing published while no viewer ran is
+    // missing from both files.
+    let seqs = |rec: &serde_json::Value| -> std::collections::HashSet<u64> {
+        rec["series"]["/force/measured"]
+            .as_array()
+            .expect("rows")
+            .iter()
+            .filter_map(|x| x[0].as_u64())
+            .collect()
+    };
+    let (sa, sb) = (seqs(&a), seqs(&b));
+    assert!(
+        first <= killed_at,
+        "the new file starts at {first}, after the kill at {killed_at}"
+    );
+    let from = sa.iter().min().copied().expect("first file");
+    let missing: Vec<u64> = received
+        .iter()
+        .map(|s| s.seq)
+        .filter(|q| (from..=last).contains(q) && !sa.contains(q) && !sb.contains(q))
+        .collect();
+    assert!(
+        missing.is_empty(),
+        "{} samples in neither file, first {:?}",
+        missing.len(),
+        missing.first()
+    );
+    assert!(
+        next.stderr_text().contains("the loop's history"),
+        "{}",
+        next.stderr_text()
+    );
+    r.loop_.signal(15);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

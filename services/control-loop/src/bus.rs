@@ -1,8 +1,10 @@
 //! The async side of the control-loop service: Zenoh publishers, subscribers and the
-//! controller queryable, exchanging data with the real-time thread through [`Shared`].
+//! controller and history queryables, exchanging data with the real-time thread through
+//! [`Shared`].
 //!
 //! The drain task takes samples from the lock-free queue every `drain_period_ms` and publishes
-//! them in batches; statistics go out about once a second. Malformed or wrong-version messages
+//! them in batches, keeping the last `loop.history_s` of them for `bws/<unit>/loop/history`
+//! ([`crate::history`]); statistics go out about once a second. Malformed or wrong-version messages
 //! are counted as ignored and logged, never applied.
 
 use crate::engine::{ControllerKind, SwapRefusal};
@@ -251,6 +253,32 @@ pub async fn serve(
             }
         }
     });
+    // The recent past, for a viewer that starts (or restarts) while the loop runs.
+    let history = Arc::new(std::sync::Mutex::new(crate::history::History::new(
+        cfg.loop_.history_s,
+        cfg.loop_.rate_hz,
+    )));
+    let history_q = session
+        .declare_queryable(keys::history(&unit))
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let (h, hshared, hunit) = (history.clone(), shared.clone(), unit.clone());
+    tokio::spawn(async move {
+        let key = keys::history(&hunit);
+        while let Ok(q) = history_q.recv_async().await {
+            // Copied out under the lock, encoded and sent without it.
+            let batches = match h.lock() {
+                Ok(g) => g.batches(&hunit, hshared.dropped.load(Relaxed)),
+                Err(_) => Vec::new(),
+            };
+            for b in &batches {
+                if let Err(e) = q.reply(key.clone(), encode(b)).await {
+                    tracing::warn!("control-loop: history reply failed: {e}");
+                    break;
+                }
+            }
+        }
+    });
     let _ = ready.send(());
 
     let drain = Duration::from_millis(cfg.loop_.drain_period_ms);
@@ -270,11 +298,11 @@ pub async fn serve(
         while let Some(s) = shared.samples.pop() {
             batch.push(s);
             if batch.len() == max {
-                publish_batch(&samples_pub, &unit, &shared, &mut batch).await;
+                publish_batch(&samples_pub, &unit, &shared, &history, &mut batch).await;
             }
         }
         if !batch.is_empty() {
-            publish_batch(&samples_pub, &unit, &shared, &mut batch).await;
+            publish_batch(&samples_pub, &unit, &shared, &history, &mut batch).await;
         }
         if finished || last_stats.elapsed() >= Duration::from_secs(1) {
             last_stats = tokio::time::Instant::now();
@@ -297,8 +325,12 @@ async fn publish_batch(
     p: &zenoh::pubsub::Publisher<'_>,
     unit: &str,
     shared: &Shared,
+    history: &std::sync::Mutex<crate::history::History>,
     batch: &mut Vec<bws_messages::Sample>,
 ) {
+    if let Ok(mut h) = history.lock() {
+        h.push(batch);
+    }
     let msg = SampleBatch {
         version: PROTOCOL_VERSION,
         unit: unit.to_string(),

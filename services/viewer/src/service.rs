@@ -119,11 +119,6 @@ const COALESCE_SAMPLES: usize = 500;
 /// ...or as many as arrived within this time.
 const COALESCE: Duration = Duration::from_millis(250);
 
-/// The samples of [`log_samples`] (named like a batch's, for the series code).
-struct SamplesRef<'a> {
-    samples: &'a [bws_messages::Sample],
-}
-
 /// What the viewer has seen, for the closing report.
 #[derive(Default, Clone)]
 struct Counters {
@@ -286,9 +281,25 @@ async fn serve(
     let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Vec<u8>>(BATCH_QUEUE);
     let overflow = Arc::new(std::sync::atomic::AtomicU64::new(0));
     let done = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let of = overflow.clone();
+    let _samples = session
+        .declare_subscriber(keys::samples(&unit))
+        .callback(move |s| {
+            if batch_tx.try_send(s.payload().to_bytes().to_vec()).is_err() {
+                of.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    // Subscribed first, asked second: the loop's recent past (what it published while no
+    // viewer ran) is recorded ahead of the live samples, each sample once (backfill.rs).
+    let history = fetch_history(&session, &unit).await;
+    let backfilled = history.len() as u64;
+    if backfilled > 0 {
+        tracing::info!("bws-viewer: the loop's history: {backfilled} samples, published before this viewer subscribed, logged first");
+    }
+    let mut backfill = crate::backfill::Backfill::new(history);
     let (r, c, d) = (rec.clone(), counters.clone(), done.clone());
-    let paths = Arc::new(Mutex::new(files.paths.clone()));
-    let p = paths.clone();
     let worker = std::thread::Builder::new()
         .name("bws-viewer-log".into())
         .spawn(move || {
@@ -297,15 +308,17 @@ async fn serve(
             // which Rerun holds in memory until the file closes, grow by ~1 GB an hour.
             let mut pending: Vec<bws_messages::Sample> = Vec::new();
             let mut since: Option<Instant> = None;
+            let started = Instant::now();
             loop {
                 use std::sync::mpsc::RecvTimeoutError;
                 let quit = match batch_rx.recv_timeout(Duration::from_millis(50)) {
                     Ok(raw) => {
                         match decode::<SampleBatch>(&raw) {
                             Ok(b) => {
-                                count(&c, &b.samples);
+                                let samples = backfill.merge(b.samples);
+                                count(&c, &samples);
                                 since.get_or_insert_with(Instant::now);
-                                pending.extend(b.samples);
+                                pending.extend(samples);
                             }
                             Err(e) => tracing::warn!("bws-viewer: ignored batch: {e}"),
                         }
@@ -314,6 +327,13 @@ async fn serve(
                     Err(RecvTimeoutError::Timeout) => d.load(std::sync::atomic::Ordering::Acquire),
                     Err(RecvTimeoutError::Disconnected) => true,
                 };
+                if backfill.pending() > 0 && (quit || started.elapsed() >= Duration::from_secs(1)) {
+                    // No live sample to merge with (the loop publishes nothing now).
+                    let samples = backfill.flush();
+                    count(&c, &samples);
+                    since.get_or_insert_with(Instant::now);
+                    pending.extend(samples);
+                }
                 if quit
                     || pending.len() >= COALESCE_SAMPLES
                     || since.is_some_and(|t| t.elapsed() >= COALESCE)
@@ -328,9 +348,6 @@ async fn serve(
                                     "bws-viewer: the recording continues in {}",
                                     path.display()
                                 );
-                                if let Ok(mut g) = p.lock() {
-                                    g.push(path);
-                                }
                             }
                             Err(e) => tracing::warn!(
                                 "bws-viewer: could not start a new file ({e:#}); \
@@ -343,17 +360,9 @@ async fn serve(
                     break;
                 }
             }
+            // Every file written, for the stopped line.
+            files.paths
         })?;
-    let of = overflow.clone();
-    let _samples = session
-        .declare_subscriber(keys::samples(&unit))
-        .callback(move |s| {
-            if batch_tx.try_send(s.payload().to_bytes().to_vec()).is_err() {
-                of.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            }
-        })
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
     let r = rec.clone();
     let _stats = bws_bus::subscribe(
         &session,
@@ -423,9 +432,10 @@ async fn serve(
     // After undeclaring, the worker drains what is queued and ends at the first quiet 50 ms.
     drop((_samples, _stats, _status, _events));
     done.store(true, std::sync::atomic::Ordering::Release);
-    if worker.join().is_err() {
+    let files_written = worker.join().unwrap_or_else(|_| {
         tracing::warn!("bws-viewer: the logging thread panicked");
-    }
+        Vec::new()
+    });
     let overflowed = overflow.load(std::sync::atomic::Ordering::Relaxed);
     if overflowed > 0 {
         tracing::warn!(
@@ -435,7 +445,6 @@ async fn serve(
     }
     // Copies, so that no lock is held across the awaits below.
     let c = counters.lock().map_err(|_| anyhow!("poisoned"))?.clone();
-    let files_written = paths.lock().map_err(|_| anyhow!("poisoned"))?.clone();
     rec.flush_blocking()
         .map_err(|e| anyhow!("flushing the recording: {e}"))?;
     tracing::info!(
@@ -450,13 +459,47 @@ async fn serve(
         Some(&unit),
         serde_json::json!({"recording": path, "recordings": files_written,
             "samples": c.samples, "batches": c.batches,
-            "missing": c.missing, "batches_overflowed": overflowed}),
+            "missing": c.missing, "backfilled": backfilled,
+            "batches_overflowed": overflowed}),
     ));
     session.close().await.map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }
 
-/// One number of a sample, for a series.
+/// The loop's history (`bws/<unit>/loop/history`), every reply's samples; none if no loop
+/// answers within 2 s (a loop not running, an older loop, access rules without the key).
+async fn fetch_history(session: &zenoh::Session, unit: &str) -> Vec<bws_messages::Sample> {
+    let wait = Duration::from_secs(2);
+    let replies = match session
+        .get(keys::history(unit))
+        // Every reply is on the same key: none may be consolidated away.
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(wait)
+        .await
+    {
+        Ok(r) => r,
+        Err(e) => {
+            tracing::warn!("bws-viewer: asking for the loop's history: {e}");
+            return Vec::new();
+        }
+    };
+    let mut samples = Vec::new();
+    let deadline = tokio::time::Instant::now() + wait + Duration::from_millis(500);
+    while let Ok(Ok(r)) = tokio::time::timeout_at(deadline, replies.recv_async()).await {
+        match r.result() {
+            Ok(s) => match decode::<SampleBatch>(&s.payload().to_bytes()) {
+                Ok(b) => samples.extend(b.samples),
+                Err(e) => tracing::warn!("bws-viewer: ignored a history reply: {e}"),
+            },
+            Err(e) => tracing::info!(
+                "bws-viewer: no history from the loop: {}",
+                String::from_utf8_lossy(&e.payload().to_bytes())
+            ),
+        }
+    }
+    samples
+}
+
 /// Puts `rec`'s `loop_time` at the newest loop sample's time, so that a supervisor message is
 /// logged where it belongs on the loop's timeline.
 fn at_last_sample(rec: &rerun::RecordingStream, counters: &Mutex<Counters>) {
@@ -491,9 +534,8 @@ fn log_samples(rec: &rerun::RecordingStream, samples: &[bws_messages::Sample]) {
     if samples.is_empty() {
         return;
     }
-    let b = SamplesRef { samples };
-    let times = rerun::TimeColumn::new_duration_secs("loop_time", b.samples.iter().map(|s| s.t_s));
-    let seqs = rerun::TimeColumn::new_sequence("loop_seq", b.samples.iter().map(|s| s.seq as i64));
+    let times = rerun::TimeColumn::new_duration_secs("loop_time", samples.iter().map(|s| s.t_s));
+    let seqs = rerun::TimeColumn::new_sequence("loop_seq", samples.iter().map(|s| s.seq as i64));
     let series: [(&str, SampleField); 5] = [
         ("force/reference", |s| s.reference_n),
         ("force/measured", |s| s.force_n),
@@ -502,7 +544,7 @@ fn log_samples(rec: &rerun::RecordingStream, samples: &[bws_messages::Sample]) {
         ("status/flags", |s| s.flags as f64),
     ];
     for (path, f) in series {
-        let values: Vec<f64> = b.samples.iter().map(f).collect();
+        let values: Vec<f64> = samples.iter().map(f).collect();
         send_series(rec, path, [times.clone(), seqs.clone()], values);
     }
     // Channels not every hardware has: logged for the samples that carry them.
@@ -513,8 +555,7 @@ fn log_samples(rec: &rerun::RecordingStream, samples: &[bws_messages::Sample]) {
         ("patient/height_estimate", |s| s.harness_est_m),
     ];
     for (path, f) in optional {
-        let some: Vec<(&bws_messages::Sample, f64)> = b
-            .samples
+        let some: Vec<(&bws_messages::Sample, f64)> = samples
             .iter()
             .filter_map(|s| f(s).map(|v| (s, v)))
             .collect();

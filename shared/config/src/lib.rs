@@ -590,6 +590,8 @@ mod tests {
                 "live_url = \"http://x\"",
                 "viewer.live_url",
             ),
+            ("history_s = 20.0", "history_s = 301.0", "loop.history_s"),
+            ("history_s = 20.0", "history_s = -1.0", "loop.history_s"),
             (
                 "rotate_minutes = 15.0",
                 "rotate_minutes = -1.0",

@@ -16,6 +16,11 @@ pub fn setpoint(unit: &str) -> String {
 pub fn heartbeat(unit: &str) -> String {
     format!("bws/{unit}/supervisor/heartbeat")
 }
+/// The loop's last `loop.history_s` of published samples (queryable; replies are
+/// [`crate::SampleBatch`]es in sequence order): what a starting viewer records first.
+pub fn history(unit: &str) -> String {
+    format!("bws/{unit}/loop/history")
+}
 /// Controller change requests (queryable).
 pub fn controller(unit: &str) -> String {
     format!("bws/{unit}/loop/controller")

@@ -227,7 +227,7 @@ pub struct RecordingReport {
     /// Samples missing inside files or lost between the files of one viewer.
     pub lost_while_recording: u64,
     /// Samples published while no viewer ran (between a killed viewer's last file and its
-    /// successor's first).
+    /// successor's first) and not in the successor's history either.
     pub not_recorded_during_restarts: u64,
     /// What does not add up (empty: nothing lost while a viewer ran).
     pub problems: Vec<String>,
@@ -266,7 +266,15 @@ pub fn check_recordings(
             ));
         }
         if starts_viewer {
+            // A starting viewer records the loop's history first (loop.history_s): what was
+            // published while no viewer ran is in its file, unless the restart took longer.
             r.not_recorded_during_restarts += gap_before;
+            if gap_before > 0 {
+                r.problems.push(format!(
+                    "{}: {gap_before} samples published before its viewer started are in no                      file (the restart took longer than the loop's history?)",
+                    path.display()
+                ));
+            }
         } else if gap_before > 0 {
             r.lost_while_recording += gap_before;
             r.problems.push(format!(
@@ -437,20 +445,29 @@ mod tests {
             error: error.map(str::to_string),
         };
         // Viewer 1 rotates once (0..1000, 1000..2000), is killed (its end cut), viewer 2
-        // starts at 2300 (300 samples published while none ran); the loop restarts (seq 0).
+        // starts with the loop's history from 1500 (overlapping what viewer 1 recorded); the
+        // loop restarts (seq 0).
         let files = vec![
             (PathBuf::from("a"), f(rows(0..1000), None)),
             (PathBuf::from("b"), f(rows(1000..2000), Some("cut"))),
             (
                 PathBuf::from("c"),
-                f([rows(2300..3000), rows(0..500)].concat(), None),
+                f([rows(1500..3000), rows(0..500)].concat(), None),
             ),
         ];
         let r = check_recordings(&files, &[true, false, true], &[false, true, false]);
         assert!(r.problems.is_empty(), "{:?}", r.problems);
-        assert_eq!(r.recorded, 3200);
-        assert_eq!(r.not_recorded_during_restarts, 300);
+        assert_eq!(r.recorded, 4000);
+        assert_eq!(r.not_recorded_during_restarts, 0);
         assert_eq!(r.lost_while_recording, 0);
+        // Viewer 2 started too late for the history: 300 samples are in no file.
+        let files = vec![
+            (PathBuf::from("a"), f(rows(0..2000), Some("cut"))),
+            (PathBuf::from("c"), f(rows(2300..3000), None)),
+        ];
+        let r = check_recordings(&files, &[true, true], &[true, false]);
+        assert_eq!(r.not_recorded_during_restarts, 300);
+        assert_eq!(r.problems.len(), 1, "{:?}", r.problems);
         // A rotation that lost 10 samples, a gap inside a file, a cut file whose viewer ran on.
         let files = vec![
             (PathBuf::from("a"), f(rows(0..1000), Some("cut"))),

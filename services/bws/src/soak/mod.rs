@@ -1015,7 +1015,7 @@ mod tests {
         // patient's standing height 10 mm lower met the spring's end stop, 330 N).
         let walk = |t: f64| Some(0.01 * (std::f64::consts::TAU * 1.8 * t).sin());
         let flat = |t: f64| 225.0 + 0.5 * (std::f64::consts::TAU * 1.8 * t).sin();
-        let got = unrest(second(flat, walk).iter().rev(), 225.0).unwrap();
+        let got = unrest(second(flat, walk).iter().rev(), 225.0).expect("walking");
         assert!(got.starts_with("harness range 20.0 mm"), "{got}");
         // Standing still: at rest, with or without the hardware's truth.
         assert_eq!(unrest(second(flat, |_| Some(-0.002)).iter(), 225.0), None);
@@ -1023,7 +1023,7 @@ mod tests {
         // A force swinging more than 1 %, and nothing at all, are not.
         let swing = |t: f64| 225.0 + 3.0 * (std::f64::consts::TAU * t).sin();
         assert!(unrest(second(swing, |_| None).iter(), 225.0)
-            .unwrap()
+            .expect("swinging")
             .starts_with("force range 6.0 N"));
         assert_eq!(unrest([].iter(), 225.0).as_deref(), Some("no samples"));
     }

@@ -21,6 +21,12 @@ pub struct RawLoop {
     pub lock_memory: bool,
     #[serde(default)]
     pub cpu_dma_latency_us: Option<i32>,
+    #[serde(default = "default_history_s")]
+    pub history_s: f64,
+}
+
+fn default_history_s() -> f64 {
+    20.0
 }
 
 /// What the loop runs against: `[hardware] kind`.
@@ -157,6 +163,9 @@ pub struct LoopConfig {
     pub lock_memory: bool,
     /// PM QoS CPU wake-up latency to hold while the loop runs, µs; `None` = leave alone.
     pub cpu_dma_latency_us: Option<i32>,
+    /// How many seconds of published samples the loop keeps for `bws/<unit>/loop/history`
+    /// (a viewer that starts records them first), s; 0 = none.
+    pub history_s: f64,
 }
 
 impl LoopConfig {
@@ -274,6 +283,7 @@ pub(crate) fn validate_loop(l: &RawLoop) -> Result<LoopConfig, ConfigError> {
     within("loop.batch_max_samples", l.batch_max_samples, 1..=1000)?;
     within("loop.drain_period_ms", l.drain_period_ms, 1..=1000)?;
     within("loop.queue_capacity", l.queue_capacity, 64..=1 << 22)?;
+    let history_s = within("loop.history_s", l.history_s, 0.0..=300.0)?;
     if !(0..=99).contains(&l.sched_fifo_priority) {
         return Err(invalid(
             "loop.sched_fifo_priority",
@@ -299,6 +309,7 @@ pub(crate) fn validate_loop(l: &RawLoop) -> Result<LoopConfig, ConfigError> {
         sched_fifo_priority: l.sched_fifo_priority,
         cpu_affinity: usize::try_from(l.cpu_affinity).ok(),
         lock_memory: l.lock_memory,
+        history_s,
         cpu_dma_latency_us: match l.cpu_dma_latency_us {
             None | Some(-1) => None,
             Some(us) if us >= 0 => Some(us),
