@@ -69,6 +69,10 @@ pub struct Status {
     /// The setpoint profile running (sine or chirp), if any; absent in older payloads.
     #[serde(default)]
     pub profile: Option<String>,
+    /// The most support a command may set now, N: `supervisor.max_support_n`, and
+    /// `supervisor.max_support_pct_bw` of the entered weight; absent in older payloads.
+    #[serde(default)]
+    pub support_limit_n: Option<f64>,
 }
 
 /// Why the supervisor rejected a command: the machine-readable half of a rejection (the

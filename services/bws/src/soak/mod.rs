@@ -108,10 +108,6 @@ struct Soak<'a> {
     viewers: Vec<(Option<PathBuf>, bool)>,
     t0: Instant,
     fall_limit_m: f64,
-    /// The unit's limits the schedule may run into: `supervisor.max_support_n`,
-    /// `supervisor.max_support_pct_bw`.
-    max_support_n: f64,
-    max_support_pct_bw: f64,
     /// The mass the therapist entered last, kg.
     mass_kg: f64,
     /// `supervisor.pretension_n`.
@@ -154,6 +150,14 @@ impl Soak<'_> {
             self.sent.push((name.to_string(), r.accepted));
         }
         Ok(r)
+    }
+
+    /// The most support a command may set now, as the supervisor says (its status).
+    async fn support_limit(&mut self) -> Result<f64> {
+        let r = self.send(Command::Status {}).await?;
+        r.status
+            .support_limit_n
+            .ok_or_else(|| anyhow!("the supervisor's status has no support_limit_n"))
     }
 
     async fn accept(&mut self, cmd: Command) -> Result<CommandReply> {
@@ -306,7 +310,8 @@ impl Soak<'_> {
             force_n: None,
             percent_bw: Some(pct),
         };
-        if want <= self.max_support_n && pct <= self.max_support_pct_bw {
+        let limit = self.support_limit().await?;
+        if want <= limit {
             return Ok(self.accept(cmd).await?.status.target_n);
         }
         let before = self.status().map(|s| s.target_n);
@@ -326,9 +331,7 @@ impl Soak<'_> {
                 r.status.target_n
             );
         }
-        let most = (self.max_support_n)
-            .min(self.max_support_pct_bw / 100.0 * self.mass_kg * bws_config::G)
-            .floor();
+        let most = limit.floor();
         Ok(self
             .accept(Command::SetSupport {
                 force_n: Some(most),
@@ -434,9 +437,7 @@ impl Soak<'_> {
                     f0_hz: None,
                     f1_hz: None,
                 };
-                let most = self
-                    .max_support_n
-                    .min(self.max_support_pct_bw / 100.0 * self.mass_kg * bws_config::G);
+                let most = self.support_limit().await?;
                 if target + amplitude_n > most {
                     // Its peak would pass the unit's limits: refused by name, nothing changes.
                     let r = self.send(sine).await?;
@@ -702,8 +703,6 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         viewers: vec![(first_recording.clone(), false)],
         t0,
         fall_limit_m,
-        max_support_n: cfg.supervisor.max_support_n,
-        max_support_pct_bw: cfg.supervisor.max_support_pct_bw,
         mass_kg: cfg.patient.mass_kg,
         pretension_n: cfg.supervisor.pretension_n,
     };

@@ -159,9 +159,13 @@ mod tests {
         // Nothing changed.
         assert_eq!(m.s.target_n(), 20.0);
         assert_eq!(m.s.state(), Idle);
+        // The status says the most a command may set: max_support_n without a patient...
+        assert_eq!(m.s.status().support_limit_n, Some(225.0));
         // A force within max_support_n can still be too much for a light patient: 200 N is
-        // 68 % of 30 kg.
+        // 68 % of 30 kg; the status says 60 % of 30 kg = 176.5 N.
         m.cmd(SessionCommand::SetPatient(30.0)).expect("30 kg");
+        let limit = m.s.status().support_limit_n.expect("limit");
+        assert!((limit - 0.6 * 30.0 * 9.80665).abs() < 1e-9, "{limit}");
         let e = m
             .cmd(SessionCommand::SetSupportN(200.0))
             .expect_err("share");

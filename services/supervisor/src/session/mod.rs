@@ -259,6 +259,7 @@ impl Session {
             controller: self.controller,
             loop_flags: self.loop_flags,
             profile: self.profile.as_ref().map(|r| r.p.describe()),
+            support_limit_n: Some(self.support_limit_n()),
         }
     }
 
