@@ -222,10 +222,6 @@ impl Soak<'_> {
         Ok(())
     }
 
-    /// Waits until the patient is still: the true force's range over the last second within
-    /// 1 % of `target` (at least 1 N). After walking the simulated patient sways for a while;
-    /// a hold (an e-stop, a fault) under a swaying patient moves the force with the sway over
-    /// the spring (1.5 cm is 7 N), which is the patient's doing, not the unit's.
     /// Waits until the patient is still: over the last second the true cable force varies
     /// by at most 1 % of `target` and the harness height by at most [`STILL_HARNESS_M`].
     /// The force alone does not tell: the force loop holds it within 1 % under a walking
@@ -564,17 +560,32 @@ impl Soak<'_> {
             Episode::KillLoop => {
                 let f0 = self.force();
                 self.stack.kill("control-loop");
+                // The supervisor sees the loop's telemetry stop (telemetry_timeout_ms) and holds
+                // the session in fault: wait for that, not the status from before the kill.
+                self.wait_state(&[Fault], 5.0).await?;
+                let mut cursor = self.received();
                 self.stack.respawn("control-loop")?;
                 self.note_pids();
-                let s = self.wait_state(&[Supporting, Fault, Ramping], 20.0).await?;
-                if s.state == Fault {
-                    self.reset_to_supporting().await?;
+                // The new loop's first second: the I/O node held the cable while no loop ran,
+                // and the new loop holds it until the supervisor adopts it.
+                let t = Instant::now();
+                while self.received() < cursor + 1000 {
+                    if t.elapsed() > Duration::from_secs(20) {
+                        bail!("the restarted loop published no samples in 20 s");
+                    }
+                    tokio::time::sleep(Duration::from_millis(50)).await;
                 }
-                self.wait_state(&[Supporting], 30.0).await?;
-                let f1 = self.force();
-                if (f1 - f0).abs() > 0.05 * f0 {
-                    bail!("after the loop's restart the force is {f1:.1} N, was {f0:.1} N");
+                let mut worst = 0.0f64;
+                self.each_since(&mut cursor, |s| {
+                    worst = worst.max((s.true_force_n.unwrap_or(s.force_n) - f0).abs())
+                })?;
+                if worst > 0.05 * f0.abs().max(20.0) {
+                    bail!(
+                        "after the loop's restart the force moved {worst:.1} N from {f0:.1} N \
+                         (limit 5 %)"
+                    );
                 }
+                self.reset_to_supporting().await?;
             }
             Episode::Stop => {
                 self.accept(Command::Stop {}).await?;
