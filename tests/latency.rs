@@ -22,6 +22,7 @@
 //! low-latency unicast transport (`transport/unicast/lowlatency`, which needs QoS off), for
 //! comparison: the services do not use it (no priorities without QoS).
 
+use bws_control::metrics::quantile;
 use bws_messages::command::Command;
 use bws_messages::{decode, keys, SampleBatch, Setpoint, SetpointReceipt};
 use bws_system_tests::rig::system;
@@ -72,11 +73,6 @@ struct Armed {
     sent_ns: u64,
     old_n: f64,
     first: Option<(u64, u64)>,
-}
-
-/// The `p` quantile of sorted values.
-fn quantile(sorted: &[f64], p: f64) -> f64 {
-    sorted[((p * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1]
 }
 
 /// The echo side of the floor measurement, run as a child process of this bench
@@ -204,8 +200,8 @@ async fn zenoh_floor(lowlatency: bool) -> (Vec<f64>, Vec<f64>) {
 }
 
 fn summary(name: &str, mut v: Vec<f64>) -> serde_json::Value {
-    v.sort_by(|a, b| a.total_cmp(b));
-    let (p50, p99, max) = (quantile(&v, 0.5), quantile(&v, 0.99), v[v.len() - 1]);
+    let mut q = |p| quantile(&mut v, p).unwrap_or(f64::NAN);
+    let (p50, p99, max) = (q(0.5), q(0.99), q(1.0));
     println!("{name:<34} p50 {p50:>6.0} µs   p99 {p99:>6.0} µs   max {max:>6.0} µs");
     serde_json::json!({"p50_us": p50, "p99_us": p99, "max_us": max, "count": v.len()})
 }

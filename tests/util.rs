@@ -608,35 +608,18 @@ impl Drop for Service {
     }
 }
 
-/// CPU seconds (user + system) and resident memory of `pid`.
+/// CPU seconds (user + system) and resident memory (kB) of `pid`; zeros once it is gone.
 pub fn proc_usage(pid: u32) -> (f64, u64) {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    // After the command's closing parenthesis: state is field 3, utime 14, stime 15.
-    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let tick = 100.0; // sysconf(_SC_CLK_TCK) on Linux
-    let cpu = f
-        .get(11)
-        .zip(f.get(12))
-        .and_then(|(u, s)| Some(u.parse::<f64>().ok()? + s.parse::<f64>().ok()?))
-        .unwrap_or(0.0)
-        / tick;
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    let rss_kb = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .unwrap_or(0);
-    (cpu, rss_kb)
+    (
+        bws_service::procfs::cpu_seconds(pid).unwrap_or(0.0),
+        bws_service::procfs::rss_bytes(pid).map_or(0, |b| b / 1024),
+    )
 }
 
-/// The `q` quantile (0..=1) of `xs` (NaN when empty), nearest rank.
+/// The `q` quantile (0..=1) of `xs` by nearest rank (`bws_control::metrics::quantile`), NaN
+/// when empty.
 pub fn percentile(xs: &[f64], q: f64) -> f64 {
-    let mut s = xs.to_vec();
-    s.sort_by(f64::total_cmp);
-    s.get(((q * s.len() as f64) as usize).min(s.len().saturating_sub(1)))
-        .copied()
-        .unwrap_or(f64::NAN)
+    bws_control::metrics::quantile(&mut xs.to_vec(), q).unwrap_or(f64::NAN)
 }
 
 #[cfg(test)]

@@ -1,5 +1,6 @@
 //! Response metrics: step-response figures (rise, settling, overshoot, steady state) and
-//! effort/accuracy figures (RMS error, RMS and energy of the command, peak command).
+//! effort/accuracy figures (RMS error, RMS and energy of the command, peak command); and the
+//! [`quantile`] every report of timing or latency uses.
 //!
 //! Crossing times are interpolated linearly between samples, so they do not snap to the grid.
 
@@ -165,9 +166,39 @@ pub fn signal_metrics(r: &[f64], y: &[f64], u: &[f64], dt_s: f64) -> SignalMetri
     }
 }
 
+/// The `q` quantile (0..=1) of `xs` by nearest rank: the smallest value with at least a
+/// share `q` of the values at or below it (so the 0.99 quantile of 1..=100 is 99, the 0.5
+/// quantile 50; any `q` at or below `1/n` gives the smallest). Sorts `xs` in place (no
+/// allocation); `None` when `xs` is empty or `q` is not within 0..=1.
+pub fn quantile(xs: &mut [f64], q: f64) -> Option<f64> {
+    if xs.is_empty() || !(0.0..=1.0).contains(&q) {
+        return None;
+    }
+    xs.sort_by(f64::total_cmp);
+    let rank = ((q * xs.len() as f64).ceil() as usize).clamp(1, xs.len());
+    Some(xs[rank - 1])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn quantiles_by_nearest_rank() {
+        // 1..=100 shuffled: the k % quantile is k.
+        let mut xs: Vec<f64> = (1..=100).map(|i| f64::from((i * 37) % 100 + 1)).collect();
+        assert_eq!(quantile(&mut xs, 0.99), Some(99.0));
+        assert_eq!(quantile(&mut xs, 0.5), Some(50.0));
+        assert_eq!(quantile(&mut xs, 1.0), Some(100.0));
+        assert_eq!(quantile(&mut xs, 0.0), Some(1.0));
+        assert_eq!(quantile(&mut xs, 0.001), Some(1.0));
+        // Three values: the median is the middle one, p99 the largest.
+        assert_eq!(quantile(&mut [3.0, 1.0, 2.0], 0.5), Some(2.0));
+        assert_eq!(quantile(&mut [3.0, 1.0, 2.0], 0.99), Some(3.0));
+        assert_eq!(quantile(&mut [], 0.5), None);
+        assert_eq!(quantile(&mut [1.0], 1.5), None);
+        assert_eq!(quantile(&mut [1.0], f64::NAN), None);
+    }
 
     #[test]
     fn error_stats_by_hand() {

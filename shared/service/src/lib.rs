@@ -12,6 +12,7 @@
 //!   right after `ready` still stops the service cleanly (final sample, recording flushed).
 //! - [`announce`]: the typed `ready` and `stopped` lines ([`bws_messages::ServiceLine`]) that
 //!   launchers and tests wait for.
+//! - [`procfs`]: a process's memory, open files and CPU time, for watchers and benchmarks.
 //! - Structured logs through `tracing`: [`LogArgs`] (`--log-level`, `--log-format text|json`,
 //!   else `RUST_LOG`) and [`init_logging`], which sends them to stderr: one line per event, in
 //!   text for people (`INFO bws-supervisor: ...`) or JSON for log shippers. By default the bws
@@ -29,6 +30,8 @@
 //! ```
 
 use thiserror::Error;
+
+pub mod procfs;
 use tracing_subscriber::EnvFilter;
 
 /// The filter when neither `--log-level` nor `RUST_LOG` says otherwise: bws at `info`, the

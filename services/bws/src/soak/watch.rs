@@ -6,6 +6,7 @@
 
 use super::Seen;
 use crate::fleet::status::AbortOnDrop;
+use bws_control::metrics::quantile;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
@@ -157,9 +158,9 @@ impl Watched {
             .map(|(_, ms)| *ms)
             .collect();
         self.current.replies = r.len();
-        self.current.reply_p99_ms = quantile(&mut r, 0.99);
+        self.current.reply_p99_ms = quantile(&mut r, 0.99).unwrap_or(0.0);
         self.current.reply_max_ms = r.last().copied().unwrap_or(0.0);
-        self.current.lateness_p50_us = quantile(&mut self.p50s, 0.5);
+        self.current.lateness_p50_us = quantile(&mut self.p50s, 0.5).unwrap_or(0.0);
         self.p50s.clear();
         let next = Minute {
             minute: m + 1,
@@ -234,19 +235,12 @@ pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
     out
 }
 
-/// RSS (bytes) and open file descriptors of `pid`.
+/// RSS (bytes) and open files of `pid`; `None` once it is gone.
 pub fn usage(pid: u32) -> Option<(u64, u64)> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let kb: u64 = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))?
-        .trim()
-        .trim_end_matches("kB")
-        .trim()
-        .parse()
-        .ok()?;
-    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64;
-    Some((kb * 1024, fds))
+    Some((
+        bws_service::procfs::rss_bytes(pid)?,
+        bws_service::procfs::open_files(pid)?,
+    ))
 }
 
 /// Least-squares slope of `(t_s, y)`, per hour.
@@ -266,15 +260,6 @@ pub fn per_hour(points: &[(f64, f64)]) -> f64 {
     } else {
         0.0
     }
-}
-
-/// The `q` quantile (nearest rank) of `xs`, sorting it; 0 when empty.
-pub fn quantile(xs: &mut [f64], q: f64) -> f64 {
-    if xs.is_empty() {
-        return 0.0;
-    }
-    xs.sort_by(f64::total_cmp);
-    xs[((xs.len() as f64 * q) as usize).min(xs.len() - 1)]
 }
 
 #[cfg(test)]
@@ -340,13 +325,5 @@ mod tests {
         assert_eq!(m.lateness_p50_us, 21.0);
         assert_eq!((m.replies, m.reply_max_ms), (2, 4.0));
         assert_eq!(w.current.minute, 1);
-    }
-
-    #[test]
-    fn quantiles_by_nearest_rank() {
-        let mut xs: Vec<f64> = (1..=100).map(f64::from).collect();
-        assert_eq!(quantile(&mut xs, 0.99), 100.0);
-        assert_eq!(quantile(&mut xs, 0.5), 51.0);
-        assert_eq!(quantile(&mut [], 0.5), 0.0);
     }
 }

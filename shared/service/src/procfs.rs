@@ -1,0 +1,58 @@
+//! A process's resource figures from Linux's `/proc`: resident memory, open files and CPU
+//! time, for the soak's watcher and the benchmarks (any process, by id). `None` when the
+//! process is gone or the file does not parse.
+
+/// Resident set size of process `pid`, bytes (`VmRSS` of `/proc/<pid>/status`).
+pub fn rss_bytes(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let kb: u64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kb * 1024)
+}
+
+/// Open file descriptors of process `pid` (entries of `/proc/<pid>/fd`).
+pub fn open_files(pid: u32) -> Option<u64> {
+    Some(std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64)
+}
+
+/// CPU time process `pid` has used, user and system, s (`/proc/<pid>/stat` fields 14 and
+/// 15, in clock ticks of 1/100 s: `sysconf(_SC_CLK_TCK)` on Linux).
+pub fn cpu_seconds(pid: u32) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // After the command's closing parenthesis (the command may hold spaces and parentheses):
+    // the state is field 3, utime 14, stime 15.
+    let (_, rest) = stat.rsplit_once(')')?;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn this_process_has_memory_files_and_cpu_time_and_a_gone_one_none() {
+        let me = std::process::id();
+        // Some work, so that the CPU time is not zero at the tick's resolution.
+        let mut x = 0u64;
+        for i in 0..50_000_000u64 {
+            x = x.wrapping_mul(31).wrapping_add(i);
+        }
+        assert!(x != 1);
+        assert!(rss_bytes(me).is_some_and(|b| b > 1 << 20));
+        // stdin, stdout, stderr at least.
+        assert!(open_files(me).is_some_and(|n| n >= 3));
+        assert!(cpu_seconds(me).is_some_and(|s| s > 0.0));
+        // Beyond pid_max (4194304 at most): no such process.
+        assert_eq!(rss_bytes(u32::MAX), None);
+        assert_eq!(open_files(u32::MAX), None);
+        assert_eq!(cpu_seconds(u32::MAX), None);
+    }
+}
