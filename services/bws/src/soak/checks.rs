@@ -240,17 +240,26 @@ fn gaps(rows: &[(i64, i64)]) -> u64 {
         .sum()
 }
 
-/// Audits the recording `files` (in order; `starts[i]`: file i is the first of a viewer's
-/// life; `killed[i]`: file i's viewer was killed, so its end may be cut).
-pub fn check_recordings(
-    files: &[(PathBuf, FileSamples)],
-    starts: &[bool],
-    killed: &[bool],
-) -> RecordingReport {
+/// One recording file of the run, read back.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    /// The file.
+    pub path: PathBuf,
+    /// What it holds.
+    pub samples: FileSamples,
+    /// It is the first of a viewer's life (else it continues the file before it).
+    pub starts_viewer: bool,
+    /// Its viewer was killed while writing it, so its end may be cut.
+    pub killed: bool,
+}
+
+/// Audits the recording `files`, in the order they were written.
+pub fn check_recordings(files: &[Recording]) -> RecordingReport {
     let mut r = RecordingReport::default();
     let mut prev_last: Option<i64> = None;
-    for (i, (path, f)) in files.iter().enumerate() {
-        let starts_viewer = starts.get(i).copied().unwrap_or(true);
+    for rec in files {
+        let (path, f, starts_viewer, killed) =
+            (&rec.path, &rec.samples, rec.starts_viewer, rec.killed);
         let first = f.rows.first().map(|x| x.0);
         let gap_before = match (prev_last, first) {
             (Some(a), Some(b)) if b > a => (b - a - 1) as u64,
@@ -284,14 +293,14 @@ pub fn check_recordings(
             ));
         }
         if let Some(e) = &f.error {
-            if !killed.get(i).copied().unwrap_or(false) {
+            if !killed {
                 r.problems.push(format!(
                     "{}: cut short although its viewer was not killed: {e}",
                     path.display()
                 ));
             }
         }
-        if f.rows.is_empty() && !killed.get(i).copied().unwrap_or(false) {
+        if f.rows.is_empty() && !killed {
             r.problems
                 .push(format!("{}: holds no samples", path.display()));
         }
@@ -440,43 +449,54 @@ mod tests {
 
     #[test]
     fn recordings_lose_nothing_while_a_viewer_runs() {
-        let f = |rows, error: Option<&str>| FileSamples {
-            rows,
-            error: error.map(str::to_string),
+        let f = |path: &str, rows, error: Option<&str>, starts_viewer, killed| Recording {
+            path: PathBuf::from(path),
+            samples: FileSamples {
+                rows,
+                error: error.map(str::to_string),
+            },
+            starts_viewer,
+            killed,
         };
         // Viewer 1 rotates once (0..1000, 1000..2000), is killed (its end cut), viewer 2
         // starts with the loop's history from 1500 (overlapping what viewer 1 recorded); the
         // loop restarts (seq 0).
-        let files = vec![
-            (PathBuf::from("a"), f(rows(0..1000), None)),
-            (PathBuf::from("b"), f(rows(1000..2000), Some("cut"))),
-            (
-                PathBuf::from("c"),
-                f([rows(1500..3000), rows(0..500)].concat(), None),
+        let files = [
+            f("a", rows(0..1000), None, true, false),
+            f("b", rows(1000..2000), Some("cut"), false, true),
+            f(
+                "c",
+                [rows(1500..3000), rows(0..500)].concat(),
+                None,
+                true,
+                false,
             ),
         ];
-        let r = check_recordings(&files, &[true, false, true], &[false, true, false]);
+        let r = check_recordings(&files);
         assert!(r.problems.is_empty(), "{:?}", r.problems);
         assert_eq!(r.recorded, 4000);
         assert_eq!(r.not_recorded_during_restarts, 0);
         assert_eq!(r.lost_while_recording, 0);
         // Viewer 2 started too late for the history: 300 samples are in no file.
-        let files = vec![
-            (PathBuf::from("a"), f(rows(0..2000), Some("cut"))),
-            (PathBuf::from("c"), f(rows(2300..3000), None)),
+        let files = [
+            f("a", rows(0..2000), Some("cut"), true, true),
+            f("c", rows(2300..3000), None, true, false),
         ];
-        let r = check_recordings(&files, &[true, true], &[true, false]);
+        let r = check_recordings(&files);
         assert_eq!(r.not_recorded_during_restarts, 300);
         assert_eq!(r.problems.len(), 1, "{:?}", r.problems);
         // A rotation that lost 10 samples, a gap inside a file, a cut file whose viewer ran on.
-        let files = vec![
-            (PathBuf::from("a"), f(rows(0..1000), Some("cut"))),
-            (
-                PathBuf::from("b"),
-                f([rows(1010..1500), rows(1502..2000)].concat(), None),
+        let files = [
+            f("a", rows(0..1000), Some("cut"), true, false),
+            f(
+                "b",
+                [rows(1010..1500), rows(1502..2000)].concat(),
+                None,
+                false,
+                false,
             ),
         ];
-        let r = check_recordings(&files, &[true, false], &[false, false]);
+        let r = check_recordings(&files);
         assert_eq!(r.lost_while_recording, 12);
         assert_eq!(r.problems.len(), 3, "{:?}", r.problems);
     }

@@ -94,6 +94,16 @@ fn unrest<'s>(last: impl Iterator<Item = &'s Sample>, target: f64) -> Option<Str
     }
 }
 
+/// One episode as it ran (the report's `schedule`).
+#[derive(Debug, Clone, serde::Serialize)]
+struct EpisodeRun {
+    episode: &'static str,
+    /// Since the soak's start, s.
+    start_s: f64,
+    seconds: f64,
+    passed: bool,
+}
+
 struct Soak<'a> {
     client: &'a Client,
     stack: &'a mut launch::Stack,
@@ -730,7 +740,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
     );
     let mut failure = None;
     let mut done = 0usize;
-    let mut episodes: Vec<serde_json::Value> = Vec::new();
+    let mut episodes: Vec<EpisodeRun> = Vec::new();
     let mut supporting = false;
     let end = Episode::Stop;
     for (i, e) in schedule.iter().enumerate() {
@@ -755,8 +765,12 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         let at = t0.elapsed().as_secs_f64();
         let r = soak.episode(e).await;
         soak.note_pids();
-        episodes.push(serde_json::json!({"episode": e.name(), "start_s": at,
-            "seconds": t0.elapsed().as_secs_f64() - at, "passed": r.is_ok()}));
+        episodes.push(EpisodeRun {
+            episode: e.name(),
+            start_s: at,
+            seconds: t0.elapsed().as_secs_f64() - at,
+            passed: r.is_ok(),
+        });
         match r {
             Ok(()) => done += 1,
             Err(err) => {
@@ -815,9 +829,8 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
     let spans: Vec<(String, f64, f64)> = episodes
         .iter()
         .map(|e| {
-            let a = unix0 + e["start_s"].as_f64().unwrap_or(0.0);
-            let name = e["episode"].as_str().unwrap_or("").to_string();
-            (name, a, a + e["seconds"].as_f64().unwrap_or(0.0))
+            let a = unix0 + e.start_s;
+            (e.episode.to_string(), a, a + e.seconds)
         })
         .collect();
     let (faults, unexpected) = records
@@ -825,7 +838,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         .map(|r| checks::unexpected_faults(r, &spans))
         .unwrap_or_default();
     let recordings = recordings_of(first_recording.as_deref(), started, &viewers)?;
-    let rec_report = checks::check_recordings(&recordings.0, &recordings.1, &recordings.2);
+    let rec_report = checks::check_recordings(&recordings);
     let mut problems: Vec<String> = Vec::new();
     if gaps > 0 {
         problems.push(format!(
@@ -916,16 +929,11 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
 /// The recording files of this soak, oldest first (by when each was last written: a file
 /// ends before the next one's samples begin), read back; which start a viewer's life and
 /// which a killed viewer wrote last.
-#[allow(clippy::type_complexity)]
 fn recordings_of(
     first: Option<&std::path::Path>,
     started: std::time::SystemTime,
     viewers: &[(Option<PathBuf>, bool)],
-) -> Result<(
-    Vec<(PathBuf, crate::rrd::FileSamples)>,
-    Vec<bool>,
-    Vec<bool>,
-)> {
+) -> Result<Vec<checks::Recording>> {
     let Some(first) = first else {
         return Ok(Default::default());
     };
@@ -965,11 +973,15 @@ fn recordings_of(
         }
     }
     let mut out = Vec::new();
-    for (_, p) in files {
-        let f = crate::rrd::recorded_samples(&p)?;
-        out.push((p, f));
+    for (i, (_, p)) in files.into_iter().enumerate() {
+        out.push(checks::Recording {
+            samples: crate::rrd::recorded_samples(&p)?,
+            path: p,
+            starts_viewer: starts[i],
+            killed: killed[i],
+        });
     }
-    Ok((out, starts, killed))
+    Ok(out)
 }
 
 /// The last samples as CSV.

@@ -98,7 +98,7 @@ pub enum Episode {
 }
 
 impl Episode {
-    /// A short name (the report's rows).
+    /// A short name (the report's rows): the serde tag, as a `&'static str` (tested).
     pub fn name(&self) -> &'static str {
         match self {
             Episode::Session { .. } => "session",
@@ -268,6 +268,11 @@ mod tests {
             }
             assert!(!supporting, "the schedule ends unloaded");
             assert!((3600.0..4000.0).contains(&secs), "{secs} s planned");
+            // The report's names are the plan's (the serde tag of each episode).
+            for e in &p {
+                let tag = serde_json::to_value(e).expect("json")["episode"].clone();
+                assert_eq!(tag, e.name(), "{e:?}");
+            }
         }
     }
 }
