@@ -71,25 +71,10 @@ impl History {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bws_messages::LoopState;
 
     fn samples(from: u64, n: u64) -> Vec<Sample> {
         (from..from + n)
-            .map(|seq| Sample {
-                seq,
-                t_s: seq as f64 * 1e-3,
-                reference_n: 20.0,
-                force_n: 20.0,
-                command_v: 0.0,
-                error_n: 0.0,
-                state: LoopState::Tracking,
-                flags: 0,
-                drive_force_n: None,
-                harness_est_m: None,
-                true_force_n: None,
-                harness_m: None,
-                below_standing_m: None,
-            })
+            .map(|seq| Sample::tracking(seq, seq as f64 * 1e-3, 20.0, 20.0))
             .collect()
     }
 

@@ -69,25 +69,10 @@ impl Backfill {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bws_messages::LoopState;
 
     fn run(from: u64, to: u64) -> Vec<Sample> {
         (from..to)
-            .map(|seq| Sample {
-                seq,
-                t_s: seq as f64 * 1e-3,
-                reference_n: 20.0,
-                force_n: 20.0,
-                command_v: 0.0,
-                error_n: 0.0,
-                state: LoopState::Tracking,
-                flags: 0,
-                drive_force_n: None,
-                harness_est_m: None,
-                true_force_n: None,
-                harness_m: None,
-                below_standing_m: None,
-            })
+            .map(|seq| Sample::tracking(seq, seq as f64 * 1e-3, 20.0, 20.0))
             .collect()
     }
 

@@ -63,6 +63,29 @@ pub struct Sample {
     pub below_standing_m: Option<f64>,
 }
 
+impl Sample {
+    /// A tracking sample with its sequence number, loop time, reference and measured force
+    /// (error = reference - force), 0 V, no flags and none of the optional channels: what
+    /// tests and tools build on (`Sample { harness_m: Some(z), ..Sample::tracking(..) }`).
+    pub fn tracking(seq: u64, t_s: f64, reference_n: f64, force_n: f64) -> Sample {
+        Sample {
+            seq,
+            t_s,
+            reference_n,
+            force_n,
+            command_v: 0.0,
+            error_n: reference_n - force_n,
+            state: LoopState::Tracking,
+            flags: 0,
+            drive_force_n: None,
+            harness_est_m: None,
+            true_force_n: None,
+            harness_m: None,
+            below_standing_m: None,
+        }
+    }
+}
+
 /// A batch of consecutive samples.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SampleBatch {

@@ -111,21 +111,7 @@ mod tests {
     use super::*;
 
     fn sample(t: f64, r: f64, y: f64) -> Sample {
-        Sample {
-            seq: 0,
-            t_s: t,
-            reference_n: r,
-            force_n: y,
-            command_v: 0.0,
-            error_n: r - y,
-            state: bws_messages::LoopState::Tracking,
-            flags: 0,
-            drive_force_n: None,
-            harness_est_m: None,
-            true_force_n: None,
-            harness_m: None,
-            below_standing_m: None,
-        }
+        Sample::tracking(0, t, r, y)
     }
 
     #[test]

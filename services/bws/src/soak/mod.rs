@@ -1012,19 +1012,9 @@ mod tests {
             .map(|i| {
                 let t = i as f64 * 1e-3;
                 Sample {
-                    seq: i,
-                    t_s: t,
-                    reference_n: 225.0,
-                    force_n: force(t),
-                    command_v: 0.0,
-                    error_n: 0.0,
-                    state: LoopState::Tracking,
-                    flags: 0,
-                    drive_force_n: None,
-                    harness_est_m: None,
                     true_force_n: Some(force(t)),
                     harness_m: harness(t),
-                    below_standing_m: None,
+                    ..Sample::tracking(i, t, 225.0, force(t))
                 }
             })
             .collect()

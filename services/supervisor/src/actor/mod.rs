@@ -476,7 +476,7 @@ impl<R> Actor<R> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bws_messages::{LoopState, Sample};
+    use bws_messages::Sample;
 
     /// Replies are tagged with the test's own number.
     type A = Actor<u32>;
@@ -492,19 +492,8 @@ mod tests {
             unit: "t".into(),
             dropped_total: 0,
             samples: vec![Sample {
-                seq: 0,
-                t_s: t,
-                reference_n: force,
-                force_n: force,
-                command_v: 0.0,
-                error_n: 0.0,
-                state: LoopState::Tracking,
                 flags: fl,
-                drive_force_n: None,
-                harness_est_m: None,
-                true_force_n: None,
-                harness_m: None,
-                below_standing_m: None,
+                ..Sample::tracking(0, t, force, force)
             }],
             setpoints: vec![],
         })

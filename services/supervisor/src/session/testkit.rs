@@ -13,19 +13,8 @@ pub(crate) fn cfg() -> SupervisorConfig {
 
 pub(crate) fn sample(t: f64, reference: f64, force: f64, fl: u32) -> Sample {
     Sample {
-        seq: 0,
-        t_s: t,
-        reference_n: reference,
-        force_n: force,
-        command_v: 0.0,
-        error_n: reference - force,
-        state: LoopState::Tracking,
         flags: fl,
-        drive_force_n: None,
-        harness_est_m: None,
-        true_force_n: None,
-        harness_m: None,
-        below_standing_m: None,
+        ..Sample::tracking(0, t, reference, force)
     }
 }
 
