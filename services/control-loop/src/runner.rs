@@ -781,8 +781,10 @@ mod tests {
         assert_eq!(shared.timing.setpoint_queue_to_use.count(), 1);
     }
 
-    /// Hardware whose read misbehaves once, in period `at`: sleeps, spins or touches fresh
-    /// memory for about 5 ms.
+    /// Hardware whose read misbehaves in period `at` and every 10th after it, five times:
+    /// sleeps, spins or touches fresh memory for about 5 ms. (Five, because a step that
+    /// starts from a late wake-up is reported as that wake-up: on a loaded machine one
+    /// misbehaving step alone may be.)
     struct Misbehaves {
         period: u64,
         at: u64,
@@ -792,7 +794,7 @@ mod tests {
     impl Hardware for Misbehaves {
         fn read(&mut self, _t: f64) -> Reading {
             self.period += 1;
-            if self.period == self.at {
+            if (self.at..self.at + 50).contains(&self.period) && (self.period - self.at) % 10 == 0 {
                 let t0 = std::time::Instant::now();
                 match self.how {
                     "sleep" => std::thread::sleep(std::time::Duration::from_millis(5)),
@@ -831,7 +833,7 @@ mod tests {
             };
             let shared = Arc::new(Shared::new(4096));
             let h = spawn(engine_on(hw, 1e-3), shared.clone(), 1000.0, no_rt()).expect("spawn");
-            while shared.periods.load(Acquire) < 100 {
+            while shared.periods.load(Acquire) < 150 {
                 std::thread::sleep(std::time::Duration::from_millis(5));
             }
             shared.stop.store(true, Release);

@@ -136,6 +136,9 @@ pub struct Watching {
     /// The fall limit armed, m below the standing height (`None`: not armed, at the
     /// pretension or without a patient weight).
     pub limit_m: Option<f64>,
+    /// A session carries the patient: the target above the pretension with a patient weight
+    /// (with the limit armed, or off for sitting down).
+    pub supporting: bool,
 }
 
 /// The harness estimate, the fall test and the arrest under way.
@@ -151,6 +154,8 @@ pub struct FallArrest {
     standing_m: f64,
     /// The fall limit was armed in the last period.
     armed: bool,
+    /// A session carried the patient in the last period ([`Watching::supporting`]).
+    supporting: bool,
 }
 
 impl FallArrest {
@@ -176,6 +181,7 @@ impl FallArrest {
         self.arrest = None;
         self.standing_m = 0.0;
         self.armed = false;
+        self.supporting = false;
     }
 
     /// Updates the harness estimate from reading `y` and, while the loop carries the patient
@@ -194,6 +200,7 @@ impl FallArrest {
         if !w.carrying {
             self.harness_est_m = None;
             self.armed = false;
+            self.supporting = false;
             return false;
         }
         let z = harness_raw_m(cfg, ch.cable_m, y) - self.harness_origin_m;
@@ -217,26 +224,35 @@ impl FallArrest {
         // Armed anew (the support rose above the pretension), it starts from the 1 s
         // baseline, which a gait's oscillation hardly moves, not from wherever in a step the
         // harness happens to be.
-        if w.limit_m.is_some() && !self.armed {
-            // Armed anew (a session's support, or a resume's, rose above the pretension):
-            // heights are measured from here, where the session starts. The origin of the
-            // last takeover may be anywhere: a reset on the floor after a lowered fall put it
-            // 0.9 m down, and the standing patient of the next session read "91 cm above
-            // where the session started", so a resume was refused (SAFETY row 53). Shifted
-            // with the estimator's state, so the fall test sees no jump.
+        if w.supporting && !self.supporting {
+            // A session's support (or a resume's) rose above the pretension: heights are
+            // measured from here, where the session starts. The origin of the last takeover
+            // may be anywhere: a reset on the floor after a lowered fall put it 0.9 m down,
+            // and the standing patient of the next session read "91 cm above where the
+            // session started", so a resume was refused (SAFETY row 53). Shifted with the
+            // estimator's state, so the fall test sees no jump.
             // The shift is the filtered height (20 Hz: settled within a tenth of a second of
             // the patient standing up), not the 1 s baseline, which may still be rising.
+            // Not when the limit is merely armed again within a session (set_fall_limit
+            // after allow_sit): the patient may still be seated, 45 cm below where the
+            // session started (SAFETY row 54).
             let shift = self.fall.z_m;
             self.harness_origin_m += shift;
             self.fall.z_m = 0.0;
             self.fall.baseline_m -= shift;
             self.standing_m = self.fall.baseline_m;
             self.harness_est_m = Some(z - shift);
+        } else if w.limit_m.is_some() && !self.armed {
+            // Armed anew within a session: the standing height starts from the 1 s
+            // baseline, which a gait's oscillation hardly moves, not from wherever in a step
+            // the harness happens to be.
+            self.standing_m = self.fall.baseline_m;
         } else if trusted && w.latched & flags::FALL == 0 {
             self.standing_m +=
                 (self.fall.z_m - self.standing_m) * (dt / cfg.fall.standing_s).min(1.0);
         }
         self.armed = w.limit_m.is_some();
+        self.supporting = w.supporting;
         let below = w
             .limit_m
             .is_some_and(|limit| self.standing_m - self.fall.z_m > limit);
@@ -406,11 +422,12 @@ mod tests {
         };
         // Raw harness height = cable - force / k: standing (0 m) at 20 N, then at 150 N.
         let at = |z: f64, f: f64| (z + f / cfg.spring_n_per_m, f);
-        let w = |limit_m| arrest::Watching {
+        let w = |limit_m: Option<f64>| arrest::Watching {
             latched: 0,
             stopping: false,
             carrying: true,
             limit_m,
+            supporting: limit_m.is_some(),
         };
         for _ in 0..10_000 {
             let (cable, f) = at(0.0, 20.0);
@@ -444,6 +461,65 @@ mod tests {
         }
         let z = b.harness_est_m().expect("estimate");
         assert!(z.abs() < 0.02, "{z}");
+    }
+
+    #[test]
+    fn arming_the_limit_again_with_the_patient_seated_keeps_the_sessions_heights() {
+        // A session at 150 N (heights from the standing patient), then allow_sit (limit off,
+        // still supporting), the patient sits 0.45 m down, the therapist sets the fall limit
+        // again while they are seated, and they stand up: the standing patient reads about
+        // 0 m, not +0.45 m (re-anchored on the seat, a resume after a later fall would be
+        // refused as "45 cm above where the session started").
+        let cfg = config(limits());
+        let mut a = arrest::FallArrest::default();
+        a.take_over(0.0);
+        let ch = |cable_m| detection::Channels {
+            cable_m,
+            encoder: true,
+            drive_n: None,
+        };
+        let w = |limit_m| arrest::Watching {
+            latched: 0,
+            stopping: false,
+            carrying: true,
+            limit_m,
+            supporting: true,
+        };
+        // The harness height over time: standing, down onto the seat over 2.5 s (a raised
+        // cosine), seated, up again over 2.5 s, standing.
+        let raised = |x: f64| 0.5 - 0.5 * (std::f64::consts::PI * x.clamp(0.0, 1.0)).cos();
+        let height = |i: usize| {
+            let t = i as f64 * DT;
+            if t < 3.0 {
+                0.0
+            } else if t < 9.0 {
+                -0.45 * raised((t - 3.0) / 2.5)
+            } else {
+                -0.45 + 0.45 * raised((t - 9.0) / 2.5)
+            }
+        };
+        let f = 150.0;
+        for i in 0..15_000 {
+            let limit = if (3000..7000).contains(&i) {
+                None // allow_sit: off while sitting down; set again at 7 s, seated
+            } else {
+                Some(0.07)
+            };
+            let cable = height(i) + f / cfg.spring_n_per_m;
+            assert!(
+                !a.watch(&cfg, &ch(cable), f, DT, w(limit)),
+                "no fall at {i}"
+            );
+            if i == 6999 {
+                let z = a.harness_est_m().expect("estimate");
+                assert!((z + 0.45).abs() < 0.01, "seated at {z}");
+            }
+        }
+        let z = a.harness_est_m().expect("estimate");
+        assert!(
+            z.abs() < 0.01,
+            "standing again at {z} m from where the session started"
+        );
     }
 
     #[test]

@@ -272,10 +272,17 @@ impl<H: Hardware> LoopEngine<H> {
     /// target is above the pretension (at the pretension nothing carries the patient: the
     /// limit is not armed, as on commercial units at zero support).
     pub fn armed_limit_m(&self) -> Option<f64> {
-        let supporting = self.follow.target_n > self.cfg.pretension_n;
         self.patient
-            .filter(|p| supporting && !self.follow.awaiting && p.fall_limit_m > 0.0)
+            .filter(|p| self.supporting() && p.fall_limit_m > 0.0)
             .map(|p| p.fall_limit_m)
+    }
+
+    /// A session carries the patient: the target above the pretension, the patient's weight
+    /// known, a setpoint followed (the fall limit armed, or off for sitting down).
+    fn supporting(&self) -> bool {
+        self.follow.target_n > self.cfg.pretension_n
+            && self.patient.is_some()
+            && !self.follow.awaiting
     }
 
     /// Bumpless takeover at the measured force: reference there, controller at equilibrium,
@@ -365,6 +372,7 @@ impl<H: Hardware> LoopEngine<H> {
                 stopping,
                 carrying: self.ch.encoder && !self.follow.awaiting,
                 limit_m: self.armed_limit_m(),
+                supporting: self.supporting(),
             };
             if self.arrest.watch(&self.cfg, &self.ch, y, dt, watching) {
                 self.latched |= flags::FALL;
