@@ -189,7 +189,7 @@ async fn four_units_behind_one_router_each_login_held_to_its_own() {
         bws_in(
             &d,
             &[
-                "--config", &desk_cfg, "fleet", "--fleet", &fs2, "status", "--count", "2", "--json",
+                "--config", &desk_cfg, "fleet", "--fleet", &fs2, "status", "--count", "4", "--json",
             ],
             Duration::from_secs(60),
         )
@@ -206,7 +206,9 @@ async fn four_units_behind_one_router_each_login_held_to_its_own() {
         .map(|u| u["link"].as_str().unwrap_or(""))
         .collect();
     // Unit 3 died before this station started: its last status comes from the router's
-    // store, aged by the router's timestamp, so it is lost with what it last said.
+    // store, aged by the router's timestamp, so it is lost with what it last said. (The
+    // station asks the store at once and every 2 s while a unit is missing: a first query
+    // that raced its session's start is answered by the second, so four tables, not two.)
     assert_eq!(links, vec!["live", "live", "lost", "live"], "{last}");
     let u3 = &last["units"][2];
     assert_eq!(u3["state"], "supporting", "{u3}");

@@ -247,7 +247,7 @@ fn two_wards_two_routers_one_fleet() {
         let (code, out, err) = bws_in_ns(
             ns,
             &[
-                "--config", &desk_b, "fleet", "--fleet", &fb_s, "status", "--count", "2", "--json",
+                "--config", &desk_b, "fleet", "--fleet", &fb_s, "status", "--count", "4", "--json",
             ],
             Duration::from_secs(60),
         );
