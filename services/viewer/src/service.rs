@@ -116,8 +116,9 @@ fn utc_stamp(secs: u64) -> String {
 const BATCH_QUEUE: usize = 4096;
 /// Samples logged as one chunk per series: at most this many...
 const COALESCE_SAMPLES: usize = 500;
-/// ...or as many as arrived within this time.
-const COALESCE: Duration = Duration::from_millis(250);
+/// ...or as many as arrived within this time (a SIGKILLed viewer loses at most this much
+/// that it had not written; its successor records it from the loop's history).
+const COALESCE: Duration = Duration::from_millis(500);
 
 /// What the viewer has seen, for the closing report.
 #[derive(Default, Clone)]
@@ -348,6 +349,11 @@ async fn serve(
                                     "bws-viewer: the recording continues in {}",
                                     path.display()
                                 );
+                                // The closed file's chunk index was freed, but glibc keeps
+                                // freed memory in each thread's arena (every file has its
+                                // own writer thread): without this the viewer's resident
+                                // memory grew with every rotation.
+                                bws_service::procfs::release_free_memory();
                             }
                             Err(e) => tracing::warn!(
                                 "bws-viewer: could not start a new file ({e:#}); \
@@ -370,6 +376,14 @@ async fn serve(
         move |m: Result<LoopStats, _>| {
             if let Ok(st) = m {
                 log_stats(&r, &st);
+                // The limits the supervisor and the loop enforce, beside the force they bound:
+                // constants, drawn as lines; once a second is enough (each log is a chunk in
+                // the file's index, which the viewer holds in memory until the file closes).
+                let _ = r.log(
+                    "force/limit_max_support",
+                    &rerun::Scalars::new([max_support_n]),
+                );
+                let _ = r.log("force/limit_max_force", &rerun::Scalars::new([max_force_n]));
             }
         },
     )
@@ -383,12 +397,6 @@ async fn serve(
                 at_last_sample(&r, &c);
                 let _ = r.log("force/target", &rerun::Scalars::new([st.target_n]));
                 let _ = r.log("supervisor/setpoint", &rerun::Scalars::new([st.setpoint_n]));
-                // The limits the supervisor and the loop enforce, beside the force they bound.
-                let _ = r.log(
-                    "force/limit_max_support",
-                    &rerun::Scalars::new([max_support_n]),
-                );
-                let _ = r.log("force/limit_max_force", &rerun::Scalars::new([max_force_n]));
             }
         },
     )

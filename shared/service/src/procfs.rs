@@ -1,6 +1,7 @@
 //! A process's resource figures from Linux's `/proc`: resident memory, open files and CPU
 //! time, for the soak's watcher and the benchmarks (any process, by id). `None` when the
-//! process is gone or the file does not parse.
+//! process is gone or the file does not parse. And [`release_free_memory`], for a service
+//! that has just freed a large part of its heap.
 
 /// Resident set size of process `pid`, bytes (`VmRSS` of `/proc/<pid>/status`).
 pub fn rss_bytes(pid: u32) -> Option<u64> {
@@ -33,6 +34,20 @@ pub fn cpu_seconds(pid: u32) -> Option<f64> {
     Some(ticks / 100.0)
 }
 
+/// Returns the allocator's free memory to the kernel (glibc's `malloc_trim(0)`, every arena):
+/// glibc keeps what a thread freed in that thread's arena, so a service whose large, short-lived
+/// buffers are freed by threads that come and go keeps growing its resident memory without
+/// using it. A no-op elsewhere. It takes the allocator's locks: not for a real-time thread.
+#[allow(unsafe_code)]
+pub fn release_free_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only gives free pages of the allocator's own heaps back to the
+    // kernel, under the allocator's locks; it touches no memory in use.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -54,5 +69,25 @@ mod tests {
         assert_eq!(rss_bytes(u32::MAX), None);
         assert_eq!(open_files(u32::MAX), None);
         assert_eq!(cpu_seconds(u32::MAX), None);
+    }
+
+    #[test]
+    fn freed_memory_goes_back_to_the_kernel() {
+        let me = std::process::id();
+        // 64 MiB in 4 KiB blocks (below the mmap threshold: from the heap), touched, then
+        // all but the last freed: the heap's top cannot shrink past the one left.
+        let mut blocks: Vec<Vec<u8>> = (0..16_384).map(|_| vec![1u8; 4096]).collect();
+        let last = blocks.pop();
+        let full = rss_bytes(me).expect("rss");
+        drop(blocks);
+        release_free_memory();
+        let trimmed = rss_bytes(me).expect("rss");
+        assert!(last.is_some_and(|b| b[0] == 1));
+        assert!(
+            trimmed + (32 << 20) < full,
+            "{} MiB -> {} MiB",
+            full >> 20,
+            trimmed >> 20
+        );
     }
 }
