@@ -16,7 +16,7 @@
 //! unit (supervisor first: the loop holds the patient, then stops the motor, the winch
 //! holding the cable) and the router last; unload the patients first (`bws ctl stop`).
 
-use crate::launch::{bin_dir, Proc, Stack, UpArgs};
+use crate::launch::{bin_dir, Proc, Stack, StartArgs, UpArgs};
 use anyhow::{anyhow, bail, Context, Result};
 use bws_config::fleet::Fleet;
 use std::path::{Path, PathBuf};
@@ -35,15 +35,9 @@ pub struct FleetUpArgs {
     /// Start no router (it runs on another host).
     #[arg(long)]
     pub no_router: bool,
-    /// Where the service binaries are (default: beside this `bws`, or $BWS_BIN_DIR).
-    #[arg(long)]
-    pub bin_dir: Option<PathBuf>,
-    /// Seconds to wait for each service to become ready.
-    #[arg(long, default_value_t = 60.0)]
-    pub ready_timeout_s: f64,
-    /// Do not echo the services' log lines.
-    #[arg(long)]
-    pub quiet: bool,
+    /// Where the binaries are, how long each may take, what is echoed.
+    #[command(flatten)]
+    pub start: StartArgs,
 }
 
 fn absolute(p: &Path) -> Result<PathBuf> {
@@ -248,21 +242,19 @@ pub async fn run(fleet_path: &Path, a: &FleetUpArgs) -> Result<i32> {
         save: None,
         recordings_dir: None,
         live: None,
-        bin_dir: a.bin_dir.clone(),
-        ready_timeout_s: a.ready_timeout_s,
-        quiet: a.quiet,
+        start: a.start.clone(),
     };
-    let timeout = Duration::from_secs_f64(a.ready_timeout_s);
+    let timeout = Duration::from_secs_f64(a.start.ready_timeout_s);
     let mut router = if a.no_router {
         None
     } else {
-        let exe = bin_dir(&up)?.join("bws");
+        let exe = bin_dir(&a.start)?.join("bws");
         let args: Vec<String> = vec![
             "--config".into(),
             router_cfg.display().to_string(),
             "router".into(),
         ];
-        Some(Proc::start("router", &exe, &args, timeout, a.quiet)?)
+        Some(Proc::start("router", &exe, &args, timeout, a.start.quiet)?)
     };
     let mut stacks: Vec<Stack> = Vec::new();
     for (unit, path) in &unit_cfgs {

@@ -37,6 +37,14 @@ pub struct UpArgs {
     /// Also stream live to a Rerun viewer at this URL.
     #[arg(long)]
     pub live: Option<String>,
+    /// Where the binaries are, how long each may take, what is echoed.
+    #[command(flatten)]
+    pub start: StartArgs,
+}
+
+/// How services are started (`bws up`, `demo`, `soak`, `fleet up`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct StartArgs {
     /// Where the service binaries are (default: beside this `bws`, or $BWS_BIN_DIR).
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
@@ -62,7 +70,7 @@ pub struct Stack {
 }
 
 /// Where the service binaries are: `--bin-dir`, `$BWS_BIN_DIR`, or beside this `bws`.
-pub fn bin_dir(a: &UpArgs) -> Result<PathBuf> {
+pub fn bin_dir(a: &StartArgs) -> Result<PathBuf> {
     if let Some(d) = &a.bin_dir {
         return Ok(d.clone());
     }
@@ -85,10 +93,11 @@ impl Stack {
         with_router: bool,
         io_node: bool,
     ) -> Result<Stack> {
-        if !(a.ready_timeout_s > 0.0 && a.ready_timeout_s.is_finite()) {
-            bail!("--ready-timeout-s {}: must be > 0", a.ready_timeout_s);
+        let start = &a.start;
+        if !(start.ready_timeout_s > 0.0 && start.ready_timeout_s.is_finite()) {
+            bail!("--ready-timeout-s {}: must be > 0", start.ready_timeout_s);
         }
-        let dir = bin_dir(a)?;
+        let dir = bin_dir(start)?;
         let mut common: Vec<String> = vec!["--unit".into(), unit.to_string()];
         if let Some(c) = config {
             common.extend(["--config".into(), c.display().to_string()]);
@@ -119,14 +128,14 @@ impl Stack {
         if with_router {
             plan.insert(0, ("router", "bws", router));
         }
-        let timeout = Duration::from_secs_f64(a.ready_timeout_s);
+        let timeout = Duration::from_secs_f64(start.ready_timeout_s);
         let mut stack = Stack {
             procs: Vec::new(),
             unit: unit.to_string(),
             stopped: false,
             specs: Vec::new(),
             timeout,
-            quiet: a.quiet,
+            quiet: start.quiet,
         };
         for (name, bin, args) in plan {
             let exe = dir.join(bin);
@@ -138,7 +147,7 @@ impl Stack {
                     exe.display()
                 );
             }
-            match Proc::start(name, &exe, &args, timeout, a.quiet) {
+            match Proc::start(name, &exe, &args, timeout, start.quiet) {
                 Ok(p) => {
                     stack.procs.push(p);
                     stack.specs.push((name, exe, args));
