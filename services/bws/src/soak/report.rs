@@ -68,11 +68,12 @@ pub fn table(f: &Figures, growth: &BTreeMap<String, Growth>) -> String {
         ));
     }
     t.push_str(
-        "\nminute  lateness p50/p99max (µs)  late periods  dropped  replies  reply p99/max (ms)\n",
+        "\nminute  lateness p50/p99max (µs)  late periods  dropped  replies  reply p99/max (ms)  \
+         I/O stale/gaps\n",
     );
     for m in f.minutes {
         t.push_str(&format!(
-            "{:>6}  {:>9.0} / {:<12.0}  {:>12}  {:>7}  {:>7}  {:>7.2} / {:.2}\n",
+            "{:>6}  {:>9.0} / {:<12.0}  {:>12}  {:>7}  {:>7}  {:>7.2} / {:<9.2}  {} / {}\n",
             m.minute,
             m.lateness_p50_us,
             m.lateness_p99_max_us,
@@ -80,7 +81,9 @@ pub fn table(f: &Figures, growth: &BTreeMap<String, Growth>) -> String {
             m.dropped_samples,
             m.replies,
             m.reply_p99_ms,
-            m.reply_max_ms
+            m.reply_max_ms,
+            m.io_stale_periods,
+            m.io_gaps
         ));
     }
     t.push_str("\nepisode          samples   force error RMS / max (N)\n");

@@ -40,6 +40,11 @@ pub struct Minute {
     pub late_periods: u64,
     /// Samples the loop's publisher dropped in this minute.
     pub dropped_samples: u64,
+    /// I/O node link only: periods without a usable reading (none, or older than
+    /// `io.max_reading_age_ms`) and sequence gaps beyond `io.max_missed`, in this minute.
+    pub io_stale_periods: u64,
+    /// See `io_stale_periods`.
+    pub io_gaps: u64,
     /// Commands answered in this minute...
     pub replies: usize,
     /// ...their reply time's p99, ms...
@@ -57,8 +62,23 @@ pub struct Watched {
     pub minutes: Vec<Minute>,
     current: Minute,
     p50s: Vec<f64>,
-    /// (loop periods, overruns, dropped) of the last report read.
-    last: Option<(u64, u64, u64)>,
+    /// The counters of the last report read.
+    last: Option<Counters>,
+}
+
+/// A loop report's counters since the loop's start.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Counters {
+    /// Periods run.
+    pub periods: u64,
+    /// Late periods.
+    pub overruns: u64,
+    /// Samples dropped by the publisher.
+    pub dropped: u64,
+    /// The I/O link's stale periods and gaps (0 on other hardware).
+    pub io_stale: u64,
+    /// See `io_stale`.
+    pub io_gaps: u64,
 }
 
 /// What the watcher reads: the soak's subscriptions, its reply times (soak time, ms) and the
@@ -94,13 +114,14 @@ pub fn spawn(inputs: Inputs, out: Arc<Mutex<Watched>>) -> AbortOnDrop {
             let Ok(mut w) = out.lock() else { return };
             w.memory.extend(mem);
             if let Some(st) = stats {
-                w.read_stats(
-                    st.periods,
-                    st.overruns,
-                    st.dropped_samples,
-                    st.lateness_recent_p50_us,
-                    st.lateness_recent_p99_us,
-                );
+                let c = Counters {
+                    periods: st.periods,
+                    overruns: st.overruns,
+                    dropped: st.dropped_samples,
+                    io_stale: st.io.as_ref().map_or(0, |io| io.stale_periods),
+                    io_gaps: st.io.as_ref().map_or(0, |io| io.gap_events),
+                };
+                w.read_stats(c, st.lateness_recent_p50_us, st.lateness_recent_p99_us);
             }
             if t >= 60.0 * (w.current.minute + 1) as f64 {
                 let replies = inputs.replies.lock().map(|r| r.clone()).unwrap_or_default();
@@ -128,22 +149,28 @@ fn memory(inputs: &Inputs, t: f64) -> Vec<MemPoint> {
 impl Watched {
     /// Takes in one statistics report: counters since the loop's start (a restarted loop
     /// starts them again: then all of its count is new), lateness over its last second.
-    fn read_stats(&mut self, periods: u64, overruns: u64, dropped: u64, p50: f64, p99: f64) {
-        let (o, d) = match self.last {
+    fn read_stats(&mut self, c: Counters, p50: f64, p99: f64) {
+        let new = match self.last {
             // The same report again (the loop is dead or has not reported): nothing new.
-            Some((p, _, _)) if p == periods => return,
-            Some((p, o0, d0)) if p < periods => {
-                (overruns.saturating_sub(o0), dropped.saturating_sub(d0))
-            }
+            Some(l) if l.periods == c.periods => return,
+            Some(l) if l.periods < c.periods => Counters {
+                periods: c.periods - l.periods,
+                overruns: c.overruns.saturating_sub(l.overruns),
+                dropped: c.dropped.saturating_sub(l.dropped),
+                io_stale: c.io_stale.saturating_sub(l.io_stale),
+                io_gaps: c.io_gaps.saturating_sub(l.io_gaps),
+            },
             // The first report, or a restarted loop (its periods started again).
-            _ => (overruns, dropped),
+            _ => c,
         };
         // The first report counts from the soak's start only if the loop started with it.
         let first = self.last.is_none();
-        self.last = Some((periods, overruns, dropped));
+        self.last = Some(c);
         if !first {
-            self.current.late_periods += o;
-            self.current.dropped_samples += d;
+            self.current.late_periods += new.overruns;
+            self.current.dropped_samples += new.dropped;
+            self.current.io_stale_periods += new.io_stale;
+            self.current.io_gaps += new.io_gaps;
         }
         self.current.lateness_p99_max_us = self.current.lateness_p99_max_us.max(p99);
         self.p50s.push(p50);
@@ -312,15 +339,23 @@ mod tests {
     #[test]
     fn minutes_count_what_is_new_across_a_loop_restart() {
         let mut w = Watched::default();
-        w.read_stats(1000, 5, 0, 20.0, 60.0);
+        let c = |periods, overruns, dropped, io_stale| Counters {
+            periods,
+            overruns,
+            dropped,
+            io_stale,
+            io_gaps: io_stale / 2,
+        };
+        w.read_stats(c(1000, 5, 0, 4), 20.0, 60.0);
         // 100 late periods in the next report, then the same report again (nothing new).
-        w.read_stats(2000, 105, 1, 21.0, 70.0);
-        w.read_stats(2000, 105, 1, 21.0, 70.0);
+        w.read_stats(c(2000, 105, 1, 10), 21.0, 70.0);
+        w.read_stats(c(2000, 105, 1, 10), 21.0, 70.0);
         // The loop restarted: its counters start again, all of them new.
-        w.read_stats(500, 7, 0, 22.0, 900.0);
+        w.read_stats(c(500, 7, 0, 2), 22.0, 900.0);
         w.close_minute(&[(10.0, 2.0), (20.0, 4.0), (61.0, 100.0)]);
         let m = &w.minutes[0];
         assert_eq!((m.late_periods, m.dropped_samples), (107, 1));
+        assert_eq!((m.io_stale_periods, m.io_gaps), (8, 4));
         assert_eq!(m.lateness_p99_max_us, 900.0);
         assert_eq!(m.lateness_p50_us, 21.0);
         assert_eq!((m.replies, m.reply_max_ms), (2, 4.0));
