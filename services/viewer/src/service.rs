@@ -90,6 +90,53 @@ fn write_dashboard(path: &std::path::Path) -> Result<()> {
     Ok(())
 }
 
+/// The dashboard as log messages, made once and sent into every file. `Blueprint::send` logs
+/// the blueprint through a fresh in-memory recording stream whose storage and stream hold each
+/// other (rerun 0.36.3): each call leaves that stream and its two threads behind, and sending
+/// the dashboard into every rotated file grew the viewer by two threads and their buffers a
+/// file (33 leaked streams after half an hour of one-minute files).
+struct Dashboard {
+    msgs: Vec<rerun::log::LogMsg>,
+    activation: rerun::external::re_log_types::BlueprintActivationCommand,
+}
+
+impl Dashboard {
+    fn new() -> Result<Dashboard> {
+        let (mem, storage) = rerun::RecordingStreamBuilder::new("bws").memory()?;
+        dashboard().send(
+            &mem,
+            rerun::blueprint::BlueprintActivation {
+                make_active: true,
+                make_default: true,
+            },
+        )?;
+        let all = storage.take();
+        // The memory sink holds the storage and the storage the stream: swapping the sink out
+        // lets both go.
+        mem.disconnect();
+        drop(storage);
+        let activation = all
+            .iter()
+            .find_map(|m| match m {
+                rerun::log::LogMsg::BlueprintActivationCommand(c) => Some(c.clone()),
+                _ => None,
+            })
+            .ok_or_else(|| anyhow!("the dashboard has no activation command"))?;
+        let msgs = all
+            .into_iter()
+            .filter(|m| {
+                m.store_id() == &activation.blueprint_id
+                    && !matches!(m, rerun::log::LogMsg::BlueprintActivationCommand(_))
+            })
+            .collect();
+        Ok(Dashboard { msgs, activation })
+    }
+
+    fn send(&self, rec: &rerun::RecordingStream) {
+        rec.send_blueprint(self.msgs.clone(), self.activation.clone());
+    }
+}
+
 /// `YYYYmmddTHHMMSSZ` for a Unix time (civil-from-days, no calendar crate needed).
 fn utc_stamp(secs: u64) -> String {
     let days = (secs / 86_400) as i64;
@@ -167,6 +214,7 @@ pub fn run(cli: Args) -> Result<()> {
             .then(|| Duration::from_secs_f64(cfg.viewer.rotate_minutes * 60.0)),
         opened: Instant::now(),
         paths: Vec::new(),
+        dashboard: Dashboard::new()?,
     };
     let first = match (&cli.save, save) {
         (Some(p), true) => Some(p.clone()),
@@ -182,13 +230,7 @@ pub fn run(cli: Args) -> Result<()> {
     }
     rec.set_sinks(files.sinks(first.as_deref())?);
     let path_out = first;
-    dashboard().send(
-        &rec,
-        rerun::blueprint::BlueprintActivation {
-            make_active: true,
-            make_default: true,
-        },
-    )?;
+    files.dashboard.send(&rec);
     let rt = bws_service::runtime(2)?;
     let limits = (cfg.supervisor.max_support_n, cfg.limits.max_force_n);
     rt.block_on(serve(rec, z, unit, path_out, files, limits))
@@ -205,6 +247,8 @@ struct Files {
     opened: Instant,
     /// Every file written, in order.
     paths: Vec<PathBuf>,
+    /// Sent into each file.
+    dashboard: Dashboard,
 }
 
 impl Files {
@@ -255,13 +299,7 @@ impl Files {
     fn rotate(&mut self, rec: &rerun::RecordingStream) -> Result<PathBuf> {
         let path = self.next_path();
         rec.set_sinks(self.sinks(Some(&path))?);
-        dashboard().send(
-            rec,
-            rerun::blueprint::BlueprintActivation {
-                make_active: true,
-                make_default: true,
-            },
-        )?;
+        self.dashboard.send(rec);
         Ok(path)
     }
 }
@@ -616,6 +654,45 @@ fn log_stats(rec: &rerun::RecordingStream, st: &LoopStats) {
 
 #[cfg(test)]
 mod tests {
+    /// Threads of this process named `RecordingStream` (one per live Rerun stream).
+    fn streams() -> usize {
+        std::fs::read_dir("/proc/self/task")
+            .map(|d| {
+                d.filter_map(|t| t.ok())
+                    .filter(|t| {
+                        std::fs::read_to_string(t.path().join("comm"))
+                            .is_ok_and(|c| c.trim() == "RecordingStream")
+                    })
+                    .count()
+            })
+            .unwrap_or(0)
+    }
+
+    #[test]
+    fn the_dashboard_goes_into_every_file_and_leaves_no_stream_behind() {
+        let d = super::Dashboard::new().expect("dashboard");
+        let (rec, storage) = rerun::RecordingStreamBuilder::new("t")
+            .memory()
+            .expect("memory");
+        let before = streams();
+        for _ in 0..20 {
+            d.send(&rec);
+        }
+        // `Blueprint::send` leaves a stream (and its batcher) per call; this, none.
+        assert_eq!(streams(), before);
+        let msgs = storage.take();
+        // Twenty times the blueprint, each with its activation (make it active and default).
+        let activations = msgs
+            .iter()
+            .filter(|m| {
+                matches!(m, rerun::log::LogMsg::BlueprintActivationCommand(c)
+                if c.make_active && c.make_default && c.blueprint_id == d.activation.blueprint_id)
+            })
+            .count();
+        assert_eq!(activations, 20);
+        assert!(d.msgs.len() > 5, "{} blueprint messages", d.msgs.len());
+    }
+
     #[test]
     fn utc_stamp_by_hand() {
         assert_eq!(super::utc_stamp(0), "19700101T000000Z");
