@@ -553,6 +553,20 @@ impl Soak<'_> {
                 self.note_pids();
                 let s = self.wait_state(&[Supporting, Fault, Ramping], 20.0).await?;
                 if s.state == Fault {
+                    // The new supervisor takes the patient from the loop's statistics (once a
+                    // second) and refuses a reset until then (SAFETY row 55).
+                    let t = Instant::now();
+                    while self.status().and_then(|s| s.patient_mass_kg) != Some(self.mass_kg) {
+                        if t.elapsed() > Duration::from_secs(5) {
+                            bail!(
+                                "the new supervisor did not take the {} kg patient from the \
+                                 loop in 5 s: {:?}",
+                                self.mass_kg,
+                                self.status()
+                            );
+                        }
+                        tokio::time::sleep(Duration::from_millis(50)).await;
+                    }
                     self.reset_to_supporting().await?;
                 }
                 self.wait_state(&[Supporting], 30.0).await?;

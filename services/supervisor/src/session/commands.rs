@@ -362,6 +362,13 @@ impl Session {
         use SessionState::*;
         let s = self.state;
         let r = match s {
+            Fault | EmergencyStop if self.patient_from_loop_pending => Err(reject(
+                bws_messages::Reason::NoPatient,
+                "this supervisor started while the control loop carried a patient, and the \
+                 loop has not yet said who (their weight and fall limit come with its \
+                 statistics, once a second): reset again in a second"
+                    .to_string(),
+            )),
             Fault | EmergencyStop => {
                 // The loop re-seeds its setpoint at the measured force and restarts its
                 // controller at equilibrium there; the supervisor resumes from the same

@@ -146,6 +146,10 @@ pub struct Session {
     awaiting_adopted: bool,
     /// The loop's harness estimate in its last sample, m.
     harness_est_m: Option<f64>,
+    /// Started while the loop carried load, this supervisor has not yet had the loop's
+    /// statistics in its own epoch: the patient the loop carries (their weight, the fall
+    /// limit) is not known yet, so no reset may resume the session (SAFETY row 55).
+    patient_from_loop_pending: bool,
 }
 
 /// A profile that runs.
@@ -192,6 +196,7 @@ impl Session {
             foreign_stats: 0,
             reset_sent_s: None,
             awaiting_adopted: false,
+            patient_from_loop_pending: false,
             harness_est_m: None,
         }
     }

@@ -37,9 +37,13 @@ impl Session {
     /// there in Fault until a therapist reset resumes the session bumplessly; never released.
     fn adopt(&mut self, s: &Sample) {
         let held = s.reference_n.max(0.0);
+        let loaded = held > self.cfg.pretension_n + 1.0;
+        // Who hangs there (the previous supervisor's patient) comes with the loop's next
+        // statistics in this supervisor's epoch: until then no reset.
+        self.patient_from_loop_pending = loaded && self.mass_kg.is_none();
         self.take_over(
             held,
-            held > self.cfg.pretension_n + 1.0,
+            loaded,
             format!(
                 "supervisor started while the control loop held {held:.1} N: holding it; \
              reset to resume the session"
@@ -216,6 +220,10 @@ impl Session {
         } else {
             self.foreign_stats = 0;
             self.adopt_patient(st);
+            if st.epoch == self.epoch {
+                // The loop has said whom it carries (maybe no one): a reset may resume.
+                self.patient_from_loop_pending = false;
+            }
         }
         // Keep the newest point at least a window old as the baseline, and everything after it.
         self.overruns.push_back((st.t_s, st.overruns));
@@ -441,6 +449,51 @@ mod tests {
         assert_eq!(s.state(), Idle);
         assert_eq!(s.setpoint_n(), 20.0);
         assert_eq!(s.tick(0.002, 0.002), 20.0);
+    }
+
+    #[test]
+    fn a_restarted_supervisor_resumes_only_once_it_knows_the_patient_in_the_harness() {
+        // The supervisor died during a session at 70 N (a 30 kg child: 60 % is 176.5 N); the
+        // new one starts, holds the loop in fault, and the therapist resets at once. Before
+        // the loop's statistics say who hangs there, a reset would resume a session with no
+        // weight: every share-of-weight limit off (225 N could be set, 76 % of the child).
+        let mut s = Session::new(cfg(), "u", None);
+        s.on_sample(&sample(0.0, 70.0, 70.1, flags::SUPERVISOR_LOST), 0.0);
+        assert_eq!(s.state(), Fault);
+        let (r, e) = s.command(&SessionCommand::Reset, 0.5);
+        let why = r.expect_err("not yet");
+        assert_eq!(why.reason, bws_messages::Reason::NoPatient);
+        assert!(
+            why.message.contains("reset again in a second"),
+            "{}",
+            why.message
+        );
+        assert_eq!((e, s.state()), (Effect::None, Fault));
+        // Another epoch's statistics (the loop still follows the dead supervisor) say nothing.
+        s.on_stats(&stats(s.epoch() + 1), 0.6);
+        assert!(s.command(&SessionCommand::Reset, 0.7).0.is_err());
+        // Its own: the child is known again, and the reset resumes within their limits.
+        let mut st = stats(s.epoch());
+        st.patient_mass_kg = Some(30.0);
+        s.on_stats(&st, 1.0);
+        let (r, e) = s.command(&SessionCommand::Reset, 1.1);
+        r.expect("reset");
+        assert_eq!((e, s.state()), (Effect::Reset, Supporting));
+        assert_eq!(s.status().patient_mass_kg, Some(30.0));
+        let most = s.status().support_limit_n.expect("limit");
+        assert!((most - 0.6 * 30.0 * 9.80665).abs() < 1e-9, "{most}");
+        assert!(s
+            .command(&SessionCommand::SetSupportN(225.0), 1.2)
+            .0
+            .is_err());
+        // A loop that carries no one it knows of (statistics without a patient) does not
+        // hold the reset back either.
+        let mut s = Session::new(cfg(), "u", None);
+        s.on_sample(&sample(0.0, 70.0, 70.1, flags::SUPERVISOR_LOST), 0.0);
+        let mut st = stats(s.epoch());
+        st.patient_mass_kg = None;
+        s.on_stats(&st, 1.0);
+        assert!(s.command(&SessionCommand::Reset, 1.1).0.is_ok());
     }
 
     #[test]
