@@ -113,8 +113,20 @@ impl Session {
                 self.fault = Some(cause.clone());
                 self.go(FallArrested, cause, true);
             }
-            // The loop's other flags of a fall (the sensor at its end, the force limit) are
-            // part of it: they do not replace the cause the therapist sees.
+            // The loop's other flags of a fall (the sensor at its end, the force limit, a fast
+            // change, the harness far from the model) are part of it: they do not replace the
+            // cause the therapist sees. A fault of the sensor, its link or the drive is not: it
+            // stops the motor, so a lowering under way stops where it is, and the therapist is
+            // told (once; the state stays, the patient is held). SAFETY row 56.
+            let stopped =
+                s.flags & (flags::SENSOR_FAULT | flags::HARDWARE_FAULT | flags::SENSOR_STUCK);
+            if stopped != 0 && self.state == FallArrested {
+                self.trip(format!(
+                    "control loop reports {} while holding the fall: the motor is stopped and \
+                     any lowering with it; the patient is held",
+                    flags::names(stopped).join(", ")
+                ));
+            }
             return;
         }
         let loop_faults = s.flags & flags::DETECTED;
@@ -310,6 +322,44 @@ mod tests {
         m.run(10.0);
         assert_eq!(m.s.state(), Supporting);
         assert_eq!(m.s.setpoint_n(), before);
+    }
+
+    #[test]
+    fn a_link_or_drive_fault_while_a_fall_is_held_is_told_once_and_the_fall_stays() {
+        // The I/O-node soak: lowering a caught patient, the link went stale and the node's
+        // watchdog held the motor; the loop latched sensor_fault and hardware_fault, the
+        // lowering stopped at 115.8 N, and the therapist saw "lowering" for a minute.
+        let mut m = reach(FallArrested);
+        m.s.drain_transitions();
+        // The fall's own companions (the sensor at its end, the force limit) say nothing new.
+        let own = Sample {
+            flags: flags::FALL | flags::SENSOR_SATURATED | flags::FORCE_LIMIT,
+            ..arrested(m.t, 229.9, -0.07)
+        };
+        m.s.on_sample(&own, m.t);
+        assert!(m.s.drain_transitions().is_empty());
+        assert!(m.s.status().fault.unwrap_or_default().starts_with("fall:"));
+        let stale = Sample {
+            flags: flags::FALL | flags::SENSOR_FAULT | flags::HARDWARE_FAULT,
+            ..arrested(m.t + 0.1, 115.8, -0.4)
+        };
+        for k in 0..50 {
+            m.s.on_sample(&stale, m.t + 0.1 + 0.002 * k as f64);
+        }
+        assert_eq!(
+            m.s.state(),
+            FallArrested,
+            "the patient is held, the fall stays"
+        );
+        let told = m.s.drain_transitions();
+        assert_eq!(told.len(), 1, "{told:?}");
+        assert!(told[0].fault);
+        let fault = m.s.status().fault.unwrap_or_default();
+        assert!(
+            fault.contains("sensor_fault") && fault.contains("hardware_fault"),
+            "{fault}"
+        );
+        assert!(fault.contains("lowering"), "{fault}");
     }
 
     #[test]
