@@ -147,8 +147,9 @@ pub struct Session {
     /// The loop's harness estimate in its last sample, m.
     harness_est_m: Option<f64>,
     /// Started while the loop carried load, this supervisor has not yet had the loop's
-    /// statistics in its own epoch: the patient the loop carries (their weight, the fall
-    /// limit) is not known yet, so no reset may resume the session (SAFETY row 55).
+    /// statistics in its own epoch, and the loop's samples do not say it knows no patient
+    /// (`no_patient_weight`): the patient the loop carries (their weight, the fall limit) is
+    /// not known yet, so no reset may resume the session (SAFETY row 55).
     patient_from_loop_pending: bool,
 }
 

@@ -40,7 +40,8 @@ impl Session {
         let loaded = held > self.cfg.pretension_n + 1.0;
         // Who hangs there (the previous supervisor's patient) comes with the loop's next
         // statistics in this supervisor's epoch: until then no reset.
-        self.patient_from_loop_pending = loaded && self.mass_kg.is_none();
+        self.patient_from_loop_pending =
+            loaded && self.mass_kg.is_none() && s.flags & flags::NO_PATIENT_WEIGHT == 0;
         self.take_over(
             held,
             loaded,
@@ -93,6 +94,10 @@ impl Session {
             self.readopt(s);
         }
         self.awaiting_adopted = awaiting;
+        if s.flags & flags::NO_PATIENT_WEIGHT != 0 {
+            // The loop knows no patient: there is none to wait for.
+            self.patient_from_loop_pending = false;
+        }
         self.last_telemetry_s = Some(now_s);
         self.force_n = Some(s.force_n);
         self.harness_est_m = s.harness_est_m;
@@ -536,8 +541,21 @@ mod tests {
             .command(&SessionCommand::SetSupportN(225.0), 1.2)
             .0
             .is_err());
-        // A loop that carries no one it knows of (statistics without a patient) does not
-        // hold the reset back either.
+        // A loop that says in its samples that it knows no patient (a loop started under
+        // load) does not hold the reset back.
+        let mut s = Session::new(cfg(), "u", None);
+        s.on_sample(
+            &sample(
+                0.0,
+                70.0,
+                70.1,
+                flags::NO_PATIENT_WEIGHT | flags::AWAITING_SETPOINT,
+            ),
+            0.0,
+        );
+        assert_eq!(s.state(), Fault);
+        assert!(s.command(&SessionCommand::Reset, 0.1).0.is_ok());
+        // Nor statistics without a patient.
         let mut s = Session::new(cfg(), "u", None);
         s.on_sample(&sample(0.0, 70.0, 70.1, flags::SUPERVISOR_LOST), 0.0);
         let mut st = stats(s.epoch());
