@@ -224,6 +224,92 @@ async fn a_fall_is_caught_held_lowered_to_the_floor_and_recorded() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sensor_fault_while_lowering_holds_the_patient_and_a_reset_keeps_the_fall() {
+    // SAFETY rows 56 and 57, through the real services: the sensor's reading goes missing
+    // for a second while a caught patient is lowered. The loop holds the cable (0 V, not
+    // lowering on a frozen reading), the therapist is told, `lower` is refused until a
+    // reset, the reset keeps the fall held where the patient is, and the lowering goes on to
+    // the floor.
+    let sys = system().await;
+    let (from, z0) = supported(&sys).await;
+    fall(&sys, from, z0).await;
+    let at = sys.sample_count();
+    let r = cmd(&sys, Command::Lower { rate_m_per_s: 0.1 }).await;
+    assert!(r.accepted, "{r:?}");
+    let k = sys
+        .wait_sample("lowering", at, Duration::from_secs(10), |x| {
+            x.state == LoopState::Lowering
+        })
+        .await;
+    // 0.5 s into the lowering, the reading is gone for 1 s.
+    sys.wait_samples(at + k, 500).await;
+    let faulted = sys.sample_count();
+    sys.inject("dropout", 0.0, 1.0).await;
+    let d = sys
+        .wait_sample("sensor fault", faulted, Duration::from_secs(10), |x| {
+            x.flags & flags::SENSOR_FAULT != 0
+        })
+        .await;
+    sys.wait("the fault told", Duration::from_secs(10), |s| {
+        s.status
+            .lock()
+            .expect("l")
+            .last()
+            .is_some_and(|(_, st)| st.fault.as_deref().unwrap_or("").contains("sensor_fault"))
+    })
+    .await;
+    assert_eq!(sys.state(), Some(SessionState::FallArrested));
+    // Held for 2 s: the motor stopped, the harness where it was.
+    sys.wait_samples(faulted + d, 2000).await;
+    let held = sys.samples_since(faulted + d);
+    assert!(
+        held.iter()
+            .all(|x| x.command_v == 0.0 && x.state == LoopState::MotorStopped),
+        "held at 0 V"
+    );
+    let h0 = held[0].harness_m.expect("height");
+    let moved = held
+        .iter()
+        .filter_map(|x| x.harness_m)
+        .fold(0.0_f64, |m, z| m.max((z - h0).abs()));
+    assert!(
+        moved < 0.02,
+        "the harness moved {moved} m while the motor was stopped"
+    );
+    let r = cmd(&sys, Command::Lower { rate_m_per_s: 0.1 }).await;
+    assert_eq!(r.reason, Some(bws_messages::Reason::InvalidState), "{r:?}");
+    assert!(r.message.contains("reset first"), "{r:?}");
+    // The reset keeps the fall: the loop holds again, nothing else latched.
+    let at = sys.sample_count();
+    let r = cmd(&sys, Command::Reset {}).await;
+    assert!(r.accepted, "{r:?}");
+    assert_eq!(r.status.state, SessionState::FallArrested);
+    let own = flags::FALL | flags::SENSOR_SATURATED | flags::FORCE_LIMIT;
+    let k = sys
+        .wait_sample("held again", at, Duration::from_secs(10), |x| {
+            x.state == LoopState::Arrested && x.flags & flags::LATCHED & !own == 0
+        })
+        .await;
+    let after = sys.samples_since(at)[k];
+    assert_ne!(after.flags & flags::FALL, 0, "{after:?}");
+    assert!(
+        (after.harness_m.expect("height") - h0).abs() < 0.03,
+        "held where they were: {after:?}"
+    );
+    let (at, k, done) = lower(&sys, 60).await;
+    let last = sys.samples_since(at)[k + done];
+    let floor = last.harness_m.expect("height");
+    assert!((floor - z0 + 0.9).abs() < 0.05, "on the floor at {floor} m");
+    assert!(last.force_n < 35.0, "{last:?}");
+    assert_eq!(sys.state(), Some(SessionState::FallArrested));
+    let audit = std::fs::read_to_string(&sys.audit).expect("audit");
+    assert!(
+        audit.contains("the loop holds the fall where the patient is"),
+        "the reset is audited:\n{audit}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_patient_who_stands_again_is_unloaded_and_resumed() {
     let sys = system().await;
     let (from, z0) = supported(&sys).await;

@@ -472,6 +472,22 @@ impl System {
             .expect("put patient");
     }
 
+    /// Injects a fault into the simulated SEA (`sim/fault`: `dropout`, `drive_fault`,
+    /// `io_stall` ... for `duration_s`, 0 until `clear`).
+    pub async fn inject(&self, kind: &str, magnitude: f64, duration_s: f64) {
+        let f = bws_messages::SimFault {
+            version: 1,
+            kind: kind.into(),
+            magnitude,
+            delay_s: 0.0,
+            duration_s,
+        };
+        self.session
+            .put(keys::sim_fault(&self.unit), bws_messages::encode(&f))
+            .await
+            .expect("put fault");
+    }
+
     /// See the tests.
     pub async fn support(&self, force_n: f64) {
         for c in [

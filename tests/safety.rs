@@ -6,7 +6,7 @@
 //! sample that detects it.
 
 use bws_messages::command::{Command, Request};
-use bws_messages::{encode, flags, keys, Sample, SessionState, Setpoint, SimFault};
+use bws_messages::{encode, flags, keys, Sample, SessionState, Setpoint};
 use bws_system_tests::rig::{system, system_with, System};
 use std::time::{Duration, Instant};
 
@@ -89,22 +89,6 @@ async fn wait_state(sys: &System, st: SessionState) {
     .await;
 }
 
-async fn inject(sys: &System, kind: &str, magnitude: f64, duration_s: f64) {
-    let f = SimFault {
-        version: 1,
-        kind: kind.into(),
-        magnitude,
-        delay_s: 0.0,
-        duration_s,
-    };
-    sys.session
-        .put(keys::sim_fault(&sys.unit), encode(&f))
-        .await
-        .expect("put fault");
-}
-
-/// Waits for a loop sample flagged `flag` after index `from` and checks the cable was held
-/// (0 V) in that very sample; returns its index.
 /// Starts a new control loop (the old one gone) and returns its first 2 s of samples and their
 /// largest distance from `force_n`.
 async fn restart_loop_under(sys: &mut System, force_n: f64) -> (Vec<Sample>, f64) {
@@ -119,6 +103,8 @@ async fn restart_loop_under(sys: &mut System, force_n: f64) -> (Vec<Sample>, f64
     (s, worst)
 }
 
+/// Waits for a loop sample flagged `flag` after index `from` and checks the cable was held
+/// (0 V) in that very sample; returns its index.
 async fn held_on_detection(sys: &System, from: usize, flag: u32, what: &str) -> usize {
     let k = sys
         .wait_flag_since(what, from, flag, Duration::from_secs(20))
@@ -202,14 +188,14 @@ async fn a_loop_that_restarts_under_200_n_holds_the_patient() {
 async fn drill(sys: &System, kind: &str, magnitude: f64, duration_s: f64, flag: u32) {
     settle(sys).await;
     let from = sys.sample_count();
-    inject(sys, kind, magnitude, duration_s).await;
+    sys.inject(kind, magnitude, duration_s).await;
     if kind == "stuck" {
         // A stuck reading shows only when the cable moves: ask for more support.
         set_support(sys, 130.0).await;
     }
     held_on_detection(sys, from, flag, kind).await;
     wait_state(sys, SessionState::Fault).await;
-    inject(sys, "clear", 0.0, 0.0).await;
+    sys.inject("clear", 0.0, 0.0).await;
     // Let the reading settle (the drive or the sensor back), then reset.
     let t = sys.sample_count();
     sys.wait_samples(t, 300).await;
@@ -264,7 +250,7 @@ async fn cable_and_drive_faults_are_held_and_a_slip_is_wound_back_in() {
     // harness estimate rises (not a fall); the force loop winds the slip back in.
     settle(&sys).await;
     let from = sys.sample_count();
-    inject(&sys, "slack", 0.1, 0.0).await;
+    sys.inject("slack", 0.1, 0.0).await;
     let t = sys.sample_count();
     sys.wait_samples(t, 1500).await;
     let s = sys.samples_since(from);
@@ -457,6 +443,7 @@ async fn a_rogue_setpoint_neither_moves_the_force_nor_locks_the_supervisor_out()
                 version: 1,
                 epoch: 1,
                 reason: "rogue".into(),
+                keep_fall: false,
             }),
         )
         .await
@@ -708,7 +695,7 @@ async fn a_reading_at_the_end_of_the_sensor_is_not_taken_for_a_force() {
     sys.support(220.0).await;
     settle(&sys).await;
     let from = sys.sample_count();
-    inject(&sys, "jump", 10.0, 0.0).await;
+    sys.inject("jump", 10.0, 0.0).await;
     held_on_detection(&sys, from, flags::SENSOR_SATURATED, "saturated sensor").await;
     wait_state(&sys, SessionState::Fault).await;
 }
@@ -866,7 +853,7 @@ async fn the_io_node_watchdog_stale_readings_and_sequence_gaps_each_hold_the_cab
         settle(&sys).await;
         let before = count(&io_stats(&sys));
         let from = sys.sample_count();
-        inject(&sys, kind, magnitude, duration_s).await;
+        sys.inject(kind, magnitude, duration_s).await;
         held_on_detection(&sys, from, flags::SENSOR_FAULT, kind).await;
         wait_state(&sys, SessionState::Fault).await;
         sys.wait(

@@ -286,6 +286,7 @@ async fn only_the_right_roles_get_through() {
                 version: PROTOCOL_VERSION,
                 epoch,
                 reason: "not the supervisor".into(),
+                keep_fall: false,
             }),
         )
         .await
@@ -299,6 +300,7 @@ async fn only_the_right_roles_get_through() {
                 version: PROTOCOL_VERSION,
                 epoch,
                 reason: "viewer".into(),
+                keep_fall: false,
             }),
         )
         .await

@@ -211,11 +211,16 @@ pub async fn serve(
             Ok(c) => {
                 // Applied only if the epoch is the followed supervisor's (the thread checks).
                 tracing::info!(
-                    "control-loop: fault reset from epoch {} ({})",
+                    "control-loop: fault reset{} from epoch {} ({})",
+                    if c.keep_fall { ", the fall held" } else { "" },
                     c.epoch,
                     c.reason
                 );
-                sh.deliver(Inbound::Reset(c.epoch))
+                sh.deliver(if c.keep_fall {
+                    Inbound::ResetKeepingFall(c.epoch)
+                } else {
+                    Inbound::Reset(c.epoch)
+                })
             }
             Err(e) => tracing::warn!("control-loop: ignored reset: {e}"),
         },

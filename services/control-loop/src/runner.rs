@@ -22,6 +22,8 @@ pub enum Inbound {
     Setpoint(Setpoint, u64),
     /// A fault reset of this epoch.
     Reset(u64),
+    /// A fault reset of this epoch that keeps a held fall ([`LoopEngine::reset_keeping_fall`]).
+    ResetKeepingFall(u64),
     /// Lower a caught patient: epoch, rate (m/s).
     Lower(u64, f64),
 }
@@ -199,7 +201,7 @@ impl Shared {
     pub fn deliver(&self, m: Inbound) {
         let q = match m {
             Inbound::Setpoint(..) => &self.inbox,
-            Inbound::Reset(_) | Inbound::Lower(..) => &self.commands,
+            Inbound::Reset(_) | Inbound::ResetKeepingFall(_) | Inbound::Lower(..) => &self.commands,
         };
         if q.push(m).is_err() {
             self.setpoints_overflow.fetch_add(1, Relaxed);
@@ -421,6 +423,11 @@ fn run<H: Hardware>(engine: &mut LoopEngine<H>, shared: &Shared, rate_hz: f64) {
                 }
                 Inbound::Reset(epoch) => {
                     engine.reset_faults(epoch);
+                }
+                Inbound::ResetKeepingFall(epoch) => {
+                    // Refused without a fall held or from a foreign epoch: the samples show
+                    // what is latched.
+                    let _ = engine.reset_keeping_fall(epoch);
                 }
                 Inbound::Lower(epoch, rate) => {
                     // Refused when not arrested, out of range or foreign: the samples show

@@ -127,4 +127,10 @@ pub struct LoopCommand {
     pub epoch: u64,
     /// Why, for the loop's log.
     pub reason: String,
+    /// A reset (`bws/<unit>/loop/reset`) that clears every latched fault but a held fall: the
+    /// arrest goes on holding the caught patient where they are and may lower them again.
+    /// Absent (false): the fall too is cleared and the loop resumes force control at the
+    /// measured force.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub keep_fall: bool,
 }

@@ -54,6 +54,13 @@ pub const LATCHED: u32 = SENSOR_FAULT
     | MODEL_RESIDUAL
     | CABLE_SLACK
     | FALL;
+/// The latched flags under which a loop holding a fall does not command the motor (0 V: the
+/// winch holds the cable where it is): an emergency stop, the drive's own fault, and a reading
+/// that is missing, implausible or stuck. The arrest's lowering, take-up and force limit all
+/// act on the reading; on a frozen one a lowering never meets the floor, and a force read
+/// above the limit pays the cable out for ever (SAFETY row 57). A reset that keeps the fall
+/// (`LoopCommand::keep_fall`) gives the motor back to the arrest.
+pub const STOPS_ARREST: u32 = ESTOP | HARDWARE_FAULT | SENSOR_FAULT | SENSOR_STUCK;
 /// The latched faults the loop detects itself (all but the emergency stop).
 pub const DETECTED: u32 = LATCHED & !ESTOP;
 /// Names of the set bits, for logs and tests.

@@ -15,7 +15,7 @@ use crate::launch::{self, UpArgs};
 use anyhow::{anyhow, bail, Context, Result};
 use bws_messages::command::{Command, ProfileShape};
 use bws_messages::{
-    encode, keys, CommandReply, LoopState, LoopStats, PatientCommand, Sample, SampleBatch,
+    encode, flags, keys, CommandReply, LoopState, LoopStats, PatientCommand, Sample, SampleBatch,
     SessionState, SimFault, Status, PROTOCOL_VERSION,
 };
 use clap::Args;
@@ -67,6 +67,9 @@ pub struct Seen {
 
 /// The harness height's largest range over a second for a patient at rest, m.
 const STILL_HARNESS_M: f64 = 0.001;
+
+/// Resets (the fall held) one lowering may need after faults that stopped it.
+const MAX_LOWERING_RESETS: u64 = 3;
 
 /// What is still moving in `last` (a second of samples, newest first), or `None` when the
 /// patient is at rest at `target`: the true cable force within 1 % of it (at least 1 N) and
@@ -180,26 +183,44 @@ impl Soak<'_> {
     }
 
     async fn wait_state(&self, want: &[SessionState], secs: f64) -> Result<Status> {
+        let mut reached = None;
+        self.until(
+            secs,
+            |me| {
+                reached = me.status().filter(|s| want.contains(&s.state));
+                Ok(reached.is_some())
+            },
+            |me| {
+                format!(
+                    "not {want:?} within {secs:.0} s (status: {:?})",
+                    me.status()
+                )
+            },
+        )
+        .await?;
+        reached.ok_or_else(|| anyhow!("no status"))
+    }
+
+    /// Polls `done` every 20 ms until it holds; after `secs` fails saying `what` (asked then,
+    /// so that it can tell the last status).
+    async fn until(
+        &self,
+        secs: f64,
+        mut done: impl FnMut(&Self) -> Result<bool>,
+        what: impl Fn(&Self) -> String,
+    ) -> Result<()> {
         let t = Instant::now();
         loop {
-            if let Some(s) = self.status() {
-                if want.contains(&s.state) {
-                    return Ok(s);
-                }
+            if done(self)? {
+                return Ok(());
             }
             if t.elapsed().as_secs_f64() > secs {
-                bail!(
-                    "not {want:?} within {secs:.0} s (status: {:?})",
-                    self.status()
-                );
+                bail!("{}", what(self));
             }
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
     }
 
-    /// The force the cable carries (the simulated truth where there is one: a faulty sensor
-    /// reads wrong, the patient still feels the true force) stays within 5 % of `f0` for
-    /// `secs`.
     /// The samples received since `cursor` (a count of samples received), oldest first, the
     /// cursor moved past them: each sample is seen once, however often the caller polls.
     fn each_since(&self, cursor: &mut u64, mut f: impl FnMut(&Sample)) -> Result<()> {
@@ -304,8 +325,6 @@ impl Soak<'_> {
         Ok(())
     }
 
-    /// Lowers a held patient (`bws ctl lower --rate 10cm/s`) until the loop holds again: on
-    /// the floor, or standing on their own legs (loop state lowering, then arrested).
     /// Sets the support to `pct` % of the entered body weight. A therapist may ask for more
     /// than the unit's limits allow (a heavy patient at a high share is more than the spring
     /// carries): then the refusal must name the limit (`limit_exceeded`), nothing changes, and
@@ -348,29 +367,94 @@ impl Soak<'_> {
             .target_n)
     }
 
-    /// Lowers the caught patient and waits until the loop holds them again on the floor
-    /// (lowering, then arrested: each sample looked at once, so the arrest before the
-    /// lowering is not taken for its end).
+    /// Lowers the caught patient (`bws ctl lower --rate 10cm/s`) and waits until the loop
+    /// holds them again: on the floor, or standing on their own legs (lowering, then
+    /// arrested: each sample looked at once, so the arrest before the lowering is not taken
+    /// for its end). A sensor, link or drive fault that stops the motor on the way (a stalled
+    /// host's stale I/O link) is what a therapist would answer: a reset that keeps the fall,
+    /// then the lowering again (SAFETY row 56), at most [`MAX_LOWERING_RESETS`] times.
     async fn lower_until_held(&mut self) -> Result<()> {
         let mut cursor = self.received();
         self.accept(Command::Lower { rate_m_per_s: 0.1 }).await?;
         let t = Instant::now();
         let mut lowering = false;
         let mut held = false;
+        let mut stopped = 0u32;
+        let mut resets = 0;
         loop {
             self.each_since(&mut cursor, |s| match s.state {
                 LoopState::Lowering => lowering = true,
                 LoopState::Arrested if lowering => held = true,
+                LoopState::MotorStopped if s.flags & flags::FALL != 0 => {
+                    stopped |= s.flags & flags::STOPS_ARREST
+                }
                 _ => {}
             })?;
             if held {
                 return Ok(());
             }
-            if t.elapsed() > Duration::from_secs(60) {
+            if stopped != 0 {
+                if resets == MAX_LOWERING_RESETS {
+                    bail!(
+                        "lowering: stopped by {} again after {resets} resets",
+                        flags::names(stopped).join(", ")
+                    );
+                }
+                resets += 1;
+                eprintln!(
+                    "[soak] the lowering stopped on {}: reset (the fall held), lowering again",
+                    flags::names(stopped).join(", ")
+                );
+                self.reset_keeping_fall().await?;
+                cursor = self.received();
+                self.accept(Command::Lower { rate_m_per_s: 0.1 }).await?;
+                (lowering, stopped) = (false, 0);
+            }
+            if t.elapsed() > Duration::from_secs(60 + 30 * resets) {
                 bail!("lowering: not held again after 60 s (lowering seen: {lowering})");
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
+    }
+
+    /// A reset with the fall held: accepted once the supervisor has seen what stopped the
+    /// motor, the state staying `fall_arrested`; then the loop holds with only the fall (and
+    /// its companions) latched.
+    async fn reset_keeping_fall(&mut self) -> Result<()> {
+        let t = Instant::now();
+        loop {
+            let r = self.send(Command::Reset {}).await?;
+            if r.accepted {
+                if r.status.state != SessionState::FallArrested {
+                    bail!("a reset while the fall was held left {:?}", r.status.state);
+                }
+                break;
+            }
+            // The supervisor's last sample may not show the fault yet: the reset is refused
+            // as "no fault stops its motor" until it does.
+            if t.elapsed() > Duration::from_secs(5) {
+                bail!(
+                    "reset with the fall held refused for 5 s: {:?} {}",
+                    r.reason,
+                    r.message
+                );
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        let mut cursor = self.received();
+        let own = flags::FALL | flags::SENSOR_SATURATED | flags::FORCE_LIMIT;
+        let mut again = false;
+        self.until(
+            10.0,
+            |me| {
+                me.each_since(&mut cursor, |s| {
+                    again |= s.state == LoopState::Arrested && s.flags & flags::LATCHED & !own == 0
+                })?;
+                Ok(again)
+            },
+            |_| "the loop did not hold the fall again within 10 s of the reset".into(),
+        )
+        .await
     }
 
     async fn episode(&mut self, e: &Episode) -> Result<()> {
@@ -410,13 +494,12 @@ impl Soak<'_> {
             }
             Episode::ChangeSupport { support_pct } => {
                 let target = self.set_support(*support_pct).await?;
-                let t = Instant::now();
-                while (self.force() - target).abs() > 0.05 * target {
-                    if t.elapsed() > Duration::from_secs(30) {
-                        bail!("the support never reached {target:.0} N");
-                    }
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                }
+                self.until(
+                    30.0,
+                    |me| Ok((me.force() - target).abs() <= 0.05 * target),
+                    |_| format!("the support never reached {target:.0} N"),
+                )
+                .await?;
                 self.wait_state(&[Supporting], 20.0).await?;
                 self.holds(target, 1.0, "new support").await?;
             }
@@ -555,18 +638,19 @@ impl Soak<'_> {
                 if s.state == Fault {
                     // The new supervisor takes the patient from the loop's statistics (once a
                     // second) and refuses a reset until then (SAFETY row 55).
-                    let t = Instant::now();
-                    while self.status().and_then(|s| s.patient_mass_kg) != Some(self.mass_kg) {
-                        if t.elapsed() > Duration::from_secs(5) {
-                            bail!(
-                                "the new supervisor did not take the {} kg patient from the \
+                    let m = self.mass_kg;
+                    self.until(
+                        5.0,
+                        |me| Ok(me.status().and_then(|s| s.patient_mass_kg) == Some(m)),
+                        |me| {
+                            format!(
+                                "the new supervisor did not take the {m} kg patient from the \
                                  loop in 5 s: {:?}",
-                                self.mass_kg,
-                                self.status()
-                            );
-                        }
-                        tokio::time::sleep(Duration::from_millis(50)).await;
-                    }
+                                me.status()
+                            )
+                        },
+                    )
+                    .await?;
                     self.reset_to_supporting().await?;
                 }
                 self.wait_state(&[Supporting], 30.0).await?;
@@ -592,13 +676,12 @@ impl Soak<'_> {
                 self.note_pids();
                 // The new loop's first second: the I/O node held the cable while no loop ran,
                 // and the new loop holds it until the supervisor adopts it.
-                let t = Instant::now();
-                while self.received() < cursor + 1000 {
-                    if t.elapsed() > Duration::from_secs(20) {
-                        bail!("the restarted loop published no samples in 20 s");
-                    }
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                }
+                self.until(
+                    20.0,
+                    |me| Ok(me.received() >= cursor + 1000),
+                    |_| "the restarted loop published no 1000 samples in 20 s".into(),
+                )
+                .await?;
                 let mut worst = 0.0f64;
                 self.each_since(&mut cursor, |s| {
                     worst = worst.max((s.true_force_n.unwrap_or(s.force_n) - f0).abs())

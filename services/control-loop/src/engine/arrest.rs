@@ -174,14 +174,45 @@ impl FallArrest {
         self.harness_est_m.map(|_| self.standing_m - self.fall.z_m)
     }
 
-    /// Starts afresh at a takeover with the harness at `origin_m` (raw height).
-    pub fn take_over(&mut self, origin_m: f64) {
-        self.harness_origin_m = origin_m;
-        self.fall = FallDetector::at(0.0);
+    /// Starts afresh at a takeover with the harness at `raw_m` (raw height). Within a session
+    /// (a session carried the patient in the last period: a reset after a fault or an
+    /// emergency stop, a resume after a fall) heights stay measured from where the session
+    /// started, wherever the harness is now: a reset with the patient seated put the origin on
+    /// the seat, and after a later fall the standing patient could not be resumed ("45 cm
+    /// above where the session started", SAFETY row 58). Otherwise (the loop's first takeover,
+    /// or one between sessions) the origin is here; the next session's start moves it where
+    /// that session starts.
+    pub fn take_over(&mut self, raw_m: f64) {
+        let z = if self.supporting {
+            raw_m - self.harness_origin_m
+        } else {
+            self.harness_origin_m = raw_m;
+            0.0
+        };
+        self.fall = FallDetector::at(z);
         self.arrest = None;
-        self.standing_m = 0.0;
+        // The standing height restarts from the 1 s baseline, here, when the limit is armed
+        // again (the next period), as after a takeover before.
+        self.standing_m = z;
         self.armed = false;
-        self.supporting = false;
+    }
+
+    /// A reset that keeps the fall: the arrest holds the cable and the harness where they are
+    /// now, not lowering (the lowering a fault stopped is commanded again), not catching.
+    /// Returns whether an arrest was under way; without one the next arrest period starts
+    /// afresh, holding here.
+    pub fn hold_here(&mut self, cfg: &EngineConfig, cable_m: f64, force_n: f64) -> bool {
+        let harness = harness_raw_m(cfg, cable_m, force_n);
+        match self.arrest.as_mut() {
+            Some(a) => {
+                a.hold_cable_m = cable_m;
+                a.hold_harness_m = harness;
+                a.lower_m_per_s = 0.0;
+                a.catching_v_m_per_s = None;
+                true
+            }
+            None => false,
+        }
     }
 
     /// Updates the harness estimate from reading `y` and, while the loop carries the patient
@@ -520,6 +551,77 @@ mod tests {
             z.abs() < 0.01,
             "standing again at {z} m from where the session started"
         );
+    }
+
+    #[test]
+    fn a_reset_with_the_patient_seated_keeps_the_sessions_heights() {
+        // A session at 150 N (heights from the standing patient), allow_sit, the patient
+        // sits 0.45 m down, an emergency stop and a reset while they are seated (a takeover
+        // within the session), then they stand up: the standing patient reads about 0 m.
+        // Re-anchored on the seat at the takeover, they read +0.45 m and a resume after a
+        // later fall was refused ("45 cm above where the session started", SAFETY row 58).
+        let cfg = config(limits());
+        let mut a = arrest::FallArrest::default();
+        a.take_over(0.0);
+        let ch = |cable_m| detection::Channels {
+            cable_m,
+            encoder: true,
+            drive_n: None,
+        };
+        let w = |limit_m| arrest::Watching {
+            latched: 0,
+            stopping: false,
+            carrying: true,
+            limit_m,
+            supporting: true,
+        };
+        let raised = |x: f64| 0.5 - 0.5 * (std::f64::consts::PI * x.clamp(0.0, 1.0)).cos();
+        let height = |i: usize| {
+            let t = i as f64 * DT;
+            if t < 3.0 {
+                0.0
+            } else if t < 9.0 {
+                -0.45 * raised((t - 3.0) / 2.5)
+            } else {
+                -0.45 + 0.45 * raised((t - 9.0) / 2.5)
+            }
+        };
+        let f = 150.0;
+        for i in 0..15_000 {
+            let limit = if (3000..12_000).contains(&i) {
+                None // allow_sit: the limit is off while they sit and stand
+            } else {
+                Some(0.07)
+            };
+            let cable = height(i) + f / cfg.spring_n_per_m;
+            if i == 7000 {
+                // The reset, seated.
+                a.take_over(arrest::harness_raw_m(&cfg, cable, f));
+                let z = a.harness_est_m().expect("estimate");
+                assert!((z + 0.45).abs() < 0.01, "seated at {z}");
+            }
+            assert!(
+                !a.watch(&cfg, &ch(cable), f, DT, w(limit)),
+                "no fall at {i}"
+            );
+        }
+        let z = a.harness_est_m().expect("estimate");
+        assert!(
+            z.abs() < 0.01,
+            "standing again at {z} m from where the session started"
+        );
+        // Between sessions (nothing supported in the last period) a takeover is where the
+        // heights start.
+        let mut b = arrest::FallArrest::default();
+        b.take_over(-0.9);
+        b.watch(
+            &cfg,
+            &ch(-0.9 + 20.0 / cfg.spring_n_per_m),
+            20.0,
+            DT,
+            w(None),
+        );
+        assert!(b.harness_est_m().expect("estimate").abs() < 1e-9);
     }
 
     #[test]

@@ -17,8 +17,9 @@
 //!   (`u = 0` with `r = y`, [`DiscreteController::equilibrium`]).
 //! - A detector's flag, an emergency stop (honoured from anyone) or the drive's own fault
 //!   (`HARDWARE_FAULT`) latches, and the motor gets 0 V from the detecting sample until
-//!   [`LoopEngine::reset_faults`]; with `FALL` latched (and no e-stop or drive fault) the
-//!   arrest commands the motor instead.
+//!   [`LoopEngine::reset_faults`]; with `FALL` latched (and no e-stop, drive fault or
+//!   distrusted reading, [`flags::STOPS_ARREST`]) the arrest commands the motor instead, and
+//!   [`LoopEngine::reset_keeping_fall`] clears the others while it goes on holding the fall.
 //! - Nothing is driven on a reading older than the hardware's hold time ([`bws_hardware::Reading::late`]).
 //! - Controller changes only while the unit is unloaded ([`LoopEngine::try_swap_controller`]).
 
@@ -343,6 +344,26 @@ impl<H: Hardware> LoopEngine<H> {
         true
     }
 
+    /// Clears every latched fault but the fall, if `epoch` is the followed supervisor's and
+    /// the loop holds a fall: a sensor, link or drive fault (or an emergency stop) stopped the
+    /// motor while it held a caught patient, and the arrest gets it back, holding the cable
+    /// and the harness where they are now (bumpless: it commands nothing until a `lower`). The
+    /// fall stays latched, so a lowering can be commanded again (SAFETY row 56). `Err` says
+    /// why not.
+    pub fn reset_keeping_fall(&mut self, epoch: u64) -> Result<(), &'static str> {
+        if !self.follow.follows(epoch) {
+            return Err("foreign_epoch");
+        }
+        if self.latched & flags::FALL == 0 {
+            return Err("no_fall_arrested");
+        }
+        self.latched = flags::FALL;
+        let f = self.last_force_n;
+        self.detectors.re_anchor(&self.cfg, f, self.ch.cable_m);
+        self.arrest.hold_here(&self.cfg, self.ch.cable_m, f);
+        Ok(())
+    }
+
     /// One period at loop time `t_s`; `stopping` commands 0 V and marks the sample final.
     pub fn tick(&mut self, t_s: f64, stopping: bool) -> Sample {
         let reading = self.hw.read(t_s);
@@ -404,9 +425,7 @@ impl<H: Hardware> LoopEngine<H> {
         let (command, state) = if stopping {
             fl |= flags::SHUTDOWN;
             (0.0, LoopState::Shutdown)
-        } else if self.latched & flags::FALL != 0
-            && self.latched & (flags::ESTOP | flags::HARDWARE_FAULT) == 0
-        {
+        } else if self.latched & flags::FALL != 0 && self.latched & flags::STOPS_ARREST == 0 {
             let w = self.weight_n();
             self.arrest.command(&self.cfg, &self.ch, force, w)
         } else if self.latched != 0 {

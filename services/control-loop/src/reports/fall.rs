@@ -560,6 +560,108 @@ mod tests {
         );
     }
 
+    /// A fall at 30 % caught and held, lowered at 5 cm/s from 1 s after the catch; the
+    /// sensor's reading missing (NaN) for 0.5 s from 3 s into the lowering; the loop reset
+    /// (keeping the fall) 2 s after the dropout began, and the lowering commanded again 0.5 s
+    /// later. Returns the samples and the true harness heights from the dropout on, the
+    /// index of the reset and the body weight.
+    fn lowering_through_a_dropout(c: &Config) -> (Vec<bws_messages::Sample>, Vec<f64>, usize) {
+        use bws_sim::sea::{FaultKind, FaultSpec};
+        let dt = c.loop_.dt_s();
+        let (mut e, inputs) = crate::assemble::simulated(c, c.controller.kind).expect("sim");
+        let patient = bws_messages::PatientSettings {
+            mass_kg: c.patient.mass_kg,
+            fall_limit_m: c.fall.default_limit_m,
+        };
+        let target = 0.3 * c.patient.weight_n();
+        let epoch = crate::assemble::OFFLINE_EPOCH;
+        let t0 = RAMP_S + SETTLE_S;
+        let (mut lowering, mut dropout, mut reset) = (None, None, None);
+        let (mut samples, mut heights) = (vec![], vec![]);
+        let mut reset_at = 0;
+        for i in 0..((t0 + 40.0) / dt) as usize {
+            let t = i as f64 * dt;
+            crate::assemble::offline_supervisor(&mut e, i, dt, target, RAMP_S, patient);
+            if (t - t0 - 0.5).abs() < dt / 2.0 {
+                inputs
+                    .event(PatientEvent::Fall(c.patient.fall_time_s))
+                    .expect("fall");
+            }
+            let held = e.state() == LoopState::Arrested;
+            if held && lowering.is_none() && t > t0 + 2.0 {
+                e.lower(epoch, 0.05).expect("lower");
+                lowering = Some(t);
+            }
+            if lowering.is_some_and(|l| t >= l + 3.0) && dropout.is_none() {
+                let spec = FaultSpec {
+                    kind: FaultKind::Dropout,
+                    magnitude: 0.0,
+                    delay_s: 0.0,
+                    duration_s: 0.5,
+                };
+                inputs.inject(spec).expect("dropout");
+                dropout = Some(t);
+            }
+            if dropout.is_some_and(|d| t >= d + 2.0) && reset.is_none() {
+                e.reset_keeping_fall(epoch).expect("reset keeping the fall");
+                assert_eq!(e.latched_faults(), flags::FALL);
+                reset = Some(t);
+                reset_at = samples.len();
+            }
+            if reset.is_some_and(|r| (t - r - 0.5).abs() < dt / 2.0) {
+                e.lower(epoch, 0.05).expect("lowering again");
+            }
+            let s = e.tick(t, false);
+            if dropout.is_some() {
+                samples.push(s);
+                heights.push(e.hardware().harness_m);
+            }
+        }
+        (samples, heights, reset_at)
+    }
+
+    #[test]
+    fn a_sensor_dropout_while_lowering_holds_the_cable_until_a_reset_that_keeps_the_fall() {
+        // SAFETY rows 56 and 57. Without row 57's fix the arrest went on lowering on the
+        // frozen reading (10 cm in the 2 s before the reset, and a lowering whose floor is
+        // never read); without row 56's there is no reset that keeps the fall, and none
+        // after which the lowering goes on.
+        let c = cfg();
+        let (s, z, reset) = lowering_through_a_dropout(&c);
+        let faulted = &s[..reset];
+        assert!(faulted
+            .iter()
+            .skip(1)
+            .all(|x| x.flags & flags::SENSOR_FAULT != 0 && x.command_v == 0.0));
+        let moved = z[..reset]
+            .iter()
+            .fold(0.0_f64, |m, h| m.max((h - z[0]).abs()));
+        assert!(
+            moved < 0.01,
+            "the harness moved {moved} m while held on a NaN reading"
+        );
+        // The reset: nothing moves until the lowering is commanded again 0.5 s later.
+        let quiet = &z[reset..reset + 500];
+        let jump = quiet
+            .iter()
+            .fold(0.0_f64, |m, h| m.max((h - z[reset]).abs()));
+        assert!(jump < 0.005, "the harness moved {jump} m at the reset");
+        assert!(s[reset..].iter().all(|x| x.flags & flags::FALL != 0));
+        // Only the fall and its own companions (the sensor at its end under the hanging
+        // body) are latched from the reset on.
+        let own = flags::FALL | flags::SENSOR_SATURATED | flags::FORCE_LIMIT;
+        let other = s[reset..]
+            .iter()
+            .find(|x| x.flags & flags::LATCHED & !own != 0);
+        assert!(other.is_none(), "{other:?}");
+        // Then lowered on to the floor.
+        let last = s.last().expect("samples");
+        assert_eq!(last.state, LoopState::Arrested, "on the floor: {last:?}");
+        assert!(last.force_n < c.fall.lowered_force_n + 5.0, "{last:?}");
+        let floor = z.last().expect("heights") - z[0];
+        assert!(floor < -0.3, "lowered on by {floor} m");
+    }
+
     #[test]
     fn a_caught_patient_is_lowered_to_the_floor_at_the_rate() {
         let c = cfg();

@@ -166,6 +166,7 @@ impl<R> Actor<R> {
             version: PROTOCOL_VERSION,
             epoch: self.epoch,
             reason: reason.into(),
+            keep_fall: false,
         }
     }
 
@@ -275,6 +276,13 @@ impl<R> Actor<R> {
             }
             Effect::Reset => {
                 let m = self.loop_command("therapist reset");
+                self.outputs.push(Output::Reset(m));
+            }
+            Effect::ResetKeepingFall => {
+                let m = LoopCommand {
+                    keep_fall: true,
+                    ..self.loop_command("therapist reset, the fall held")
+                };
                 self.outputs.push(Output::Reset(m));
             }
             Effect::Lower(rate_m_per_s) => {

@@ -6,7 +6,7 @@ use super::{Effect, Reply, Running, Session, Transition, MASS_RANGE_KG};
 use crate::api::{reject, Rejection, SessionCommand};
 use crate::profile::Profile;
 use bws_config::G;
-use bws_messages::{ControllerRequest, SessionState};
+use bws_messages::{flags, ControllerRequest, SessionState};
 
 /// The refusal of what needs the patient's mass before one was entered.
 fn no_patient(what: &str) -> Rejection {
@@ -403,6 +403,36 @@ impl Session {
                 }
                 return (Ok("reset".into()), Effect::Reset);
             }
+            FallArrested if self.loop_flags & flags::STOPS_ARREST != 0 => {
+                // A sensor, link or drive fault stopped the motor while the loop held the
+                // caught patient (SAFETY row 56): the loop clears it and goes on holding the
+                // fall where the patient is now; a lowering is commanded again.
+                let stopped = flags::names(self.loop_flags & flags::STOPS_ARREST).join(", ");
+                self.reset_sent_s = Some(now_s);
+                self.fault = Some(format!(
+                    "fall: the control loop holds the patient (fall {} of this session); lower \
+                     or, once they stand, resume",
+                    self.falls_arrested
+                ));
+                self.transitions.push(Transition {
+                    from: s,
+                    to: s,
+                    why: format!(
+                        "reset of {stopped}: the loop holds the fall where the patient is; \
+                         lower or, once they stand, resume"
+                    ),
+                    fault: false,
+                });
+                return (
+                    Ok("reset: the fall stays held; lower or resume".into()),
+                    Effect::ResetKeepingFall,
+                );
+            }
+            FallArrested => Err(self.invalid(
+                cmd,
+                "the loop holds the fall and no fault stops its motor: lower the patient or, \
+                 once they stand, resume",
+            )),
             _ => Err(self.invalid(cmd, "there is no fault to reset")),
         };
         (r, Effect::None)
@@ -415,6 +445,15 @@ impl Session {
         let r = {
             if s != FallArrested {
                 Err(self.invalid(cmd, "lowering is for a patient the loop caught in a fall"))
+            } else if self.loop_flags & flags::STOPS_ARREST != 0 {
+                Err(self.invalid(
+                    cmd,
+                    &format!(
+                        "the control loop reports {}: its motor is stopped; reset first (the \
+                         fall stays held), then lower",
+                        flags::names(self.loop_flags & flags::STOPS_ARREST).join(", ")
+                    ),
+                ))
             } else if !(*rate > 0.0 && *rate <= self.cfg.max_lower_rate_m_per_s) {
                 Err(reject(
                     bws_messages::Reason::LimitExceeded,

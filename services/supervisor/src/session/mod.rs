@@ -81,6 +81,8 @@ pub enum Effect {
     EStop,
     /// Tell the loop to clear its latched faults.
     Reset,
+    /// Tell the loop to clear its latched faults but the fall it holds.
+    ResetKeepingFall,
     /// Tell the loop to lower the caught patient at this rate, m/s.
     Lower(f64),
     /// Forward a controller change to the loop and relay its answer.

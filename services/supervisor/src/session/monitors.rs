@@ -123,12 +123,12 @@ impl Session {
             // cause the therapist sees. A fault of the sensor, its link or the drive is not: it
             // stops the motor, so a lowering under way stops where it is, and the therapist is
             // told (once; the state stays, the patient is held). SAFETY row 56.
-            let stopped =
-                s.flags & (flags::SENSOR_FAULT | flags::HARDWARE_FAULT | flags::SENSOR_STUCK);
+            let stopped = s.flags & flags::STOPS_ARREST;
             if stopped != 0 && self.state == FallArrested {
                 self.trip(format!(
                     "control loop reports {} while holding the fall: the motor is stopped and \
-                     any lowering with it; the patient is held",
+                     any lowering with it; the patient is held (reset: the fall stays held, \
+                     then lower)",
                     flags::names(stopped).join(", ")
                 ));
             }
@@ -365,6 +365,60 @@ mod tests {
             "{fault}"
         );
         assert!(fault.contains("lowering"), "{fault}");
+    }
+
+    #[test]
+    fn a_fault_that_stopped_a_lowering_is_reset_with_the_fall_held_and_the_lowering_goes_on() {
+        // Row 56's second half: after the link or drive fault the therapist resets, the loop
+        // clears it but keeps the fall (the patient stays held where they are), and the
+        // lowering can be commanded again. Before, reset was refused in fall_arrested ("there
+        // is no fault to reset") and the only way down was estop, reset (force control) and
+        // stop.
+        let mut m = reach(FallArrested);
+        m.s.drain_transitions();
+        let rate = m.s.cfg.max_lower_rate_m_per_s / 2.0;
+        let nothing = m.cmd(SessionCommand::Reset).expect_err("no fault to reset");
+        assert!(
+            nothing.message.contains("no fault stops its motor"),
+            "{nothing:?}"
+        );
+        let stale = Sample {
+            flags: flags::FALL | flags::SENSOR_FAULT | flags::HARDWARE_FAULT,
+            ..arrested(m.t + 0.1, 115.8, -0.4)
+        };
+        m.t += 0.1;
+        m.s.on_sample(&stale, m.t);
+        let refused = m
+            .cmd(SessionCommand::Lower(rate))
+            .expect_err("motor stopped");
+        assert!(
+            refused.message.contains("reset first") && refused.message.contains("hardware_fault"),
+            "{refused:?}"
+        );
+        let (r, e) = m.s.command(&SessionCommand::Reset, m.t);
+        r.expect("reset keeping the fall");
+        assert_eq!(e, Effect::ResetKeepingFall);
+        assert_eq!(m.s.state(), FallArrested, "the fall stays held");
+        assert!(m.s.status().fault.unwrap_or_default().starts_with("fall:"));
+        // Samples sent before the loop applied it still carry the faults: not told again.
+        m.s.drain_transitions();
+        m.s.on_sample(&stale, m.t + 0.01);
+        assert!(m.s.drain_transitions().is_empty());
+        // The loop applied it: only the fall is latched.
+        let held = Sample {
+            flags: flags::FALL,
+            ..arrested(m.t + RESET_GRACE_S + 0.01, 115.8, -0.4)
+        };
+        m.t += RESET_GRACE_S + 0.01;
+        m.s.on_sample(&held, m.t);
+        assert_eq!(m.s.state(), FallArrested);
+        assert!(m.s.drain_transitions().is_empty());
+        let (r, e) = m.s.command(&SessionCommand::Lower(rate), m.t);
+        r.expect("lowering again");
+        assert_eq!(e, Effect::Lower(rate));
+        // A second fault is told again.
+        m.s.on_sample(&stale, m.t + 0.1);
+        assert_eq!(m.s.drain_transitions().len(), 2, "the lower, and the fault");
     }
 
     #[test]
