@@ -494,13 +494,15 @@ mod tests {
         assert!(z.abs() < 0.02, "{z}");
     }
 
-    #[test]
-    fn arming_the_limit_again_with_the_patient_seated_keeps_the_sessions_heights() {
-        // A session at 150 N (heights from the standing patient), then allow_sit (limit off,
-        // still supporting), the patient sits 0.45 m down, the therapist sets the fall limit
-        // again while they are seated, and they stand up: the standing patient reads about
-        // 0 m, not +0.45 m (re-anchored on the seat, a resume after a later fall would be
-        // refused as "45 cm above where the session started").
+    /// A session at 150 N (heights from the standing patient), then allow_sit (limit off
+    /// over `off`, still supporting): the patient sits 0.45 m down over 2.5 s (a raised
+    /// cosine) from 3 s, stays seated, and stands up again over 2.5 s from 9 s. `seated` is
+    /// called at 7 s with the arrest and the raw harness height. Returns the harness height
+    /// at the end, relative to the session's origin (no fall read on the way).
+    fn sit_and_stand(
+        off: std::ops::Range<usize>,
+        mut seated: impl FnMut(&mut arrest::FallArrest, f64),
+    ) -> f64 {
         let cfg = config(limits());
         let mut a = arrest::FallArrest::default();
         a.take_over(0.0);
@@ -516,8 +518,6 @@ mod tests {
             limit_m,
             supporting: true,
         };
-        // The harness height over time: standing, down onto the seat over 2.5 s (a raised
-        // cosine), seated, up again over 2.5 s, standing.
         let raised = |x: f64| 0.5 - 0.5 * (std::f64::consts::PI * x.clamp(0.0, 1.0)).cos();
         let height = |i: usize| {
             let t = i as f64 * DT;
@@ -531,22 +531,28 @@ mod tests {
         };
         let f = 150.0;
         for i in 0..15_000 {
-            let limit = if (3000..7000).contains(&i) {
-                None // allow_sit: off while sitting down; set again at 7 s, seated
-            } else {
-                Some(0.07)
-            };
+            let limit = if off.contains(&i) { None } else { Some(0.07) };
             let cable = height(i) + f / cfg.spring_n_per_m;
+            if i == 7000 {
+                let z = a.harness_est_m().expect("estimate");
+                assert!((z + 0.45).abs() < 0.01, "seated at {z}");
+                seated(&mut a, arrest::harness_raw_m(&cfg, cable, f));
+            }
             assert!(
                 !a.watch(&cfg, &ch(cable), f, DT, w(limit)),
                 "no fall at {i}"
             );
-            if i == 6999 {
-                let z = a.harness_est_m().expect("estimate");
-                assert!((z + 0.45).abs() < 0.01, "seated at {z}");
-            }
         }
-        let z = a.harness_est_m().expect("estimate");
+        a.harness_est_m().expect("estimate")
+    }
+
+    #[test]
+    fn arming_the_limit_again_with_the_patient_seated_keeps_the_sessions_heights() {
+        // The therapist sets the fall limit again at 7 s while the patient is seated, and
+        // they stand up: the standing patient reads about 0 m, not +0.45 m (re-anchored on
+        // the seat, a resume after a later fall would be refused as "45 cm above where the
+        // session started", SAFETY row 54).
+        let z = sit_and_stand(3000..7000, |_, _| {});
         assert!(
             z.abs() < 0.01,
             "standing again at {z} m from where the session started"
@@ -555,72 +561,33 @@ mod tests {
 
     #[test]
     fn a_reset_with_the_patient_seated_keeps_the_sessions_heights() {
-        // A session at 150 N (heights from the standing patient), allow_sit, the patient
-        // sits 0.45 m down, an emergency stop and a reset while they are seated (a takeover
-        // within the session), then they stand up: the standing patient reads about 0 m.
-        // Re-anchored on the seat at the takeover, they read +0.45 m and a resume after a
-        // later fall was refused ("45 cm above where the session started", SAFETY row 58).
-        let cfg = config(limits());
-        let mut a = arrest::FallArrest::default();
-        a.take_over(0.0);
-        let ch = |cable_m| detection::Channels {
-            cable_m,
-            encoder: true,
-            drive_n: None,
-        };
-        let w = |limit_m| arrest::Watching {
-            latched: 0,
-            stopping: false,
-            carrying: true,
-            limit_m,
-            supporting: true,
-        };
-        let raised = |x: f64| 0.5 - 0.5 * (std::f64::consts::PI * x.clamp(0.0, 1.0)).cos();
-        let height = |i: usize| {
-            let t = i as f64 * DT;
-            if t < 3.0 {
-                0.0
-            } else if t < 9.0 {
-                -0.45 * raised((t - 3.0) / 2.5)
-            } else {
-                -0.45 + 0.45 * raised((t - 9.0) / 2.5)
-            }
-        };
-        let f = 150.0;
-        for i in 0..15_000 {
-            let limit = if (3000..12_000).contains(&i) {
-                None // allow_sit: the limit is off while they sit and stand
-            } else {
-                Some(0.07)
-            };
-            let cable = height(i) + f / cfg.spring_n_per_m;
-            if i == 7000 {
-                // The reset, seated.
-                a.take_over(arrest::harness_raw_m(&cfg, cable, f));
-                let z = a.harness_est_m().expect("estimate");
-                assert!((z + 0.45).abs() < 0.01, "seated at {z}");
-            }
-            assert!(
-                !a.watch(&cfg, &ch(cable), f, DT, w(limit)),
-                "no fall at {i}"
-            );
-        }
-        let z = a.harness_est_m().expect("estimate");
+        // An emergency stop and a reset while the patient is seated (a takeover within the
+        // session), then they stand up: the standing patient reads about 0 m. Re-anchored on
+        // the seat at the takeover, they read +0.45 m and a resume after a later fall was
+        // refused ("45 cm above where the session started", SAFETY row 58).
+        let z = sit_and_stand(3000..12_000, |a, raw| a.take_over(raw));
         assert!(
             z.abs() < 0.01,
             "standing again at {z} m from where the session started"
         );
         // Between sessions (nothing supported in the last period) a takeover is where the
         // heights start.
+        let cfg = config(limits());
+        let ch = detection::Channels {
+            cable_m: -0.9 + 20.0 / cfg.spring_n_per_m,
+            encoder: true,
+            drive_n: None,
+        };
+        let w = arrest::Watching {
+            latched: 0,
+            stopping: false,
+            carrying: true,
+            limit_m: None,
+            supporting: false,
+        };
         let mut b = arrest::FallArrest::default();
         b.take_over(-0.9);
-        b.watch(
-            &cfg,
-            &ch(-0.9 + 20.0 / cfg.spring_n_per_m),
-            20.0,
-            DT,
-            w(None),
-        );
+        b.watch(&cfg, &ch, 20.0, DT, w);
         assert!(b.harness_est_m().expect("estimate").abs() < 1e-9);
     }
 
