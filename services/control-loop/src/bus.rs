@@ -271,13 +271,22 @@ pub async fn serve(
     tokio::spawn(async move {
         let key = keys::history(&hunit);
         while let Ok(q) = history_q.recv_async().await {
-            // Copied out under the lock, encoded and sent without it.
-            let batches = match h.lock() {
-                Ok(g) => g.batches(&hunit, hshared.dropped.load(Relaxed)),
-                Err(_) => Vec::new(),
+            // Batch by batch, each copied out under the lock, encoded and sent without it,
+            // up to the newest sample of when the query came.
+            let Some((mut from, until)) = h.lock().ok().and_then(|g| g.span()) else {
+                continue;
             };
-            for b in &batches {
-                if let Err(e) = q.reply(key.clone(), encode(b)).await {
+            loop {
+                let dropped = hshared.dropped.load(Relaxed);
+                let Some(b) = h
+                    .lock()
+                    .ok()
+                    .and_then(|g| g.batch(from, until, &hunit, dropped))
+                else {
+                    break;
+                };
+                from = b.samples.last().map_or(until, |s| s.seq) + 1;
+                if let Err(e) = q.reply(key.clone(), encode(&b)).await {
                     tracing::warn!("control-loop: history reply failed: {e}");
                     break;
                 }

@@ -8,7 +8,7 @@
 use bws_messages::{Sample, SampleBatch, PROTOCOL_VERSION};
 use std::collections::VecDeque;
 
-/// Samples per reply of [`History::batches`].
+/// Samples per reply of a history query ([`History::batch`]).
 pub const REPLY_SAMPLES: usize = 1000;
 
 /// A ring of the newest published samples.
@@ -51,20 +51,39 @@ impl History {
         self.ring.is_empty()
     }
 
-    /// The kept samples as batches of at most [`REPLY_SAMPLES`], oldest first (the replies of a
-    /// history query), each stamped with `unit` and the loop's dropped count.
-    pub fn batches(&self, unit: &str, dropped_total: u64) -> Vec<SampleBatch> {
-        let (a, b) = self.ring.as_slices();
-        let all: Vec<Sample> = a.iter().chain(b).copied().collect();
-        all.chunks(REPLY_SAMPLES)
-            .map(|c| SampleBatch {
-                version: PROTOCOL_VERSION,
-                unit: unit.to_string(),
-                dropped_total,
-                samples: c.to_vec(),
-                setpoints: Vec::new(),
-            })
-            .collect()
+    /// The sequence numbers of the oldest and the newest sample kept (`None`: nothing kept).
+    pub fn span(&self) -> Option<(u64, u64)> {
+        Some((self.ring.front()?.seq, self.ring.back()?.seq))
+    }
+
+    /// One reply of a history query: at most [`REPLY_SAMPLES`] kept samples from sequence
+    /// number `from` to `until`, oldest first, stamped with `unit` and the loop's dropped
+    /// count; `None` when none is kept there. A query is answered batch by batch, each copied
+    /// out under the lock on its own (`from` the last batch's last `seq` + 1): one batch in
+    /// memory at a time, not the whole history and its JSON at once (20 s of samples are
+    /// about 8 MB of JSON, and each viewer start left that much in the allocator's arenas).
+    pub fn batch(
+        &self,
+        from: u64,
+        until: u64,
+        unit: &str,
+        dropped_total: u64,
+    ) -> Option<SampleBatch> {
+        let start = self.ring.partition_point(|s| s.seq < from);
+        let samples: Vec<Sample> = self
+            .ring
+            .range(start..)
+            .take_while(|s| s.seq <= until)
+            .take(REPLY_SAMPLES)
+            .copied()
+            .collect();
+        (!samples.is_empty()).then(|| SampleBatch {
+            version: PROTOCOL_VERSION,
+            unit: unit.to_string(),
+            dropped_total,
+            samples,
+            setpoints: Vec::new(),
+        })
     }
 }
 
@@ -78,6 +97,19 @@ mod tests {
             .collect()
     }
 
+    /// The batches a query gets: from the oldest kept sample to the newest at the query.
+    fn query(h: &History) -> Vec<SampleBatch> {
+        let Some((mut from, until)) = h.span() else {
+            return vec![];
+        };
+        let mut out = vec![];
+        while let Some(b) = h.batch(from, until, "u", 3) {
+            from = b.samples[b.samples.len() - 1].seq + 1;
+            out.push(b);
+        }
+        out
+    }
+
     #[test]
     fn keeps_the_newest_seconds_in_order_and_replies_in_chunks() {
         let mut h = History::new(2.5, 1000.0);
@@ -86,9 +118,9 @@ mod tests {
         for k in 0..100 {
             h.push(&samples(k * 50, 50));
         }
-        // 5000 published, the newest 2500 kept: seq 2500..5000.
         assert_eq!(h.len(), 2500);
-        let b = h.batches("u", 3);
+        assert_eq!(h.span(), Some((2500, 4999)));
+        let b = query(&h);
         assert_eq!(
             b.iter().map(|b| b.samples.len()).collect::<Vec<_>>(),
             [1000, 1000, 500]
@@ -99,8 +131,27 @@ mod tests {
             .collect();
         assert_eq!(seqs, (2500..5000).collect::<Vec<_>>());
         assert!(b.iter().all(|b| b.unit == "u" && b.dropped_total == 3));
-        // The ring reserved its memory at the start: pushing did not grow it.
         assert_eq!(h.ring.capacity(), reserved);
+    }
+
+    #[test]
+    fn a_query_answered_while_samples_come_gives_each_once_up_to_where_it_began() {
+        // Between two batches of a reply the publisher pushes more and the oldest go: the
+        // reply goes on from where it was (what was forgotten meanwhile is skipped), each
+        // sample once, in order, and ends at the newest sample of when it began.
+        let mut h = History::new(2.5, 1000.0);
+        h.push(&samples(0, 2500));
+        let (from, until) = h.span().expect("span");
+        let first = h.batch(from, until, "u", 0).expect("first");
+        h.push(&samples(2500, 1200));
+        let mut next = first.samples[999].seq + 1;
+        let mut seqs: Vec<u64> = first.samples.iter().map(|s| s.seq).collect();
+        while let Some(b) = h.batch(next, until, "u", 0) {
+            next = b.samples[b.samples.len() - 1].seq + 1;
+            seqs.extend(b.samples.iter().map(|s| s.seq));
+        }
+        let want: Vec<u64> = (0..1000).chain(1200..2500).collect();
+        assert_eq!(seqs, want);
     }
 
     #[test]
@@ -108,6 +159,7 @@ mod tests {
         let mut h = History::new(0.0, 1000.0);
         h.push(&samples(0, 10));
         assert!(h.is_empty());
-        assert!(h.batches("u", 0).is_empty());
+        assert_eq!(h.span(), None);
+        assert!(query(&h).is_empty());
     }
 }
