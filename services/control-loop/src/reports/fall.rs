@@ -622,10 +622,10 @@ mod tests {
 
     #[test]
     fn a_sensor_dropout_while_lowering_holds_the_cable_until_a_reset_that_keeps_the_fall() {
-        // SAFETY rows 56 and 57. Without row 57's fix the arrest went on lowering on the
-        // frozen reading (10 cm in the 2 s before the reset, and a lowering whose floor is
-        // never read); without row 56's there is no reset that keeps the fall, and none
-        // after which the lowering goes on.
+        // SAFETY rows 56 and 57. Without row 57's fix the arrest went on commanding the
+        // motor on the frozen reading (a lowering whose floor is never read); without row
+        // 56's there is no reset that keeps the fall, and none after which the lowering goes
+        // on.
         let c = cfg();
         let (s, z, reset) = lowering_through_a_dropout(&c);
         let faulted = &s[..reset];
