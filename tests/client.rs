@@ -244,9 +244,19 @@ async fn a_supervisor_restart_keeps_the_patient_held_and_resumes_bumplessly() {
         worst < 5.0,
         "force left 100 N by {worst:.1} N across the restart"
     );
-    // A therapist reset resumes the session where it is; new setpoints are accepted.
-    let r = ctl_async(&sys, "nurse", &["reset"]).await;
-    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    // A therapist reset resumes the session where it is; new setpoints are accepted. The new
+    // supervisor refuses it (`no_patient`, "reset again in a second") until the loop's
+    // statistics, once a second, have told it whom the loop carries (SAFETY row 55): a
+    // therapist resets again, and so does this test, for at most 5 s.
+    let mut r = ctl_async(&sys, "nurse", &["reset"]).await;
+    for _ in 0..10 {
+        if !(r.code == Some(1) && r.stderr.contains("rejected (no_patient)")) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        r = ctl_async(&sys, "nurse", &["reset"]).await;
+    }
+    assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
     assert!(r.stdout.contains("state supporting"), "{}", r.stdout);
     let r = ctl_async(&sys, "nurse", &["set", "130N"]).await;
     assert_eq!(r.code, Some(0), "{}", r.stderr);

@@ -77,8 +77,18 @@ async fn cmd(sys: &System, cmd: Command) -> bws_messages::CommandReply {
     sys.cmd_as("safety-test", cmd).await
 }
 
+/// A therapist's reset; a supervisor that started under load refuses it (`no_patient`) until
+/// the loop's statistics (once a second) have told it whom the loop carries (SAFETY row 55),
+/// and the therapist resets again (for at most 5 s).
 async fn reset(sys: &System) {
-    let r = cmd(sys, Command::Reset {}).await;
+    let mut r = cmd(sys, Command::Reset {}).await;
+    for _ in 0..10 {
+        if r.accepted || r.reason != Some(bws_messages::Reason::NoPatient) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        r = cmd(sys, Command::Reset {}).await;
+    }
     assert!(r.accepted, "{r:?}");
 }
 
