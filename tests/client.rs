@@ -245,17 +245,13 @@ async fn a_supervisor_restart_keeps_the_patient_held_and_resumes_bumplessly() {
         "force left 100 N by {worst:.1} N across the restart"
     );
     // A therapist reset resumes the session where it is; new setpoints are accepted. The new
-    // supervisor refuses it (`no_patient`, "reset again in a second") until the loop's
-    // statistics, once a second, have told it whom the loop carries (SAFETY row 55): a
-    // therapist resets again, and so does this test, for at most 5 s.
-    let mut r = ctl_async(&sys, "nurse", &["reset"]).await;
-    for _ in 0..10 {
-        if !(r.code == Some(1) && r.stderr.contains("rejected (no_patient)")) {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(500)).await;
-        r = ctl_async(&sys, "nurse", &["reset"]).await;
-    }
+    // supervisor refuses it as `no_patient` for up to a second (SAFETY row 55): a therapist
+    // resets again, and so does this test.
+    let r = bws_system_tests::rig::again_while_no_patient(
+        || ctl_async(&sys, "nurse", &["reset"]),
+        |r| r.code == Some(1) && r.stderr.contains("rejected (no_patient)"),
+    )
+    .await;
     assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
     assert!(r.stdout.contains("state supporting"), "{}", r.stdout);
     let r = ctl_async(&sys, "nurse", &["set", "130N"]).await;

@@ -284,7 +284,7 @@ async fn a_sensor_fault_while_lowering_holds_the_patient_and_a_reset_keeps_the_f
     let r = cmd(&sys, Command::Reset {}).await;
     assert!(r.accepted, "{r:?}");
     assert_eq!(r.status.state, SessionState::FallArrested);
-    let own = flags::FALL | flags::SENSOR_SATURATED | flags::FORCE_LIMIT;
+    let own = flags::FALL_HELD;
     let k = sys
         .wait_sample("held again", at, Duration::from_secs(10), |x| {
             x.state == LoopState::Arrested && x.flags & flags::LATCHED & !own == 0

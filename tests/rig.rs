@@ -46,6 +46,25 @@ pub struct System {
     _subs: Vec<zenoh::pubsub::Subscriber<()>>,
 }
 
+/// A therapist's command that a supervisor which just started may refuse as `no_patient`
+/// until the loop's statistics (once a second) have told it whom the loop carries (SAFETY row
+/// 55): `attempt` is tried again, as a therapist would, every 0.5 s for at most 5 s, while
+/// `no_patient` says it was refused so; the last answer is returned.
+pub async fn again_while_no_patient<T, F: std::future::Future<Output = T>>(
+    mut attempt: impl FnMut() -> F,
+    no_patient: impl Fn(&T) -> bool,
+) -> T {
+    let mut r = attempt().await;
+    for _ in 0..10 {
+        if !no_patient(&r) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        r = attempt().await;
+    }
+    r
+}
+
 /// The test's own Zenoh session: a peer that only connects to `endpoints` (10 s timeout).
 pub async fn client_session(endpoints: Vec<String>) -> zenoh::Session {
     let zc = bws_bus::ZenohConfig {

@@ -77,18 +77,13 @@ async fn cmd(sys: &System, cmd: Command) -> bws_messages::CommandReply {
     sys.cmd_as("safety-test", cmd).await
 }
 
-/// A therapist's reset; a supervisor that started under load refuses it (`no_patient`) until
-/// the loop's statistics (once a second) have told it whom the loop carries (SAFETY row 55),
-/// and the therapist resets again (for at most 5 s).
+/// A therapist's reset, again while a supervisor that just started refuses it as `no_patient`.
 async fn reset(sys: &System) {
-    let mut r = cmd(sys, Command::Reset {}).await;
-    for _ in 0..10 {
-        if r.accepted || r.reason != Some(bws_messages::Reason::NoPatient) {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(500)).await;
-        r = cmd(sys, Command::Reset {}).await;
-    }
+    let r = bws_system_tests::rig::again_while_no_patient(
+        || cmd(sys, Command::Reset {}),
+        |r| !r.accepted && r.reason == Some(bws_messages::Reason::NoPatient),
+    )
+    .await;
     assert!(r.accepted, "{r:?}");
 }
 
@@ -744,6 +739,52 @@ fn io_stats(sys: &System) -> bws_messages::IoLinkStats {
         .rev()
         .find_map(|s| s.io.clone())
         .expect("loop statistics with I/O link figures")
+}
+
+/// Zenoh's link threads (`rx-*`, `tx-*`) of process `pid`: name, scheduling policy and real-time
+/// priority (`/proc/<pid>/task/*/stat` fields 41 and 40).
+fn link_threads(pid: u32) -> Vec<(String, u32, u32)> {
+    let Ok(dir) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return Vec::new();
+    };
+    dir.filter_map(|e| {
+        let stat = std::fs::read_to_string(e.ok()?.path().join("stat")).ok()?;
+        let (head, rest) = stat.rsplit_once(')')?;
+        let name = head.split_once('(')?.1.to_string();
+        if !(name.starts_with("rx-") || name.starts_with("tx-")) {
+            return None;
+        }
+        // `rest` starts at field 3.
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        Some((name, f.get(38)?.parse().ok()?, f.get(37)?.parse().ok()?))
+    })
+    .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_io_links_zenoh_threads_run_at_the_link_priority_in_the_loop_and_the_node() {
+    // SAFETY row 59: time-shared, Zenoh's receive and transmit threads waited behind the
+    // host's other work for 10 ms and more, a stale reading (sensor_fault) for the loop and a
+    // watchdog trip for the node, in the middle of a session.
+    let _turn = IO_RIGS.lock().await;
+    use bws_system_tests::rig::{system_on, Node};
+    let sys = system_on(&[], Some(Node::Sea)).await;
+    let node = sys.node.as_ref().expect("node");
+    assert_eq!(node.ready["link_fifo_priority"], 70, "{}", node.ready);
+    for (who, pid) in [("loop", sys.loop_.child.id()), ("node", node.child.id())] {
+        sys.wait(
+            &format!("the {who}'s Zenoh link threads at SCHED_FIFO 70"),
+            Duration::from_secs(10),
+            |_| {
+                let t = link_threads(pid);
+                t.iter().any(|x| x.0.starts_with("rx-"))
+                    && t.iter().any(|x| x.0.starts_with("tx-"))
+                    && t.iter().all(|&(_, policy, prio)| policy == 1 && prio == 70)
+            },
+        )
+        .await;
+        eprintln!("{who} link threads: {:?}", link_threads(pid));
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -273,19 +273,14 @@ pub async fn serve(
         while let Ok(q) = history_q.recv_async().await {
             // Batch by batch, each copied out under the lock, encoded and sent without it,
             // up to the newest sample of when the query came.
-            let Some((mut from, until)) = h.lock().ok().and_then(|g| g.span()) else {
+            let Some(mut reply) = h.lock().ok().and_then(|g| g.cursor()) else {
                 continue;
             };
             loop {
                 let dropped = hshared.dropped.load(Relaxed);
-                let Some(b) = h
-                    .lock()
-                    .ok()
-                    .and_then(|g| g.batch(from, until, &hunit, dropped))
-                else {
+                let Some(b) = h.lock().ok().and_then(|g| reply.next(&g, &hunit, dropped)) else {
                     break;
                 };
-                from = b.samples.last().map_or(until, |s| s.seq) + 1;
                 if let Err(e) = q.reply(key.clone(), encode(&b)).await {
                     tracing::warn!("control-loop: history reply failed: {e}");
                     break;

@@ -8,7 +8,7 @@
 use bws_messages::{Sample, SampleBatch, PROTOCOL_VERSION};
 use std::collections::VecDeque;
 
-/// Samples per reply of a history query ([`History::batch`]).
+/// Samples per reply of a history query ([`Cursor::next`]).
 pub const REPLY_SAMPLES: usize = 1000;
 
 /// A ring of the newest published samples.
@@ -56,19 +56,16 @@ impl History {
         Some((self.ring.front()?.seq, self.ring.back()?.seq))
     }
 
-    /// One reply of a history query: at most [`REPLY_SAMPLES`] kept samples from sequence
-    /// number `from` to `until`, oldest first, stamped with `unit` and the loop's dropped
-    /// count; `None` when none is kept there. A query is answered batch by batch, each copied
-    /// out under the lock on its own (`from` the last batch's last `seq` + 1): one batch in
-    /// memory at a time, not the whole history and its JSON at once (20 s of samples are
-    /// about 8 MB of JSON, and each viewer start left that much in the allocator's arenas).
-    pub fn batch(
-        &self,
-        from: u64,
-        until: u64,
-        unit: &str,
-        dropped_total: u64,
-    ) -> Option<SampleBatch> {
+    /// Where the reply to a query that comes now starts and ends: from the oldest kept sample
+    /// to the newest (`None`: nothing kept).
+    pub fn cursor(&self) -> Option<Cursor> {
+        let (from, until) = self.span()?;
+        Some(Cursor { from, until })
+    }
+
+    /// At most [`REPLY_SAMPLES`] kept samples from sequence number `from` to `until`, oldest
+    /// first, stamped with `unit` and the loop's dropped count; `None` when none is kept there.
+    fn batch(&self, from: u64, until: u64, unit: &str, dropped_total: u64) -> Option<SampleBatch> {
         let start = self.ring.partition_point(|s| s.seq < from);
         let samples: Vec<Sample> = self
             .ring
@@ -87,6 +84,28 @@ impl History {
     }
 }
 
+/// A history query's reply in progress. It is answered batch by batch ([`Cursor::next`]),
+/// each batch copied out under the history's lock on its own: one batch in memory at a time,
+/// not the whole history and its JSON at once (20 s of samples are about 8 MB of JSON, and
+/// each viewer start left that much in the allocator's arenas).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Cursor {
+    from: u64,
+    until: u64,
+}
+
+impl Cursor {
+    /// The reply's next batch, stamped with `unit` and the loop's dropped count: the kept
+    /// samples after the last batch's (what was forgotten since is skipped), up to the newest
+    /// of when the query came; `None` once the reply is whole.
+    pub fn next(&mut self, h: &History, unit: &str, dropped_total: u64) -> Option<SampleBatch> {
+        let b = h.batch(self.from, self.until, unit, dropped_total)?;
+        // A batch is never empty.
+        self.from = b.samples[b.samples.len() - 1].seq + 1;
+        Some(b)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -97,17 +116,12 @@ mod tests {
             .collect()
     }
 
-    /// The batches a query gets: from the oldest kept sample to the newest at the query.
+    /// The batches a query that comes now gets.
     fn query(h: &History) -> Vec<SampleBatch> {
-        let Some((mut from, until)) = h.span() else {
+        let Some(mut c) = h.cursor() else {
             return vec![];
         };
-        let mut out = vec![];
-        while let Some(b) = h.batch(from, until, "u", 3) {
-            from = b.samples[b.samples.len() - 1].seq + 1;
-            out.push(b);
-        }
-        out
+        std::iter::from_fn(|| c.next(h, "u", 3)).collect()
     }
 
     #[test]
@@ -141,13 +155,11 @@ mod tests {
         // sample once, in order, and ends at the newest sample of when it began.
         let mut h = History::new(2.5, 1000.0);
         h.push(&samples(0, 2500));
-        let (from, until) = h.span().expect("span");
-        let first = h.batch(from, until, "u", 0).expect("first");
+        let mut c = h.cursor().expect("cursor");
+        let first = c.next(&h, "u", 0).expect("first");
         h.push(&samples(2500, 1200));
-        let mut next = first.samples[999].seq + 1;
         let mut seqs: Vec<u64> = first.samples.iter().map(|s| s.seq).collect();
-        while let Some(b) = h.batch(next, until, "u", 0) {
-            next = b.samples[b.samples.len() - 1].seq + 1;
+        while let Some(b) = c.next(&h, "u", 0) {
             seqs.extend(b.samples.iter().map(|s| s.seq));
         }
         let want: Vec<u64> = (0..1000).chain(1200..2500).collect();

@@ -365,13 +365,14 @@ pub fn run_sender(link: &IoLink, mut put: impl FnMut(&[u8])) {
     }
 }
 
-/// The Zenoh side of the link while the loop runs: the reading subscriber and the command
-/// sender thread.
+/// The Zenoh side of the link while the loop runs: the reading subscriber, the command
+/// sender thread and the task that keeps Zenoh's link threads at `io.link_fifo_priority`.
 pub struct IoSide {
     link: Arc<IoLink>,
     _readings: zenoh::pubsub::Subscriber<()>,
     _truth: zenoh::pubsub::Subscriber<()>,
     sender: Option<std::thread::JoinHandle<()>>,
+    raiser: tokio::task::JoinHandle<()>,
 }
 
 /// Subscribes to the node's readings, starts the command sender and waits for the node's
@@ -440,6 +441,10 @@ pub async fn connect(
         _readings: readings,
         _truth: truth,
         sender: Some(sender),
+        raiser: tokio::spawn(bws_service::link_threads::raise_link_threads(
+            cfg.io.link_fifo_priority,
+            "control-loop",
+        )),
     };
     let t0 = std::time::Instant::now();
     let timeout = std::time::Duration::from_secs_f64(cfg.io.connect_timeout_s);
@@ -462,6 +467,7 @@ impl IoSide {
     /// Stops the sender after it has published the last queued command (the loop's final
     /// 0 V), and unsubscribes.
     pub fn close(mut self) {
+        self.raiser.abort();
         self.link.stop.store(true, Release);
         if let Some(t) = self.sender.take() {
             t.thread().unpark();

@@ -25,8 +25,8 @@ pub struct RunArgs {
     /// Controller: twodof or pid (overrides controller.kind).
     #[arg(long)]
     pub controller: Option<bws_messages::ControllerKind>,
-    /// Ask for no real-time scheduling or memory locking (overrides loop.sched_fifo_priority
-    /// and loop.lock_memory).
+    /// Ask for no real-time scheduling or memory locking (overrides loop.sched_fifo_priority,
+    /// io.link_fifo_priority and loop.lock_memory).
     #[arg(long)]
     pub no_rt: bool,
     /// Stop by itself after this many seconds.
@@ -48,6 +48,7 @@ pub fn load(path: Option<&std::path::Path>, a: &RunArgs) -> Result<(Config, bws_
     }
     if a.no_rt {
         cfg.loop_.sched_fifo_priority = 0;
+        cfg.io.link_fifo_priority = 0;
         cfg.loop_.lock_memory = false;
     }
     Ok((cfg, z))

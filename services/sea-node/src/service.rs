@@ -33,7 +33,8 @@ pub struct Args {
     /// The Zenoh flags (`--unit`, `--listen`, `--connect`, ...).
     #[command(flatten)]
     pub common: bws_bus::CommonArgs,
-    /// Ask for no real-time scheduling for the physics thread.
+    /// Ask for no real-time scheduling for the physics thread or the link's threads
+    /// (overrides loop.sched_fifo_priority and io.link_fifo_priority).
     #[arg(long)]
     pub no_rt: bool,
 }
@@ -71,9 +72,13 @@ impl Node {
         let inputs = Arc::new(SimInputs::with_link());
         inputs.set(cfg.patient.mode);
         let dt_s = cfg.io.node_dt_s();
+        // The world does not wait for a late node: the periods it skipped pass in the physics
+        // (see `run`), whatever `sea.skipped_periods_pass` says for the loop's own simulation.
+        let mut world = cfg.sea;
+        world.skipped_periods_pass = true;
         let mut sea = SimulatedSea::new(
             &cfg.plant,
-            cfg.sea,
+            world,
             cfg.patient,
             inputs.clone(),
             cfg.limits.sensor_range_m,
@@ -120,8 +125,11 @@ impl Node {
         }
     }
 
-    /// One node period at node time `now_us`: the reading to publish and the world's truth of
-    /// it (None while stalled).
+    /// The reading of the world's period `k` (the node's clock in whole periods, see `run`),
+    /// taken at node time `now_us`: the reading to publish and the world's truth of it (None
+    /// while stalled). The reading is stamped with its period's time, `k` periods: the world
+    /// moved exactly that far since the last, also when `k` skipped periods (a late node),
+    /// which the loop's detectors differentiate over (`since_last_s`; SAFETY row 60).
     fn period(&mut self, k: u64, now_us: u64) -> Option<(io::Reading, bws_messages::TruthFrame)> {
         while let Some(f) = self.inputs.take_link_fault() {
             let start = now_us + (f.delay_s * 1e6) as u64;
@@ -165,7 +173,7 @@ impl Node {
             channels: ch,
             faults: fault_bits,
             seq: self.seq,
-            node_time_us: now_us,
+            node_time_us: (k as f64 * self.dt_s * 1e6).round() as u64,
             raw: if r.force_n.is_finite() {
                 (r.force_n / self.raw_n_per_count).round() as i32
             } else {
@@ -202,6 +210,7 @@ pub fn run(cli: Args) -> Result<()> {
     )?;
     if cli.no_rt {
         cfg.loop_.sched_fifo_priority = 0;
+        cfg.io.link_fifo_priority = 0;
     }
     let cfg = Arc::new(cfg);
     let unit = cfg.loop_.unit.clone();
@@ -215,6 +224,11 @@ pub fn run(cli: Args) -> Result<()> {
 
     bws_service::runtime(1)?.block_on(async move {
         let session = bws_bus::open(&z).await?;
+        // Every command arrives, and every reading leaves, through Zenoh's link threads.
+        let raiser = tokio::spawn(bws_service::link_threads::raise_link_threads(
+            cfg.io.link_fifo_priority,
+            "bws-sea-node",
+        ));
         let (q, n) = (commands.clone(), counters.clone());
         let command_key = io::command_key(&unit);
         let _commands_sub = session
@@ -261,6 +275,7 @@ pub fn run(cli: Args) -> Result<()> {
                     tracing::warn!("bws-sea-node: real-time request refused: {r}");
                 }
                 let period_ns = (1e9 / rate).round() as u64;
+                let period_us = 1e6 / rate;
                 let mut deadline = rt::monotonic_ns() + period_ns;
                 let mut k = 0u64;
                 while !st.load(Acquire) {
@@ -269,7 +284,12 @@ pub fn run(cli: Args) -> Result<()> {
                     while let Some((c, at)) = q.pop() {
                         node.command(&c, at, &n);
                     }
-                    k += 1;
+                    // The world's period: the node's clock in whole periods, at least one on.
+                    // A node woken late samples a world that moved on while it slept, as a
+                    // real node's sensor does; counted one period per wake-up, the world
+                    // lagged the clock the readings are stamped with, and a walking patient
+                    // read as falling (SAFETY row 60).
+                    k = ((now as f64 / period_us).round() as u64).max(k + 1);
                     match node.period(k, now) {
                         Some((r, truth)) => {
                             use zenoh::Wait;
@@ -304,10 +324,12 @@ pub fn run(cli: Args) -> Result<()> {
                 "node_rate_hz": rate, "listen": z.listen,
                 "reading_key": io::reading_key(&unit), "command_key": io::command_key(&unit),
                 "watchdog_ms": cfg.io.watchdog_ms, "initial_force_n": cfg.sea.initial_force_n,
+                "link_fifo_priority": cfg.io.link_fifo_priority,
             }),
         ));
         let sig = signals.recv().await;
         tracing::info!("bws-sea-node: {sig}, stopping");
+        raiser.abort();
         stop.store(true, Release);
         let _ = tokio::task::spawn_blocking(move || physics.join()).await;
         session.close().await.map_err(|e| anyhow!("{e}"))?;
@@ -375,6 +397,50 @@ mod tests {
         assert_eq!(r.output_v, 0.0);
         assert_eq!(node.gate.trips, 1);
         assert_eq!((r.command_session, r.command_seq), (3, 1));
+    }
+
+    #[test]
+    fn a_late_node_samples_the_world_where_it_has_moved_and_stamps_that_period() {
+        // SAFETY row 60: a node woken 5 ms late (period 101 taken at 106 ms). Its reading is of
+        // the world at period 106, as an on-time node's is, stamped 106 ms, with the next
+        // sequence number (nothing was lost on the link). Before, the world moved one period
+        // per wake-up, stamped with the clock: 5 ms said, 1 ms moved.
+        let mut cfg = bws_config::default_config().expect("defaults");
+        cfg.sea.initial_force_n = 100.0;
+        cfg.sea.sensor_noise_n = 0.0;
+        cfg.patient.mode = bws_config::PatientMode::Walking;
+        let (mut on_time, mut late) = (
+            Node::new(&cfg).expect("node"),
+            Node::new(&cfg).expect("node"),
+        );
+        let mut want = None;
+        for k in 1..=106u64 {
+            want = on_time.period(k, k * 1000);
+        }
+        for k in 1..=100u64 {
+            late.period(k, k * 1000);
+        }
+        let (r, truth) = late.period(106, 106_300).expect("reading");
+        let (w, wtruth) = want.expect("reading");
+        assert_eq!((r.node_time_us, r.seq), (106_000, 101));
+        assert!(
+            (truth.harness_m - wtruth.harness_m).abs() < 1e-6,
+            "{truth:?} vs on time {wtruth:?}"
+        );
+        assert_eq!(r.encoder_count, w.encoder_count);
+        assert!((r.force_n - w.force_n).abs() < 1e-3, "{r:?} vs {w:?}");
+        // The walking patient moved in those 5 ms: the readings' heights differ from one
+        // period on by more than the comparison's tolerance.
+        let mut one = Node::new(&cfg).expect("node");
+        let mut prev = None;
+        for k in 1..=101u64 {
+            prev = one.period(k, k * 1000);
+        }
+        let (_, t101) = prev.expect("reading");
+        assert!(
+            (t101.harness_m - wtruth.harness_m).abs() > 1e-4,
+            "{t101:?} {wtruth:?}"
+        );
     }
 
     #[test]

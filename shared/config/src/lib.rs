@@ -630,6 +630,16 @@ mod tests {
                 "io.max_answer_lag",
             ),
             (
+                "link_fifo_priority = 70",
+                "link_fifo_priority = 80",
+                "io.link_fifo_priority",
+            ),
+            (
+                "link_fifo_priority = 70",
+                "link_fifo_priority = -1",
+                "io.link_fifo_priority",
+            ),
+            (
                 "io_node_listen = \"tcp/127.0.0.1:7450\"",
                 "io_node_listen = \"127.0.0.1\"",
                 "zenoh.io_node_listen",

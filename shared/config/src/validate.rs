@@ -176,7 +176,7 @@ impl RawConfig {
             },
             hardware: self.hardware,
             io: {
-                service::validate_io(&self.io)?;
+                service::validate_io(&self.io, self.loop_.sched_fifo_priority)?;
                 self.io
             },
             console: service::validate_console(&self.console)?,

@@ -61,8 +61,19 @@ pub const LATCHED: u32 = SENSOR_FAULT
 /// above the limit pays the cable out for ever (SAFETY row 57). A reset that keeps the fall
 /// (`LoopCommand::keep_fall`) gives the motor back to the arrest.
 pub const STOPS_ARREST: u32 = ESTOP | HARDWARE_FAULT | SENSOR_FAULT | SENSOR_STUCK;
+/// The fall and what a caught patient hanging in the harness latches with it: the spring at the
+/// end of the sensor's travel (`SENSOR_SATURATED`) and the force beyond the loop's limit
+/// (`FORCE_LIMIT`). After a reset that keeps the fall, nothing else is latched.
+pub const FALL_HELD: u32 = FALL | SENSOR_SATURATED | FORCE_LIMIT;
 /// The latched faults the loop detects itself (all but the emergency stop).
 pub const DETECTED: u32 = LATCHED & !ESTOP;
+/// The names of `bits`' flags that stop a held fall's motor ([`STOPS_ARREST`]), joined with
+/// ", ", for the therapist's messages; `None` when there are none.
+pub fn stopping_arrest(bits: u32) -> Option<String> {
+    let stopping = bits & STOPS_ARREST;
+    (stopping != 0).then(|| names(stopping).join(", "))
+}
+
 /// Names of the set bits, for logs and tests.
 pub fn names(bits: u32) -> Vec<&'static str> {
     let all = [

@@ -281,6 +281,13 @@ mod tests {
             flags::names(flags::SENSOR_FAULT | flags::SATURATED),
             vec!["sensor_fault", "saturated"]
         );
+        // A caught patient's own flags do not stop the arrest; a sensor fault and an e-stop do.
+        assert_eq!(flags::stopping_arrest(flags::FALL_HELD), None);
+        assert_eq!(
+            flags::stopping_arrest(flags::FALL_HELD | flags::SENSOR_FAULT | flags::ESTOP)
+                .as_deref(),
+            Some("sensor_fault, estop")
+        );
         let json = serde_json::to_string(&LoopState::MotorStopped).expect("json");
         assert_eq!(json, "\"motor_stopped\"");
     }

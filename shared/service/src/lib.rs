@@ -31,6 +31,7 @@
 
 use thiserror::Error;
 
+pub mod link_threads;
 pub mod procfs;
 use tracing_subscriber::EnvFilter;
 

@@ -410,8 +410,12 @@ impl Soak<'_> {
                 self.accept(Command::Lower { rate_m_per_s: 0.1 }).await?;
                 (lowering, stopped) = (false, 0);
             }
-            if t.elapsed() > Duration::from_secs(60 + 30 * resets) {
-                bail!("lowering: not held again after 60 s (lowering seen: {lowering})");
+            let allowed = 60 + 30 * resets;
+            if t.elapsed() > Duration::from_secs(allowed) {
+                bail!(
+                    "lowering: not held again after {allowed} s ({resets} resets; lowering \
+                     seen: {lowering})"
+                );
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
@@ -442,7 +446,7 @@ impl Soak<'_> {
             tokio::time::sleep(Duration::from_millis(200)).await;
         }
         let mut cursor = self.received();
-        let own = flags::FALL | flags::SENSOR_SATURATED | flags::FORCE_LIMIT;
+        let own = flags::FALL_HELD;
         let mut again = false;
         self.until(
             10.0,
@@ -955,6 +959,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
             .map(|p| format!("recordings: {p}")),
     );
     problems.extend(unexpected.iter().cloned());
+    problems.extend(watch::growth_problems(&growth));
     let report = serde_json::json!({
         "seed": a.seed,
         "minutes": a.minutes,

@@ -222,10 +222,19 @@ pub struct Growth {
     pub rss_first_bytes: u64,
     /// See `rss_first_bytes`.
     pub rss_last_bytes: u64,
+    /// One RSS slope fitted to every life at once, bytes per hour: each life after its first
+    /// minute, about its own mean (a life's level is its own, the slope is shared), so a
+    /// service that the schedule kills every few minutes still has an hour's figure.
+    pub pooled_rss_bytes_per_hour: f64,
+    /// Lives (at least 3 points after their first minute) in the pooled fit.
+    pub pooled_lives: usize,
+    /// Minutes the pooled fit spans, summed over its lives.
+    pub pooled_minutes: f64,
 }
 
 /// Each service's growth: of each life (one pid) the points after its first minute; of the
-/// longest such life, the least-squares slopes (at least 3 points, else no figure).
+/// longest such life, the least-squares slopes; over all such lives, the pooled RSS slope
+/// ([`pooled_per_hour`]). A life needs at least 3 points, else it has no figure.
 pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
     let mut lives: BTreeMap<(String, u32), Vec<&MemPoint>> = BTreeMap::new();
     for p in memory {
@@ -233,6 +242,7 @@ pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
     }
     let mut out: BTreeMap<String, Growth> = BTreeMap::new();
     let mut count: BTreeMap<String, usize> = BTreeMap::new();
+    let mut fitted: BTreeMap<String, Vec<Vec<(f64, f64)>>> = BTreeMap::new();
     for ((name, _), pts) in &lives {
         *count.entry(name.clone()).or_default() += 1;
         let start = pts[0].t_s;
@@ -251,15 +261,53 @@ pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
             lives: 0,
             rss_first_bytes: fit[0].rss_bytes,
             rss_last_bytes: fit[fit.len() - 1].rss_bytes,
+            pooled_rss_bytes_per_hour: 0.0,
+            pooled_lives: 0,
+            pooled_minutes: 0.0,
         };
+        fitted.entry(name.clone()).or_default().push(rss);
         if out.get(name).is_none_or(|o| o.minutes < g.minutes) {
             out.insert(name.clone(), g);
         }
     }
     for (name, g) in out.iter_mut() {
         g.lives = count.get(name).copied().unwrap_or(0);
+        let f = &fitted[name];
+        g.pooled_rss_bytes_per_hour = pooled_per_hour(f);
+        g.pooled_lives = f.len();
+        g.pooled_minutes = f.iter().map(|l| (l[l.len() - 1].0 - l[0].0) / 60.0).sum();
     }
     out
+}
+
+/// Pooled fits shorter than this, minutes, are not judged against [`MAX_RSS_GROWTH_PER_HOUR`]:
+/// over a few minutes the allocator's settling after start-up is not yet told from growth.
+pub const MIN_JUDGED_MINUTES: f64 = 30.0;
+
+/// The most RSS a service may gain per hour after each life's first minute, bytes (the soak's
+/// done-criterion: under 1 MB/h).
+pub const MAX_RSS_GROWTH_PER_HOUR: f64 = 1e6;
+
+/// The services whose pooled RSS slope, fitted over at least [`MIN_JUDGED_MINUTES`], exceeds
+/// [`MAX_RSS_GROWTH_PER_HOUR`], each said in a sentence.
+pub fn growth_problems(growth: &BTreeMap<String, Growth>) -> Vec<String> {
+    growth
+        .iter()
+        .filter(|(_, g)| {
+            g.pooled_minutes >= MIN_JUDGED_MINUTES
+                && g.pooled_rss_bytes_per_hour > MAX_RSS_GROWTH_PER_HOUR
+        })
+        .map(|(name, g)| {
+            format!(
+                "{name}: RSS grew {:.2} MB/h over {:.0} min of {} lives (after each life's \
+                 first minute), more than {:.0} MB/h",
+                g.pooled_rss_bytes_per_hour / 1e6,
+                g.pooled_minutes,
+                g.pooled_lives,
+                MAX_RSS_GROWTH_PER_HOUR / 1e6
+            )
+        })
+        .collect()
 }
 
 /// RSS (bytes) and open files of `pid`; `None` once it is gone.
@@ -268,6 +316,31 @@ pub fn usage(pid: u32) -> Option<(u64, u64)> {
         bws_service::procfs::rss_bytes(pid)?,
         bws_service::procfs::open_files(pid)?,
     ))
+}
+
+/// The least-squares slope shared by several series of `(t_s, y)`, each about its own mean
+/// (a fixed-effects fit: every series has its own level), per hour; 0 without any spread in
+/// time. One series gives [`per_hour`]'s slope.
+pub fn pooled_per_hour(series: &[Vec<(f64, f64)>]) -> f64 {
+    let (mut num, mut den) = (0.0, 0.0);
+    for points in series {
+        let n = points.len() as f64;
+        if n < 2.0 {
+            continue;
+        }
+        let (mt, my) = points
+            .iter()
+            .fold((0.0, 0.0), |(a, b), (t, y)| (a + t / n, b + y / n));
+        for (t, y) in points {
+            num += (t - mt) * (y - my);
+            den += (t - mt).powi(2);
+        }
+    }
+    if den > 0.0 {
+        num / den * 3600.0
+    } else {
+        0.0
+    }
 }
 
 /// Least-squares slope of `(t_s, y)`, per hour.
@@ -313,6 +386,60 @@ mod tests {
     }
 
     #[test]
+    fn the_pooled_slope_is_shared_by_lives_at_different_levels() {
+        // Two lives growing 1 MB per minute (60 MB/h), the second 500 MB higher: one line
+        // through both would see the jump between them; the pooled fit sees 60 MB/h.
+        let a: Vec<(f64, f64)> = (0..10)
+            .map(|i| (i as f64 * 10.0, i as f64 * 1e6 / 6.0))
+            .collect();
+        let b: Vec<(f64, f64)> = (0..10)
+            .map(|i| (200.0 + i as f64 * 10.0, 500e6 + i as f64 * 1e6 / 6.0))
+            .collect();
+        assert!((pooled_per_hour(&[a.clone(), b.clone()]) - 60e6).abs() < 1.0);
+        assert!((pooled_per_hour(std::slice::from_ref(&a)) - per_hour(&a)).abs() < 1e-6);
+        let joined: Vec<(f64, f64)> = a.iter().chain(&b).copied().collect();
+        assert!(
+            per_hour(&joined) > 1e9,
+            "one line through both sees the jump"
+        );
+        // Flat lives at any levels: 0; a lone point adds nothing.
+        let flat = |t0: f64, y: f64| (0..5).map(|i| (t0 + i as f64, y)).collect::<Vec<_>>();
+        assert_eq!(
+            pooled_per_hour(&[flat(0.0, 1.0), flat(50.0, 9.0), vec![(99.0, 5.0)]]),
+            0.0
+        );
+        assert_eq!(pooled_per_hour(&[]), 0.0);
+    }
+
+    #[test]
+    fn growth_is_judged_only_over_long_enough_pooled_fits() {
+        let g = |pooled_mb_h: f64, minutes: f64| Growth {
+            rss_bytes_per_hour: 0.0,
+            fds_per_hour: 0.0,
+            points: 0,
+            minutes: 0.0,
+            lives: 3,
+            rss_first_bytes: 0,
+            rss_last_bytes: 0,
+            pooled_rss_bytes_per_hour: pooled_mb_h * 1e6,
+            pooled_lives: 3,
+            pooled_minutes: minutes,
+        };
+        let m: BTreeMap<String, Growth> = [
+            ("viewer".to_string(), g(1.5, 45.0)),
+            ("loop".to_string(), g(0.9, 45.0)),
+            ("short".to_string(), g(9.0, 10.0)),
+        ]
+        .into();
+        let p = growth_problems(&m);
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert!(
+            p[0].starts_with("viewer: RSS grew 1.50 MB/h over 45 min of 3 lives"),
+            "{p:?}"
+        );
+    }
+
+    #[test]
     fn growth_skips_each_lifes_first_minute_and_takes_the_longest_life() {
         let mut m = Vec::new();
         // The viewer's first life: 50 MB in its first minute (start-up), then flat at 60 MB
@@ -331,6 +458,12 @@ mod tests {
         assert_eq!(v.rss_bytes_per_hour, 0.0, "{v:?}");
         assert_eq!(v.points, 31);
         assert!((v.minutes - 5.0).abs() < 1e-9);
+        // Pooled: 5 flat minutes (31 points) and, after the second life's first minute, 2
+        // minutes at 60 MB/h (13 points), each weighted by its spread in time, Σ(t - t̄)² =
+        // n(n² - 1)/12 × (10 s)²: 248 000 and 18 200 s², so 60 × 18 200 / 266 200 = 4.10 MB/h.
+        assert_eq!((v.pooled_lives, v.pooled_minutes), (2, 7.0));
+        let want = 60e6 * 18_200.0 / 266_200.0;
+        assert!((v.pooled_rss_bytes_per_hour - want).abs() < 1.0, "{v:?}");
         // A life shorter than a minute and 3 points has no figure.
         let short = growth(&[pt("x", 1, 0.0, 1.0), pt("x", 1, 65.0, 2.0)]);
         assert!(short.is_empty());

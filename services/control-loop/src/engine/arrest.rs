@@ -199,19 +199,14 @@ impl FallArrest {
 
     /// A reset that keeps the fall: the arrest holds the cable and the harness where they are
     /// now, not lowering (the lowering a fault stopped is commanded again), not catching.
-    /// Returns whether an arrest was under way; without one the next arrest period starts
-    /// afresh, holding here.
-    pub fn hold_here(&mut self, cfg: &EngineConfig, cable_m: f64, force_n: f64) -> bool {
+    /// Without an arrest under way the next arrest period starts afresh, holding here.
+    pub fn hold_here(&mut self, cfg: &EngineConfig, cable_m: f64, force_n: f64) {
         let harness = harness_raw_m(cfg, cable_m, force_n);
-        match self.arrest.as_mut() {
-            Some(a) => {
-                a.hold_cable_m = cable_m;
-                a.hold_harness_m = harness;
-                a.lower_m_per_s = 0.0;
-                a.catching_v_m_per_s = None;
-                true
-            }
-            None => false,
+        if let Some(a) = self.arrest.as_mut() {
+            a.hold_cable_m = cable_m;
+            a.hold_harness_m = harness;
+            a.lower_m_per_s = 0.0;
+            a.catching_v_m_per_s = None;
         }
     }
 

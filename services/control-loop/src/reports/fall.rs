@@ -649,7 +649,7 @@ mod tests {
         assert!(s[reset..].iter().all(|x| x.flags & flags::FALL != 0));
         // Only the fall and its own companions (the sensor at its end under the hanging
         // body) are latched from the reset on.
-        let own = flags::FALL | flags::SENSOR_SATURATED | flags::FORCE_LIMIT;
+        let own = flags::FALL_HELD;
         let other = s[reset..]
             .iter()
             .find(|x| x.flags & flags::LATCHED & !own != 0);

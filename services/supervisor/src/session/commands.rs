@@ -403,17 +403,14 @@ impl Session {
                 }
                 return (Ok("reset".into()), Effect::Reset);
             }
-            FallArrested if self.loop_flags & flags::STOPS_ARREST != 0 => {
+            FallArrested if flags::stopping_arrest(self.loop_flags).is_some() => {
                 // A sensor, link or drive fault stopped the motor while the loop held the
                 // caught patient (SAFETY row 56): the loop clears it and goes on holding the
                 // fall where the patient is now; a lowering is commanded again.
-                let stopped = flags::names(self.loop_flags & flags::STOPS_ARREST).join(", ");
+                let stopped = flags::stopping_arrest(self.loop_flags).unwrap_or_default();
                 self.reset_sent_s = Some(now_s);
-                self.fault = Some(format!(
-                    "fall: the control loop holds the patient (fall {} of this session); lower \
-                     or, once they stand, resume",
-                    self.falls_arrested
-                ));
+                // The therapist is told the fall's own cause again, as when it was caught.
+                self.fault = self.fall_cause.clone();
                 self.transitions.push(Transition {
                     from: s,
                     to: s,
@@ -445,13 +442,12 @@ impl Session {
         let r = {
             if s != FallArrested {
                 Err(self.invalid(cmd, "lowering is for a patient the loop caught in a fall"))
-            } else if self.loop_flags & flags::STOPS_ARREST != 0 {
+            } else if let Some(stopped) = flags::stopping_arrest(self.loop_flags) {
                 Err(self.invalid(
                     cmd,
                     &format!(
-                        "the control loop reports {}: its motor is stopped; reset first (the \
-                         fall stays held), then lower",
-                        flags::names(self.loop_flags & flags::STOPS_ARREST).join(", ")
+                        "the control loop reports {stopped}: its motor is stopped; reset first \
+                         (the fall stays held), then lower"
                     ),
                 ))
             } else if !(*rate > 0.0 && *rate <= self.cfg.max_lower_rate_m_per_s) {

@@ -127,6 +127,9 @@ pub struct Session {
     /// The loop's harness depth below the standing height in its last sample, m.
     below_standing_m: Option<f64>,
     fault: Option<String>,
+    /// The last caught fall's cause as the therapist was told it: the fault while the loop
+    /// holds that fall and nothing else has tripped since (then `fault` says what did).
+    fall_cause: Option<String>,
     force_n: Option<f64>,
     last_telemetry_s: Option<f64>,
     error_since_s: Option<f64>,
@@ -187,6 +190,7 @@ impl Session {
             falls_arrested: 0,
             below_standing_m: None,
             fault: None,
+            fall_cause: None,
             force_n: None,
             last_telemetry_s: None,
             error_since_s: None,

@@ -116,6 +116,7 @@ impl Session {
                     s.force_n, self.falls_arrested
                 );
                 self.fault = Some(cause.clone());
+                self.fall_cause = Some(cause.clone());
                 self.go(FallArrested, cause, true);
             }
             // The loop's other flags of a fall (the sensor at its end, the force limit, a fast
@@ -123,14 +124,14 @@ impl Session {
             // cause the therapist sees. A fault of the sensor, its link or the drive is not: it
             // stops the motor, so a lowering under way stops where it is, and the therapist is
             // told (once; the state stays, the patient is held). SAFETY row 56.
-            let stopped = s.flags & flags::STOPS_ARREST;
-            if stopped != 0 && self.state == FallArrested {
-                self.trip(format!(
-                    "control loop reports {} while holding the fall: the motor is stopped and \
-                     any lowering with it; the patient is held (reset: the fall stays held, \
-                     then lower)",
-                    flags::names(stopped).join(", ")
-                ));
+            if let Some(stopped) = flags::stopping_arrest(s.flags) {
+                if self.state == FallArrested {
+                    self.trip(format!(
+                        "control loop reports {stopped} while holding the fall: the motor is \
+                         stopped and any lowering with it; the patient is held (reset: the fall \
+                         stays held, then lower)"
+                    ));
+                }
             }
             return;
         }
@@ -338,7 +339,7 @@ mod tests {
         m.s.drain_transitions();
         // The fall's own companions (the sensor at its end, the force limit) say nothing new.
         let own = Sample {
-            flags: flags::FALL | flags::SENSOR_SATURATED | flags::FORCE_LIMIT,
+            flags: flags::FALL_HELD,
             ..arrested(m.t, 229.9, -0.07)
         };
         m.s.on_sample(&own, m.t);

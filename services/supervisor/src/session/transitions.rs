@@ -39,7 +39,7 @@ impl Session {
 
     /// A monitor tripped with `cause`: Fault, the setpoint frozen where it is.
     pub(super) fn trip(&mut self, cause: String) {
-        let fall_cause_only = self.fault.as_deref().is_none_or(|f| f.starts_with("fall:"));
+        let fall_cause_only = self.fault.is_none() || self.fault == self.fall_cause;
         if self.state == SessionState::FallArrested && fall_cause_only {
             // The loop holds the caught patient: the state stays, the therapist sees the first
             // monitor that tripped since (once: a silence's cause changes with every tick).

@@ -84,6 +84,9 @@ pub struct IoConfig {
     pub encoder_counts_per_rev: u32,
     /// How long the loop waits at start for the node's first reading, s.
     pub connect_timeout_s: f64,
+    /// SCHED_FIFO priority of Zenoh's receive and transmit threads in the loop and the node
+    /// (0 = left as Zenoh makes them): the link's readings and commands pass through them.
+    pub link_fifo_priority: i32,
 }
 
 impl Default for IoConfig {
@@ -98,6 +101,7 @@ impl Default for IoConfig {
             max_missed: 5,
             encoder_counts_per_rev: 4096,
             connect_timeout_s: 10.0,
+            link_fifo_priority: 70,
         }
     }
 }
@@ -109,8 +113,19 @@ impl IoConfig {
     }
 }
 
-/// Checks `[io]`; the error names the key.
-pub fn validate_io(io: &IoConfig) -> Result<(), ConfigError> {
+/// Checks `[io]` (`loop_fifo_priority`: `loop.sched_fifo_priority`, which the link's threads
+/// must stay below); the error names the key.
+pub fn validate_io(io: &IoConfig, loop_fifo_priority: i32) -> Result<(), ConfigError> {
+    within("io.link_fifo_priority", io.link_fifo_priority, 0..=99)?;
+    require(
+        loop_fifo_priority == 0 || io.link_fifo_priority < loop_fifo_priority,
+        "io.link_fifo_priority",
+        io.link_fifo_priority,
+        &format!(
+            "must be below loop.sched_fifo_priority = {loop_fifo_priority}: the loop's period \
+             must preempt the link's threads"
+        ),
+    )?;
     within("io.node_rate_hz", io.node_rate_hz, 100.0..=20_000.0)?;
     pos("io.watchdog_ms", io.watchdog_ms)?;
     pos("io.output_range_v", io.output_range_v)?;

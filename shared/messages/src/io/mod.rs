@@ -125,7 +125,7 @@ impl std::error::Error for FrameError {}
 ///     uint16_t faults;             /*  2: bit0 watchdog, bit1 drive, bit2 sensor, bit3 clamped,
 ///                                         bit4 holding */
 ///     uint32_t seq;                /*  4: +1 every node period (wraps) */
-///     uint64_t node_time_us;       /*  8: the node's monotonic clock */
+///     uint64_t node_time_us;       /*  8: the node's monotonic clock when it sampled this reading */
 ///     int32_t  raw;                /* 16: force sensor, ADC counts */
 ///     float    force_n;            /* 20: scaled cable force, N (NaN: no valid reading) */
 ///     int32_t  encoder_count;      /* 24: motor encoder (wraps) */
@@ -146,7 +146,10 @@ pub struct Reading {
     pub faults: u16,
     /// Sequence, +1 every node period.
     pub seq: u32,
-    /// The node's clock, µs.
+    /// The node's clock when it sampled this reading, µs. The loop differentiates over it (the
+    /// fall, rate and stuck-sensor detectors): a stamp taken at another instant (when sent, or
+    /// a clock that runs apart from the sampling) reads as motion that did not happen
+    /// (SAFETY.md row 60).
     pub node_time_us: u64,
     /// Force sensor, ADC counts.
     pub raw: i32,

@@ -1,0 +1,168 @@
+//! Zenoh's receive and transmit threads (`rx-*`, `tx-*`) raised to `SCHED_FIFO` in a process
+//! whose real-time link runs through them: the loop on the I/O node and the node itself.
+//! Zenoh makes its runtimes' threads itself and lazily, with the time-sharing policy, so they
+//! are found by name in `/proc/self/task` and raised once each, by [`raise_link_threads`]
+//! every second (a thread made later, as after a reconnect, is raised within a second).
+
+use std::collections::BTreeSet;
+
+/// The name prefixes of Zenoh's receive and transmit runtimes' threads (zenoh 1.x: `rx-0`,
+/// `rx-1`, `tx-0`).
+pub const LINK_THREAD_PREFIXES: [&str; 2] = ["rx-", "tx-"];
+
+/// The threads of this process whose name starts with one of `prefixes`: (thread id, name).
+pub fn threads_named(prefixes: &[&str]) -> Vec<(i32, String)> {
+    let Ok(dir) = std::fs::read_dir("/proc/self/task") else {
+        return Vec::new();
+    };
+    let mut out: Vec<(i32, String)> = dir
+        .filter_map(|e| {
+            let e = e.ok()?;
+            let tid: i32 = e.file_name().to_str()?.parse().ok()?;
+            let name = std::fs::read_to_string(e.path().join("comm")).ok()?;
+            let name = name.trim_end().to_string();
+            prefixes
+                .iter()
+                .any(|p| name.starts_with(p))
+                .then_some((tid, name))
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+/// Whether thread `tid` runs under `SCHED_FIFO`, and at which priority (`None`: another policy,
+/// or the thread is gone).
+#[allow(unsafe_code)]
+pub fn fifo_priority(tid: i32) -> Option<i32> {
+    // SAFETY: sched_getscheduler takes a thread id only.
+    if unsafe { libc::sched_getscheduler(tid) } != libc::SCHED_FIFO {
+        return None;
+    }
+    let mut p = libc::sched_param { sched_priority: 0 };
+    // SAFETY: p lives across the call.
+    (unsafe { libc::sched_getparam(tid, &mut p) } == 0).then_some(p.sched_priority)
+}
+
+/// Sets thread `tid` to `SCHED_FIFO` at `priority` (1..=99); `Err` says why not.
+#[allow(unsafe_code)]
+pub fn set_fifo(tid: i32, priority: i32) -> Result<(), String> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: param lives across the call; tid names a thread (a stale id fails with ESRCH).
+    if unsafe { libc::sched_setscheduler(tid, libc::SCHED_FIFO, &param) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error().to_string())
+    }
+}
+
+/// The threads named by `prefixes` not yet in `seen`, each raised to `priority` (and added to
+/// `seen`): what was raised (`Ok(name)`) and what was refused (`Err`, naming the thread).
+pub fn raise_new(
+    prefixes: &[&str],
+    priority: i32,
+    seen: &mut BTreeSet<i32>,
+) -> Vec<Result<String, String>> {
+    threads_named(prefixes)
+        .into_iter()
+        .filter(|(tid, _)| seen.insert(*tid))
+        .map(|(tid, name)| {
+            set_fifo(tid, priority).map(|()| name.clone()).map_err(|e| {
+                format!("SCHED_FIFO {priority} for thread {name} ({tid}) refused: {e}")
+            })
+        })
+        .collect()
+}
+
+/// Raises Zenoh's link threads of this process to `SCHED_FIFO` `priority` now and then once
+/// a second, for as long as the task runs (`priority` 0: returns at once). `who` names the
+/// service in the log: each raise at debug level, the first refusal as a warning (the link
+/// runs on, at the time-sharing policy).
+pub async fn raise_link_threads(priority: i32, who: &'static str) {
+    if priority <= 0 {
+        return;
+    }
+    let mut seen = BTreeSet::new();
+    let mut warned = false;
+    let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
+    loop {
+        tick.tick().await;
+        for r in raise_new(&LINK_THREAD_PREFIXES, priority, &mut seen) {
+            match r {
+                Ok(name) => tracing::debug!("{who}: Zenoh thread {name} at SCHED_FIFO {priority}"),
+                Err(e) if !warned => {
+                    warned = true;
+                    tracing::warn!(
+                        "{who}: {e}: the I/O link's threads stay time-shared and may wait \
+                         behind the host's other work (io.link_fifo_priority)"
+                    );
+                }
+                Err(_) => {}
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(unsafe_code)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_named_thread_is_found_raised_once_and_reported() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        let (stop_tx, stop_rx) = std::sync::mpsc::channel::<()>();
+        let t = std::thread::Builder::new()
+            .name("bwstest-rx-7".into())
+            .spawn(move || {
+                // SAFETY: gettid takes nothing.
+                tx.send(unsafe { libc::gettid() }).expect("send");
+                let _ = stop_rx.recv();
+            })
+            .expect("spawn");
+        let tid = rx.recv().expect("tid");
+        assert_eq!(
+            threads_named(&["bwstest-rx-"]),
+            vec![(tid, "bwstest-rx-7".to_string())]
+        );
+        assert!(threads_named(&["bwstest-none-"]).is_empty());
+        assert_eq!(fifo_priority(tid), None, "a new thread is time-shared");
+        let mut seen = BTreeSet::new();
+        let first = raise_new(&["bwstest-rx-"], 3, &mut seen);
+        assert_eq!(first.len(), 1);
+        match &first[0] {
+            Ok(name) => {
+                assert_eq!(name, "bwstest-rx-7");
+                assert_eq!(fifo_priority(tid), Some(3));
+            }
+            // Without root or CAP_SYS_NICE: refused, and the refusal names the thread.
+            Err(e) => {
+                assert!(
+                    e.contains("bwstest-rx-7") && e.contains(&tid.to_string()),
+                    "{e}"
+                );
+                assert_eq!(fifo_priority(tid), None);
+            }
+        }
+        assert!(
+            raise_new(&["bwstest-rx-"], 3, &mut seen).is_empty(),
+            "each thread once"
+        );
+        stop_tx.send(()).expect("stop");
+        t.join().expect("join");
+        assert!(
+            threads_named(&["bwstest-rx-"]).is_empty(),
+            "gone when it ends"
+        );
+    }
+
+    #[test]
+    fn a_refused_priority_names_the_reason() {
+        // Priority 100 is beyond SCHED_FIFO's range for anyone.
+        // SAFETY: gettid takes nothing.
+        let e = set_fifo(unsafe { libc::gettid() }, 100).expect_err("priority 100");
+        assert!(e.contains("Invalid argument"), "{e}");
+    }
+}
