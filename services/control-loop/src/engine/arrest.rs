@@ -67,6 +67,8 @@ pub struct FallDetector {
     pub a_m_per_s2: f64,
     /// Slow baseline, m.
     pub baseline_m: f64,
+    /// The height last taken, m: where the next reading's span starts.
+    pub last_input_m: f64,
 }
 
 impl FallDetector {
@@ -77,11 +79,30 @@ impl FallDetector {
             v_m_per_s: 0.0,
             a_m_per_s2: 0.0,
             baseline_m: z,
+            last_input_m: z,
         }
+    }
+
+    /// Takes the height `z` of a reading that spans `dt`, in `steps` equal steps (the
+    /// estimator's explicit update is stable only for short ones) along the straight line from
+    /// the last height taken: a reading late over a network spans several loop periods in
+    /// which the harness moved all the way. Given `z` at every step, the estimator saw the
+    /// whole span's motion at once, an acceleration that was not there: a patient sitting
+    /// down at 0.24 m/s, whose speed and drop already meet the motion test, read as falling
+    /// after one 6 ms gap in the node's readings (SAFETY row 61). Returns whether the last
+    /// step looks like a fall.
+    pub fn update_span(&mut self, z: f64, dt: f64, steps: u32, c: &FallConfig) -> bool {
+        let (from, n) = (self.last_input_m, f64::from(steps.max(1)));
+        let mut fell = false;
+        for i in 1..=steps.max(1) {
+            fell = self.update(from + (z - from) * f64::from(i) / n, dt / n, c);
+        }
+        fell
     }
 
     /// Takes the height `z` of one period `dt`; returns whether it looks like a fall.
     pub fn update(&mut self, z: f64, dt: f64, c: &FallConfig) -> bool {
+        self.last_input_m = z;
         let w = std::f64::consts::TAU * c.filter_hz;
         let a = w * w * (z - self.z_m) - 2.0 * ESTIMATOR_DAMPING * w * self.v_m_per_s;
         self.v_m_per_s += a * dt;
@@ -237,11 +258,8 @@ impl FallArrest {
         }
         // A reading that spans several periods (late over a network) is taken in loop-period
         // steps: the estimator's explicit update is stable only for short steps.
-        let steps = (dt / cfg.dt_s).round().clamp(1.0, MAX_FALL_SUBSTEPS);
-        let mut fell = false;
-        for _ in 0..steps as usize {
-            fell = self.fall.update(z, dt / steps, &cfg.fall);
-        }
+        let steps = (dt / cfg.dt_s).round().clamp(1.0, MAX_FALL_SUBSTEPS) as u32;
+        let fell = self.fall.update_span(z, dt, steps, &cfg.fall);
         // Nor from a slack cable: its end moves without the harness (a cable paid out under
         // a standing patient reads as a harness going down), so a fall is read only from a
         // cable that carries at least `limits.slack_force_n`.
@@ -266,6 +284,7 @@ impl FallArrest {
             self.harness_origin_m += shift;
             self.fall.z_m = 0.0;
             self.fall.baseline_m -= shift;
+            self.fall.last_input_m -= shift;
             self.standing_m = self.fall.baseline_m;
             self.harness_est_m = Some(z - shift);
         } else if w.limit_m.is_some() && !self.armed {
@@ -487,6 +506,80 @@ mod tests {
         }
         let z = b.harness_est_m().expect("estimate");
         assert!(z.abs() < 0.02, "{z}");
+    }
+
+    #[test]
+    fn a_patient_sitting_down_is_not_read_as_falling_when_readings_come_late() {
+        // SAFETY row 61 (the I/O-node soak, seed 1, episode 56): allow_sit, the patient sits
+        // 0.45 m down over 2.5 s (a raised cosine, 0.28 m/s at most: faster than
+        // fall.speed_m_per_s, lower than the baseline by more than fall.drop_m, so only the
+        // acceleration tells it from a fall). Every 100 ms the node is 6 ms late: five periods
+        // without a new reading, then one spanning six. Taken at its end height in every
+        // step, each such reading was an acceleration of several m/s² down.
+        let cfg = config(limits());
+        let mut a = arrest::FallArrest::default();
+        a.take_over(0.0);
+        let ch = |cable_m| detection::Channels {
+            cable_m,
+            encoder: true,
+            drive_n: None,
+        };
+        let w = |limit_m| arrest::Watching {
+            latched: 0,
+            stopping: false,
+            carrying: true,
+            limit_m,
+            supporting: true,
+        };
+        let raised = |x: f64| 0.5 - 0.5 * (std::f64::consts::PI * x.clamp(0.0, 1.0)).cos();
+        let f = 150.0;
+        let cable = |t: f64| -0.45 * raised((t - 1.0) / 2.5) + f / cfg.spring_n_per_m;
+        let mut last = (0.0, cable(0.0));
+        let mut worst = f64::INFINITY;
+        for i in 0..5000usize {
+            let t = i as f64 * DT;
+            let limit = (t < 1.0).then_some(0.07);
+            let (dt, c) = if i % 100 >= 95 {
+                (0.0, last.1)
+            } else {
+                let r = (t - last.0, cable(t));
+                last = (t, r.1);
+                (if i == 0 { DT } else { r.0 }, r.1)
+            };
+            assert!(
+                !a.watch(&cfg, &ch(c), f, dt, w(limit)),
+                "a fall read at {t:.3} s: {:?}",
+                a.detector()
+            );
+            worst = worst.min(a.detector().a_m_per_s2);
+        }
+        let z = a.harness_est_m().expect("estimate");
+        assert!((z + 0.45).abs() < 0.01, "seated at {z}");
+        // The estimate's largest downward acceleration is the sit's own (π²/2 × 0.45 m /
+        // (2.5 s)² = 0.36 m/s² at its start), not the gaps'.
+        assert!(worst > -0.6, "{worst} m/s²");
+        // The same gaps under a fall (free fall at 0.6 g from 1 s): still read as one.
+        let mut b = arrest::FallArrest::default();
+        b.take_over(0.0);
+        let falling = |t: f64| -0.5 * 6.0 * (t - 1.0).max(0.0).powi(2) + f / cfg.spring_n_per_m;
+        let mut last = (0.0, falling(0.0));
+        let mut caught = None;
+        for i in 0..1400usize {
+            let t = i as f64 * DT;
+            let (dt, c) = if i % 100 >= 95 {
+                (0.0, last.1)
+            } else {
+                let r = (t - last.0, falling(t));
+                last = (t, r.1);
+                (if i == 0 { DT } else { r.0 }, r.1)
+            };
+            if b.watch(&cfg, &ch(c), f, dt, w(None)) {
+                caught = Some(t);
+                break;
+            }
+        }
+        let at = caught.expect("the fall is read");
+        assert!(at < 1.15, "read at {at} s");
     }
 
     /// A session at 150 N (heights from the standing patient), then allow_sit (limit off
