@@ -372,7 +372,7 @@ pub struct IoSide {
     _readings: zenoh::pubsub::Subscriber<()>,
     _truth: zenoh::pubsub::Subscriber<()>,
     sender: Option<std::thread::JoinHandle<()>>,
-    raiser: tokio::task::JoinHandle<()>,
+    raiser: Option<tokio::task::JoinHandle<()>>,
 }
 
 /// Subscribes to the node's readings, starts the command sender and waits for the node's
@@ -436,15 +436,12 @@ pub async fn connect(
             })
         })?;
     let _ = link.sender.set(sender.thread().clone());
-    let side = IoSide {
+    let mut side = IoSide {
         link: link.clone(),
         _readings: readings,
         _truth: truth,
         sender: Some(sender),
-        raiser: tokio::spawn(bws_service::link_threads::raise_link_threads(
-            cfg.io.link_fifo_priority,
-            "control-loop",
-        )),
+        raiser: None,
     };
     let t0 = std::time::Instant::now();
     let timeout = std::time::Duration::from_secs_f64(cfg.io.connect_timeout_s);
@@ -460,6 +457,12 @@ pub async fn connect(
         }
         tokio::time::sleep(std::time::Duration::from_millis(2)).await;
     }
+    // The link is up: its threads are raised before the loop controls on it, and a task
+    // raises any made later.
+    let mut threads =
+        bws_service::link_threads::LinkThreads::new(cfg.io.link_fifo_priority, "control-loop");
+    threads.pass();
+    side.raiser = Some(tokio::spawn(threads.run()));
     Ok(side)
 }
 
@@ -467,7 +470,9 @@ impl IoSide {
     /// Stops the sender after it has published the last queued command (the loop's final
     /// 0 V), and unsubscribes.
     pub fn close(mut self) {
-        self.raiser.abort();
+        if let Some(r) = self.raiser.take() {
+            r.abort();
+        }
         self.link.stop.store(true, Release);
         if let Some(t) = self.sender.take() {
             t.thread().unpark();

@@ -225,10 +225,10 @@ pub fn run(cli: Args) -> Result<()> {
     bws_service::runtime(1)?.block_on(async move {
         let session = bws_bus::open(&z).await?;
         // Every command arrives, and every reading leaves, through Zenoh's link threads.
-        let raiser = tokio::spawn(bws_service::link_threads::raise_link_threads(
-            cfg.io.link_fifo_priority,
-            "bws-sea-node",
-        ));
+        let raiser = tokio::spawn(
+            bws_service::link_threads::LinkThreads::new(cfg.io.link_fifo_priority, "bws-sea-node")
+                .run(),
+        );
         let (q, n) = (commands.clone(), counters.clone());
         let command_key = io::command_key(&unit);
         let _commands_sub = session

@@ -1,8 +1,9 @@
 //! Zenoh's receive and transmit threads (`rx-*`, `tx-*`) raised to `SCHED_FIFO` in a process
 //! whose real-time link runs through them: the loop on the I/O node and the node itself.
 //! Zenoh makes its runtimes' threads itself and lazily, with the time-sharing policy, so they
-//! are found by name in `/proc/self/task` and raised once each, by [`raise_link_threads`]
-//! every second (a thread made later, as after a reconnect, is raised within a second).
+//! are found by name in `/proc/self/task` and raised once each ([`LinkThreads`]: when the
+//! service knows the link is up, and by a task every 10 ms until both kinds are there, then
+//! every second).
 
 use std::collections::BTreeSet;
 
@@ -76,24 +77,55 @@ pub fn raise_new(
         .collect()
 }
 
-/// Raises Zenoh's link threads of this process to `SCHED_FIFO` `priority` now and then once
-/// a second, for as long as the task runs (`priority` 0: returns at once). `who` names the
-/// service in the log: each raise at debug level, the first refusal as a warning (the link
-/// runs on, at the time-sharing policy).
-pub async fn raise_link_threads(priority: i32, who: &'static str) {
-    if priority <= 0 {
-        return;
+/// Zenoh's link threads of this process kept at `SCHED_FIFO` `priority`: each [`pass`]
+/// raises the ones made since the last (each thread once); `who` names the service in the
+/// log: each raise at debug level, the first refusal as a warning (the link runs on, at the
+/// time-sharing policy). Priority 0 does nothing.
+///
+/// [`pass`]: LinkThreads::pass
+#[derive(Debug)]
+pub struct LinkThreads {
+    priority: i32,
+    who: &'static str,
+    seen: BTreeSet<i32>,
+    warned: bool,
+    /// Of each of [`LINK_THREAD_PREFIXES`], whether a thread of it was raised (or refused).
+    found: [bool; 2],
+}
+
+impl LinkThreads {
+    /// Nothing raised yet.
+    pub fn new(priority: i32, who: &'static str) -> Self {
+        LinkThreads {
+            priority,
+            who,
+            seen: BTreeSet::new(),
+            warned: false,
+            found: [false; 2],
+        }
     }
-    let mut seen = BTreeSet::new();
-    let mut warned = false;
-    let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
-    loop {
-        tick.tick().await;
-        for r in raise_new(&LINK_THREAD_PREFIXES, priority, &mut seen) {
+
+    /// Raises the link threads made since the last pass; returns how many it raised.
+    pub fn pass(&mut self) -> usize {
+        if self.priority <= 0 {
+            return 0;
+        }
+        let (who, priority) = (self.who, self.priority);
+        let mut raised = 0;
+        for r in raise_new(&LINK_THREAD_PREFIXES, priority, &mut self.seen) {
+            let name = match &r {
+                Ok(n) | Err(n) => n.as_str(),
+            };
+            for (found, p) in self.found.iter_mut().zip(LINK_THREAD_PREFIXES) {
+                *found |= name.contains(p);
+            }
             match r {
-                Ok(name) => tracing::debug!("{who}: Zenoh thread {name} at SCHED_FIFO {priority}"),
-                Err(e) if !warned => {
-                    warned = true;
+                Ok(name) => {
+                    raised += 1;
+                    tracing::debug!("{who}: Zenoh thread {name} at SCHED_FIFO {priority}");
+                }
+                Err(e) if !self.warned => {
+                    self.warned = true;
                     tracing::warn!(
                         "{who}: {e}: the I/O link's threads stay time-shared and may wait \
                          behind the host's other work (io.link_fifo_priority)"
@@ -101,6 +133,31 @@ pub async fn raise_link_threads(priority: i32, who: &'static str) {
                 }
                 Err(_) => {}
             }
+        }
+        raised
+    }
+
+    /// Whether a receive and a transmit thread have both been seen (Zenoh makes its runtimes'
+    /// threads when it first needs them: when the first link comes up, the busiest moment of a
+    /// start).
+    pub fn complete(&self) -> bool {
+        self.found.iter().all(|f| *f)
+    }
+
+    /// Passes for as long as the task runs: every 10 ms until [`complete`](Self::complete),
+    /// then once a second.
+    pub async fn run(mut self) {
+        if self.priority <= 0 {
+            return;
+        }
+        while !self.complete() {
+            self.pass();
+            tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+        }
+        let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
+        loop {
+            tick.tick().await;
+            self.pass();
         }
     }
 }
@@ -156,6 +213,40 @@ mod tests {
             threads_named(&["bwstest-rx-"]).is_empty(),
             "gone when it ends"
         );
+    }
+
+    #[test]
+    fn a_pass_raises_the_receive_and_transmit_threads_and_completes_with_both() {
+        let (stop_tx, stop_rx) = std::sync::mpsc::channel::<()>();
+        let stop_rx = std::sync::Arc::new(std::sync::Mutex::new(stop_rx));
+        let spawn = |name: &str| {
+            let rx = stop_rx.clone();
+            std::thread::Builder::new()
+                .name(name.into())
+                .spawn(move || {
+                    let _ = rx.lock().expect("lock").recv();
+                })
+                .expect("spawn")
+        };
+        let mut off = LinkThreads::new(0, "test");
+        let rx = spawn("rx-9");
+        assert_eq!(off.pass(), 0, "priority 0 raises nothing");
+        let mut t = LinkThreads::new(2, "test");
+        t.pass();
+        assert!(!t.complete(), "no transmit thread yet");
+        let tx = spawn("tx-9");
+        t.pass();
+        assert!(t.complete());
+        assert_eq!(t.pass(), 0, "each thread once");
+        // As root (or with CAP_SYS_NICE) both run at the priority.
+        if let Ok(()) = set_fifo(threads_named(&["rx-9"])[0].0, 2) {
+            for (tid, name) in threads_named(&["rx-9", "tx-9"]) {
+                assert_eq!(fifo_priority(tid), Some(2), "{name}");
+            }
+        }
+        drop(stop_tx);
+        rx.join().expect("join");
+        tx.join().expect("join");
     }
 
     #[test]

@@ -73,11 +73,11 @@ pub fn table(f: &Figures, growth: &BTreeMap<String, Growth>) -> String {
     }
     t.push_str(
         "\nminute  lateness p50/p99max (µs)  late periods  dropped  replies  reply p99/max (ms)  \
-         I/O stale/gaps\n",
+         I/O stale/gaps  steal (ms)\n",
     );
     for m in f.minutes {
         t.push_str(&format!(
-            "{:>6}  {:>9.0} / {:<12.0}  {:>12}  {:>7}  {:>7}  {:>7.2} / {:<9.2}  {} / {}\n",
+            "{:>6}  {:>9.0} / {:<12.0}  {:>12}  {:>7}  {:>7}  {:>7.2} / {:<9.2}  {:>5} / {:<5}  {:>9.0}\n",
             m.minute,
             m.lateness_p50_us,
             m.lateness_p99_max_us,
@@ -87,7 +87,8 @@ pub fn table(f: &Figures, growth: &BTreeMap<String, Growth>) -> String {
             m.reply_p99_ms,
             m.reply_max_ms,
             m.io_stale_periods,
-            m.io_gaps
+            m.io_gaps,
+            m.steal_ms
         ));
     }
     t.push_str("\nepisode          samples   force error RMS / max (N)\n");

@@ -51,6 +51,9 @@ pub struct Minute {
     pub reply_p99_ms: f64,
     /// ...and the slowest, ms.
     pub reply_max_ms: f64,
+    /// Time the hypervisor ran something else while this machine's CPUs had work, summed over
+    /// the CPUs, ms (`steal` in `/proc/stat`): the host's share in a minute's lateness.
+    pub steal_ms: f64,
 }
 
 /// What the watcher saw.
@@ -64,6 +67,8 @@ pub struct Watched {
     p50s: Vec<f64>,
     /// The counters of the last report read.
     last: Option<Counters>,
+    /// The machine's steal time at the last tick, ns (all CPUs).
+    steal_ns: Option<u64>,
 }
 
 /// A loop report's counters since the loop's start.
@@ -111,8 +116,10 @@ pub fn spawn(inputs: Inputs, out: Arc<Mutex<Watched>>) -> AbortOnDrop {
             };
             n += 1;
             let stats = inputs.seen.lock().ok().and_then(|g| g.stats.clone());
+            let steal: u64 = bws_hardware::rt::steal_ns_per_cpu().iter().sum();
             let Ok(mut w) = out.lock() else { return };
             w.memory.extend(mem);
+            w.read_steal(steal);
             if let Some(st) = stats {
                 let c = Counters {
                     periods: st.periods,
@@ -147,6 +154,15 @@ fn memory(inputs: &Inputs, t: f64) -> Vec<MemPoint> {
 }
 
 impl Watched {
+    /// Takes in the machine's steal time (ns since boot, all CPUs): what passed since the last
+    /// tick counts in this minute.
+    fn read_steal(&mut self, steal_ns: u64) {
+        if let Some(last) = self.steal_ns {
+            self.current.steal_ms += steal_ns.saturating_sub(last) as f64 / 1e6;
+        }
+        self.steal_ns = Some(steal_ns);
+    }
+
     /// Takes in one statistics report: counters since the loop's start (a restarted loop
     /// starts them again: then all of its count is new), lateness over its last second.
     fn read_stats(&mut self, c: Counters, p50: f64, p99: f64) {
@@ -485,6 +501,10 @@ mod tests {
         w.read_stats(c(2000, 105, 1, 10), 21.0, 70.0);
         // The loop restarted: its counters start again, all of them new.
         w.read_stats(c(500, 7, 0, 2), 22.0, 900.0);
+        // Steal: the first reading is the reference; 3 ms and 1.5 ms after it.
+        for ns in [10_000_000_000, 10_003_000_000, 10_004_500_000] {
+            w.read_steal(ns);
+        }
         w.close_minute(&[(10.0, 2.0), (20.0, 4.0), (61.0, 100.0)]);
         let m = &w.minutes[0];
         assert_eq!((m.late_periods, m.dropped_samples), (107, 1));
@@ -492,6 +512,12 @@ mod tests {
         assert_eq!(m.lateness_p99_max_us, 900.0);
         assert_eq!(m.lateness_p50_us, 21.0);
         assert_eq!((m.replies, m.reply_max_ms), (2, 4.0));
+        assert_eq!(m.steal_ms, 4.5);
         assert_eq!(w.current.minute, 1);
+        w.read_steal(10_005_500_000);
+        assert_eq!(
+            w.current.steal_ms, 1.0,
+            "the next minute counts from the last tick"
+        );
     }
 }
