@@ -274,6 +274,14 @@ impl Soak<'_> {
         }
     }
 
+    /// [`Soak::settle`] at the session's target, before a check that the cable is held
+    /// (0 V) within 5 %: a held cable under a patient still moving, or still settling on
+    /// their legs after a change of support, moves the force with them over the spring.
+    async fn settle_before_hold(&self, what: &str) -> Result<()> {
+        let target = self.status().map_or_else(|| self.force(), |s| s.target_n);
+        self.settle(target, what).await
+    }
+
     async fn patient(&self, mode: &str) -> Result<()> {
         let m = PatientCommand {
             version: PROTOCOL_VERSION,
@@ -607,6 +615,7 @@ impl Soak<'_> {
                 self.recover_from_fall().await?;
             }
             Episode::SensorFault { kind } => {
+                self.settle_before_hold("before the fault").await?;
                 let f0 = self.force();
                 // As the safety drills inject them (tests/safety.rs).
                 let (magnitude, duration_s) = match kind.as_str() {
@@ -622,6 +631,7 @@ impl Soak<'_> {
                 self.reset_to_supporting().await?;
             }
             Episode::Estop => {
+                self.settle_before_hold("before the e-stop").await?;
                 let f0 = self.force();
                 self.accept(Command::Estop {}).await?;
                 self.wait_state(&[EmergencyStop], 2.0).await?;
@@ -670,6 +680,9 @@ impl Soak<'_> {
                 self.note_pids();
             }
             Episode::KillLoop => {
+                // The I/O node holds the cable while no loop runs (seed 1, episode 38: a
+                // 55 kg patient still settling after a new support moved the held force 3.4 N).
+                self.settle_before_hold("before the loop's kill").await?;
                 let f0 = self.force();
                 self.stack.kill("control-loop");
                 // The supervisor sees the loop's telemetry stop (telemetry_timeout_ms) and holds
