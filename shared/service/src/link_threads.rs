@@ -219,14 +219,20 @@ mod tests {
     fn a_pass_raises_the_receive_and_transmit_threads_and_completes_with_both() {
         let (stop_tx, stop_rx) = std::sync::mpsc::channel::<()>();
         let stop_rx = std::sync::Arc::new(std::sync::Mutex::new(stop_rx));
+        // Returns once the thread runs: a thread's name is set by the thread itself, as it
+        // starts, so a pass right after `spawn` may not see it yet.
         let spawn = |name: &str| {
             let rx = stop_rx.clone();
-            std::thread::Builder::new()
+            let (started_tx, started_rx) = std::sync::mpsc::channel();
+            let t = std::thread::Builder::new()
                 .name(name.into())
                 .spawn(move || {
+                    started_tx.send(()).expect("started");
                     let _ = rx.lock().expect("lock").recv();
                 })
-                .expect("spawn")
+                .expect("spawn");
+            started_rx.recv().expect("started");
+            t
         };
         let mut off = LinkThreads::new(0, "test");
         let rx = spawn("rx-9");
