@@ -508,77 +508,87 @@ mod tests {
         assert!(z.abs() < 0.02, "{z}");
     }
 
-    #[test]
-    fn a_patient_sitting_down_is_not_read_as_falling_when_readings_come_late() {
-        // SAFETY row 61 (the I/O-node soak, seed 1, episode 56): allow_sit, the patient sits
-        // 0.45 m down over 2.5 s (a raised cosine, 0.28 m/s at most: faster than
-        // fall.speed_m_per_s, lower than the baseline by more than fall.drop_m, so only the
-        // acceleration tells it from a fall). Every 100 ms the node is 6 ms late: five periods
-        // without a new reading, then one spanning six. Taken at its end height in every
-        // step, each such reading was an acceleration of several m/s² down.
-        let cfg = config(limits());
-        let mut a = arrest::FallArrest::default();
-        a.take_over(0.0);
-        let ch = |cable_m| detection::Channels {
+    /// The channels of a cable at `cable_m` read by the motor encoder, no drive force.
+    fn on_encoder(cable_m: f64) -> detection::Channels {
+        detection::Channels {
             cable_m,
             encoder: true,
             drive_n: None,
-        };
-        let w = |limit_m| arrest::Watching {
+        }
+    }
+
+    /// A session supporting the patient, the fall limit at `limit_m` (`None`: allow_sit).
+    fn supporting(limit_m: Option<f64>) -> arrest::Watching {
+        arrest::Watching {
             latched: 0,
             stopping: false,
             carrying: true,
             limit_m,
             supporting: true,
-        };
-        let raised = |x: f64| 0.5 - 0.5 * (std::f64::consts::PI * x.clamp(0.0, 1.0)).cos();
+        }
+    }
+
+    /// A raised cosine from 0 to 1 over `x` in 0..=1.
+    fn raised(x: f64) -> f64 {
+        0.5 - 0.5 * (std::f64::consts::PI * x.clamp(0.0, 1.0)).cos()
+    }
+
+    /// The readings of a cable at `cable(t)` from a node 6 ms late every 100 ms (five periods
+    /// without a new reading, then one spanning six), given to `a` with `limit(t)`: the time
+    /// of the first period it reads a fall at, and the estimate's largest downward
+    /// acceleration before it, over `periods`.
+    fn with_late_readings(
+        a: &mut arrest::FallArrest,
+        periods: usize,
+        cable: impl Fn(f64) -> f64,
+        limit: impl Fn(f64) -> Option<f64>,
+    ) -> (Option<f64>, f64) {
+        let cfg = config(limits());
         let f = 150.0;
-        let cable = |t: f64| -0.45 * raised((t - 1.0) / 2.5) + f / cfg.spring_n_per_m;
         let mut last = (0.0, cable(0.0));
         let mut worst = f64::INFINITY;
-        for i in 0..5000usize {
+        for i in 0..periods {
             let t = i as f64 * DT;
-            let limit = (t < 1.0).then_some(0.07);
             let (dt, c) = if i % 100 >= 95 {
                 (0.0, last.1)
             } else {
-                let r = (t - last.0, cable(t));
-                last = (t, r.1);
-                (if i == 0 { DT } else { r.0 }, r.1)
+                let span = if i == 0 { DT } else { t - last.0 };
+                last = (t, cable(t));
+                (span, last.1)
             };
-            assert!(
-                !a.watch(&cfg, &ch(c), f, dt, w(limit)),
-                "a fall read at {t:.3} s: {:?}",
-                a.detector()
-            );
+            if a.watch(&cfg, &on_encoder(c), f, dt, supporting(limit(t))) {
+                return (Some(t), worst);
+            }
             worst = worst.min(a.detector().a_m_per_s2);
         }
+        (None, worst)
+    }
+
+    #[test]
+    fn a_patient_sitting_down_is_not_read_as_falling_when_readings_come_late() {
+        // SAFETY row 61 (the I/O-node soak, seed 1, episode 56): allow_sit, the patient sits
+        // 0.45 m down over 2.5 s (a raised cosine, 0.28 m/s at most: faster than
+        // fall.speed_m_per_s, lower than the baseline by more than fall.drop_m, so only the
+        // acceleration tells it from a fall), at 150 N, the node 6 ms late every 100 ms.
+        // Taken at its end height in every step, each late reading was an acceleration down.
+        let cfg = config(limits());
+        let spring = |f: f64| f / cfg.spring_n_per_m;
+        let mut a = arrest::FallArrest::default();
+        a.take_over(0.0);
+        let sit = |t: f64| -0.45 * raised((t - 1.0) / 2.5) + spring(150.0);
+        let (fell, worst) = with_late_readings(&mut a, 5000, sit, |t| (t < 1.0).then_some(0.07));
+        assert_eq!(fell, None, "a fall read: {:?}", a.detector());
         let z = a.harness_est_m().expect("estimate");
         assert!((z + 0.45).abs() < 0.01, "seated at {z}");
         // The estimate's largest downward acceleration is the sit's own (π²/2 × 0.45 m /
-        // (2.5 s)² = 0.36 m/s² at its start), not the gaps'.
+        // (2.5 s)² = 0.36 m/s² at its start), not the gaps' (1.0 m/s² without the fix).
         assert!(worst > -0.6, "{worst} m/s²");
         // The same gaps under a fall (free fall at 0.6 g from 1 s): still read as one.
         let mut b = arrest::FallArrest::default();
         b.take_over(0.0);
-        let falling = |t: f64| -0.5 * 6.0 * (t - 1.0).max(0.0).powi(2) + f / cfg.spring_n_per_m;
-        let mut last = (0.0, falling(0.0));
-        let mut caught = None;
-        for i in 0..1400usize {
-            let t = i as f64 * DT;
-            let (dt, c) = if i % 100 >= 95 {
-                (0.0, last.1)
-            } else {
-                let r = (t - last.0, falling(t));
-                last = (t, r.1);
-                (if i == 0 { DT } else { r.0 }, r.1)
-            };
-            if b.watch(&cfg, &ch(c), f, dt, w(None)) {
-                caught = Some(t);
-                break;
-            }
-        }
-        let at = caught.expect("the fall is read");
+        let falling = |t: f64| -0.5 * 6.0 * (t - 1.0).max(0.0).powi(2) + spring(150.0);
+        let (fell, _) = with_late_readings(&mut b, 1400, falling, |_| None);
+        let at = fell.expect("the fall is read");
         assert!(at < 1.15, "read at {at} s");
     }
 
@@ -594,19 +604,7 @@ mod tests {
         let cfg = config(limits());
         let mut a = arrest::FallArrest::default();
         a.take_over(0.0);
-        let ch = |cable_m| detection::Channels {
-            cable_m,
-            encoder: true,
-            drive_n: None,
-        };
-        let w = |limit_m| arrest::Watching {
-            latched: 0,
-            stopping: false,
-            carrying: true,
-            limit_m,
-            supporting: true,
-        };
-        let raised = |x: f64| 0.5 - 0.5 * (std::f64::consts::PI * x.clamp(0.0, 1.0)).cos();
+        let (ch, w) = (on_encoder, supporting);
         let height = |i: usize| {
             let t = i as f64 * DT;
             if t < 3.0 {
