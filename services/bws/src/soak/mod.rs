@@ -383,12 +383,12 @@ impl Soak<'_> {
     /// then the lowering again (SAFETY row 56), at most [`MAX_LOWERING_RESETS`] times.
     async fn lower_until_held(&mut self) -> Result<()> {
         let mut cursor = self.received();
-        self.accept(Command::Lower { rate_m_per_s: 0.1 }).await?;
+        let mut resets = 0;
+        self.lower(&mut resets).await?;
         let t = Instant::now();
         let mut lowering = false;
         let mut held = false;
         let mut stopped = 0u32;
-        let mut resets = 0;
         loop {
             self.each_since(&mut cursor, |s| match s.state {
                 LoopState::Lowering => lowering = true,
@@ -415,7 +415,7 @@ impl Soak<'_> {
                 );
                 self.reset_keeping_fall().await?;
                 cursor = self.received();
-                self.accept(Command::Lower { rate_m_per_s: 0.1 }).await?;
+                self.lower(&mut resets).await?;
                 (lowering, stopped) = (false, 0);
             }
             let allowed = 60 + 30 * resets;
@@ -426,6 +426,31 @@ impl Soak<'_> {
                 );
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    /// `lower` at 10 cm/s. Refused because a sensor, link or drive fault stopped the arrest's
+    /// motor before it (the supervisor says "reset first"), it is what a therapist does: a
+    /// reset that keeps the fall, then `lower` again, counted in `resets` (at most
+    /// [`MAX_LOWERING_RESETS`] in all).
+    async fn lower(&mut self, resets: &mut u64) -> Result<()> {
+        let r = self.send(Command::Lower { rate_m_per_s: 0.1 }).await?;
+        if r.accepted {
+            return Ok(());
+        }
+        let stopping = flags::stopping_arrest(r.status.loop_flags);
+        match stopping {
+            Some(f)
+                if r.reason == Some(bws_messages::Reason::InvalidState)
+                    && *resets < MAX_LOWERING_RESETS =>
+            {
+                *resets += 1;
+                eprintln!("[soak] lower refused while {f} stops the motor: reset (the fall held)");
+                self.reset_keeping_fall().await?;
+                self.accept(Command::Lower { rate_m_per_s: 0.1 }).await?;
+                Ok(())
+            }
+            _ => bail!("lower refused: {:?} {}", r.reason, r.message),
         }
     }
 
