@@ -408,12 +408,11 @@ impl Soak<'_> {
                         flags::names(stopped).join(", ")
                     );
                 }
-                resets += 1;
-                eprintln!(
-                    "[soak] the lowering stopped on {}: reset (the fall held), lowering again",
+                let why = format!(
+                    "the lowering stopped on {}",
                     flags::names(stopped).join(", ")
                 );
-                self.reset_keeping_fall().await?;
+                self.reset_for(&mut resets, &why).await?;
                 cursor = self.received();
                 self.lower(&mut resets).await?;
                 (lowering, stopped) = (false, 0);
@@ -444,14 +443,21 @@ impl Soak<'_> {
                 if r.reason == Some(bws_messages::Reason::InvalidState)
                     && *resets < MAX_LOWERING_RESETS =>
             {
-                *resets += 1;
-                eprintln!("[soak] lower refused while {f} stops the motor: reset (the fall held)");
-                self.reset_keeping_fall().await?;
+                let why = format!("lower refused while {f} stops the motor");
+                self.reset_for(resets, &why).await?;
                 self.accept(Command::Lower { rate_m_per_s: 0.1 }).await?;
                 Ok(())
             }
             _ => bail!("lower refused: {:?} {}", r.reason, r.message),
         }
+    }
+
+    /// What a therapist does first when a fault stopped the arrest's motor (`why`): a reset
+    /// that keeps the fall (then `lower` again), counted in `resets`.
+    async fn reset_for(&mut self, resets: &mut u64, why: &str) -> Result<()> {
+        *resets += 1;
+        eprintln!("[soak] {why}: reset (the fall held), lowering again");
+        self.reset_keeping_fall().await
     }
 
     /// A reset with the fall held: accepted once the supervisor has seen what stopped the

@@ -361,21 +361,7 @@ pub fn pooled_per_hour(series: &[Vec<(f64, f64)>]) -> f64 {
 
 /// Least-squares slope of `(t_s, y)`, per hour.
 pub fn per_hour(points: &[(f64, f64)]) -> f64 {
-    let n = points.len() as f64;
-    if n < 2.0 {
-        return 0.0;
-    }
-    let (mt, my) = points
-        .iter()
-        .fold((0.0, 0.0), |(a, b), (t, y)| (a + t / n, b + y / n));
-    let (num, den) = points.iter().fold((0.0, 0.0), |(a, b), (t, y)| {
-        (a + (t - mt) * (y - my), b + (t - mt).powi(2))
-    });
-    if den > 0.0 {
-        num / den * 3600.0
-    } else {
-        0.0
-    }
+    pooled_per_hour(&[points.to_vec()])
 }
 
 #[cfg(test)]
