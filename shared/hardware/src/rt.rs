@@ -80,6 +80,32 @@ pub fn lock_memory() -> Result<(), String> {
     }
 }
 
+/// Sets thread `tid` (0: the calling thread) to `SCHED_FIFO` at `priority` (1..=99); `Err` is
+/// the system's reason (no root or CAP_SYS_NICE, a priority out of range, a thread gone).
+pub fn set_fifo(tid: i32, priority: i32) -> Result<(), String> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: param lives across the call; tid names a thread (a stale id fails with ESRCH).
+    if unsafe { libc::sched_setscheduler(tid, libc::SCHED_FIFO, &param) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error().to_string())
+    }
+}
+
+/// Whether thread `tid` (0: the calling thread) runs under `SCHED_FIFO`, and at which priority
+/// (`None`: another policy, or the thread is gone).
+pub fn fifo_priority(tid: i32) -> Option<i32> {
+    // SAFETY: sched_getscheduler takes a thread id only.
+    if unsafe { libc::sched_getscheduler(tid) } != libc::SCHED_FIFO {
+        return None;
+    }
+    let mut p = libc::sched_param { sched_priority: 0 };
+    // SAFETY: p lives across the call.
+    (unsafe { libc::sched_getparam(tid, &mut p) } == 0).then_some(p.sched_priority)
+}
+
 /// Applies the requests to the calling thread and reports what was granted.
 pub fn apply_to_current_thread(
     fifo_priority: i32,
@@ -88,18 +114,11 @@ pub fn apply_to_current_thread(
 ) -> RtGrant {
     let mut g = RtGrant::default();
     if fifo_priority > 0 {
-        let param = libc::sched_param {
-            sched_priority: fifo_priority,
-        };
-        // SAFETY: pid 0 is the calling thread; param lives across the call.
-        let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-        if r == 0 {
-            g.fifo_priority = fifo_priority;
-        } else {
-            g.refused.push(format!(
-                "SCHED_FIFO priority {fifo_priority} refused: {}",
-                std::io::Error::last_os_error()
-            ));
+        match set_fifo(0, fifo_priority) {
+            Ok(()) => g.fifo_priority = fifo_priority,
+            Err(e) => g
+                .refused
+                .push(format!("SCHED_FIFO priority {fifo_priority} refused: {e}")),
         }
     }
     if let Some(c) = cpu.filter(|&c| c >= libc::CPU_SETSIZE as usize) {

@@ -2,10 +2,12 @@
 //! whose real-time link runs through them: the loop on the I/O node and the node itself.
 //! Zenoh makes its runtimes' threads itself and lazily, with the time-sharing policy, so they
 //! are found by name in `/proc/self/task` and raised once each ([`LinkThreads`]: when the
-//! service knows the link is up, and by a task every 10 ms until both kinds are there, then
-//! every second).
+//! service knows the link is up, and by a task every 10 ms until both kinds are there (for at
+//! most 5 s), then every second).
 
 use std::collections::BTreeSet;
+
+pub use bws_hardware::rt::{fifo_priority, set_fifo};
 
 /// The name prefixes of Zenoh's receive and transmit runtimes' threads (zenoh 1.x: `rx-0`,
 /// `rx-1`, `tx-0`).
@@ -32,33 +34,6 @@ pub fn threads_named(prefixes: &[&str]) -> Vec<(i32, String)> {
     out
 }
 
-/// Whether thread `tid` runs under `SCHED_FIFO`, and at which priority (`None`: another policy,
-/// or the thread is gone).
-#[allow(unsafe_code)]
-pub fn fifo_priority(tid: i32) -> Option<i32> {
-    // SAFETY: sched_getscheduler takes a thread id only.
-    if unsafe { libc::sched_getscheduler(tid) } != libc::SCHED_FIFO {
-        return None;
-    }
-    let mut p = libc::sched_param { sched_priority: 0 };
-    // SAFETY: p lives across the call.
-    (unsafe { libc::sched_getparam(tid, &mut p) } == 0).then_some(p.sched_priority)
-}
-
-/// Sets thread `tid` to `SCHED_FIFO` at `priority` (1..=99); `Err` says why not.
-#[allow(unsafe_code)]
-pub fn set_fifo(tid: i32, priority: i32) -> Result<(), String> {
-    let param = libc::sched_param {
-        sched_priority: priority,
-    };
-    // SAFETY: param lives across the call; tid names a thread (a stale id fails with ESRCH).
-    if unsafe { libc::sched_setscheduler(tid, libc::SCHED_FIFO, &param) } == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::last_os_error().to_string())
-    }
-}
-
 /// The threads named by `prefixes` not yet in `seen`, each raised to `priority` (and added to
 /// `seen`): what was raised (`Ok(name)`) and what was refused (`Err`, naming the thread).
 pub fn raise_new(
@@ -76,6 +51,10 @@ pub fn raise_new(
         })
         .collect()
 }
+
+/// How long [`LinkThreads::run`] passes every 10 ms while a receive or transmit thread is
+/// still missing.
+pub const FAST_PASSES_FOR: std::time::Duration = std::time::Duration::from_secs(5);
 
 /// Zenoh's link threads of this process kept at `SCHED_FIFO` `priority`: each [`pass`]
 /// raises the ones made since the last (each thread once); `who` names the service in the
@@ -144,13 +123,16 @@ impl LinkThreads {
         self.found.iter().all(|f| *f)
     }
 
-    /// Passes for as long as the task runs: every 10 ms until [`complete`](Self::complete),
-    /// then once a second.
+    /// Passes for as long as the task runs: every 10 ms until [`complete`](Self::complete)
+    /// (for at most [`FAST_PASSES_FOR`]), then once a second.
     pub async fn run(mut self) {
         if self.priority <= 0 {
             return;
         }
-        while !self.complete() {
+        // A link comes up within a start's first seconds; a node still waiting for its loop
+        // after them is looked at once a second, not 100 times.
+        let fast_until = tokio::time::Instant::now() + FAST_PASSES_FOR;
+        while !self.complete() && tokio::time::Instant::now() < fast_until {
             self.pass();
             tokio::time::sleep(std::time::Duration::from_millis(10)).await;
         }

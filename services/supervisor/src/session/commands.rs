@@ -361,6 +361,7 @@ impl Session {
     pub(super) fn reset(&mut self, cmd: &SessionCommand, now_s: f64) -> Reply {
         use SessionState::*;
         let s = self.state;
+        let motor_stopped = flags::stopping_arrest(self.loop_flags);
         let r = match s {
             Fault | EmergencyStop if self.patient_from_loop_pending => Err(reject(
                 bws_messages::Reason::NoPatient,
@@ -403,11 +404,20 @@ impl Session {
                 }
                 return (Ok("reset".into()), Effect::Reset);
             }
-            FallArrested if flags::stopping_arrest(self.loop_flags).is_some() => {
+            FallArrested => {
+                let Some(stopped) = motor_stopped else {
+                    return (
+                        Err(self.invalid(
+                            cmd,
+                            "the loop holds the fall and no fault stops its motor: lower the \
+                             patient or, once they stand, resume",
+                        )),
+                        Effect::None,
+                    );
+                };
                 // A sensor, link or drive fault stopped the motor while the loop held the
                 // caught patient (SAFETY row 56): the loop clears it and goes on holding the
                 // fall where the patient is now; a lowering is commanded again.
-                let stopped = flags::stopping_arrest(self.loop_flags).unwrap_or_default();
                 self.reset_sent_s = Some(now_s);
                 // The therapist is told the fall's own cause again, as when it was caught.
                 self.fault = self.fall_cause.clone();
@@ -425,11 +435,6 @@ impl Session {
                     Effect::ResetKeepingFall,
                 );
             }
-            FallArrested => Err(self.invalid(
-                cmd,
-                "the loop holds the fall and no fault stops its motor: lower the patient or, \
-                 once they stand, resume",
-            )),
             _ => Err(self.invalid(cmd, "there is no fault to reset")),
         };
         (r, Effect::None)

@@ -21,7 +21,7 @@ impl Session {
     }
 
     /// Moves to `to` (recorded as a transition when the state changes); leaving Supporting
-    /// ends a running profile.
+    /// ends a running profile, leaving FallArrested forgets the fall's cause.
     pub(super) fn go(&mut self, to: SessionState, why: impl Into<String>, fault: bool) {
         if to != SessionState::Supporting {
             self.end_profile();
@@ -34,6 +34,10 @@ impl Session {
                 fault,
             });
             self.state = to;
+        }
+        if to != SessionState::FallArrested {
+            // The caught fall's cause means nothing once its arrest is over.
+            self.fall_cause = None;
         }
     }
 
