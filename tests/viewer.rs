@@ -145,6 +145,15 @@ async fn sigterm_flushes_a_complete_recording() {
     r.viewer.signal(15);
     let code = tokio::task::block_in_place(|| r.viewer.wait_exit(Duration::from_secs(60)));
     assert_eq!(code, Some(0), "viewer stderr:\n{}", r.viewer.stderr_text());
+    // Closed without Rerun's chunk index (`viewer.file_index = false`): an index would have
+    // been held in the viewer's memory for as long as the file was open. Its stream footer
+    // ends the file with the marker "FOOT" (rerun 0.36).
+    let bytes = std::fs::read(&r.rrd).expect("rrd");
+    let tail = &bytes[bytes.len().saturating_sub(64)..];
+    assert!(
+        !tail.windows(4).any(|w| w == b"FOOT"),
+        "the file ends with an index footer: {tail:?}"
+    );
     let rec = read_back(&r.rrd);
     let received = r.received.lock().expect("l").clone();
     let (first, last) = check_complete(&rec, &received);

@@ -5,8 +5,9 @@
 //! 250 ms of them) on the `loop_time` timeline, the control loop's own sample time, so a
 //! recording replays the session as it happened, not as it arrived. Gaps in the loop's
 //! sequence numbers are counted and logged. A recording named by time continues in a new file
-//! every `viewer.rotate_minutes` (each file a whole recording with its index; the stopped line
-//! lists them all): Rerun keeps a file's chunk index in memory until the file closes.
+//! every `viewer.rotate_minutes` (each file a whole recording; the stopped line lists them
+//! all). Files end without Rerun's chunk index unless `viewer.file_index`: Rerun keeps a file's
+//! index in memory until the file closes, which grew the viewer by about 56 MB an hour.
 //! SIGINT/SIGTERM flush and close the recording; after SIGKILL the file holds everything up to
 //! the last flush (the file sink writes as chunks arrive) and still opens.
 
@@ -212,6 +213,7 @@ pub fn run(cli: Args) -> Result<()> {
         live: live.clone(),
         rotate: (cfg.viewer.rotate_minutes > 0.0)
             .then(|| Duration::from_secs_f64(cfg.viewer.rotate_minutes * 60.0)),
+        index: cfg.viewer.file_index,
         opened: Instant::now(),
         paths: Vec::new(),
         dashboard: Dashboard::new()?,
@@ -244,6 +246,8 @@ struct Files {
     unit: String,
     live: Option<String>,
     rotate: Option<Duration>,
+    /// Each file ends with Rerun's chunk index (`viewer.file_index`).
+    index: bool,
     opened: Instant,
     /// Every file written, in order.
     paths: Vec<PathBuf>,
@@ -274,8 +278,12 @@ impl Files {
     fn sinks(&mut self, path: Option<&Path>) -> Result<Vec<Box<dyn rerun::sink::LogSink>>> {
         let mut sinks: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
         if let Some(p) = path {
+            let options = rerun::sink::FileSinkOptions {
+                write_footer: self.index,
+            };
             sinks.push(Box::new(
-                rerun::sink::FileSink::new(p).map_err(|e| anyhow!("{}: {e}", p.display()))?,
+                rerun::sink::FileSink::with_options(p, options)
+                    .map_err(|e| anyhow!("{}: {e}", p.display()))?,
             ));
             self.paths.push(p.to_path_buf());
             self.opened = Instant::now();
@@ -293,9 +301,9 @@ impl Files {
         self.dir.is_some() && self.rotate.is_some_and(|r| self.opened.elapsed() >= r)
     }
 
-    /// Continues the recording in a new file: the old one is flushed and closed with its index
-    /// (Rerun keeps a file's chunk index in memory until it closes), the new one gets the
-    /// recording's identity and the dashboard again.
+    /// Continues the recording in a new file: the old one is flushed and closed (with its
+    /// index, if `viewer.file_index`), the new one gets the recording's identity and the
+    /// dashboard again.
     fn rotate(&mut self, rec: &rerun::RecordingStream) -> Result<PathBuf> {
         let path = self.next_path();
         rec.set_sinks(self.sinks(Some(&path))?);

@@ -13,6 +13,8 @@ pub struct RawViewer {
     pub live_url: String,
     #[serde(default = "default_rotate_minutes")]
     pub rotate_minutes: f64,
+    #[serde(default)]
+    pub file_index: bool,
 }
 
 fn default_rotate_minutes() -> f64 {
@@ -32,6 +34,8 @@ pub struct ViewerConfig {
     pub live_url: String,
     /// A recording named by time continues in a new file after this long, min (0: never).
     pub rotate_minutes: f64,
+    /// Each file ends with Rerun's chunk index (its footer), built in memory while it is open.
+    pub file_index: bool,
 }
 
 pub(crate) fn validate_viewer(v: &RawViewer) -> Result<ViewerConfig, ConfigError> {
@@ -70,6 +74,7 @@ pub(crate) fn validate_viewer(v: &RawViewer) -> Result<ViewerConfig, ConfigError
     }
     Ok(ViewerConfig {
         rotate_minutes: v.rotate_minutes,
+        file_index: v.file_index,
         save,
         live,
         recordings_dir: v.recordings_dir.clone(),
