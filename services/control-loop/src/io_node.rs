@@ -60,6 +60,11 @@ pub struct IoLink {
     gap_events: AtomicU64,
     watchdog_periods: AtomicU64,
     late_periods: AtomicU64,
+    /// The latest arrival (CLOCK_MONOTONIC ns, 0: none yet), and the longest interval between
+    /// two readings' arrivals: over the link's life and since the last [`IoLink::stats`].
+    last_arrival_ns: AtomicU64,
+    arrival_gap_max_ns: AtomicU64,
+    arrival_gap_recent_ns: AtomicU64,
     node_faults: AtomicU16,
     last_fault: AtomicU8,
     /// The simulated world's latest truth (`bws/<unit>/sim/truth`): force and harness height
@@ -117,6 +122,9 @@ impl IoLink {
             late_periods: AtomicU64::new(0),
             node_faults: AtomicU16::new(0),
             last_fault: AtomicU8::new(0),
+            last_arrival_ns: AtomicU64::new(0),
+            arrival_gap_max_ns: AtomicU64::new(0),
+            arrival_gap_recent_ns: AtomicU64::new(0),
             truth: AtomicU64::new(0),
             truth_seq: AtomicU32::new(0),
         }
@@ -127,10 +135,22 @@ impl IoLink {
         let r = io::Reading::decode(bytes).inspect_err(|_| {
             self.malformed.fetch_add(1, Relaxed);
         })?;
-        if self.readings.force_push((r, rt::monotonic_ns())).is_some() {
+        self.arrived(&r, rt::monotonic_ns());
+        Ok(())
+    }
+
+    /// Queues decoded reading `r`, arrived at `at_ns`, and measures the interval since the
+    /// one before: a link that stalls shows here whether or not it loses readings.
+    fn arrived(&self, r: &io::Reading, at_ns: u64) {
+        let before = self.last_arrival_ns.swap(at_ns, Relaxed);
+        if before != 0 {
+            let gap = at_ns.saturating_sub(before);
+            self.arrival_gap_max_ns.fetch_max(gap, Relaxed);
+            self.arrival_gap_recent_ns.fetch_max(gap, Relaxed);
+        }
+        if self.readings.force_push((*r, at_ns)).is_some() {
             self.overflow.fetch_add(1, Relaxed);
         }
-        Ok(())
     }
 
     /// Takes a truth frame of the simulated world (`bws/<unit>/sim/truth`).
@@ -157,7 +177,8 @@ impl IoLink {
             .then_some(bws_hardware::Truth { force_n, harness_m })
     }
 
-    /// The statistics now.
+    /// The statistics now (the recent arrival gap: since the last call, which starts a new
+    /// interval; the loop's statistics publisher is the one caller).
     pub fn stats(&self) -> IoLinkStats {
         let p50 = self.round_trip.quantile_us(0.5);
         let p99 = self.round_trip.quantile_us(0.99);
@@ -179,6 +200,8 @@ impl IoLink {
             gap_events: self.gap_events.load(Relaxed),
             watchdog_periods: self.watchdog_periods.load(Relaxed),
             late_periods: self.late_periods.load(Relaxed),
+            arrival_gap_max_us: self.arrival_gap_max_ns.load(Relaxed) as f64 / 1000.0,
+            arrival_gap_recent_max_us: self.arrival_gap_recent_ns.swap(0, Relaxed) as f64 / 1000.0,
             node_faults: self.node_faults.load(Relaxed),
             last_fault: fault_name(self.last_fault.load(Relaxed)).into(),
         }
@@ -507,6 +530,34 @@ mod tests {
         }
         .encode()
         .to_vec()
+    }
+
+    #[test]
+    fn the_longest_interval_between_arrivals_is_kept_for_life_and_per_report() {
+        let link = IoLink::new(5);
+        let r = |seq| io::Reading::decode(&frame(seq, 100.0, 0, 5)).expect("frame");
+        link.arrived(&r(1), 1_000_000_000);
+        assert_eq!(
+            link.stats().arrival_gap_max_us,
+            0.0,
+            "one arrival: no interval"
+        );
+        link.arrived(&r(2), 1_001_000_000);
+        link.arrived(&r(3), 1_101_000_000);
+        link.arrived(&r(4), 1_102_000_000);
+        let s = link.stats();
+        assert_eq!(
+            (s.arrival_gap_max_us, s.arrival_gap_recent_max_us),
+            (100_000.0, 100_000.0)
+        );
+        link.arrived(&r(5), 1_103_500_000);
+        let s = link.stats();
+        assert_eq!(
+            (s.arrival_gap_max_us, s.arrival_gap_recent_max_us),
+            (100_000.0, 1_500.0),
+            "a new report: the recent interval starts again, the life's stays"
+        );
+        assert_eq!(link.readings.len(), 5, "every reading is queued");
     }
 
     #[test]

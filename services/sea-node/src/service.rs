@@ -48,6 +48,46 @@ struct Counters {
     refused: AtomicU64,
     malformed: AtomicU64,
     trips: AtomicU64,
+    /// Periods the thread woke a whole period or more after their deadline.
+    late_wakes: AtomicU64,
+    /// Since the watcher last looked: the latest wake-up after a deadline, and the longest
+    /// publication of a period's reading and truth, ns.
+    late_max_ns: AtomicU64,
+    put_max_ns: AtomicU64,
+    /// The same over the node's life.
+    worst_late_ns: AtomicU64,
+    worst_put_ns: AtomicU64,
+}
+
+impl Counters {
+    /// One period's timing, on the physics thread: woken `late_ns` after its deadline, its
+    /// publication took `put_ns`; `period_ns` tells a late wake-up.
+    fn timing(&self, late_ns: u64, put_ns: u64, period_ns: u64) {
+        if late_ns >= period_ns {
+            self.late_wakes.fetch_add(1, Relaxed);
+        }
+        self.late_max_ns.fetch_max(late_ns, Relaxed);
+        self.put_max_ns.fetch_max(put_ns, Relaxed);
+        self.worst_late_ns.fetch_max(late_ns, Relaxed);
+        self.worst_put_ns.fetch_max(put_ns, Relaxed);
+    }
+
+    /// What the watcher says of the time since it last looked (and starts a new window): the
+    /// physics thread woke or published later than `limit_ns` (the loop holds 0 V on a
+    /// reading older than `io.command_hold_ms`), so the loop saw its readings late.
+    fn window_report(&self, limit_ns: u64) -> Option<String> {
+        let late = self.late_max_ns.swap(0, Relaxed);
+        let put = self.put_max_ns.swap(0, Relaxed);
+        (late > limit_ns || put > limit_ns).then(|| {
+            format!(
+                "the physics thread woke up to {:.1} ms after a deadline and published a \
+                 period's reading in up to {:.1} ms (the loop holds beyond {:.1} ms)",
+                late as f64 / 1e6,
+                put as f64 / 1e6,
+                limit_ns as f64 / 1e6
+            )
+        })
+    }
 }
 
 /// Readings remembered for the round trip (the node time each was sent).
@@ -280,6 +320,7 @@ pub fn run(cli: Args) -> Result<()> {
                 let mut k = 0u64;
                 while !st.load(Acquire) {
                     rt::sleep_until(deadline);
+                    let woke_ns = rt::monotonic_ns();
                     let now = now_us();
                     while let Some((c, at)) = q.pop() {
                         node.command(&c, at, &n);
@@ -290,18 +331,22 @@ pub fn run(cli: Args) -> Result<()> {
                     // lagged the clock the readings are stamped with, and a walking patient
                     // read as falling (SAFETY row 60).
                     k = ((now as f64 / period_us).round() as u64).max(k + 1);
+                    let mut put_ns = 0;
                     match node.period(k, now) {
                         Some((r, truth)) => {
                             use zenoh::Wait;
+                            let put_from = rt::monotonic_ns();
                             if publisher.put(r.encode().to_vec()).wait().is_ok() {
                                 n.sent.fetch_add(1, Relaxed);
                             }
                             let _ = truth_pub.put(truth.encode().to_vec()).wait();
+                            put_ns = rt::monotonic_ns().saturating_sub(put_from);
                         }
                         None => {
                             n.stalled.fetch_add(1, Relaxed);
                         }
                     }
+                    n.timing(woke_ns.saturating_sub(deadline), put_ns, period_ns);
                     n.trips.store(node.gate.trips, Relaxed);
                     deadline += period_ns;
                     let now = rt::monotonic_ns();
@@ -311,6 +356,17 @@ pub fn run(cli: Args) -> Result<()> {
                     }
                 }
             })?;
+        // Once a second: a physics thread that fell behind is said in the log, with how far.
+        let (n, limit_ns) = (counters.clone(), (cfg.io.command_hold_ms * 1e6) as u64);
+        let timing_watch = tokio::spawn(async move {
+            let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
+            loop {
+                tick.tick().await;
+                if let Some(m) = n.window_report(limit_ns) {
+                    tracing::warn!("bws-sea-node: {m}");
+                }
+            }
+        });
         let mut signals = bws_service::Signals::install()?;
         // Ready once the first readings are out.
         while counters.sent.load(Acquire) == 0 {
@@ -330,6 +386,7 @@ pub fn run(cli: Args) -> Result<()> {
         let sig = signals.recv().await;
         tracing::info!("bws-sea-node: {sig}, stopping");
         raiser.abort();
+        timing_watch.abort();
         stop.store(true, Release);
         let _ = tokio::task::spawn_blocking(move || physics.join()).await;
         session.close().await.map_err(|e| anyhow!("{e}"))?;
@@ -345,6 +402,9 @@ pub fn run(cli: Args) -> Result<()> {
                 "commands_refused": c.refused.load(Acquire),
                 "commands_malformed": c.malformed.load(Acquire),
                 "watchdog_trips": c.trips.load(Acquire),
+                "late_wakes": c.late_wakes.load(Acquire),
+                "worst_late_ms": c.worst_late_ns.load(Acquire) as f64 / 1e6,
+                "worst_publish_ms": c.worst_put_ns.load(Acquire) as f64 / 1e6,
             }),
         ));
         Ok(())
@@ -466,6 +526,27 @@ mod tests {
             "winding in raises the force: {r:?}"
         );
         assert!(r.channels & channels::ENCODER != 0 && r.channels & channels::DRIVE_FORCE != 0);
+    }
+
+    #[test]
+    fn a_late_wake_or_a_slow_publication_is_reported_once_per_window() {
+        let n = Counters::default();
+        let (period, limit) = (1_000_000, 5_000_000);
+        n.timing(20_000, 50_000, period);
+        assert_eq!(n.window_report(limit), None, "on time: nothing to say");
+        n.timing(2_000_000, 30_000, period);
+        n.timing(12_500_000, 40_000, period);
+        n.timing(30_000, 7_000_000, period);
+        let m = n.window_report(limit).expect("late and slow");
+        assert!(m.contains("12.5 ms after") && m.contains("7.0 ms"), "{m}");
+        assert_eq!(n.window_report(limit), None, "a new window starts");
+        assert_eq!(
+            n.late_wakes.load(Relaxed),
+            2,
+            "two wake-ups a period or more late"
+        );
+        assert_eq!(n.worst_late_ns.load(Relaxed), 12_500_000);
+        assert_eq!(n.worst_put_ns.load(Relaxed), 7_000_000);
     }
 
     #[test]

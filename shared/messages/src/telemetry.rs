@@ -366,6 +366,13 @@ pub struct IoLinkStats {
     /// Periods held at 0 V because the newest reading was older than `io.command_hold_ms`.
     #[serde(default)]
     pub late_periods: u64,
+    /// Longest interval between two readings' arrivals, over the link's life, µs: a link or a
+    /// node that stalled, whether or not readings were lost (at 1 kHz, about 1000 when well).
+    #[serde(default)]
+    pub arrival_gap_max_us: f64,
+    /// The same since the previous report (about 1 s), µs.
+    #[serde(default)]
+    pub arrival_gap_recent_max_us: f64,
     /// The node's fault bits in its latest reading (`io::faults`).
     pub node_faults: u16,
     /// The link's most recent fault ("" if none yet): no_reading, stale, gap, watchdog.

@@ -156,9 +156,15 @@ pub fn check_audit(
     r
 }
 
+/// The name an episode's span takes when a stall of the host interrupted it (its faults are
+/// the stale I/O link's: `soak::host`).
+pub const HOST_STALL: &str = "host_stall";
+
 /// The episodes whose fault records the soak caused: a fault injected, a fall or a stumble,
-/// a supervisor that starts while the loop holds a patient, a loop that restarts under one.
-pub const FAULTING: [&str; 6] = [
+/// a supervisor that starts while the loop holds a patient, a loop that restarts under one;
+/// and those a measured stall of the host interrupted.
+pub const FAULTING: [&str; 7] = [
+    HOST_STALL,
     "sensor_fault",
     "fall_lowered",
     "fall_resumed",

@@ -6,6 +6,7 @@
 //! A failed check stops the run with the seed, the episode and the last 30 s of samples saved.
 
 pub mod checks;
+pub mod host;
 pub mod plan;
 pub mod report;
 pub mod watch;
@@ -60,6 +61,13 @@ pub struct Seen {
     seq_gaps: u64,
     next_seq: Option<u64>,
     stats: Option<LoopStats>,
+    /// The longest interval between two of the I/O node's readings the loop's reports told
+    /// since the watcher last looked, µs (each report's own interval: none is missed).
+    io_arrival_gap_us: f64,
+    /// The I/O link's stale periods in the last report (a restarted loop counts again), and
+    /// every report that had new ones.
+    io_stale: Option<u64>,
+    link_outages: Vec<host::LinkOutage>,
     /// The episode running (its name), and the force error of each kind of episode.
     phase: &'static str,
     errors: std::collections::BTreeMap<&'static str, report::ForceError>,
@@ -105,6 +113,10 @@ struct EpisodeRun {
     start_s: f64,
     seconds: f64,
     passed: bool,
+    /// The host stalled under it (its check failed on a stale I/O link the host caused, the
+    /// loop's answer checked): what was measured, and the check that failed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    host_stall: Option<String>,
 }
 
 struct Soak<'a> {
@@ -756,6 +768,83 @@ impl Soak<'_> {
         Ok(())
     }
 
+    /// An episode that started at soak time `from_s` failed: was it the host's doing? It was
+    /// when every stale period of the I/O link in it lies under a stall the sampler measured
+    /// (`stalls`): then the loop's answer is checked (every sample under the latched sensor
+    /// fault commanded 0 V: the cable held), and the soak answers as a therapist would: the
+    /// patient stands, a reset (the fall held, if one was caught), and the session is where
+    /// the schedule has it after this episode (`supporting`). `Ok(Err(why))`: not the host's.
+    async fn answer_host_stall(
+        &mut self,
+        from_s: f64,
+        stalls: &Mutex<Vec<host::HostStall>>,
+        supporting: bool,
+    ) -> Result<std::result::Result<String, String>> {
+        use SessionState::*;
+        let (outages, driven) = {
+            let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
+            let outages: Vec<host::LinkOutage> = g
+                .link_outages
+                .iter()
+                .filter(|o| o.at_s >= from_s)
+                .cloned()
+                .collect();
+            let driven = g
+                .last
+                .iter()
+                .filter(|x| x.flags & flags::SENSOR_FAULT != 0 && x.command_v != 0.0)
+                .map(|x| (x.seq, x.command_v))
+                .next();
+            (outages, driven)
+        };
+        let measured = stalls.lock().map(|g| g.clone()).unwrap_or_default();
+        let covering = match host::attribute(&outages, &measured) {
+            Ok(c) => c,
+            Err(why) => return Ok(Err(why)),
+        };
+        if let Some((seq, v)) = driven {
+            bail!("sample {seq} commanded {v} V under the stale link's sensor fault (must be 0 V)");
+        }
+        let what = format!(
+            "{} stale periods of the I/O link (readings up to {:.0} ms apart) under host stalls \
+             of {}",
+            outages.iter().map(|o| o.stale_periods).sum::<u64>(),
+            outages.iter().map(|o| o.gap_ms).fold(0.0, f64::max),
+            covering
+                .iter()
+                .map(|c| format!("{:.0} ms on CPU {} at {:.1} s", c.steal_ms, c.cpu, c.to_s))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        eprintln!("[soak] the host stalled: {what}; the loop held the cable; answering");
+        self.patient("stand").await?;
+        tokio::time::sleep(Duration::from_secs(4)).await;
+        let state = self.status().map(|s| s.state);
+        if state == Some(FallArrested) {
+            if flags::stopping_arrest(self.status().map_or(0, |s| s.loop_flags)).is_some() {
+                self.reset_keeping_fall().await?;
+            }
+            self.recover_from_fall().await?;
+        } else if matches!(state, Some(Fault | EmergencyStop)) {
+            self.reset_to_supporting().await?;
+        }
+        // The fall limit as the schedule keeps it (a sit may have been under way).
+        self.accept(Command::SetFallLimit {
+            limit_m: self.fall_limit_m,
+        })
+        .await?;
+        if supporting {
+            let st = self.wait_state(&[Supporting], 60.0).await?;
+            self.settle(st.target_n, "after the host's stall").await?;
+        } else {
+            if self.status().is_some_and(|s| s.state != Idle) {
+                self.accept(Command::Stop {}).await?;
+            }
+            self.wait_state(&[Idle], 30.0).await?;
+        }
+        Ok(Ok(what))
+    }
+
     /// The patient caught and held: they stand again, the harness is lowered until they carry
     /// themselves, and the session resumes.
     async fn recover_from_fall(&mut self) -> Result<()> {
@@ -802,6 +891,12 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
     let started = std::time::SystemTime::now();
     let (mut stack, client) = launch::bring_up(&cfg, config, &a.up, "soak").await?;
     let unit = stack.unit.clone();
+    let t0 = Instant::now();
+    let t0_unix = std::time::SystemTime::now();
+    // The host's stalls, measured beside the run from its start.
+    let stalls: Arc<Mutex<Vec<host::HostStall>>> = Arc::default();
+    let _sampler =
+        host::Sampler::spawn(t0, stalls.clone()).context("starting the steal sampler")?;
     let seen: Arc<Mutex<Seen>> = Arc::default();
     let s1 = seen.clone();
     let _status = bws_bus::subscribe(
@@ -850,14 +945,29 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         keys::stats(&unit),
         move |m: Result<LoopStats, _>| {
             if let (Ok(st), Ok(mut g)) = (m, s3.lock()) {
+                if let Some(io) = &st.io {
+                    g.io_arrival_gap_us = g.io_arrival_gap_us.max(io.arrival_gap_recent_max_us);
+                    let new = match g.io_stale {
+                        Some(before) if before <= io.stale_periods => io.stale_periods - before,
+                        // The first report (its count may be the loop's start-up), or a
+                        // restarted loop's (a stale link at its start is the kill's).
+                        _ => 0,
+                    };
+                    g.io_stale = Some(io.stale_periods);
+                    if new > 0 {
+                        g.link_outages.push(host::LinkOutage {
+                            at_s: t0.elapsed().as_secs_f64(),
+                            stale_periods: new,
+                            gap_ms: io.arrival_gap_recent_max_us / 1e3,
+                        });
+                    }
+                }
                 g.stats = Some(st);
             }
         },
     )
     .await?;
     let fall_limit_m = cfg.fall.default_limit_m;
-    let t0 = Instant::now();
-    let t0_unix = std::time::SystemTime::now();
     let first_recording = stack.recording().map(PathBuf::from);
     let mut soak = Soak {
         client: &client,
@@ -910,11 +1020,26 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         let at = t0.elapsed().as_secs_f64();
         let r = soak.episode(e).await;
         soak.note_pids();
+        let mut host_stall = None;
+        let r = match r {
+            Err(err) => match soak.answer_host_stall(at, &stalls, supporting).await {
+                Ok(Ok(what)) => {
+                    host_stall = Some(format!("{what} (the episode's check: {err:#})"));
+                    Ok(())
+                }
+                Ok(Err(not_host)) => Err(anyhow!("{err:#} (not the host's: {not_host})")),
+                Err(answer) => Err(anyhow!(
+                    "{err:#}; the host had stalled, and answering it failed: {answer:#}"
+                )),
+            },
+            ok => ok,
+        };
         episodes.push(EpisodeRun {
             episode: e.name(),
             start_s: at,
             seconds: t0.elapsed().as_secs_f64() - at,
-            passed: r.is_ok(),
+            passed: r.is_ok() && host_stall.is_none(),
+            host_stall,
         });
         match r {
             Ok(()) => done += 1,
@@ -975,9 +1100,17 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         .iter()
         .map(|e| {
             let a = unix0 + e.start_s;
-            (e.episode.to_string(), a, a + e.seconds)
+            // An episode the host interrupted: its faults are the stale link's.
+            let name = if e.host_stall.is_some() {
+                checks::HOST_STALL
+            } else {
+                e.episode
+            };
+            (name.to_string(), a, a + e.seconds)
         })
         .collect();
+    let measured_stalls = stalls.lock().map(|g| g.clone()).unwrap_or_default();
+    let interrupted = episodes.iter().filter(|e| e.host_stall.is_some()).count();
     let (faults, unexpected) = records
         .as_ref()
         .map(|r| checks::unexpected_faults(r, &spans))
@@ -1024,6 +1157,8 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         "force_error_by_episode": errors,
         "per_minute": minutes,
         "schedule": episodes,
+        "host_stalls": measured_stalls,
+        "interrupted_by_host": interrupted,
     });
     let path = a.out.join(format!("soak-{}.json", a.seed));
     std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
@@ -1041,6 +1176,20 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         problems.push(format!("the Rerun report: {e:#}"));
     }
     eprintln!("{}", report::table(&figures, &growth));
+    for st in &measured_stalls {
+        eprintln!(
+            "host stall: {:.0} ms of steal on CPU {} between {:.2} and {:.2} s",
+            st.steal_ms, st.cpu, st.from_s, st.to_s
+        );
+    }
+    for e in episodes.iter().filter(|e| e.host_stall.is_some()) {
+        eprintln!(
+            "interrupted by the host at {:.1} s ({}): {}",
+            e.start_s,
+            e.episode,
+            e.host_stall.as_deref().unwrap_or_default()
+        );
+    }
     if let Some((i, e, m)) = &failure {
         eprintln!(
             "bws soak: FAILED at episode {} ({}): {m}\n  replay: bws soak --seed {} --minutes {}\n  last 30 s of samples {}",
@@ -1055,8 +1204,9 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         eprintln!("bws soak: {p}");
     }
     eprintln!(
-        "bws soak: {done}/{} episodes passed; {samples} samples, {gaps} missing; {} recorded in {} files ({} not recorded during viewer restarts); report {}, plots {} and {}; stopped: {stops}",
+        "bws soak: {done}/{} episodes passed ({interrupted} of them interrupted by a stall of the host, {} measured, and answered); {samples} samples, {gaps} missing; {} recorded in {} files ({} not recorded during viewer restarts); report {}, plots {} and {}; stopped: {stops}",
         episodes.len(),
+        measured_stalls.len(),
         rec_report.recorded,
         rec_report.files.len(),
         rec_report.not_recorded_during_restarts,

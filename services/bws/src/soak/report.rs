@@ -73,11 +73,11 @@ pub fn table(f: &Figures, growth: &BTreeMap<String, Growth>) -> String {
     }
     t.push_str(
         "\nminute  lateness p50/p99max (µs)  late periods  dropped  replies  reply p99/max (ms)  \
-         I/O stale/gaps  steal (ms)\n",
+         I/O stale/gaps/longest (ms)  steal (ms)\n",
     );
     for m in f.minutes {
         t.push_str(&format!(
-            "{:>6}  {:>9.0} / {:<12.0}  {:>12}  {:>7}  {:>7}  {:>7.2} / {:<9.2}  {:>5} / {:<5}  {:>9.0}\n",
+            "{:>6}  {:>9.0} / {:<12.0}  {:>12}  {:>7}  {:>7}  {:>7.2} / {:<9.2}  {:>5} / {:<3} / {:<7.1}  {:>9.0}\n",
             m.minute,
             m.lateness_p50_us,
             m.lateness_p99_max_us,
@@ -88,6 +88,7 @@ pub fn table(f: &Figures, growth: &BTreeMap<String, Growth>) -> String {
             m.reply_max_ms,
             m.io_stale_periods,
             m.io_gaps,
+            m.io_arrival_gap_max_ms,
             m.steal_ms
         ));
     }

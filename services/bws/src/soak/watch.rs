@@ -45,6 +45,9 @@ pub struct Minute {
     pub io_stale_periods: u64,
     /// See `io_stale_periods`.
     pub io_gaps: u64,
+    /// I/O node link only: the longest interval between two readings' arrivals at the loop,
+    /// ms (about one node period when well; a stall shows here even when nothing is lost).
+    pub io_arrival_gap_max_ms: f64,
     /// Commands answered in this minute...
     pub replies: usize,
     /// ...their reply time's p99, ms...
@@ -115,11 +118,14 @@ pub fn spawn(inputs: Inputs, out: Arc<Mutex<Watched>>) -> AbortOnDrop {
                 vec![]
             };
             n += 1;
-            let stats = inputs.seen.lock().ok().and_then(|g| g.stats.clone());
+            let (stats, gap_us) = inputs.seen.lock().map_or((None, 0.0), |mut g| {
+                (g.stats.clone(), std::mem::take(&mut g.io_arrival_gap_us))
+            });
             let steal: u64 = bws_hardware::rt::steal_ns_per_cpu().iter().sum();
             let Ok(mut w) = out.lock() else { return };
             w.memory.extend(mem);
             w.read_steal(steal);
+            w.current.io_arrival_gap_max_ms = w.current.io_arrival_gap_max_ms.max(gap_us / 1e3);
             if let Some(st) = stats {
                 let c = Counters {
                     periods: st.periods,
