@@ -239,11 +239,26 @@ pub struct RecordingReport {
     pub problems: Vec<String>,
 }
 
-/// Forward jumps in the sequence of `rows` (a step back is a new loop run, not a gap).
+/// Forward jumps in the sequence of `rows`, in file order. Each row continues the loop run
+/// whose last sequence number is the nearest below it (what lies between is missing); a row
+/// below every run's last is a new run (a restarted loop), not a gap. A file can hold two runs'
+/// samples interleaved, as when a viewer starts with the history of a loop that is killed while
+/// its last live batches are still on their way (the history's reply delays them on that
+/// loop's link, and the next loop's first batches arrive first).
 fn gaps(rows: &[(i64, i64)]) -> u64 {
-    rows.windows(2)
-        .map(|w| (w[1].0 - w[0].0 - 1).max(0) as u64)
-        .sum()
+    // The last sequence number of each run.
+    let mut runs: Vec<i64> = Vec::new();
+    let mut missing = 0;
+    for &(seq, _) in rows {
+        match runs.iter_mut().filter(|last| **last < seq).max() {
+            Some(last) => {
+                missing += (seq - *last - 1) as u64;
+                *last = seq;
+            }
+            None => runs.push(seq),
+        }
+    }
+    missing
 }
 
 /// One recording file of the run, read back.
@@ -343,6 +358,39 @@ mod tests {
             from,
             to,
         }
+    }
+
+    #[test]
+    fn a_files_forward_jumps_are_counted_across_interleaved_loop_runs() {
+        let rows = |v: &[(i64, i64)]| -> Vec<(i64, i64)> {
+            v.iter()
+                .flat_map(|&(a, b)| (a..=b).map(|s| (s, 0)))
+                .collect()
+        };
+        // One run, two samples missing.
+        assert_eq!(gaps(&rows(&[(0, 10), (13, 20)])), 2);
+        // A restarted loop: a step back, nothing missing.
+        assert_eq!(gaps(&rows(&[(5000, 5100), (0, 50)])), 0);
+        // Seen in the I/O-node soak (seed 1, 06:04 UTC): a viewer's file held the history of a
+        // loop (0..13096), the next loop's first batch (0..17), the first loop's last live
+        // batch (13097..13320) and the next loop's rest (18..): every sample once.
+        assert_eq!(
+            gaps(&rows(&[(0, 13096), (0, 17), (13097, 13320), (18, 52228)])),
+            0
+        );
+        // A jump in either run is still a loss, also after an interleaving: 9 in the second
+        // run, 4 in the first.
+        assert_eq!(
+            gaps(&rows(&[
+                (0, 100),
+                (0, 17),
+                (101, 120),
+                (18, 30),
+                (40, 50),
+                (125, 130)
+            ])),
+            13
+        );
     }
 
     fn cmd(name: &str, id: &str) -> String {

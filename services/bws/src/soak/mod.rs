@@ -825,17 +825,22 @@ impl Soak<'_> {
                 self.reset_keeping_fall().await?;
             }
             self.recover_from_fall().await?;
-        } else if matches!(state, Some(Fault | EmergencyStop)) {
+        } else if matches!(state, Some(Fault | EmergencyStop)) && supporting {
             self.reset_to_supporting().await?;
+        } else if matches!(state, Some(Fault | EmergencyStop)) {
+            self.accept(Command::Reset {}).await?;
+            self.wait_state(&[Supporting, Ramping, Pretensioning, Idle], 10.0)
+                .await?;
         }
-        // The fall limit as the schedule keeps it (a sit may have been under way).
-        self.accept(Command::SetFallLimit {
-            limit_m: self.fall_limit_m,
-        })
-        .await?;
         if supporting {
             let st = self.wait_state(&[Supporting], 60.0).await?;
             self.settle(st.target_n, "after the host's stall").await?;
+            // The fall limit as the schedule keeps it (a sit may have been under way), armed
+            // with the patient standing still.
+            self.accept(Command::SetFallLimit {
+                limit_m: self.fall_limit_m,
+            })
+            .await?;
         } else {
             if self.status().is_some_and(|s| s.state != Idle) {
                 self.accept(Command::Stop {}).await?;
@@ -1085,6 +1090,16 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
     }
     // The services stop (the viewer closes its file) before the files are read.
     let stops = stack.stop();
+    // What each service's last life said as it stopped (the node: its physics thread's worst
+    // wake-up and publication, readings sent, watchdog trips).
+    let stopped_lines: serde_json::Map<String, serde_json::Value> = stack
+        .procs
+        .iter()
+        .filter_map(|p| {
+            let line = p.events().into_iter().find(|e| e["event"] == "stopped")?;
+            Some((p.name.to_string(), line))
+        })
+        .collect();
     let growth = watch::growth(&memory);
     let records = match &audit_path {
         Some(p) => Some(checks::read_audit(p, audit_from)?),
@@ -1158,6 +1173,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         "per_minute": minutes,
         "schedule": episodes,
         "host_stalls": measured_stalls,
+        "stopped_lines": stopped_lines,
         "interrupted_by_host": interrupted,
     });
     let path = a.out.join(format!("soak-{}.json", a.seed));
@@ -1176,6 +1192,17 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         problems.push(format!("the Rerun report: {e:#}"));
     }
     eprintln!("{}", report::table(&figures, &growth));
+    if let Some(n) = stopped_lines.get("sea-node") {
+        eprintln!(
+            "sea-node (last life): {} readings sent, {} watchdog trips; its physics thread woke \
+             a period or more late {} times, at worst {} ms, and published in at worst {} ms",
+            n["readings_sent"],
+            n["watchdog_trips"],
+            n["late_wakes"],
+            n["worst_late_ms"],
+            n["worst_publish_ms"]
+        );
+    }
     for st in &measured_stalls {
         eprintln!(
             "host stall: {:.0} ms of steal on CPU {} between {:.2} and {:.2} s",
