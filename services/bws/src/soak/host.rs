@@ -1,56 +1,60 @@
-//! The host's own stalls, measured in the same run: a thread beside the soak reads each CPU's
-//! steal time (`/proc/stat`: time the hypervisor ran something else while the CPU had work)
-//! every 10 ms and keeps every burst ([`HostStall`]: at least [`STALL_MS`] of steal on one
-//! CPU, and at least half the time between two readings). On a virtual machine the hypervisor
-//! may take a CPU for 100 ms at a time; a loop or an I/O node on it stops for that long, and the
-//! loop then holds the cable (0 V) on a stale link, as it must. [`attribute`] tells such a link
-//! outage from one of the software's own: an outage is the host's only when a measured stall
-//! covers it, and the soak then checks the loop's answer and answers as a therapist would.
+//! The machine's own stalls, measured in the same run, as `cyclictest` measures a machine's
+//! floor: on each CPU a probe thread (pinned, `SCHED_FIFO` [`PROBE_PRIORITY`], above every
+//! thread of the unit) wakes every millisecond and keeps each wake-up later than [`STALL_MS`]
+//! ([`HostStall`], with the CPU's steal time, `/proc/stat`, over the 100 ms around it: time
+//! the hypervisor ran something else). A probe that cannot run for that long means the CPU
+//! itself did not run: the hypervisor took it (this VM's takes a CPU for about 6 ms now and
+//! then, and for about 100 ms now and again) or the kernel held it (not PREEMPT_RT). A loop or
+//! an I/O node on that CPU stops for as long, and the loop then holds the cable (0 V) on a stale
+//! link, as it must. [`attribute`] tells such a link outage from one of the software's own: an
+//! outage is the machine's only when a probe stall as long covers it; the soak then checks the
+//! loop's answer and answers as a therapist would.
 
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-/// Steal on one CPU between two readings that makes a stall, ms: five periods of the loop's
-/// link limit (`io.max_reading_age_ms`, 10 ms) and more than the host's steady share (under a
-/// build, under 1 ms in 10 ms here).
-pub const STALL_MS: f64 = 50.0;
+/// A probe's wake-up later than this is a stall, ms: the loop holds 0 V on a reading older than
+/// `io.command_hold_ms` (5 ms).
+pub const STALL_MS: f64 = 5.0;
 
-/// How often the steal is read.
-const EVERY: Duration = Duration::from_millis(10);
+/// The probes' priority: above the loop's thread (80) and everything of the unit's.
+pub const PROBE_PRIORITY: i32 = 99;
 
-/// One burst of steal on one CPU.
+/// How much shorter than the readings' gap a stall may be and still explain it, ms: the node's
+/// period and the link's own time.
+pub const GAP_SLACK_MS: f64 = 3.0;
+
+/// A probe's period.
+const PERIOD_NS: u64 = 1_000_000;
+
+/// One stall of one CPU.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct HostStall {
     /// CPU number.
     pub cpu: usize,
-    /// Soak time of the reading before and of the one that saw it, s: the stall lies inside.
+    /// Soak time of the probe's missed deadline, s.
     pub from_s: f64,
-    /// See `from_s`.
+    /// Soak time it woke, s.
     pub to_s: f64,
-    /// Steal on that CPU between the two, ms.
+    /// The wake-up's lateness, ms.
+    pub ms: f64,
+    /// The CPU's steal over about 100 ms around it, ms: near `ms`, the hypervisor.
     pub steal_ms: f64,
 }
 
-/// The stalls in one step of the readings: `before` and `now` are each CPU's steal, ns, read
-/// at soak times `from_s` and `to_s`.
-pub fn stalls_between(before: &[u64], now: &[u64], from_s: f64, to_s: f64) -> Vec<HostStall> {
-    let wall_ms = (to_s - from_s) * 1e3;
-    before
-        .iter()
-        .zip(now)
-        .enumerate()
-        .filter_map(|(cpu, (a, b))| {
-            let steal_ms = b.saturating_sub(*a) as f64 / 1e6;
-            (steal_ms >= STALL_MS && steal_ms >= 0.5 * wall_ms).then_some(HostStall {
-                cpu,
-                from_s,
-                to_s,
-                steal_ms,
-            })
-        })
-        .collect()
+/// A probe's wake-up at `woke_ns` for `deadline_ns`: a stall if later than [`STALL_MS`]
+/// (times in soak ns; `steal_ms`: the CPU's steal since the probe last read it).
+pub fn stall(cpu: usize, deadline_ns: u64, woke_ns: u64, steal_ms: f64) -> Option<HostStall> {
+    let ms = woke_ns.saturating_sub(deadline_ns) as f64 / 1e6;
+    (ms > STALL_MS).then_some(HostStall {
+        cpu,
+        from_s: deadline_ns as f64 / 1e9,
+        to_s: woke_ns as f64 / 1e9,
+        ms,
+        steal_ms,
+    })
 }
 
 /// The loop's link reported stale periods: in the statistics report that arrived at soak time
@@ -70,8 +74,9 @@ pub struct LinkOutage {
 /// loop's publishing delay and the soak's reception of it.
 const REPORT_SPAN_S: f64 = 2.5;
 
-/// Whether every one of `outages` (at least one) lies where a stall of `stalls` was measured:
-/// the stall that covers each, or `Err` naming the first outage no stall explains.
+/// Whether every one of `outages` (at least one) lies where a probe stall at least as long as
+/// its readings' gap (less [`GAP_SLACK_MS`]) was measured: the stall that covers each, or `Err`
+/// naming the first outage no stall explains.
 pub fn attribute(outages: &[LinkOutage], stalls: &[HostStall]) -> Result<Vec<HostStall>, String> {
     if outages.is_empty() {
         return Err("no stale period of the I/O link".into());
@@ -81,12 +86,13 @@ pub fn attribute(outages: &[LinkOutage], stalls: &[HostStall]) -> Result<Vec<Hos
         .map(|o| {
             stalls
                 .iter()
-                .find(|s| s.to_s >= o.at_s - REPORT_SPAN_S && s.from_s <= o.at_s + 0.5)
+                .filter(|s| s.to_s >= o.at_s - REPORT_SPAN_S && s.from_s <= o.at_s + 0.5)
+                .find(|s| s.ms >= o.gap_ms - GAP_SLACK_MS)
                 .cloned()
                 .ok_or_else(|| {
                     format!(
-                        "{} stale periods (readings {:.0} ms apart) at {:.1} s with no host stall \
-                         measured within {REPORT_SPAN_S} s before",
+                        "{} stale periods (readings {:.0} ms apart) at {:.1} s with no stall of \
+                         the machine as long measured within {REPORT_SPAN_S} s before",
                         o.stale_periods, o.gap_ms, o.at_s
                     )
                 })
@@ -94,46 +100,74 @@ pub fn attribute(outages: &[LinkOutage], stalls: &[HostStall]) -> Result<Vec<Hos
         .collect()
 }
 
-/// The sampler: runs until dropped, keeping every stall in `out`.
-pub struct Sampler {
+/// The probes, one per CPU: they run until dropped, keeping every stall in `out`.
+pub struct Probes {
     stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+    /// What the system refused a probe (no root: not real-time, so no attribution is sound).
+    pub refused: Vec<String>,
 }
 
-impl Sampler {
-    /// Starts reading every [`EVERY`], soak time from `t0`.
-    pub fn spawn(t0: Instant, out: Arc<Mutex<Vec<HostStall>>>) -> std::io::Result<Sampler> {
+impl Probes {
+    /// Starts a probe on each CPU, soak time from `t0`.
+    pub fn spawn(t0: Instant, out: Arc<Mutex<Vec<HostStall>>>) -> std::io::Result<Probes> {
+        use bws_hardware::rt;
         let stop = Arc::new(AtomicBool::new(false));
-        let s = stop.clone();
-        let thread = std::thread::Builder::new()
-            .name("soak-steal".into())
-            .spawn(move || {
-                let mut before = bws_hardware::rt::steal_ns_per_cpu();
-                let mut from_s = t0.elapsed().as_secs_f64();
-                while !s.load(Ordering::Relaxed) {
-                    std::thread::sleep(EVERY);
-                    let now = bws_hardware::rt::steal_ns_per_cpu();
-                    let to_s = t0.elapsed().as_secs_f64();
-                    let found = stalls_between(&before, &now, from_s, to_s);
-                    if !found.is_empty() {
-                        if let Ok(mut g) = out.lock() {
-                            g.extend(found);
+        let t0_ns = rt::monotonic_ns().saturating_sub(t0.elapsed().as_nanos() as u64);
+        let cpus = rt::steal_ns_per_cpu().len().max(1);
+        let (tx, rx) = std::sync::mpsc::channel();
+        let mut threads = Vec::new();
+        for cpu in 0..cpus {
+            let (s, out, tx) = (stop.clone(), out.clone(), tx.clone());
+            threads.push(
+                std::thread::Builder::new()
+                    .name(format!("soak-probe-{cpu}"))
+                    .spawn(move || {
+                        let g = rt::apply_to_current_thread(PROBE_PRIORITY, Some(cpu), None);
+                        let _ = tx.send(g.refused);
+                        let steal = || rt::steal_ns_per_cpu().get(cpu).copied().unwrap_or(0);
+                        let mut steal_at = steal();
+                        let mut deadline = rt::monotonic_ns() + PERIOD_NS;
+                        let mut k = 0u64;
+                        while !s.load(Ordering::Relaxed) {
+                            rt::sleep_until(deadline);
+                            let woke = rt::monotonic_ns();
+                            k += 1;
+                            let late = woke.saturating_sub(deadline) as f64 / 1e6 > STALL_MS;
+                            if late || k % 100 == 0 {
+                                let now = steal();
+                                let steal_ms = now.saturating_sub(steal_at) as f64 / 1e6;
+                                steal_at = now;
+                                let rel = |ns: u64| ns.saturating_sub(t0_ns);
+                                if let Some(st) = stall(cpu, rel(deadline), rel(woke), steal_ms) {
+                                    if let Ok(mut g) = out.lock() {
+                                        g.push(st);
+                                    }
+                                }
+                            }
+                            deadline += PERIOD_NS;
+                            if deadline < woke {
+                                deadline = woke + PERIOD_NS;
+                            }
                         }
-                    }
-                    (before, from_s) = (now, to_s);
-                }
-            })?;
-        Ok(Sampler {
+                    })?,
+            );
+        }
+        drop(tx);
+        // Each probe says once what it was refused, then keeps running (and its sender).
+        let refused = (0..cpus).filter_map(|_| rx.recv().ok()).flatten().collect();
+        Ok(Probes {
             stop,
-            thread: Some(thread),
+            threads,
+            refused,
         })
     }
 }
 
-impl Drop for Sampler {
+impl Drop for Probes {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
+        for t in self.threads.drain(..) {
             let _ = t.join();
         }
     }
@@ -144,56 +178,73 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_burst_of_steal_on_one_cpu_is_a_stall_and_the_steady_share_is_not() {
-        let ms = |v: u64| v * 1_000_000;
-        // CPU 1 lost 100 ms of a 110 ms step (as measured here, 05:38 UTC): a stall; CPU 0 lost
-        // 10 ms, the host's steady share under a build.
-        let s = stalls_between(&[ms(500), ms(900)], &[ms(510), ms(1000)], 10.0, 10.11);
+    fn a_wake_up_later_than_the_hold_time_is_a_stall() {
+        let ms = 1_000_000;
         assert_eq!(
-            s,
-            vec![HostStall {
+            stall(1, 10_000 * ms, 10_004 * ms, 0.0),
+            None,
+            "4 ms: not a stall"
+        );
+        assert_eq!(
+            stall(1, 10_000 * ms, 10_100 * ms, 100.0),
+            Some(HostStall {
                 cpu: 1,
                 from_s: 10.0,
-                to_s: 10.11,
+                to_s: 10.1,
+                ms: 100.0,
                 steal_ms: 100.0
-            }]
+            })
         );
-        // 60 ms of steal over a 2 s step (the sampler itself kept waiting): a steady share, not
-        // a stall.
-        assert!(stalls_between(&[0], &[ms(60)], 0.0, 2.0).is_empty());
-        // A CPU gone from the list (or a counter that went back) is nothing.
-        assert!(stalls_between(&[ms(100), ms(5)], &[ms(90)], 0.0, 0.1).is_empty());
+        assert_eq!(stall(0, 5 * ms, 4 * ms, 0.0), None, "early: nothing");
     }
 
     #[test]
-    fn an_outage_is_the_hosts_only_where_a_stall_covers_it() {
+    fn probes_start_on_every_cpu_and_stop_when_dropped() {
+        let out = Arc::new(Mutex::new(Vec::new()));
+        let p = Probes::spawn(Instant::now(), out.clone()).expect("probes");
+        assert_eq!(
+            p.threads.len(),
+            bws_hardware::rt::steal_ns_per_cpu().len().max(1)
+        );
+        // Without root or CAP_SYS_NICE the priority is refused, and said.
+        for r in &p.refused {
+            assert!(r.contains("refused"), "{r}");
+        }
+        drop(p);
+        // Whatever stalled in between is a stall: later than STALL_MS.
+        assert!(out.lock().expect("lock").iter().all(|s| s.ms > STALL_MS));
+    }
+
+    #[test]
+    fn an_outage_is_the_machines_only_where_a_stall_as_long_covers_it() {
         let stall = HostStall {
             cpu: 0,
             from_s: 99.9,
             to_s: 100.0,
+            ms: 100.0,
             steal_ms: 100.0,
         };
-        let at = |at_s| LinkOutage {
+        let at = |at_s, gap_ms| LinkOutage {
             at_s,
             stale_periods: 91,
-            gap_ms: 101.0,
+            gap_ms,
         };
-        // Reported 0.4 s after the stall (the report's second, its publication): the host's.
-        assert_eq!(
-            attribute(&[at(100.4)], std::slice::from_ref(&stall)),
-            Ok(vec![stall.clone()])
-        );
-        // Reported 3 s after it: the stall was over before the report's second began.
-        let e = attribute(&[at(103.0)], std::slice::from_ref(&stall)).expect_err("too late");
+        let one = std::slice::from_ref(&stall);
+        // Reported 0.4 s after the stall (the report's second, its publication): the machine's.
+        assert_eq!(attribute(&[at(100.4, 101.0)], one), Ok(vec![stall.clone()]));
+        // A gap longer than the stall (less the slack) is not explained by it.
+        let e = attribute(&[at(100.4, 104.0)], one).expect_err("longer");
         assert!(
-            e.contains("91 stale periods") && e.contains("101 ms"),
+            e.contains("91 stale periods") && e.contains("104 ms"),
             "{e}"
         );
+        // Reported 3 s after it: the stall was over before the report's second began.
+        assert!(attribute(&[at(103.0, 101.0)], one).is_err());
         // Reported before the stall began: not it.
-        assert!(attribute(&[at(99.0)], std::slice::from_ref(&stall)).is_err());
-        // Two outages, one of them explained: not the host's.
-        assert!(attribute(&[at(100.4), at(130.0)], std::slice::from_ref(&stall)).is_err());
+        assert!(attribute(&[at(99.0, 101.0)], one).is_err());
+        // Two outages, one of them explained: not the machine's.
+        assert!(attribute(&[at(100.4, 101.0), at(130.0, 17.0)], one).is_err());
         // No outage at all: nothing to attribute (the episode failed for another reason).
-        assert!(attribute(&[], &[stall]).is_err());
+        assert!(attribute(&[], one).is_err());
     }
 }

@@ -812,7 +812,10 @@ impl Soak<'_> {
             outages.iter().map(|o| o.gap_ms).fold(0.0, f64::max),
             covering
                 .iter()
-                .map(|c| format!("{:.0} ms on CPU {} at {:.1} s", c.steal_ms, c.cpu, c.to_s))
+                .map(|c| format!(
+                    "{:.0} ms on CPU {} at {:.1} s ({:.0} ms of steal)",
+                    c.ms, c.cpu, c.to_s, c.steal_ms
+                ))
                 .collect::<Vec<_>>()
                 .join(", ")
         );
@@ -898,10 +901,22 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
     let unit = stack.unit.clone();
     let t0 = Instant::now();
     let t0_unix = std::time::SystemTime::now();
-    // The host's stalls, measured beside the run from its start.
+    // The machine's stalls, measured beside the run from its start (a probe on each CPU).
     let stalls: Arc<Mutex<Vec<host::HostStall>>> = Arc::default();
-    let _sampler =
-        host::Sampler::spawn(t0, stalls.clone()).context("starting the steal sampler")?;
+    let probes = host::Probes::spawn(t0, stalls.clone()).context("starting the CPU probes")?;
+    if !probes.refused.is_empty() {
+        // Probes that are not real-time stall behind the unit's own threads: no outage is
+        // put down to the machine.
+        eprintln!(
+            "bws soak: the CPU probes are not real-time ({}): a stale link is never put down to \
+             the machine",
+            probes.refused.join("; ")
+        );
+        drop(probes);
+        if let Ok(mut g) = stalls.lock() {
+            g.clear();
+        }
+    }
     let seen: Arc<Mutex<Seen>> = Arc::default();
     let s1 = seen.clone();
     let _status = bws_bus::subscribe(
@@ -1203,10 +1218,22 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
             n["worst_publish_ms"]
         );
     }
-    for st in &measured_stalls {
+    let mut longest = measured_stalls.clone();
+    longest.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+    eprintln!(
+        "machine stalls (a CPU that ran no probe for over {} ms): {}{}",
+        host::STALL_MS,
+        measured_stalls.len(),
+        if longest.is_empty() {
+            ""
+        } else {
+            "; the longest:"
+        }
+    );
+    for st in longest.iter().take(10) {
         eprintln!(
-            "host stall: {:.0} ms of steal on CPU {} between {:.2} and {:.2} s",
-            st.steal_ms, st.cpu, st.from_s, st.to_s
+            "  CPU {} for {:.1} ms at {:.2} s ({:.0} ms of steal around it)",
+            st.cpu, st.ms, st.from_s, st.steal_ms
         );
     }
     for e in episodes.iter().filter(|e| e.host_stall.is_some()) {
