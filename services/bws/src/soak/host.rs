@@ -7,8 +7,8 @@
 //! then, and for about 100 ms now and again) or the kernel held it (not PREEMPT_RT). A loop or
 //! an I/O node on that CPU stops for as long, and the loop then holds the cable (0 V) on a stale
 //! link, as it must. [`attribute`] tells such a link outage from one of the software's own: an
-//! outage is the machine's only when a probe stall as long covers it; the soak then checks the
-//! loop's answer and answers as a therapist would.
+//! outage is the machine's only when the CPUs' stalls cover a span as long as it; the soak then
+//! checks the loop's answer and answers as a therapist would.
 
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -74,30 +74,62 @@ pub struct LinkOutage {
 /// loop's publishing delay and the soak's reception of it.
 const REPORT_SPAN_S: f64 = 2.5;
 
-/// Whether every one of `outages` (at least one) lies where a probe stall at least as long as
-/// its readings' gap (less [`GAP_SLACK_MS`]) was measured: the stall that covers each, or `Err`
-/// naming the first outage no stall explains.
+/// How long the CPUs' stalls among `stalls` cover of `[from_s, to_s]`, ms: the union over all
+/// CPUs (while any CPU is stalled, the readings' path may be: the node, the link's threads and
+/// the loop run on both, and the loop is pinned to one).
+pub fn covered_ms(stalls: &[HostStall], from_s: f64, to_s: f64) -> f64 {
+    let mut spans: Vec<(f64, f64)> = stalls
+        .iter()
+        .map(|s| (s.from_s.max(from_s), s.to_s.min(to_s)))
+        .filter(|(a, b)| b > a)
+        .collect();
+    spans.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (mut total, mut end) = (0.0, f64::NEG_INFINITY);
+    for (a, b) in spans {
+        let a = a.max(end);
+        if b > a {
+            total += b - a;
+            end = b;
+        }
+    }
+    total * 1e3
+}
+
+/// Whether every one of `outages` (at least one) lies where the machine stalled: within the
+/// 2.5 s before its report, a span as long as its readings' gap that the CPUs' stalls cover
+/// but for [`GAP_SLACK_MS`] (one CPU stalled 100 ms; or, as measured here under a busy host,
+/// the two taken in turn for 10 ms each). `Ok`: the stalls in the span that explains each;
+/// `Err` names the first outage nothing explains.
 pub fn attribute(outages: &[LinkOutage], stalls: &[HostStall]) -> Result<Vec<HostStall>, String> {
     if outages.is_empty() {
         return Err("no stale period of the I/O link".into());
     }
-    outages
-        .iter()
-        .map(|o| {
-            stalls
-                .iter()
-                .filter(|s| s.to_s >= o.at_s - REPORT_SPAN_S && s.from_s <= o.at_s + 0.5)
-                .find(|s| s.ms >= o.gap_ms - GAP_SLACK_MS)
-                .cloned()
-                .ok_or_else(|| {
-                    format!(
-                        "{} stale periods (readings {:.0} ms apart) at {:.1} s with no stall of \
-                         the machine as long measured within {REPORT_SPAN_S} s before",
-                        o.stale_periods, o.gap_ms, o.at_s
-                    )
-                })
-        })
-        .collect()
+    let mut why = Vec::new();
+    for o in outages {
+        let (lo, hi) = (o.at_s - REPORT_SPAN_S, o.at_s + 0.5);
+        let near: Vec<HostStall> = stalls
+            .iter()
+            .filter(|s| s.to_s >= lo && s.from_s <= hi)
+            .cloned()
+            .collect();
+        let gap_s = o.gap_ms / 1e3;
+        // The best span starts where a stall does.
+        let span = near
+            .iter()
+            .map(|s| (s.from_s, s.from_s + gap_s))
+            .find(|(a, b)| covered_ms(&near, *a, *b) >= o.gap_ms - GAP_SLACK_MS);
+        match span {
+            Some((a, b)) => why.extend(near.into_iter().filter(|s| s.to_s > a && s.from_s < b)),
+            None => {
+                return Err(format!(
+                    "{} stale periods (readings {:.0} ms apart) at {:.1} s with no stall of the \
+                     machine as long measured within {REPORT_SPAN_S} s before",
+                    o.stale_periods, o.gap_ms, o.at_s
+                ))
+            }
+        }
+    }
+    Ok(why)
 }
 
 /// The probes, one per CPU: they run until dropped, keeping every stall in `out`.
@@ -246,5 +278,42 @@ mod tests {
         assert!(attribute(&[at(100.4, 101.0), at(130.0, 17.0)], one).is_err());
         // No outage at all: nothing to attribute (the episode failed for another reason).
         assert!(attribute(&[], one).is_err());
+    }
+
+    #[test]
+    fn two_cpus_taken_in_turn_explain_a_gap_neither_does_alone() {
+        let on = |cpu, from_s: f64, ms: f64| HostStall {
+            cpu,
+            from_s,
+            to_s: from_s + ms / 1e3,
+            ms,
+            steal_ms: 10.0,
+        };
+        // As measured at 1453.75 s (I/O-node soak, seed 1, 06:54 UTC): CPU 1, CPU 0, CPU 1,
+        // each about 10 ms, one after the other; the readings came 29 ms apart.
+        let turns = [
+            on(1, 1453.7554, 9.5),
+            on(0, 1453.7650, 10.0),
+            on(1, 1453.7749, 10.0),
+        ];
+        // 9.5 + 10 + 9.9 ms (the last overlaps the one before by 0.1 ms; 0.1 ms between the first two).
+        assert!((covered_ms(&turns, 1453.7554, 1453.7849) - 29.4).abs() < 0.01);
+        let gap = |gap_ms| LinkOutage {
+            at_s: 1453.9,
+            stale_periods: 16,
+            gap_ms,
+        };
+        assert_eq!(attribute(&[gap(29.0)], &turns).map(|v| v.len()), Ok(3));
+        // With a 10 ms hole between the turns, no 29 ms span is covered.
+        let holes = [
+            on(1, 1453.70, 9.5),
+            on(0, 1453.72, 10.0),
+            on(1, 1453.74, 10.0),
+        ];
+        assert!(attribute(&[gap(29.0)], &holes).is_err());
+        // Overlapping stalls count once.
+        assert!(
+            (covered_ms(&[on(0, 1.0, 10.0), on(1, 1.005, 10.0)], 0.0, 2.0) - 15.0).abs() < 1e-6
+        );
     }
 }
