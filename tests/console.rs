@@ -323,10 +323,12 @@ async fn a_session_runs_from_the_page_in_a_real_browser() {
         "CONSOLE e-stop: the loop's estop seen {} ms after the click",
         seen_ms.saturating_sub(click_ms)
     );
-    // The click reached the loop directly, not through a poll or a retry (a second or more).
-    // The figure itself is printed above: under the parallel suite on this machine it was
-    // 104 ms once (07:17 UTC, 2026-12-21), against a 100 ms bound that then failed: a time
-    // this machine's floor moves is reported, not asserted tightly.
+    // The click reached the loop without waiting on anything slow: the page sends the e-stop
+    // at once and again every 100 ms until the unit answers, so 1 s is about ten tries; a
+    // second try within the bound is not told apart here. The figure itself is printed above:
+    // under the parallel suite on this machine it was 104 ms once (07:17 UTC, 2026-12-21),
+    // against a 100 ms bound that then failed: a time this machine's floor moves is reported,
+    // not asserted tightly.
     assert!(
         seen_ms.saturating_sub(click_ms) < 1000,
         "{} ms",

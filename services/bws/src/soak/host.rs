@@ -2,7 +2,8 @@
 //! floor: on each CPU a probe thread (pinned, `SCHED_FIFO` [`PROBE_PRIORITY`], above every
 //! thread of the unit) wakes every millisecond and keeps each wake-up later than [`STALL_MS`]
 //! ([`HostStall`], with the CPU's steal time, `/proc/stat`, over the 100 ms around it: time
-//! the hypervisor ran something else). A probe that cannot run for that long means the CPU
+//! the hypervisor ran something else; a time-shared collector reads that and keeps the stalls,
+//! so that a probe does no I/O, allocation or locking). A probe that cannot run for that long means the CPU
 //! itself did not run: the hypervisor took it (this VM's takes a CPU for about 6 ms now and
 //! then, and for about 100 ms now and again) or the kernel held it (not PREEMPT_RT). A loop or
 //! an I/O node on that CPU stops for as long, and the loop then holds the cable (0 V) on a stale
@@ -40,12 +41,13 @@ pub struct HostStall {
     pub to_s: f64,
     /// The wake-up's lateness, ms.
     pub ms: f64,
-    /// The CPU's steal over about 100 ms around it, ms: near `ms`, the hypervisor.
+    /// The CPU's steal over the collector's pass (about 100 ms) that took it, ms: near `ms`,
+    /// the hypervisor.
     pub steal_ms: f64,
 }
 
 /// A probe's wake-up at `woke_ns` for `deadline_ns`: a stall if later than [`STALL_MS`]
-/// (times in soak ns; `steal_ms`: the CPU's steal since the probe last read it).
+/// (times in soak ns; `steal_ms`: the CPU's steal over the collector's pass).
 pub fn stall(cpu: usize, deadline_ns: u64, woke_ns: u64, steal_ms: f64) -> Option<HostStall> {
     let ms = woke_ns.saturating_sub(deadline_ns) as f64 / 1e6;
     (ms > STALL_MS).then_some(HostStall {
@@ -132,50 +134,54 @@ pub fn attribute(outages: &[LinkOutage], stalls: &[HostStall]) -> Result<Vec<Hos
     Ok(why)
 }
 
-/// The probes, one per CPU: they run until dropped, keeping every stall in `out`.
+/// Late wake-ups the probes may leave for the collector between two of its passes (100 ms):
+/// a CPU late every period for longer than that loses the rest, which the collector counts.
+const LATE_QUEUE: usize = 1024;
+
+/// How often the collector reads the steal and takes the probes' late wake-ups.
+const COLLECT_EVERY: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// The probes, one per CPU, and their collector: they run until dropped, keeping every stall in
+/// `out`. A probe, at [`PROBE_PRIORITY`] above the unit's loop, only reads the clock and
+/// pushes a late wake-up (CPU, deadline, wake-up) into a bounded lock-free queue; the
+/// collector, time-shared, reads `/proc/stat`, makes the [`HostStall`]s and takes the lock.
 pub struct Probes {
     stop: Arc<AtomicBool>,
     threads: Vec<std::thread::JoinHandle<()>>,
+    /// Set once the probes have stopped: the collector's last pass then takes all they left.
+    stop_collector: Arc<AtomicBool>,
+    collector: Option<std::thread::JoinHandle<()>>,
     /// What the system refused a probe (no root: not real-time, so no attribution is sound).
     pub refused: Vec<String>,
 }
 
 impl Probes {
-    /// Starts a probe on each CPU, soak time from `t0`.
+    /// Starts a probe on each CPU and the collector, soak time from `t0`.
     pub fn spawn(t0: Instant, out: Arc<Mutex<Vec<HostStall>>>) -> std::io::Result<Probes> {
         use bws_hardware::rt;
         let stop = Arc::new(AtomicBool::new(false));
         let t0_ns = rt::monotonic_ns().saturating_sub(t0.elapsed().as_nanos() as u64);
         let cpus = rt::steal_ns_per_cpu().len().max(1);
+        let late: Arc<crossbeam_queue::ArrayQueue<(usize, u64, u64)>> =
+            Arc::new(crossbeam_queue::ArrayQueue::new(LATE_QUEUE));
+        let stall_ns = (STALL_MS * 1e6) as u64;
         let (tx, rx) = std::sync::mpsc::channel();
         let mut threads = Vec::new();
         for cpu in 0..cpus {
-            let (s, out, tx) = (stop.clone(), out.clone(), tx.clone());
+            let (s, late, tx) = (stop.clone(), late.clone(), tx.clone());
             threads.push(
                 std::thread::Builder::new()
                     .name(format!("soak-probe-{cpu}"))
                     .spawn(move || {
                         let g = rt::apply_to_current_thread(PROBE_PRIORITY, Some(cpu), None);
                         let _ = tx.send(g.refused);
-                        let steal = || rt::steal_ns_per_cpu().get(cpu).copied().unwrap_or(0);
-                        let mut steal_at = steal();
                         let mut deadline = rt::monotonic_ns() + PERIOD_NS;
-                        let mut k = 0u64;
                         while !s.load(Ordering::Relaxed) {
                             rt::sleep_until(deadline);
                             let woke = rt::monotonic_ns();
-                            k += 1;
-                            let late = woke.saturating_sub(deadline) as f64 / 1e6 > STALL_MS;
-                            if late || k % 100 == 0 {
-                                let now = steal();
-                                let steal_ms = now.saturating_sub(steal_at) as f64 / 1e6;
-                                steal_at = now;
-                                let rel = |ns: u64| ns.saturating_sub(t0_ns);
-                                if let Some(st) = stall(cpu, rel(deadline), rel(woke), steal_ms) {
-                                    if let Ok(mut g) = out.lock() {
-                                        g.push(st);
-                                    }
-                                }
+                            if woke.saturating_sub(deadline) > stall_ns {
+                                // A full queue drops this one: the collector is behind.
+                                let _ = late.push((cpu, deadline, woke));
                             }
                             deadline += PERIOD_NS;
                             if deadline < woke {
@@ -188,9 +194,46 @@ impl Probes {
         drop(tx);
         // Each probe says once what it was refused, then keeps running (and its sender).
         let refused = (0..cpus).filter_map(|_| rx.recv().ok()).flatten().collect();
+        let stop_collector = Arc::new(AtomicBool::new(false));
+        let s = stop_collector.clone();
+        let collector = std::thread::Builder::new()
+            .name("soak-stalls".into())
+            .spawn(move || {
+                let mut steal_at = rt::steal_ns_per_cpu();
+                let rel = |ns: u64| ns.saturating_sub(t0_ns);
+                loop {
+                    let stopping = s.load(Ordering::Relaxed);
+                    if !stopping {
+                        std::thread::sleep(COLLECT_EVERY);
+                    }
+                    // The steal since the last pass, then what the probes found in it.
+                    let now = rt::steal_ns_per_cpu();
+                    let found: Vec<HostStall> = std::iter::from_fn(|| late.pop())
+                        .filter_map(|(cpu, deadline, woke)| {
+                            let steal_ns = now
+                                .get(cpu)
+                                .copied()
+                                .unwrap_or(0)
+                                .saturating_sub(steal_at.get(cpu).copied().unwrap_or(0));
+                            stall(cpu, rel(deadline), rel(woke), steal_ns as f64 / 1e6)
+                        })
+                        .collect();
+                    steal_at = now;
+                    if !found.is_empty() {
+                        if let Ok(mut g) = out.lock() {
+                            g.extend(found);
+                        }
+                    }
+                    if stopping {
+                        return;
+                    }
+                }
+            })?;
         Ok(Probes {
             stop,
             threads,
+            stop_collector,
+            collector: Some(collector),
             refused,
         })
     }
@@ -201,6 +244,11 @@ impl Drop for Probes {
         self.stop.store(true, Ordering::Relaxed);
         for t in self.threads.drain(..) {
             let _ = t.join();
+        }
+        // The probes have stopped: the collector takes what they left, then stops.
+        self.stop_collector.store(true, Ordering::Relaxed);
+        if let Some(c) = self.collector.take() {
+            let _ = c.join();
         }
     }
 }

@@ -768,9 +768,9 @@ impl Soak<'_> {
         Ok(())
     }
 
-    /// An episode that started at soak time `from_s` failed: was it the host's doing? It was
-    /// when every stale period of the I/O link in it lies under a stall the sampler measured
-    /// (`stalls`): then the loop's answer is checked (every sample under the latched sensor
+    /// An episode that started at soak time `from_s` failed: was it the machine's doing? It was
+    /// when every stale period of the I/O link in it lies where the CPU probes measured the
+    /// machine stalled (`stalls`, [`host::attribute`]): then the loop's answer is checked (every sample under the latched sensor
     /// fault commanded 0 V: the cable held), and the soak answers as a therapist would: the
     /// patient stands, a reset (the fall held, if one was caught), and the session is where
     /// the schedule has it after this episode (`supporting`). `Ok(Err(why))`: not the host's.
@@ -824,9 +824,8 @@ impl Soak<'_> {
         tokio::time::sleep(Duration::from_secs(4)).await;
         let state = self.status().map(|s| s.state);
         if state == Some(FallArrested) {
-            if flags::stopping_arrest(self.status().map_or(0, |s| s.loop_flags)).is_some() {
-                self.reset_keeping_fall().await?;
-            }
+            // A fault that stopped the arrest's motor is answered by the lowering itself
+            // (`lower`: reset with the fall held, then lower).
             self.recover_from_fall().await?;
         } else if matches!(state, Some(Fault | EmergencyStop)) && supporting {
             self.reset_to_supporting().await?;
