@@ -157,7 +157,7 @@ pub fn check_audit(
 }
 
 /// The name an episode's span takes when a stall of the host interrupted it (its faults are
-/// the stale I/O link's: `soak::host`).
+/// the stale I/O link's, or the supervisor's overrun monitor's: `soak::host`).
 pub const HOST_STALL: &str = "host_stall";
 
 /// The episodes whose fault records the soak caused: a fault injected, a fall or a stumble,

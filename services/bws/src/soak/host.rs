@@ -1,6 +1,6 @@
 //! The machine's own stalls, measured in the same run, as `cyclictest` measures a machine's
 //! floor: on each CPU a probe thread (pinned, `SCHED_FIFO` [`PROBE_PRIORITY`], above every
-//! thread of the unit) wakes every millisecond and keeps each wake-up later than [`STALL_MS`]
+//! thread of the unit) wakes every millisecond and keeps each wake-up later than [`RECORD_MS`]
 //! ([`HostStall`], with the CPU's steal time, `/proc/stat`, over the 100 ms around it: time
 //! the hypervisor ran something else; a time-shared collector reads that and keeps the stalls,
 //! so that a probe does no I/O, allocation or locking). A probe that cannot run for that long means the CPU
@@ -16,9 +16,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-/// A probe's wake-up later than this is a stall, ms: the loop holds 0 V on a reading older than
-/// `io.command_hold_ms` (5 ms).
+/// A probe's wake-up later than this is a stall the report lists, ms: the loop holds 0 V on a
+/// reading older than `io.command_hold_ms` (5 ms).
 pub const STALL_MS: f64 = 5.0;
+
+/// A probe's wake-up later than this is kept, ms: a missed deadline of the probe's own 1 ms
+/// period. Stalls shorter than [`STALL_MS`] explain nothing alone, but the CPUs taken in turn
+/// for 1-5 ms each leave a reading gap of 10 ms (as measured in minutes with over a second of
+/// steal), and a loop misses a period in each (its overruns).
+pub const RECORD_MS: f64 = 1.0;
 
 /// The probes' priority: above the loop's thread (80) and everything of the unit's.
 pub const PROBE_PRIORITY: i32 = 99;
@@ -46,11 +52,11 @@ pub struct HostStall {
     pub steal_ms: f64,
 }
 
-/// A probe's wake-up at `woke_ns` for `deadline_ns`: a stall if later than [`STALL_MS`]
+/// A probe's wake-up at `woke_ns` for `deadline_ns`: a stall if later than [`RECORD_MS`]
 /// (times in soak ns; `steal_ms`: the CPU's steal over the collector's pass).
 pub fn stall(cpu: usize, deadline_ns: u64, woke_ns: u64, steal_ms: f64) -> Option<HostStall> {
     let ms = woke_ns.saturating_sub(deadline_ns) as f64 / 1e6;
-    (ms > STALL_MS).then_some(HostStall {
+    (ms > RECORD_MS).then_some(HostStall {
         cpu,
         from_s: deadline_ns as f64 / 1e9,
         to_s: woke_ns as f64 / 1e9,
@@ -134,6 +140,88 @@ pub fn attribute(outages: &[LinkOutage], stalls: &[HostStall]) -> Result<Vec<Hos
     Ok(why)
 }
 
+/// The loop's statistics report that arrived at soak time `at_s` counted `overruns` new
+/// missed periods (each report covers about the second before it).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LoopOverruns {
+    /// Soak time the report arrived, s.
+    pub at_s: f64,
+    /// Missed periods new in it.
+    pub overruns: u64,
+}
+
+/// The supervisor's overrun monitor averages over 5 s (`OVERRUN_WINDOW_S`); the reports in
+/// this long a window before the trip was seen hold its overruns, s.
+pub const OVERRUN_WINDOW_S: f64 = 6.5;
+
+/// Missed periods a window may hold beyond what the stalls explain: the loop's own late
+/// steps (a step that ends past the next deadline) in a busy window.
+pub const OVERRUN_SLACK: u64 = 10;
+
+/// Whether the loop's missed periods that tripped the supervisor's overrun monitor (seen at
+/// soak time `trip_s`) were the machine's: the reports of the [`OVERRUN_WINDOW_S`] before it
+/// hold no more missed periods of `period_ms` than the CPUs' stalls over that window (and the
+/// [`REPORT_SPAN_S`] before it) cover, one more per stall (a stall that begins inside a period)
+/// and [`OVERRUN_SLACK`]. A loop stalled `L` ms misses `L / period` deadlines, and it can stall
+/// only where a CPU did. `Ok`: the stalls in the window; `Err` says what is left unexplained.
+pub fn attribute_overruns(
+    reports: &[LoopOverruns],
+    stalls: &[HostStall],
+    period_ms: f64,
+    trip_s: f64,
+) -> Result<Vec<HostStall>, String> {
+    let from = trip_s - OVERRUN_WINDOW_S;
+    let missed: u64 = reports
+        .iter()
+        .filter(|r| r.at_s >= from && r.at_s <= trip_s + 0.5)
+        .map(|r| r.overruns)
+        .sum();
+    let (lo, hi) = (from - REPORT_SPAN_S, trip_s);
+    let near: Vec<HostStall> = stalls
+        .iter()
+        .filter(|s| s.to_s > lo && s.from_s < hi)
+        .cloned()
+        .collect();
+    let covered = covered_ms(&near, lo, hi);
+    let explained = (covered / period_ms).floor() as u64 + near.len() as u64 + OVERRUN_SLACK;
+    if missed == 0 {
+        Err(format!(
+            "no missed period reported in the {OVERRUN_WINDOW_S} s before {trip_s:.1} s"
+        ))
+    } else if missed > explained {
+        Err(format!(
+            "{missed} missed periods in the {OVERRUN_WINDOW_S} s before {trip_s:.1} s, and the \
+             machine's {} stalls there cover {covered:.0} ms ({explained} periods with the slack)",
+            near.len()
+        ))
+    } else {
+        Ok(near)
+    }
+}
+
+/// One pass of the collector: the probes' late wake-ups `late` (CPU, deadline, wake-up, in
+/// monotonic ns), each CPU's steal (ns) at the previous pass and now, and the monotonic time
+/// of the soak's start `t0_ns`; out: the stalls, in soak time, each with its CPU's steal over
+/// the pass.
+pub fn collect(
+    late: impl IntoIterator<Item = (usize, u64, u64)>,
+    steal_before: &[u64],
+    steal_now: &[u64],
+    t0_ns: u64,
+) -> Vec<HostStall> {
+    let rel = |ns: u64| ns.saturating_sub(t0_ns);
+    late.into_iter()
+        .filter_map(|(cpu, deadline, woke)| {
+            let steal_ns = steal_now
+                .get(cpu)
+                .copied()
+                .unwrap_or(0)
+                .saturating_sub(steal_before.get(cpu).copied().unwrap_or(0));
+            stall(cpu, rel(deadline), rel(woke), steal_ns as f64 / 1e6)
+        })
+        .collect()
+}
+
 /// Late wake-ups the probes may leave for the collector between two of its passes (100 ms):
 /// a CPU late every period for longer than that loses the rest, which the collector counts.
 const LATE_QUEUE: usize = 1024;
@@ -164,7 +252,7 @@ impl Probes {
         let cpus = rt::steal_ns_per_cpu().len().max(1);
         let late: Arc<crossbeam_queue::ArrayQueue<(usize, u64, u64)>> =
             Arc::new(crossbeam_queue::ArrayQueue::new(LATE_QUEUE));
-        let stall_ns = (STALL_MS * 1e6) as u64;
+        let stall_ns = (RECORD_MS * 1e6) as u64;
         let (tx, rx) = std::sync::mpsc::channel();
         let mut threads = Vec::new();
         for cpu in 0..cpus {
@@ -200,7 +288,6 @@ impl Probes {
             .name("soak-stalls".into())
             .spawn(move || {
                 let mut steal_at = rt::steal_ns_per_cpu();
-                let rel = |ns: u64| ns.saturating_sub(t0_ns);
                 loop {
                     let stopping = s.load(Ordering::Relaxed);
                     if !stopping {
@@ -208,16 +295,7 @@ impl Probes {
                     }
                     // The steal since the last pass, then what the probes found in it.
                     let now = rt::steal_ns_per_cpu();
-                    let found: Vec<HostStall> = std::iter::from_fn(|| late.pop())
-                        .filter_map(|(cpu, deadline, woke)| {
-                            let steal_ns = now
-                                .get(cpu)
-                                .copied()
-                                .unwrap_or(0)
-                                .saturating_sub(steal_at.get(cpu).copied().unwrap_or(0));
-                            stall(cpu, rel(deadline), rel(woke), steal_ns as f64 / 1e6)
-                        })
-                        .collect();
+                    let found = collect(std::iter::from_fn(|| late.pop()), &steal_at, &now, t0_ns);
                     steal_at = now;
                     if !found.is_empty() {
                         if let Ok(mut g) = out.lock() {
@@ -261,9 +339,13 @@ mod tests {
     fn a_wake_up_later_than_the_hold_time_is_a_stall() {
         let ms = 1_000_000;
         assert_eq!(
-            stall(1, 10_000 * ms, 10_004 * ms, 0.0),
+            stall(1, 10_000 * ms, 10_001 * ms, 0.0),
             None,
-            "4 ms: not a stall"
+            "1 ms: the probe's own period, not a stall"
+        );
+        assert!(
+            stall(1, 10_000 * ms, 10_002 * ms, 0.0).is_some(),
+            "2 ms: kept"
         );
         assert_eq!(
             stall(1, 10_000 * ms, 10_100 * ms, 100.0),
@@ -291,8 +373,44 @@ mod tests {
             assert!(r.contains("refused"), "{r}");
         }
         drop(p);
-        // Whatever stalled in between is a stall: later than STALL_MS.
-        assert!(out.lock().expect("lock").iter().all(|s| s.ms > STALL_MS));
+    }
+
+    #[test]
+    fn the_collector_makes_stalls_in_soak_time_with_their_cpus_steal() {
+        let ms = 1_000_000u64;
+        let t0 = 5_000 * ms;
+        // CPU 1 woke 100 ms late at 10 s of soak time, CPU 0 0.5 ms late (its period's jitter).
+        let late = [
+            (1, t0 + 10_000 * ms, t0 + 10_100 * ms),
+            (0, t0 + 10_000 * ms, t0 + 10_000 * ms + ms / 2),
+            // A CPU the steal readings do not have: no steal known.
+            (2, t0 + 10_000 * ms, t0 + 10_003 * ms),
+        ];
+        let got = collect(late, &[7 * ms, 40 * ms], &[9 * ms, 138 * ms], t0);
+        assert_eq!(
+            got,
+            vec![
+                HostStall {
+                    cpu: 1,
+                    from_s: 10.0,
+                    to_s: 10.1,
+                    ms: 100.0,
+                    steal_ms: 98.0
+                },
+                HostStall {
+                    cpu: 2,
+                    from_s: 10.0,
+                    to_s: 10.003,
+                    ms: 3.0,
+                    steal_ms: 0.0
+                }
+            ]
+        );
+        // Steal counters never run backwards; a reading that did (a CPU brought back) is 0.
+        assert_eq!(
+            collect(late, &[0, 50 * ms], &[0, 40 * ms], t0)[0].steal_ms,
+            0.0
+        );
     }
 
     #[test]
@@ -363,5 +481,40 @@ mod tests {
         assert!(
             (covered_ms(&[on(0, 1.0, 10.0), on(1, 1.005, 10.0)], 0.0, 2.0) - 15.0).abs() < 1e-6
         );
+    }
+
+    #[test]
+    fn missed_periods_are_the_machines_only_as_far_as_its_stalls_cover_them() {
+        let on = |from_s: f64, ms: f64| HostStall {
+            cpu: 0,
+            from_s,
+            to_s: from_s + ms / 1e3,
+            ms,
+            steal_ms: ms,
+        };
+        // 30 stalls of 9.5 ms over the 5 s before the trip at 100 s: 285 ms stalled.
+        let stalls: Vec<HostStall> = (0..30).map(|i| on(95.0 + 0.16 * i as f64, 9.5)).collect();
+        let at = |at_s, overruns| LoopOverruns { at_s, overruns };
+        let reports: Vec<LoopOverruns> = (0..6).map(|i| at(95.0 + i as f64, 50)).collect();
+        // 300 missed 1 ms periods: 285 covered, 30 stalls begin inside a period, 10 slack.
+        assert_eq!(
+            attribute_overruns(&reports, &stalls, 1.0, 100.0).map(|v| v.len()),
+            Ok(30)
+        );
+        // 400 missed: 75 more than the stalls explain.
+        let more: Vec<LoopOverruns> = (0..8).map(|i| at(95.0 + 0.7 * i as f64, 50)).collect();
+        let e = attribute_overruns(&more, &stalls, 1.0, 100.0).expect_err("too many");
+        assert!(
+            e.contains("400 missed periods") && e.contains("285 ms"),
+            "{e}"
+        );
+        // The same stalls a minute earlier explain nothing now.
+        let early: Vec<HostStall> = (0..30).map(|i| on(35.0 + 0.16 * i as f64, 9.5)).collect();
+        assert!(attribute_overruns(&reports, &early, 1.0, 100.0).is_err());
+        // Reports before the window are not this trip's; none at all: not the machine's.
+        assert!(attribute_overruns(&[at(80.0, 300)], &stalls, 1.0, 100.0).is_err());
+        // At 5 kHz the same stalls cover five times the periods.
+        let fast: Vec<LoopOverruns> = (0..6).map(|i| at(95.0 + i as f64, 240)).collect();
+        assert!(attribute_overruns(&fast, &stalls, 0.2, 100.0).is_ok());
     }
 }

@@ -68,10 +68,20 @@ pub struct Seen {
     /// every report that had new ones.
     io_stale: Option<u64>,
     link_outages: Vec<host::LinkOutage>,
+    /// The loop's overruns in the last report (a restarted loop counts again), and every
+    /// report that had new ones.
+    overruns: Option<u64>,
+    loop_overruns: Vec<host::LoopOverruns>,
+    /// Soak time the supervisor's status first named its overrun monitor's trip (the last
+    /// such trip).
+    overrun_trip_s: Option<f64>,
     /// The episode running (its name), and the force error of each kind of episode.
     phase: &'static str,
     errors: std::collections::BTreeMap<&'static str, report::ForceError>,
 }
+
+/// How the supervisor's overrun monitor names its trip (`session::monitors`).
+const OVERRUN_TRIP: &str = "loop overruns rising";
 
 /// The harness height's largest range over a second for a patient at rest, m.
 const STILL_HARNESS_M: f64 = 0.001;
@@ -113,8 +123,9 @@ struct EpisodeRun {
     start_s: f64,
     seconds: f64,
     passed: bool,
-    /// The host stalled under it (its check failed on a stale I/O link the host caused, the
-    /// loop's answer checked): what was measured, and the check that failed.
+    /// The host stalled under it (its check failed on a stale I/O link, or on the overrun
+    /// monitor's fault, the host caused; the loop's answer checked): what was measured, and the
+    /// check that failed.
     #[serde(skip_serializing_if = "Option::is_none")]
     host_stall: Option<String>,
 }
@@ -770,10 +781,14 @@ impl Soak<'_> {
 
     /// An episode that started at soak time `from_s` failed: was it the machine's doing? It was
     /// when every stale period of the I/O link in it lies where the CPU probes measured the
-    /// machine stalled (`stalls`, [`host::attribute`]): then the loop's answer is checked (every sample under the latched sensor
-    /// fault commanded 0 V: the cable held), and the soak answers as a therapist would: the
-    /// patient stands, a reset (the fall held, if one was caught), and the session is where
-    /// the schedule has it after this episode (`supporting`). `Ok(Err(why))`: not the host's.
+    /// machine stalled (`stalls`, [`host::attribute`]), or, when the supervisor's overrun
+    /// monitor tripped, when the stalls cover the loop's missed periods before the trip
+    /// ([`host::attribute_overruns`]). Then the loop's answer is checked (on a stale link:
+    /// every sample under the latched sensor fault commanded 0 V, the cable held; under the
+    /// overrun fault: the force held within 5 % of the frozen setpoint), and the soak answers
+    /// as a therapist would: the patient stands, a reset (the fall held, if one was caught),
+    /// and the session is where the schedule has it after this episode (`supporting`).
+    /// `Ok(Err(why))`: not the host's.
     async fn answer_host_stall(
         &mut self,
         from_s: f64,
@@ -781,45 +796,92 @@ impl Soak<'_> {
         supporting: bool,
     ) -> Result<std::result::Result<String, String>> {
         use SessionState::*;
-        let (outages, driven) = {
-            let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
-            let outages: Vec<host::LinkOutage> = g
-                .link_outages
-                .iter()
-                .filter(|o| o.at_s >= from_s)
-                .cloned()
-                .collect();
-            let driven = g
-                .last
-                .iter()
-                .filter(|x| x.flags & flags::SENSOR_FAULT != 0 && x.command_v != 0.0)
-                .map(|x| (x.seq, x.command_v))
-                .next();
-            (outages, driven)
-        };
         let measured = stalls.lock().map(|g| g.clone()).unwrap_or_default();
-        let covering = match host::attribute(&outages, &measured) {
-            Ok(c) => c,
-            Err(why) => return Ok(Err(why)),
-        };
-        if let Some((seq, v)) = driven {
-            bail!("sample {seq} commanded {v} V under the stale link's sensor fault (must be 0 V)");
-        }
-        let what = format!(
-            "{} stale periods of the I/O link (readings up to {:.0} ms apart) under host stalls \
-             of {}",
-            outages.iter().map(|o| o.stale_periods).sum::<u64>(),
-            outages.iter().map(|o| o.gap_ms).fold(0.0, f64::max),
-            covering
+        let list = |covering: &[host::HostStall]| {
+            let mut longest = covering.to_vec();
+            longest.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+            let mut l = longest
                 .iter()
-                .map(|c| format!(
-                    "{:.0} ms on CPU {} at {:.1} s ({:.0} ms of steal)",
-                    c.ms, c.cpu, c.to_s, c.steal_ms
-                ))
+                .take(5)
+                .map(|c| {
+                    format!(
+                        "{:.0} ms on CPU {} at {:.1} s ({:.0} ms of steal)",
+                        c.ms, c.cpu, c.to_s, c.steal_ms
+                    )
+                })
                 .collect::<Vec<_>>()
-                .join(", ")
-        );
-        eprintln!("[soak] the host stalled: {what}; the loop held the cable; answering");
+                .join(", ");
+            if covering.len() > 5 {
+                l.push_str(&format!(" and {} shorter", covering.len() - 5));
+            }
+            l
+        };
+        let tripped = {
+            let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
+            g.overrun_trip_s.filter(|t| *t >= from_s).map(|t| {
+                let period_ms = g.stats.as_ref().map_or(1.0, |st| 1e3 / st.rate_hz);
+                let reports = g.loop_overruns.clone();
+                // The force the frozen setpoint holds, over the last 2 s of samples (after
+                // the trip: the episode's check waited longer than that for its state).
+                let unheld = g
+                    .last
+                    .iter()
+                    .rev()
+                    .take((2e3 / period_ms) as usize)
+                    .filter(|x| x.state == LoopState::Tracking)
+                    .filter_map(|x| x.true_force_n.map(|f| (x.seq, f, x.reference_n)))
+                    .find(|(_, f, r)| (f - r).abs() > 0.05 * r.abs().max(20.0));
+                (t, period_ms, reports, unheld)
+            })
+        };
+        let what = if let Some((trip_s, period_ms, reports, unheld)) = tripped {
+            let covering = match host::attribute_overruns(&reports, &measured, period_ms, trip_s) {
+                Ok(c) => c,
+                Err(why) => return Ok(Err(why)),
+            };
+            if let Some((seq, f, r)) = unheld {
+                bail!("sample {seq}: the force {f:.1} N under the overrun fault, {r:.1} N held");
+            }
+            format!(
+                "the supervisor's overrun monitor tripped at {trip_s:.1} s on missed periods \
+                 under host stalls of {}",
+                list(&covering)
+            )
+        } else {
+            let (outages, driven) = {
+                let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
+                let outages: Vec<host::LinkOutage> = g
+                    .link_outages
+                    .iter()
+                    .filter(|o| o.at_s >= from_s)
+                    .cloned()
+                    .collect();
+                let driven = g
+                    .last
+                    .iter()
+                    .filter(|x| x.flags & flags::SENSOR_FAULT != 0 && x.command_v != 0.0)
+                    .map(|x| (x.seq, x.command_v))
+                    .next();
+                (outages, driven)
+            };
+            let covering = match host::attribute(&outages, &measured) {
+                Ok(c) => c,
+                Err(why) => return Ok(Err(why)),
+            };
+            if let Some((seq, v)) = driven {
+                bail!(
+                    "sample {seq} commanded {v} V under the stale link's sensor fault (must be 0 V)"
+                );
+            }
+            format!(
+                "{} stale periods of the I/O link (readings up to {:.0} ms apart) under host \
+                 stalls of {}",
+                outages.iter().map(|o| o.stale_periods).sum::<u64>(),
+                outages.iter().map(|o| o.gap_ms).fold(0.0, f64::max),
+                list(&covering)
+            )
+        };
+        eprintln!("[soak] the host stalled: {what}; the loop held; answering");
         self.patient("stand").await?;
         tokio::time::sleep(Duration::from_secs(4)).await;
         let state = self.status().map(|s| s.state);
@@ -926,6 +988,14 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
                 if g.states.last() != Some(&st.state) {
                     g.states.push(st.state);
                 }
+                let overrun_trip = |s: &Status| {
+                    s.fault
+                        .as_deref()
+                        .is_some_and(|f| f.starts_with(OVERRUN_TRIP))
+                };
+                if overrun_trip(&st) && !g.status.as_ref().is_some_and(overrun_trip) {
+                    g.overrun_trip_s = Some(t0.elapsed().as_secs_f64());
+                }
                 g.status = Some(st);
             }
         },
@@ -981,6 +1051,17 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
                         });
                     }
                 }
+                let new = match g.overruns {
+                    Some(before) if before <= st.overruns => st.overruns - before,
+                    _ => 0,
+                };
+                g.overruns = Some(st.overruns);
+                if new > 0 {
+                    g.loop_overruns.push(host::LoopOverruns {
+                        at_s: t0.elapsed().as_secs_f64(),
+                        overruns: new,
+                    });
+                }
                 g.stats = Some(st);
             }
         },
@@ -1012,6 +1093,9 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         },
         watched.clone(),
     );
+    // SIGINT or SIGTERM ends the run where it is, with its report.
+    let mut signals = bws_service::Signals::install()?;
+    let mut interrupted_by: Option<&'static str> = None;
     let mut failure = None;
     let mut done = 0usize;
     let mut episodes: Vec<EpisodeRun> = Vec::new();
@@ -1037,10 +1121,18 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
             g.phase = e.name();
         }
         let at = t0.elapsed().as_secs_f64();
-        let r = soak.episode(e).await;
+        let r = tokio::select! {
+            r = soak.episode(e) => r,
+            sig = signals.recv() => {
+                // Stopped by hand: the report is written as for a failure, nothing answered.
+                interrupted_by = Some(sig);
+                Err(anyhow!("{sig}: the soak was stopped by hand during this episode"))
+            }
+        };
         soak.note_pids();
         let mut host_stall = None;
         let r = match r {
+            Err(err) if interrupted_by.is_some() => Err(err),
             Err(err) => match soak.answer_host_stall(at, &stalls, supporting).await {
                 Ok(Ok(what)) => {
                     host_stall = Some(format!("{what} (the episode's check: {err:#})"));
@@ -1183,12 +1275,21 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         "faults": faults,
         "unexpected_faults": unexpected,
         "memory_growth_after_first_minute": growth,
+        "memory_not_judged": watch::unjudged(&growth),
         "force_error_by_episode": errors,
         "per_minute": minutes,
         "schedule": episodes,
-        "host_stalls": measured_stalls,
+        // Every stall over STALL_MS; of the shorter ones, their number and time.
+        "host_stalls": measured_stalls.iter().filter(|s| s.ms > host::STALL_MS).collect::<Vec<_>>(),
+        "host_short_stalls": {
+            "over_ms": host::RECORD_MS,
+            "up_to_ms": host::STALL_MS,
+            "count": measured_stalls.iter().filter(|s| s.ms <= host::STALL_MS).count(),
+            "total_ms": measured_stalls.iter().filter(|s| s.ms <= host::STALL_MS).map(|s| s.ms).sum::<f64>(),
+        },
         "stopped_lines": stopped_lines,
         "interrupted_by_host": interrupted,
+        "stopped_by_signal": interrupted_by,
     });
     let path = a.out.join(format!("soak-{}.json", a.seed));
     std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
@@ -1220,9 +1321,14 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
     let mut longest = measured_stalls.clone();
     longest.sort_by(|a, b| b.ms.total_cmp(&a.ms));
     eprintln!(
-        "machine stalls (a CPU that ran no probe for over {} ms): {}{}",
-        host::STALL_MS,
+        "machine stalls (a CPU that ran no probe for over {} ms): {}, {} of them over {} ms{}",
+        host::RECORD_MS,
         measured_stalls.len(),
+        measured_stalls
+            .iter()
+            .filter(|s| s.ms > host::STALL_MS)
+            .count(),
+        host::STALL_MS,
         if longest.is_empty() {
             ""
         } else {
@@ -1255,6 +1361,9 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
     }
     for p in &problems {
         eprintln!("bws soak: {p}");
+    }
+    for u in watch::unjudged(&growth) {
+        eprintln!("bws soak: memory not judged (lives too short or too few): {u}");
     }
     eprintln!(
         "bws soak: {done}/{} episodes passed ({interrupted} of them interrupted by a stall of the host, {} measured, and answered); {samples} samples, {gaps} missing; {} recorded in {} files ({} not recorded during viewer restarts); report {}, plots {} and {}; stopped: {stops}",

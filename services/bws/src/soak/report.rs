@@ -55,11 +55,11 @@ pub struct Figures<'a> {
 pub fn table(f: &Figures, growth: &BTreeMap<String, Growth>) -> String {
     let mut t = String::from(
         "process        lives  RSS first→last (MB)   growth (MB/h)  files/h   fit (min)  \
-         pooled (MB/h, lives, min)\n",
+         pooled (MB/h, lives, min)  long lives (MB/h, lives, min)  equal age (MB/h, lives, min)\n",
     );
     for (name, g) in growth {
         t.push_str(&format!(
-            "{name:<14} {:>5}  {:>8.1} → {:<8.1}  {:>13.2}  {:>7.1}   {:>9.1}  {:>8.2}, {:>3}, {:>5.1}\n",
+            "{name:<14} {:>5}  {:>8.1} → {:<8.1}  {:>13.2}  {:>7.1}   {:>9.1}  {:>8.2}, {:>3}, {:>5.1}     {:>8.2}, {:>3}, {:>5.1}          {:>8.2}, {:>3}, {:>5.1}\n",
             g.lives,
             g.rss_first_bytes as f64 / 1e6,
             g.rss_last_bytes as f64 / 1e6,
@@ -68,7 +68,13 @@ pub fn table(f: &Figures, growth: &BTreeMap<String, Growth>) -> String {
             g.minutes,
             g.pooled_rss_bytes_per_hour / 1e6,
             g.pooled_lives,
-            g.pooled_minutes
+            g.pooled_minutes,
+            g.long_rss_bytes_per_hour / 1e6,
+            g.long_lives,
+            g.long_minutes,
+            g.equal_age_rss_bytes_per_hour / 1e6,
+            g.equal_age_lives,
+            g.equal_age_minutes
         ));
     }
     t.push_str(

@@ -252,7 +252,32 @@ pub struct Growth {
     pub pooled_lives: usize,
     /// Minutes the pooled fit spans, summed over its lives.
     pub pooled_minutes: f64,
+    /// The pooled slope over the long lives only (at least [`LONG_LIFE_MINUTES`] after their
+    /// first minute), bytes per hour: a shorter life is still settling (the allocator's
+    /// arenas, Zenoh's buffers), and its slope is that, not growth.
+    pub long_rss_bytes_per_hour: f64,
+    /// Long lives in that fit, and the minutes it spans, summed.
+    pub long_lives: usize,
+    /// See `long_lives`.
+    pub long_minutes: f64,
+    /// RSS at the end of each life's first minute against the life's start, bytes per hour of
+    /// the soak: a service the schedule restarts again and again grows across its lives only
+    /// if this does (what each new life takes over: a longer audit, a fuller directory).
+    pub equal_age_rss_bytes_per_hour: f64,
+    /// Lives with a point after their first minute in that fit, and the minutes from the
+    /// first such life's start to the last's.
+    pub equal_age_lives: usize,
+    /// See `equal_age_lives`.
+    pub equal_age_minutes: f64,
 }
+
+/// A life at least this long after its first minute, minutes, is long enough for its slope
+/// to be growth: the loop of an I/O-node soak, restarted every 2-3 minutes, gains about
+/// 1.3 MB over its 3 minutes while it settles.
+pub const LONG_LIFE_MINUTES: f64 = 10.0;
+
+/// Lives the equal-age fit needs before it is judged.
+pub const MIN_EQUAL_AGE_LIVES: usize = 5;
 
 /// Each service's growth: of each life (one pid) the points after its first minute; of the
 /// longest such life, the least-squares slopes; over all such lives, the pooled RSS slope
@@ -265,10 +290,18 @@ pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
     let mut out: BTreeMap<String, Growth> = BTreeMap::new();
     let mut count: BTreeMap<String, usize> = BTreeMap::new();
     let mut fitted: BTreeMap<String, Vec<Vec<(f64, f64)>>> = BTreeMap::new();
+    let mut long: BTreeMap<String, Vec<Vec<(f64, f64)>>> = BTreeMap::new();
+    let mut at_age: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
     for ((name, _), pts) in &lives {
         *count.entry(name.clone()).or_default() += 1;
         let start = pts[0].t_s;
         let fit: Vec<&&MemPoint> = pts.iter().filter(|p| p.t_s >= start + 60.0).collect();
+        if let Some(p) = fit.first() {
+            at_age
+                .entry(name.clone())
+                .or_default()
+                .push((start, p.rss_bytes as f64));
+        }
         if fit.len() < 3 {
             continue;
         }
@@ -286,7 +319,16 @@ pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
             pooled_rss_bytes_per_hour: 0.0,
             pooled_lives: 0,
             pooled_minutes: 0.0,
+            long_rss_bytes_per_hour: 0.0,
+            long_lives: 0,
+            long_minutes: 0.0,
+            equal_age_rss_bytes_per_hour: 0.0,
+            equal_age_lives: 0,
+            equal_age_minutes: 0.0,
         };
+        if g.minutes >= LONG_LIFE_MINUTES {
+            long.entry(name.clone()).or_default().push(rss.clone());
+        }
         fitted.entry(name.clone()).or_default().push(rss);
         if out.get(name).is_none_or(|o| o.minutes < g.minutes) {
             out.insert(name.clone(), g);
@@ -298,35 +340,77 @@ pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
         g.pooled_rss_bytes_per_hour = pooled_per_hour(f);
         g.pooled_lives = f.len();
         g.pooled_minutes = f.iter().map(|l| (l[l.len() - 1].0 - l[0].0) / 60.0).sum();
+        if let Some(l) = long.get(name) {
+            g.long_rss_bytes_per_hour = pooled_per_hour(l);
+            g.long_lives = l.len();
+            g.long_minutes = l.iter().map(|l| (l[l.len() - 1].0 - l[0].0) / 60.0).sum();
+        }
+        if let Some(a) = at_age.get(name) {
+            g.equal_age_rss_bytes_per_hour = per_hour(a);
+            g.equal_age_lives = a.len();
+            g.equal_age_minutes = (a[a.len() - 1].0 - a[0].0) / 60.0;
+        }
     }
     out
 }
 
-/// Pooled fits shorter than this, minutes, are not judged against [`MAX_RSS_GROWTH_PER_HOUR`]:
-/// over a few minutes the allocator's settling after start-up is not yet told from growth.
+/// Fits shorter than this, minutes, are not judged against [`MAX_RSS_GROWTH_PER_HOUR`]: over a
+/// few minutes the allocator's settling after start-up is not yet told from growth.
 pub const MIN_JUDGED_MINUTES: f64 = 30.0;
 
 /// The most RSS a service may gain per hour after each life's first minute, bytes (the soak's
 /// done-criterion: under 1 MB/h).
 pub const MAX_RSS_GROWTH_PER_HOUR: f64 = 1e6;
 
-/// The services whose pooled RSS slope, fitted over at least [`MIN_JUDGED_MINUTES`], exceeds
-/// [`MAX_RSS_GROWTH_PER_HOUR`], each said in a sentence.
+/// The services that grew more than [`MAX_RSS_GROWTH_PER_HOUR`], each said in a sentence:
+/// within their long lives (pooled, at least [`MIN_JUDGED_MINUTES`] of them), or at equal
+/// age across at least [`MIN_EQUAL_AGE_LIVES`] lives spread over [`MIN_JUDGED_MINUTES`]. A
+/// service with neither is not judged ([`unjudged`] says which).
 pub fn growth_problems(growth: &BTreeMap<String, Growth>) -> Vec<String> {
+    let mut out = Vec::new();
+    for (name, g) in growth {
+        if g.long_minutes >= MIN_JUDGED_MINUTES
+            && g.long_rss_bytes_per_hour > MAX_RSS_GROWTH_PER_HOUR
+        {
+            out.push(format!(
+                "{name}: RSS grew {:.2} MB/h over {:.0} min of {} lives of {LONG_LIFE_MINUTES} min \
+                 or more (after each life's first minute), more than {:.0} MB/h",
+                g.long_rss_bytes_per_hour / 1e6,
+                g.long_minutes,
+                g.long_lives,
+                MAX_RSS_GROWTH_PER_HOUR / 1e6
+            ));
+        }
+        if equal_age_judged(g) && g.equal_age_rss_bytes_per_hour > MAX_RSS_GROWTH_PER_HOUR {
+            out.push(format!(
+                "{name}: RSS at the end of a life's first minute grew {:.2} MB/h across {} lives \
+                 over {:.0} min, more than {:.0} MB/h",
+                g.equal_age_rss_bytes_per_hour / 1e6,
+                g.equal_age_lives,
+                g.equal_age_minutes,
+                MAX_RSS_GROWTH_PER_HOUR / 1e6
+            ));
+        }
+    }
+    out
+}
+
+fn equal_age_judged(g: &Growth) -> bool {
+    g.equal_age_lives >= MIN_EQUAL_AGE_LIVES && g.equal_age_minutes >= MIN_JUDGED_MINUTES
+}
+
+/// The services neither criterion of [`growth_problems`] could judge (lives too short and
+/// too few), each with why: the report says so rather than pass them.
+pub fn unjudged(growth: &BTreeMap<String, Growth>) -> Vec<String> {
     growth
         .iter()
-        .filter(|(_, g)| {
-            g.pooled_minutes >= MIN_JUDGED_MINUTES
-                && g.pooled_rss_bytes_per_hour > MAX_RSS_GROWTH_PER_HOUR
-        })
+        .filter(|(_, g)| g.long_minutes < MIN_JUDGED_MINUTES && !equal_age_judged(g))
         .map(|(name, g)| {
             format!(
-                "{name}: RSS grew {:.2} MB/h over {:.0} min of {} lives (after each life's \
-                 first minute), more than {:.0} MB/h",
-                g.pooled_rss_bytes_per_hour / 1e6,
-                g.pooled_minutes,
-                g.pooled_lives,
-                MAX_RSS_GROWTH_PER_HOUR / 1e6
+                "{name}: {:.0} min of lives of {LONG_LIFE_MINUTES} min or more (needs \
+                 {MIN_JUDGED_MINUTES}), {} lives at equal age over {:.0} min (needs \
+                 {MIN_EQUAL_AGE_LIVES} over {MIN_JUDGED_MINUTES})",
+                g.long_minutes, g.equal_age_lives, g.equal_age_minutes
             )
         })
         .collect()
@@ -420,31 +504,79 @@ mod tests {
     }
 
     #[test]
-    fn growth_is_judged_only_over_long_enough_pooled_fits() {
-        let g = |pooled_mb_h: f64, minutes: f64| Growth {
+    fn growth_is_judged_only_over_long_lives_or_many_lives_at_equal_age() {
+        let g = |long_mb_h: f64, long_minutes: f64, age_mb_h: f64, lives: usize| Growth {
             rss_bytes_per_hour: 0.0,
             fds_per_hour: 0.0,
             points: 0,
             minutes: 0.0,
-            lives: 3,
+            lives,
             rss_first_bytes: 0,
             rss_last_bytes: 0,
-            pooled_rss_bytes_per_hour: pooled_mb_h * 1e6,
-            pooled_lives: 3,
-            pooled_minutes: minutes,
+            pooled_rss_bytes_per_hour: 20e6,
+            pooled_lives: lives,
+            pooled_minutes: 45.0,
+            long_rss_bytes_per_hour: long_mb_h * 1e6,
+            long_lives: 1,
+            long_minutes,
+            equal_age_rss_bytes_per_hour: age_mb_h * 1e6,
+            equal_age_lives: lives,
+            equal_age_minutes: if lives > 1 { 50.0 } else { 0.0 },
         };
         let m: BTreeMap<String, Growth> = [
-            ("viewer".to_string(), g(1.5, 45.0)),
-            ("loop".to_string(), g(0.9, 45.0)),
-            ("short".to_string(), g(9.0, 10.0)),
+            ("viewer".to_string(), g(1.5, 45.0, 0.0, 1)),
+            ("node".to_string(), g(0.9, 45.0, 0.0, 1)),
+            // Killed every 2 minutes: its pooled 20 MB/h is settling; at equal age it grows.
+            ("loop".to_string(), g(0.0, 0.0, 2.0, 25)),
+            ("supervisor".to_string(), g(0.0, 0.0, 0.5, 30)),
+            ("short".to_string(), g(9.0, 10.0, 9.0, 3)),
         ]
         .into();
         let p = growth_problems(&m);
-        assert_eq!(p.len(), 1, "{p:?}");
+        assert_eq!(p.len(), 2, "{p:?}");
         assert!(
-            p[0].starts_with("viewer: RSS grew 1.50 MB/h over 45 min of 3 lives"),
+            p[0].starts_with("loop: RSS at the end of a life's first minute grew 2.00 MB/h across 25 lives over 50 min"),
             "{p:?}"
         );
+        assert!(
+            p[1].starts_with("viewer: RSS grew 1.50 MB/h over 45 min of 1 lives of 10 min"),
+            "{p:?}"
+        );
+        let u = unjudged(&m);
+        assert_eq!(u.len(), 1, "{u:?}");
+        assert!(u[0].starts_with("short: 10 min of lives"), "{u:?}");
+    }
+
+    #[test]
+    fn lives_are_compared_at_the_end_of_their_first_minute() {
+        let mut m = Vec::new();
+        // Six lives of 3 minutes, 10 minutes apart, each settling 1 MB a minute from a level
+        // 0.5 MB above the one before (3 MB/h across the run), and one long flat life.
+        for life in 0..6u32 {
+            let t0 = life as f64 * 600.0;
+            for i in 0..=18 {
+                let t = i as f64 * 10.0;
+                m.push(pt(
+                    "sup",
+                    100 + life,
+                    t0 + t,
+                    30.0 + 0.5 * life as f64 + t / 60.0,
+                ));
+            }
+        }
+        for i in 0..=72 {
+            m.push(pt("node", 7, i as f64 * 10.0, 20.0));
+        }
+        let g = growth(&m);
+        let s = &g["sup"];
+        assert_eq!((s.equal_age_lives, s.equal_age_minutes), (6, 50.0));
+        assert!((s.equal_age_rss_bytes_per_hour - 3e6).abs() < 1.0, "{s:?}");
+        assert!((s.pooled_rss_bytes_per_hour - 60e6).abs() < 10.0, "{s:?}");
+        assert_eq!(s.long_lives, 0, "3-minute lives are not long");
+        let n = &g["node"];
+        assert_eq!((n.long_lives, n.long_minutes), (1, 11.0));
+        assert_eq!(n.long_rss_bytes_per_hour, 0.0);
+        assert!(growth_problems(&g)[0].starts_with("sup: RSS at the end"));
     }
 
     #[test]
