@@ -100,3 +100,72 @@ fn the_same_seed_gives_the_same_schedule() {
         "the loop's kill needs an I/O node"
     );
 }
+
+#[test]
+fn a_soak_stopped_by_hand_writes_its_report() {
+    use std::io::BufRead;
+    let dir = TempDir::new("soak-int");
+    let cfg = TestConfig::write(&dir.0, &unique_unit("soakint"));
+    let out = dir.0.join("soak");
+    let mut child = std::process::Command::new(bws_system_tests::binary("bws"))
+        .args(["soak", "--config", cfg.path.to_str().expect("path")])
+        .args(["--minutes", "10", "--seed", "7", "--out"])
+        .arg(&out)
+        .current_dir(&dir.0)
+        .env_remove("BWS_CONFIG")
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn bws soak");
+    let err = child.stderr.take().expect("stderr");
+    let (tx, rx) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        let mut all = Vec::new();
+        for line in std::io::BufReader::new(err).lines().map_while(Result::ok) {
+            // The second episode has begun: the first one passed.
+            if line.starts_with("[soak 2 at") {
+                let _ = tx.send(());
+            }
+            all.push(line);
+        }
+        all.join("\n")
+    });
+    let started = rx.recv_timeout(Duration::from_secs(300)).is_ok();
+    let _ = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    let status = loop {
+        if let Some(st) = child.try_wait().expect("wait") {
+            break Some(st);
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let stderr = reader.join().unwrap_or_default();
+    assert!(started, "no second episode: {stderr}");
+    let status = status.unwrap_or_else(|| panic!("no exit within 120 s of SIGINT: {stderr}"));
+    // A run stopped by hand did not pass: exit 1, with the report of what ran.
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    let text = std::fs::read_to_string(out.join("soak-7.json"))
+        .unwrap_or_else(|e| panic!("no report after SIGINT ({e}): {stderr}"));
+    let r: serde_json::Value = serde_json::from_str(&text).expect("report JSON");
+    assert_eq!(r["stopped_by_signal"], "SIGINT", "{r:#}");
+    assert_eq!(r["failure"]["index"], 1, "{r:#}");
+    assert!(
+        r["failure"]["error"]
+            .as_str()
+            .is_some_and(|e| e.contains("stopped by hand")),
+        "{r:#}"
+    );
+    assert_eq!(r["passed"], 1, "{r:#}");
+    assert!(r["samples_received"].as_u64() > Some(1000), "{r:#}");
+    // Everything the services recorded up to the signal is checked as after a whole run.
+    assert_eq!(r["recordings"]["lost_while_recording"], 0, "{r:#}");
+    assert!(out.join("soak-7-last-30s.csv").exists());
+}

@@ -54,7 +54,8 @@ struct Counters {
     /// publication of a period's reading and truth, ns.
     late_max_ns: AtomicU64,
     put_max_ns: AtomicU64,
-    /// The same over the node's life.
+    /// The same over the node's life: the windows' maxima, folded by whoever closes a window
+    /// (the watcher, and the stop), never by the physics thread.
     worst_late_ns: AtomicU64,
     worst_put_ns: AtomicU64,
 }
@@ -68,16 +69,23 @@ impl Counters {
         }
         self.late_max_ns.fetch_max(late_ns, Relaxed);
         self.put_max_ns.fetch_max(put_ns, Relaxed);
-        self.worst_late_ns.fetch_max(late_ns, Relaxed);
-        self.worst_put_ns.fetch_max(put_ns, Relaxed);
+    }
+
+    /// Closes the window: its latest wake-up and longest publication, ns, folded into the
+    /// life's worst.
+    fn close_window(&self) -> (u64, u64) {
+        let late = self.late_max_ns.swap(0, Relaxed);
+        let put = self.put_max_ns.swap(0, Relaxed);
+        self.worst_late_ns.fetch_max(late, Relaxed);
+        self.worst_put_ns.fetch_max(put, Relaxed);
+        (late, put)
     }
 
     /// What the watcher says of the time since it last looked (and starts a new window): the
     /// physics thread woke or published later than `limit_ns` (the loop holds 0 V on a
     /// reading older than `io.command_hold_ms`), so the loop saw its readings late.
     fn window_report(&self, limit_ns: u64) -> Option<String> {
-        let late = self.late_max_ns.swap(0, Relaxed);
-        let put = self.put_max_ns.swap(0, Relaxed);
+        let (late, put) = self.close_window();
         (late > limit_ns || put > limit_ns).then(|| {
             format!(
                 "the physics thread woke up to {:.1} ms after a deadline and published a \
@@ -391,6 +399,8 @@ pub fn run(cli: Args) -> Result<()> {
         let _ = tokio::task::spawn_blocking(move || physics.join()).await;
         session.close().await.map_err(|e| anyhow!("{e}"))?;
         let c = &counters;
+        // The last window, which the watcher did not close.
+        c.close_window();
         bws_service::announce(&bws_messages::ServiceLine::new(
             bws_messages::Lifecycle::Stopped,
             "sea-node",
@@ -547,6 +557,11 @@ mod tests {
         );
         assert_eq!(n.worst_late_ns.load(Relaxed), 12_500_000);
         assert_eq!(n.worst_put_ns.load(Relaxed), 7_000_000);
+        // A window the watcher never closed still counts in the life's worst at the stop.
+        n.timing(40_000_000, 0, period);
+        assert_eq!(n.worst_late_ns.load(Relaxed), 12_500_000, "still open");
+        assert_eq!(n.close_window(), (40_000_000, 0));
+        assert_eq!(n.worst_late_ns.load(Relaxed), 40_000_000);
     }
 
     #[test]

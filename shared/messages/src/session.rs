@@ -62,6 +62,12 @@ pub struct Status {
     pub fall_fraction: Option<f64>,
     /// Active fault cause, if any.
     pub fault: Option<String>,
+    /// Whether the active fault is the caught fall itself and nothing since
+    /// (`fall_arrested`, the motor running: lower, or resume once the patient stands); false
+    /// for a fault on top of it, which stopped the motor (reset first; the fall stays held).
+    /// Absent in older payloads.
+    #[serde(default)]
+    pub fault_is_fall: bool,
     /// Active controller as reported by the loop.
     pub controller: Option<ControllerKind>,
     /// Loop flags of the last sample.

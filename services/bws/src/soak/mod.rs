@@ -80,6 +80,18 @@ pub struct Seen {
     errors: std::collections::BTreeMap<&'static str, report::ForceError>,
 }
 
+/// What a loop's counter (`now`) gained since the last report (`last`, then set to `now`): 0
+/// for the first report (its count may be the loop's start-up) and for a restarted loop's
+/// (a count that went down; a stale link at its start is the kill's).
+fn new_since(last: &mut Option<u64>, now: u64) -> u64 {
+    let new = match *last {
+        Some(before) if before <= now => now - before,
+        _ => 0,
+    };
+    *last = Some(now);
+    new
+}
+
 /// How the supervisor's overrun monitor names its trip (`session::monitors`).
 const OVERRUN_TRIP: &str = "loop overruns rising";
 
@@ -818,7 +830,14 @@ impl Soak<'_> {
         };
         let tripped = {
             let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
-            g.overrun_trip_s.filter(|t| *t >= from_s).map(|t| {
+            // The trip in effect (it may have come at the end of the episode before, which
+            // passed before the status said it).
+            let in_effect = g
+                .status
+                .as_ref()
+                .and_then(|st| st.fault.as_deref())
+                .is_some_and(|f| f.starts_with(OVERRUN_TRIP));
+            g.overrun_trip_s.filter(|_| in_effect).map(|t| {
                 let period_ms = g.stats.as_ref().map_or(1.0, |st| 1e3 / st.rate_hz);
                 let reports = g.loop_overruns.clone();
                 // The force the frozen setpoint holds, over the last 2 s of samples (after
@@ -1036,13 +1055,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
             if let (Ok(st), Ok(mut g)) = (m, s3.lock()) {
                 if let Some(io) = &st.io {
                     g.io_arrival_gap_us = g.io_arrival_gap_us.max(io.arrival_gap_recent_max_us);
-                    let new = match g.io_stale {
-                        Some(before) if before <= io.stale_periods => io.stale_periods - before,
-                        // The first report (its count may be the loop's start-up), or a
-                        // restarted loop's (a stale link at its start is the kill's).
-                        _ => 0,
-                    };
-                    g.io_stale = Some(io.stale_periods);
+                    let new = new_since(&mut g.io_stale, io.stale_periods);
                     if new > 0 {
                         g.link_outages.push(host::LinkOutage {
                             at_s: t0.elapsed().as_secs_f64(),
@@ -1051,11 +1064,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
                         });
                     }
                 }
-                let new = match g.overruns {
-                    Some(before) if before <= st.overruns => st.overruns - before,
-                    _ => 0,
-                };
-                g.overruns = Some(st.overruns);
+                let new = new_since(&mut g.overruns, st.overruns);
                 if new > 0 {
                     g.loop_overruns.push(host::LoopOverruns {
                         at_s: t0.elapsed().as_secs_f64(),
@@ -1476,6 +1485,16 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    #[test]
+    fn a_counter_counts_what_is_new_and_nothing_across_a_restart() {
+        let mut last = None;
+        assert_eq!(new_since(&mut last, 40), 0, "the first report: start-up");
+        assert_eq!(new_since(&mut last, 45), 5);
+        assert_eq!(new_since(&mut last, 45), 0);
+        assert_eq!(new_since(&mut last, 3), 0, "a restarted loop counts again");
+        assert_eq!(new_since(&mut last, 10), 7);
     }
 
     #[test]

@@ -534,17 +534,17 @@ mod tests {
     }
 
     /// The readings of a cable at `cable(t)` from a node 6 ms late every 100 ms (five periods
-    /// without a new reading, then one spanning six), given to `a` with `limit(t)`: the time
-    /// of the first period it reads a fall at, and the estimate's largest downward
-    /// acceleration before it, over `periods`.
+    /// without a new reading, then one spanning six) at a cable force of `f` N, given to `a`
+    /// with `limit(t)`: the time of the first period it reads a fall at, and the estimate's
+    /// largest downward acceleration before it, over `periods`.
     fn with_late_readings(
         a: &mut arrest::FallArrest,
         periods: usize,
+        f: f64,
         cable: impl Fn(f64) -> f64,
         limit: impl Fn(f64) -> Option<f64>,
     ) -> (Option<f64>, f64) {
         let cfg = config(limits());
-        let f = 150.0;
         let mut last = (0.0, cable(0.0));
         let mut worst = f64::INFINITY;
         for i in 0..periods {
@@ -576,7 +576,8 @@ mod tests {
         let mut a = arrest::FallArrest::default();
         a.take_over(0.0);
         let sit = |t: f64| -0.45 * raised((t - 1.0) / 2.5) + spring(150.0);
-        let (fell, worst) = with_late_readings(&mut a, 5000, sit, |t| (t < 1.0).then_some(0.07));
+        let (fell, worst) =
+            with_late_readings(&mut a, 5000, 150.0, sit, |t| (t < 1.0).then_some(0.07));
         assert_eq!(fell, None, "a fall read: {:?}", a.detector());
         let z = a.harness_est_m().expect("estimate");
         assert!((z + 0.45).abs() < 0.01, "seated at {z}");
@@ -587,7 +588,7 @@ mod tests {
         let mut b = arrest::FallArrest::default();
         b.take_over(0.0);
         let falling = |t: f64| -0.5 * 6.0 * (t - 1.0).max(0.0).powi(2) + spring(150.0);
-        let (fell, _) = with_late_readings(&mut b, 1400, falling, |_| None);
+        let (fell, _) = with_late_readings(&mut b, 1400, 150.0, falling, |_| None);
         let at = fell.expect("the fall is read");
         assert!(at < 1.15, "read at {at} s");
     }

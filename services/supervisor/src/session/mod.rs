@@ -268,6 +268,9 @@ impl Session {
                 .below_standing_m
                 .map(|d| (d / self.fall_limit_m).max(0.0)),
             fault: self.fault.clone(),
+            fault_is_fall: self.state == SessionState::FallArrested
+                && self.fault.is_some()
+                && self.fault == self.fall_cause,
             controller: self.controller,
             loop_flags: self.loop_flags,
             profile: self.profile.as_ref().map(|r| r.p.describe()),

@@ -243,6 +243,18 @@ impl Session {
                 self.patient_from_loop_pending = false;
             }
         }
+        // A new loop life (a restarted loop: its clock and its count start again) starts the
+        // window again. Mixed with the last life's points, the baseline was the old life's:
+        // its count minus the old one's read as a burst once the new clock passed the old one
+        // (a false trip, the I/O-node soak), and as nothing before that (blind for as long as
+        // the old life had run; SAFETY row 62).
+        if self
+            .overruns
+            .back()
+            .is_some_and(|&(t, n)| st.t_s < t || st.overruns < n)
+        {
+            self.overruns.clear();
+        }
         // Keep the newest point at least a window old as the baseline, and everything after it.
         self.overruns.push_back((st.t_s, st.overruns));
         while self
@@ -345,6 +357,10 @@ mod tests {
         m.s.on_sample(&own, m.t);
         assert!(m.s.drain_transitions().is_empty());
         assert!(m.s.status().fault.unwrap_or_default().starts_with("fall:"));
+        assert!(
+            m.s.status().fault_is_fall,
+            "only the fall: a console offers lower"
+        );
         let stale = Sample {
             flags: flags::FALL | flags::SENSOR_FAULT | flags::HARDWARE_FAULT,
             ..arrested(m.t + 0.1, 115.8, -0.4)
@@ -366,6 +382,10 @@ mod tests {
             "{fault}"
         );
         assert!(fault.contains("lowering"), "{fault}");
+        assert!(
+            !m.s.status().fault_is_fall,
+            "a fault on top of the fall: a console says reset first"
+        );
     }
 
     #[test]
@@ -401,6 +421,7 @@ mod tests {
         assert_eq!(e, Effect::ResetKeepingFall);
         assert_eq!(m.s.state(), FallArrested, "the fall stays held");
         assert!(m.s.status().fault.unwrap_or_default().starts_with("fall:"));
+        assert!(m.s.status().fault_is_fall);
         // Samples sent before the loop applied it still carry the faults: not told again.
         m.s.drain_transitions();
         m.s.on_sample(&stale, m.t + 0.01);
@@ -510,6 +531,44 @@ mod tests {
             m.s.on_stats(&st, t as f64);
         }
         assert_eq!(m.s.state(), Fault, "60/s for 5 s");
+    }
+
+    #[test]
+    fn the_overrun_window_starts_again_with_a_restarted_loop() {
+        // SAFETY row 62 (the I/O-node soak, seed 1, 668 s): a loop killed at 88.6 s of its
+        // clock with 50 overruns; its successor, at 89.6 s of its own, had 190 since its start
+        // (about 2/s, its start-up among them). Against the old life's last point that read as
+        // 140/s over 1 s, and the supervisor faulted a session nothing was wrong with (here, 129/s).
+        let mut m = reach(Supporting);
+        let mut st = stats(0);
+        for t in 80..=88 {
+            st.t_s = t as f64 + 0.6;
+            st.overruns = 50;
+            m.s.on_stats(&st, t as f64);
+        }
+        for t in 1..=89 {
+            st.t_s = t as f64 + 0.6;
+            st.overruns = 190 * t / 89;
+            m.s.on_stats(&st, 100.0 + t as f64);
+        }
+        assert_eq!(m.s.state(), Supporting, "{:?}", m.s.status().fault);
+        // The other half: a loop that ran long, then a successor whose count is below the old
+        // one's. Its own burst of 60/s for 6 s trips the monitor as it would have in a first
+        // life (before, the old baseline hid it until the new clock passed the old one).
+        let mut m = reach(Supporting);
+        for t in 1000..=1005 {
+            st.t_s = t as f64;
+            st.overruns = 3000;
+            m.s.on_stats(&st, t as f64);
+        }
+        let mut n = 0;
+        for t in 1..=12 {
+            st.t_s = t as f64;
+            n += if t > 6 { 60 } else { 1 };
+            st.overruns = n;
+            m.s.on_stats(&st, 2000.0 + t as f64);
+        }
+        assert_eq!(m.s.state(), Fault, "60/s for 6 s of the new life");
     }
 
     #[test]
