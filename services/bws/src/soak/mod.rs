@@ -75,6 +75,8 @@ pub struct Seen {
     /// Soak time the supervisor's status first named its overrun monitor's trip (the last
     /// such trip).
     overrun_trip_s: Option<f64>,
+    /// Statistics reports received.
+    stats_reports: u64,
     /// The episode running (its name), and the force error of each kind of episode.
     phase: &'static str,
     errors: std::collections::BTreeMap<&'static str, report::ForceError>,
@@ -97,6 +99,9 @@ const OVERRUN_TRIP: &str = "loop overruns rising";
 
 /// The harness height's largest range over a second for a patient at rest, m.
 const STILL_HARNESS_M: f64 = 0.001;
+
+/// How long the soak's therapist takes to answer a stopped lowering with a reset.
+const THERAPIST_REACTION: Duration = Duration::from_secs(1);
 
 /// Resets (the fall held) one lowering may need after faults that stopped it.
 const MAX_LOWERING_RESETS: u64 = 3;
@@ -492,6 +497,10 @@ impl Soak<'_> {
     async fn reset_for(&mut self, resets: &mut u64, why: &str) -> Result<()> {
         *resets += 1;
         eprintln!("[soak] {why}: reset (the fall held), lowering again");
+        // A therapist reads the screen before pressing reset: a burst of stalls of the host
+        // (16 ms of both CPUs every 100 ms for a second, measured) does not use up a
+        // lowering's resets in 0.3 s.
+        tokio::time::sleep(THERAPIST_REACTION).await;
         self.reset_keeping_fall().await
     }
 
@@ -808,6 +817,16 @@ impl Soak<'_> {
         supporting: bool,
     ) -> Result<std::result::Result<String, String>> {
         use SessionState::*;
+        // The loop reports its link and its overruns once a second, for the second before:
+        // a check that failed at once (three resets of a lowering in 0.3 s) comes before the
+        // report of what stopped it. Two reports more hold it.
+        let reports = self.seen.lock().map(|g| g.stats_reports).unwrap_or(0);
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(5)
+            && self.seen.lock().map(|g| g.stats_reports).unwrap_or(0) < reports + 2
+        {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
         let measured = stalls.lock().map(|g| g.clone()).unwrap_or_default();
         let list = |covering: &[host::HostStall]| {
             let mut longest = covering.to_vec();
@@ -1072,6 +1091,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
                     });
                 }
                 g.stats = Some(st);
+                g.stats_reports += 1;
             }
         },
     )
