@@ -1,0 +1,238 @@
+//! What the soak's subscriptions saw: the supervisor's status and states, every sample (its
+//! sequence gaps, the last 30 s kept for a failure report, the force error of each kind of
+//! episode), and the loop's statistics (the I/O link's outages and the overruns, each report
+//! that had new ones, for [`super::host`]'s attribution). Each message is folded in by a pure
+//! method, so what is counted is tested without a bus.
+
+use super::{host, report, OVERRUN_TRIP};
+use bws_messages::{IoLinkStats, LoopState, LoopStats, Sample, SessionState, Status};
+use std::collections::VecDeque;
+
+/// Samples kept for a failure report (30 s at 1 kHz).
+pub(super) const KEEP: usize = 30_000;
+
+/// What the soak's subscriptions saw.
+#[derive(Default)]
+pub struct Seen {
+    pub(super) status: Option<Status>,
+    /// The supervisor's states in the order seen (each change once).
+    pub(super) states: Vec<SessionState>,
+    /// The newest samples, at most [`KEEP`].
+    pub(super) last: VecDeque<Sample>,
+    pub(super) samples: u64,
+    /// Samples missing between those received (by sequence number).
+    pub(super) seq_gaps: u64,
+    next_seq: Option<u64>,
+    pub(super) stats: Option<LoopStats>,
+    /// The longest interval between two of the I/O node's readings the loop's reports told
+    /// since the watcher last looked, µs (each report's own interval: none is missed).
+    pub(super) io_arrival_gap_us: f64,
+    /// The I/O link's stale periods in the last report (a restarted loop counts again), and
+    /// every report that had new ones.
+    io_stale: Option<u64>,
+    pub(super) link_outages: Vec<host::LinkOutage>,
+    /// The loop's overruns in the last report (a restarted loop counts again), and every
+    /// report that had new ones.
+    overruns: Option<u64>,
+    pub(super) loop_overruns: Vec<host::LoopOverruns>,
+    /// Soak time the supervisor's status first named its overrun monitor's trip (the last
+    /// such trip).
+    pub(super) overrun_trip_s: Option<f64>,
+    /// Statistics reports received.
+    pub(super) stats_reports: u64,
+    /// The episode running (its name), and the force error of each kind of episode.
+    pub(super) phase: &'static str,
+    pub(super) errors: std::collections::BTreeMap<&'static str, report::ForceError>,
+}
+
+impl Seen {
+    /// A status at soak time `t_s`: a new state is appended; the time an overrun trip first
+    /// shows is kept.
+    pub(super) fn on_status(&mut self, st: Status, t_s: f64) {
+        if self.states.last() != Some(&st.state) {
+            self.states.push(st.state);
+        }
+        let overrun_trip = |s: &Status| {
+            s.fault
+                .as_deref()
+                .is_some_and(|f| f.starts_with(OVERRUN_TRIP))
+        };
+        if overrun_trip(&st) && !self.status.as_ref().is_some_and(overrun_trip) {
+            self.overrun_trip_s = Some(t_s);
+        }
+        self.status = Some(st);
+    }
+
+    /// A batch of samples: counted, gaps in their sequence numbers counted, kept (the newest
+    /// [`KEEP`]), and each tracking sample's true force error added to the episode's.
+    pub(super) fn on_batch(&mut self, samples: Vec<Sample>) {
+        for s in samples {
+            if let Some(n) = self.next_seq {
+                if s.seq > n {
+                    self.seq_gaps += s.seq - n;
+                }
+            }
+            self.next_seq = Some(s.seq + 1);
+            self.samples += 1;
+            if self.last.len() == KEEP {
+                self.last.pop_front();
+            }
+            if let (LoopState::Tracking, Some(f)) = (s.state, s.true_force_n) {
+                let phase = self.phase;
+                self.errors.entry(phase).or_default().add(f - s.reference_n);
+            }
+            self.last.push_back(s);
+        }
+    }
+
+    /// The loop's statistics at soak time `t_s`.
+    pub(super) fn on_stats(&mut self, st: LoopStats, t_s: f64) {
+        self.count(st.overruns, st.io.as_ref(), t_s);
+        self.stats = Some(st);
+    }
+
+    /// The counters of a statistics report: new stale periods of the I/O link become a
+    /// [`host::LinkOutage`], new overruns a [`host::LoopOverruns`] (none for a first report
+    /// or a restarted loop's, [`new_since`]).
+    fn count(&mut self, overruns: u64, io: Option<&IoLinkStats>, t_s: f64) {
+        if let Some(io) = io {
+            self.io_arrival_gap_us = self.io_arrival_gap_us.max(io.arrival_gap_recent_max_us);
+            let new = new_since(&mut self.io_stale, io.stale_periods);
+            if new > 0 {
+                self.link_outages.push(host::LinkOutage {
+                    at_s: t_s,
+                    stale_periods: new,
+                    gap_ms: io.arrival_gap_recent_max_us / 1e3,
+                });
+            }
+        }
+        let new = new_since(&mut self.overruns, overruns);
+        if new > 0 {
+            self.loop_overruns.push(host::LoopOverruns {
+                at_s: t_s,
+                overruns: new,
+            });
+        }
+        self.stats_reports += 1;
+    }
+}
+
+/// What a loop's counter (`now`) gained since the last report (`last`, then set to `now`): 0
+/// for the first report (its count may be the loop's start-up) and for a restarted loop's
+/// (a count that went down; a stale link at its start is the kill's).
+fn new_since(last: &mut Option<u64>, now: u64) -> u64 {
+    let new = match *last {
+        Some(before) if before <= now => now - before,
+        _ => 0,
+    };
+    *last = Some(now);
+    new
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_counter_counts_what_is_new_and_nothing_across_a_restart() {
+        let mut last = None;
+        assert_eq!(new_since(&mut last, 40), 0, "the first report: start-up");
+        assert_eq!(new_since(&mut last, 45), 5);
+        assert_eq!(new_since(&mut last, 45), 0);
+        assert_eq!(new_since(&mut last, 3), 0, "a restarted loop counts again");
+        assert_eq!(new_since(&mut last, 10), 7);
+    }
+
+    #[test]
+    fn samples_are_counted_their_gaps_too_and_the_newest_kept() {
+        let mut g = Seen {
+            phase: "walk",
+            ..Seen::default()
+        };
+        let batch = |seqs: std::ops::Range<u64>| {
+            seqs.map(|i| Sample {
+                true_force_n: Some(221.0),
+                ..Sample::tracking(i, i as f64 * 1e-3, 220.0, 220.0)
+            })
+            .collect::<Vec<_>>()
+        };
+        g.on_batch(batch(0..10));
+        g.on_batch(batch(13..20)); // 10, 11 and 12 lost
+        assert_eq!((g.samples, g.seq_gaps), (17, 3));
+        // Only the newest KEEP stay; the count goes on.
+        g.on_batch(batch(20..(20 + KEEP as u64)));
+        assert_eq!(g.last.len(), KEEP);
+        assert_eq!(g.last.front().map(|s| s.seq), Some(20));
+        assert_eq!(g.samples, 17 + KEEP as u64);
+        // The error is the true force's (221 N), not the measured one's (220 N).
+        let e = &g.errors["walk"];
+        let mut want = report::ForceError::default();
+        for _ in 0..g.samples {
+            want.add(1.0);
+        }
+        assert_eq!(*e, want);
+    }
+
+    #[test]
+    fn stale_periods_and_overruns_are_outages_once_and_not_across_a_restart() {
+        let mut g = Seen::default();
+        let io = |stale: u64, gap_us: f64| IoLinkStats {
+            stale_periods: stale,
+            arrival_gap_recent_max_us: gap_us,
+            ..IoLinkStats::default()
+        };
+        g.count(2, Some(&io(5, 1000.0)), 1.0); // the loop's start-up
+        g.count(2, Some(&io(5, 1000.0)), 2.0);
+        g.count(40, Some(&io(96, 101_000.0)), 3.0);
+        g.count(0, Some(&io(8, 12_000.0)), 4.0); // a restarted loop: its start is the kill's
+        g.count(1, Some(&io(8, 1000.0)), 5.0);
+        assert_eq!(g.stats_reports, 5);
+        let outages: Vec<_> = g
+            .link_outages
+            .iter()
+            .map(|o| (o.at_s, o.stale_periods, o.gap_ms))
+            .collect();
+        assert_eq!(outages, [(3.0, 91, 101.0)]);
+        let overruns: Vec<_> = g
+            .loop_overruns
+            .iter()
+            .map(|o| (o.at_s, o.overruns))
+            .collect();
+        assert_eq!(overruns, [(3.0, 38), (5.0, 1)]);
+        assert_eq!(g.io_arrival_gap_us, 101_000.0, "the longest gap until read");
+    }
+
+    #[test]
+    fn states_are_kept_once_each_and_an_overrun_trip_at_its_first_status() {
+        let status = |state: &str, fault: Option<&str>| -> Status {
+            serde_json::from_value(serde_json::json!({
+                "version": 1, "unit": "u", "state": state, "target_n": 220.0,
+                "setpoint_n": 220.0, "force_n": 219.5, "rate_n_per_s": 50.0,
+                "patient_mass_kg": 75.0, "fault": fault, "controller": null,
+                "loop_flags": 0, "profile": null
+            }))
+            .expect("status")
+        };
+        let mut g = Seen::default();
+        let trip = "loop overruns rising: 140/s over the last 1 s";
+        g.on_status(status("supporting", None), 1.0);
+        g.on_status(status("supporting", None), 2.0);
+        g.on_status(status("fault", Some(trip)), 3.0);
+        g.on_status(status("fault", Some(trip)), 4.0);
+        assert_eq!(g.overrun_trip_s, Some(3.0));
+        g.on_status(status("idle", None), 5.0);
+        g.on_status(status("fault", Some("sensor fault")), 6.0);
+        assert_eq!(g.overrun_trip_s, Some(3.0), "another fault is not the trip");
+        g.on_status(status("fault", Some(trip)), 7.0);
+        assert_eq!(g.overrun_trip_s, Some(7.0), "the last trip");
+        assert_eq!(
+            g.states,
+            [
+                SessionState::Supporting,
+                SessionState::Fault,
+                SessionState::Idle,
+                SessionState::Fault
+            ]
+        );
+    }
+}
