@@ -12,7 +12,8 @@
 //!   right after `ready` still stops the service cleanly (final sample, recording flushed).
 //! - [`announce`]: the typed `ready` and `stopped` lines ([`bws_messages::ServiceLine`]) that
 //!   launchers and tests wait for.
-//! - [`procfs`]: a process's memory, open files and CPU time, for watchers and benchmarks.
+//! - [`procfs`]: a process's memory, open files and CPU time, for watchers and benchmarks;
+//!   the allocator's arenas bounded (by [`main`], first) and its free memory returned.
 //! - Structured logs through `tracing`: [`LogArgs`] (`--log-level`, `--log-format text|json`,
 //!   else `RUST_LOG`) and [`init_logging`], which sends them to stderr: one line per event, in
 //!   text for people (`INFO bws-supervisor: ...`) or JSON for log shippers. By default the bws
@@ -122,13 +123,15 @@ pub fn init_logging(args: &LogArgs) -> Result<(), LogError> {
 /// failed while running. A service stopped by SIGINT/SIGTERM exits with 0.
 pub const EXIT_FAILURE: u8 = 2;
 
-/// A service's `main`: installs logging from `log`, runs `body`, and turns its error into one
-/// line on stderr (`<name>: error: <cause: cause ...>`) and [`EXIT_FAILURE`].
+/// A service's `main`: bounds the allocator's arenas ([`procfs::bound_arenas`]), installs
+/// logging from `log`, runs `body`, and turns its error into one line on stderr
+/// (`<name>: error: <cause: cause ...>`) and [`EXIT_FAILURE`].
 pub fn main<E: std::fmt::Display>(
     name: &str,
     log: LogArgs,
     body: impl FnOnce() -> Result<(), E>,
 ) -> std::process::ExitCode {
+    procfs::bound_arenas(procfs::ARENAS);
     if let Err(e) = init_logging(&log) {
         eprintln!("{name}: error: {e}");
         return std::process::ExitCode::from(EXIT_FAILURE);

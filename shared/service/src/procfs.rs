@@ -1,7 +1,8 @@
 //! A process's resource figures from Linux's `/proc`: resident memory, open files and CPU
 //! time, for the soak's watcher and the benchmarks (any process, by id). `None` when the
-//! process is gone or the file does not parse. And [`release_free_memory`], for a service
-//! that has just freed a large part of its heap.
+//! process is gone or the file does not parse. And the allocator's hygiene: [`bound_arenas`],
+//! which every service's [`crate::main`] calls first, and [`release_free_memory`], for a
+//! service that has just freed a large part of its heap.
 
 /// Resident set size of process `pid`, bytes (`VmRSS` of `/proc/<pid>/status`).
 pub fn rss_bytes(pid: u32) -> Option<u64> {
@@ -34,6 +35,31 @@ pub fn cpu_seconds(pid: u32) -> Option<f64> {
     Some(ticks / 100.0)
 }
 
+/// The allocator arenas a service's threads share ([`bound_arenas`]).
+pub const ARENAS: i32 = 2;
+
+/// Bounds glibc's allocator to `n` arenas (`mallopt(M_ARENA_MAX)`; its default is eight per
+/// CPU). A thread takes an arena when it first allocates, and keeps in it the high-water mark
+/// of what it freed; Zenoh starts a thread for each new link (`rx-N`), so each reconnect of a
+/// restarted peer could take one more: over a soak's first 28 minutes of supervisor and
+/// viewer restarts the simulated loop went to 13 arenas and its resident memory grew 4 MB an
+/// hour, the I/O node's likewise. Shared arenas reuse what any thread freed. The real-time
+/// thread does not allocate per period, so it does not wait on their locks. Call before any
+/// thread starts; returns whether the allocator took it (false off glibc).
+#[allow(unsafe_code)]
+pub fn bound_arenas(n: i32) -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets an allocator parameter, under the allocator's lock.
+    unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, n) == 1
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        let _ = n;
+        false
+    }
+}
+
 /// Returns the allocator's free memory to the kernel (glibc's `malloc_trim(0)`, every arena):
 /// glibc keeps what a thread freed in that thread's arena, so a service whose large, short-lived
 /// buffers are freed by threads that come and go keeps growing its resident memory without
@@ -51,6 +77,15 @@ pub fn release_free_memory() {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn glibc_takes_the_bound_on_its_arenas() {
+        // The suite's own threads have their arenas already; the bound holds for new ones.
+        assert_eq!(
+            bound_arenas(ARENAS),
+            cfg!(all(target_os = "linux", target_env = "gnu"))
+        );
+    }
 
     #[test]
     fn this_process_has_memory_files_and_cpu_time_and_a_gone_one_none() {
