@@ -269,13 +269,15 @@ impl Soak<'_> {
     }
 
     /// An episode that started at soak time `from_s` failed: was it the machine's doing? It was
-    /// when every stale period of the I/O link in it lies where the CPU probes measured the
-    /// machine stalled (`stalls`, [`host::attribute`]), or, when the supervisor's overrun
+    /// when every stale period of the I/O link in it (and in the [`host::OUTAGE_LOOKBACK_S`]
+    /// before it) lies where the CPU probes measured the machine stalled (`stalls`,
+    /// [`host::attribute`]), or, when the supervisor's overrun
     /// monitor tripped, when the stalls cover the loop's missed periods before the trip
     /// ([`host::attribute_overruns`]). Then the loop's answer is checked (on a stale link:
     /// every sample under the latched sensor fault commanded 0 V, the cable held; under the
     /// overrun fault: the force held within 5 % of the frozen setpoint), and the soak answers
-    /// as a therapist would: the patient stands, a reset (the fall held, if one was caught),
+    /// as a therapist would: the patient stands, a reset (the fall held, if one was caught;
+    /// after an overrun trip, once the loop keeps time again, [`host::overruns_quiet`]),
     /// and the session is where the schedule has it after this episode (`supporting`).
     /// `Ok(Err(why))`: not the host's.
     pub(super) async fn answer_host_stall(
@@ -340,6 +342,7 @@ impl Soak<'_> {
                 (t, period_ms, reports, unheld)
             })
         };
+        let tripped_on_overruns = tripped.is_some();
         let what = if let Some((trip_s, period_ms, reports, unheld)) = tripped {
             let covering = match host::attribute_overruns(&reports, &measured, period_ms, trip_s) {
                 Ok(c) => c,
@@ -359,7 +362,7 @@ impl Soak<'_> {
                 let outages: Vec<host::LinkOutage> = g
                     .link_outages
                     .iter()
-                    .filter(|o| o.at_s >= from_s)
+                    .filter(|o| o.at_s >= from_s - host::OUTAGE_LOOKBACK_S)
                     .cloned()
                     .collect();
                 let driven = g
@@ -388,6 +391,23 @@ impl Soak<'_> {
             )
         };
         eprintln!("[soak] the host stalled: {what}; the loop held; answering");
+        if tripped_on_overruns {
+            // A therapist waits for the loop to keep time before a reset (at most 60 s).
+            let t = Instant::now();
+            while t.elapsed() < Duration::from_secs(60) {
+                let quiet = self.seen.lock().map_or(true, |g| {
+                    host::overruns_quiet(
+                        &g.loop_overruns,
+                        self.t0.elapsed().as_secs_f64(),
+                        self.max_overruns_per_s,
+                    )
+                });
+                if quiet {
+                    break;
+                }
+                tokio::time::sleep(Duration::from_millis(250)).await;
+            }
+        }
         self.patient("stand").await?;
         tokio::time::sleep(Duration::from_secs(4)).await;
         let state = self.status().map(|s| s.state);

@@ -158,6 +158,26 @@ pub const OVERRUN_WINDOW_S: f64 = 6.5;
 /// steps (a step that ends past the next deadline) in a busy window.
 pub const OVERRUN_SLACK: u64 = 10;
 
+/// Whether the loop keeps time again after an overrun trip, at soak time `now_s`: the reports
+/// of the last [`OVERRUN_WINDOW_S`] hold fewer missed periods than half of what trips the
+/// supervisor (`limit_per_s` over its 5 s). A reset before that trips again at once: the
+/// supervisor's window still holds the stall's overruns (the simulated hour, 2026-12-21, at
+/// 28 minutes: reset, "142/s over the last 5 s", 60 s in `fault`).
+pub fn overruns_quiet(reports: &[LoopOverruns], now_s: f64, limit_per_s: f64) -> bool {
+    let recent: u64 = reports
+        .iter()
+        .filter(|r| r.at_s > now_s - OVERRUN_WINDOW_S)
+        .map(|r| r.overruns)
+        .sum();
+    (recent as f64) < limit_per_s * 5.0 / 2.0
+}
+
+/// How long before an episode's start its link outages are looked at, s: a stale reading
+/// that latched a sensor fault after the episode before had passed its checks is this one's
+/// start (the I/O-node hour, 2026-12-21, at 26.5 minutes: "no stale period of the I/O link"
+/// for the fault the next episode met).
+pub const OUTAGE_LOOKBACK_S: f64 = 10.0;
+
 /// Whether the loop's missed periods that tripped the supervisor's overrun monitor (seen at
 /// soak time `trip_s`) were the machine's: the reports of the [`OVERRUN_WINDOW_S`] before it
 /// hold no more missed periods of `period_ms` than the CPUs' stalls over that window (and the
@@ -481,6 +501,20 @@ mod tests {
         assert!(
             (covered_ms(&[on(0, 1.0, 10.0), on(1, 1.005, 10.0)], 0.0, 2.0) - 15.0).abs() < 1e-6
         );
+    }
+
+    #[test]
+    fn the_loop_keeps_time_again_when_its_window_holds_few_overruns() {
+        let r = |at_s: f64, overruns: u64| LoopOverruns { at_s, overruns };
+        let reports = [r(100.0, 300), r(101.0, 400), r(104.0, 20), r(106.0, 5)];
+        // 725 in the 6.5 s before 106.5: not quiet at 50/s (125 is half of 5 s' worth).
+        assert!(!overruns_quiet(&reports, 106.5, 50.0));
+        // At 108 the two big reports are out of the window: 25 left.
+        assert!(overruns_quiet(&reports, 108.0, 50.0));
+        // 120 in the window is quiet at 50/s, not at 40/s (100).
+        assert!(overruns_quiet(&[r(10.0, 120)], 11.0, 50.0));
+        assert!(!overruns_quiet(&[r(10.0, 120)], 11.0, 40.0));
+        assert!(overruns_quiet(&[], 11.0, 50.0));
     }
 
     #[test]

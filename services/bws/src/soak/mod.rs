@@ -86,6 +86,8 @@ struct Soak<'a> {
     pretension_n: f64,
     /// `fall.lowered_force_n`.
     lowered_force_n: f64,
+    /// `supervisor.max_overruns_per_s`.
+    max_overruns_per_s: f64,
 }
 
 /// Runs `bws soak`; returns the exit code (1: a check failed).
@@ -180,6 +182,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         mass_kg: cfg.patient.mass_kg,
         pretension_n: cfg.supervisor.pretension_n,
         lowered_force_n: cfg.fall.lowered_force_n,
+        max_overruns_per_s: cfg.supervisor.max_overruns_per_s,
     };
     soak.note_pids();
     let watched: Arc<Mutex<watch::Watched>> = Arc::default();
