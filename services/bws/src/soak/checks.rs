@@ -174,7 +174,9 @@ pub const FAULTING: [&str; 7] = [
 ];
 
 /// The audit's fault records during an episode that causes none (`episodes`: name, start and
-/// end in Unix time, s): each named with its episode.
+/// end in Unix time, s; spans may overlap): each named with its episode. A record in two
+/// spans is expected when either causes faults (a host-stall episode's span reaches back
+/// over the end of the one before: `soak::host::OUTAGE_LOOKBACK_S`).
 pub fn unexpected_faults(
     records: &[Result<AuditEvent, String>],
     episodes: &[(String, f64, f64)],
@@ -186,14 +188,15 @@ pub fn unexpected_faults(
             continue;
         }
         n += 1;
-        let during = episodes
+        let mut during = episodes
             .iter()
-            .find(|(_, a, b)| (*a..=*b).contains(&ev.time_unix_s))
+            .filter(|(_, a, b)| (*a..=*b).contains(&ev.time_unix_s))
             .map(|(e, _, _)| e.as_str());
-        if !during.is_some_and(|e| FAULTING.contains(&e)) {
+        let first = during.clone().next();
+        if !during.any(|e| FAULTING.contains(&e)) {
             out.push(format!(
                 "a fault during {}: {}",
-                during.unwrap_or("no episode"),
+                first.unwrap_or("no episode"),
                 ev.message
             ));
         }
@@ -495,6 +498,19 @@ mod tests {
         assert_eq!(bad.len(), 2, "{bad:?}");
         assert!(bad[0].contains("during walk"), "{bad:?}");
         assert!(bad[1].contains("no episode"), "{bad:?}");
+        // A stale reading at the end of a walk whose checks had passed latched the fault the
+        // next episode failed on, the host's: its span reaches back over the walk's end.
+        let episodes = vec![
+            ("walk".to_string(), 100.0, 140.0),
+            (HOST_STALL.to_string(), 130.0, 150.0),
+        ];
+        let records = vec![
+            at(138.0, "control loop reports sensor_fault"),
+            at(120.0, "control loop reports sensor_fault"),
+        ];
+        let (n, bad) = unexpected_faults(&records, &episodes);
+        assert_eq!((n, bad.len()), (2, 1), "{bad:?}");
+        assert!(bad[0].contains("during walk"), "{bad:?}");
     }
 
     fn rows(seqs: std::ops::Range<i64>) -> Vec<(i64, i64)> {

@@ -323,13 +323,14 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         .iter()
         .map(|e| {
             let a = unix0 + e.start_s;
-            // An episode the host interrupted: its faults are the stale link's.
-            let name = if e.host_stall.is_some() {
-                checks::HOST_STALL
+            // An episode the host interrupted: its faults are the stale link's, and so are
+            // those of the lookback before it, where its outages were looked for.
+            if e.host_stall.is_some() {
+                let from = a - host::OUTAGE_LOOKBACK_S;
+                (checks::HOST_STALL.to_string(), from, a + e.seconds)
             } else {
-                e.episode
-            };
-            (name.to_string(), a, a + e.seconds)
+                (e.episode.to_string(), a, a + e.seconds)
+            }
         })
         .collect();
     let measured_stalls = stalls.lock().map(|g| g.clone()).unwrap_or_default();
