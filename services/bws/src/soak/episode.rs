@@ -3,7 +3,7 @@
 //! ([`super::host`]); and the therapist's answer to a caught fall.
 
 use super::plan::Episode;
-use super::{host, Soak, OVERRUN_TRIP};
+use super::{host, overrun_trip, Soak};
 use anyhow::{anyhow, bail, Result};
 use bws_messages::command::{Command, ProfileShape};
 use bws_messages::{flags, LoopState, SessionState};
@@ -321,11 +321,7 @@ impl Soak<'_> {
             let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
             // The trip in effect (it may have come at the end of the episode before, which
             // passed before the status said it).
-            let in_effect = g
-                .status
-                .as_ref()
-                .and_then(|st| st.fault.as_deref())
-                .is_some_and(|f| f.starts_with(OVERRUN_TRIP));
+            let in_effect = g.status.as_ref().is_some_and(overrun_trip);
             g.overrun_trip_s.filter(|_| in_effect).map(|t| {
                 let period_ms = g.stats.as_ref().map_or(1.0, |st| 1e3 / st.rate_hz);
                 let reports = g.loop_overruns.clone();

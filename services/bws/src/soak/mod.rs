@@ -51,6 +51,13 @@ pub struct SoakArgs {
 /// How the supervisor's overrun monitor names its trip (`session::monitors`).
 const OVERRUN_TRIP: &str = "loop overruns rising";
 
+/// Whether status `st` names the supervisor's overrun trip as its fault.
+fn overrun_trip(st: &Status) -> bool {
+    st.fault
+        .as_deref()
+        .is_some_and(|f| f.starts_with(OVERRUN_TRIP))
+}
+
 /// One episode as it ran (the report's `schedule`).
 #[derive(Debug, Clone, serde::Serialize)]
 struct EpisodeRun {

@@ -4,7 +4,7 @@
 //! that had new ones, for [`super::host`]'s attribution). Each message is folded in by a pure
 //! method, so what is counted is tested without a bus.
 
-use super::{host, report, OVERRUN_TRIP};
+use super::{host, overrun_trip, report};
 use bws_messages::{IoLinkStats, LoopState, LoopStats, Sample, SessionState, Status};
 use std::collections::VecDeque;
 
@@ -52,11 +52,6 @@ impl Seen {
         if self.states.last() != Some(&st.state) {
             self.states.push(st.state);
         }
-        let overrun_trip = |s: &Status| {
-            s.fault
-                .as_deref()
-                .is_some_and(|f| f.starts_with(OVERRUN_TRIP))
-        };
         if overrun_trip(&st) && !self.status.as_ref().is_some_and(overrun_trip) {
             self.overrun_trip_s = Some(t_s);
         }
