@@ -81,6 +81,22 @@ pub struct Status {
     pub support_limit_n: Option<f64>,
 }
 
+/// How the supervisor's overrun monitor begins the fault text of its trip ([`Status::fault`]):
+/// "loop overruns rising: <rate>/s over the last <span> s, above max_overruns_per_s = <limit>".
+/// The loop missed periods faster than the limit allows; on a shared host that can be the
+/// machine, not the loop, and a client that answers it (the soak waits until the loop keeps
+/// time again before it resets) asks [`Status::fault_is_overrun_trip`].
+pub const OVERRUN_TRIP_PREFIX: &str = "loop overruns rising";
+
+impl Status {
+    /// Whether the active fault is the supervisor's overrun trip ([`OVERRUN_TRIP_PREFIX`]).
+    pub fn fault_is_overrun_trip(&self) -> bool {
+        self.fault
+            .as_deref()
+            .is_some_and(|f| f.starts_with(OVERRUN_TRIP_PREFIX))
+    }
+}
+
 /// Why the supervisor rejected a command: the machine-readable half of a rejection (the
 /// message says the rest, naming the field or the limit). Written in snake case on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]

@@ -124,8 +124,9 @@ pub fn init_logging(args: &LogArgs) -> Result<(), LogError> {
 pub const EXIT_FAILURE: u8 = 2;
 
 /// A service's `main`: bounds the allocator's arenas ([`procfs::bound_arenas`]), installs
-/// logging from `log`, runs `body`, and turns its error into one line on stderr
-/// (`<name>: error: <cause: cause ...>`) and [`EXIT_FAILURE`].
+/// logging from `log`, logs its memory every five minutes ([`procfs::report_heap`]), runs
+/// `body`, and turns its error into one line on stderr (`<name>: error: <cause: cause ...>`)
+/// and [`EXIT_FAILURE`].
 pub fn main<E: std::fmt::Display>(
     name: &str,
     log: LogArgs,
@@ -136,6 +137,7 @@ pub fn main<E: std::fmt::Display>(
         eprintln!("{name}: error: {e}");
         return std::process::ExitCode::from(EXIT_FAILURE);
     }
+    procfs::report_heap(name);
     match body() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -1,8 +1,9 @@
 //! A process's resource figures from Linux's `/proc`: resident memory, open files and CPU
 //! time, for the soak's watcher and the benchmarks (any process, by id). `None` when the
 //! process is gone or the file does not parse. And the allocator's hygiene: [`bound_arenas`],
-//! which every service's [`crate::main`] calls first, and [`release_free_memory`], for a
-//! service that has just freed a large part of its heap.
+//! which every service's [`crate::main`] calls first, [`release_free_memory`], for a
+//! service that has just freed a large part of its heap, and [`heap`], what the allocator
+//! holds, which every service logs every five minutes ([`report_heap`]).
 
 /// Resident set size of process `pid`, bytes (`VmRSS` of `/proc/<pid>/status`).
 pub fn rss_bytes(pid: u32) -> Option<u64> {
@@ -74,9 +75,88 @@ pub fn release_free_memory() {
     }
 }
 
+/// What the allocator holds ([`heap`]): how resident memory splits between blocks in use and
+/// free space the allocator keeps (which a process that locks its memory, as the loop does,
+/// cannot give back: the kernel refuses `MADV_DONTNEED` on locked pages).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Heap {
+    /// Bytes in blocks in use, heaps and mmapped blocks together.
+    pub in_use_bytes: u64,
+    /// Bytes free inside the allocator's heaps.
+    pub free_bytes: u64,
+    /// Of the bytes in use, those in blocks mapped on their own (`mmap`, returned when freed).
+    pub mmapped_bytes: u64,
+}
+
+/// This process's allocator figures (glibc's `mallinfo2`); `None` off glibc. It takes the
+/// allocator's locks: not for a real-time thread.
+#[allow(unsafe_code)]
+pub fn heap() -> Option<Heap> {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: mallinfo2 only reads the allocator's counters, under its locks.
+        let m = unsafe { libc::mallinfo2() };
+        Some(Heap {
+            in_use_bytes: (m.uordblks + m.hblkhd) as u64,
+            free_bytes: m.fordblks as u64,
+            mmapped_bytes: m.hblkhd as u64,
+        })
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        None
+    }
+}
+
+/// How often [`report_heap`] logs, s, unless `$BWS_HEAP_REPORT_S` says otherwise (a whole
+/// number of seconds, at least 1; 0 turns the report off).
+pub const HEAP_REPORT_S: u64 = 300;
+
+/// Logs this process's resident memory and [`heap`] every [`HEAP_REPORT_S`] from a thread of
+/// its own (`heap-report`): over hours, growth in use is a leak, growth in free space only the
+/// allocator's high-water mark. Every service's [`crate::main`] starts it.
+pub fn report_heap(service: &str) {
+    let period = match std::env::var("BWS_HEAP_REPORT_S") {
+        Err(_) => HEAP_REPORT_S,
+        Ok(v) => match v.trim().parse::<u64>() {
+            Ok(0) => return,
+            Ok(s) => s,
+            Err(_) => {
+                tracing::warn!(
+                    "{service}: BWS_HEAP_REPORT_S = {v:?} is not a whole number of seconds: \
+                     reporting memory every {HEAP_REPORT_S} s"
+                );
+                HEAP_REPORT_S
+            }
+        },
+    };
+    let service = service.to_string();
+    let _ = std::thread::Builder::new()
+        .name("heap-report".into())
+        .spawn(move || loop {
+            std::thread::sleep(std::time::Duration::from_secs(period));
+            let rss = rss_bytes(std::process::id()).unwrap_or(0);
+            match heap() {
+                Some(h) => tracing::info!(
+                    "{service}: memory: {} kB resident; heap {} kB in use ({} kB of it \
+                     mmapped), {} kB free",
+                    rss / 1024,
+                    h.in_use_bytes / 1024,
+                    h.mmapped_bytes / 1024,
+                    h.free_bytes / 1024
+                ),
+                None => tracing::info!("{service}: memory: {} kB resident", rss / 1024),
+            }
+        });
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The tests that measure this process's memory run one at a time (the harness runs tests
+    /// on threads of one process).
+    static MEMORY: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
     #[test]
     fn glibc_takes_the_bound_on_its_arenas() {
@@ -107,7 +187,37 @@ mod tests {
     }
 
     #[test]
+    fn the_heap_counts_blocks_in_use_and_frees_them() {
+        let _one = MEMORY.lock().unwrap_or_else(|e| e.into_inner());
+        let Some(before) = heap() else {
+            assert!(!cfg!(all(target_os = "linux", target_env = "gnu")));
+            return;
+        };
+        // 8 MiB in 1 KiB blocks (from the heaps, not mmapped); other test threads allocate
+        // too, but not 8 MiB and back within this test.
+        let blocks: Vec<Vec<u8>> = (0..8192).map(|_| vec![1u8; 1024]).collect();
+        let full = heap().expect("heap");
+        assert!(
+            full.in_use_bytes >= before.in_use_bytes + (8 << 20) - (1 << 20),
+            "{before:?} -> {full:?}"
+        );
+        assert!(blocks.iter().all(|b| b[0] == 1));
+        drop(blocks);
+        let after = heap().expect("heap");
+        assert!(
+            after.in_use_bytes + (7 << 20) <= full.in_use_bytes,
+            "{full:?} -> {after:?}"
+        );
+        // One block of 64 MiB is mapped on its own.
+        let big = vec![1u8; 64 << 20];
+        let mapped = heap().expect("heap");
+        assert!(mapped.mmapped_bytes >= after.mmapped_bytes + (64 << 20));
+        assert_eq!(big[big.len() - 1], 1);
+    }
+
+    #[test]
     fn freed_memory_goes_back_to_the_kernel() {
+        let _one = MEMORY.lock().unwrap_or_else(|e| e.into_inner());
         let me = std::process::id();
         // 64 MiB in 4 KiB blocks (below the mmap threshold: from the heap), touched, then
         // all but the last freed: the heap's top cannot shrink past the one left.

@@ -48,14 +48,9 @@ pub struct SoakArgs {
     pub plan: bool,
 }
 
-/// How the supervisor's overrun monitor names its trip (`session::monitors`).
-const OVERRUN_TRIP: &str = "loop overruns rising";
-
 /// Whether status `st` names the supervisor's overrun trip as its fault.
 fn overrun_trip(st: &Status) -> bool {
-    st.fault
-        .as_deref()
-        .is_some_and(|f| f.starts_with(OVERRUN_TRIP))
+    st.fault_is_overrun_trip()
 }
 
 /// One episode as it ran (the report's `schedule`).

@@ -4,7 +4,7 @@
 //! supervisor, overruns over a window); the silence monitor runs in [`Session::tick`].
 
 use super::{Session, Transition};
-use bws_messages::{flags, LoopStats, Sample, SessionState};
+use bws_messages::{flags, LoopStats, Sample, SessionState, OVERRUN_TRIP_PREFIX};
 
 /// The overrun rate is averaged over this window, s: a non-real-time host misses bursts of
 /// deadlines (while other processes start, say) that say nothing about the loop keeping up.
@@ -270,7 +270,7 @@ impl Session {
                 let rate = st.overruns.saturating_sub(n0) as f64 / dt;
                 if rate > self.cfg.max_overruns_per_s {
                     self.trip(format!(
-                        "loop overruns rising: {rate:.0}/s over the last {dt:.0} s, above \
+                        "{OVERRUN_TRIP_PREFIX}: {rate:.0}/s over the last {dt:.0} s, above \
                          max_overruns_per_s = {}",
                         self.cfg.max_overruns_per_s
                     ));
@@ -513,6 +513,8 @@ mod tests {
         st.overruns = 500;
         m.s.on_stats(&st, 3.0);
         assert_eq!(m.s.state(), Fault);
+        // Named as the overrun trip, which a client can tell from other faults.
+        assert!(m.s.status().fault_is_overrun_trip(), "{:?}", m.s.status().fault);
         // Averaged over 5 s: a one-second burst after calm seconds does not trip, a sustained
         // rate above the limit does.
         let mut m = reach(Supporting);
@@ -531,6 +533,11 @@ mod tests {
             m.s.on_stats(&st, t as f64);
         }
         assert_eq!(m.s.state(), Fault, "60/s for 5 s");
+        // Another fault is not the overrun trip.
+        let mut m = reach(Idle);
+        m.s.tick(m.t + 1.0, 0.002);
+        assert_eq!(m.s.state(), Fault);
+        assert!(!m.s.status().fault_is_overrun_trip());
     }
 
     #[test]
