@@ -135,6 +135,10 @@ pub fn report_heap(service: &str) {
         .name("heap-report".into())
         .spawn(move || loop {
             std::thread::sleep(std::time::Duration::from_secs(period));
+            // Started before a loop keeps its other threads off its CPU (`loop.cpu_affinity`,
+            // set on the main thread and inherited by threads made after): take the main
+            // thread's CPUs before running.
+            follow_main_thread_cpus();
             let rss = rss_bytes(std::process::id()).unwrap_or(0);
             match heap() {
                 Some(h) => tracing::info!(
@@ -148,6 +152,21 @@ pub fn report_heap(service: &str) {
                 None => tracing::info!("{service}: memory: {} kB resident", rss / 1024),
             }
         });
+}
+
+/// Moves the calling thread onto the CPUs the process's main thread may run on.
+#[allow(unsafe_code)]
+fn follow_main_thread_cpus() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: cpu_set_t is plain data, filled by the kernel for the main thread (the process
+    // id is its thread id) and handed back for this one.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        let size = std::mem::size_of::<libc::cpu_set_t>();
+        if libc::sched_getaffinity(std::process::id() as libc::pid_t, size, &mut set) == 0 {
+            libc::sched_setaffinity(0, size, &set);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -189,8 +208,12 @@ mod tests {
     #[test]
     fn the_heap_counts_blocks_in_use_and_frees_them() {
         let _one = MEMORY.lock().unwrap_or_else(|e| e.into_inner());
+        // Figures on glibc, none elsewhere.
+        assert_eq!(
+            heap().is_some(),
+            cfg!(all(target_os = "linux", target_env = "gnu"))
+        );
         let Some(before) = heap() else {
-            assert!(!cfg!(all(target_os = "linux", target_env = "gnu")));
             return;
         };
         // 8 MiB in 1 KiB blocks (from the heaps, not mmapped); other test threads allocate

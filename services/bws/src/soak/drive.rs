@@ -85,6 +85,14 @@ impl LoweringWatch {
     }
 }
 
+/// What a therapist enters for a session (`plan::Episode::Session`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct SessionSetup {
+    pub mass_kg: f64,
+    pub ramp_n_per_s: f64,
+    pub support_pct: f64,
+}
+
 impl Soak<'_> {
     /// The running services' process ids, for the watcher.
     pub(super) fn note_pids(&self) {
@@ -276,8 +284,41 @@ impl Soak<'_> {
             .unwrap_or(0.0)
     }
 
+    /// A session's set-up, between sessions: the patient entered, the ramp, the support. The
+    /// last session's target may exceed this patient's share of weight: a therapist then lowers
+    /// the target first (to the pretension) and enters them.
+    pub(super) async fn set_up(&mut self, setup: SessionSetup) -> Result<()> {
+        let SessionSetup {
+            mass_kg,
+            ramp_n_per_s,
+            support_pct,
+        } = setup;
+        let r = self.send(Command::SetPatient { mass_kg }).await?;
+        if !r.accepted {
+            if r.reason != Some(bws_messages::Reason::LimitExceeded) {
+                bail!("set_patient refused: {:?} {}", r.reason, r.message);
+            }
+            self.accept(Command::SetSupport {
+                force_n: Some(self.pretension_n),
+                percent_bw: None,
+            })
+            .await?;
+            self.accept(Command::SetPatient { mass_kg }).await?;
+        }
+        self.mass_kg = mass_kg;
+        self.accept(Command::SetRamp {
+            rate_n_per_s: ramp_n_per_s,
+        })
+        .await?;
+        self.set_support(support_pct).await?;
+        Ok(())
+    }
+
     /// Reset, then supporting again: ramping back from the measured force, or (a reset that
-    /// leaves the supervisor idle) a new start with the same patient and support.
+    /// leaves the supervisor idle) a new start with the same patient and support. A session
+    /// whose set-up the fault interrupted (the host stalled as its patient was entered: the
+    /// I/O-node hour of 2026-12-21 at 0.0 min, `set_patient` refused in `fault`, then `start`
+    /// refused `no_patient`) is set up again first.
     pub(super) async fn reset_to_supporting(&mut self) -> Result<()> {
         use SessionState::*;
         self.accept(Command::Reset {}).await?;
@@ -285,6 +326,9 @@ impl Soak<'_> {
             .wait_state(&[Supporting, Ramping, Pretensioning, Idle], 10.0)
             .await?;
         if s.state == Idle {
+            if let Some(setup) = self.session.filter(|_| s.patient_mass_kg.is_none()) {
+                self.set_up(setup).await?;
+            }
             self.accept(Command::Start {}).await?;
         }
         self.wait_state(&[Supporting], 60.0).await?;

@@ -20,27 +20,13 @@ impl Soak<'_> {
                 ramp_n_per_s,
                 support_pct,
             } => {
-                let r = self.send(Command::SetPatient { mass_kg: *mass_kg }).await?;
-                if !r.accepted {
-                    // The last session's target may exceed this patient's share of weight: a
-                    // therapist lowers the target first (to the pretension), then enters them.
-                    if r.reason != Some(bws_messages::Reason::LimitExceeded) {
-                        bail!("set_patient refused: {:?} {}", r.reason, r.message);
-                    }
-                    self.accept(Command::SetSupport {
-                        force_n: Some(self.pretension_n),
-                        percent_bw: None,
-                    })
-                    .await?;
-                    self.accept(Command::SetPatient { mass_kg: *mass_kg })
-                        .await?;
-                }
-                self.mass_kg = *mass_kg;
-                self.accept(Command::SetRamp {
-                    rate_n_per_s: *ramp_n_per_s,
-                })
-                .await?;
-                self.set_support(*support_pct).await?;
+                let setup = super::drive::SessionSetup {
+                    mass_kg: *mass_kg,
+                    ramp_n_per_s: *ramp_n_per_s,
+                    support_pct: *support_pct,
+                };
+                self.session = Some(setup);
+                self.set_up(setup).await?;
                 self.accept(Command::Start {}).await?;
                 let s = self
                     .wait_state(&[Supporting], e.expected_s() + 20.0)

@@ -84,6 +84,9 @@ struct Soak<'a> {
     fall_limit_m: f64,
     /// The mass the therapist entered last, kg.
     mass_kg: f64,
+    /// The session the therapist set up last (or is setting up): what a reset that leaves the
+    /// supervisor idle with no patient entered sets up again.
+    session: Option<drive::SessionSetup>,
     /// `supervisor.pretension_n`.
     pretension_n: f64,
     /// `fall.lowered_force_n`.
@@ -182,6 +185,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         t0,
         fall_limit_m,
         mass_kg: cfg.patient.mass_kg,
+        session: None,
         pretension_n: cfg.supervisor.pretension_n,
         lowered_force_n: cfg.fall.lowered_force_n,
         max_overruns_per_s: cfg.supervisor.max_overruns_per_s,

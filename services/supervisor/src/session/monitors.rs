@@ -514,7 +514,11 @@ mod tests {
         m.s.on_stats(&st, 3.0);
         assert_eq!(m.s.state(), Fault);
         // Named as the overrun trip, which a client can tell from other faults.
-        assert!(m.s.status().fault_is_overrun_trip(), "{:?}", m.s.status().fault);
+        assert!(
+            m.s.status().fault_is_overrun_trip(),
+            "{:?}",
+            m.s.status().fault
+        );
         // Averaged over 5 s: a one-second burst after calm seconds does not trip, a sustained
         // rate above the limit does.
         let mut m = reach(Supporting);
