@@ -284,6 +284,26 @@ impl Soak<'_> {
             .unwrap_or(0.0)
     }
 
+    /// The supervisor's first status (within 10 s): when it is a fault, its cause, after a
+    /// reset brought the unit to `idle`. `None`: it came up without one.
+    pub(super) async fn reset_if_up_in_fault(&mut self) -> Result<Option<String>> {
+        use SessionState::*;
+        let first = self.wait_state(&[Idle, Fault, EmergencyStop], 10.0).await?;
+        if first.state == Idle {
+            return Ok(None);
+        }
+        let cause = first
+            .fault
+            .clone()
+            .unwrap_or_else(|| format!("{:?}", first.state));
+        eprintln!(
+            "bws soak: the unit came up in a fault ({cause}): reset before the first session"
+        );
+        self.accept(Command::Reset {}).await?;
+        self.wait_state(&[Idle], 10.0).await?;
+        Ok(Some(cause))
+    }
+
     /// A session's set-up, between sessions: the patient entered, the ramp, the support. The
     /// last session's target may exceed this patient's share of weight: a therapist then lowers
     /// the target first (to the pretension) and enters them.

@@ -201,6 +201,12 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         },
         watched.clone(),
     );
+    // A unit that came up in a fault (the I/O-node hours of 2026-12-21: the node's readings
+    // stalled for 8 ms as the supervisor joined, and the loop latched sensor_fault before the
+    // first patient) is reset before the first session, as a therapist would; the fault stays
+    // on the audit and in the report (`came_up_in_fault`, and among the unexpected faults: no
+    // episode causes it).
+    let came_up_in_fault = soak.reset_if_up_in_fault().await?;
     // SIGINT or SIGTERM ends the run where it is, with its report.
     let mut signals = bws_service::Signals::install()?;
     let mut interrupted_by: Option<&'static str> = None;
@@ -383,6 +389,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         "audit": audit,
         "faults": faults,
         "unexpected_faults": unexpected,
+        "came_up_in_fault": came_up_in_fault,
         "memory_growth_after_first_minute": growth,
         "memory_not_judged": watch::unjudged(&growth),
         "force_error_by_episode": errors,
