@@ -218,7 +218,9 @@ mod tests {
         };
         // 8 MiB in 1 KiB blocks (from the heaps, not mmapped); other test threads allocate
         // too, but not 8 MiB and back within this test.
-        let blocks: Vec<Vec<u8>> = (0..8192).map(|_| vec![1u8; 1024]).collect();
+        // black_box: an optimized build may remove an allocation nothing reads back.
+        let blocks: Vec<Vec<u8>> =
+            std::hint::black_box((0..8192).map(|_| vec![1u8; 1024]).collect());
         let full = heap().expect("heap");
         assert!(
             full.in_use_bytes >= before.in_use_bytes + (8 << 20) - (1 << 20),
@@ -232,9 +234,12 @@ mod tests {
             "{full:?} -> {after:?}"
         );
         // One block of 64 MiB is mapped on its own.
-        let big = vec![1u8; 64 << 20];
+        let big = std::hint::black_box(vec![1u8; 64 << 20]);
         let mapped = heap().expect("heap");
-        assert!(mapped.mmapped_bytes >= after.mmapped_bytes + (64 << 20));
+        assert!(
+            mapped.mmapped_bytes >= after.mmapped_bytes + (64 << 20),
+            "{after:?} -> {mapped:?}"
+        );
         assert_eq!(big[big.len() - 1], 1);
     }
 
