@@ -88,6 +88,12 @@ pub struct Status {
 /// time again before it resets) asks [`Status::fault_is_overrun_trip`].
 pub const OVERRUN_TRIP_PREFIX: &str = "loop overruns rising";
 
+/// The window the supervisor's overrun monitor averages the loop's missed periods over, s: a
+/// non-real-time host misses bursts of deadlines (while other processes start, say) that say
+/// nothing about the loop keeping up. A client that waits for the loop to keep time before a
+/// reset waits for this window to clear.
+pub const OVERRUN_WINDOW_S: f64 = 5.0;
+
 impl Status {
     /// Whether the active fault is the supervisor's overrun trip ([`OVERRUN_TRIP_PREFIX`]).
     pub fn fault_is_overrun_trip(&self) -> bool {

@@ -188,15 +188,15 @@ pub fn unexpected_faults(
             continue;
         }
         n += 1;
-        let mut during = episodes
+        let during: Vec<&str> = episodes
             .iter()
             .filter(|(_, a, b)| (*a..=*b).contains(&ev.time_unix_s))
-            .map(|(e, _, _)| e.as_str());
-        let first = during.clone().next();
-        if !during.any(|e| FAULTING.contains(&e)) {
+            .map(|(e, _, _)| e.as_str())
+            .collect();
+        if !during.iter().any(|e| FAULTING.contains(e)) {
             out.push(format!(
                 "a fault during {}: {}",
-                first.unwrap_or("no episode"),
+                during.first().unwrap_or(&"no episode"),
                 ev.message
             ));
         }

@@ -337,7 +337,7 @@ impl Soak<'_> {
     /// Reset, then supporting again: ramping back from the measured force, or (a reset that
     /// leaves the supervisor idle) a new start with the same patient and support. A session
     /// whose set-up the fault interrupted (the host stalled as its patient was entered: the
-    /// I/O-node hour of 2026-12-21 at 0.0 min, `set_patient` refused in `fault`, then `start`
+    /// I/O-node hour of 2026-12-21 at 0.1 min, `set_patient` refused in `fault`, then `start`
     /// refused `no_patient`) is set up again first.
     pub(super) async fn reset_to_supporting(&mut self) -> Result<()> {
         use SessionState::*;

@@ -3,10 +3,10 @@
 //! ([`super::host`]); and the therapist's answer to a caught fall.
 
 use super::plan::Episode;
-use super::{host, overrun_trip, Soak};
+use super::{host, Soak};
 use anyhow::{anyhow, bail, Result};
 use bws_messages::command::{Command, ProfileShape};
-use bws_messages::{flags, LoopState, SessionState};
+use bws_messages::{flags, LoopState, SessionState, Status};
 use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -307,7 +307,7 @@ impl Soak<'_> {
             let g = self.seen.lock().map_err(|_| anyhow!("poisoned"))?;
             // The trip in effect (it may have come at the end of the episode before, which
             // passed before the status said it).
-            let in_effect = g.status.as_ref().is_some_and(overrun_trip);
+            let in_effect = g.status.as_ref().is_some_and(Status::fault_is_overrun_trip);
             g.overrun_trip_s.filter(|_| in_effect).map(|t| {
                 let period_ms = g.stats.as_ref().map_or(1.0, |st| 1e3 / st.rate_hz);
                 let reports = g.loop_overruns.clone();

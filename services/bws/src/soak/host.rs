@@ -150,11 +150,8 @@ pub struct LoopOverruns {
     pub overruns: u64,
 }
 
-/// The supervisor's overrun monitor's window, s (`session::monitors`).
-pub const SUPERVISOR_WINDOW_S: f64 = 5.0;
-
 /// The reports in this long a window before the trip was seen hold the overruns of the
-/// supervisor's [`SUPERVISOR_WINDOW_S`] (a report covers the second before it), s.
+/// supervisor's window ([`bws_messages::OVERRUN_WINDOW_S`]; a report covers the second before it), s.
 pub const OVERRUN_WINDOW_S: f64 = 6.5;
 
 /// Missed periods a window may hold beyond what the stalls explain: the loop's own late
@@ -163,7 +160,7 @@ pub const OVERRUN_SLACK: u64 = 10;
 
 /// Whether the loop keeps time again after an overrun trip, at soak time `now_s`: the reports
 /// of the last [`OVERRUN_WINDOW_S`] hold fewer missed periods than half of what trips the
-/// supervisor (`limit_per_s` over its [`SUPERVISOR_WINDOW_S`]). A reset before that trips
+/// supervisor (`limit_per_s` over its window). A reset before that trips
 /// again at once: the supervisor's window still holds the stall's overruns (the simulated
 /// hour, 2026-12-21, at 28 minutes: reset, "142/s over the last 5 s", 60 s in `fault`).
 pub fn overruns_quiet(reports: &[LoopOverruns], now_s: f64, limit_per_s: f64) -> bool {
@@ -172,7 +169,7 @@ pub fn overruns_quiet(reports: &[LoopOverruns], now_s: f64, limit_per_s: f64) ->
         .filter(|r| r.at_s > now_s - OVERRUN_WINDOW_S)
         .map(|r| r.overruns)
         .sum();
-    (recent as f64) < limit_per_s * SUPERVISOR_WINDOW_S / 2.0
+    (recent as f64) < limit_per_s * bws_messages::OVERRUN_WINDOW_S / 2.0
 }
 
 /// How long before an episode's start its link outages are looked at, s: a stale reading

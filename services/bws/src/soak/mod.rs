@@ -48,11 +48,6 @@ pub struct SoakArgs {
     pub plan: bool,
 }
 
-/// Whether status `st` names the supervisor's overrun trip as its fault.
-fn overrun_trip(st: &Status) -> bool {
-    st.fault_is_overrun_trip()
-}
-
 /// One episode as it ran (the report's `schedule`).
 #[derive(Debug, Clone, serde::Serialize)]
 struct EpisodeRun {
@@ -201,9 +196,10 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         },
         watched.clone(),
     );
-    // A unit that came up in a fault (the I/O-node hours of 2026-12-21: the node's readings
-    // stalled for 8 ms as the supervisor joined, and the loop latched sensor_fault before the
-    // first patient) is reset before the first session, as a therapist would; the fault stays
+    // A unit that came up in a fault (the I/O-node hours of 2026-12-21: the node's physics
+    // thread woke 8-13 ms late as the other services started, the host or the node's own
+    // publication, not yet told apart, and the loop latched sensor_fault before the first
+    // patient) is reset before the first session, as a therapist would; the fault stays
     // on the audit and in the report (`came_up_in_fault`, and among the unexpected faults: no
     // episode causes it).
     let came_up_in_fault = soak.reset_if_up_in_fault().await?;

@@ -4,7 +4,7 @@
 //! that had new ones, for [`super::host`]'s attribution). Each message is folded in by a pure
 //! method, so what is counted is tested without a bus.
 
-use super::{host, overrun_trip, report};
+use super::{host, report};
 use bws_messages::{IoLinkStats, LoopState, LoopStats, Sample, SessionState, Status};
 use std::collections::VecDeque;
 
@@ -52,7 +52,12 @@ impl Seen {
         if self.states.last() != Some(&st.state) {
             self.states.push(st.state);
         }
-        if overrun_trip(&st) && !self.status.as_ref().is_some_and(overrun_trip) {
+        if st.fault_is_overrun_trip()
+            && !self
+                .status
+                .as_ref()
+                .is_some_and(Status::fault_is_overrun_trip)
+        {
             self.overrun_trip_s = Some(t_s);
         }
         self.status = Some(st);

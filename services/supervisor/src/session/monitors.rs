@@ -6,9 +6,9 @@
 use super::{Session, Transition};
 use bws_messages::{flags, LoopStats, Sample, SessionState, OVERRUN_TRIP_PREFIX};
 
-/// The overrun rate is averaged over this window, s: a non-real-time host misses bursts of
-/// deadlines (while other processes start, say) that say nothing about the loop keeping up.
-pub const OVERRUN_WINDOW_S: f64 = 5.0;
+/// The overrun rate is averaged over this window, s (defined with the trip's text, for the
+/// clients that answer it).
+pub use bws_messages::OVERRUN_WINDOW_S;
 /// Shortest span the rate is computed over, s.
 pub const OVERRUN_MIN_SPAN_S: f64 = 1.0;
 
