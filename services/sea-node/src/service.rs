@@ -5,7 +5,11 @@
 //! A dedicated thread owns the physics clock: every node period (`io.node_rate_hz`) it takes the
 //! commands that arrived, runs the command gate (watchdog `io.watchdog_ms`, clamp to
 //! `±io.output_range_v`, the fresh-command rule), drives the simulated motor with the gate's
-//! output for one period, and publishes the reading on `bws/<unit>/io/reading`. Patient events
+//! output for one period, and hands the reading (and the world's truth of it) to the sender
+//! thread through a bounded lock-free queue, waking it (`unpark`): the sender, just below the
+//! physics thread's priority, encodes and publishes every reading in order on
+//! `bws/<unit>/io/reading`. The physics thread neither allocates nor waits on Zenoh; like the
+//! loop, the process locks its memory (`loop.lock_memory`) before its threads exist. Patient events
 //! and faults arrive as for the in-process simulation (`bws/<unit>/sim/patient`,
 //! `.../sim/fault`), plus the link's own faults: `io_stall` (no readings for `duration_s`) and
 //! `io_gap` (`magnitude` sequence numbers skipped once). Because the patient lives here, a
@@ -33,8 +37,9 @@ pub struct Args {
     /// The Zenoh flags (`--unit`, `--listen`, `--connect`, ...).
     #[command(flatten)]
     pub common: bws_bus::CommonArgs,
-    /// Ask for no real-time scheduling for the physics thread or the link's threads
-    /// (overrides loop.sched_fifo_priority and io.link_fifo_priority).
+    /// Ask for no real-time scheduling for the physics thread or the link's threads, and no
+    /// memory locking (overrides loop.sched_fifo_priority, io.link_fifo_priority and
+    /// loop.lock_memory).
     #[arg(long)]
     pub no_rt: bool,
 }
@@ -48,6 +53,9 @@ struct Counters {
     refused: AtomicU64,
     malformed: AtomicU64,
     trips: AtomicU64,
+    /// Readings the sender had not taken when the queue was full (the oldest is dropped: the
+    /// loop sees a sequence gap).
+    dropped: AtomicU64,
     /// Periods the thread woke a whole period or more after their deadline.
     late_wakes: AtomicU64,
     /// Since the watcher last looked: the latest wake-up after a deadline, and the longest
@@ -61,13 +69,21 @@ struct Counters {
 }
 
 impl Counters {
-    /// One period's timing, on the physics thread: woken `late_ns` after its deadline, its
-    /// publication took `put_ns`; `period_ns` tells a late wake-up.
-    fn timing(&self, late_ns: u64, put_ns: u64, period_ns: u64) {
+    /// One period's wake-up, on the physics thread: `late_ns` after its deadline;
+    /// `period_ns` tells a late wake-up.
+    fn woke(&self, late_ns: u64, period_ns: u64) {
         if late_ns >= period_ns {
             self.late_wakes.fetch_add(1, Relaxed);
         }
         self.late_max_ns.fetch_max(late_ns, Relaxed);
+    }
+
+    /// One reading's publication, on the sender thread: from the physics thread's hand-over
+    /// to the end of its `put`s, `put_ns`; `sent`: Zenoh took it.
+    fn published(&self, put_ns: u64, sent: bool) {
+        if sent {
+            self.sent.fetch_add(1, Relaxed);
+        }
         self.put_max_ns.fetch_max(put_ns, Relaxed);
     }
 
@@ -100,6 +116,51 @@ impl Counters {
 
 /// Readings remembered for the round trip (the node time each was sent).
 const SENT_RING: usize = 256;
+
+/// Readings that may wait for the sender (at 1 kHz, 64 ms of them).
+const OUTBOX_CAPACITY: usize = 64;
+
+/// What the physics thread hands the sender: a period's reading, the world's truth of it, and
+/// when it was handed over (CLOCK_MONOTONIC ns).
+type Outgoing = (io::Reading, bws_messages::TruthFrame, u64);
+
+/// The physics thread's side of the hand-over: queues a reading for the sender (a full queue
+/// drops its oldest, counted) and wakes it (an atomic and at most one futex wake, never a
+/// wait).
+fn hand_over(
+    outbox: &ArrayQueue<Outgoing>,
+    sender: &std::thread::Thread,
+    item: Outgoing,
+    n: &Counters,
+) {
+    if outbox.force_push(item).is_some() {
+        n.dropped.fetch_add(1, Relaxed);
+    }
+    sender.unpark();
+}
+
+/// The sender thread's body: publishes every queued reading, oldest first, with `put` (any
+/// sink: Zenoh in the service, a vector in tests; true when the reading went out) each time
+/// it is woken, and at least every 100 ms to notice `stop`; what is queued when `stop` is set
+/// still goes out.
+fn run_sender(
+    outbox: &ArrayQueue<Outgoing>,
+    stop: &AtomicBool,
+    n: &Counters,
+    mut put: impl FnMut(&io::Reading, &bws_messages::TruthFrame) -> bool,
+) {
+    loop {
+        let stopping = stop.load(Acquire);
+        while let Some((r, truth, handed_ns)) = outbox.pop() {
+            let sent = put(&r, &truth);
+            n.published(rt::monotonic_ns().saturating_sub(handed_ns), sent);
+        }
+        if stopping {
+            return;
+        }
+        std::thread::park_timeout(std::time::Duration::from_millis(100));
+    }
+}
 
 /// The node's state between periods, on the physics thread.
 struct Node {
@@ -259,6 +320,14 @@ pub fn run(cli: Args) -> Result<()> {
     if cli.no_rt {
         cfg.loop_.sched_fifo_priority = 0;
         cfg.io.link_fifo_priority = 0;
+        cfg.loop_.lock_memory = false;
+    }
+    // mlockall is process-wide: asked before the threads and buffers exist. A node whose
+    // physics pages are swapped or not yet in memory stalls on a page fault, and the loop
+    // holds on a stale link.
+    let memory_locked = cfg.loop_.lock_memory.then(rt::lock_memory);
+    if let Some(Err(e)) = &memory_locked {
+        tracing::warn!("bws-sea-node: real-time request refused: {e}");
     }
     let cfg = Arc::new(cfg);
     let unit = cfg.loop_.unit.clone();
@@ -312,9 +381,37 @@ pub fn run(cli: Args) -> Result<()> {
             .congestion_control(zenoh::qos::CongestionControl::Drop)
             .await
             .map_err(|e| anyhow!("declaring {truth_key}: {e}"))?;
-        let (st, n, q) = (stop.clone(), counters.clone(), commands.clone());
+        let outbox: Arc<ArrayQueue<Outgoing>> = Arc::new(ArrayQueue::new(OUTBOX_CAPACITY));
         let rate = cfg.io.node_rate_hz;
         let prio = cfg.loop_.sched_fifo_priority;
+        // The sender publishes what the physics thread hands it, just below its priority: a
+        // reading waits for nothing but the physics itself. It stops after the physics
+        // thread, once it has sent what was left.
+        let sender_stop = Arc::new(AtomicBool::new(false));
+        let (o, st, n) = (outbox.clone(), sender_stop.clone(), counters.clone());
+        let sender = std::thread::Builder::new()
+            .name("bws-sea-sender".into())
+            .spawn(move || {
+                use zenoh::Wait;
+                if prio > 1 {
+                    for r in rt::apply_to_current_thread(prio - 1, None, None).refused {
+                        tracing::warn!("bws-sea-node: sender real-time request refused: {r}");
+                    }
+                }
+                run_sender(&o, &st, &n, |r, truth| {
+                    let sent = publisher.put(r.encode().to_vec()).wait();
+                    // The world's truth (simulation only): after the reading, never before it.
+                    let _ = truth_pub.put(truth.encode().to_vec()).wait();
+                    sent.is_ok()
+                })
+            })?;
+        let wake_sender = sender.thread().clone();
+        let (st, n, q, o) = (
+            stop.clone(),
+            counters.clone(),
+            commands.clone(),
+            outbox.clone(),
+        );
         let physics = std::thread::Builder::new()
             .name("bws-sea-physics".into())
             .spawn(move || {
@@ -339,22 +436,15 @@ pub fn run(cli: Args) -> Result<()> {
                     // lagged the clock the readings are stamped with, and a walking patient
                     // read as falling (SAFETY row 60).
                     k = ((now as f64 / period_us).round() as u64).max(k + 1);
-                    let mut put_ns = 0;
                     match node.period(k, now) {
                         Some((r, truth)) => {
-                            use zenoh::Wait;
-                            let put_from = rt::monotonic_ns();
-                            if publisher.put(r.encode().to_vec()).wait().is_ok() {
-                                n.sent.fetch_add(1, Relaxed);
-                            }
-                            let _ = truth_pub.put(truth.encode().to_vec()).wait();
-                            put_ns = rt::monotonic_ns().saturating_sub(put_from);
+                            hand_over(&o, &wake_sender, (r, truth, rt::monotonic_ns()), &n);
                         }
                         None => {
                             n.stalled.fetch_add(1, Relaxed);
                         }
                     }
-                    n.timing(woke_ns.saturating_sub(deadline), put_ns, period_ns);
+                    n.woke(woke_ns.saturating_sub(deadline), period_ns);
                     n.trips.store(node.gate.trips, Relaxed);
                     deadline += period_ns;
                     let now = rt::monotonic_ns();
@@ -389,6 +479,7 @@ pub fn run(cli: Args) -> Result<()> {
                 "reading_key": io::reading_key(&unit), "command_key": io::command_key(&unit),
                 "watchdog_ms": cfg.io.watchdog_ms, "initial_force_n": cfg.sea.initial_force_n,
                 "link_fifo_priority": cfg.io.link_fifo_priority,
+                "memory_locked": memory_locked.as_ref().map(|r| r.is_ok()),
             }),
         ));
         let sig = signals.recv().await;
@@ -397,6 +488,9 @@ pub fn run(cli: Args) -> Result<()> {
         timing_watch.abort();
         stop.store(true, Release);
         let _ = tokio::task::spawn_blocking(move || physics.join()).await;
+        sender_stop.store(true, Release);
+        sender.thread().unpark();
+        let _ = tokio::task::spawn_blocking(move || sender.join()).await;
         session.close().await.map_err(|e| anyhow!("{e}"))?;
         let c = &counters;
         // The last window, which the watcher did not close.
@@ -412,6 +506,7 @@ pub fn run(cli: Args) -> Result<()> {
                 "commands_refused": c.refused.load(Acquire),
                 "commands_malformed": c.malformed.load(Acquire),
                 "watchdog_trips": c.trips.load(Acquire),
+                "readings_dropped": c.dropped.load(Acquire),
                 "late_wakes": c.late_wakes.load(Acquire),
                 "worst_late_ms": c.worst_late_ns.load(Acquire) as f64 / 1e6,
                 "worst_publish_ms": c.worst_put_ns.load(Acquire) as f64 / 1e6,
@@ -542,11 +637,20 @@ mod tests {
     fn a_late_wake_or_a_slow_publication_is_reported_once_per_window() {
         let n = Counters::default();
         let (period, limit) = (1_000_000, 5_000_000);
-        n.timing(20_000, 50_000, period);
+        n.woke(20_000, period);
+        n.published(50_000, true);
         assert_eq!(n.window_report(limit), None, "on time: nothing to say");
-        n.timing(2_000_000, 30_000, period);
-        n.timing(12_500_000, 40_000, period);
-        n.timing(30_000, 7_000_000, period);
+        n.woke(2_000_000, period);
+        n.published(30_000, true);
+        n.woke(12_500_000, period);
+        n.published(40_000, false);
+        n.woke(30_000, period);
+        n.published(7_000_000, true);
+        assert_eq!(
+            n.sent.load(Relaxed),
+            3,
+            "the one Zenoh refused is not counted sent"
+        );
         let m = n.window_report(limit).expect("late and slow");
         assert!(m.contains("12.5 ms after") && m.contains("7.0 ms"), "{m}");
         assert_eq!(n.window_report(limit), None, "a new window starts");
@@ -558,10 +662,94 @@ mod tests {
         assert_eq!(n.worst_late_ns.load(Relaxed), 12_500_000);
         assert_eq!(n.worst_put_ns.load(Relaxed), 7_000_000);
         // A window the watcher never closed still counts in the life's worst at the stop.
-        n.timing(40_000_000, 0, period);
+        n.woke(40_000_000, period);
         assert_eq!(n.worst_late_ns.load(Relaxed), 12_500_000, "still open");
         assert_eq!(n.close_window(), (40_000_000, 0));
         assert_eq!(n.worst_late_ns.load(Relaxed), 40_000_000);
+    }
+
+    #[test]
+    fn the_sender_publishes_every_reading_in_order_and_drains_at_the_stop() {
+        // The physics thread hands readings over without waiting; the sender thread publishes
+        // each, oldest first, and what was queued when the stop came still goes out.
+        let mut node = node_at(100.0);
+        let outbox: Arc<ArrayQueue<Outgoing>> = Arc::new(ArrayQueue::new(OUTBOX_CAPACITY));
+        let (stop, n) = (
+            Arc::new(AtomicBool::new(false)),
+            Arc::new(Counters::default()),
+        );
+        let out = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let (o, st, c, got) = (outbox.clone(), stop.clone(), n.clone(), out.clone());
+        let sender = std::thread::spawn(move || {
+            run_sender(&o, &st, &c, |r, t| {
+                assert_eq!(r.seq, t.seq, "a reading goes out with its own truth");
+                got.lock().expect("lock").push(r.seq);
+                true
+            })
+        });
+        for k in 1..=500u64 {
+            let (r, t) = node.period(k, k * 1000).expect("reading");
+            hand_over(&outbox, sender.thread(), (r, t, rt::monotonic_ns()), &n);
+            if k % 50 == 0 {
+                // The sender keeps up when it may run.
+                let t0 = std::time::Instant::now();
+                while !outbox.is_empty() && t0.elapsed().as_secs() < 10 {
+                    std::thread::yield_now();
+                }
+            }
+        }
+        stop.store(true, Release);
+        sender.thread().unpark();
+        sender.join().expect("sender");
+        let seqs = out.lock().expect("lock").clone();
+        let dropped = n.dropped.load(Relaxed) as usize;
+        assert_eq!(
+            seqs.len() + dropped,
+            500,
+            "every reading sent or counted dropped"
+        );
+        assert!(seqs.windows(2).all(|w| w[0] < w[1]), "in order: {seqs:?}");
+        assert_eq!(seqs.last(), Some(&500), "the last one went out at the stop");
+        assert_eq!(n.sent.load(Relaxed) as usize, seqs.len());
+    }
+
+    #[test]
+    fn a_publication_that_blocks_never_holds_the_physics_thread() {
+        // The sender is stuck in its first `put` (a link that blocks). The physics thread goes
+        // on handing readings over without waiting: the queue keeps the newest, the oldest are
+        // dropped and counted (the loop sees the gap), and once the link frees, what was kept
+        // goes out in order.
+        let mut node = node_at(100.0);
+        let outbox: Arc<ArrayQueue<Outgoing>> = Arc::new(ArrayQueue::new(4));
+        let (stop, n) = (Arc::new(AtomicBool::new(false)), Arc::new(Counters::default()));
+        let (release, blocked) = std::sync::mpsc::channel::<()>();
+        let (entered_tx, entered) = std::sync::mpsc::channel::<()>();
+        let out = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let (o, st, c, got) = (outbox.clone(), stop.clone(), n.clone(), out.clone());
+        let sender = std::thread::spawn(move || {
+            let mut first = true;
+            run_sender(&o, &st, &c, |r, _| {
+                if std::mem::take(&mut first) {
+                    let _ = entered_tx.send(());
+                    let _ = blocked.recv();
+                }
+                got.lock().expect("lock").push(r.seq);
+                true
+            })
+        });
+        let (r, t) = node.period(1, 1000).expect("reading");
+        hand_over(&outbox, sender.thread(), (r, t, 0), &n);
+        entered.recv().expect("the sender took reading 1 and blocks");
+        for k in 2..=10u64 {
+            let (r, t) = node.period(k, k * 1000).expect("reading");
+            hand_over(&outbox, sender.thread(), (r, t, 0), &n);
+        }
+        assert_eq!(n.dropped.load(Relaxed), 5, "2..=6 dropped, the newest 4 kept");
+        release.send(()).expect("release");
+        stop.store(true, Release);
+        sender.thread().unpark();
+        sender.join().expect("sender");
+        assert_eq!(*out.lock().expect("lock"), [1, 7, 8, 9, 10]);
     }
 
     #[test]
