@@ -4,14 +4,24 @@
 //! patient at rest before a hold is judged), with the resets a therapist makes when a
 //! lowering stops.
 
-use super::Soak;
+use super::{host, Soak};
 use anyhow::{anyhow, bail, Result};
 use bws_messages::command::Command;
 use bws_messages::{
     encode, flags, keys, CommandReply, LoopState, PatientCommand, Sample, SessionState, SimFault,
     Status, PROTOCOL_VERSION,
 };
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
+
+/// A unit that came up in a fault: the supervisor's cause, and whether the machine's stalls
+/// explain it (then answered as a host stall) or why not (then it is an unexpected fault).
+#[derive(Debug, Clone, serde::Serialize)]
+pub(super) struct StartUpFault {
+    pub cause: String,
+    pub host_stall: Option<String>,
+    pub not_the_host: Option<String>,
+}
 
 /// The harness height's largest range over a second for a patient at rest, m.
 const STILL_HARNESS_M: f64 = 0.001;
@@ -109,6 +119,12 @@ impl Soak<'_> {
 
     pub(super) fn status(&self) -> Option<Status> {
         self.seen.lock().ok().and_then(|s| s.status.clone())
+    }
+
+    /// The supervisor's latest status is a fault or an e-stop.
+    pub(super) fn in_fault(&self) -> bool {
+        self.status()
+            .is_some_and(|s| matches!(s.state, SessionState::Fault | SessionState::EmergencyStop))
     }
 
     pub(super) async fn send(&mut self, cmd: Command) -> Result<CommandReply> {
@@ -284,9 +300,16 @@ impl Soak<'_> {
             .unwrap_or(0.0)
     }
 
-    /// The supervisor's first status (within 10 s): when it is a fault, its cause, after a
-    /// reset brought the unit to `idle`. `None`: it came up without one.
-    pub(super) async fn reset_if_up_in_fault(&mut self) -> Result<Option<String>> {
+    /// The supervisor's first status (within 10 s): when it is a fault, the unit is brought
+    /// to `idle` before the first session, as a therapist would, and the fault is judged as an
+    /// episode's is ([`Soak::answer_host_stall`]): on the loop's first statistics report, whose
+    /// stale periods are the link's whole life (`Seen::start_up_outage`), against the
+    /// machine's stalls since the soak's start (the probes run from before the services).
+    /// `None`: it came up without one.
+    pub(super) async fn reset_if_up_in_fault(
+        &mut self,
+        stalls: &Mutex<Vec<host::HostStall>>,
+    ) -> Result<Option<StartUpFault>> {
         use SessionState::*;
         let first = self.wait_state(&[Idle, Fault, EmergencyStop], 10.0).await?;
         if first.state == Idle {
@@ -299,9 +322,31 @@ impl Soak<'_> {
         eprintln!(
             "bws soak: the unit came up in a fault ({cause}): reset before the first session"
         );
-        self.accept(Command::Reset {}).await?;
-        self.wait_state(&[Idle], 10.0).await?;
-        Ok(Some(cause))
+        // The loop's first report: what its link counted before the soak listened.
+        self.until(
+            5.0,
+            |me| Ok(me.seen.lock().map_or(true, |g| g.stats_reports > 0)),
+            |_| "no statistics report from the loop within 5 s".into(),
+        )
+        .await?;
+        if let Ok(mut g) = self.seen.lock() {
+            if let Some(o) = g.start_up_outage.clone() {
+                g.link_outages.push(o);
+            }
+        }
+        let judged = self.answer_host_stall(0.0, stalls, false).await?;
+        if judged.is_err() {
+            // Not the host's: reset all the same; the fault stays among the unexpected.
+            if self.in_fault() {
+                self.accept(Command::Reset {}).await?;
+            }
+            self.wait_state(&[Idle], 10.0).await?;
+        }
+        Ok(Some(StartUpFault {
+            cause,
+            host_stall: judged.as_ref().ok().cloned(),
+            not_the_host: judged.err(),
+        }))
     }
 
     /// A session's set-up, between sessions: the patient entered, the ramp, the support. The

@@ -254,9 +254,10 @@ impl Soak<'_> {
         Ok(())
     }
 
-    /// An episode that started at soak time `from_s` failed: was it the machine's doing? It was
-    /// when every stale period of the I/O link in it (and in the [`host::OUTAGE_LOOKBACK_S`]
-    /// before it) lies where the CPU probes measured the machine stalled (`stalls`,
+    /// An episode failed: was it the machine's doing? It was when every stale period of the
+    /// I/O link reported since soak time `since_s` (the episode's start less
+    /// [`host::OUTAGE_LOOKBACK_S`]; a second answer in one storm, the first answer's start:
+    /// what that one answered is not counted again) lies where the CPU probes measured the machine stalled (`stalls`,
     /// [`host::attribute`]), or, when the supervisor's overrun
     /// monitor tripped, when the stalls cover the loop's missed periods before the trip
     /// ([`host::attribute_overruns`]). Then the loop's answer is checked (on a stale link:
@@ -268,7 +269,7 @@ impl Soak<'_> {
     /// `Ok(Err(why))`: not the host's.
     pub(super) async fn answer_host_stall(
         &mut self,
-        from_s: f64,
+        since_s: f64,
         stalls: &Mutex<Vec<host::HostStall>>,
         supporting: bool,
     ) -> Result<std::result::Result<String, String>> {
@@ -344,7 +345,7 @@ impl Soak<'_> {
                 let outages: Vec<host::LinkOutage> = g
                     .link_outages
                     .iter()
-                    .filter(|o| o.at_s >= from_s - host::OUTAGE_LOOKBACK_S)
+                    .filter(|o| o.at_s >= since_s)
                     .cloned()
                     .collect();
                 let driven = g

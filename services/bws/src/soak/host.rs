@@ -66,10 +66,14 @@ pub fn stall(cpu: usize, deadline_ns: u64, woke_ns: u64, steal_ms: f64) -> Optio
 }
 
 /// The loop's link reported stale periods: in the statistics report that arrived at soak time
-/// `at_s` (each report covers about the second before it), `stale_periods` of them, the longest
-/// interval between two readings' arrivals `gap_ms`.
+/// `at_s` (each report covers about the second before it: the outage began after `from_s`),
+/// `stale_periods` of them, the longest interval between two readings' arrivals `gap_ms`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LinkOutage {
+    /// The earliest soak time the outage may have begun, s: [`REPORT_SPAN_S`] before its
+    /// report, or, for the loop's first report (which counts the link's whole life), the soak's
+    /// start.
+    pub from_s: f64,
     /// Soak time the report arrived, s.
     pub at_s: f64,
     /// Stale periods new in it.
@@ -80,7 +84,7 @@ pub struct LinkOutage {
 
 /// How far before a report its outage may have begun, s: the report's own second, the
 /// loop's publishing delay and the soak's reception of it.
-const REPORT_SPAN_S: f64 = 2.5;
+pub const REPORT_SPAN_S: f64 = 2.5;
 
 /// How long the CPUs' stalls among `stalls` cover of `[from_s, to_s]`, ms: the union over all
 /// CPUs (while any CPU is stalled, the readings' path may be: the node, the link's threads and
@@ -103,8 +107,8 @@ pub fn covered_ms(stalls: &[HostStall], from_s: f64, to_s: f64) -> f64 {
     total * 1e3
 }
 
-/// Whether every one of `outages` (at least one) lies where the machine stalled: within the
-/// 2.5 s before its report, a span as long as its readings' gap that the CPUs' stalls cover
+/// Whether every one of `outages` (at least one) lies where the machine stalled: after its
+/// `from_s` (the 2.5 s before its report) and before its report, a span as long as its readings' gap that the CPUs' stalls cover
 /// but for [`GAP_SLACK_MS`] (one CPU stalled 100 ms; or, as measured here under a busy host,
 /// the two taken in turn for 10 ms each). `Ok`: the stalls in the span that explains each;
 /// `Err` names the first outage nothing explains.
@@ -114,7 +118,7 @@ pub fn attribute(outages: &[LinkOutage], stalls: &[HostStall]) -> Result<Vec<Hos
     }
     let mut why = Vec::new();
     for o in outages {
-        let (lo, hi) = (o.at_s - REPORT_SPAN_S, o.at_s + 0.5);
+        let (lo, hi) = (o.from_s, o.at_s + 0.5);
         let near: Vec<HostStall> = stalls
             .iter()
             .filter(|s| s.to_s >= lo && s.from_s <= hi)
@@ -131,8 +135,11 @@ pub fn attribute(outages: &[LinkOutage], stalls: &[HostStall]) -> Result<Vec<Hos
             None => {
                 return Err(format!(
                     "{} stale periods (readings {:.0} ms apart) at {:.1} s with no stall of the \
-                     machine as long measured within {REPORT_SPAN_S} s before",
-                    o.stale_periods, o.gap_ms, o.at_s
+                     machine as long measured within {:.1} s before",
+                    o.stale_periods,
+                    o.gap_ms,
+                    o.at_s,
+                    o.at_s - o.from_s
                 ))
             }
         }
@@ -444,7 +451,8 @@ mod tests {
             ms: 100.0,
             steal_ms: 100.0,
         };
-        let at = |at_s, gap_ms| LinkOutage {
+        let at = |at_s: f64, gap_ms| LinkOutage {
+            from_s: at_s - REPORT_SPAN_S,
             at_s,
             stale_periods: 91,
             gap_ms,
@@ -466,6 +474,26 @@ mod tests {
         assert!(attribute(&[at(100.4, 101.0), at(130.0, 17.0)], one).is_err());
         // No outage at all: nothing to attribute (the episode failed for another reason).
         assert!(attribute(&[], one).is_err());
+        // The loop's first report counts the link's whole life: its outage may lie anywhere
+        // since the soak's start (the probes run from before the unit's services), but not
+        // before its `from_s`.
+        let start_up = LinkOutage {
+            from_s: 0.0,
+            ..at(104.0, 101.0)
+        };
+        assert_eq!(
+            attribute(std::slice::from_ref(&start_up), one),
+            Ok(vec![stall.clone()])
+        );
+        let e = attribute(
+            &[LinkOutage {
+                from_s: 100.5,
+                ..start_up
+            }],
+            one,
+        )
+        .expect_err("after the stall");
+        assert!(e.contains("within 3.5 s before"), "{e}");
     }
 
     #[test]
@@ -487,6 +515,7 @@ mod tests {
         // 9.5 + 10 + 9.9 ms (the last overlaps the one before by 0.1 ms; 0.1 ms between the first two).
         assert!((covered_ms(&turns, 1453.7554, 1453.7849) - 29.4).abs() < 0.01);
         let gap = |gap_ms| LinkOutage {
+            from_s: 1453.9 - REPORT_SPAN_S,
             at_s: 1453.9,
             stale_periods: 16,
             gap_ms,

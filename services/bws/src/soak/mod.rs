@@ -90,6 +90,11 @@ struct Soak<'a> {
     max_overruns_per_s: f64,
 }
 
+/// Answers one episode may give the host's stalls (the first and those of a storm that faults
+/// the unit again during an answer): a bound, so that a fault the answer itself causes ends
+/// the run rather than looping.
+const MAX_HOST_ANSWERS: usize = 3;
+
 /// Runs `bws soak`; returns the exit code (1: a check failed).
 pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs) -> Result<i32> {
     if !(a.minutes > 0.0 && a.minutes.is_finite()) {
@@ -113,11 +118,12 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         .and_then(|p| std::fs::metadata(p).ok())
         .map_or(0, |m| m.len());
     let started = std::time::SystemTime::now();
-    let (mut stack, client) = launch::bring_up(&cfg, config, &a.up, "soak").await?;
-    let unit = stack.unit.clone();
+    // Soak time starts before the services: the machine's stalls are measured beside the run
+    // from its start (a probe on each CPU), the services' start-up included (the I/O-node
+    // hours of 2026-12-21 came up with a stale link 4 times in 4 starts, with no stall measured
+    // because the probes started after).
     let t0 = Instant::now();
     let t0_unix = std::time::SystemTime::now();
-    // The machine's stalls, measured beside the run from its start (a probe on each CPU).
     let stalls: Arc<Mutex<Vec<host::HostStall>>> = Arc::default();
     let probes = host::Probes::spawn(t0, stalls.clone()).context("starting the CPU probes")?;
     if !probes.refused.is_empty() {
@@ -133,6 +139,8 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
             g.clear();
         }
     }
+    let (mut stack, client) = launch::bring_up(&cfg, config, &a.up, "soak").await?;
+    let unit = stack.unit.clone();
     let seen: Arc<Mutex<Seen>> = Arc::default();
     let s1 = seen.clone();
     let _status = bws_bus::subscribe(
@@ -197,12 +205,13 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         watched.clone(),
     );
     // A unit that came up in a fault (the I/O-node hours of 2026-12-21: the node's physics
-    // thread woke 8-13 ms late as the other services started, the host or the node's own
-    // publication, not yet told apart, and the loop latched sensor_fault before the first
-    // patient) is reset before the first session, as a therapist would; the fault stays
-    // on the audit and in the report (`came_up_in_fault`, and among the unexpected faults: no
-    // episode causes it).
-    let came_up_in_fault = soak.reset_if_up_in_fault().await?;
+    // thread woke 8-13 ms late as the other services started, and the loop latched
+    // sensor_fault before the first patient) is reset before the first session, as a
+    // therapist would; the fault stays on the audit and in the report (`came_up_in_fault`).
+    // It is among the unexpected faults unless the machine's stalls explain it as they would
+    // an episode's.
+    let came_up_in_fault = soak.reset_if_up_in_fault(&stalls).await?;
+    let start_up_s = t0.elapsed().as_secs_f64();
     // SIGINT or SIGTERM ends the run where it is, with its report.
     let mut signals = bws_service::Signals::install()?;
     let mut interrupted_by: Option<&'static str> = None;
@@ -243,16 +252,51 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         let mut host_stall = None;
         let r = match r {
             Err(err) if interrupted_by.is_some() => Err(err),
-            Err(err) => match soak.answer_host_stall(at, &stalls, supporting).await {
-                Ok(Ok(what)) => {
-                    host_stall = Some(format!("{what} (the episode's check: {err:#})"));
-                    Ok(())
+            Err(err) => {
+                // A storm that outlasts an answer faults the unit again during it (the
+                // simulated hour, 2026-12-21, at 16.4 minutes: the reset re-tripped the
+                // overrun monitor): answered again while each new fault is the host's, at
+                // most MAX_HOST_ANSWERS times, each judged on what came after the one before.
+                let mut since = at - host::OUTAGE_LOOKBACK_S;
+                let mut answered: Vec<String> = Vec::new();
+                loop {
+                    let began = t0.elapsed().as_secs_f64();
+                    match soak.answer_host_stall(since, &stalls, supporting).await {
+                        Ok(Ok(what)) => {
+                            answered.push(what);
+                            host_stall = Some(format!(
+                                "{} (the episode's check: {err:#})",
+                                answered.join("; then ")
+                            ));
+                            break Ok(());
+                        }
+                        Ok(Err(not_host)) if answered.is_empty() => {
+                            break Err(anyhow!("{err:#} (not the host's: {not_host})"))
+                        }
+                        Ok(Err(not_host)) => {
+                            break Err(anyhow!(
+                                "{err:#}; the host had stalled ({}), and the fault during the \
+                                 answer was not the host's: {not_host}",
+                                answered.join("; then ")
+                            ))
+                        }
+                        Err(answer) if answered.len() + 1 < MAX_HOST_ANSWERS && soak.in_fault() => {
+                            eprintln!(
+                                "[soak] the unit faulted again while the host's stall was \
+                                 answered ({answer:#}): judging the new fault"
+                            );
+                            answered.push(format!("answered, then faulted again ({answer:#})"));
+                            since = began;
+                        }
+                        Err(answer) => {
+                            break Err(anyhow!(
+                                "{err:#}; the host had stalled, and answering it failed: \
+                                 {answer:#}"
+                            ))
+                        }
+                    }
                 }
-                Ok(Err(not_host)) => Err(anyhow!("{err:#} (not the host's: {not_host})")),
-                Err(answer) => Err(anyhow!(
-                    "{err:#}; the host had stalled, and answering it failed: {answer:#}"
-                )),
-            },
+            }
             ok => ok,
         };
         episodes.push(EpisodeRun {
@@ -327,9 +371,14 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
     let unix0 = t0_unix
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64());
-    let spans: Vec<(String, f64, f64)> = episodes
-        .iter()
-        .map(|e| {
+    // A start-up fault the machine's stalls explain: its records are the stale link's.
+    let start_up_span = came_up_in_fault
+        .as_ref()
+        .filter(|f| f.host_stall.is_some())
+        .map(|_| (checks::HOST_STALL.to_string(), unix0, unix0 + start_up_s));
+    let spans: Vec<(String, f64, f64)> = start_up_span
+        .into_iter()
+        .chain(episodes.iter().map(|e| {
             let a = unix0 + e.start_s;
             // An episode the host interrupted: its faults are the stale link's, and so are
             // those of the lookback before it, where its outages were looked for.
@@ -339,7 +388,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
             } else {
                 (e.episode.to_string(), a, a + e.seconds)
             }
-        })
+        }))
         .collect();
     let measured_stalls = stalls.lock().map(|g| g.clone()).unwrap_or_default();
     let interrupted = episodes.iter().filter(|e| e.host_stall.is_some()).count();

@@ -31,6 +31,11 @@ pub struct Seen {
     /// every report that had new ones.
     io_stale: Option<u64>,
     pub(super) link_outages: Vec<host::LinkOutage>,
+    /// The stale periods the loop's first report counted (the link's whole life, from the
+    /// loop's start-up), as an outage since the soak's start: not among `link_outages` (a
+    /// loop that came up well has none), but the cause a unit that came up in a fault is
+    /// judged on ([`super::Soak::reset_if_up_in_fault`]).
+    pub(super) start_up_outage: Option<host::LinkOutage>,
     /// The loop's overruns in the last report (a restarted loop counts again), and every
     /// report that had new ones.
     overruns: Option<u64>,
@@ -97,9 +102,18 @@ impl Seen {
     fn count(&mut self, overruns: u64, io: Option<&IoLinkStats>, t_s: f64) {
         if let Some(io) = io {
             self.io_arrival_gap_us = self.io_arrival_gap_us.max(io.arrival_gap_recent_max_us);
+            if self.io_stale.is_none() && io.stale_periods > 0 {
+                self.start_up_outage = Some(host::LinkOutage {
+                    from_s: 0.0,
+                    at_s: t_s,
+                    stale_periods: io.stale_periods,
+                    gap_ms: io.arrival_gap_max_us / 1e3,
+                });
+            }
             let new = new_since(&mut self.io_stale, io.stale_periods);
             if new > 0 {
                 self.link_outages.push(host::LinkOutage {
+                    from_s: t_s - host::REPORT_SPAN_S,
                     at_s: t_s,
                     stale_periods: new,
                     gap_ms: io.arrival_gap_recent_max_us / 1e3,
@@ -179,6 +193,7 @@ mod tests {
         let io = |stale: u64, gap_us: f64| IoLinkStats {
             stale_periods: stale,
             arrival_gap_recent_max_us: gap_us,
+            arrival_gap_max_us: gap_us.max(31_000.0),
             ..IoLinkStats::default()
         };
         g.count(2, Some(&io(5, 1000.0)), 1.0); // the loop's start-up
@@ -193,6 +208,21 @@ mod tests {
             .map(|o| (o.at_s, o.stale_periods, o.gap_ms))
             .collect();
         assert_eq!(outages, [(3.0, 91, 101.0)]);
+        assert_eq!(g.link_outages[0].from_s, 3.0 - host::REPORT_SPAN_S);
+        // The first report's count is the link's life, kept apart: since the soak's start, with
+        // the life's longest gap.
+        let s = g.start_up_outage.as_ref().expect("start-up outage");
+        assert_eq!(
+            (s.from_s, s.at_s, s.stale_periods, s.gap_ms),
+            (0.0, 1.0, 5, 31.0)
+        );
+        let mut clean = Seen::default();
+        clean.count(0, Some(&io(0, 1000.0)), 1.0);
+        clean.count(0, Some(&io(3, 9000.0)), 2.0);
+        assert_eq!(
+            clean.start_up_outage, None,
+            "a loop that came up well has none"
+        );
         let overruns: Vec<_> = g
             .loop_overruns
             .iter()
