@@ -121,11 +121,6 @@ impl Soak<'_> {
         self.seen.lock().ok().and_then(|s| s.status.clone())
     }
 
-    /// The mass the therapist entered last (the session set up last), kg.
-    pub(super) fn mass_kg(&self) -> f64 {
-        self.session.map_or(self.start_mass_kg, |s| s.mass_kg)
-    }
-
     /// The supervisor's latest status is a fault or an e-stop.
     pub(super) fn in_fault(&self) -> bool {
         self.status()
@@ -375,6 +370,7 @@ impl Soak<'_> {
             .await?;
             self.accept(Command::SetPatient { mass_kg }).await?;
         }
+        self.mass_kg = mass_kg;
         self.accept(Command::SetRamp {
             rate_n_per_s: ramp_n_per_s,
         })
@@ -409,7 +405,7 @@ impl Soak<'_> {
     /// carries): then the refusal must name the limit (`limit_exceeded`), nothing changes, and
     /// the support is set to the most the unit allows. Returns the target, N.
     pub(super) async fn set_support(&mut self, pct: f64) -> Result<f64> {
-        let want = pct / 100.0 * self.mass_kg() * bws_config::G;
+        let want = pct / 100.0 * self.mass_kg * bws_config::G;
         let cmd = Command::SetSupport {
             force_n: None,
             percent_bw: Some(pct),

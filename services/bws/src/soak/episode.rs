@@ -181,7 +181,7 @@ impl Soak<'_> {
                 if s.state == Fault {
                     // The new supervisor takes the patient from the loop's statistics (once a
                     // second) and refuses a reset until then (SAFETY row 55).
-                    let m = self.mass_kg();
+                    let m = self.mass_kg;
                     self.until(
                         5.0,
                         |me| Ok(me.status().and_then(|s| s.patient_mass_kg) == Some(m)),

@@ -77,9 +77,10 @@ struct Soak<'a> {
     viewers: Vec<(Option<PathBuf>, bool)>,
     t0: Instant,
     fall_limit_m: f64,
-    /// The patient the unit starts with (`[patient]`), kg: the mass until a session enters
-    /// one ([`Soak::mass_kg`]).
-    start_mass_kg: f64,
+    /// The mass the supervisor last accepted, kg: not the session's (`session`), which a
+    /// set-up interrupted by a host stall never entered (the previous patient stays, and the
+    /// reset resumes them: the simulated hour of 2026-12-21 18:12 at 20 minutes).
+    mass_kg: f64,
     /// The session the therapist set up last (or is setting up): what a reset that leaves the
     /// supervisor idle with no patient entered sets up again.
     session: Option<drive::SessionSetup>,
@@ -188,7 +189,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
         viewers: vec![(first_recording.clone(), false)],
         t0,
         fall_limit_m,
-        start_mass_kg: cfg.patient.mass_kg,
+        mass_kg: cfg.patient.mass_kg,
         session: None,
         pretension_n: cfg.supervisor.pretension_n,
         lowered_force_n: cfg.fall.lowered_force_n,
