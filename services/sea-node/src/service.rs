@@ -721,7 +721,10 @@ mod tests {
         // goes out in order.
         let mut node = node_at(100.0);
         let outbox: Arc<ArrayQueue<Outgoing>> = Arc::new(ArrayQueue::new(4));
-        let (stop, n) = (Arc::new(AtomicBool::new(false)), Arc::new(Counters::default()));
+        let (stop, n) = (
+            Arc::new(AtomicBool::new(false)),
+            Arc::new(Counters::default()),
+        );
         let (release, blocked) = std::sync::mpsc::channel::<()>();
         let (entered_tx, entered) = std::sync::mpsc::channel::<()>();
         let out = Arc::new(std::sync::Mutex::new(Vec::new()));
@@ -739,12 +742,18 @@ mod tests {
         });
         let (r, t) = node.period(1, 1000).expect("reading");
         hand_over(&outbox, sender.thread(), (r, t, 0), &n);
-        entered.recv().expect("the sender took reading 1 and blocks");
+        entered
+            .recv()
+            .expect("the sender took reading 1 and blocks");
         for k in 2..=10u64 {
             let (r, t) = node.period(k, k * 1000).expect("reading");
             hand_over(&outbox, sender.thread(), (r, t, 0), &n);
         }
-        assert_eq!(n.dropped.load(Relaxed), 5, "2..=6 dropped, the newest 4 kept");
+        assert_eq!(
+            n.dropped.load(Relaxed),
+            5,
+            "2..=6 dropped, the newest 4 kept"
+        );
         release.send(()).expect("release");
         stop.store(true, Release);
         sender.thread().unpark();
