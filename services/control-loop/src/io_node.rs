@@ -370,8 +370,7 @@ impl Hardware for IoNodeHardware {
 /// at least every 100 ms to notice `stop`), with `put` (any sink: Zenoh in the service,
 /// a vector in tests). Commands replaced by a newer one before they went out are counted.
 pub fn run_sender(link: &IoLink, mut put: impl FnMut(&[u8])) {
-    loop {
-        let stopping = link.stop.load(Acquire);
+    rt::drain_when_woken(&link.stop, || {
         let mut newest = None;
         while let Some(c) = link.commands.pop() {
             if newest.replace(c).is_some() {
@@ -381,11 +380,7 @@ pub fn run_sender(link: &IoLink, mut put: impl FnMut(&[u8])) {
         if let Some(c) = newest {
             put(&c.encode());
         }
-        if stopping {
-            return;
-        }
-        std::thread::park_timeout(std::time::Duration::from_millis(100));
-    }
+    })
 }
 
 /// The Zenoh side of the link while the loop runs: the reading subscriber, the command

@@ -149,17 +149,12 @@ fn run_sender(
     n: &Counters,
     mut put: impl FnMut(&io::Reading, &bws_messages::TruthFrame) -> bool,
 ) {
-    loop {
-        let stopping = stop.load(Acquire);
+    rt::drain_when_woken(stop, || {
         while let Some((r, truth, handed_ns)) = outbox.pop() {
             let sent = put(&r, &truth);
             n.published(rt::monotonic_ns().saturating_sub(handed_ns), sent);
         }
-        if stopping {
-            return;
-        }
-        std::thread::park_timeout(std::time::Duration::from_millis(100));
-    }
+    })
 }
 
 /// The node's state between periods, on the physics thread.

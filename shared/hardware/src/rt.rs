@@ -50,6 +50,21 @@ pub fn sleep_until(deadline_ns: u64) {
     }
 }
 
+/// A sender thread's loop beside a real-time thread: runs `drain` each time the thread is
+/// woken (`unpark`, the real-time side's only call: an atomic and at most one futex wake) and
+/// at least every 100 ms, until `stop` is set; the pass after `stop` is seen still drains,
+/// so what was queued before the stop goes out.
+pub fn drain_when_woken(stop: &std::sync::atomic::AtomicBool, mut drain: impl FnMut()) {
+    loop {
+        let stopping = stop.load(std::sync::atomic::Ordering::Acquire);
+        drain();
+        if stopping {
+            return;
+        }
+        std::thread::park_timeout(std::time::Duration::from_millis(100));
+    }
+}
+
 /// `MCL_ONFAULT` (Linux 4.4+, `<linux/mman.h>`; not in the libc crate for glibc targets).
 const MCL_ONFAULT: libc::c_int = 4;
 
