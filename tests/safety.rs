@@ -741,8 +741,8 @@ fn io_stats(sys: &System) -> bws_messages::IoLinkStats {
         .expect("loop statistics with I/O link figures")
 }
 
-/// Zenoh's link threads (`rx-*`, `tx-*`) of process `pid`: name, scheduling policy and real-time
-/// priority (`/proc/<pid>/task/*/stat` fields 41 and 40).
+/// Zenoh's link threads (`rx-*`, `tx-*`, `net-*`, `acc-*`) of process `pid`: name, scheduling
+/// policy and real-time priority (`/proc/<pid>/task/*/stat` fields 41 and 40).
 fn link_threads(pid: u32) -> Vec<(String, u32, u32)> {
     let Ok(dir) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
         return Vec::new();
@@ -751,7 +751,10 @@ fn link_threads(pid: u32) -> Vec<(String, u32, u32)> {
         let stat = std::fs::read_to_string(e.ok()?.path().join("stat")).ok()?;
         let (head, rest) = stat.rsplit_once(')')?;
         let name = head.split_once('(')?.1.to_string();
-        if !(name.starts_with("rx-") || name.starts_with("tx-")) {
+        if !["rx-", "tx-", "net-", "acc-"]
+            .iter()
+            .any(|p| name.starts_with(p))
+        {
             return None;
         }
         // `rest` starts at field 3.
@@ -765,20 +768,26 @@ fn link_threads(pid: u32) -> Vec<(String, u32, u32)> {
 async fn the_io_links_zenoh_threads_run_at_the_link_priority_in_the_loop_and_the_node() {
     // SAFETY row 59: time-shared, Zenoh's receive and transmit threads waited behind the
     // host's other work for 10 ms and more, a stale reading (sensor_fault) for the loop and a
-    // watchdog trip for the node, in the middle of a session.
+    // watchdog trip for the node, in the middle of a session. SAFETY row 64: the link's
+    // sockets are watched by the thread of the runtime that connected (the loop: `net-*`) or
+    // accepted (the node: `acc-*`) them, which wakes the receive threads for every frame.
     let _turn = IO_RIGS.lock().await;
     use bws_system_tests::rig::{system_on, Node};
     let sys = system_on(&[], Some(Node::Sea)).await;
     let node = sys.node.as_ref().expect("node");
     assert_eq!(node.ready["link_fifo_priority"], 70, "{}", node.ready);
-    for (who, pid) in [("loop", sys.loop_.child.id()), ("node", node.child.id())] {
+    for (who, pid, watcher) in [
+        ("loop", sys.loop_.child.id(), "net-"),
+        ("node", node.child.id(), "acc-"),
+    ] {
         sys.wait(
-            &format!("the {who}'s Zenoh link threads at SCHED_FIFO 70"),
+            &format!("the {who}'s Zenoh link threads (rx, tx, {watcher}) at SCHED_FIFO 70"),
             Duration::from_secs(10),
             |_| {
                 let t = link_threads(pid);
-                t.iter().any(|x| x.0.starts_with("rx-"))
-                    && t.iter().any(|x| x.0.starts_with("tx-"))
+                ["rx-", "tx-", watcher]
+                    .iter()
+                    .all(|p| t.iter().any(|x| x.0.starts_with(p)))
                     && t.iter().all(|&(_, policy, prio)| policy == 1 && prio == 70)
             },
         )

@@ -1,17 +1,25 @@
-//! Zenoh's receive and transmit threads (`rx-*`, `tx-*`) raised to `SCHED_FIFO` in a process
-//! whose real-time link runs through them: the loop on the I/O node and the node itself.
+//! Zenoh's link threads raised to `SCHED_FIFO` in a process whose real-time link runs through
+//! them: the loop on the I/O node and the node itself. They are the receive and transmit
+//! runtimes' threads (`rx-*`, `tx-*`) and the connector's and acceptor's (`net-*`, `acc-*`):
+//! a link's socket stays registered with the reactor of the runtime that connected or
+//! accepted it, so each frame's arrival is seen by a `net` thread (the side that connected: the
+//! loop) or an `acc` thread (the side that accepted: the node), which then wakes the receive
+//! task. Left time-shared, that one hop waited behind the host's other work for up to 3.3 ms
+//! while the receive threads beside it waited at most 1.4 ms (ftrace, 130 s of the I/O-node
+//! soak), and such waits summed to stale readings (SAFETY row 64).
 //! Zenoh makes its runtimes' threads itself and lazily, with the time-sharing policy, so they
 //! are found by name in `/proc/self/task` and raised once each ([`LinkThreads`]: when the
-//! service knows the link is up, and by a task every 10 ms until both kinds are there (for at
-//! most 5 s), then every second).
+//! service knows the link is up, and by a task every 10 ms until a receive and a transmit
+//! thread are there (for at most 5 s), then every second).
 
 use std::collections::BTreeSet;
 
 pub use bws_hardware::rt::{fifo_priority, set_fifo};
 
-/// The name prefixes of Zenoh's receive and transmit runtimes' threads (zenoh 1.x: `rx-0`,
-/// `rx-1`, `tx-0`).
-pub const LINK_THREAD_PREFIXES: [&str; 2] = ["rx-", "tx-"];
+/// The name prefixes of Zenoh's link threads (zenoh 1.x: `rx-0`, `rx-1`, `tx-0`, `net-0`,
+/// `acc-0`): the receive and transmit runtimes first (a pass is complete once both are seen),
+/// then the connector's and the acceptor's, whose reactors watch the links' sockets.
+pub const LINK_THREAD_PREFIXES: [&str; 4] = ["rx-", "tx-", "net-", "acc-"];
 
 /// The threads of this process whose name starts with one of `prefixes`: (thread id, name).
 pub fn threads_named(prefixes: &[&str]) -> Vec<(i32, String)> {
@@ -68,7 +76,8 @@ pub struct LinkThreads {
     who: &'static str,
     seen: BTreeSet<i32>,
     warned: bool,
-    /// Of each of [`LINK_THREAD_PREFIXES`], whether a thread of it was raised (or refused).
+    /// Of the receive and the transmit prefix ([`LINK_THREAD_PREFIXES`]' first two), whether
+    /// a thread of it was raised (or refused).
     found: [bool; 2],
 }
 
@@ -96,7 +105,7 @@ impl LinkThreads {
                 Ok(n) | Err(n) => n.as_str(),
             };
             for (found, p) in self.found.iter_mut().zip(LINK_THREAD_PREFIXES) {
-                *found |= name.contains(p);
+                *found |= name.starts_with(p);
             }
             match r {
                 Ok(name) => {
@@ -118,7 +127,8 @@ impl LinkThreads {
 
     /// Whether a receive and a transmit thread have both been seen (Zenoh makes its runtimes'
     /// threads when it first needs them: when the first link comes up, the busiest moment of a
-    /// start).
+    /// start). The connector's and acceptor's threads exist before any link does (a link is
+    /// connected or accepted on them first).
     pub fn complete(&self) -> bool {
         self.found.iter().all(|f| *f)
     }
@@ -198,7 +208,7 @@ mod tests {
     }
 
     #[test]
-    fn a_pass_raises_the_receive_and_transmit_threads_and_completes_with_both() {
+    fn a_pass_raises_the_link_threads_and_completes_with_a_receive_and_a_transmit_one() {
         let (stop_tx, stop_rx) = std::sync::mpsc::channel::<()>();
         let stop_rx = std::sync::Arc::new(std::sync::Mutex::new(stop_rx));
         // Returns once the thread runs: a thread's name is set by the thread itself, as it
@@ -226,15 +236,24 @@ mod tests {
         t.pass();
         assert!(t.complete());
         assert_eq!(t.pass(), 0, "each thread once");
-        // As root (or with CAP_SYS_NICE) both run at the priority.
+        // The threads whose reactors watch the links' sockets are raised too; a thread whose
+        // name merely contains a prefix is not.
+        let net = spawn("net-9");
+        let acc = spawn("acc-9");
+        let other = spawn("my-rx-9");
+        assert_eq!(t.pass(), 2, "net-9 and acc-9");
+        // As root (or with CAP_SYS_NICE) they run at the priority.
         if let Ok(()) = set_fifo(threads_named(&["rx-9"])[0].0, 2) {
-            for (tid, name) in threads_named(&["rx-9", "tx-9"]) {
+            for (tid, name) in threads_named(&["rx-9", "tx-9", "net-9", "acc-9"]) {
                 assert_eq!(fifo_priority(tid), Some(2), "{name}");
             }
+            let (tid, _) = threads_named(&["my-rx-9"])[0];
+            assert_eq!(fifo_priority(tid), None, "not a link thread");
         }
         drop(stop_tx);
-        rx.join().expect("join");
-        tx.join().expect("join");
+        for t in [rx, tx, net, acc, other] {
+            t.join().expect("join");
+        }
     }
 
     #[test]

@@ -84,8 +84,9 @@ pub struct IoConfig {
     pub encoder_counts_per_rev: u32,
     /// How long the loop waits at start for the node's first reading, s.
     pub connect_timeout_s: f64,
-    /// SCHED_FIFO priority of Zenoh's receive and transmit threads in the loop and the node
-    /// (0 = left as Zenoh makes them): the link's readings and commands pass through them.
+    /// SCHED_FIFO priority of Zenoh's link threads (receive, transmit, and the connector's and
+    /// acceptor's that watch the sockets) in the loop and the node (0 = left as Zenoh makes
+    /// them): the link's readings and commands pass through them.
     pub link_fifo_priority: i32,
 }
 
