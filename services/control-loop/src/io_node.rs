@@ -7,7 +7,9 @@
 //! its own clock (the default, and the only mode): it keeps its fixed rate and its timing
 //! statistics whatever the node does, and a node that goes silent is seen by the loop's clock
 //! as a stale reading within `io.max_reading_age_ms` — a loop clocked by the node's readings
-//! would stop, and stop judging, exactly when the node fails.
+//! would stop, and stop judging, exactly when the node fails. The longest interval between
+//! two arrivals is reported with its split ([`io::PathClock`]): how far apart the node made
+//! the two readings, and how much longer than the fastest the later one took on its way.
 //!
 //! A stale reading, a sequence gap beyond `io.max_missed` or the node's "sensor" fault bit is
 //! a sensor fault (the reading is given to the engine as non-finite: `SENSOR_FAULT`, 0 V, the
@@ -26,7 +28,7 @@ use bws_messages::io::{self, channels, faults, DriveCommand, LinkFault, LinkMoni
 use bws_messages::IoLinkStats;
 use crossbeam_queue::ArrayQueue;
 use std::sync::atomic::{AtomicBool, AtomicU16, AtomicU32, AtomicU64, AtomicU8, Ordering::*};
-use std::sync::{Arc, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// Readings that may wait for the real-time thread (at 1 kHz, 64 ms of them).
 pub const READINGS_CAPACITY: usize = 64;
@@ -65,6 +67,12 @@ pub struct IoLink {
     last_arrival_ns: AtomicU64,
     arrival_gap_max_ns: AtomicU64,
     arrival_gap_recent_ns: AtomicU64,
+    /// Of each of the two longest gaps: the node's gap (µs, high 32 bits) and the path's
+    /// delay (µs, low 32 bits) of the reading that ended it ([`io::PathClock`]).
+    arrival_gap_max_split: AtomicU64,
+    arrival_gap_recent_split: AtomicU64,
+    /// The path's floor, kept by the reading callback (the only one to lock it).
+    path: Mutex<io::PathClock>,
     node_faults: AtomicU16,
     last_fault: AtomicU8,
     /// The simulated world's latest truth (`bws/<unit>/sim/truth`): force and harness height
@@ -86,6 +94,11 @@ fn fault_name(code: u8) -> &'static str {
         .checked_sub(1)
         .and_then(|i| LinkFault::ALL.get(i))
         .map_or("", |f| f.name())
+}
+
+/// A gap's split word as (node's gap, path's delay), µs.
+fn split_us(word: u64) -> (f64, f64) {
+    ((word >> 32) as f64, (word & 0xffff_ffff) as f64)
 }
 
 /// A session number for a new loop instance: never 0, different at each start.
@@ -125,6 +138,9 @@ impl IoLink {
             last_arrival_ns: AtomicU64::new(0),
             arrival_gap_max_ns: AtomicU64::new(0),
             arrival_gap_recent_ns: AtomicU64::new(0),
+            arrival_gap_max_split: AtomicU64::new(0),
+            arrival_gap_recent_split: AtomicU64::new(0),
+            path: Mutex::new(io::PathClock::default()),
             truth: AtomicU64::new(0),
             truth_seq: AtomicU32::new(0),
         }
@@ -140,13 +156,27 @@ impl IoLink {
     }
 
     /// Queues decoded reading `r`, arrived at `at_ns`, and measures the interval since the
-    /// one before: a link that stalls shows here whether or not it loses readings.
+    /// one before: a link that stalls shows here whether or not it loses readings, and each
+    /// longest interval is kept with its split into the node's part and the path's.
     fn arrived(&self, r: &io::Reading, at_ns: u64) {
+        let split = match self.path.lock() {
+            Ok(mut p) => {
+                let a = p.observe(at_ns, r.node_time_us);
+                (a.node_gap_us.min(u32::MAX.into()) << 32) | a.path_us.min(u32::MAX.into())
+            }
+            Err(_) => 0,
+        };
         let before = self.last_arrival_ns.swap(at_ns, Relaxed);
         if before != 0 {
             let gap = at_ns.saturating_sub(before);
-            self.arrival_gap_max_ns.fetch_max(gap, Relaxed);
-            self.arrival_gap_recent_ns.fetch_max(gap, Relaxed);
+            for (longest, its_split) in [
+                (&self.arrival_gap_max_ns, &self.arrival_gap_max_split),
+                (&self.arrival_gap_recent_ns, &self.arrival_gap_recent_split),
+            ] {
+                if longest.fetch_max(gap, Relaxed) < gap {
+                    its_split.store(split, Relaxed);
+                }
+            }
         }
         if self.readings.force_push((*r, at_ns)).is_some() {
             self.overflow.fetch_add(1, Relaxed);
@@ -182,6 +212,8 @@ impl IoLink {
     pub fn stats(&self) -> IoLinkStats {
         let p50 = self.round_trip.quantile_us(0.5);
         let p99 = self.round_trip.quantile_us(0.99);
+        let max_split = self.arrival_gap_max_split.load(Relaxed);
+        let recent_split = self.arrival_gap_recent_split.swap(0, Relaxed);
         IoLinkStats {
             readings: self.received.load(Relaxed),
             missed: self.missed.load(Relaxed),
@@ -202,6 +234,10 @@ impl IoLink {
             late_periods: self.late_periods.load(Relaxed),
             arrival_gap_max_us: self.arrival_gap_max_ns.load(Relaxed) as f64 / 1000.0,
             arrival_gap_recent_max_us: self.arrival_gap_recent_ns.swap(0, Relaxed) as f64 / 1000.0,
+            arrival_gap_max_node_us: split_us(max_split).0,
+            arrival_gap_max_path_us: split_us(max_split).1,
+            arrival_gap_recent_node_us: split_us(recent_split).0,
+            arrival_gap_recent_path_us: split_us(recent_split).1,
             node_faults: self.node_faults.load(Relaxed),
             last_fault: fault_name(self.last_fault.load(Relaxed)).into(),
         }
@@ -545,6 +581,17 @@ mod tests {
             (s.arrival_gap_max_us, s.arrival_gap_recent_max_us),
             (100_000.0, 100_000.0)
         );
+        // The node made readings 2 and 3 1 ms apart (its clock: seq ms); reading 3 spent
+        // 99 ms more than the fastest on its way.
+        assert_eq!(
+            (s.arrival_gap_max_node_us, s.arrival_gap_max_path_us),
+            (1_000.0, 99_000.0),
+            "the gap was the path's"
+        );
+        assert_eq!(
+            (s.arrival_gap_recent_node_us, s.arrival_gap_recent_path_us),
+            (1_000.0, 99_000.0)
+        );
         link.arrived(&r(5), 1_103_500_000);
         let s = link.stats();
         assert_eq!(
@@ -552,7 +599,25 @@ mod tests {
             (100_000.0, 1_500.0),
             "a new report: the recent interval starts again, the life's stays"
         );
-        assert_eq!(link.readings.len(), 5, "every reading is queued");
+        assert_eq!(
+            (s.arrival_gap_max_node_us, s.arrival_gap_max_path_us),
+            (1_000.0, 99_000.0),
+            "the life's split stays with the life's gap"
+        );
+        assert_eq!(
+            (s.arrival_gap_recent_node_us, s.arrival_gap_recent_path_us),
+            (1_000.0, 99_500.0)
+        );
+        // Reading 200 is made 195 ms after reading 5 and is on the path's floor again: the
+        // node's own lateness.
+        link.arrived(&r(200), 1_199_000_000);
+        let s = link.stats();
+        assert_eq!(
+            (s.arrival_gap_recent_node_us, s.arrival_gap_recent_path_us),
+            (195_000.0, 0.0),
+            "the gap was the node's"
+        );
+        assert_eq!(link.readings.len(), 6, "every reading is queued");
     }
 
     #[test]

@@ -373,6 +373,20 @@ pub struct IoLinkStats {
     /// The same since the previous report (about 1 s), µs.
     #[serde(default)]
     pub arrival_gap_recent_max_us: f64,
+    /// Of the life's longest gap: the node's own clock across it (how far apart the node made
+    /// the two readings), µs ([`crate::io::PathClock`]).
+    #[serde(default)]
+    pub arrival_gap_max_node_us: f64,
+    /// Of the life's longest gap: the later reading's time on the path (the node's sender,
+    /// Zenoh, the network, the loop's receive thread) beyond the path's fastest, µs.
+    #[serde(default)]
+    pub arrival_gap_max_path_us: f64,
+    /// The same two of the recent longest gap, µs.
+    #[serde(default)]
+    pub arrival_gap_recent_node_us: f64,
+    /// The recent longest gap's path delay, µs.
+    #[serde(default)]
+    pub arrival_gap_recent_path_us: f64,
     /// The node's fault bits in its latest reading (`io::faults`).
     pub node_faults: u16,
     /// The link's most recent fault ("" if none yet): no_reading, stale, gap, watchdog.

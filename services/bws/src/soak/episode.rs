@@ -366,10 +366,12 @@ impl Soak<'_> {
                 );
             }
             format!(
-                "{} stale periods of the I/O link (readings up to {:.0} ms apart) under host \
-                 stalls of {}",
+                "{} stale periods of the I/O link (the longest: {}) under host stalls of {}",
                 outages.iter().map(|o| o.stale_periods).sum::<u64>(),
-                outages.iter().map(|o| o.gap_ms).fold(0.0, f64::max),
+                outages
+                    .iter()
+                    .max_by(|a, b| a.gap_ms.total_cmp(&b.gap_ms))
+                    .map_or_else(String::new, host::LinkOutage::gap_said),
                 list(&covering)
             )
         };

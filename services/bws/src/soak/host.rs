@@ -67,8 +67,9 @@ pub fn stall(cpu: usize, deadline_ns: u64, woke_ns: u64, steal_ms: f64) -> Optio
 
 /// The loop's link reported stale periods: in the statistics report that arrived at soak time
 /// `at_s` (each report covers about the second before it: the outage began after `from_s`),
-/// `stale_periods` of them, the longest interval between two readings' arrivals `gap_ms`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// `stale_periods` of them, the longest interval between two readings' arrivals `gap_ms`, and
+/// that interval's split (`node_ms`, `path_ms`: [`bws_messages::io::PathClock`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct LinkOutage {
     /// The earliest soak time the outage may have begun, s: [`REPORT_SPAN_S`] before its
     /// report, or, for the loop's first report (which counts the link's whole life), the soak's
@@ -80,6 +81,23 @@ pub struct LinkOutage {
     pub stale_periods: u64,
     /// Longest interval between readings in it, ms.
     pub gap_ms: f64,
+    /// Of that interval: how far apart the node made the two readings, ms.
+    pub node_ms: f64,
+    /// Of that interval: how much longer than the path's fastest the later reading took on
+    /// its way (the node's sender, Zenoh, the loop's receive thread), ms.
+    pub path_ms: f64,
+}
+
+impl LinkOutage {
+    /// "readings 11 ms apart: made 1.0 ms apart by the node, the later 10.1 ms slower than the
+    /// path's fastest".
+    pub fn gap_said(&self) -> String {
+        format!(
+            "readings {:.0} ms apart: made {:.1} ms apart by the node, the later {:.1} ms \
+             slower than the path's fastest",
+            self.gap_ms, self.node_ms, self.path_ms
+        )
+    }
 }
 
 /// How far before a report its outage may have begun, s: the report's own second, the
@@ -134,10 +152,10 @@ pub fn attribute(outages: &[LinkOutage], stalls: &[HostStall]) -> Result<Vec<Hos
             Some((a, b)) => why.extend(near.into_iter().filter(|s| s.to_s > a && s.from_s < b)),
             None => {
                 return Err(format!(
-                    "{} stale periods (readings {:.0} ms apart) at {:.1} s with no stall of the \
-                     machine as long measured within {:.1} s before",
+                    "{} stale periods ({}) at {:.1} s with no stall of the machine as long \
+                     measured within {:.1} s before",
                     o.stale_periods,
-                    o.gap_ms,
+                    o.gap_said(),
                     o.at_s,
                     o.at_s - o.from_s
                 ))
@@ -456,6 +474,8 @@ mod tests {
             at_s,
             stale_periods: 91,
             gap_ms,
+            node_ms: 1.0,
+            path_ms: gap_ms - 1.0,
         };
         let one = std::slice::from_ref(&stall);
         // Reported 0.4 s after the stall (the report's second, its publication): the machine's.
@@ -463,7 +483,11 @@ mod tests {
         // A gap longer than the stall (less the slack) is not explained by it.
         let e = attribute(&[at(100.4, 104.0)], one).expect_err("longer");
         assert!(
-            e.contains("91 stale periods") && e.contains("104 ms"),
+            e.contains("91 stale periods")
+                && e.contains(
+                    "readings 104 ms apart: made 1.0 ms apart by the node, the later \
+                               103.0 ms slower than the path's fastest"
+                ),
             "{e}"
         );
         // Reported 3 s after it: the stall was over before the report's second began.
@@ -519,6 +543,7 @@ mod tests {
             at_s: 1453.9,
             stale_periods: 16,
             gap_ms,
+            ..Default::default()
         };
         assert_eq!(attribute(&[gap(29.0)], &turns).map(|v| v.len()), Ok(3));
         // With a 10 ms hole between the turns, no 29 ms span is covered.

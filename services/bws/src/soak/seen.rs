@@ -108,6 +108,8 @@ impl Seen {
                     at_s: t_s,
                     stale_periods: io.stale_periods,
                     gap_ms: io.arrival_gap_max_us / 1e3,
+                    node_ms: io.arrival_gap_max_node_us / 1e3,
+                    path_ms: io.arrival_gap_max_path_us / 1e3,
                 });
             }
             let new = new_since(&mut self.io_stale, io.stale_periods);
@@ -117,6 +119,8 @@ impl Seen {
                     at_s: t_s,
                     stale_periods: new,
                     gap_ms: io.arrival_gap_recent_max_us / 1e3,
+                    node_ms: io.arrival_gap_recent_node_us / 1e3,
+                    path_ms: io.arrival_gap_recent_path_us / 1e3,
                 });
             }
         }
@@ -194,6 +198,10 @@ mod tests {
             stale_periods: stale,
             arrival_gap_recent_max_us: gap_us,
             arrival_gap_max_us: gap_us.max(31_000.0),
+            arrival_gap_recent_node_us: 1000.0,
+            arrival_gap_recent_path_us: gap_us - 1000.0,
+            arrival_gap_max_node_us: 2000.0,
+            arrival_gap_max_path_us: gap_us.max(31_000.0) - 2000.0,
             ..IoLinkStats::default()
         };
         g.count(2, Some(&io(5, 1000.0)), 1.0); // the loop's start-up
@@ -205,16 +213,27 @@ mod tests {
         let outages: Vec<_> = g
             .link_outages
             .iter()
-            .map(|o| (o.at_s, o.stale_periods, o.gap_ms))
+            .map(|o| (o.at_s, o.stale_periods, o.gap_ms, o.node_ms, o.path_ms))
             .collect();
-        assert_eq!(outages, [(3.0, 91, 101.0)]);
+        assert_eq!(
+            outages,
+            [(3.0, 91, 101.0, 1.0, 100.0)],
+            "the recent gap, with its split"
+        );
         assert_eq!(g.link_outages[0].from_s, 3.0 - host::REPORT_SPAN_S);
         // The first report's count is the link's life, kept apart: since the soak's start, with
         // the life's longest gap.
         let s = g.start_up_outage.as_ref().expect("start-up outage");
         assert_eq!(
-            (s.from_s, s.at_s, s.stale_periods, s.gap_ms),
-            (0.0, 1.0, 5, 31.0)
+            (
+                s.from_s,
+                s.at_s,
+                s.stale_periods,
+                s.gap_ms,
+                s.node_ms,
+                s.path_ms
+            ),
+            (0.0, 1.0, 5, 31.0, 2.0, 29.0)
         );
         let mut clean = Seen::default();
         clean.count(0, Some(&io(0, 1000.0)), 1.0);

@@ -18,12 +18,15 @@
 //! fresh command answers a reading sent after the trip), and the output clamped to the servo's
 //! range on the node side too. The loop's side is [`LinkMonitor`]: a reading older than
 //! `io.max_reading_age_ms` or a sequence gap of more than `io.max_missed` readings is a sensor
-//! fault, and the loop holds. Both are pure (time is passed in) and tested here; docs/deployment.md gives
+//! fault, and the loop holds. [`PathClock`] splits a late reading's delay into the node's part
+//! and the path's. All are pure (time is passed in) and tested here; docs/deployment.md gives
 //! the C structs.
 
 mod gate;
+mod path;
 
 pub use gate::*;
+pub use path::{Arrival, PathClock, FLOOR_WINDOW_NS};
 
 /// The frames' version byte; a frame with another version is rejected.
 pub const VERSION: u8 = 1;
