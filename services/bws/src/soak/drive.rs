@@ -14,13 +14,23 @@ use bws_messages::{
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-/// A unit that came up in a fault: the supervisor's cause, and whether the machine's stalls
-/// explain it (then answered as a host stall) or why not (then it is an unexpected fault).
+/// A unit that came up in a fault: the supervisor's cause, and how it was judged (in the
+/// report: `cause` and one of `host_stall`, `not_the_host`).
 #[derive(Debug, Clone, serde::Serialize)]
 pub(super) struct StartUpFault {
     pub cause: String,
-    pub host_stall: Option<String>,
-    pub not_the_host: Option<String>,
+    #[serde(flatten)]
+    pub judged: StartUpJudged,
+}
+
+/// Whether the machine's stalls explain a start-up fault.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub(super) enum StartUpJudged {
+    /// They do (the stalls that do): answered as a host stall.
+    HostStall(String),
+    /// They do not (why): an unexpected fault.
+    NotTheHost(String),
 }
 
 /// The harness height's largest range over a second for a patient at rest, m.
@@ -344,8 +354,10 @@ impl Soak<'_> {
         }
         Ok(Some(StartUpFault {
             cause,
-            host_stall: judged.as_ref().ok().cloned(),
-            not_the_host: judged.err(),
+            judged: match judged {
+                Ok(stalls) => StartUpJudged::HostStall(stalls),
+                Err(why) => StartUpJudged::NotTheHost(why),
+            },
         }))
     }
 
@@ -564,6 +576,25 @@ impl Soak<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_start_up_fault_is_reported_with_one_judgement() {
+        let f = |judged| {
+            serde_json::to_value(StartUpFault {
+                cause: "control loop reports sensor_fault".into(),
+                judged,
+            })
+            .expect("json")
+        };
+        assert_eq!(
+            f(StartUpJudged::HostStall("413 ms on CPU 1".into())),
+            serde_json::json!({"cause": "control loop reports sensor_fault", "host_stall": "413 ms on CPU 1"})
+        );
+        assert_eq!(
+            f(StartUpJudged::NotTheHost("no stall".into())),
+            serde_json::json!({"cause": "control loop reports sensor_fault", "not_the_host": "no stall"})
+        );
+    }
 
     fn second(force: impl Fn(f64) -> f64, harness: impl Fn(f64) -> Option<f64>) -> Vec<Sample> {
         (0..1000)

@@ -11,6 +11,32 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+/// Why a sine of `amplitude_n` at `frequency_hz` on `target_n` must be refused, if it must: its
+/// peak passes the unit's support limit `most_n`, or its peak rate (`A·2πf`) the session's
+/// setpoint rate `rate_n_per_s` (the supervisor's own check scans the tapered profile; the
+/// schedule's sines are never within 0.4 % of a rate, where the two could differ).
+fn sine_beyond(
+    target_n: f64,
+    amplitude_n: f64,
+    frequency_hz: f64,
+    most_n: f64,
+    rate_n_per_s: f64,
+) -> Option<String> {
+    let peak_rate = amplitude_n * std::f64::consts::TAU * frequency_hz;
+    if target_n + amplitude_n > most_n {
+        Some(format!(
+            "peaking at {:.1} N (limit {most_n:.1} N)",
+            target_n + amplitude_n
+        ))
+    } else if peak_rate > rate_n_per_s {
+        Some(format!(
+            "of peak rate {peak_rate:.2} N/s (the session's rate {rate_n_per_s} N/s)"
+        ))
+    } else {
+        None
+    }
+}
+
 impl Soak<'_> {
     pub(super) async fn episode(&mut self, e: &Episode) -> Result<()> {
         use SessionState::*;
@@ -68,14 +94,14 @@ impl Soak<'_> {
                     f1_hz: None,
                 };
                 let most = self.support_limit().await?;
-                if target + amplitude_n > most {
-                    // Its peak would pass the unit's limits: refused by name, nothing changes.
+                let rate = self.status().map_or(f64::INFINITY, |s| s.rate_n_per_s);
+                if let Some(why) = sine_beyond(target, *amplitude_n, *frequency_hz, most, rate) {
+                    // Its peak or its rate would pass the unit's limits: refused by name,
+                    // nothing changes.
                     let r = self.send(sine).await?;
                     if r.accepted || r.reason != Some(bws_messages::Reason::LimitExceeded) {
                         bail!(
-                            "a sine peaking at {:.1} N (limit {most:.1} N) was not refused as \
-                             limit_exceeded: {:?} {:?} {}",
-                            target + amplitude_n,
+                            "a sine {why} was not refused as limit_exceeded: {:?} {:?} {}",
                             r.accepted,
                             r.reason,
                             r.message
@@ -443,5 +469,54 @@ impl Soak<'_> {
             tokio::time::sleep(Duration::from_millis(500)).await;
         }
         bail!("resume refused five times: {last:?}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_sine_too_high_or_too_fast_is_expected_refused() {
+        // 4 N at 1 Hz: 25.13 N/s, over a 25 N/s session (as seed 1's episode 231 of the
+        // I/O-node hour: the supervisor refused it, "profile peak rate 25.1 N/s").
+        let why = sine_beyond(100.0, 4.0, 1.0, 225.0, 25.0).expect("too fast");
+        assert!(
+            why.contains("25.13 N/s") && why.contains("rate 25 N/s"),
+            "{why}"
+        );
+        assert_eq!(
+            sine_beyond(100.0, 3.0, 1.0, 225.0, 25.0),
+            None,
+            "18.8 N/s fits"
+        );
+        assert_eq!(sine_beyond(100.0, 4.0, 1.0, 225.0, 50.0), None);
+        let why = sine_beyond(222.0, 4.0, 0.25, 225.0, 100.0).expect("too high");
+        assert!(why.contains("226.0 N"), "{why}");
+    }
+
+    #[test]
+    fn no_scheduled_sine_is_near_a_sessions_rate() {
+        // Where A·2πf is within 0.4 % of the rate, the supervisor's scan of the tapered
+        // profile and this expectation could differ: the schedule has no such sine.
+        let rates = [25.0, 50.0, 100.0];
+        for seed in 0..20 {
+            for e in super::super::plan::plan(seed, 60.0, true) {
+                if let Episode::Sine {
+                    amplitude_n,
+                    frequency_hz,
+                    ..
+                } = e
+                {
+                    let peak = amplitude_n * std::f64::consts::TAU * frequency_hz;
+                    for r in rates {
+                        assert!(
+                            (peak / r - 1.0).abs() > 0.004,
+                            "seed {seed}: {amplitude_n} N at {frequency_hz} Hz is {peak} N/s"
+                        );
+                    }
+                }
+            }
+        }
     }
 }

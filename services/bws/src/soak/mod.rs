@@ -376,7 +376,7 @@ pub async fn run(cfg: bws_config::Config, config: Option<PathBuf>, a: &SoakArgs)
     // A start-up fault the machine's stalls explain: its records are the stale link's.
     let start_up_span = came_up_in_fault
         .as_ref()
-        .filter(|f| f.host_stall.is_some())
+        .filter(|f| matches!(f.judged, drive::StartUpJudged::HostStall(_)))
         .map(|_| (checks::HOST_STALL.to_string(), unix0, unix0 + start_up_s));
     let spans: Vec<(String, f64, f64)> = start_up_span
         .into_iter()
