@@ -5,8 +5,9 @@
 //! accepted it, so each frame's arrival is seen by a `net` thread (the side that connected: the
 //! loop) or an `acc` thread (the side that accepted: the node), which then wakes the receive
 //! task. Left time-shared, that one hop waited behind the host's other work for up to 3.3 ms
-//! while the receive threads beside it waited at most 1.4 ms (ftrace, 130 s of the I/O-node
-//! soak), and such waits summed to stale readings (SAFETY row 64).
+//! (p99.9 1.1 ms) while the raised receive threads beside it waited at most 2.1 ms (p99.9
+//! 0.36 ms; ftrace, 130 s of the I/O-node soak), and such waits summed to stale readings
+//! (SAFETY row 64).
 //! Zenoh makes its runtimes' threads itself and lazily, with the time-sharing policy, so they
 //! are found by name in `/proc/self/task` and raised once each ([`LinkThreads`]: when the
 //! service knows the link is up, and by a task every 10 ms until a receive and a transmit
