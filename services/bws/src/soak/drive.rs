@@ -42,6 +42,31 @@ const THERAPIST_REACTION: Duration = Duration::from_secs(1);
 /// Resets (the fall held) one lowering may need after faults that stopped it.
 const MAX_LOWERING_RESETS: u64 = 3;
 
+/// The largest |F − f0| the patient felt over a run of samples: of the world's true cable
+/// force wherever a sample carries it, and of the measured force only if none does (real
+/// hardware). A sample whose truth arrived too late to be paired with it (the truth frame
+/// follows its reading on the bus; 9 of 30 000 in the I/O-node hour of 21:43) is left out
+/// rather than judged on its reading, which under an injected sensor fault is by design not
+/// what the patient feels.
+#[derive(Debug, Default)]
+pub(super) struct Excursion {
+    truth: Option<f64>,
+    measured: f64,
+}
+
+impl Excursion {
+    pub(super) fn add(&mut self, s: &Sample, f0: f64) {
+        match s.true_force_n {
+            Some(f) => self.truth = Some(self.truth.unwrap_or(0.0).max((f - f0).abs())),
+            None => self.measured = self.measured.max((s.force_n - f0).abs()),
+        }
+    }
+
+    pub(super) fn worst(&self) -> f64 {
+        self.truth.unwrap_or(self.measured)
+    }
+}
+
 /// What is still moving in `last` (a second of samples, newest first), or `None` when the
 /// patient is at rest at `target`: the true cable force within 1 % of it (at least 1 N) and
 /// the true harness height (where the hardware reports it) within [`STILL_HARNESS_M`].
@@ -235,10 +260,9 @@ impl Soak<'_> {
     pub(super) async fn holds(&self, f0: f64, secs: f64, what: &str) -> Result<()> {
         let mut cursor = self.received();
         tokio::time::sleep(Duration::from_secs_f64(secs)).await;
-        let mut worst = 0.0f64;
-        self.each_since(&mut cursor, |s| {
-            worst = worst.max((s.true_force_n.unwrap_or(s.force_n) - f0).abs())
-        })?;
+        let mut moved = Excursion::default();
+        self.each_since(&mut cursor, |s| moved.add(s, f0))?;
+        let worst = moved.worst();
         if worst > 0.05 * f0.abs().max(20.0) {
             bail!("{what}: the force moved {worst:.1} N from {f0:.1} N (limit 5 %)");
         }
@@ -306,7 +330,14 @@ impl Soak<'_> {
         self.seen
             .lock()
             .ok()
-            .and_then(|s| s.last.back().map(|x| x.true_force_n.unwrap_or(x.force_n)))
+            .and_then(|s| {
+                // The newest true force (a sample or two may lack it), else the newest measured.
+                let newest = s.last.iter().rev().take(10);
+                newest
+                    .clone()
+                    .find_map(|x| x.true_force_n)
+                    .or_else(|| s.last.back().map(|x| x.force_n))
+            })
             .unwrap_or(0.0)
     }
 
@@ -576,6 +607,34 @@ impl Soak<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_hold_is_judged_on_the_truth_and_a_sample_without_it_is_left_out() {
+        let at = |force_n: f64, truth: Option<f64>| Sample {
+            true_force_n: truth,
+            ..Sample::tracking(0, 0.0, 188.4, force_n)
+        };
+        // An injected +15 N sensor jump under a held cable: the readings say 203 N, the world
+        // 188.2 N; one sample's truth did not arrive.
+        let mut e = Excursion::default();
+        for s in [
+            at(203.2, Some(188.2)),
+            at(203.1, None),
+            at(203.2, Some(188.1)),
+        ] {
+            e.add(&s, 188.4);
+        }
+        assert!((e.worst() - 0.3).abs() < 1e-9, "{}", e.worst());
+        // Where no sample has the truth (real hardware), the measured force is judged.
+        let mut m = Excursion::default();
+        m.add(&at(203.1, None), 188.4);
+        assert!((m.worst() - 14.7).abs() < 1e-9);
+        // A truth that moved is not hidden by the samples without it.
+        let mut t = Excursion::default();
+        t.add(&at(188.0, None), 188.4);
+        t.add(&at(170.0, Some(170.0)), 188.4);
+        assert!((t.worst() - 18.4).abs() < 1e-9);
+    }
 
     #[test]
     fn a_start_up_fault_is_reported_with_one_judgement() {

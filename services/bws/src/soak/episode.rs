@@ -254,10 +254,9 @@ impl Soak<'_> {
                     |_| "the restarted loop published no 1000 samples in 20 s".into(),
                 )
                 .await?;
-                let mut worst = 0.0f64;
-                self.each_since(&mut cursor, |s| {
-                    worst = worst.max((s.true_force_n.unwrap_or(s.force_n) - f0).abs())
-                })?;
+                let mut moved = super::drive::Excursion::default();
+                self.each_since(&mut cursor, |s| moved.add(s, f0))?;
+                let worst = moved.worst();
                 if worst > 0.05 * f0.abs().max(20.0) {
                     bail!(
                         "after the loop's restart the force moved {worst:.1} N from {f0:.1} N \
