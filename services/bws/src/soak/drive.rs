@@ -45,7 +45,7 @@ const MAX_LOWERING_RESETS: u64 = 3;
 /// The largest |F − f0| the patient felt over a run of samples: of the world's true cable
 /// force wherever a sample carries it, and of the measured force only if none does (real
 /// hardware). A sample whose truth arrived too late to be paired with it (the truth frame
-/// follows its reading on the bus; 9 of 30 000 in the I/O-node hour of 21:43) is left out
+/// follows its reading on the bus; 9 of the last 30 000 of the I/O-node run of 21:43) is left out
 /// rather than judged on its reading, which under an injected sensor fault is by design not
 /// what the patient feels.
 #[derive(Debug, Default)]
@@ -332,9 +332,10 @@ impl Soak<'_> {
             .ok()
             .and_then(|s| {
                 // The newest true force (a sample or two may lack it), else the newest measured.
-                let newest = s.last.iter().rev().take(10);
-                newest
-                    .clone()
+                s.last
+                    .iter()
+                    .rev()
+                    .take(10)
                     .find_map(|x| x.true_force_n)
                     .or_else(|| s.last.back().map(|x| x.force_n))
             })
