@@ -164,6 +164,20 @@ fn utc_stamp(secs: u64) -> String {
 const BATCH_QUEUE: usize = 4096;
 /// Samples logged as one chunk per series: at most this many...
 const COALESCE_SAMPLES: usize = 500;
+
+/// Empties the logged `pending` samples; true when they were more than a coalesced chunk
+/// holds (the loop's history, logged at once), whose room is then given back: a cleared
+/// vector keeps its capacity, and 20 000 samples of history kept 3.3 MB for the viewer's
+/// whole life (the I/O-node soak of 2026-12-21: a life that took 1 043 samples used 2.3 MB of
+/// heap at one minute, one that took 20 000 used 5.6 MB; RSS at equal age grew with it).
+fn forget_logged(pending: &mut Vec<bws_messages::Sample>) -> bool {
+    let large = pending.capacity() > 4 * COALESCE_SAMPLES;
+    pending.clear();
+    if large {
+        pending.shrink_to(2 * COALESCE_SAMPLES);
+    }
+    large
+}
 /// ...or as many as arrived within this time (a SIGKILLed viewer loses at most this much
 /// that it had not written; its successor records it from the loop's history).
 const COALESCE: Duration = Duration::from_millis(500);
@@ -386,8 +400,15 @@ async fn serve(
                     || since.is_some_and(|t| t.elapsed() >= COALESCE)
                 {
                     log_samples(&r, &pending);
-                    pending.clear();
+                    let history_logged = forget_logged(&mut pending);
                     since = None;
+                    if history_logged && backfill.pending() == 0 {
+                        // The history's buffers (its reply, its decoding, its one large log
+                        // call) are freed now; glibc would keep them in the arenas of the
+                        // threads that freed them, and the viewer's resident memory would
+                        // depend for its whole life on how much history it took at start.
+                        bws_service::procfs::release_free_memory();
+                    }
                     if files.due() {
                         match files.rotate(&r) {
                             Ok(path) => {
@@ -662,6 +683,28 @@ fn log_stats(rec: &rerun::RecordingStream, st: &LoopStats) {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_logged_history_gives_its_room_back_and_a_chunk_keeps_its_own() {
+        use bws_messages::Sample;
+        let mut history: Vec<Sample> = (0..20_000)
+            .map(|i| Sample::tracking(i, i as f64 * 1e-3, 120.0, 120.0))
+            .collect();
+        assert!(super::forget_logged(&mut history));
+        assert!(history.is_empty());
+        assert!(
+            history.capacity() <= 2 * super::COALESCE_SAMPLES,
+            "{}",
+            history.capacity()
+        );
+        // A live chunk's room is kept for the next one (no reallocation each time).
+        let mut chunk: Vec<Sample> = Vec::with_capacity(super::COALESCE_SAMPLES);
+        chunk.extend(
+            (0..super::COALESCE_SAMPLES as u64).map(|i| Sample::tracking(i, 0.0, 1.0, 1.0)),
+        );
+        assert!(!super::forget_logged(&mut chunk));
+        assert!(chunk.is_empty() && chunk.capacity() >= super::COALESCE_SAMPLES);
+    }
+
     /// Threads of this process named `RecordingStream` (one per live Rerun stream).
     fn streams() -> usize {
         std::fs::read_dir("/proc/self/task")

@@ -67,6 +67,20 @@ impl Excursion {
     }
 }
 
+/// Why an episode may not end in the unit's state of `status` (`None`: it may): a fault, an
+/// e-stop or a held fall needs a therapist's answer that no episode's end gives.
+fn fault_at_end(status: Option<&Status>) -> Option<String> {
+    use SessionState::*;
+    let s = status?;
+    matches!(s.state, Fault | EmergencyStop | FallArrested).then(|| {
+        format!(
+            "the unit is in {:?} at the episode's end: {}",
+            s.state,
+            s.fault.as_deref().unwrap_or("no fault named")
+        )
+    })
+}
+
 /// What is still moving in `last` (a second of samples, newest first), or `None` when the
 /// patient is at rest at `target`: the true cable force within 1 % of it (at least 1 N) and
 /// the true harness height (where the hardware reports it) within [`STILL_HARNESS_M`].
@@ -160,6 +174,29 @@ impl Soak<'_> {
     pub(super) fn in_fault(&self) -> bool {
         self.status()
             .is_some_and(|s| matches!(s.state, SessionState::Fault | SessionState::EmergencyStop))
+    }
+
+    /// An episode's last check: the unit is not in a fault, an e-stop or a held fall once it
+    /// ends (judged on a status published after the episode's own checks). Without it a
+    /// fault during an episode's last moments passed unseen: the I/O-node hour of
+    /// 2026-12-21 faulted on a stale link 1 s before a walk ended (the walk's checks had
+    /// ended, its settling looks only at the force, which a held cable keeps), and the
+    /// next episode, a supervisor's kill, cleared it; only the audit saw it, at the end.
+    pub(super) async fn clear_at_end(&self) -> Result<()> {
+        let seen = |me: &Self| me.seen.lock().map_or(0, |g| g.statuses);
+        let from = seen(self);
+        // Three statuses (0.3 s apart at the supervisor's rate) so that the one judged was
+        // made after the episode's last command took effect.
+        self.until(
+            2.0,
+            |me| Ok(seen(me) >= from + 3),
+            |_| "no status from the supervisor in 2 s at the episode's end".to_string(),
+        )
+        .await?;
+        match fault_at_end(self.status().as_ref()) {
+            Some(why) => bail!("{why}"),
+            None => Ok(()),
+        }
     }
 
     pub(super) async fn send(&mut self, cmd: Command) -> Result<CommandReply> {
@@ -635,6 +672,42 @@ mod tests {
         t.add(&at(188.0, None), 188.4);
         t.add(&at(170.0, Some(170.0)), 188.4);
         assert!((t.worst() - 18.4).abs() < 1e-9);
+    }
+
+    #[test]
+    fn an_episode_may_not_end_in_a_fault_an_e_stop_or_a_held_fall() {
+        let status = |state: &str, fault: Option<&str>| -> Status {
+            serde_json::from_value(serde_json::json!({
+                "version": 1, "unit": "u", "state": state, "target_n": 120.0,
+                "setpoint_n": 120.0, "force_n": 120.4, "rate_n_per_s": 50.0,
+                "patient_mass_kg": 75.0, "fault": fault, "controller": null,
+                "loop_flags": 0, "profile": null
+            }))
+            .expect("status")
+        };
+        for ok in [
+            "supporting",
+            "idle",
+            "ramping",
+            "unloading",
+            "pretensioning",
+        ] {
+            assert_eq!(fault_at_end(Some(&status(ok, None))), None, "{ok}");
+        }
+        assert_eq!(fault_at_end(None), None);
+        assert_eq!(
+            fault_at_end(Some(&status(
+                "fault",
+                Some("control loop reports sensor_fault")
+            ))),
+            Some(
+                "the unit is in Fault at the episode's end: control loop reports sensor_fault"
+                    .into()
+            )
+        );
+        for bad in ["emergency_stop", "fall_arrested"] {
+            assert!(fault_at_end(Some(&status(bad, None))).is_some(), "{bad}");
+        }
     }
 
     #[test]

@@ -108,7 +108,7 @@ impl Soak<'_> {
                         );
                     }
                     self.holds(target, 1.0, "a refused sine").await?;
-                    return Ok(());
+                    return self.clear_at_end().await;
                 }
                 self.accept(sine).await?;
                 tokio::time::sleep(Duration::from_secs_f64(seconds + 1.0)).await;
@@ -276,7 +276,7 @@ impl Soak<'_> {
         if let Some(f) = self.stack.failed() {
             bail!("{f}");
         }
-        Ok(())
+        self.clear_at_end().await
     }
 
     /// An episode failed: was it the machine's doing? It was when every stale period of the

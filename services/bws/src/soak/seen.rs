@@ -15,6 +15,8 @@ pub(super) const KEEP: usize = 30_000;
 #[derive(Default)]
 pub struct Seen {
     pub(super) status: Option<Status>,
+    /// Statuses received (a check that must see the state after a moment waits on it).
+    pub(super) statuses: u64,
     /// The supervisor's states in the order seen (each change once).
     pub(super) states: Vec<SessionState>,
     /// The newest samples, at most [`KEEP`].
@@ -66,6 +68,7 @@ impl Seen {
             self.overrun_trip_s = Some(t_s);
         }
         self.status = Some(st);
+        self.statuses += 1;
     }
 
     /// A batch of samples: counted, gaps in their sequence numbers counted, kept (the newest
