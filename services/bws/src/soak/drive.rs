@@ -87,14 +87,21 @@ fn fault_at_end(status: Option<&Status>) -> Option<String> {
 fn unrest<'s>(last: impl Iterator<Item = &'s Sample>, target: f64) -> Option<String> {
     let range = |(lo, hi): (f64, f64), x: f64| (lo.min(x), hi.max(x));
     let empty = (f64::INFINITY, f64::NEG_INFINITY);
-    let (mut force, mut harness, mut n) = (empty, empty, 0usize);
+    // As a hold is judged ([`Excursion`]): on the truth where any sample has it (a sample
+    // whose truth did not arrive is left out, not judged on a reading a fault may bend), on
+    // the readings where none has.
+    let (mut truth, mut measured, mut harness, mut n) = (None, empty, empty, 0usize);
     for s in last {
-        force = range(force, s.true_force_n.unwrap_or(s.force_n));
+        match s.true_force_n {
+            Some(f) => truth = Some(range(truth.unwrap_or(empty), f)),
+            None => measured = range(measured, s.force_n),
+        }
         if let Some(z) = s.harness_m {
             harness = range(harness, z);
         }
         n += 1;
     }
+    let force = truth.unwrap_or(measured);
     let (f, z) = (force.1 - force.0, harness.1 - harness.0);
     if n == 0 {
         Some("no samples".into())
@@ -795,5 +802,21 @@ mod tests {
             .expect("swinging")
             .starts_with("force range 6.0 N"));
         assert_eq!(unrest([].iter(), 225.0).as_deref(), Some("no samples"));
+        // A sample whose truth did not arrive is not judged on its reading (an injected
+        // +15 N jump), as a hold is not; where none has the truth, the readings are judged.
+        let mut late = second(flat, |_| None);
+        late[500].true_force_n = None;
+        late[500].force_n = 240.0;
+        assert_eq!(unrest(late.iter(), 225.0), None);
+        let readings: Vec<Sample> = late
+            .iter()
+            .map(|s| Sample {
+                true_force_n: None,
+                ..s.clone()
+            })
+            .collect();
+        assert!(unrest(readings.iter(), 225.0)
+            .expect("a jump in the readings")
+            .starts_with("force range 15.5 N"));
     }
 }

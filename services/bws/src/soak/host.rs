@@ -135,21 +135,39 @@ pub fn attribute(outages: &[LinkOutage], stalls: &[HostStall]) -> Result<Vec<Hos
         return Err("no stale period of the I/O link".into());
     }
     let mut why = Vec::new();
+    // A probe sees a stall from its next deadline on: one that began just after its last
+    // wake-up began up to a period earlier than measured. Each stall counts from then (the
+    // I/O-node hour of 2026-12-22 at 1950.1 s: readings 12 ms apart under stalls of 5.0 and
+    // 7.1 ms of the two CPUs, 9.1 ms together as measured, up to 11.1 ms as they were).
+    let period_s = PERIOD_NS as f64 / 1e9;
+    let began: Vec<HostStall> = stalls
+        .iter()
+        .map(|s| HostStall {
+            from_s: s.from_s - period_s,
+            ..s.clone()
+        })
+        .collect();
     for o in outages {
         let (lo, hi) = (o.from_s, o.at_s + 0.5);
-        let near: Vec<HostStall> = stalls
+        let near: Vec<(HostStall, &HostStall)> = began
             .iter()
-            .filter(|s| s.to_s >= lo && s.from_s <= hi)
-            .cloned()
+            .zip(stalls)
+            .filter(|(s, _)| s.to_s >= lo && s.from_s <= hi)
+            .map(|(b, s)| (b.clone(), s))
             .collect();
+        let spans: Vec<HostStall> = near.iter().map(|(b, _)| b.clone()).collect();
         let gap_s = o.gap_ms / 1e3;
         // The best span starts where a stall does.
-        let span = near
+        let span = spans
             .iter()
             .map(|s| (s.from_s, s.from_s + gap_s))
-            .find(|(a, b)| covered_ms(&near, *a, *b) >= o.gap_ms - GAP_SLACK_MS);
+            .find(|(a, b)| covered_ms(&spans, *a, *b) >= o.gap_ms - GAP_SLACK_MS);
         match span {
-            Some((a, b)) => why.extend(near.into_iter().filter(|s| s.to_s > a && s.from_s < b)),
+            Some((a, b)) => why.extend(
+                near.into_iter()
+                    .filter(|(s, _)| s.to_s > a && s.from_s < b)
+                    .map(|(_, s)| s.clone()),
+            ),
             None => {
                 return Err(format!(
                     "{} stale periods ({}) at {:.1} s with no stall of the machine as long \
@@ -480,13 +498,15 @@ mod tests {
         let one = std::slice::from_ref(&stall);
         // Reported 0.4 s after the stall (the report's second, its publication): the machine's.
         assert_eq!(attribute(&[at(100.4, 101.0)], one), Ok(vec![stall.clone()]));
-        // A gap longer than the stall (less the slack) is not explained by it.
-        let e = attribute(&[at(100.4, 104.0)], one).expect_err("longer");
+        // A gap longer than the stall (from a probe period before its deadline: 101 ms),
+        // less the slack, is not explained by it.
+        assert!(attribute(&[at(100.4, 103.9)], one).is_ok());
+        let e = attribute(&[at(100.4, 105.0)], one).expect_err("longer");
         assert!(
             e.contains("91 stale periods")
                 && e.contains(
-                    "readings 104 ms apart: made 1.0 ms apart by the node, the later \
-                               103.0 ms slower than the path's fastest"
+                    "readings 105 ms apart: made 1.0 ms apart by the node, the later \
+                               104.0 ms slower than the path's fastest"
                 ),
             "{e}"
         );
@@ -553,6 +573,31 @@ mod tests {
             on(1, 1453.74, 10.0),
         ];
         assert!(attribute(&[gap(29.0)], &holes).is_err());
+        // As measured at 1950.1 s (I/O-node hour, seed 1, 2026-12-22): readings 12.1 ms
+        // apart (the loop's 10 ms bound) under CPU 0 stalled 5.0 ms and CPU 1 7.1 ms,
+        // overlapping: 9.1 ms together from the probes' deadlines, 10.1 ms from a period
+        // before the first (each probe saw its stall only at its next deadline).
+        let both = [on(0, 1950.081752, 5.023484), on(1, 1950.083723, 7.147268)];
+        assert!((covered_ms(&both, 1950.0, 1951.0) - 9.118).abs() < 0.01);
+        let twelve = LinkOutage {
+            from_s: 1950.5 - REPORT_SPAN_S,
+            at_s: 1950.5,
+            stale_periods: 1,
+            gap_ms: 12.1,
+            node_ms: 1.0,
+            path_ms: 11.4,
+        };
+        assert_eq!(
+            attribute(std::slice::from_ref(&twelve), &both),
+            Ok(both.to_vec()),
+            "the stalls as reported"
+        );
+        // Longer than that, less the slack: not the machine's.
+        let fourteen = LinkOutage {
+            gap_ms: 13.5,
+            ..twelve
+        };
+        assert!(attribute(&[fourteen], &both).is_err());
         // Overlapping stalls count once.
         assert!(
             (covered_ms(&[on(0, 1.0, 10.0), on(1, 1.005, 10.0)], 0.0, 2.0) - 15.0).abs() < 1e-6
