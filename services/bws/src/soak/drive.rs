@@ -812,7 +812,7 @@ mod tests {
             .iter()
             .map(|s| Sample {
                 true_force_n: None,
-                ..s.clone()
+                ..*s
             })
             .collect();
         assert!(unrest(readings.iter(), 225.0)
