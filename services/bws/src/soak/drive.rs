@@ -683,15 +683,7 @@ mod tests {
 
     #[test]
     fn an_episode_may_not_end_in_a_fault_an_e_stop_or_a_held_fall() {
-        let status = |state: &str, fault: Option<&str>| -> Status {
-            serde_json::from_value(serde_json::json!({
-                "version": 1, "unit": "u", "state": state, "target_n": 120.0,
-                "setpoint_n": 120.0, "force_n": 120.4, "rate_n_per_s": 50.0,
-                "patient_mass_kg": 75.0, "fault": fault, "controller": null,
-                "loop_flags": 0, "profile": null
-            }))
-            .expect("status")
-        };
+        use crate::soak::seen::tests::status;
         for ok in [
             "supporting",
             "idle",

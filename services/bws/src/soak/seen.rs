@@ -151,7 +151,7 @@ fn new_since(last: &mut Option<u64>, now: u64) -> u64 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(in crate::soak) mod tests {
     use super::*;
 
     #[test]
@@ -254,17 +254,19 @@ mod tests {
         assert_eq!(g.io_arrival_gap_us, 101_000.0, "the longest gap until read");
     }
 
+    /// A supervisor's status in `state` (its wire name) holding 220 N, with `fault`.
+    pub(in crate::soak) fn status(state: &str, fault: Option<&str>) -> Status {
+        serde_json::from_value(serde_json::json!({
+            "version": 1, "unit": "u", "state": state, "target_n": 220.0,
+            "setpoint_n": 220.0, "force_n": 219.5, "rate_n_per_s": 50.0,
+            "patient_mass_kg": 75.0, "fault": fault, "controller": null,
+            "loop_flags": 0, "profile": null
+        }))
+        .expect("status")
+    }
+
     #[test]
     fn states_are_kept_once_each_and_an_overrun_trip_at_its_first_status() {
-        let status = |state: &str, fault: Option<&str>| -> Status {
-            serde_json::from_value(serde_json::json!({
-                "version": 1, "unit": "u", "state": state, "target_n": 220.0,
-                "setpoint_n": 220.0, "force_n": 219.5, "rate_n_per_s": 50.0,
-                "patient_mass_kg": 75.0, "fault": fault, "controller": null,
-                "loop_flags": 0, "profile": null
-            }))
-            .expect("status")
-        };
         let mut g = Seen::default();
         let trip = "loop overruns rising: 140/s over the last 1 s";
         g.on_status(status("supporting", None), 1.0);
