@@ -404,9 +404,15 @@ async fn serve(
                     since = None;
                     if history_logged && backfill.pending() == 0 {
                         // The history's buffers (its reply, its decoding, its one large log
-                        // call) are freed now; glibc would keep them in the arenas of the
-                        // threads that freed them, and the viewer's resident memory would
-                        // depend for its whole life on how much history it took at start.
+                        // call, and Rerun's encoding of it, freed by Rerun's own threads once
+                        // flushed) are given back: glibc would keep them in its arenas, and the
+                        // viewer's resident memory would depend for its whole life on how much
+                        // history it took at start. Trimmed before the flush, 7-16 MB stayed
+                        // free in the I/O-node hour of 2026-12-22 against 0.6 MB in the life
+                        // that took none. The live batches wait in the queue meanwhile.
+                        if let Err(e) = r.flush_with_timeout(Duration::from_secs(2)) {
+                            tracing::warn!("bws-viewer: flushing the history: {e}");
+                        }
                         bws_service::procfs::release_free_memory();
                     }
                     if files.due() {
