@@ -573,17 +573,19 @@ mod tests {
             on(1, 1453.74, 10.0),
         ];
         assert!(attribute(&[gap(29.0)], &holes).is_err());
-        // As measured at 1950.1 s (I/O-node hour, seed 1, 2026-12-22): readings 12.1 ms
+        // As measured at 1950.1 s (I/O-node hour, seed 1, 2026-12-22): readings "12 ms"
         // apart (the loop's 10 ms bound) under CPU 0 stalled 5.0 ms and CPU 1 7.1 ms,
         // overlapping: 9.1 ms together from the probes' deadlines, 10.1 ms from a period
-        // before the first (each probe saw its stall only at its next deadline).
+        // before the first (each probe saw its stall only at its next deadline). The gap was
+        // over 12.12 ms (9.12 ms did not cover it less the slack); 12.4 ms is not covered by
+        // the stalls counted from their deadlines, and is from a period before.
         let both = [on(0, 1950.081752, 5.023484), on(1, 1950.083723, 7.147268)];
         assert!((covered_ms(&both, 1950.0, 1951.0) - 9.118).abs() < 0.01);
         let twelve = LinkOutage {
             from_s: 1950.5 - REPORT_SPAN_S,
             at_s: 1950.5,
             stale_periods: 1,
-            gap_ms: 12.1,
+            gap_ms: 12.4,
             node_ms: 1.0,
             path_ms: 11.4,
         };
