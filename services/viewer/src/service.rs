@@ -164,6 +164,9 @@ fn utc_stamp(secs: u64) -> String {
 const BATCH_QUEUE: usize = 4096;
 /// Samples logged as one chunk per series: at most this many...
 const COALESCE_SAMPLES: usize = 500;
+/// ...or as many as arrived within this time (a SIGKILLed viewer loses at most this much
+/// that it had not written; its successor records it from the loop's history).
+const COALESCE: Duration = Duration::from_millis(500);
 
 /// Empties the logged `pending` samples; true when they were more than a coalesced chunk
 /// holds (the loop's history, logged at once), whose room is then given back: a cleared
@@ -178,9 +181,6 @@ fn forget_logged(pending: &mut Vec<bws_messages::Sample>) -> bool {
     }
     large
 }
-/// ...or as many as arrived within this time (a SIGKILLed viewer loses at most this much
-/// that it had not written; its successor records it from the loop's history).
-const COALESCE: Duration = Duration::from_millis(500);
 
 /// What the viewer has seen, for the closing report.
 #[derive(Default, Clone)]

@@ -137,25 +137,23 @@ pub fn attribute(outages: &[LinkOutage], stalls: &[HostStall]) -> Result<Vec<Hos
     let mut why = Vec::new();
     // A probe sees a stall from its next deadline on: one that began just after its last
     // wake-up began up to a period earlier than measured. Each stall counts from then (the
-    // I/O-node hour of 2026-12-22 at 1950.1 s: readings 12 ms apart under stalls of 5.0 and
-    // 7.1 ms of the two CPUs, 9.1 ms together as measured, up to 11.1 ms as they were).
+    // I/O-node hour of 2026-12-22 at 1950.1 s: readings over 12 ms apart under stalls of 5.0
+    // and 7.1 ms of the two CPUs, 9.1 ms together as measured, 10.1 ms from a period before).
     let period_s = PERIOD_NS as f64 / 1e9;
-    let began: Vec<HostStall> = stalls
-        .iter()
-        .map(|s| HostStall {
-            from_s: s.from_s - period_s,
-            ..s.clone()
-        })
-        .collect();
+    let began = |s: &HostStall| s.from_s - period_s;
     for o in outages {
         let (lo, hi) = (o.from_s, o.at_s + 0.5);
-        let near: Vec<(HostStall, &HostStall)> = began
+        let near: Vec<&HostStall> = stalls
             .iter()
-            .zip(stalls)
-            .filter(|(s, _)| s.to_s >= lo && s.from_s <= hi)
-            .map(|(b, s)| (b.clone(), s))
+            .filter(|s| s.to_s >= lo && began(s) <= hi)
             .collect();
-        let spans: Vec<HostStall> = near.iter().map(|(b, _)| b.clone()).collect();
+        let spans: Vec<HostStall> = near
+            .iter()
+            .map(|s| HostStall {
+                from_s: began(s),
+                ..(*s).clone()
+            })
+            .collect();
         let gap_s = o.gap_ms / 1e3;
         // The best span starts where a stall does.
         let span = spans
@@ -165,8 +163,8 @@ pub fn attribute(outages: &[LinkOutage], stalls: &[HostStall]) -> Result<Vec<Hos
         match span {
             Some((a, b)) => why.extend(
                 near.into_iter()
-                    .filter(|(s, _)| s.to_s > a && s.from_s < b)
-                    .map(|(_, s)| s.clone()),
+                    .filter(|s| s.to_s > a && began(s) < b)
+                    .cloned(),
             ),
             None => {
                 return Err(format!(
