@@ -578,6 +578,11 @@ mod tests {
                 "supervisor.min_pretension_n",
             ),
             (
+                "force_band_min_n = 0.0",
+                "force_band_min_n = 15.0",
+                "supervisor.force_band_min_n",
+            ),
+            (
                 "max_rate_n_per_s = 200.0",
                 "max_rate_n_per_s = 20.0",
                 "supervisor.default_rate_n_per_s",

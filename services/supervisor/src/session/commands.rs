@@ -385,9 +385,23 @@ impl Session {
                 // target is the limit and the setpoint glides down to it at the rate, so no
                 // later command is refused for a target nobody set.
                 let most = self.support_limit_n();
+                self.glide = None;
                 if v > most && v > self.cfg.pretension_n + 1.0 {
                     self.target_n = most;
                     self.shaper.target_n = most;
+                    if v > self.cfg.force_band_max_n {
+                        // Held above the band: it may not trip on the force it glides back
+                        // from (SAFETY row 65). The glide takes (v - most) / rate, plus the
+                        // rate's own ramp up and down, plus the tracking allowance for the
+                        // force to follow.
+                        let secs = (v - most) / self.ramp.max_rate
+                            + self.ramp.max_rate / self.ramp.accel
+                            + self.cfg.max_tracking_error_s;
+                        self.glide = Some(super::Glide {
+                            top_n: v + super::monitors::GLIDE_NOISE_N,
+                            until_s: now_s + secs,
+                        });
+                    }
                     self.go(
                         Ramping,
                         format!(
@@ -792,6 +806,78 @@ mod tests {
         m.until(Idle);
         m.cmd(SessionCommand::SetPatient(95.0))
             .expect("a new patient: no target above the limit left over");
+    }
+
+    /// A session at the support limit (225 N) whose link went stale while the patient walked:
+    /// the loop holds the cable at `held` (above the band's 227 N), and the therapist resets.
+    fn reset_while_held_above_the_band(held: f64) -> Sim {
+        let limit = cfg().max_support_n;
+        assert!(held > cfg().force_band_max_n);
+        let mut m = Sim::new();
+        m.cmd(SessionCommand::SetSupportN(limit)).expect("target");
+        m.cmd(SessionCommand::Start).expect("start");
+        m.until(Supporting);
+        m.s.on_sample(&sample(m.t, limit, held, flags::SENSOR_FAULT), m.t);
+        assert_eq!(m.s.state(), Fault);
+        m.t += 0.002;
+        m.s.on_sample(&sample(m.t, held, held, 0), m.t);
+        m.cmd(SessionCommand::Reset).expect("reset");
+        assert_eq!(m.s.setpoint_n(), held, "no step at the reset");
+        assert_eq!(m.s.state(), Ramping);
+        m
+    }
+
+    #[test]
+    fn a_reset_from_a_held_force_above_the_band_glides_back_into_it() {
+        // The soak's I/O node (2026-12-22, seed 3): held at 227.4 N, every reset went to
+        // ramping and the band tripped on the very next sample, so no reset could leave the
+        // fault (SAFETY row 65). Now the glide is allowed back, with the sensor's noise.
+        let held = 227.4;
+        let mut m = reset_while_held_above_the_band(held);
+        let top = held + crate::session::monitors::GLIDE_NOISE_N;
+        for force in [held + 0.14, held - 0.1, top] {
+            m.t += 0.002;
+            m.s.on_sample(&sample(m.t, held, force, 0), m.t);
+            assert_eq!(m.s.state(), Ramping, "{force} N: {:?}", m.s.status().fault);
+        }
+        m.until(Supporting);
+        assert!((m.s.setpoint_n() - cfg().max_support_n).abs() < 1e-9);
+        // Back inside: the band is the configured one again.
+        m.t += 0.002;
+        m.s.on_sample(&sample(m.t, 225.0, 227.2, 0), m.t);
+        assert_eq!(
+            m.s.state(),
+            Fault,
+            "227.2 N is outside [0, 227] N once back in"
+        );
+    }
+
+    #[test]
+    fn a_glide_back_into_the_band_still_trips_on_a_force_that_climbs_or_stays_out() {
+        let held = 227.4;
+        let noise = crate::session::monitors::GLIDE_NOISE_N;
+        // Climbing past where it began: not coming back.
+        let mut m = reset_while_held_above_the_band(held);
+        m.t += 0.002;
+        m.s.on_sample(&sample(m.t, held, held + noise + 0.05, 0), m.t);
+        assert_eq!(m.s.state(), Fault);
+        let fault = m.s.status().fault.expect("fault");
+        assert!(fault.contains("glides back from"), "{fault}");
+        // Staying out past the glide's time (2.4 N at 50 N/s, the rate's ramp, the tracking
+        // allowance: 0.7 s): the band as configured.
+        let mut m = reset_while_held_above_the_band(held);
+        let t0 = m.t;
+        while m.t < t0 + 0.6 {
+            m.t += 0.002;
+            m.s.on_sample(&sample(m.t, 226.0, held, 0), m.t);
+            assert_eq!(m.s.state(), Ramping, "at {:.3} s", m.t - t0);
+        }
+        while m.s.state() == Ramping && m.t < t0 + 2.0 {
+            m.t += 0.002;
+            m.s.on_sample(&sample(m.t, 226.0, held, 0), m.t);
+        }
+        assert_eq!(m.s.state(), Fault);
+        assert!(m.t - t0 < 0.75, "tripped at {:.3} s", m.t - t0);
     }
 
     #[test]

@@ -52,7 +52,8 @@
 //!
 //! Monitors: tracking error above `max_tracking_error_n` for longer than
 //! `max_tracking_error_s` (in the ramping and supporting states); force outside
-//! `[force_band_min_n, force_band_max_n]` while ramping or supporting; telemetry silent past
+//! `[force_band_min_n, force_band_max_n]` while ramping or supporting (after a reset from a held
+//! force above the band, while the setpoint glides back: [`Glide`]); telemetry silent past
 //! `telemetry_timeout_ms` (once telemetry has been seen); loop overruns above
 //! `max_overruns_per_s` averaged over [`OVERRUN_WINDOW_S`]; the loop's own fault flags.
 
@@ -156,6 +157,22 @@ pub struct Session {
     /// (`no_patient_weight`): the patient the loop carries (their weight, the fall limit) is
     /// not known yet, so no reset may resume the session (SAFETY row 55).
     patient_from_loop_pending: bool,
+    /// A reset's way back into the force band, while it lasts ([`Glide`]).
+    glide: Option<Glide>,
+}
+
+/// A reset that found the loop holding the cable above `force_band_max_n` (the patient
+/// walked on while a stale link held the motor, SAFETY row 65) glides the setpoint from there
+/// down to the support limit. Until the force is back inside the band, and at most until
+/// `until_s`, the band's top is where the glide began plus [`monitors::GLIDE_NOISE_N`]: the
+/// band trips on a force that climbs further, not on the one the reset came back from (that
+/// would re-latch the fault at once, and no reset could ever leave it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Glide {
+    /// The band's top while gliding, N.
+    top_n: f64,
+    /// Supervisor time past which the configured band holds again, s.
+    until_s: f64,
 }
 
 /// A profile that runs.
@@ -204,6 +221,7 @@ impl Session {
             reset_sent_s: None,
             awaiting_adopted: false,
             patient_from_loop_pending: false,
+            glide: None,
             harness_est_m: None,
         }
     }

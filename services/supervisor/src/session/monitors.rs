@@ -16,6 +16,12 @@ pub const OVERRUN_MIN_SPAN_S: f64 = 1.0;
 /// on their way), s. A fault still flagged after that is a fault again.
 pub const RESET_GRACE_S: f64 = 0.5;
 
+/// While a reset glides the setpoint back from a held force above the band ([`super::Glide`]),
+/// how far above that force the measured one may read, N: the sensor's noise (±0.15 N on the
+/// I/O node, a few tenths after the controller's restart at equilibrium). A force that climbs
+/// further is not coming back, and the band trips as usual.
+pub const GLIDE_NOISE_N: f64 = 0.5;
+
 /// Consecutive loop statistics (about 1 Hz) naming another supervisor's epoch before this
 /// one faults: a takeover takes one heartbeat timeout, so two reports are transitional.
 pub const FOREIGN_EPOCH_REPORTS: u32 = 3;
@@ -164,12 +170,26 @@ impl Session {
         } else {
             self.error_since_s = None;
         }
-        if matches!(self.state, Ramping | Supporting)
-            && (s.force_n < self.cfg.force_band_min_n || s.force_n > self.cfg.force_band_max_n)
-        {
+        let (lo, hi) = (self.cfg.force_band_min_n, self.cfg.force_band_max_n);
+        if s.force_n <= hi {
+            // Back inside the band (or never out): a reset's glide is over.
+            self.glide = None;
+        }
+        let glide = self
+            .glide
+            .filter(|g| self.state == Ramping && now_s <= g.until_s);
+        let top = glide.map_or(hi, |g| g.top_n.max(hi));
+        if matches!(self.state, Ramping | Supporting) && (s.force_n < lo || s.force_n > top) {
+            let gliding = glide.map_or(String::new(), |g| {
+                format!(
+                    ", and above the {:.1} N the reset glides back from",
+                    g.top_n - GLIDE_NOISE_N
+                )
+            });
             self.trip(format!(
-                "force {:.1} N outside the allowed band [{}, {}] N (supervisor.force_band_*)",
-                s.force_n, self.cfg.force_band_min_n, self.cfg.force_band_max_n
+                "force {:.1} N outside the allowed band [{lo}, {hi}] N (supervisor.force_band_*)\
+                 {gliding}",
+                s.force_n
             ));
         }
     }

@@ -126,6 +126,13 @@ pub(crate) fn validate_supervisor(
         "must be below supervisor.force_band_max_n",
     )?;
     require(
+        band_min <= min_pre,
+        "supervisor.force_band_min_n",
+        band_min,
+        "must not exceed supervisor.min_pretension_n: a session ramps up from its pretension, \
+         and the band holds while it ramps (above it, every session would fault as it starts)",
+    )?;
+    require(
         band_max >= max_support,
         "supervisor.force_band_max_n",
         band_max,
