@@ -7,16 +7,35 @@
 
 /// Resident set size of process `pid`, bytes (`VmRSS` of `/proc/<pid>/status`).
 pub fn rss_bytes(pid: u32) -> Option<u64> {
+    status_kb(
+        &std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?,
+        "VmRSS:",
+    )
+    .map(|kb| kb * 1024)
+}
+
+/// The resident set of process `pid` by kind, bytes: anonymous (heap, stacks, anonymous
+/// mappings: what a leak grows) and file-backed (the program's and its libraries' pages,
+/// read in as their code first runs), `RssAnon` and `RssFile` of `/proc/<pid>/status`
+/// (Linux 4.5+). `None` when the process is gone or the kernel has no such fields.
+pub fn rss_split_bytes(pid: u32) -> Option<(u64, u64)> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let kb: u64 = status
+    Some((
+        status_kb(&status, "RssAnon:")? * 1024,
+        status_kb(&status, "RssFile:")? * 1024,
+    ))
+}
+
+/// The value of the `key` line (`"VmRSS:"`) of a `/proc/<pid>/status` text, kB.
+fn status_kb(status: &str, key: &str) -> Option<u64> {
+    status
         .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))?
+        .find_map(|l| l.strip_prefix(key))?
         .trim()
         .trim_end_matches("kB")
         .trim()
         .parse()
-        .ok()?;
-    Some(kb * 1024)
+        .ok()
 }
 
 /// Open file descriptors of process `pid` (entries of `/proc/<pid>/fd`).
@@ -201,6 +220,21 @@ mod tests {
         assert!(cpu_seconds(me).is_some_and(|s| s > 0.0));
         // Beyond pid_max (4194304 at most): no such process.
         assert_eq!(rss_bytes(u32::MAX), None);
+        // Anonymous, file-backed and shared memory make up the resident set (one reading).
+        let (anon, file) = rss_split_bytes(me).expect("RssAnon, RssFile");
+        assert!(anon > 0 && file > 0, "{anon} {file}");
+        let st = std::fs::read_to_string("/proc/self/status").expect("status");
+        let kb = |k: &str| status_kb(&st, k).expect(k);
+        assert_eq!(
+            kb("RssAnon:") + kb("RssFile:") + kb("RssShmem:"),
+            kb("VmRSS:")
+        );
+        assert_eq!(rss_split_bytes(u32::MAX), None);
+        assert_eq!(
+            status_kb("VmRSS:\t  1234 kB\nRssAnon:\t 56 kB\n", "RssAnon:"),
+            Some(56)
+        );
+        assert_eq!(status_kb("VmRSS:\t  1234 kB\n", "RssFile:"), None);
         assert_eq!(open_files(u32::MAX), None);
         assert_eq!(cpu_seconds(u32::MAX), None);
     }

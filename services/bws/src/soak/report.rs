@@ -54,16 +54,18 @@ pub struct Figures<'a> {
 /// The summary table.
 pub fn table(f: &Figures, growth: &BTreeMap<String, Growth>) -> String {
     let mut t = String::from(
-        "process        lives  RSS first→last (MB)   growth (MB/h)  files/h   fit (min)  \
-         pooled (MB/h, lives, min)  long lives (MB/h, lives, min)  equal age (MB/h, lives, min)\n",
+        "process        lives  RSS first→last (MB)   growth (MB/h)  anon (MB/h)  files/h   fit (min)  \
+         pooled (MB/h, lives, min)  long lives (MB/h, lives, min)  equal age (MB/h, lives, min)  \
+         equal age anon (MB/h)\n",
     );
     for (name, g) in growth {
         t.push_str(&format!(
-            "{name:<14} {:>5}  {:>8.1} → {:<8.1}  {:>13.2}  {:>7.1}   {:>9.1}  {:>8.2}, {:>3}, {:>5.1}     {:>8.2}, {:>3}, {:>5.1}          {:>8.2}, {:>3}, {:>5.1}\n",
+            "{name:<14} {:>5}  {:>8.1} → {:<8.1}  {:>13.2}  {:>11.2}  {:>7.1}   {:>9.1}  {:>8.2}, {:>3}, {:>5.1}     {:>8.2}, {:>3}, {:>5.1}          {:>8.2}, {:>3}, {:>5.1}  {:>21.2}\n",
             g.lives,
             g.rss_first_bytes as f64 / 1e6,
             g.rss_last_bytes as f64 / 1e6,
             g.rss_bytes_per_hour / 1e6,
+            g.anon_bytes_per_hour / 1e6,
             g.fds_per_hour,
             g.minutes,
             g.pooled_rss_bytes_per_hour / 1e6,
@@ -74,7 +76,8 @@ pub fn table(f: &Figures, growth: &BTreeMap<String, Growth>) -> String {
             g.long_minutes,
             g.equal_age_rss_bytes_per_hour / 1e6,
             g.equal_age_lives,
-            g.equal_age_minutes
+            g.equal_age_minutes,
+            g.equal_age_anon_bytes_per_hour / 1e6
         ));
     }
     t.push_str(

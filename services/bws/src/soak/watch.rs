@@ -23,6 +23,11 @@ pub struct MemPoint {
     pub t_s: f64,
     /// Resident set, bytes.
     pub rss_bytes: u64,
+    /// Of it, anonymous memory (heap, stacks) and file-backed pages (the program's code as
+    /// it first runs), bytes; 0 and 0 on a kernel without `RssAnon`/`RssFile`.
+    pub anon_bytes: u64,
+    /// See `anon_bytes`.
+    pub file_bytes: u64,
     /// Open file descriptors.
     pub fds: u64,
 }
@@ -148,12 +153,18 @@ fn memory(inputs: &Inputs, t: f64) -> Vec<MemPoint> {
     let pids = inputs.pids.lock().map(|p| p.clone()).unwrap_or_default();
     pids.into_iter()
         .filter_map(|(name, pid)| {
-            usage(pid).map(|(rss_bytes, fds)| MemPoint {
-                name,
-                pid,
-                t_s: t,
-                rss_bytes,
-                fds,
+            usage(pid).map(|(rss_bytes, fds)| {
+                let (anon_bytes, file_bytes) =
+                    bws_service::procfs::rss_split_bytes(pid).unwrap_or((0, 0));
+                MemPoint {
+                    name,
+                    pid,
+                    t_s: t,
+                    rss_bytes,
+                    anon_bytes,
+                    file_bytes,
+                    fds,
+                }
             })
         })
         .collect()
@@ -232,6 +243,9 @@ impl Watched {
 pub struct Growth {
     /// RSS slope of its longest life, after that life's first minute, bytes per hour.
     pub rss_bytes_per_hour: f64,
+    /// Of that slope, the anonymous memory's, bytes per hour: heap and stacks, where a leak
+    /// grows (the rest is file-backed: code read in as it first runs, which levels off).
+    pub anon_bytes_per_hour: f64,
     /// Open files' slope over the same points, per hour.
     pub fds_per_hour: f64,
     /// Points in that fit.
@@ -269,6 +283,8 @@ pub struct Growth {
     pub equal_age_lives: usize,
     /// See `equal_age_lives`.
     pub equal_age_minutes: f64,
+    /// The anonymous memory's slope at equal age, bytes per hour of the soak.
+    pub equal_age_anon_bytes_per_hour: f64,
 }
 
 /// A life at least this long after its first minute, minutes, is long enough for its slope
@@ -292,6 +308,7 @@ pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
     let mut fitted: BTreeMap<String, Vec<Vec<(f64, f64)>>> = BTreeMap::new();
     let mut long: BTreeMap<String, Vec<Vec<(f64, f64)>>> = BTreeMap::new();
     let mut at_age: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+    let mut anon_at_age: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
     for ((name, _), pts) in &lives {
         *count.entry(name.clone()).or_default() += 1;
         let start = pts[0].t_s;
@@ -301,6 +318,10 @@ pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
                 .entry(name.clone())
                 .or_default()
                 .push((start, p.rss_bytes as f64));
+            anon_at_age
+                .entry(name.clone())
+                .or_default()
+                .push((start, p.anon_bytes as f64));
         }
         if fit.len() < 3 {
             continue;
@@ -308,8 +329,10 @@ pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
         let span = fit[fit.len() - 1].t_s - fit[0].t_s;
         let rss: Vec<(f64, f64)> = fit.iter().map(|p| (p.t_s, p.rss_bytes as f64)).collect();
         let fds: Vec<(f64, f64)> = fit.iter().map(|p| (p.t_s, p.fds as f64)).collect();
+        let anon: Vec<(f64, f64)> = fit.iter().map(|p| (p.t_s, p.anon_bytes as f64)).collect();
         let g = Growth {
             rss_bytes_per_hour: per_hour(&rss),
+            anon_bytes_per_hour: per_hour(&anon),
             fds_per_hour: per_hour(&fds),
             points: fit.len(),
             minutes: span / 60.0,
@@ -325,6 +348,7 @@ pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
             equal_age_rss_bytes_per_hour: 0.0,
             equal_age_lives: 0,
             equal_age_minutes: 0.0,
+            equal_age_anon_bytes_per_hour: 0.0,
         };
         if g.minutes >= LONG_LIFE_MINUTES {
             long.entry(name.clone()).or_default().push(rss.clone());
@@ -350,6 +374,9 @@ pub fn growth(memory: &[MemPoint]) -> BTreeMap<String, Growth> {
             g.equal_age_lives = a.len();
             g.equal_age_minutes = (a[a.len() - 1].0 - a[0].0) / 60.0;
         }
+        if let Some(a) = anon_at_age.get(name) {
+            g.equal_age_anon_bytes_per_hour = per_hour(a);
+        }
     }
     out
 }
@@ -374,21 +401,25 @@ pub fn growth_problems(growth: &BTreeMap<String, Growth>) -> Vec<String> {
         {
             out.push(format!(
                 "{name}: RSS grew {:.2} MB/h over {:.0} min of {} lives of {LONG_LIFE_MINUTES} min \
-                 or more (after each life's first minute), more than {:.0} MB/h",
+                 or more (after each life's first minute), more than {:.0} MB/h (its longest \
+                 life: {:.2} MB/h, of it anonymous memory {:.2} MB/h)",
                 g.long_rss_bytes_per_hour / 1e6,
                 g.long_minutes,
                 g.long_lives,
-                MAX_RSS_GROWTH_PER_HOUR / 1e6
+                MAX_RSS_GROWTH_PER_HOUR / 1e6,
+                g.rss_bytes_per_hour / 1e6,
+                g.anon_bytes_per_hour / 1e6
             ));
         }
         if equal_age_judged(g) && g.equal_age_rss_bytes_per_hour > MAX_RSS_GROWTH_PER_HOUR {
             out.push(format!(
                 "{name}: RSS at the end of a life's first minute grew {:.2} MB/h across {} lives \
-                 over {:.0} min, more than {:.0} MB/h",
+                 over {:.0} min, more than {:.0} MB/h (anonymous memory: {:.2} MB/h)",
                 g.equal_age_rss_bytes_per_hour / 1e6,
                 g.equal_age_lives,
                 g.equal_age_minutes,
-                MAX_RSS_GROWTH_PER_HOUR / 1e6
+                MAX_RSS_GROWTH_PER_HOUR / 1e6,
+                g.equal_age_anon_bytes_per_hour / 1e6
             ));
         }
     }
@@ -464,6 +495,8 @@ mod tests {
             pid,
             t_s,
             rss_bytes: (mb * 1e6) as u64,
+            anon_bytes: (mb * 0.25e6) as u64,
+            file_bytes: (mb * 0.75e6) as u64,
             fds: 20,
         }
     }
@@ -507,6 +540,7 @@ mod tests {
     fn growth_is_judged_only_over_long_lives_or_many_lives_at_equal_age() {
         let g = |long_mb_h: f64, long_minutes: f64, age_mb_h: f64, lives: usize| Growth {
             rss_bytes_per_hour: 0.0,
+            anon_bytes_per_hour: 0.0,
             fds_per_hour: 0.0,
             points: 0,
             minutes: 0.0,
@@ -522,6 +556,7 @@ mod tests {
             equal_age_rss_bytes_per_hour: age_mb_h * 1e6,
             equal_age_lives: lives,
             equal_age_minutes: if lives > 1 { 50.0 } else { 0.0 },
+            equal_age_anon_bytes_per_hour: 0.0,
         };
         let m: BTreeMap<String, Growth> = [
             ("viewer".to_string(), g(1.5, 45.0, 0.0, 1)),
@@ -571,12 +606,19 @@ mod tests {
         let s = &g["sup"];
         assert_eq!((s.equal_age_lives, s.equal_age_minutes), (6, 50.0));
         assert!((s.equal_age_rss_bytes_per_hour - 3e6).abs() < 1.0, "{s:?}");
+        // The points' anonymous memory is a quarter of their RSS (`pt`).
+        assert!(
+            (s.equal_age_anon_bytes_per_hour - 0.75e6).abs() < 1.0,
+            "{s:?}"
+        );
         assert!((s.pooled_rss_bytes_per_hour - 60e6).abs() < 10.0, "{s:?}");
         assert_eq!(s.long_lives, 0, "3-minute lives are not long");
         let n = &g["node"];
         assert_eq!((n.long_lives, n.long_minutes), (1, 11.0));
         assert_eq!(n.long_rss_bytes_per_hour, 0.0);
-        assert!(growth_problems(&g)[0].starts_with("sup: RSS at the end"));
+        let p = growth_problems(&g);
+        assert!(p[0].starts_with("sup: RSS at the end"), "{p:?}");
+        assert!(p[0].ends_with("(anonymous memory: 0.75 MB/h)"), "{p:?}");
     }
 
     #[test]
