@@ -321,8 +321,13 @@ pub fn run(cli: Args) -> Result<()> {
     // physics pages are swapped or not yet in memory stalls on a page fault, and the loop
     // holds on a stale link.
     let memory_locked = cfg.loop_.lock_memory.then(rt::lock_memory);
-    if let Some(Err(e)) = &memory_locked {
-        tracing::warn!("bws-sea-node: real-time request refused: {e}");
+    match &memory_locked {
+        Some(Err(e)) => tracing::warn!("bws-sea-node: real-time request refused: {e}"),
+        // Its heaps resident and locked now, not page by page over the first hour.
+        Some(Ok(())) => {
+            bws_service::procfs::reserve_heap(bws_service::procfs::HEAP_RESERVE_BYTES);
+        }
+        None => {}
     }
     let cfg = Arc::new(cfg);
     let unit = cfg.loop_.unit.clone();

@@ -2,7 +2,8 @@
 //! time, for the soak's watcher and the benchmarks (any process, by id). `None` when the
 //! process is gone or the file does not parse. And the allocator's hygiene: [`bound_arenas`],
 //! which every service's [`crate::main`] calls first, [`release_free_memory`], for a
-//! service that has just freed a large part of its heap, and [`heap`], what the allocator
+//! service that has just freed a large part of its heap, [`reserve_heap`], for one that locks
+//! its memory, and [`heap`], what the allocator
 //! holds, which every service logs every five minutes ([`report_heap`]).
 
 /// Resident set size of process `pid`, bytes (`VmRSS` of `/proc/<pid>/status`).
@@ -78,6 +79,71 @@ pub fn bound_arenas(n: i32) -> bool {
         let _ = n;
         false
     }
+}
+
+/// Heap each of the allocator's arenas is given at start-up by [`reserve_heap`], bytes: the
+/// I/O node's heaps together reach about 2.3 MB mapped (1.6 MB main, 0.7 MB the other arena)
+/// and the loop's about 4 MB outside its history ring (mmapped on its own).
+pub const HEAP_RESERVE_BYTES: usize = 4 << 20;
+
+/// Makes the allocator's heaps resident up to `bytes` each at once, and keeps them, for a
+/// process that locks its memory (the loop, the I/O node: `MCL_ONFAULT` locks each page when it
+/// is first touched). Without it a heap page is faulted in the first time an allocation lands
+/// on it, by whichever thread (a minor fault in a link thread's latency), and resident memory
+/// climbs to the heaps' high-water mark as rarer work first runs: the I/O node's went 18.1 →
+/// 19.9 MB over the hour of 2026-12-22 while its heap in use stayed at 1.7-2.0 MB, and its
+/// smaps (2026-12-22, 04:05) put the growth in the main heap (756 → 1 396 kB resident of
+/// 1 608 kB mapped in its first 15 minutes) and the other arena (228 → 376 kB), a few kB in
+/// thread stacks. This is the real-time recipe (touch the heap, then keep it): the calling
+/// thread (the main thread: the main heap) and one new thread (the other arena of
+/// [`ARENAS`]: the first other thread to allocate makes it; if it is made already, the new
+/// thread takes one of the two in turn; called from another thread, that thread's arena) each allocate `bytes` in 64 KiB blocks (below the
+/// mmap threshold, so from the heap), write every page and free them. `M_TOP_PAD` = `bytes`
+/// keeps that much free at a heap's top when it is trimmed, and `M_TRIM_THRESHOLD` = 2 ×
+/// `bytes` trims only beyond. Call before the other threads start; returns whether the
+/// allocator took the settings (false off glibc, where it does nothing).
+#[allow(unsafe_code)]
+pub fn reserve_heap(bytes: usize) -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        let Ok(pad) = i32::try_from(bytes) else {
+            return false;
+        };
+        let Some(threshold) = pad.checked_mul(2) else {
+            return false;
+        };
+        // SAFETY: mallopt only sets allocator parameters, under the allocator's lock.
+        let set = unsafe {
+            libc::mallopt(libc::M_TOP_PAD, pad) == 1
+                && libc::mallopt(libc::M_TRIM_THRESHOLD, threshold) == 1
+        };
+        if !set {
+            return false;
+        }
+        touch_heap(bytes);
+        let _ = std::thread::Builder::new()
+            .name("heap-reserve".into())
+            .spawn(move || touch_heap(bytes))
+            .map(|t| t.join());
+        true
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        let _ = bytes;
+        false
+    }
+}
+
+/// Allocates `bytes` in 64 KiB blocks from this thread's arena, writes every byte, frees them.
+fn touch_heap(bytes: usize) {
+    const BLOCK: usize = 64 << 10;
+    // black_box: an optimized build may remove an allocation nothing reads back.
+    let blocks: Vec<Vec<u8>> = std::hint::black_box(
+        (0..bytes.div_ceil(BLOCK))
+            .map(|_| vec![1u8; BLOCK])
+            .collect(),
+    );
+    drop(blocks);
 }
 
 /// Returns the allocator's free memory to the kernel (glibc's `malloc_trim(0)`, every arena):
@@ -237,6 +303,39 @@ mod tests {
         assert_eq!(status_kb("VmRSS:\t  1234 kB\n", "RssFile:"), None);
         assert_eq!(open_files(u32::MAX), None);
         assert_eq!(cpu_seconds(u32::MAX), None);
+    }
+
+    #[test]
+    fn a_reserved_heap_is_resident_and_stays_free_for_later_blocks() {
+        let _one = MEMORY.lock().unwrap_or_else(|e| e.into_inner());
+        let me = std::process::id();
+        let (Some(h0), Some(rss0)) = (heap(), rss_bytes(me)) else {
+            assert!(!reserve_heap(1 << 20), "off glibc it does nothing");
+            return;
+        };
+        // 16 MiB in each of two arenas; other test threads allocate too, but not megabytes.
+        let bytes = 16 << 20;
+        assert!(reserve_heap(bytes));
+        let (h1, rss1) = (heap().expect("heap"), rss_bytes(me).expect("rss"));
+        // Freed, but kept: at least one arena's reserve is free in the allocator, and written.
+        assert!(
+            h1.free_bytes >= h0.free_bytes + bytes as u64 - (1 << 20),
+            "{h0:?} -> {h1:?}"
+        );
+        assert!(rss1 >= rss0 + bytes as u64 - (1 << 20), "{rss0} -> {rss1}");
+        // Later blocks on this thread land in its arena's pages, already resident.
+        let blocks: Vec<Vec<u8>> =
+            std::hint::black_box((0..128).map(|_| vec![2u8; 64 << 10]).collect());
+        let rss2 = rss_bytes(me).expect("rss");
+        assert!(blocks.iter().all(|b| b[0] == 2));
+        assert!(
+            rss2 < rss1 + (2 << 20),
+            "8 MiB of blocks added {} kB",
+            (rss2.saturating_sub(rss1)) / 1024
+        );
+        drop(blocks);
+        // Too large for the allocator's settings: refused, nothing changed.
+        assert!(!reserve_heap(usize::MAX));
     }
 
     #[test]
