@@ -95,12 +95,11 @@ pub const HEAP_RESERVE_BYTES: usize = 4 << 20;
 /// smaps (2026-12-22, 04:05) put the growth in the main heap (756 → 1 396 kB resident of
 /// 1 608 kB mapped in its first 15 minutes) and the other arena (228 → 376 kB), a few kB in
 /// thread stacks. This is the real-time recipe (touch the heap, then keep it): the calling
-/// thread (the main thread: the main heap) and one new thread (the other arena of
-/// [`ARENAS`]: the first other thread to allocate makes it; if it is made already, the new
-/// thread takes one of the two in turn; called from another thread, that thread's arena) each allocate `bytes` in 64 KiB blocks (below the
-/// mmap threshold, so from the heap), write every page and free them. `M_TOP_PAD` = `bytes`
-/// keeps that much free at a heap's top when it is trimmed, and `M_TRIM_THRESHOLD` = 2 ×
-/// `bytes` trims only beyond. Call before the other threads start; returns whether the
+/// thread (the main thread: the main heap; another: its arena) and [`ARENAS`] new threads,
+/// one after another (between them, every arena), each allocate `bytes` in 64 KiB blocks
+/// (below the mmap threshold, so from the heap), write every page and free them. `M_TOP_PAD`
+/// = `bytes` keeps that much free at a heap's top when it is trimmed, and `M_TRIM_THRESHOLD`
+/// = 2 × `bytes` trims only beyond. Call before the other threads start; returns whether the
 /// allocator took the settings (false off glibc, where it does nothing).
 #[allow(unsafe_code)]
 pub fn reserve_heap(bytes: usize) -> bool {
@@ -121,10 +120,16 @@ pub fn reserve_heap(bytes: usize) -> bool {
             return false;
         }
         touch_heap(bytes);
-        let _ = std::thread::Builder::new()
-            .name("heap-reserve".into())
-            .spawn(move || touch_heap(bytes))
-            .map(|t| t.join());
+        // A new thread takes an arena that no live thread holds, or makes one while fewer
+        // than ARENAS exist, or else the next in turn: ARENAS new threads, one after another,
+        // reach every arena. (One thread alone did not: the I/O node's second arena was made
+        // before, by a thread still alive, and the helper took the main heap in turn.)
+        for _ in 0..ARENAS {
+            let _ = std::thread::Builder::new()
+                .name("heap-reserve".into())
+                .spawn(move || touch_heap(bytes))
+                .map(|t| t.join());
+        }
         true
     }
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
@@ -305,37 +310,67 @@ mod tests {
         assert_eq!(cpu_seconds(u32::MAX), None);
     }
 
+    /// The test that runs [`reserved_heap_in_a_fresh_process`] in a child of its own.
+    const RESERVE_TEST: &str =
+        "procfs::tests::a_reserved_heap_is_resident_and_later_blocks_land_in_it";
+
     #[test]
-    fn a_reserved_heap_is_resident_and_stays_free_for_later_blocks() {
-        let _one = MEMORY.lock().unwrap_or_else(|e| e.into_inner());
-        let me = std::process::id();
-        let (Some(h0), Some(rss0)) = (heap(), rss_bytes(me)) else {
+    fn a_reserved_heap_is_resident_and_later_blocks_land_in_it() {
+        if std::env::var_os("BWS_RESERVE_HEAP_CHILD").is_some() {
+            return reserved_heap_in_a_fresh_process();
+        }
+        if heap().is_none() {
             assert!(!reserve_heap(1 << 20), "off glibc it does nothing");
             return;
+        }
+        // The allocator's settings are process-wide and the other tests' freed memory would
+        // blur the figures: the same test binary, this test alone, on one thread.
+        let exe = std::env::current_exe().expect("the test binary");
+        let out = std::process::Command::new(exe)
+            .args([RESERVE_TEST, "--exact", "--test-threads=1", "--nocapture"])
+            .env("BWS_RESERVE_HEAP_CHILD", "1")
+            .output()
+            .expect("the test binary runs");
+        let said = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(out.status.success(), "{said}");
+        assert!(said.contains("1 passed"), "{said}");
+    }
+
+    fn reserved_heap_in_a_fresh_process() {
+        let me = std::process::id();
+        let rss = || rss_bytes(me).expect("rss") as i64;
+        // black_box: an optimized build may remove an allocation nothing reads back.
+        let blocks = |n: usize| -> Vec<Vec<u8>> {
+            std::hint::black_box((0..n).map(|_| vec![2u8; 64 << 10]).collect())
         };
-        // 16 MiB in each of two arenas; other test threads allocate too, but not megabytes.
-        let bytes = 16 << 20;
-        assert!(reserve_heap(bytes));
-        let (h1, rss1) = (heap().expect("heap"), rss_bytes(me).expect("rss"));
-        // Freed, but kept: at least one arena's reserve is free in the allocator, and written.
+        // Without a reserve, 8 MiB of blocks are 8 MiB of new resident pages.
+        let r0 = rss();
+        let b = blocks(128);
+        let grown = rss() - r0;
+        drop(b);
         assert!(
-            h1.free_bytes >= h0.free_bytes + bytes as u64 - (1 << 20),
-            "{h0:?} -> {h1:?}"
-        );
-        assert!(rss1 >= rss0 + bytes as u64 - (1 << 20), "{rss0} -> {rss1}");
-        // Later blocks on this thread land in its arena's pages, already resident.
-        let blocks: Vec<Vec<u8>> =
-            std::hint::black_box((0..128).map(|_| vec![2u8; 64 << 10]).collect());
-        let rss2 = rss_bytes(me).expect("rss");
-        assert!(blocks.iter().all(|b| b[0] == 2));
-        assert!(
-            rss2 < rss1 + (2 << 20),
+            grown >= 6 << 20,
             "8 MiB of blocks added {} kB",
-            (rss2.saturating_sub(rss1)) / 1024
+            grown / 1024
         );
-        drop(blocks);
-        // Too large for the allocator's settings: refused, nothing changed.
+        // Reserved: 16 MiB written, freed and kept...
+        assert!(reserve_heap(16 << 20));
+        let h = heap().expect("heap");
+        assert!(h.free_bytes >= 16 << 20, "{h:?}");
+        // ...so the same blocks land in pages already resident.
+        let r1 = rss();
+        let b = blocks(128);
+        let grown = rss() - r1;
+        assert!(b.iter().all(|b| b[0] == 2));
+        drop(b);
+        assert!(grown < 1 << 20, "8 MiB of blocks added {} kB", grown / 1024);
+        // Too large for the allocator's settings: refused.
         assert!(!reserve_heap(usize::MAX));
+        println!("reserved heap: 8 MiB of blocks added {} kB", grown / 1024);
     }
 
     #[test]
