@@ -72,10 +72,6 @@ pub fn run(
     } else {
         None
     };
-    if let Some(Ok(())) = &memory_locked {
-        // Its heaps resident and locked now, not page by page as rarer work first runs.
-        bws_service::procfs::reserve_heap(bws_service::procfs::HEAP_RESERVE_BYTES);
-    }
     // With the loop pinned, every other thread of the process (tokio, Zenoh, the I/O sender,
     // the publisher) is kept off its CPU: they are created after this and inherit the mask.
     let mut refused_early = vec![];

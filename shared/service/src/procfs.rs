@@ -82,13 +82,12 @@ pub fn bound_arenas(n: i32) -> bool {
 }
 
 /// Heap each of the allocator's arenas is given at start-up by [`reserve_heap`], bytes: the
-/// I/O node's heaps together reach about 2.3 MB mapped (1.6 MB main, 0.7 MB the other arena)
-/// and the loop's about 4 MB outside its history ring (mmapped on its own).
+/// I/O node's heaps together reach about 2.3 MB mapped (1.6 MB main, 0.7 MB the other arena).
 pub const HEAP_RESERVE_BYTES: usize = 4 << 20;
 
 /// Makes the allocator's heaps resident up to `bytes` each at once, and keeps them, for a
-/// process that locks its memory (the loop, the I/O node: `MCL_ONFAULT` locks each page when it
-/// is first touched). Without it a heap page is faulted in the first time an allocation lands
+/// process that locks its memory (the I/O node: `MCL_ONFAULT` locks each page when it is
+/// first touched; the loop does not call it, see below). Without it a heap page is faulted in the first time an allocation lands
 /// on it, by whichever thread (a minor fault in a link thread's latency), and resident memory
 /// climbs to the heaps' high-water mark as rarer work first runs: the I/O node's went 18.1 →
 /// 19.9 MB over the hour of 2026-12-22 while its heap in use stayed at 1.7-2.0 MB, and its
@@ -101,6 +100,13 @@ pub const HEAP_RESERVE_BYTES: usize = 4 << 20;
 /// = `bytes` keeps that much free at a heap's top when it is trimmed, and `M_TRIM_THRESHOLD`
 /// = 2 × `bytes` trims only beyond. Call before the other threads start; returns whether the
 /// allocator took the settings (false off glibc, where it does nothing).
+///
+/// Setting `M_TRIM_THRESHOLD` turns off glibc's dynamic mmap threshold: a block over 128 KiB
+/// that does not fit a heap's top is mapped on its own for as long as it lives. In the loop
+/// (which called this in the I/O-node run of 2026-12-22, 05:19) some lives then kept a
+/// 2.66 MB block mapped and others not, and its RSS at one minute of age went 24.0-27.8 MB
+/// across its lives (+2.67 MB/h at equal age, against -0.56 without): the loop is left
+/// without the reserve until that block is known.
 #[allow(unsafe_code)]
 pub fn reserve_heap(bytes: usize) -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]

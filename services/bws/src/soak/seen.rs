@@ -33,6 +33,10 @@ pub struct Seen {
     /// every report that had new ones.
     io_stale: Option<u64>,
     pub(super) link_outages: Vec<host::LinkOutage>,
+    /// The last of `link_outages`, when its report's longest gap is too short to have made
+    /// its stale periods: the gap was still open at that report, and the next report's
+    /// longest gap (the one that closed it) is the outage's.
+    open_gap: Option<usize>,
     /// The stale periods the loop's first report counted (the link's whole life, from the
     /// loop's start-up), as an outage since the soak's start: not among `link_outages` (a
     /// loop that came up well has none), but the cause a unit that came up in a fault is
@@ -95,14 +99,26 @@ impl Seen {
 
     /// The loop's statistics at soak time `t_s`.
     pub(super) fn on_stats(&mut self, st: LoopStats, t_s: f64) {
-        self.count(st.overruns, st.io.as_ref(), t_s);
+        let period_ms = if st.rate_hz > 0.0 {
+            1e3 / st.rate_hz
+        } else {
+            1.0
+        };
+        self.count(st.overruns, st.io.as_ref(), t_s, period_ms);
         self.stats = Some(st);
     }
 
     /// The counters of a statistics report: new stale periods of the I/O link become a
     /// [`host::LinkOutage`], new overruns a [`host::LoopOverruns`] (none for a first report
     /// or a restarted loop's, [`new_since`]).
-    fn count(&mut self, overruns: u64, io: Option<&IoLinkStats>, t_s: f64) {
+    ///
+    /// A report's stale periods come from a reading gap still open when the report was made
+    /// when its longest (closed) gap is shorter than `new + 1` periods of `period_ms` (a gap
+    /// that made `new` stale periods is at least `io.max_reading_age_ms` plus those): that
+    /// gap closes in the next report, whose longest gap the outage then takes (the I/O-node
+    /// run of 2026-12-22, 04:05: 6 stale periods in a report whose longest gap was 1 ms, the
+    /// 22 ms gap in the next).
+    fn count(&mut self, overruns: u64, io: Option<&IoLinkStats>, t_s: f64, period_ms: f64) {
         if let Some(io) = io {
             self.io_arrival_gap_us = self.io_arrival_gap_us.max(io.arrival_gap_recent_max_us);
             if self.io_stale.is_none() && io.stale_periods > 0 {
@@ -115,16 +131,33 @@ impl Seen {
                     path_ms: io.arrival_gap_max_path_us / 1e3,
                 });
             }
+            let (gap_ms, node_ms, path_ms) = (
+                io.arrival_gap_recent_max_us / 1e3,
+                io.arrival_gap_recent_node_us / 1e3,
+                io.arrival_gap_recent_path_us / 1e3,
+            );
+            if let Some(o) = self
+                .open_gap
+                .take()
+                .and_then(|i| self.link_outages.get_mut(i))
+            {
+                if gap_ms > o.gap_ms {
+                    (o.gap_ms, o.node_ms, o.path_ms) = (gap_ms, node_ms, path_ms);
+                }
+            }
             let new = new_since(&mut self.io_stale, io.stale_periods);
             if new > 0 {
                 self.link_outages.push(host::LinkOutage {
                     from_s: t_s - host::REPORT_SPAN_S,
                     at_s: t_s,
                     stale_periods: new,
-                    gap_ms: io.arrival_gap_recent_max_us / 1e3,
-                    node_ms: io.arrival_gap_recent_node_us / 1e3,
-                    path_ms: io.arrival_gap_recent_path_us / 1e3,
+                    gap_ms,
+                    node_ms,
+                    path_ms,
                 });
+                if gap_ms < (new + 1) as f64 * period_ms {
+                    self.open_gap = Some(self.link_outages.len() - 1);
+                }
             }
         }
         let new = new_since(&mut self.overruns, overruns);
@@ -207,11 +240,11 @@ pub(in crate::soak) mod tests {
             arrival_gap_max_path_us: gap_us.max(31_000.0) - 2000.0,
             ..IoLinkStats::default()
         };
-        g.count(2, Some(&io(5, 1000.0)), 1.0); // the loop's start-up
-        g.count(2, Some(&io(5, 1000.0)), 2.0);
-        g.count(40, Some(&io(96, 101_000.0)), 3.0);
-        g.count(0, Some(&io(8, 12_000.0)), 4.0); // a restarted loop: its start is the kill's
-        g.count(1, Some(&io(8, 1000.0)), 5.0);
+        g.count(2, Some(&io(5, 1000.0)), 1.0, 1.0); // the loop's start-up
+        g.count(2, Some(&io(5, 1000.0)), 2.0, 1.0);
+        g.count(40, Some(&io(96, 101_000.0)), 3.0, 1.0);
+        g.count(0, Some(&io(8, 12_000.0)), 4.0, 1.0); // a restarted loop: its start is the kill's
+        g.count(1, Some(&io(8, 1000.0)), 5.0, 1.0);
         assert_eq!(g.stats_reports, 5);
         let outages: Vec<_> = g
             .link_outages
@@ -239,8 +272,8 @@ pub(in crate::soak) mod tests {
             (0.0, 1.0, 5, 31.0, 2.0, 29.0)
         );
         let mut clean = Seen::default();
-        clean.count(0, Some(&io(0, 1000.0)), 1.0);
-        clean.count(0, Some(&io(3, 9000.0)), 2.0);
+        clean.count(0, Some(&io(0, 1000.0)), 1.0, 1.0);
+        clean.count(0, Some(&io(3, 9000.0)), 2.0, 1.0);
         assert_eq!(
             clean.start_up_outage, None,
             "a loop that came up well has none"
@@ -252,6 +285,45 @@ pub(in crate::soak) mod tests {
             .collect();
         assert_eq!(overruns, [(3.0, 38), (5.0, 1)]);
         assert_eq!(g.io_arrival_gap_us, 101_000.0, "the longest gap until read");
+    }
+
+    #[test]
+    fn stale_periods_of_a_gap_still_open_at_their_report_take_the_gap_that_closes_it() {
+        // The I/O-node run of 2026-12-22, 04:05: a 22 ms gap across two reports, 6 stale
+        // periods in each; the first report's longest closed gap was 1 ms.
+        let io = |stale: u64, gap_us: f64| IoLinkStats {
+            stale_periods: stale,
+            arrival_gap_recent_max_us: gap_us,
+            arrival_gap_recent_node_us: 1000.0,
+            arrival_gap_recent_path_us: gap_us - 1000.0,
+            ..IoLinkStats::default()
+        };
+        let mut g = Seen::default();
+        g.count(0, Some(&io(0, 1000.0)), 1.0, 1.0);
+        g.count(0, Some(&io(6, 1000.0)), 2.0, 1.0);
+        assert_eq!(g.link_outages[0].gap_ms, 1.0, "until the next report");
+        g.count(0, Some(&io(12, 22_000.0)), 3.0, 1.0);
+        g.count(0, Some(&io(12, 30_000.0)), 4.0, 1.0);
+        let outages: Vec<_> = g
+            .link_outages
+            .iter()
+            .map(|o| (o.at_s, o.stale_periods, o.gap_ms, o.path_ms))
+            .collect();
+        assert_eq!(
+            outages,
+            [(2.0, 6, 22.0, 21.0), (3.0, 6, 22.0, 21.0)],
+            "the first takes the gap that closed it, once"
+        );
+        // A gap long enough for its stale periods keeps its own, and so does an open one
+        // whose next report has a shorter gap.
+        let mut g = Seen::default();
+        g.count(0, Some(&io(0, 1000.0)), 1.0, 1.0);
+        g.count(0, Some(&io(3, 14_000.0)), 2.0, 1.0);
+        g.count(0, Some(&io(3, 30_000.0)), 3.0, 1.0);
+        g.count(0, Some(&io(5, 2000.0)), 4.0, 1.0);
+        g.count(0, Some(&io(5, 1000.0)), 5.0, 1.0);
+        let gaps: Vec<f64> = g.link_outages.iter().map(|o| o.gap_ms).collect();
+        assert_eq!(gaps, [14.0, 2.0]);
     }
 
     /// A supervisor's status in `state` (its wire name) holding 220 N, with `fault`.
